@@ -1,0 +1,26 @@
+//! The CAN protocol of the pantograph HIL loop, pure: no I/O and no clock.
+//!
+//! - [`messages`]: the frame catalogue (IDs, layouts, scaling) and the stateless codec;
+//! - [`crc`] and [`e2e`]: the AUTOSAR-E2E-style CRC-8 and 4-bit alive counter;
+//! - [`rx`]: the receiving rules (decode, sequence check, counts by reason);
+//! - [`busload`]: the bus load of the frame plan;
+//! - `pantograph.dbc` (beside this crate's manifest), the layouts for other tools, held equal
+//!   to [`messages::CATALOGUE`] by a test.
+
+pub mod busload;
+pub mod crc;
+pub mod e2e;
+pub mod frame;
+pub mod messages;
+pub mod rx;
+pub mod signal;
+
+pub use frame::CanFrame;
+pub use messages::{
+    decode, encode, id, Command, ControlRequest, DecodeError, EStop, EStopReason, FaultBits,
+    Feedback, FeedbackStatus, Heartbeat, Message, NodeControl, NodeId, NodeState, Sync,
+};
+pub use rx::{Accepted, Receiver, RxError, RxStats, SkipPolicy};
+
+/// The DBC text, for attaching to logs.
+pub const DBC: &str = include_str!("../pantograph.dbc");
