@@ -1,1 +1,203 @@
+//! The only code of the harness that does CAN I/O.
+//!
+//! One blocking interface, [`CanBus`], over three transports chosen at run time by a
+//! [`BusSpec`] such as `socketcan:vcan0`:
+//! - [`socketcan`]: Linux SocketCAN (vcan or a real interface such as can0);
+//! - [`inproc`]: an in-process bus for unit and lock-step tests;
+//! - [`local`]: a user-space bus between processes on one machine, for kernels without CAN.
+//!
+//! The interface is blocking on purpose: the control loop runs on a dedicated thread with
+//! absolute-deadline sleeps (tokio's timer has millisecond granularity), and lock-step runs are
+//! a strict ping-pong that gains nothing from an executor.
+//!
+//! [`log`] writes and reads the MCAP logs; [`recorder::RecordingBus`] wraps any bus and logs
+//! every frame it sends and receives.
 
+pub mod clock;
+pub mod inproc;
+pub mod local;
+pub mod log;
+pub mod recorder;
+pub mod socketcan;
+
+use protocol::CanFrame;
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+use thiserror::Error;
+
+/// A frame as received, with its receive time (wall clock, ns since the epoch).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RxFrame {
+    pub frame: CanFrame,
+    pub timestamp_ns: u64,
+}
+
+/// Something a bus reports besides frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusEvent {
+    Frame(RxFrame),
+    /// A CAN error frame (SocketCAN only): bus-off, error passive, no ACK, ...
+    Error(ErrorEvent),
+}
+
+/// A decoded CAN error frame.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErrorEvent {
+    pub timestamp_ns: u64,
+    /// The error class bits of the error frame's ID (linux/can/error.h `CAN_ERR_*`).
+    pub class: u32,
+    pub description: String,
+}
+
+#[derive(Debug, Error)]
+pub enum BusError {
+    #[error("unknown bus '{0}': expected socketcan:IFACE (e.g. socketcan:vcan0) or local[:NAME]")]
+    UnknownSpec(String),
+    #[error("cannot open {bus}: {source}")]
+    Open {
+        bus: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("transmit queue of {bus} still full after {attempts} attempts (ENOBUFS)")]
+    TxQueueFull { bus: String, attempts: u32 },
+    #[error("I/O error on {bus}: {source}")]
+    Io {
+        bus: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("the in-process bus is closed")]
+    Closed,
+}
+
+/// Transmit-side counts every transport keeps: nothing is ever dropped without a count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TxStats {
+    pub sent: u64,
+    /// Retries after a full transmit queue (ENOBUFS, or a peer's full receive queue).
+    pub retries: u64,
+    /// Frames given up on after the bounded retry (returned as an error, or, on the user-space
+    /// bus, a peer that stopped reading: counted per frame and warned about).
+    pub dropped: u64,
+}
+
+/// One endpoint on a CAN bus: it sends frames to every other endpoint and receives theirs
+/// (CAN broadcast semantics; its own frames are not received back).
+pub trait CanBus: Send {
+    /// Send one frame. A full transmit queue is retried a bounded number of times and counted.
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
+    /// Wait up to `timeout` for the next frame or bus event; `None` when the time ran out.
+    /// `Some(Duration::ZERO)` polls; `None` as timeout waits for ever.
+    fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError>;
+    /// A label for logs and reports, e.g. `vcan0` or `local:pantograph`.
+    fn name(&self) -> &str;
+    fn tx_stats(&self) -> TxStats;
+    /// Whether `recv` timestamps come from the kernel at reception (SocketCAN) rather than
+    /// from user space after the read.
+    fn kernel_timestamps(&self) -> bool {
+        false
+    }
+}
+
+impl CanBus for Box<dyn CanBus> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
+        (**self).recv(timeout)
+    }
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn tx_stats(&self) -> TxStats {
+        (**self).tx_stats()
+    }
+    fn kernel_timestamps(&self) -> bool {
+        (**self).kernel_timestamps()
+    }
+}
+
+/// Which bus to open, parsed from text such as `socketcan:vcan0` or `local:bench`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BusSpec {
+    SocketCan { interface: String },
+    Local { name: String },
+}
+
+impl BusSpec {
+    pub fn parse(text: &str) -> Result<Self, BusError> {
+        let (kind, arg) = match text.split_once(':') {
+            Some((k, a)) => (k, Some(a)),
+            None => (text, None),
+        };
+        let valid_name = |s: &str| {
+            !s.is_empty()
+                && s.len() <= 64
+                && s.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+                && !s.starts_with('.')
+        };
+        match (kind, arg) {
+            ("socketcan", Some(iface)) if valid_name(iface) && iface.len() < 16 => {
+                Ok(Self::SocketCan {
+                    interface: iface.to_owned(),
+                })
+            }
+            ("local", None) => Ok(Self::Local {
+                name: local::DEFAULT_BUS.to_owned(),
+            }),
+            ("local", Some(name)) if valid_name(name) => Ok(Self::Local {
+                name: name.to_owned(),
+            }),
+            _ => Err(BusError::UnknownSpec(text.to_owned())),
+        }
+    }
+
+    /// Open an endpoint on this bus, receiving only `ids` (all frames when empty).
+    pub fn open(&self, ids: &[u16]) -> Result<Box<dyn CanBus>, BusError> {
+        Ok(match self {
+            BusSpec::SocketCan { interface } => {
+                Box::new(socketcan::SocketCanBus::open(interface, ids)?)
+            }
+            BusSpec::Local { name } => Box::new(local::LocalBus::join(name)?),
+        })
+    }
+}
+
+impl std::fmt::Display for BusSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BusSpec::SocketCan { interface } => write!(f, "socketcan:{interface}"),
+            BusSpec::Local { name } => write!(f, "local:{name}"),
+        }
+    }
+}
+
+impl std::str::FromStr for BusSpec {
+    type Err = BusError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_specs_and_rejects_nonsense() {
+        assert_eq!(
+            BusSpec::parse("socketcan:vcan0").unwrap(),
+            BusSpec::SocketCan { interface: "vcan0".into() }
+        );
+        assert_eq!(
+            BusSpec::parse("local").unwrap(),
+            BusSpec::Local { name: local::DEFAULT_BUS.into() }
+        );
+        for bad in ["", "can0", "socketcan:", "local:../x", "udp:1", "socketcan:averyveryverylongname"] {
+            let err = BusSpec::parse(bad).unwrap_err();
+            assert!(err.to_string().contains(&format!("'{bad}'")), "{err}");
+        }
+    }
+}

@@ -1,0 +1,62 @@
+//! MCAP logs: the writer every node uses, the schemas of the bus channels, and a reader that
+//! also accepts a log whose writer was killed (no footer).
+//!
+//! Encodings are MCAP well-known ones, so the official `mcap` CLI, its Python library and
+//! Foxglove read the logs: every channel is `protobuf`, its schema a `FileDescriptorSet`.
+//! A log explains itself: a `pantograph` metadata record names the writer (`kind`) and holds its
+//! configuration, and the DBC is attached.
+
+pub mod reader;
+pub mod schema;
+pub mod writer;
+
+pub use reader::{read_log, LogContents, LogMessage};
+pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, LogSchema};
+pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
+
+use thiserror::Error;
+
+/// Topic of the raw frames of interface `iface`.
+pub fn frames_topic(iface: &str) -> String {
+    format!("/can/{}", iface.replace(':', "-"))
+}
+
+/// Topic of the error frames of interface `iface`.
+pub fn errors_topic(iface: &str) -> String {
+    format!("{}/errors", frames_topic(iface))
+}
+
+/// Topic of safety and lifecycle events (watchdog, e-stop, faults, start and stop).
+pub const EVENTS_TOPIC: &str = "/events";
+
+/// Name of the metadata record that says what wrote a log.
+pub const METADATA_NAME: &str = "pantograph";
+
+#[derive(Debug, Error)]
+pub enum LogError {
+    #[error("cannot create log {path}: {source}")]
+    Create {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not an MCAP file")]
+    NotMcap { path: String },
+    #[error("{path}: malformed MCAP: {detail}")]
+    Malformed { path: String, detail: String },
+    #[error("MCAP write failed: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("cannot decode a {schema} message on {topic}: {source}")]
+    Decode {
+        schema: &'static str,
+        topic: String,
+        #[source]
+        source: prost::DecodeError,
+    },
+}
