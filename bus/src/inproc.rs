@@ -8,10 +8,13 @@ use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender, TryRecvError}
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+/// Every endpoint's key and inbox.
+type Endpoints = Arc<Mutex<Vec<(usize, Sender<RxFrame>)>>>;
+
 /// The shared medium; endpoints are made from it.
 #[derive(Debug, Clone, Default)]
 pub struct InProcHub {
-    endpoints: Arc<Mutex<Vec<(usize, Sender<RxFrame>)>>>,
+    endpoints: Endpoints,
 }
 
 impl InProcHub {
@@ -117,8 +120,14 @@ mod tests {
         b.send(&frame(3)).unwrap();
         assert_eq!(next_id(&mut a), Some(3));
         assert_eq!(next_id(&mut a), None);
-        assert_eq!((next_id(&mut b), next_id(&mut b), next_id(&mut b)), (Some(1), Some(2), None));
-        assert_eq!((next_id(&mut c), next_id(&mut c), next_id(&mut c)), (Some(1), Some(2), Some(3)));
+        assert_eq!(
+            (next_id(&mut b), next_id(&mut b), next_id(&mut b)),
+            (Some(1), Some(2), None)
+        );
+        assert_eq!(
+            (next_id(&mut c), next_id(&mut c), next_id(&mut c)),
+            (Some(1), Some(2), Some(3))
+        );
         drop(c);
         a.send(&frame(4)).unwrap();
         assert_eq!(next_id(&mut b), Some(4));

@@ -189,13 +189,24 @@ mod tests {
     fn parses_specs_and_rejects_nonsense() {
         assert_eq!(
             BusSpec::parse("socketcan:vcan0").unwrap(),
-            BusSpec::SocketCan { interface: "vcan0".into() }
+            BusSpec::SocketCan {
+                interface: "vcan0".into()
+            }
         );
         assert_eq!(
             BusSpec::parse("local").unwrap(),
-            BusSpec::Local { name: local::DEFAULT_BUS.into() }
+            BusSpec::Local {
+                name: local::DEFAULT_BUS.into()
+            }
         );
-        for bad in ["", "can0", "socketcan:", "local:../x", "udp:1", "socketcan:averyveryverylongname"] {
+        for bad in [
+            "",
+            "can0",
+            "socketcan:",
+            "local:../x",
+            "udp:1",
+            "socketcan:averyveryverylongname",
+        ] {
             let err = BusSpec::parse(bad).unwrap_err();
             assert!(err.to_string().contains(&format!("'{bad}'")), "{err}");
         }

@@ -36,7 +36,9 @@ const DATAGRAM_LEN: usize = 16;
 pub fn bus_dir(name: &str) -> PathBuf {
     let base = std::env::var_os("PANTOGRAPH_BUS_DIR")
         .map(PathBuf::from)
-        .or_else(|| std::env::var_os("XDG_RUNTIME_DIR").map(|d| PathBuf::from(d).join("pantograph-can")))
+        .or_else(|| {
+            std::env::var_os("XDG_RUNTIME_DIR").map(|d| PathBuf::from(d).join("pantograph-can"))
+        })
         .unwrap_or_else(|| {
             // SAFETY: getuid has no preconditions and cannot fail.
             let uid = unsafe { libc::getuid() };
@@ -97,7 +99,9 @@ impl LocalBus {
             .map_err(open_err)?;
         // Deep receive buffer for bursts; the kernel caps it at net.core.rmem_max.
         socket.set_recv_buffer_size(4 << 20).map_err(open_err)?;
-        socket.set_write_timeout(Some(PEER_WAIT)).map_err(open_err)?;
+        socket
+            .set_write_timeout(Some(PEER_WAIT))
+            .map_err(open_err)?;
         let mut bus = Self {
             socket,
             dir: dir.to_owned(),
@@ -210,14 +214,19 @@ impl CanBus for LocalBus {
 
     fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
         loop {
-            if !wait_readable(self.socket.as_raw_fd(), timeout).map_err(|e| io_err(&self.name, e))? {
+            if !wait_readable(self.socket.as_raw_fd(), timeout)
+                .map_err(|e| io_err(&self.name, e))?
+            {
                 return Ok(None);
             }
             let mut buf = [std::mem::MaybeUninit::<u8>::uninit(); 64];
             match self.socket.recv_with_flags(&mut buf, libc::MSG_DONTWAIT) {
                 Ok(n) => {
                     // SAFETY: recv initialised the first n bytes.
-                    let bytes: Vec<u8> = buf[..n].iter().map(|b| unsafe { b.assume_init() }).collect();
+                    let bytes: Vec<u8> = buf[..n]
+                        .iter()
+                        .map(|b| unsafe { b.assume_init() })
+                        .collect();
                     let timestamp_ns = wall_ns();
                     match from_datagram(&bytes) {
                         Some(frame) => {
@@ -227,7 +236,10 @@ impl CanBus for LocalBus {
                             })))
                         }
                         None => {
-                            tracing::warn!(len = n, "malformed datagram on the user-space bus ignored");
+                            tracing::warn!(
+                                len = n,
+                                "malformed datagram on the user-space bus ignored"
+                            );
                             continue;
                         }
                     }
@@ -266,7 +278,9 @@ pub(crate) fn wait_readable(fd: i32, timeout: Option<Duration>) -> std::io::Resu
         tv_sec: t.as_secs() as libc::time_t,
         tv_nsec: t.subsec_nanos() as libc::c_long,
     });
-    let ts_ptr = ts.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
+    let ts_ptr = ts
+        .as_ref()
+        .map_or(std::ptr::null(), |t| t as *const libc::timespec);
     loop {
         // SAFETY: one valid pollfd, a valid or null timespec, no signal mask change.
         let rc = unsafe { libc::ppoll(&mut pfd, 1, ts_ptr, std::ptr::null()) };

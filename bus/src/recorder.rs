@@ -1,6 +1,8 @@
 //! A bus wrapper that logs every frame sent and received, and every error frame, to MCAP.
 
-use crate::log::{errors_topic, frames_topic, BusErrorRecord, CanFrameRecord, ChannelId, SharedLog};
+use crate::log::{
+    errors_topic, frames_topic, BusErrorRecord, CanFrameRecord, ChannelId, SharedLog,
+};
 use crate::{clock::wall_ns, BusError, BusEvent, CanBus, TxStats};
 use protocol::CanFrame;
 use std::time::Duration;
@@ -84,11 +86,11 @@ impl<B: CanBus> CanBus for RecordingBus<B> {
                     class: e.class,
                     description: e.description.clone(),
                 };
-                let result = self
-                    .log
-                    .lock()
-                    .expect("log lock")
-                    .write(self.errors, e.timestamp_ns, &rec);
+                let result =
+                    self.log
+                        .lock()
+                        .expect("log lock")
+                        .write(self.errors, e.timestamp_ns, &rec);
                 self.note(result);
             }
             None => {}

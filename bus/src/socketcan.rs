@@ -53,7 +53,12 @@ impl SocketCanBus {
         if !ids.is_empty() {
             let filters: Vec<CanFilter> = ids
                 .iter()
-                .map(|&id| CanFilter::new(u32::from(id), libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG))
+                .map(|&id| {
+                    CanFilter::new(
+                        u32::from(id),
+                        libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG,
+                    )
+                })
                 .collect();
             socket.set_filters(&filters).map_err(open_err)?;
         }

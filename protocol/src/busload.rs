@@ -32,9 +32,24 @@ pub fn frame_plan(loop_hz: f64) -> Vec<PlannedFrame> {
     use crate::messages::id;
     let heartbeat_hz = 1e9 / HEARTBEAT_PERIOD_NS as f64;
     vec![
-        PlannedFrame { name: "SYNC", id: id::SYNC, len: layout::sync::LEN, per_second: loop_hz },
-        PlannedFrame { name: "COMMAND", id: id::COMMAND, len: layout::command::LEN, per_second: loop_hz },
-        PlannedFrame { name: "FEEDBACK", id: id::FEEDBACK, len: layout::feedback::LEN, per_second: loop_hz },
+        PlannedFrame {
+            name: "SYNC",
+            id: id::SYNC,
+            len: layout::sync::LEN,
+            per_second: loop_hz,
+        },
+        PlannedFrame {
+            name: "COMMAND",
+            id: id::COMMAND,
+            len: layout::command::LEN,
+            per_second: loop_hz,
+        },
+        PlannedFrame {
+            name: "FEEDBACK",
+            id: id::FEEDBACK,
+            len: layout::feedback::LEN,
+            per_second: loop_hz,
+        },
         PlannedFrame {
             name: "HEARTBEAT_CONTROLLER",
             id: id::HEARTBEAT_CONTROLLER,
@@ -53,7 +68,9 @@ pub fn frame_plan(loop_hz: f64) -> Vec<PlannedFrame> {
 /// Load of a plan on a bus of `bitrate` bit/s, as fractions (0..1): (without stuffing, worst case).
 pub fn bus_load(plan: &[PlannedFrame], bitrate: f64) -> (f64, f64) {
     let bits = |f: fn(usize) -> u32| -> f64 {
-        plan.iter().map(|p| f64::from(f(p.len)) * p.per_second).sum::<f64>()
+        plan.iter()
+            .map(|p| f64::from(f(p.len)) * p.per_second)
+            .sum::<f64>()
     };
     (
         bits(frame_bits_unstuffed) / bitrate,
@@ -71,7 +88,12 @@ mod tests {
         assert_eq!(frame_bits_unstuffed(8), 111);
         assert_eq!(frame_bits_worst_case(8), 135);
         // And 4 such frames at 1 kHz load 1 Mbit/s to 44-54 %.
-        let four = vec![PlannedFrame { name: "x", id: 1, len: 8, per_second: 4000.0 }];
+        let four = vec![PlannedFrame {
+            name: "x",
+            id: 1,
+            len: 8,
+            per_second: 4000.0,
+        }];
         let (lo, hi) = bus_load(&four, 1e6);
         assert!((lo - 0.444).abs() < 1e-9 && (hi - 0.540).abs() < 1e-9);
     }

@@ -64,7 +64,11 @@ mod tests {
             for &b in bytes {
                 crc ^= b;
                 for _ in 0..8 {
-                    crc = if crc & 0x80 != 0 { (crc << 1) ^ 0x1D } else { crc << 1 };
+                    crc = if crc & 0x80 != 0 {
+                        (crc << 1) ^ 0x1D
+                    } else {
+                        crc << 1
+                    };
                 }
             }
             crc ^ 0xFF

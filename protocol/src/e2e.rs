@@ -102,12 +102,20 @@ mod tests {
         check.check(0x80, 14).unwrap();
         assert_eq!(
             check.check(0x80, 14),
-            Err(CounterError::Repeated { id: 0x80, counter: 14 })
+            Err(CounterError::Repeated {
+                id: 0x80,
+                counter: 14
+            })
         );
         // 15 and 0 lost, 1 received.
         assert_eq!(
             check.check(0x80, 1),
-            Err(CounterError::Skipped { id: 0x80, expected: 15, received: 1, lost: 2 })
+            Err(CounterError::Skipped {
+                id: 0x80,
+                expected: 15,
+                received: 1,
+                lost: 2
+            })
         );
         assert_eq!(check.check(0x80, 2), Ok(()));
     }

@@ -68,8 +68,7 @@ const fn sig(
     size: u8,
     signed: bool,
     factor: f64,
-    min: f64,
-    max: f64,
+    (min, max): (f64, f64),
     unit: &'static str,
 ) -> SignalSpec {
     SignalSpec {
@@ -118,9 +117,9 @@ pub mod layout {
         pub const ALIVE: SignalSpec = SignalSpec::raw("Cmd_Alive", 8, 4);
         pub const ENABLE: SignalSpec = flag("Cmd_Enable", 12);
         pub const VOLTAGE_1: SignalSpec =
-            sig("Cmd_Voltage1", 16, 16, true, 0.001, -32.768, 32.767, "V");
+            sig("Cmd_Voltage1", 16, 16, true, 0.001, (-32.768, 32.767), "V");
         pub const VOLTAGE_2: SignalSpec =
-            sig("Cmd_Voltage2", 32, 16, true, 0.001, -32.768, 32.767, "V");
+            sig("Cmd_Voltage2", 32, 16, true, 0.001, (-32.768, 32.767), "V");
         pub const LEN: usize = 6;
         pub const SIGNALS: &[SignalSpec] = &[CRC, ALIVE, ENABLE, VOLTAGE_1, VOLTAGE_2];
     }
@@ -134,10 +133,24 @@ pub mod layout {
         pub const SATURATING: SignalSpec = flag("Fb_Saturating", 14);
         pub const OUTPUT_DISABLED: SignalSpec = flag("Fb_OutputDisabled", 15);
         pub const SYNC_ECHO: SignalSpec = SignalSpec::raw("Fb_SyncEcho", 16, 8);
-        pub const COUNTS_1: SignalSpec =
-            sig("Fb_Counts1", 24, 16, true, 1.0, -32768.0, 32767.0, "counts");
-        pub const COUNTS_2: SignalSpec =
-            sig("Fb_Counts2", 40, 16, true, 1.0, -32768.0, 32767.0, "counts");
+        pub const COUNTS_1: SignalSpec = sig(
+            "Fb_Counts1",
+            24,
+            16,
+            true,
+            1.0,
+            (-32768.0, 32767.0),
+            "counts",
+        );
+        pub const COUNTS_2: SignalSpec = sig(
+            "Fb_Counts2",
+            40,
+            16,
+            true,
+            1.0,
+            (-32768.0, 32767.0),
+            "counts",
+        );
         pub const LEN: usize = 7;
         pub const SIGNALS: &[SignalSpec] = &[
             CRC,
@@ -158,7 +171,7 @@ pub mod layout {
         pub const ALIVE: SignalSpec = SignalSpec::raw("Ctl_Alive", 8, 4);
         pub const REQUEST: SignalSpec = SignalSpec::raw("Ctl_Request", 16, 8);
         pub const WATCHDOG_MS: SignalSpec =
-            sig("Ctl_WatchdogMs", 24, 16, false, 1.0, 0.0, 65535.0, "ms");
+            sig("Ctl_WatchdogMs", 24, 16, false, 1.0, (0.0, 65535.0), "ms");
         pub const LEN: usize = 5;
         pub const SIGNALS: &[SignalSpec] = &[CRC, ALIVE, REQUEST, WATCHDOG_MS];
     }
@@ -332,7 +345,9 @@ pub enum ControlRequest {
 impl ControlRequest {
     pub fn from_raw(raw: u8) -> Option<Self> {
         use ControlRequest::*;
-        [None, Enable, Disable].into_iter().find(|r| *r as u8 == raw)
+        [None, Enable, Disable]
+            .into_iter()
+            .find(|r| *r as u8 == raw)
     }
 }
 
@@ -477,11 +492,21 @@ pub enum DecodeError {
     #[error("unknown CAN ID 0x{id:03X}")]
     UnknownId { id: u16 },
     #[error("wrong length on ID 0x{id:03X}: expected {expected} bytes, got {actual}")]
-    WrongLength { id: u16, expected: usize, actual: usize },
-    #[error("bad CRC on ID 0x{id:03X}: frame says 0x{received:02X}, payload gives 0x{computed:02X}")]
+    WrongLength {
+        id: u16,
+        expected: usize,
+        actual: usize,
+    },
+    #[error(
+        "bad CRC on ID 0x{id:03X}: frame says 0x{received:02X}, payload gives 0x{computed:02X}"
+    )]
     BadCrc { id: u16, received: u8, computed: u8 },
     #[error("invalid {signal} {raw} on ID 0x{id:03X}")]
-    InvalidValue { id: u16, signal: &'static str, raw: u64 },
+    InvalidValue {
+        id: u16,
+        signal: &'static str,
+        raw: u64,
+    },
 }
 
 impl DecodeError {
@@ -666,10 +691,9 @@ mod tests {
         );
         assert_eq!(frame.id(), 0x100);
         assert_eq!(&frame.data()[1..], &[0x13, 0xDC, 0x05, 0x06, 0xFF]);
-        assert_eq!(
-            frame.data()[0],
-            crate::crc::crc8_sae_j1850(&[0x00, 0x01, 0x13, 0xDC, 0x05, 0x06, 0xFF])
-        );
+        // CRC-8/SAE-J1850 of 00 01 13 DC 05 06 FF, computed with an independent implementation
+        // (Python crccheck's Crc8SaeJ1850).
+        assert_eq!(frame.data()[0], 0xB2);
     }
 
     #[test]
@@ -677,11 +701,18 @@ mod tests {
         let good = encode(&Message::Sync(Sync { cycle: 7 }), 1);
         let mut bad = good;
         bad.data_mut()[2] ^= 0x01;
-        assert!(matches!(decode(&bad), Err(DecodeError::BadCrc { id: 0x080, .. })));
+        assert!(matches!(
+            decode(&bad),
+            Err(DecodeError::BadCrc { id: 0x080, .. })
+        ));
         let short = CanFrame::new(0x080, &good.data()[..3]).unwrap();
         assert_eq!(
             decode(&short),
-            Err(DecodeError::WrongLength { id: 0x080, expected: 4, actual: 3 })
+            Err(DecodeError::WrongLength {
+                id: 0x080,
+                expected: 4,
+                actual: 3
+            })
         );
         let unknown = CanFrame::new(0x123, &[0; 4]).unwrap();
         assert_eq!(decode(&unknown), Err(DecodeError::UnknownId { id: 0x123 }));

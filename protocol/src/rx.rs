@@ -99,7 +99,11 @@ impl Receiver {
                 }
             }
             Err(e) => {
-                *self.stats.rejected.entry(e.reason().to_owned()).or_default() += 1;
+                *self
+                    .stats
+                    .rejected
+                    .entry(e.reason().to_owned())
+                    .or_default() += 1;
                 if let RxError::Counter(CounterError::Skipped { lost, .. }) = e {
                     *self.stats.lost_by_id.entry(frame.id()).or_default() += u64::from(*lost);
                 }
@@ -159,7 +163,10 @@ mod tests {
         let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
         rx.accept(&sync(0)).unwrap();
         rx.accept(&sync(1)).unwrap();
-        assert_eq!(rx.accept(&sync(1)).unwrap_err().reason(), "repeated_counter");
+        assert_eq!(
+            rx.accept(&sync(1)).unwrap_err().reason(),
+            "repeated_counter"
+        );
         // 2, 3, 4 dropped.
         assert_eq!(rx.accept(&sync(5)).unwrap().lost_before, 3);
         let mut corrupt = sync(6);
@@ -186,7 +193,10 @@ mod tests {
     fn estop_is_never_rejected_for_its_counter() {
         let mut rx = Receiver::new(SkipPolicy::Reject);
         let stop = encode(
-            &Message::EStop(EStop { source: 1, reason: EStopReason::Operator }),
+            &Message::EStop(EStop {
+                source: 1,
+                reason: EStopReason::Operator,
+            }),
             0,
         );
         rx.accept(&stop).unwrap();

@@ -28,8 +28,18 @@ fn every_dbc_message_is_in_the_catalogue_and_back() {
             .unwrap_or_else(|| panic!("{} missing from the DBC", spec.name));
         assert_eq!(msg.id, MessageId::Standard(spec.id), "{}", spec.name);
         assert_eq!(msg.size as usize, spec.len, "{} length", spec.name);
-        assert_eq!(msg.transmitter.as_deref(), Some(spec.sender), "{} sender", spec.name);
-        assert_eq!(msg.signals.len(), spec.signals.len(), "{} signal count", spec.name);
+        assert_eq!(
+            msg.transmitter.as_deref(),
+            Some(spec.sender),
+            "{} sender",
+            spec.name
+        );
+        assert_eq!(
+            msg.signals.len(),
+            spec.signals.len(),
+            "{} signal count",
+            spec.name
+        );
         for s in spec.signals {
             let d = msg
                 .signals
@@ -58,7 +68,11 @@ fn signals_do_not_overlap_and_ranges_fit_their_bits() {
         let mut used = [false; 64];
         for s in spec.signals {
             for bit in s.start..s.start + s.size {
-                assert!(!used[bit as usize], "{}.{} overlaps at bit {bit}", spec.name, s.name);
+                assert!(
+                    !used[bit as usize],
+                    "{}.{} overlaps at bit {bit}",
+                    spec.name, s.name
+                );
                 used[bit as usize] = true;
             }
             let (raw_min, raw_max) = if s.signed {
@@ -66,8 +80,18 @@ fn signals_do_not_overlap_and_ranges_fit_their_bits() {
             } else {
                 (0, (1i64 << s.size) - 1)
             };
-            assert!(s.min >= s.physical(raw_min) - 1e-9, "{}.{} min", spec.name, s.name);
-            assert!(s.max <= s.physical(raw_max) + 1e-9, "{}.{} max", spec.name, s.name);
+            assert!(
+                s.min >= s.physical(raw_min) - 1e-9,
+                "{}.{} min",
+                spec.name,
+                s.name
+            );
+            assert!(
+                s.max <= s.physical(raw_max) + 1e-9,
+                "{}.{} max",
+                spec.name,
+                s.name
+            );
         }
     }
 }

@@ -11,13 +11,16 @@ fn node() -> impl Strategy<Value = NodeId> {
 
 fn message() -> impl Strategy<Value = Message> {
     let estop = (any::<u8>(), 1u8..=7).prop_map(|(source, r)| {
-        Message::EStop(EStop { source, reason: EStopReason::from_raw(r).unwrap() })
+        Message::EStop(EStop {
+            source,
+            reason: EStopReason::from_raw(r).unwrap(),
+        })
     });
     let sync = any::<u16>().prop_map(|cycle| Message::Sync(Sync { cycle }));
     let command = (any::<bool>(), any::<[i16; 2]>())
         .prop_map(|(enable, millivolts)| Message::Command(Command { enable, millivolts }));
-    let feedback = (any::<u8>(), any::<[i16; 2]>(), any::<[bool; 4]>()).prop_map(
-        |(sync_echo, counts, b)| {
+    let feedback =
+        (any::<u8>(), any::<[i16; 2]>(), any::<[bool; 4]>()).prop_map(|(sync_echo, counts, b)| {
             Message::Feedback(Feedback {
                 sync_echo,
                 counts,
@@ -27,16 +30,21 @@ fn message() -> impl Strategy<Value = Message> {
                     output_disabled: b[3],
                 },
             })
-        },
-    );
+        });
     let control = (0u8..=2, any::<u16>()).prop_map(|(r, watchdog_ms)| {
         Message::NodeControl(NodeControl {
             request: ControlRequest::from_raw(r).unwrap(),
             watchdog_ms,
         })
     });
-    let heartbeat = (node(), 0u8..=3, any::<[bool; 9]>(), any::<u8>(), any::<u8>()).prop_map(
-        |(node, s, b, rejected_frames, protocol_version)| {
+    let heartbeat = (
+        node(),
+        0u8..=3,
+        any::<[bool; 9]>(),
+        any::<u8>(),
+        any::<u8>(),
+    )
+        .prop_map(|(node, s, b, rejected_frames, protocol_version)| {
             Message::Heartbeat(Heartbeat {
                 node,
                 state: NodeState::from_raw(s).unwrap(),
@@ -52,8 +60,7 @@ fn message() -> impl Strategy<Value = Message> {
                 rejected_frames,
                 protocol_version,
             })
-        },
-    );
+        });
     prop_oneof![estop, sync, command, feedback, control, heartbeat]
 }
 

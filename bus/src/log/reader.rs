@@ -36,6 +36,8 @@ pub struct LogContents {
     pub attachments: Vec<(String, Vec<u8>)>,
     /// The footer was read: the writer finished the log.
     pub complete: bool,
+    /// Why reading stopped before a footer, when it did (a torn chunk, or the end of the file).
+    pub torn_tail: Option<String>,
 }
 
 impl LogContents {
@@ -105,12 +107,17 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     );
     let mut out = LogContents::default();
     let mut schema_names: HashMap<u16, String> = HashMap::new();
+    let mut committed = 0usize;
     let mut at_eof = false;
     while let Some(event) = reader.next_event() {
         let event = match event {
             Ok(e) => e,
-            // Past the end of a file without its footer: a killed writer. Keep what was read.
-            Err(_) if at_eof => break,
+            // A file without its footer (a killed writer) ends in a torn chunk, or just
+            // ends: keep every whole chunk read so far.
+            Err(e) if !out.messages.is_empty() || at_eof || committed > 0 => {
+                out.torn_tail = Some(e.to_string());
+                break;
+            }
             Err(e) => {
                 return Err(LogError::Malformed {
                     path: display,
@@ -140,7 +147,10 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
                             c.id,
                             ChannelInfo {
                                 topic: c.topic,
-                                schema_name: schema_names.get(&c.schema_id).cloned().unwrap_or_default(),
+                                schema_name: schema_names
+                                    .get(&c.schema_id)
+                                    .cloned()
+                                    .unwrap_or_default(),
                                 message_encoding: c.message_encoding,
                             },
                         );
@@ -158,11 +168,16 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
                         out.attachments.push((header.name, data.into_owned()))
                     }
                     Record::Footer(_) => out.complete = true,
+                    // The writer puts message indexes right after each chunk it closes (and
+                    // DataEnd after the last): the messages before them are whole.
+                    Record::MessageIndex(_) | Record::DataEnd(_) => committed = out.messages.len(),
                     _ => {}
                 }
             }
         }
     }
+    if !out.complete {
+        out.messages.truncate(committed);
+    }
     Ok(out)
 }
-

@@ -59,7 +59,11 @@ pub fn field(name: &str, number: i32, kind: Kind, repeated: bool) -> FieldDescri
     FieldDescriptorProto {
         name: Some(name.to_owned()),
         number: Some(number),
-        label: Some(if repeated { Label::Repeated } else { Label::Optional } as i32),
+        label: Some(if repeated {
+            Label::Repeated
+        } else {
+            Label::Optional
+        } as i32),
         r#type: Some(ty as i32),
         json_name: Some(name.to_owned()),
         ..Default::default()
@@ -148,9 +152,13 @@ mod tests {
 
     #[test]
     fn descriptor_names_the_message() {
-        let set = FileDescriptorSet::decode(CanFrameRecord::file_descriptor_set().as_slice()).unwrap();
+        let set =
+            FileDescriptorSet::decode(CanFrameRecord::file_descriptor_set().as_slice()).unwrap();
         assert_eq!(set.file[0].package.as_deref(), Some("pantograph"));
-        assert_eq!(set.file[0].message_type[0].name.as_deref(), Some("CanFrame"));
+        assert_eq!(
+            set.file[0].message_type[0].name.as_deref(),
+            Some("CanFrame")
+        );
         assert_eq!(set.file[0].message_type[0].field.len(), 4);
     }
 }

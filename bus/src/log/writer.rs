@@ -36,7 +36,9 @@ pub struct LogWriter {
 
 impl std::fmt::Debug for LogWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LogWriter").field("path", &self.path).finish()
+        f.debug_struct("LogWriter")
+            .field("path", &self.path)
+            .finish()
     }
 }
 
@@ -67,7 +69,10 @@ impl LogWriter {
         let mut meta = BTreeMap::new();
         meta.insert("kind".to_owned(), kind.to_owned());
         meta.insert("config".to_owned(), config_json.to_owned());
-        meta.insert("protocol_version".to_owned(), protocol::messages::PROTOCOL_VERSION.to_string());
+        meta.insert(
+            "protocol_version".to_owned(),
+            protocol::messages::PROTOCOL_VERSION.to_string(),
+        );
         log.mcap.write_metadata(&Metadata {
             name: METADATA_NAME.to_owned(),
             metadata: meta,
@@ -106,10 +111,11 @@ impl LogWriter {
                 id
             }
         };
-        let id = ChannelId(
-            self.mcap
-                .add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?,
-        );
+        let id =
+            ChannelId(
+                self.mcap
+                    .add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?,
+            );
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
@@ -143,7 +149,11 @@ impl LogWriter {
     }
 
     /// Write a metadata record (for example a run's final counters).
-    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), LogError> {
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
         self.mcap.write_metadata(&Metadata {
             name: name.to_owned(),
             metadata: entries,

@@ -1,0 +1,172 @@
+//! `hil-can`: candump and cansend for every bus of the harness (the user-space bus included),
+//! and a minimal protocol responder for checking a bus end to end.
+
+use anyhow::{bail, Context, Result};
+use bus::{BusEvent, BusSpec, CanBus};
+use clap::{Parser, Subcommand};
+use protocol::messages::{Feedback, FeedbackStatus, Heartbeat, NodeState, PROTOCOL_VERSION};
+use protocol::{encode, CanFrame, FaultBits, Message, NodeId, Receiver, SkipPolicy};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Dump, send and answer CAN frames on any bus of the pantograph harness"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Print frames as they arrive, one per line in candump's `-L` style.
+    Dump {
+        /// socketcan:IFACE or local[:NAME]
+        #[arg(long)]
+        bus: BusSpec,
+        /// Stop after this many frames.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds without a frame.
+        #[arg(long)]
+        idle_timeout: Option<f64>,
+    },
+    /// Send frames given as ID#HEXDATA (e.g. 080#00010203).
+    Send {
+        #[arg(long)]
+        bus: BusSpec,
+        #[arg(required = true)]
+        frames: Vec<String>,
+    },
+    /// Answer every valid SYNC with a FEEDBACK frame whose counts are the SYNC cycle and its
+    /// negation; announce itself with a DAQ heartbeat first. For bus checks, not a plant.
+    Respond {
+        #[arg(long)]
+        bus: BusSpec,
+        /// Exit after answering this many SYNCs.
+        #[arg(long)]
+        count: u64,
+        /// Give up after this many seconds without a SYNC.
+        #[arg(long, default_value_t = 10.0)]
+        idle_timeout: f64,
+    },
+}
+
+fn parse_frame(text: &str) -> Result<CanFrame> {
+    let (id, data) = text
+        .split_once('#')
+        .with_context(|| format!("frame '{text}' is not ID#HEXDATA"))?;
+    let id = u16::from_str_radix(id, 16).with_context(|| format!("bad ID in frame '{text}'"))?;
+    if data.len() % 2 != 0 {
+        bail!("odd number of hex digits in frame '{text}'");
+    }
+    let bytes = (0..data.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&data[i..i + 2], 16))
+        .collect::<Result<Vec<u8>, _>>()
+        .with_context(|| format!("bad data in frame '{text}'"))?;
+    CanFrame::new(id, &bytes)
+        .with_context(|| format!("frame '{text}' out of range (11-bit ID, at most 8 bytes)"))
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Cmd::Dump {
+            bus,
+            count,
+            idle_timeout,
+        } => {
+            let mut b = bus.open(&[])?;
+            let mut n = 0u64;
+            let idle = idle_timeout.map(Duration::from_secs_f64);
+            while count.is_none_or(|c| n < c) {
+                match b.recv(idle)? {
+                    Some(BusEvent::Frame(f)) => {
+                        println!(
+                            "({}.{:06}) {} {}",
+                            f.timestamp_ns / 1_000_000_000,
+                            (f.timestamp_ns % 1_000_000_000) / 1000,
+                            b.name(),
+                            f.frame
+                        );
+                        n += 1;
+                    }
+                    Some(BusEvent::Error(e)) => println!("error frame: {}", e.description),
+                    None => break,
+                }
+            }
+        }
+        Cmd::Send { bus, frames } => {
+            let frames = frames
+                .iter()
+                .map(|f| parse_frame(f))
+                .collect::<Result<Vec<_>>>()?;
+            let mut b = bus.open(&[])?;
+            for f in &frames {
+                b.send(f)?;
+            }
+        }
+        Cmd::Respond {
+            bus,
+            count,
+            idle_timeout,
+        } => respond(bus, count, idle_timeout)?,
+    }
+    Ok(())
+}
+
+fn respond(spec: BusSpec, count: u64, idle_timeout: f64) -> Result<()> {
+    let mut b = spec.open(&protocol::id::ALL)?;
+    let hb = Message::Heartbeat(Heartbeat {
+        node: NodeId::Daq,
+        state: NodeState::Ready,
+        faults: FaultBits::default(),
+        rejected_frames: 0,
+        protocol_version: PROTOCOL_VERSION,
+    });
+    let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
+    let mut alive = 0u8;
+    let mut answered = 0u64;
+    let mut last_hello = Instant::now() - Duration::from_secs(1);
+    let mut last_sync = Instant::now();
+    while answered < count {
+        // Announce until the first SYNC arrives, so a peer that joins late still sees us.
+        if answered == 0 && last_hello.elapsed() > Duration::from_millis(20) {
+            b.send(&encode(&hb, alive))?;
+            alive = alive.wrapping_add(1);
+            last_hello = Instant::now();
+        }
+        if last_sync.elapsed().as_secs_f64() > idle_timeout {
+            bail!("no SYNC for {idle_timeout} s after {answered} answers");
+        }
+        let Some(BusEvent::Frame(f)) = b.recv(Some(Duration::from_millis(5)))? else {
+            continue;
+        };
+        if let Ok(a) = rx.accept(&f.frame) {
+            if let Message::Sync(s) = a.message {
+                last_sync = Instant::now();
+                let fb = Message::Feedback(Feedback {
+                    sync_echo: s.cycle as u8,
+                    counts: [s.cycle as i16, (s.cycle as i16).wrapping_neg()],
+                    status: FeedbackStatus::default(),
+                });
+                b.send(&encode(&fb, answered as u8))?;
+                answered += 1;
+            }
+        }
+    }
+    eprintln!(
+        "answered {answered} SYNCs; rejected {}",
+        rx.stats().rejected_total()
+    );
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("hil-can: {e:#}");
+        std::process::exit(2);
+    }
+}

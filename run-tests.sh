@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The project's tests, as CI runs them:
+#   1. the whole workspace natively (user-space bus, in-process bus, MCAP, DBC, properties, ...);
+#   2. the SocketCAN tests on real vcan: natively when vcan0 is up, otherwise inside a throwaway
+#      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly.
+# Python's mcap, cantools and python-can serve as independent readers; they are installed
+# when missing.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")"
+
+if ! python3 -c 'import mcap, mcap_protobuf, cantools, can' 2>/dev/null; then
+    echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can)" >&2
+    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack \
+        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack
+fi
+
+echo "== workspace tests (native)"
+cargo test --workspace --all-targets "$@"
+
+echo "== SocketCAN tests on real vcan"
+# Every test binary whose name says vcan holds SocketCAN tests.
+mapfile -t vcan_tests < <(cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null \
+    | python3 -c '
+import json, sys
+for line in sys.stdin:
+    m = json.loads(line)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and "vcan" in m["target"]["name"]:
+        print(m["executable"])')
+[ ${#vcan_tests[@]} -gt 0 ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
+run_vcan_tests() {
+    for t in "${vcan_tests[@]}"; do
+        # One at a time: the tests share vcan0.
+        PANTOGRAPH_REQUIRE_VCAN=1 "$t" --test-threads=1 --color never
+    done
+}
+if ./vcan-setup.sh --check vcan0; then
+    run_vcan_tests
+else
+    echo "(no vcan0 on this kernel: running them inside a User-Mode Linux guest)"
+    ./vcan-setup.sh --uml --timeout 900 -- env PANTOGRAPH_REQUIRE_VCAN=1 bash -c "$(declare -p vcan_tests); $(declare -f run_vcan_tests); run_vcan_tests"
+fi
+echo "== all tests passed"
