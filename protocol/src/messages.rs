@@ -697,6 +697,22 @@ mod tests {
     }
 
     #[test]
+    fn worked_example_sync_and_feedback_frames() {
+        // protocol/README.md; CRCs from Python crccheck's Crc8SaeJ1850.
+        let sync = encode(&Message::Sync(Sync { cycle: 42 }), 10);
+        assert_eq!(sync.data(), &[0x8B, 0x0A, 0x2A, 0x00]);
+        let fb = encode(
+            &Message::Feedback(Feedback {
+                sync_echo: 42,
+                counts: [1000, -2048],
+                status: FeedbackStatus::default(),
+            }),
+            10,
+        );
+        assert_eq!(fb.data(), &[0x80, 0x0A, 0x2A, 0xE8, 0x03, 0x00, 0xF8]);
+    }
+
+    #[test]
     fn rejections_carry_values() {
         let good = encode(&Message::Sync(Sync { cycle: 7 }), 1);
         let mut bad = good;
