@@ -18,6 +18,7 @@ pub mod inproc;
 pub mod local;
 pub mod log;
 pub mod recorder;
+pub mod shutdown;
 pub mod socketcan;
 
 use protocol::CanFrame;
@@ -53,7 +54,7 @@ pub struct ErrorEvent {
 pub enum BusError {
     #[error("unknown bus '{0}': expected socketcan:IFACE (e.g. socketcan:vcan0) or local[:NAME]")]
     UnknownSpec(String),
-    #[error("cannot open {bus}: {source}")]
+    #[error("cannot open {bus}")]
     Open {
         bus: String,
         #[source]
@@ -61,7 +62,7 @@ pub enum BusError {
     },
     #[error("transmit queue of {bus} still full after {attempts} attempts (ENOBUFS)")]
     TxQueueFull { bus: String, attempts: u32 },
-    #[error("I/O error on {bus}: {source}")]
+    #[error("I/O error on {bus}")]
     Io {
         bus: String,
         #[source]

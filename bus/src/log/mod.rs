@@ -34,13 +34,13 @@ pub const METADATA_NAME: &str = "pantograph";
 
 #[derive(Debug, Error)]
 pub enum LogError {
-    #[error("cannot create log {path}: {source}")]
+    #[error("cannot create log {path}")]
     Create {
         path: String,
         #[source]
         source: std::io::Error,
     },
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Read {
         path: String,
         #[source]
@@ -52,7 +52,7 @@ pub enum LogError {
     Malformed { path: String, detail: String },
     #[error("MCAP write failed: {0}")]
     Mcap(#[from] mcap::McapError),
-    #[error("cannot decode a {schema} message on {topic}: {source}")]
+    #[error("cannot decode a {schema} message on {topic}")]
     Decode {
         schema: &'static str,
         topic: String,

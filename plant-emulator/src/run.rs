@@ -1,0 +1,173 @@
+//! The emulator's I/O loop: one bus, the clock, the MCAP log around the sans-IO node.
+
+use crate::config::{EmulatorConfig, Mode};
+use crate::node::EmulatorNode;
+use crate::truth::{TruthRecord, TRUTH_TOPIC};
+use bus::clock::{monotonic_ns, wall_ns};
+use bus::log::{EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
+use bus::recorder::RecordingBus;
+use bus::{BusEvent, BusSpec, CanBus};
+use protocol::{id, CanFrame};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Counters of a finished run.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RunSummary {
+    pub syncs_answered: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub ignored: BTreeMap<String, u64>,
+    pub lost_by_id: BTreeMap<u16, u64>,
+    pub injected: BTreeMap<String, u64>,
+    pub frames_sent: u64,
+    pub node_time_s: f64,
+}
+
+#[derive(Debug)]
+pub struct RunOptions {
+    pub bus: BusSpec,
+    pub log: Option<PathBuf>,
+    pub config: EmulatorConfig,
+    /// Stop after this much wall time (none: until SIGINT/SIGTERM).
+    pub max_wall: Option<Duration>,
+}
+
+fn is_from_controller(frame_id: u16) -> bool {
+    matches!(frame_id, id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP)
+}
+
+struct Io {
+    bus: Box<dyn CanBus>,
+    log: Option<(SharedLog, bus::log::ChannelId, bus::log::ChannelId)>,
+    sent: u64,
+}
+
+impl Io {
+    fn send_all(&mut self, frames: Vec<CanFrame>) -> anyhow::Result<()> {
+        for f in frames {
+            self.bus.send(&f)?;
+            self.sent += 1;
+        }
+        Ok(())
+    }
+
+    fn log_node(&mut self, node: &mut EmulatorNode) -> anyhow::Result<()> {
+        let truth = node.drain_truth();
+        let events = node.drain_events();
+        if let Some((log, truth_ch, events_ch)) = &self.log {
+            let mut l = log.lock().expect("log lock");
+            let now = wall_ns();
+            for t in &truth {
+                l.write::<TruthRecord>(*truth_ch, now, t)?;
+            }
+            for e in events {
+                let rec = EventRecord {
+                    timestamp_ns: now,
+                    time_s: e.time_ns as f64 / 1e9,
+                    kind: e.kind.to_owned(),
+                    detail: e.detail,
+                };
+                l.write(*events_ch, now, &rec)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Run the emulator until a stop is requested ([`bus::shutdown`]) or `max_wall` passes.
+pub fn run(opts: RunOptions) -> anyhow::Result<RunSummary> {
+    let mut node = EmulatorNode::new(opts.config.clone())?;
+    // Every frame, foreign ones too, so they are counted.
+    let raw = opts.bus.open(&[])?;
+    let mut io = match &opts.log {
+        Some(path) => {
+            let config_json = serde_json::to_string(&opts.config)?;
+            let log = LogWriter::create(path, "plant-emulator", &config_json)?.into_shared();
+            let (truth_ch, events_ch) = {
+                let mut l = log.lock().expect("log lock");
+                (l.channel::<TruthRecord>(TRUTH_TOPIC)?, l.channel::<EventRecord>(EVENTS_TOPIC)?)
+            };
+            let bus: Box<dyn CanBus> = Box::new(RecordingBus::new(raw, log.clone())?);
+            Io { bus, log: Some((log, truth_ch, events_ch)), sent: 0 }
+        }
+        None => Io { bus: raw, log: None, sent: 0 },
+    };
+    tracing::info!(bus = io.bus.name(), mode = ?opts.config.mode, "plant emulator up");
+    let result = serve(&mut node, &mut io, &opts);
+    node.shutdown();
+    let logged = io.log_node(&mut node);
+    // Whatever happened: outputs off in the truth log, counters written, log finished.
+    let summary = RunSummary {
+        syncs_answered: node.syncs_seen(),
+        rejected: node.rejected(),
+        ignored: node.ignored().clone(),
+        lost_by_id: node.lost_by_id().clone(),
+        injected: node.injected_faults().clone(),
+        frames_sent: io.sent,
+        node_time_s: node.now_ns() as f64 / 1e9,
+    };
+    if let Some((log, _, _)) = &io.log {
+        let mut l = log.lock().expect("log lock");
+        let mut meta = BTreeMap::new();
+        meta.insert("summary".to_owned(), serde_json::to_string(&summary)?);
+        l.metadata("plant-emulator-summary", meta)?;
+        l.finish()?;
+    }
+    result.and(logged).map(|()| summary)
+}
+
+fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> anyhow::Result<()> {
+    let start = monotonic_ns();
+    let heartbeat_ns = (opts.config.heartbeat_ms * 1e6) as u64;
+    let silence_ns = (opts.config.peer_silence_ms * 1e6) as u64;
+    let node_now = || monotonic_ns() - start;
+    let first = node.startup();
+    io.send_all(first)?;
+    let mut last_wall_heartbeat = monotonic_ns();
+    let mut last_controller_frame = monotonic_ns();
+    let poll = Duration::from_millis(2);
+    while !bus::shutdown::requested() {
+        if opts.max_wall.is_some_and(|m| monotonic_ns() - start > m.as_nanos() as u64) {
+            break;
+        }
+        let timeout = match node.mode() {
+            Mode::Realtime => Duration::from_nanos(node.next_deadline_ns().saturating_sub(node_now())).min(poll),
+            Mode::Lockstep => poll,
+        };
+        match io.bus.recv(Some(timeout))? {
+            Some(BusEvent::Frame(rx)) => {
+                if is_from_controller(rx.frame.id()) {
+                    last_controller_frame = monotonic_ns();
+                }
+                let t = match node.mode() {
+                    Mode::Realtime => node_now(),
+                    Mode::Lockstep => node.now_ns(),
+                };
+                let out = node.on_frame(&rx.frame, t);
+                io.send_all(out)?;
+            }
+            Some(BusEvent::Error(e)) => tracing::warn!("CAN error frame: {}", e.description),
+            None => {}
+        }
+        let out = match node.mode() {
+            Mode::Realtime => node.on_tick(node_now()),
+            Mode::Lockstep => {
+                let wall = monotonic_ns();
+                let mut out = node.on_tick(node.now_ns());
+                if !node.started() && wall - last_wall_heartbeat >= heartbeat_ns {
+                    out.extend(node.heartbeat_now());
+                    last_wall_heartbeat = wall;
+                }
+                if node.started() && wall - last_controller_frame > silence_ns {
+                    out.extend(node.controller_silent((wall - last_controller_frame) as f64 / 1e6));
+                }
+                out
+            }
+        };
+        io.send_all(out)?;
+        io.log_node(node)?;
+    }
+    io.log_node(node)?;
+    Ok(())
+}
