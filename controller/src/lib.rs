@@ -1,1 +1,23 @@
+//! The pantograph controller: everything between encoder counts and voltage commands.
+//!
+//! - [`jet`]: second-order automatic differentiation (exact θ̇d, θ̈d);
+//! - [`kinematics`]: FK, IK, Jacobian, condition number and the motion guard;
+//! - [`trajectory`]: the paper's paths, circles, lines, point-to-point moves, CSV waypoints;
+//! - [`estimator`]: speed from counts (filtered difference, model-based observer);
+//! - [`laws`]: SMC, HSF-SMC (product and additive), power-rate SMC, PID;
+//! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
+//! - [`run`]: the I/O loop (real-time thread or lock-step) with the MCAP log.
 
+pub mod config;
+pub mod core;
+pub mod estimator;
+pub mod jet;
+pub mod kinematics;
+pub mod laws;
+pub mod metrics;
+pub mod record;
+pub mod run;
+pub mod trajectory;
+
+pub use config::{ControllerConfig, Mode};
+pub use core::ControllerCore;

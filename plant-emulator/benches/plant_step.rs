@@ -9,7 +9,12 @@ fn substep(c: &mut Criterion) {
     c.bench_function("plant substep, nominal axis", |b| {
         b.iter(|| nominal.substep(black_box(1.0), black_box(0.0)))
     });
-    let realistic = AxisParams { km: 1.75, tm: 0.046, coulomb_v: 0.2, ..AxisParams::NOMINAL };
+    let realistic = AxisParams {
+        km: 1.75,
+        tm: 0.046,
+        coulomb_v: 0.2,
+        ..AxisParams::NOMINAL
+    };
     let mut friction = Axis::new(realistic, 1e-4);
     let mut k = 0u32;
     c.bench_function("plant substep, axis with friction", |b| {

@@ -45,8 +45,16 @@ pub fn profile(name: &str) -> Result<AxisParams, ConfigError> {
     Ok(match name {
         "nominal" => n,
         "with-links" => AxisParams { tm: 0.041, ..n },
-        "realistic" => AxisParams { km: 1.75, tm: 0.046, coulomb_v: 0.2, ..n },
-        "six-volt" => AxisParams { saturation_v: 6.0, ..n },
+        "realistic" => AxisParams {
+            km: 1.75,
+            tm: 0.046,
+            coulomb_v: 0.2,
+            ..n
+        },
+        "six-volt" => AxisParams {
+            saturation_v: 6.0,
+            ..n
+        },
         other => return Err(ConfigError::UnknownProfile(other.to_owned())),
     })
 }
@@ -112,31 +120,68 @@ struct DisturbanceEntry {
 impl TryFrom<DisturbanceEntry> for ScheduledDisturbance {
     type Error = String;
     fn try_from(e: DisturbanceEntry) -> Result<Self, String> {
-        let need = |name: &str, v: Option<f64>| v.ok_or_else(|| format!("{} disturbance needs {name}", e.kind));
+        let need = |name: &str, v: Option<f64>| {
+            v.ok_or_else(|| format!("{} disturbance needs {name}", e.kind))
+        };
         let disturbance = match e.kind.as_str() {
-            "impulse" => Disturbance::Impulse { start_s: e.start_s, end_s: need("end_s", e.end_s)?, volts: need("volts", e.volts)? },
-            "step" => Disturbance::Step { start_s: e.start_s, volts: need("volts", e.volts)? },
+            "impulse" => Disturbance::Impulse {
+                start_s: e.start_s,
+                end_s: need("end_s", e.end_s)?,
+                volts: need("volts", e.volts)?,
+            },
+            "step" => Disturbance::Step {
+                start_s: e.start_s,
+                volts: need("volts", e.volts)?,
+            },
             "sine" => Disturbance::Sine {
                 start_s: e.start_s,
                 amplitude_v: need("amplitude_v", e.amplitude_v)?,
                 freq_hz: need("freq_hz", e.freq_hz)?,
                 phase_rad: e.phase_rad.unwrap_or(0.0),
             },
-            other => return Err(format!("unknown disturbance kind '{other}': expected impulse, step or sine")),
+            other => {
+                return Err(format!(
+                    "unknown disturbance kind '{other}': expected impulse, step or sine"
+                ))
+            }
         };
-        Ok(Self { axis: e.axis, disturbance })
+        Ok(Self {
+            axis: e.axis,
+            disturbance,
+        })
     }
 }
 
 impl From<ScheduledDisturbance> for DisturbanceEntry {
     fn from(s: ScheduledDisturbance) -> Self {
-        let base = DisturbanceEntry { axis: s.axis, ..Default::default() };
+        let base = DisturbanceEntry {
+            axis: s.axis,
+            ..Default::default()
+        };
         match s.disturbance {
-            Disturbance::Impulse { start_s, end_s, volts } => {
-                DisturbanceEntry { kind: "impulse".into(), start_s, end_s: Some(end_s), volts: Some(volts), ..base }
-            }
-            Disturbance::Step { start_s, volts } => DisturbanceEntry { kind: "step".into(), start_s, volts: Some(volts), ..base },
-            Disturbance::Sine { start_s, amplitude_v, freq_hz, phase_rad } => DisturbanceEntry {
+            Disturbance::Impulse {
+                start_s,
+                end_s,
+                volts,
+            } => DisturbanceEntry {
+                kind: "impulse".into(),
+                start_s,
+                end_s: Some(end_s),
+                volts: Some(volts),
+                ..base
+            },
+            Disturbance::Step { start_s, volts } => DisturbanceEntry {
+                kind: "step".into(),
+                start_s,
+                volts: Some(volts),
+                ..base
+            },
+            Disturbance::Sine {
+                start_s,
+                amplitude_v,
+                freq_hz,
+                phase_rad,
+            } => DisturbanceEntry {
                 kind: "sine".into(),
                 start_s,
                 amplitude_v: Some(amplitude_v),
@@ -199,7 +244,10 @@ impl EmulatorConfig {
         let base = profile(&self.profile)?;
         let axes = [self.axis1.apply(base), self.axis2.apply(base)];
         for (i, a) in axes.iter().enumerate() {
-            a.validate().map_err(|detail| ConfigError::Axis { axis: i + 1, detail })?;
+            a.validate().map_err(|detail| ConfigError::Axis {
+                axis: i + 1,
+                detail,
+            })?;
         }
         Ok(axes)
     }
@@ -210,7 +258,9 @@ impl EmulatorConfig {
             if v.is_finite() && v >= lo && v <= hi {
                 Ok(())
             } else {
-                Err(ConfigError::Invalid(format!("{name} must be within [{lo}, {hi}], got {v}")))
+                Err(ConfigError::Invalid(format!(
+                    "{name} must be within [{lo}, {hi}], got {v}"
+                )))
             }
         };
         check("period_ms", self.period_ms, 0.05, 100.0)?;
@@ -229,14 +279,18 @@ impl EmulatorConfig {
             d.disturbance.validate().map_err(ConfigError::Invalid)?;
             if let Some(a) = d.axis {
                 if a != 1 && a != 2 {
-                    return Err(ConfigError::Invalid(format!("disturbance axis must be 1 or 2, got {a}")));
+                    return Err(ConfigError::Invalid(format!(
+                        "disturbance axis must be 1 or 2, got {a}"
+                    )));
                 }
             }
         }
         self.faults.validate().map_err(ConfigError::Invalid)?;
         for a in self.initial_angles_rad {
             if !a.is_finite() {
-                return Err(ConfigError::Invalid(format!("initial angle must be finite, got {a}")));
+                return Err(ConfigError::Invalid(format!(
+                    "initial angle must be finite, got {a}"
+                )));
             }
         }
         Ok(())
@@ -263,23 +317,39 @@ mod tests {
 
     #[test]
     fn profiles_and_overrides() {
-        let mut c = EmulatorConfig { profile: "realistic".into(), ..Default::default() };
+        let mut c = EmulatorConfig {
+            profile: "realistic".into(),
+            ..Default::default()
+        };
         c.axis2.tm = Some(0.05);
         let [a, b] = c.axes().unwrap();
         assert_eq!((a.km, a.tm, a.coulomb_v), (1.75, 0.046, 0.2));
         assert_eq!(b.tm, 0.05);
         assert_eq!(profile("with-links").unwrap().tm, 0.041);
         assert_eq!(profile("six-volt").unwrap().saturation_v, 6.0);
-        assert_eq!(profile("bogus"), Err(ConfigError::UnknownProfile("bogus".into())));
+        assert_eq!(
+            profile("bogus"),
+            Err(ConfigError::UnknownProfile("bogus".into()))
+        );
     }
 
     #[test]
     fn bad_values_are_named() {
         let mut c = EmulatorConfig::default();
         c.axis1.tm = Some(-0.1);
-        assert_eq!(c.validate().unwrap_err().to_string(), "axis 1: tm must be positive, got -0.1");
-        let c = EmulatorConfig { substep_ms: 0.3, ..Default::default() };
-        assert!(c.validate().unwrap_err().to_string().contains("whole number"));
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "axis 1: tm must be positive, got -0.1"
+        );
+        let c = EmulatorConfig {
+            substep_ms: 0.3,
+            ..Default::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("whole number"));
     }
 
     #[test]
@@ -303,7 +373,10 @@ volts = -0.1
         assert_eq!(c.disturbances_of(0).len(), 1);
         assert_eq!(c.disturbances_of(1).len(), 2);
         assert!(EmulatorConfig::from_toml("profil = 1").is_err());
-        let bad = EmulatorConfig::from_toml("[[disturbances]]\nkind = \"impulse\"\nstart_s = 1.0\nvolt = 0.2").unwrap_err();
+        let bad = EmulatorConfig::from_toml(
+            "[[disturbances]]\nkind = \"impulse\"\nstart_s = 1.0\nvolt = 0.2",
+        )
+        .unwrap_err();
         assert!(bad.contains("volt"), "{bad}");
         let back: EmulatorConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
@@ -312,6 +385,11 @@ volts = -0.1
 
 /// A TOML error as one line: where, and what.
 pub fn one_line_toml_error(e: &toml::de::Error) -> String {
-    let first = e.to_string().lines().next().unwrap_or("bad TOML").to_owned();
+    let first = e
+        .to_string()
+        .lines()
+        .next()
+        .unwrap_or("bad TOML")
+        .to_owned();
     format!("{first} ({})", e.message())
 }

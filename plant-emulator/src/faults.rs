@@ -48,9 +48,17 @@ impl FaultConfig {
             }
         }
         if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
-            return Err(format!("delay_ms must be zero or positive, got {}", self.delay_ms));
+            return Err(format!(
+                "delay_ms must be zero or positive, got {}",
+                self.delay_ms
+            ));
         }
-        for (axis, _) in self.stuck_encoder.iter().copied().chain(self.jump_encoder.map(|(a, c, _)| (a, c))) {
+        for (axis, _) in self
+            .stuck_encoder
+            .iter()
+            .copied()
+            .chain(self.jump_encoder.map(|(a, c, _)| (a, c)))
+        {
             if axis > 1 {
                 return Err(format!("encoder fault axis must be 0 or 1, got {axis}"));
             }
@@ -59,7 +67,11 @@ impl FaultConfig {
     }
 
     pub fn is_active(&self) -> bool {
-        *self != FaultConfig { seed: self.seed, ..FaultConfig::default() }
+        *self
+            != FaultConfig {
+                seed: self.seed,
+                ..FaultConfig::default()
+            }
     }
 }
 
@@ -82,7 +94,11 @@ pub struct FaultInjector {
 
 impl FaultInjector {
     pub fn new(config: FaultConfig) -> Self {
-        Self { rng: ChaCha8Rng::seed_from_u64(config.seed), config, counts: BTreeMap::new() }
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            config,
+            counts: BTreeMap::new(),
+        }
     }
 
     pub fn config(&self) -> &FaultConfig {
@@ -107,8 +123,12 @@ impl FaultInjector {
             return Outgoing::Now(vec![frame]);
         }
         // One draw per decision, always in the same order, so a seed fixes the whole run.
-        let (d, u, c, l): (f64, f64, f64, f64) =
-            (self.rng.random(), self.rng.random(), self.rng.random(), self.rng.random());
+        let (d, u, c, l): (f64, f64, f64, f64) = (
+            self.rng.random(),
+            self.rng.random(),
+            self.rng.random(),
+            self.rng.random(),
+        );
         if d < self.config.drop_probability {
             self.count("drop");
             return Outgoing::Now(vec![]);
@@ -132,7 +152,13 @@ impl FaultInjector {
 
     /// Encoder counts after the encoder faults at `cycle`; `frozen` holds the counts a stuck
     /// encoder keeps reporting.
-    pub fn encoder(&self, axis: usize, cycle: u32, counts: i32, frozen: &mut [Option<i32>; 2]) -> i32 {
+    pub fn encoder(
+        &self,
+        axis: usize,
+        cycle: u32,
+        counts: i32,
+        frozen: &mut [Option<i32>; 2],
+    ) -> i32 {
         let mut out = counts;
         if let Some((a, from)) = self.config.stuck_encoder {
             if a == axis && cycle >= from {
@@ -162,17 +188,28 @@ mod tests {
 
     #[test]
     fn same_seed_same_faults() {
-        let cfg = FaultConfig { seed: 7, drop_probability: 0.2, corrupt_probability: 0.1, ..Default::default() };
+        let cfg = FaultConfig {
+            seed: 7,
+            drop_probability: 0.2,
+            corrupt_probability: 0.1,
+            ..Default::default()
+        };
         let run = || {
             let mut inj = FaultInjector::new(cfg.clone());
-            (0..1000).map(|k| inj.outgoing(fb(), Some(k))).collect::<Vec<_>>()
+            (0..1000)
+                .map(|k| inj.outgoing(fb(), Some(k)))
+                .collect::<Vec<_>>()
         };
         assert_eq!(run(), run());
     }
 
     #[test]
     fn drop_rate_is_near_its_probability_and_counted() {
-        let mut inj = FaultInjector::new(FaultConfig { seed: 1, drop_probability: 0.05, ..Default::default() });
+        let mut inj = FaultInjector::new(FaultConfig {
+            seed: 1,
+            drop_probability: 0.05,
+            ..Default::default()
+        });
         let sent: usize = (0..20_000)
             .map(|k| match inj.outgoing(fb(), Some(k)) {
                 Outgoing::Now(v) => v.len(),
@@ -187,7 +224,10 @@ mod tests {
 
     #[test]
     fn only_feedback_is_faulted_by_default() {
-        let mut inj = FaultInjector::new(FaultConfig { drop_probability: 1.0, ..Default::default() });
+        let mut inj = FaultInjector::new(FaultConfig {
+            drop_probability: 1.0,
+            ..Default::default()
+        });
         let hb = CanFrame::new(0x702, &[0; 5]).unwrap();
         assert_eq!(inj.outgoing(hb, None), Outgoing::Now(vec![hb]));
         assert_eq!(inj.outgoing(fb(), Some(0)), Outgoing::Now(vec![]));

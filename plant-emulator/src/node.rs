@@ -63,7 +63,10 @@ pub struct EmulatorNode {
 
 impl std::fmt::Debug for EmulatorNode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EmulatorNode").field("now_ns", &self.now_ns).field("state", &self.state).finish()
+        f.debug_struct("EmulatorNode")
+            .field("now_ns", &self.now_ns)
+            .field("state", &self.state)
+            .finish()
     }
 }
 
@@ -199,12 +202,19 @@ impl EmulatorNode {
 
     fn event(&mut self, kind: &'static str, detail: String) {
         tracing::info!(time_s = self.now_ns as f64 / 1e9, kind, "{detail}");
-        self.events.push(NodeEvent { time_ns: self.now_ns, kind, detail });
+        self.events.push(NodeEvent {
+            time_ns: self.now_ns,
+            kind,
+            detail,
+        });
     }
 
     /// Frames to send at power-up: the first heartbeat.
     pub fn startup(&mut self) -> Vec<CanFrame> {
-        self.event("power_up", format!("profile {}, {:?} mode", self.cfg.profile, self.cfg.mode));
+        self.event(
+            "power_up",
+            format!("profile {}, {:?} mode", self.cfg.profile, self.cfg.mode),
+        );
         self.push_heartbeat();
         self.next_heartbeat_ns = self.now_ns + self.heartbeat_ns;
         std::mem::take(&mut self.out)
@@ -225,7 +235,8 @@ impl EmulatorNode {
             saturating: self.saturated_since_heartbeat,
             at_stop: [self.axes[0].at_stop != 0, self.axes[1].at_stop != 0],
             crc_errors_seen: stats.rejected_for("bad_crc") > 0,
-            counter_errors_seen: stats.rejected_for("repeated_counter") > 0 || stats.lost_total() > 0,
+            counter_errors_seen: stats.rejected_for("repeated_counter") > 0
+                || stats.lost_total() > 0,
             encoder_range: self.encoder_range,
         };
         let hb = Heartbeat {
@@ -268,7 +279,11 @@ impl EmulatorNode {
         while self.now_ns < target_ns {
             let h_ns = self.substep_ns.min(target_ns - self.now_ns);
             let t = self.now_ns as f64 / 1e9;
-            let volts = if self.output_enabled() { self.command.volts() } else { [0.0, 0.0] };
+            let volts = if self.output_enabled() {
+                self.command.volts()
+            } else {
+                [0.0, 0.0]
+            };
             for i in 0..2 {
                 let d = total(&self.disturbances[i], t);
                 self.last_disturbance[i] = d;
@@ -295,13 +310,17 @@ impl EmulatorNode {
             && self.now_ns.saturating_sub(self.last_command_ns) >= self.watchdog_ns
         {
             let ms = (self.now_ns - self.last_command_ns) as f64 / MS;
-            self.trip("watchdog_tripped", format!("no valid command for {ms:.1} ms: outputs at 0 V"));
+            self.trip(
+                "watchdog_tripped",
+                format!("no valid command for {ms:.1} ms: outputs at 0 V"),
+            );
         }
     }
 
     fn release_delayed(&mut self) {
         let now = self.now_ns;
-        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _, _)| *t <= now);
+        let (due, later): (Vec<_>, Vec<_>) =
+            self.delayed.drain(..).partition(|(t, _, _)| *t <= now);
         self.delayed = later;
         self.out.extend(due.into_iter().map(|(_, f, _)| f));
     }
@@ -378,7 +397,10 @@ impl EmulatorNode {
                     self.ignore("command_while_not_operational");
                 } else if self.command_seen_this_cycle {
                     // One command per SYNC: a second one is a replay or a foreign sender.
-                    *self.extra_rejected.entry("extra_command".into()).or_default() += 1;
+                    *self
+                        .extra_rejected
+                        .entry("extra_command".into())
+                        .or_default() += 1;
                 } else {
                     self.command_seen_this_cycle = true;
                     self.command = c;
@@ -399,7 +421,10 @@ impl EmulatorNode {
                         self.last_command_ns = self.now_ns;
                         self.event(
                             "enabled",
-                            format!("outputs enabled (cleared watchdog {}, e-stop {})", was.0, was.1),
+                            format!(
+                                "outputs enabled (cleared watchdog {}, e-stop {})",
+                                was.0, was.1
+                            ),
                         );
                     }
                     ControlRequest::Disable => {
@@ -426,7 +451,10 @@ impl EmulatorNode {
                 if first {
                     self.event(
                         "estop_latched",
-                        format!("e-stop from node {} ({:?}): outputs at 0 V", e.source, e.reason),
+                        format!(
+                            "e-stop from node {} ({:?}): outputs at 0 V",
+                            e.source, e.reason
+                        ),
                     );
                     self.record_truth();
                     self.push_heartbeat();
@@ -459,7 +487,9 @@ impl EmulatorNode {
         let mut counts = [0i16; 2];
         for (i, c) in counts.iter_mut().enumerate() {
             let (raw, clamped) = self.axes[i].encoder_counts();
-            let faulted = self.faults.encoder(i, cycle, i32::from(raw), &mut self.frozen);
+            let faulted = self
+                .faults
+                .encoder(i, cycle, i32::from(raw), &mut self.frozen);
             let wire = faulted.clamp(i32::from(i16::MIN), i32::from(i16::MAX));
             self.encoder_range |= clamped || wire != faulted;
             *c = wire as i16;
@@ -472,27 +502,50 @@ impl EmulatorNode {
         self.record_truth_with(counts);
         self.saturated_since_sync = false;
         self.command_seen_this_cycle = false;
-        let fb = Feedback { sync_echo: cycle16 as u8, counts, status };
+        let fb = Feedback {
+            sync_echo: cycle16 as u8,
+            counts,
+            status,
+        };
         let alive = self.next_alive(id::FEEDBACK);
         self.emit(encode(&Message::Feedback(fb), alive), Some(cycle));
     }
 
     fn record_truth(&mut self) {
-        let counts = [self.axes[0].encoder_counts().0, self.axes[1].encoder_counts().0];
+        let counts = [
+            self.axes[0].encoder_counts().0,
+            self.axes[1].encoder_counts().0,
+        ];
         self.record_truth_with(counts);
     }
 
     fn record_truth_with(&mut self, counts: [i16; 2]) {
         let enabled = self.output_enabled();
-        let cmd = if enabled { self.command.volts() } else { [0.0, 0.0] };
+        let cmd = if enabled {
+            self.command.volts()
+        } else {
+            [0.0, 0.0]
+        };
         let rec = TruthRecord {
             time_s: self.now_ns as f64 / 1e9,
-            cycle: self.last_cycle.map_or(0, |c| c - self.cycle_base.unwrap_or(c)),
-            theta_rad: (0..2).map(|i| self.cfg.initial_angles_rad[i] + self.axes[i].theta).collect(),
+            cycle: self
+                .last_cycle
+                .map_or(0, |c| c - self.cycle_base.unwrap_or(c)),
+            theta_rad: (0..2)
+                .map(|i| self.cfg.initial_angles_rad[i] + self.axes[i].theta)
+                .collect(),
             omega_rad_s: self.axes.iter().map(|a| a.omega).collect(),
             command_v: cmd.to_vec(),
-            applied_v: if enabled { self.last_report.iter().map(|r| r.applied_v).collect() } else { vec![0.0, 0.0] },
-            effective_v: if enabled { self.last_report.iter().map(|r| r.effective_v).collect() } else { vec![0.0, 0.0] },
+            applied_v: if enabled {
+                self.last_report.iter().map(|r| r.applied_v).collect()
+            } else {
+                vec![0.0, 0.0]
+            },
+            effective_v: if enabled {
+                self.last_report.iter().map(|r| r.effective_v).collect()
+            } else {
+                vec![0.0, 0.0]
+            },
             disturbance_v: self.last_disturbance.to_vec(),
             counts: counts.iter().map(|&c| i32::from(c)).collect(),
             output_enabled: enabled,

@@ -6,7 +6,7 @@ use crate::truth::{TruthRecord, TRUTH_TOPIC};
 use bus::clock::{monotonic_ns, wall_ns};
 use bus::log::{EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
-use bus::{BusEvent, BusSpec, CanBus};
+use bus::{BusEvent, CanBus};
 use protocol::{id, CanFrame};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -26,15 +26,19 @@ pub struct RunSummary {
 
 #[derive(Debug)]
 pub struct RunOptions {
-    pub bus: BusSpec,
     pub log: Option<PathBuf>,
     pub config: EmulatorConfig,
     /// Stop after this much wall time (none: until SIGINT/SIGTERM).
     pub max_wall: Option<Duration>,
+    /// A stop flag of the caller's, besides SIGINT/SIGTERM (tests, in-process runs).
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 fn is_from_controller(frame_id: u16) -> bool {
-    matches!(frame_id, id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP)
+    matches!(
+        frame_id,
+        id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP
+    )
 }
 
 struct Io {
@@ -76,22 +80,32 @@ impl Io {
 }
 
 /// Run the emulator until a stop is requested ([`bus::shutdown`]) or `max_wall` passes.
-pub fn run(opts: RunOptions) -> anyhow::Result<RunSummary> {
+/// The bus should be opened without a receive filter, so foreign frames are counted too.
+pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> anyhow::Result<RunSummary> {
     let mut node = EmulatorNode::new(opts.config.clone())?;
-    // Every frame, foreign ones too, so they are counted.
-    let raw = opts.bus.open(&[])?;
     let mut io = match &opts.log {
         Some(path) => {
             let config_json = serde_json::to_string(&opts.config)?;
             let log = LogWriter::create(path, "plant-emulator", &config_json)?.into_shared();
             let (truth_ch, events_ch) = {
                 let mut l = log.lock().expect("log lock");
-                (l.channel::<TruthRecord>(TRUTH_TOPIC)?, l.channel::<EventRecord>(EVENTS_TOPIC)?)
+                (
+                    l.channel::<TruthRecord>(TRUTH_TOPIC)?,
+                    l.channel::<EventRecord>(EVENTS_TOPIC)?,
+                )
             };
             let bus: Box<dyn CanBus> = Box::new(RecordingBus::new(raw, log.clone())?);
-            Io { bus, log: Some((log, truth_ch, events_ch)), sent: 0 }
+            Io {
+                bus,
+                log: Some((log, truth_ch, events_ch)),
+                sent: 0,
+            }
         }
-        None => Io { bus: raw, log: None, sent: 0 },
+        None => Io {
+            bus: raw,
+            log: None,
+            sent: 0,
+        },
     };
     tracing::info!(bus = io.bus.name(), mode = ?opts.config.mode, "plant emulator up");
     let result = serve(&mut node, &mut io, &opts);
@@ -127,12 +141,22 @@ fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> anyhow::Res
     let mut last_wall_heartbeat = monotonic_ns();
     let mut last_controller_frame = monotonic_ns();
     let poll = Duration::from_millis(2);
-    while !bus::shutdown::requested() {
-        if opts.max_wall.is_some_and(|m| monotonic_ns() - start > m.as_nanos() as u64) {
+    let stopped = || {
+        opts.stop
+            .as_ref()
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst))
+    };
+    while !bus::shutdown::requested() && !stopped() {
+        if opts
+            .max_wall
+            .is_some_and(|m| monotonic_ns() - start > m.as_nanos() as u64)
+        {
             break;
         }
         let timeout = match node.mode() {
-            Mode::Realtime => Duration::from_nanos(node.next_deadline_ns().saturating_sub(node_now())).min(poll),
+            Mode::Realtime => {
+                Duration::from_nanos(node.next_deadline_ns().saturating_sub(node_now())).min(poll)
+            }
             Mode::Lockstep => poll,
         };
         match io.bus.recv(Some(timeout))? {

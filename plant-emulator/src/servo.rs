@@ -38,7 +38,10 @@ impl AxisParams {
         saturation_v: 10.0,
         amplifier_gain: 1.0,
         coulomb_v: 0.0,
-        stops_rad: (-2.0 * std::f64::consts::FRAC_PI_3, 2.0 * std::f64::consts::FRAC_PI_3),
+        stops_rad: (
+            -2.0 * std::f64::consts::FRAC_PI_3,
+            2.0 * std::f64::consts::FRAC_PI_3,
+        ),
         counts_per_rev: 4096,
         encoder_direction: 1,
     };
@@ -56,17 +59,25 @@ impl AxisParams {
             }
         }
         if !(self.coulomb_v.is_finite() && self.coulomb_v >= 0.0) {
-            return Err(format!("coulomb_v must be zero or positive, got {}", self.coulomb_v));
+            return Err(format!(
+                "coulomb_v must be zero or positive, got {}",
+                self.coulomb_v
+            ));
         }
         let (lo, hi) = self.stops_rad;
         if !(lo < 0.0 && hi > 0.0) {
-            return Err(format!("stops_rad must bracket the start pose (lower < 0 < upper), got ({lo}, {hi})"));
+            return Err(format!(
+                "stops_rad must bracket the start pose (lower < 0 < upper), got ({lo}, {hi})"
+            ));
         }
         if self.counts_per_rev == 0 {
             return Err("counts_per_rev must be positive, got 0".into());
         }
         if self.encoder_direction != 1 && self.encoder_direction != -1 {
-            return Err(format!("encoder_direction must be 1 or -1, got {}", self.encoder_direction));
+            return Err(format!(
+                "encoder_direction must be 1 or -1, got {}",
+                self.encoder_direction
+            ));
         }
         Ok(())
     }
@@ -185,7 +196,11 @@ impl Axis {
         let stuck = uc > 0.0 && self.omega == 0.0 && input.abs() <= uc;
         if pushing_into_stop || stuck {
             self.omega = 0.0;
-            return StepReport { applied_v, effective_v: 0.0, saturated };
+            return StepReport {
+                applied_v,
+                effective_v: 0.0,
+                saturated,
+            };
         }
         if self.at_stop != 0 {
             self.at_stop = 0;
@@ -209,13 +224,19 @@ impl Axis {
             self.omega = 0.0;
             self.at_stop = -1;
         }
-        StepReport { applied_v, effective_v, saturated }
+        StepReport {
+            applied_v,
+            effective_v,
+            saturated,
+        }
     }
 
     /// Encoder counts of the current angle: direction · θ / (2π/CPR), rounded to the nearest
     /// count (ties away from zero), clamped to the 16-bit wire range. Returns (counts, clamped).
     pub fn encoder_counts(&self) -> (i16, bool) {
-        let raw = (f64::from(self.params.encoder_direction) * self.theta / self.params.rad_per_count()).round();
+        let raw = (f64::from(self.params.encoder_direction) * self.theta
+            / self.params.rad_per_count())
+        .round();
         let clamped = raw.clamp(f64::from(i16::MIN), f64::from(i16::MAX));
         (clamped as i16, clamped != raw)
     }
@@ -242,14 +263,21 @@ mod tests {
 
     #[test]
     fn constant_voltage_follows_the_continuous_solution() {
-        let p = AxisParams { stops_rad: (-1e9, 1e9), ..AxisParams::NOMINAL };
+        let p = AxisParams {
+            stops_rad: (-1e9, 1e9),
+            ..AxisParams::NOMINAL
+        };
         let mut axis = Axis::new(p, 1e-4);
         let u = 2.0;
         for k in 1..=5000 {
             axis.substep(u, 0.0);
             let t = k as f64 * 1e-4;
             let exact = p.km * u * (t - p.tm * (1.0 - (-t / p.tm).exp()));
-            assert!((axis.theta - exact).abs() < 1e-9, "t = {t}: {} vs {exact}", axis.theta);
+            assert!(
+                (axis.theta - exact).abs() < 1e-9,
+                "t = {t}: {} vs {exact}",
+                axis.theta
+            );
         }
         // And the speed tends to Km·u.
         assert!((axis.omega - p.km * u).abs() < 1e-6);

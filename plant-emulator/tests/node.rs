@@ -26,7 +26,10 @@ impl Ctl {
         self.frame(Message::Command(Command::from_volts(true, v)))
     }
     fn enable(&mut self) -> CanFrame {
-        self.frame(Message::NodeControl(NodeControl { request: ControlRequest::Enable, watchdog_ms: 0 }))
+        self.frame(Message::NodeControl(NodeControl {
+            request: ControlRequest::Enable,
+            watchdog_ms: 0,
+        }))
     }
 }
 
@@ -70,7 +73,11 @@ fn commands_move_the_shafts_the_right_way_only_when_enabled() {
     n.on_frame(&c.sync(0), 0);
     n.on_frame(&c.command([1.0, -1.0]), 0);
     n.on_frame(&c.sync(1), 0);
-    assert_eq!(n.axes()[0].theta, 0.0, "not enabled yet: the command is ignored");
+    assert_eq!(
+        n.axes()[0].theta,
+        0.0,
+        "not enabled yet: the command is ignored"
+    );
     n.on_frame(&c.enable(), 0);
     assert_eq!(n.state(), NodeState::Operational);
     let mut counts = [0, 0];
@@ -100,13 +107,18 @@ fn the_watchdog_trips_within_one_period_of_its_timeout_and_latches() {
         }
     }
     let events = n.drain_events();
-    let trip = events.iter().find(|e| e.kind == "watchdog_tripped").expect("watchdog event");
+    let trip = events
+        .iter()
+        .find(|e| e.kind == "watchdog_tripped")
+        .expect("watchdog event");
     // 20 ms after the last command, to the sub-step, seen at the SYNC of that instant.
     assert_eq!(trip.time_ns, 29_000_000);
     assert!(tripped_at.is_some_and(|k| k == 29), "{tripped_at:?}");
     let truth = n.drain_truth();
     let after: Vec<_> = truth.iter().filter(|t| t.time_s > 0.0290001).collect();
-    assert!(after.iter().all(|t| !t.output_enabled && t.applied_v == [0.0, 0.0] && t.watchdog_tripped));
+    assert!(after
+        .iter()
+        .all(|t| !t.output_enabled && t.applied_v == [0.0, 0.0] && t.watchdog_tripped));
     // Latched: fresh commands change nothing until an explicit enable.
     n.on_frame(&c.command([5.0, 5.0]), 0);
     n.on_frame(&c.sync(61), 0);
@@ -125,7 +137,13 @@ fn an_estop_latches_zero_volts_until_enabled() {
     n.on_frame(&c.enable(), 0);
     n.on_frame(&c.command([2.0, 2.0]), 0);
     assert!(n.output_enabled());
-    n.on_frame(&c.frame(Message::EStop(EStop { source: 1, reason: EStopReason::Operator })), 0);
+    n.on_frame(
+        &c.frame(Message::EStop(EStop {
+            source: 1,
+            reason: EStopReason::Operator,
+        })),
+        0,
+    );
     assert!(!n.output_enabled());
     assert_eq!(n.state(), NodeState::Fault);
     let speed_before = n.axes()[0].omega;
@@ -134,7 +152,10 @@ fn an_estop_latches_zero_volts_until_enabled() {
         n.on_frame(&c.sync(k), 0);
     }
     assert!(!n.output_enabled());
-    assert!(n.axes()[0].omega < speed_before.max(1e-9), "the shaft coasts down at 0 V");
+    assert!(
+        n.axes()[0].omega < speed_before.max(1e-9),
+        "the shaft coasts down at 0 V"
+    );
     assert!(n.drain_events().iter().any(|e| e.kind == "estop_latched"));
 }
 
@@ -167,7 +188,10 @@ fn rejected_frames_do_nothing_and_are_counted_by_reason() {
 }
 
 fn scripted_run(seed: u64) -> Vec<CanFrame> {
-    let mut cfg = EmulatorConfig { profile: "realistic".into(), ..Default::default() };
+    let mut cfg = EmulatorConfig {
+        profile: "realistic".into(),
+        ..Default::default()
+    };
     cfg.faults.seed = seed;
     cfg.faults.drop_probability = 0.05;
     cfg.faults.corrupt_probability = 0.05;
@@ -194,7 +218,10 @@ fn lockstep_runs_are_bit_identical() {
 #[test]
 fn the_case3_impulse_acts_on_exactly_its_interval() {
     let cfg = EmulatorConfig {
-        disturbances: vec![ScheduledDisturbance { axis: None, disturbance: Disturbance::PAPER_CASE3 }],
+        disturbances: vec![ScheduledDisturbance {
+            axis: None,
+            disturbance: Disturbance::PAPER_CASE3,
+        }],
         ..Default::default()
     };
     let mut n = EmulatorNode::new(cfg).unwrap();
@@ -222,7 +249,10 @@ fn the_case3_impulse_acts_on_exactly_its_interval() {
 
 #[test]
 fn realtime_mode_integrates_to_the_time_it_is_given() {
-    let cfg = EmulatorConfig { mode: Mode::Realtime, ..Default::default() };
+    let cfg = EmulatorConfig {
+        mode: Mode::Realtime,
+        ..Default::default()
+    };
     let mut n = EmulatorNode::new(cfg).unwrap();
     n.startup();
     let mut c = Ctl::default();
@@ -234,5 +264,9 @@ fn realtime_mode_integrates_to_the_time_it_is_given() {
     // solution.
     let t = 0.011345678;
     let exact = 1.53 * (t - 0.0254 * (1.0 - (-t / 0.0254f64).exp()));
-    assert!((n.axes()[0].theta - exact).abs() < 1e-9, "{} vs {exact}", n.axes()[0].theta);
+    assert!(
+        (n.axes()[0].theta - exact).abs() < 1e-9,
+        "{} vs {exact}",
+        n.axes()[0].theta
+    );
 }

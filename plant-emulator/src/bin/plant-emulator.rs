@@ -113,7 +113,10 @@ fn config(cli: &Cli) -> Result<EmulatorConfig> {
         c.initial_angles_rad = [a[0], a[1]];
     }
     if cli.case3_impulse {
-        c.disturbances.push(ScheduledDisturbance { axis: None, disturbance: Disturbance::PAPER_CASE3 });
+        c.disturbances.push(ScheduledDisturbance {
+            axis: None,
+            disturbance: Disturbance::PAPER_CASE3,
+        });
     }
     c.faults.ignore_watchdog |= cli.ignore_watchdog;
     c.faults.ignore_estop |= cli.ignore_estop;
@@ -125,7 +128,10 @@ fn config(cli: &Cli) -> Result<EmulatorConfig> {
 fn main() {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("PANTOGRAPH_LOG").unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("PANTOGRAPH_LOG")
+                .unwrap_or_else(|_| "warn".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = real_main(cli) {
@@ -143,8 +149,17 @@ fn real_main(cli: Cli) -> Result<()> {
         None => None,
     };
     bus::shutdown::install();
-    let log = cli.log.clone();
-    let result = run(RunOptions { bus, log: log.clone(), config, max_wall });
+    // Opened before the log is created: a bus that cannot be opened leaves no log behind.
+    let raw = bus.open(&[])?;
+    let result = run(
+        RunOptions {
+            log: cli.log.clone(),
+            config,
+            max_wall,
+            stop: None,
+        },
+        raw,
+    );
     match result {
         Ok(summary) => {
             eprintln!(
@@ -155,14 +170,6 @@ fn real_main(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Err(e) => {
-            // A bus that could not be opened leaves no log behind.
-            if let Some(path) = &log {
-                if e.downcast_ref::<bus::BusError>().is_some_and(|b| matches!(b, bus::BusError::Open { .. })) {
-                    let _ = std::fs::remove_file(path);
-                }
-            }
-            Err(e)
-        }
+        Err(e) => Err(e),
     }
 }

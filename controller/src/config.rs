@@ -1,0 +1,212 @@
+//! Controller configuration: what a run needs, resolved and validated; stored in the log so a
+//! run can be re-simulated from it.
+
+use crate::estimator::EstimatorConfig;
+use crate::kinematics::{check_point, ik, Geometry, GuardError, GuardLimits, INCH};
+use crate::laws::{Gains, LawKind};
+use crate::trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+
+/// How the loop is clocked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// The next SYNC goes out as soon as the cycle is done.
+    #[default]
+    Lockstep,
+    /// SYNC every period from an absolute-deadline timer.
+    Realtime,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "lockstep" => Ok(Mode::Lockstep),
+            "realtime" => Ok(Mode::Realtime),
+            _ => Err(format!("unknown mode '{s}': expected lockstep or realtime")),
+        }
+    }
+}
+
+/// The supervisor's limits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Consecutive cycles without valid feedback before 0 V, e-stop and exit.
+    pub stale_cycles: u32,
+    /// The DAQ's heartbeat may be missing this long (node time) before the run stops, ms.
+    pub heartbeat_timeout_ms: f64,
+    /// Soft joint limits relative to the start pose, rad (lower, upper) for both joints.
+    pub soft_limits_rad: (f64, f64),
+    /// Largest estimated joint speed allowed, rad/s (the SRV02 tops out near 9 rad/s).
+    pub max_speed_rad_s: f64,
+    /// Lock-step: how long (wall clock) to wait for one feedback frame, ms.
+    pub lockstep_feedback_timeout_ms: f64,
+    /// At start: how long to wait for the DAQ's heartbeat, ms.
+    pub startup_timeout_ms: f64,
+    /// The DAQ's command watchdog, set at enable, ms.
+    pub daq_watchdog_ms: u16,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            stale_cycles: 5,
+            heartbeat_timeout_ms: 350.0,
+            soft_limits_rad: (-1.5, 1.5),
+            max_speed_rad_s: 12.0,
+            lockstep_feedback_timeout_ms: 500.0,
+            startup_timeout_ms: 5000.0,
+            daq_watchdog_ms: 20,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    pub law: LawKind,
+    /// Name of the parameter set the gains came from (table1, table2), for reports.
+    pub params: String,
+    pub gains: Gains,
+    pub estimator: EstimatorConfig,
+    pub geometry: Geometry,
+    pub trajectory: Trajectory,
+    /// Name of the scenario (case1, a file name, ...), for reports.
+    pub scenario: String,
+    pub duration_s: f64,
+    pub period_ms: f64,
+    pub mode: Mode,
+    /// Commands are limited to ±this before they are sent, V.
+    pub max_voltage: f64,
+    /// End-effector position at power-up, where the encoders read zero, inches.
+    pub start_in: [f64; 2],
+    pub counts_per_rev: u32,
+    pub encoder_direction: [i8; 2],
+    pub guard: GuardLimits,
+    pub safety: SafetyConfig,
+    /// Try SCHED_FIFO at this priority (real-time mode); none: normal scheduling.
+    pub rt_priority: Option<i32>,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            law: LawKind::HsfSmc,
+            params: "table1".into(),
+            gains: Gains::TABLE1,
+            estimator: EstimatorConfig::default(),
+            geometry: Geometry::PAPER,
+            trajectory: Trajectory::PaperCase2,
+            scenario: "case2".into(),
+            duration_s: 10.0,
+            period_ms: 1.0,
+            mode: Mode::Lockstep,
+            max_voltage: 10.0,
+            start_in: [5.0, 5.0],
+            counts_per_rev: 4096,
+            encoder_direction: [1, 1],
+            guard: GuardLimits::default(),
+            safety: SafetyConfig::default(),
+            rt_priority: None,
+        }
+    }
+}
+
+impl ControllerConfig {
+    pub fn period_s(&self) -> f64 {
+        self.period_ms / 1e3
+    }
+
+    /// Number of control cycles in the run.
+    pub fn cycles(&self) -> u64 {
+        (self.duration_s / self.period_s()).round() as u64
+    }
+
+    /// Joint angles at power-up.
+    pub fn start_angles(&self) -> Result<[f64; 2], String> {
+        ik(
+            &self.geometry,
+            [self.start_in[0] * INCH, self.start_in[1] * INCH],
+        )
+        .map_err(|e| format!("start pose: {e}"))
+    }
+
+    /// Everything but the motion guard.
+    pub fn validate(&self) -> Result<(), String> {
+        self.gains.validate()?;
+        self.geometry.validate()?;
+        self.trajectory.validate()?;
+        if !(self.period_ms >= 0.5 && self.period_ms <= 10.0) {
+            return Err(format!(
+                "period must be within 0.5-10 ms, got {} ms",
+                self.period_ms
+            ));
+        }
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {
+            return Err(format!(
+                "duration must be within (0, 86400] s, got {}",
+                self.duration_s
+            ));
+        }
+        if !(self.max_voltage.is_finite() && self.max_voltage > 0.0 && self.max_voltage <= 24.0) {
+            return Err(format!(
+                "max voltage must be within (0, 24] V, got {}",
+                self.max_voltage
+            ));
+        }
+        if self.counts_per_rev == 0 {
+            return Err("counts per revolution must be positive, got 0".into());
+        }
+        for d in self.encoder_direction {
+            if d != 1 && d != -1 {
+                return Err(format!("encoder direction must be 1 or -1, got {d}"));
+            }
+        }
+        self.estimator.validate(self.period_s())?;
+        let s = &self.safety;
+        if s.stale_cycles == 0 {
+            return Err("stale_cycles must be at least 1, got 0".into());
+        }
+        let (lo, hi) = s.soft_limits_rad;
+        if !(lo < 0.0 && hi > 0.0) {
+            return Err(format!(
+                "soft limits must bracket the start pose, got ({lo}, {hi})"
+            ));
+        }
+        self.start_angles()?;
+        Ok(())
+    }
+
+    /// The kinematic guard over the whole motion, before anything moves: the straight segment
+    /// from the start pose to the path's first point, then the path itself every period.
+    pub fn check_motion(&self) -> Result<(), GuardError> {
+        let g = &self.geometry;
+        let start = [self.start_in[0] * INCH, self.start_in[1] * INCH];
+        let first = self.trajectory.position(0.0).map(|j| j.v);
+        for i in 0..=100 {
+            let s = f64::from(i) / 100.0;
+            let p = [
+                start[0] + s * (first[0] - start[0]),
+                start[1] + s * (first[1] - start[1]),
+            ];
+            check_point(g, &self.guard, 0.0, p).map_err(|e| match e {
+                GuardError::Rejected {
+                    x_in, y_in, detail, ..
+                } => GuardError::Rejected {
+                    t: 0.0,
+                    x_in,
+                    y_in,
+                    detail: format!("on the way from the start pose to the path: {detail}"),
+                },
+            })?;
+        }
+        for k in 0..=self.cycles() {
+            let t = k as f64 * self.period_s();
+            let p = self.trajectory.position(t).map(|j| j.v);
+            check_point(g, &self.guard, t, p)?;
+        }
+        Ok(())
+    }
+}

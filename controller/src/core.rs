@@ -1,0 +1,203 @@
+//! The control loop's core, sans-IO: one call per cycle with that cycle's feedback (or none),
+//! one command out. Deterministic in its inputs, so a logged run can be re-simulated exactly.
+
+use crate::config::ControllerConfig;
+use crate::estimator::Estimator;
+use crate::kinematics::fk;
+use crate::laws::{JointLaw, LawInput, LawOutput};
+use crate::record::CycleRecord;
+use crate::trajectory::joint_reference;
+use protocol::messages::{Feedback, Heartbeat};
+use protocol::{Command, EStopReason};
+
+/// Why the supervisor stopped the run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stop {
+    pub reason: EStopReason,
+    pub detail: String,
+}
+
+/// The result of one cycle.
+#[derive(Debug, Clone)]
+pub struct CycleOutput {
+    pub command: Command,
+    pub record: CycleRecord,
+    /// Set when the supervisor ends the run: the command is then 0 V and disabled.
+    pub stop: Option<Stop>,
+}
+
+#[derive(Debug, Clone)]
+pub struct ControllerCore {
+    cfg: ControllerConfig,
+    start: [f64; 2],
+    rad_per_count: f64,
+    estimators: [Estimator; 2],
+    laws: [JointLaw; 2],
+    u_prev: [f64; 2],
+    missing_in_a_row: u32,
+    last_daq_heartbeat_s: f64,
+}
+
+impl ControllerCore {
+    pub fn new(cfg: ControllerConfig) -> Result<Self, String> {
+        cfg.validate()?;
+        let start = cfg.start_angles()?;
+        let t = cfg.period_s();
+        let (km, tm) = (cfg.gains.km, cfg.gains.tm);
+        let est = || Estimator::new(cfg.estimator, km, tm, t);
+        let law = || JointLaw::new(cfg.law, cfg.gains, cfg.max_voltage);
+        Ok(Self {
+            start,
+            rad_per_count: 2.0 * std::f64::consts::PI / f64::from(cfg.counts_per_rev),
+            estimators: [est(), est()],
+            laws: [law(), law()],
+            u_prev: [0.0; 2],
+            missing_in_a_row: 0,
+            last_daq_heartbeat_s: 0.0,
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// A heartbeat from the DAQ at node time `t_s`; a latched fault there stops the run.
+    pub fn on_daq_heartbeat(&mut self, t_s: f64, hb: &Heartbeat) -> Option<Stop> {
+        self.last_daq_heartbeat_s = t_s;
+        let f = hb.faults;
+        if f.watchdog_tripped || f.estop_latched {
+            return Some(Stop {
+                reason: EStopReason::PeerFault,
+                detail: format!(
+                    "the DAQ reports a latched fault (watchdog tripped: {}, e-stop latched: {})",
+                    f.watchdog_tripped, f.estop_latched
+                ),
+            });
+        }
+        None
+    }
+
+    /// The absolute joint angle of encoder counts.
+    pub fn angle_of(&self, joint: usize, counts: i16) -> f64 {
+        self.start[joint]
+            + f64::from(self.cfg.encoder_direction[joint]) * f64::from(counts) * self.rad_per_count
+    }
+
+    /// One cycle at nominal time t = cycle·T with its feedback (None when it was lost).
+    pub fn step(&mut self, cycle: u64, feedback: Option<&Feedback>) -> CycleOutput {
+        let t = cycle as f64 * self.cfg.period_s();
+        let mut stop = None;
+        let mut theta_hat = [0.0; 2];
+        let mut omega_hat = [0.0; 2];
+        let counts = feedback.map(|f| f.counts);
+        for j in 0..2 {
+            let (th, om) = match counts {
+                Some(c) => self.estimators[j].update(self.angle_of(j, c[j]), self.u_prev[j]),
+                None => self.estimators[j].predict(self.u_prev[j]),
+            };
+            theta_hat[j] = th;
+            omega_hat[j] = om;
+        }
+        if feedback.is_some() {
+            self.missing_in_a_row = 0;
+        } else {
+            self.missing_in_a_row += 1;
+            if self.missing_in_a_row >= self.cfg.safety.stale_cycles {
+                stop = Some(Stop {
+                    reason: EStopReason::StaleFeedback,
+                    detail: format!(
+                        "no valid feedback for {} cycles (up to cycle {cycle})",
+                        self.missing_in_a_row
+                    ),
+                });
+            }
+        }
+        let hb_age_ms = (t - self.last_daq_heartbeat_s) * 1e3;
+        if stop.is_none() && hb_age_ms > self.cfg.safety.heartbeat_timeout_ms {
+            stop = Some(Stop {
+                reason: EStopReason::HeartbeatLost,
+                detail: format!("no heartbeat from the DAQ for {hb_age_ms:.0} ms"),
+            });
+        }
+        let (lo, hi) = self.cfg.safety.soft_limits_rad;
+        for j in 0..2 {
+            let rel = theta_hat[j] - self.start[j];
+            if stop.is_none() && (rel < lo || rel > hi) {
+                stop = Some(Stop {
+                    reason: EStopReason::LimitViolated,
+                    detail: format!("joint {} at {rel:.3} rad from its start pose, outside the soft limits ({lo}, {hi})", j + 1),
+                });
+            }
+            if stop.is_none() && omega_hat[j].abs() > self.cfg.safety.max_speed_rad_s {
+                stop = Some(Stop {
+                    reason: EStopReason::LimitViolated,
+                    detail: format!(
+                        "joint {} speed {:.2} rad/s beyond the limit {}",
+                        j + 1,
+                        omega_hat[j],
+                        self.cfg.safety.max_speed_rad_s
+                    ),
+                });
+            }
+        }
+        let reference = match joint_reference(&self.cfg.geometry, &self.cfg.trajectory, t) {
+            Ok(r) => r,
+            Err(e) => {
+                // The guard checked the path before the run; this is a defect, fail safe.
+                stop = Some(Stop {
+                    reason: EStopReason::InternalFault,
+                    detail: format!("reference at t = {t}: {e}"),
+                });
+                Default::default()
+            }
+        };
+        let mut out = [LawOutput::default(); 2];
+        let mut e = [0.0; 2];
+        let mut e_dot = [0.0; 2];
+        for j in 0..2 {
+            e[j] = reference.theta[j] - theta_hat[j];
+            e_dot[j] = reference.theta_dot[j] - omega_hat[j];
+            out[j] = self.laws[j].step(&LawInput {
+                e: e[j],
+                e_dot: e_dot[j],
+                theta_ddot_d: reference.theta_ddot[j],
+                omega_hat: omega_hat[j],
+                dt: self.cfg.period_s(),
+            });
+        }
+        let command = if stop.is_some() {
+            Command::zero()
+        } else {
+            Command::from_volts(true, [out[0].u, out[1].u])
+        };
+        // The observer must see what the plant gets: the command as quantised on the wire.
+        self.u_prev = command.volts();
+        let measured = fk(&self.cfg.geometry, theta_hat).unwrap_or([f64::NAN; 2]);
+        let record = CycleRecord {
+            cycle,
+            t_s: t,
+            theta_d: reference.theta.to_vec(),
+            theta_dot_d: reference.theta_dot.to_vec(),
+            theta_hat: theta_hat.to_vec(),
+            omega_hat: omega_hat.to_vec(),
+            e: e.to_vec(),
+            e_dot: e_dot.to_vec(),
+            s: out.iter().map(|o| o.s).collect(),
+            u_eq: out.iter().map(|o| o.u_eq).collect(),
+            u_sw: out.iter().map(|o| o.u_sw).collect(),
+            u: command.volts().to_vec(),
+            saturated: out.iter().map(|o| o.saturated).collect(),
+            xy_desired_m: reference.position.to_vec(),
+            xy_measured_m: measured.to_vec(),
+            feedback_valid: feedback.is_some(),
+            counts: counts.map_or(vec![], |c| c.iter().map(|&x| i32::from(x)).collect()),
+            ..Default::default()
+        };
+        CycleOutput {
+            command,
+            record,
+            stop,
+        }
+    }
+}
