@@ -26,6 +26,16 @@ use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use thiserror::Error;
 
+/// Diagnostics to stderr, filtered by `PANTOGRAPH_LOG` (default `warn`); safe to call twice.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("PANTOGRAPH_LOG")
+        .unwrap_or_else(|_| "warn".into());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
 /// A frame as received, with its receive time (wall clock, ns since the epoch).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RxFrame {

@@ -8,6 +8,7 @@
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
 //! - [`run`]: the I/O loop (real-time thread or lock-step) with the MCAP log.
 
+pub mod cli;
 pub mod config;
 pub mod core;
 pub mod estimator;
@@ -17,6 +18,7 @@ pub mod laws;
 pub mod metrics;
 pub mod record;
 pub mod run;
+pub mod scenario;
 pub mod trajectory;
 
 pub use config::{ControllerConfig, Mode};

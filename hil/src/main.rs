@@ -1,8 +1,16 @@
 //! `hil`: the pantograph HIL tool.
 
-use anyhow::{bail, Result};
+mod analysis;
+mod runner;
+mod scenario;
+mod table;
+
+use anyhow::{bail, Context, Result};
+use bus::BusSpec;
 use clap::{Parser, Subcommand};
 use protocol::busload::{bus_load, frame_bits_unstuffed, frame_bits_worst_case, frame_plan};
+use std::ffi::OsString;
+use std::path::PathBuf;
 
 #[derive(Parser)]
 #[command(version, about = "Pantograph hardware-in-the-loop harness")]
@@ -13,6 +21,34 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run a scenario: the plant emulator and the controller as two processes on one bus, one
+    /// run per case and law, then a comparison like the paper's Table 3.
+    Run {
+        /// case1, case2 (default), case3, sim-4.1, sim-4.2, or a scenario TOML file.
+        #[arg(default_value = "case2")]
+        scenario: String,
+        /// socketcan:IFACE or local[:NAME]; default: vcan0 when it works here, else the
+        /// user-space bus.
+        #[arg(long)]
+        bus: Option<String>,
+        /// Run everything on real vcan inside a User-Mode Linux guest (kernels without CAN).
+        #[arg(long)]
+        uml: bool,
+        /// Where run directories go.
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+        /// Run only these laws (comma-separated), overriding the scenario's.
+        #[arg(long, value_delimiter = ',')]
+        laws: Option<Vec<controller::laws::LawKind>>,
+        /// Override every case's duration, s.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// lockstep or realtime, overriding the scenario's.
+        #[arg(long)]
+        mode: Option<controller::config::Mode>,
+    },
+    /// List the built-in scenarios.
+    Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
     Busload {
         /// Control loop rates in Hz.
@@ -21,6 +57,18 @@ enum Cmd {
         /// Bit rates in bit/s.
         #[arg(long, value_delimiter = ',', default_values_t = vec![1_000_000.0, 500_000.0])]
         bitrate: Vec<f64>,
+    },
+    /// The controller process (as the `controller` binary; `hil controller --help`).
+    #[command(disable_help_flag = true)]
+    Controller {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
+    },
+    /// The plant emulator process (as the `plant-emulator` binary).
+    #[command(name = "plant-emulator", disable_help_flag = true)]
+    PlantEmulator {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
     },
 }
 
@@ -74,13 +122,164 @@ fn busload(loop_hz: &[f64], bitrates: &[f64]) -> Result<()> {
     Ok(())
 }
 
+/// Errors of input: exit status 2 and nothing created.
+struct BadInput(anyhow::Error);
+
+fn run_cmd(
+    scenario: &str,
+    bus: Option<&str>,
+    uml: bool,
+    out: &PathBuf,
+    laws: Option<Vec<controller::laws::LawKind>>,
+    duration: Option<f64>,
+    mode: Option<controller::config::Mode>,
+) -> Result<i32, BadInput> {
+    if uml {
+        return uml_rerun().map_err(BadInput);
+    }
+    let mut sc = scenario::load(scenario).map_err(BadInput)?;
+    if laws.is_some() || duration.is_some() || mode.is_some() {
+        let mut file = sc.source.clone();
+        if let Some(l) = laws {
+            file.laws = l;
+        }
+        file.duration_s = duration.or(file.duration_s);
+        file.mode = mode.or(file.mode);
+        let tmp = std::env::temp_dir().join(format!("hil-scenario-{}.toml", std::process::id()));
+        std::fs::write(
+            &tmp,
+            toml::to_string(&file).map_err(|e| BadInput(e.into()))?,
+        )
+        .map_err(|e| BadInput(e.into()))?;
+        let r = scenario::load(tmp.to_str().expect("temp path is UTF-8"));
+        let _ = std::fs::remove_file(&tmp);
+        sc = r.map_err(BadInput)?;
+        sc.name = file.name.unwrap_or(sc.name);
+    }
+    let (spec, why) = match bus {
+        Some(b) => (
+            BusSpec::parse(b).map_err(|e| BadInput(e.into()))?,
+            "as asked",
+        ),
+        None => runner::best_bus(),
+    };
+    runner::check_bus(&spec).map_err(BadInput)?;
+    eprintln!(
+        "hil run: scenario {}, {} run(s), on {spec} ({why})",
+        sc.name,
+        sc.runs.len()
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("tokio runtime");
+    let (dir, outcomes, interrupted) = rt
+        .block_on(runner::run_scenario(&sc, &spec, out))
+        .map_err(BadInput)?;
+    let metrics: Vec<&analysis::RunMetrics> =
+        outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
+    let mut report = format!(
+        "Scenario {} on {spec}; logs in {}\n\n",
+        sc.name,
+        dir.display()
+    );
+    report += &table::render(&metrics);
+    for o in outcomes.iter().filter(|o| o.controller_exit != Some(0)) {
+        report += &format!(
+            "\n{} {}: the controller did not finish (exit {:?}): {}\n",
+            o.case,
+            o.law,
+            o.controller_exit,
+            o.controller_message.as_deref().unwrap_or("no message")
+        );
+    }
+    println!("{report}");
+    let _ = std::fs::write(dir.join("report.txt"), &report);
+    Ok(if interrupted {
+        130
+    } else if outcomes.iter().all(|o| o.controller_exit == Some(0)) {
+        0
+    } else {
+        1
+    })
+}
+
+/// `hil run --uml`: the same command again inside a UML guest, on its vcan0.
+fn uml_rerun() -> Result<i32> {
+    let exe = std::env::current_exe()?;
+    let setup = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../vcan-setup.sh");
+    if !setup.exists() {
+        bail!(
+            "--uml needs vcan-setup.sh of the source tree ({} is missing)",
+            setup.display()
+        );
+    }
+    let mut args: Vec<OsString> = vec![];
+    let mut skip = false;
+    for a in std::env::args_os().skip(1) {
+        if skip {
+            skip = false;
+            continue;
+        }
+        match a.to_str() {
+            Some("--uml") => continue,
+            Some("--bus") => {
+                skip = true;
+                continue;
+            }
+            Some(s) if s.starts_with("--bus=") => continue,
+            _ => args.push(a),
+        }
+    }
+    let status = std::process::Command::new(setup)
+        .arg("--uml")
+        .arg("--")
+        .arg(exe)
+        .args(args)
+        .arg("--bus")
+        .arg("socketcan:vcan0")
+        .status()
+        .context("cannot start vcan-setup.sh --uml")?;
+    Ok(status.code().unwrap_or(1))
+}
+
 fn main() {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Cmd::Busload { loop_hz, bitrate } => busload(&loop_hz, &bitrate),
+    let code = match cli.command {
+        Cmd::Controller { args } => controller::cli::main_with_args(
+            std::iter::once(OsString::from("controller")).chain(args),
+        ),
+        Cmd::PlantEmulator { args } => plant_emulator::cli::main_with_args(
+            std::iter::once(OsString::from("plant-emulator")).chain(args),
+        ),
+        Cmd::Busload { loop_hz, bitrate } => match busload(&loop_hz, &bitrate) {
+            Ok(()) => 0,
+            Err(e) => {
+                eprintln!("hil: {e:#}");
+                2
+            }
+        },
+        Cmd::Scenarios => {
+            for (n, d) in scenario::BUILTIN {
+                println!("{n:<10} {d}");
+            }
+            0
+        }
+        Cmd::Run {
+            scenario,
+            bus,
+            uml,
+            out,
+            laws,
+            duration,
+            mode,
+        } => match run_cmd(&scenario, bus.as_deref(), uml, &out, laws, duration, mode) {
+            Ok(c) => c,
+            Err(BadInput(e)) => {
+                eprintln!("hil run: {e:#}");
+                2
+            }
+        },
     };
-    if let Err(e) = result {
-        eprintln!("hil: {e:#}");
-        std::process::exit(2);
-    }
+    std::process::exit(code);
 }

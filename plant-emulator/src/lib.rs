@@ -8,6 +8,7 @@
 //! - [`node`]: the emulator as a sans-IO protocol node (frames and time in, frames out);
 //! - [`run`]: the I/O loop over a bus, with the MCAP truth log.
 
+pub mod cli;
 pub mod config;
 pub mod disturbance;
 pub mod faults;

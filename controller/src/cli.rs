@@ -1,0 +1,221 @@
+//! The `controller` command line: drives the pantograph over CAN, against the plant emulator
+//! or a real DAQ.
+
+use crate::config::{ControllerConfig, Mode};
+use crate::estimator::EstimatorConfig;
+use crate::kinematics::Geometry;
+use crate::laws::{Gains, LawKind};
+use crate::run::{run, RunError, RunOptions, RECEIVE_IDS};
+use anyhow::{anyhow, bail, Context, Result};
+use bus::BusSpec;
+use clap::Parser;
+use std::path::PathBuf;
+
+/// Drives the two-servo pantograph over CAN: produces SYNC, reads the encoder feedback,
+/// runs a control law and sends voltage commands, under a safety supervisor. The same binary
+/// drives the plant emulator (socketcan:vcan0, local) or a real DAQ (socketcan:can0).
+/// Options override the TOML file given with --config, which overrides the defaults.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Cli {
+    /// Bus: socketcan:IFACE (e.g. socketcan:can0) or local[:NAME].
+    #[arg(long)]
+    bus: String,
+    /// TOML file with any ControllerConfig fields (see `--print-config`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Control law: smc, hsf-smc, hsf-smc-additive, power-rate, pid.
+    #[arg(long)]
+    law: Option<LawKind>,
+    /// Parameter set: table1 or table2 (pantograph-model.md §3).
+    #[arg(long)]
+    params: Option<String>,
+    /// Override one gain, NAME=VALUE (e.g. hsf.c1=10); repeatable.
+    #[arg(long = "gain", value_name = "NAME=VALUE")]
+    gains: Vec<String>,
+    /// case1, case2, case3, or a scenario TOML file ([trajectory] or waypoints_csv).
+    #[arg(long)]
+    scenario: Option<String>,
+    /// Run length, s (default: the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// lockstep (next SYNC as soon as a cycle is done) or realtime.
+    #[arg(long)]
+    mode: Option<Mode>,
+    /// Control period, ms (0.5-10).
+    #[arg(long)]
+    period_ms: Option<f64>,
+    /// MCAP log of the bus traffic and every cycle's internals.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Commands are limited to ±this many volts.
+    #[arg(long)]
+    max_voltage: Option<f64>,
+    /// Speed estimator: observer or filtered-difference.
+    #[arg(long)]
+    estimator: Option<String>,
+    /// Observer poles in Hz, P1,P2 (default 25,25).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    observer_poles_hz: Option<Vec<f64>>,
+    /// Cut-off of the filtered difference, Hz (default 50).
+    #[arg(long)]
+    cutoff_hz: Option<f64>,
+    /// Geometry preset: paper (d = 2L) or parallelogram (d = 0).
+    #[arg(long)]
+    geometry: Option<String>,
+    /// Real-time mode: try SCHED_FIFO at this priority and lock memory.
+    #[arg(long)]
+    rt_priority: Option<i32>,
+    /// The DAQ's command watchdog to set at enable, ms.
+    #[arg(long)]
+    watchdog_ms: Option<u16>,
+    /// Print the resolved configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn config(cli: &Cli) -> Result<ControllerConfig> {
+    let mut c = match &cli.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            toml::from_str(&text)
+                .map_err(|e| anyhow!("bad config {}: {}", path.display(), e.message()))?
+        }
+        None => ControllerConfig::default(),
+    };
+    if let Some(name) = &cli.scenario {
+        let m = crate::scenario::load(name).map_err(|e| anyhow!(e))?;
+        c.trajectory = m.trajectory;
+        c.duration_s = m.duration_s;
+        c.start_in = m.start_in;
+        c.scenario = m.name;
+    }
+    if let Some(p) = &cli.params {
+        c.gains = Gains::preset(p)
+            .ok_or_else(|| anyhow!("unknown parameter set '{p}': expected table1 or table2"))?;
+        c.params = p.clone();
+    }
+    for g in &cli.gains {
+        let (name, value) = g
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--gain takes NAME=VALUE, got '{g}'"))?;
+        let v: f64 = value
+            .parse()
+            .map_err(|_| anyhow!("--gain {name}: '{value}' is not a number"))?;
+        c.gains.set(name, v).map_err(|e| anyhow!(e))?;
+        c.params = format!("{}+{name}={value}", c.params);
+    }
+    if let Some(l) = cli.law {
+        c.law = l;
+    }
+    if let Some(d) = cli.duration {
+        c.duration_s = d;
+    }
+    if let Some(m) = cli.mode {
+        c.mode = m;
+    }
+    if let Some(p) = cli.period_ms {
+        c.period_ms = p;
+    }
+    if let Some(v) = cli.max_voltage {
+        c.max_voltage = v;
+    }
+    if let Some(g) = &cli.geometry {
+        c.geometry = Geometry::preset(g)
+            .ok_or_else(|| anyhow!("unknown geometry '{g}': expected paper or parallelogram"))?;
+    }
+    match cli.estimator.as_deref() {
+        None => {}
+        Some("observer") => {
+            c.estimator = EstimatorConfig::Observer {
+                poles_hz: [25.0, 25.0],
+            }
+        }
+        Some("filtered-difference") => {
+            c.estimator = EstimatorConfig::FilteredDifference { cutoff_hz: 50.0 }
+        }
+        Some(other) => {
+            bail!("unknown estimator '{other}': expected observer or filtered-difference")
+        }
+    }
+    if let Some(p) = &cli.observer_poles_hz {
+        c.estimator = EstimatorConfig::Observer {
+            poles_hz: [p[0], p[1]],
+        };
+    }
+    if let Some(f) = cli.cutoff_hz {
+        c.estimator = EstimatorConfig::FilteredDifference { cutoff_hz: f };
+    }
+    if cli.rt_priority.is_some() {
+        c.rt_priority = cli.rt_priority;
+    }
+    if let Some(w) = cli.watchdog_ms {
+        c.safety.daq_watchdog_ms = w;
+    }
+    c.validate().map_err(|e| anyhow!(e))?;
+    c.check_motion()
+        .map_err(|e| anyhow!("trajectory rejected by the kinematic guard: {e}"))?;
+    Ok(c)
+}
+
+/// Run the command line `args` (program name first); returns the exit status.
+pub fn main_with_args<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    bus::init_tracing();
+    // Bad input: exit 2 before anything is sent or logged.
+    let (cfg, spec) = match config(&cli).and_then(|c| Ok((c, BusSpec::parse(&cli.bus)?))) {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!("controller: {e:#}");
+            return 2;
+        }
+    };
+    if cli.print_config {
+        print!("{}", toml::to_string(&cfg).expect("config serialises"));
+        return 0;
+    }
+    let bus = match spec.open(&RECEIVE_IDS) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("controller: {:#}", anyhow!(e));
+            return 2;
+        }
+    };
+    bus::shutdown::install();
+    match run(
+        RunOptions {
+            config: cfg,
+            log: cli.log.clone(),
+        },
+        bus,
+    ) {
+        Ok(s) => {
+            eprintln!(
+                "controller: {} cycles, {} feedback frames missing, {} rejected",
+                s.cycles,
+                s.feedback_missing,
+                s.rejected.values().sum::<u64>()
+            );
+            0
+        }
+        Err(e) => {
+            eprintln!("controller: {e}");
+            match e {
+                RunError::Interrupted { .. } => 130,
+                RunError::Config(_) => 2,
+                _ => 1,
+            }
+        }
+    }
+}

@@ -1,0 +1,295 @@
+//! `hil run`: the plant emulator and the controller as two processes on one bus, one run per
+//! case and law, each into its own directory of the run directory.
+
+use crate::analysis::{analyse_controller_log, RunMetrics};
+use crate::scenario::{RunPlan, Scenario};
+use anyhow::{bail, Context, Result};
+use bus::BusSpec;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tokio::process::{Child, Command};
+
+/// How one run went.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunOutcome {
+    pub case: String,
+    pub law: String,
+    pub dir: PathBuf,
+    pub controller_exit: Option<i32>,
+    /// The controller's last line when it did not finish cleanly.
+    pub controller_message: Option<String>,
+    pub wall_s: f64,
+    pub metrics: Option<RunMetrics>,
+    pub plant_summary: Option<serde_json::Value>,
+}
+
+/// The best bus here: vcan0 when this kernel has it up and it opens, else the user-space bus.
+pub fn best_bus() -> (BusSpec, &'static str) {
+    if bus::socketcan::kernel_has_can() && Path::new("/sys/class/net/vcan0").exists() {
+        let spec = BusSpec::SocketCan {
+            interface: "vcan0".into(),
+        };
+        if spec.open(&[]).is_ok() {
+            return (spec, "real vcan (SocketCAN)");
+        }
+    }
+    (
+        BusSpec::Local { name: format!("hil-{}", std::process::id()) },
+        "the user-space bus (this kernel has no vcan0; `./vcan-setup.sh` or `hil run --uml` for real SocketCAN)",
+    )
+}
+
+/// For the user-space bus every run gets a bus of its own, so a straggler cannot disturb the
+/// next run.
+fn bus_for(spec: &BusSpec, index: usize) -> BusSpec {
+    match spec {
+        BusSpec::Local { name } => BusSpec::Local {
+            name: format!("{name}-{index}"),
+        },
+        other => other.clone(),
+    }
+}
+
+fn spawn(
+    exe: &Path,
+    role: &str,
+    bus: &BusSpec,
+    config: &Path,
+    log: &Path,
+    stderr: &Path,
+) -> Result<Child> {
+    let err = std::fs::File::create(stderr)
+        .with_context(|| format!("cannot create {}", stderr.display()))?;
+    Command::new(exe)
+        .arg(role)
+        .arg("--bus")
+        .arg(bus.to_string())
+        .arg("--config")
+        .arg(config)
+        .arg("--log")
+        .arg(log)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(err)
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("cannot start the {role} process"))
+}
+
+fn signal(child: &Child, sig: i32) {
+    if let Some(pid) = child.id() {
+        // SAFETY: kill(2) on a child we started and have not reaped.
+        unsafe { libc::kill(pid as i32, sig) };
+    }
+}
+
+async fn stop_child(child: &mut Child, grace: Duration) -> Option<i32> {
+    signal(child, libc::SIGTERM);
+    match tokio::time::timeout(grace, child.wait()).await {
+        Ok(Ok(s)) => s.code(),
+        _ => {
+            let _ = child.kill().await;
+            None
+        }
+    }
+}
+
+fn last_line(path: &Path) -> Option<String> {
+    std::fs::read_to_string(path)
+        .ok()?
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .map(str::to_owned)
+}
+
+fn plant_summary(path: &Path) -> Option<serde_json::Value> {
+    let log = bus::log::read_log(path).ok()?;
+    let (_, m) = log
+        .metadata
+        .iter()
+        .find(|(n, _)| n == "plant-emulator-summary")?;
+    serde_json::from_str(m.get("summary")?).ok()
+}
+
+/// Run one plan in `dir`. Returns None when interrupted by Ctrl-C (both processes stopped,
+/// logs kept).
+async fn run_one(
+    exe: &Path,
+    bus: &BusSpec,
+    plan: &RunPlan,
+    dir: &Path,
+    label: &str,
+) -> Result<(RunOutcome, bool)> {
+    std::fs::create_dir_all(dir)?;
+    let ctl_cfg = dir.join("controller.toml");
+    let plant_cfg = dir.join("plant.toml");
+    std::fs::write(&ctl_cfg, toml::to_string(&plan.controller)?)?;
+    std::fs::write(&plant_cfg, toml::to_string(&plan.plant)?)?;
+    let start = Instant::now();
+    let mut plant = spawn(
+        exe,
+        "plant-emulator",
+        bus,
+        &plant_cfg,
+        &dir.join("plant.mcap"),
+        &dir.join("plant.stderr.txt"),
+    )?;
+    let mut ctl = spawn(
+        exe,
+        "controller",
+        bus,
+        &ctl_cfg,
+        &dir.join("controller.mcap"),
+        &dir.join("controller.stderr.txt"),
+    )?;
+    let mut tick = tokio::time::interval(Duration::from_millis(250));
+    // A live line only where someone watches; a log file gets the final line alone.
+    let show_progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut interrupted = false;
+    let status = loop {
+        tokio::select! {
+            s = ctl.wait() => break s?.code(),
+            _ = tokio::signal::ctrl_c(), if !interrupted => {
+                // The controller sends 0 V and an e-stop and finishes its log on SIGINT.
+                interrupted = true;
+                signal(&ctl, libc::SIGINT);
+            }
+            _ = tick.tick(), if show_progress => {
+                let secs = start.elapsed().as_secs_f64();
+                eprint!("\r  {label:<40} running {secs:5.1} s");
+                let _ = std::io::stderr().flush();
+            }
+        }
+    };
+    let _ = stop_child(&mut plant, Duration::from_secs(5)).await;
+    let wall_s = start.elapsed().as_secs_f64();
+    let cr = if show_progress { "\r" } else { "" };
+    eprintln!(
+        "{cr}  {label:<40} {} in {wall_s:.2} s",
+        if status == Some(0) { "done" } else { "STOPPED" }
+    );
+    let ctl_log = dir.join("controller.mcap");
+    let metrics = if ctl_log.exists() {
+        analyse_controller_log(&ctl_log, 0.0).ok()
+    } else {
+        None
+    };
+    let outcome = RunOutcome {
+        case: plan.case.clone(),
+        law: plan.law.label().to_owned(),
+        dir: dir.to_owned(),
+        controller_exit: status,
+        controller_message: if status == Some(0) {
+            None
+        } else {
+            last_line(&dir.join("controller.stderr.txt"))
+        },
+        wall_s,
+        metrics,
+        plant_summary: plant_summary(&dir.join("plant.mcap")),
+    };
+    Ok((outcome, interrupted))
+}
+
+/// Run a whole scenario into a new directory under `out`.
+pub async fn run_scenario(
+    scenario: &Scenario,
+    bus: &BusSpec,
+    out: &Path,
+) -> Result<(PathBuf, Vec<RunOutcome>, bool)> {
+    let exe = std::env::current_exe().context("cannot find this program's own path")?;
+    let stamp = {
+        let secs = bus::clock::wall_ns() / 1_000_000_000;
+        // UTC date and time, without a date crate: days since the epoch to a civil date.
+        let (d, s) = (secs / 86_400, secs % 86_400);
+        let (y, m, dd) = civil_from_days(d as i64);
+        format!(
+            "{y:04}{m:02}{dd:02}-{:02}{:02}{:02}",
+            s / 3600,
+            s % 3600 / 60,
+            s % 60
+        )
+    };
+    let safe_name: String = scenario
+        .name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let mut root = out.join(format!("{stamp}-{safe_name}"));
+    let mut n = 1;
+    while root.exists() {
+        n += 1;
+        root = out.join(format!("{stamp}-{safe_name}-{n}"));
+    }
+    std::fs::create_dir_all(&root).with_context(|| format!("cannot create {}", root.display()))?;
+    std::fs::write(
+        root.join("scenario.toml"),
+        toml::to_string(&scenario.source)?,
+    )?;
+    let mut outcomes = vec![];
+    let mut interrupted = false;
+    for (i, plan) in scenario.runs.iter().enumerate() {
+        let dir = root.join(format!("{}-{}", plan.case, plan.law.name()));
+        let label = format!(
+            "[{}/{}] {} {}",
+            i + 1,
+            scenario.runs.len(),
+            plan.case,
+            plan.law.label()
+        );
+        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label).await?;
+        outcomes.push(o);
+        if stop {
+            interrupted = true;
+            break;
+        }
+    }
+    std::fs::write(
+        root.join("summary.json"),
+        serde_json::to_string_pretty(&outcomes)?,
+    )?;
+    Ok((root, outcomes, interrupted))
+}
+
+/// Days since 1970-01-01 to (year, month, day), proleptic Gregorian (H. Hinnant's algorithm).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (yoe + era * 400 + i64::from(m <= 2), m, d)
+}
+
+/// Check that a bus opens before anything is created.
+pub fn check_bus(spec: &BusSpec) -> Result<()> {
+    if let BusSpec::SocketCan { .. } = spec {
+        if let Err(e) = spec.open(&[]) {
+            bail!("{:#}", anyhow::Error::from(e));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn civil_dates() {
+        assert_eq!(super::civil_from_days(0), (1970, 1, 1));
+        // 2026-12-12 is day 20799.
+        assert_eq!(super::civil_from_days(20_799), (2026, 12, 12));
+        assert_eq!(super::civil_from_days(11_016), (2000, 2, 29));
+    }
+}

@@ -1,0 +1,283 @@
+//! Scenarios of `hil run`: which cases, which laws, which plant. Built in for the paper, or a
+//! TOML file (see `scenarios/` for examples).
+
+use anyhow::{anyhow, bail, Result};
+use controller::config::{ControllerConfig, Mode};
+use controller::estimator::EstimatorConfig;
+use controller::laws::{Gains, LawKind};
+use controller::scenario::{builtin, MotionFile};
+use controller::trajectory::Trajectory;
+use plant_emulator::config::{EmulatorConfig, ScheduledDisturbance};
+use plant_emulator::disturbance::Disturbance;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// One case of a scenario file: a paper case by name, or a motion of its own.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseFile {
+    pub name: String,
+    pub trajectory: Option<Trajectory>,
+    pub waypoints_csv: Option<String>,
+    pub duration_s: Option<f64>,
+    pub start_in: Option<[f64; 2]>,
+    /// Plant input disturbances of this case (case3 brings its pulse by itself).
+    #[serde(default)]
+    pub disturbances: Vec<ScheduledDisturbance>,
+}
+
+/// A scenario file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    pub name: Option<String>,
+    /// Laws to compare, run one after the other on every case.
+    #[serde(default = "default_laws")]
+    pub laws: Vec<LawKind>,
+    /// table1 or table2.
+    pub params: Option<String>,
+    /// Gain overrides by dotted name (`"hsf.c1" = 10`).
+    #[serde(default)]
+    pub gains: BTreeMap<String, f64>,
+    pub mode: Option<Mode>,
+    pub period_ms: Option<f64>,
+    /// Overrides every case's duration.
+    pub duration_s: Option<f64>,
+    pub estimator: Option<EstimatorConfig>,
+    pub max_voltage: Option<f64>,
+    pub cases: Vec<CaseFile>,
+    /// Plant emulator settings (profile, [plant.axis1], [plant.faults], ...).
+    #[serde(default)]
+    pub plant: EmulatorConfig,
+}
+
+fn default_laws() -> Vec<LawKind> {
+    vec![LawKind::HsfSmc, LawKind::Smc]
+}
+
+/// One process pair to start: a case with a law.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunPlan {
+    pub case: String,
+    pub law: LawKind,
+    pub controller: ControllerConfig,
+    pub plant: EmulatorConfig,
+}
+
+/// A resolved scenario.
+#[derive(Debug, Clone, Serialize)]
+pub struct Scenario {
+    pub name: String,
+    pub source: ScenarioFile,
+    pub runs: Vec<RunPlan>,
+}
+
+pub const BUILTIN: &[(&str, &str)] = &[
+    (
+        "case1",
+        "the paper's case 1 (single sine), HSF-SMC vs SMC, table 1 gains",
+    ),
+    (
+        "case2",
+        "the paper's case 2 (dual sine), HSF-SMC vs SMC, table 1 gains (the default)",
+    ),
+    (
+        "case3",
+        "case 2 with the 0.2 V input pulse at 4.0-4.1 s, HSF-SMC vs SMC",
+    ),
+    (
+        "sim-4.1",
+        "the paper's §4.1 study: cases 2 and 3, SMC vs HSF-SMC vs power-rate, table 1 gains",
+    ),
+    (
+        "sim-4.2",
+        "the paper's §4.2 study: the same with table 2 gains (its SMC K = 0.14 is kept as printed)",
+    ),
+];
+
+fn builtin_file(name: &str) -> Option<ScenarioFile> {
+    let case = |n: &str| CaseFile {
+        name: n.into(),
+        trajectory: None,
+        waypoints_csv: None,
+        duration_s: None,
+        start_in: None,
+        disturbances: vec![],
+    };
+    let base = |cases: Vec<CaseFile>, laws: Vec<LawKind>, params: &str| ScenarioFile {
+        name: Some(name.into()),
+        laws,
+        params: Some(params.into()),
+        gains: BTreeMap::new(),
+        mode: None,
+        period_ms: None,
+        duration_s: None,
+        estimator: None,
+        max_voltage: None,
+        cases,
+        plant: EmulatorConfig::default(),
+    };
+    let study = vec![LawKind::Smc, LawKind::HsfSmc, LawKind::PowerRate];
+    Some(match name {
+        "case1" | "case2" | "case3" => base(vec![case(name)], default_laws(), "table1"),
+        "sim-4.1" => base(vec![case("case2"), case("case3")], study, "table1"),
+        "sim-4.2" => base(vec![case("case2"), case("case3")], study, "table2"),
+        _ => return None,
+    })
+}
+
+/// A built-in name or a TOML file.
+pub fn load(name_or_file: &str) -> Result<Scenario> {
+    if let Some(f) = builtin_file(name_or_file) {
+        return resolve(f, Path::new("."));
+    }
+    let path = Path::new(name_or_file);
+    if !path.exists() {
+        let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+        bail!(
+            "unknown scenario '{name_or_file}': expected {} or a TOML file",
+            names.join(", ")
+        );
+    }
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow!("cannot read scenario {}: {e}", path.display()))?;
+    let mut file: ScenarioFile = toml::from_str(&text).map_err(|e| {
+        let line = e.span().map(|s| text[..s.start].lines().count().max(1));
+        anyhow!(
+            "bad scenario {}{}: {}",
+            path.display(),
+            line.map_or(String::new(), |l| format!(" line {l}")),
+            e.message()
+        )
+    })?;
+    if file.name.is_none() {
+        file.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+    }
+    resolve(file, path)
+}
+
+fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
+    if file.laws.is_empty() {
+        bail!("scenario has no laws");
+    }
+    if file.cases.is_empty() {
+        bail!("scenario has no cases");
+    }
+    let params = file.params.clone().unwrap_or_else(|| "table1".into());
+    let mut gains = Gains::preset(&params)
+        .ok_or_else(|| anyhow!("unknown parameter set '{params}': expected table1 or table2"))?;
+    for (k, v) in &file.gains {
+        gains.set(k, *v).map_err(|e| anyhow!(e))?;
+    }
+    let mut runs = vec![];
+    for c in &file.cases {
+        let motion = match (builtin(&c.name), &c.trajectory, &c.waypoints_csv) {
+            (Some(m), None, None) => m,
+            _ => MotionFile {
+                name: Some(c.name.clone()),
+                trajectory: c.trajectory.clone(),
+                waypoints_csv: c.waypoints_csv.clone(),
+                duration_s: c.duration_s,
+                start_in: c.start_in,
+            }
+            .resolve(path)
+            .map_err(|e| anyhow!("case '{}': {e}", c.name))?,
+        };
+        let mut plant = file.plant.clone();
+        plant.disturbances.extend(c.disturbances.iter().cloned());
+        if c.name == "case3" && c.trajectory.is_none() {
+            plant.disturbances.push(ScheduledDisturbance {
+                axis: None,
+                disturbance: Disturbance::PAPER_CASE3,
+            });
+        }
+        for &law in &file.laws {
+            let mut cc = ControllerConfig {
+                law,
+                params: params.clone(),
+                gains,
+                trajectory: motion.trajectory.clone(),
+                scenario: c.name.clone(),
+                duration_s: file
+                    .duration_s
+                    .or(c.duration_s)
+                    .unwrap_or(motion.duration_s),
+                start_in: c.start_in.unwrap_or(motion.start_in),
+                ..ControllerConfig::default()
+            };
+            if let Some(m) = file.mode {
+                cc.mode = m;
+            }
+            if let Some(p) = file.period_ms {
+                cc.period_ms = p;
+            }
+            if let Some(e) = file.estimator {
+                cc.estimator = e;
+            }
+            if let Some(v) = file.max_voltage {
+                cc.max_voltage = v;
+            }
+            cc.validate()
+                .map_err(|e| anyhow!("case '{}', {}: {e}", c.name, law.label()))?;
+            cc.check_motion().map_err(|e| {
+                anyhow!(
+                    "case '{}': trajectory rejected by the kinematic guard: {e}",
+                    c.name
+                )
+            })?;
+            let mut p = plant.clone();
+            p.mode = match cc.mode {
+                Mode::Lockstep => plant_emulator::Mode::Lockstep,
+                Mode::Realtime => plant_emulator::Mode::Realtime,
+            };
+            p.period_ms = cc.period_ms;
+            p.initial_angles_rad = cc.start_angles().map_err(|e| anyhow!(e))?;
+            p.validate()
+                .map_err(|e| anyhow!("case '{}': plant: {e}", c.name))?;
+            runs.push(RunPlan {
+                case: c.name.clone(),
+                law,
+                controller: cc,
+                plant: p,
+            });
+        }
+    }
+    Ok(Scenario {
+        name: file.name.clone().unwrap_or_else(|| "scenario".into()),
+        source: file,
+        runs,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_resolve_to_the_paper_studies() {
+        let s = load("sim-4.1").unwrap();
+        assert_eq!(s.runs.len(), 6);
+        assert!(s
+            .runs
+            .iter()
+            .filter(|r| r.case == "case3")
+            .all(|r| r.plant.disturbances.len() == 1));
+        assert!(s
+            .runs
+            .iter()
+            .filter(|r| r.case == "case2")
+            .all(|r| r.plant.disturbances.is_empty()));
+        let s = load("sim-4.2").unwrap();
+        assert_eq!(s.runs[0].controller.gains.smc.k, 0.14);
+        let d = load("case2").unwrap();
+        assert_eq!(
+            d.runs.iter().map(|r| r.law).collect::<Vec<_>>(),
+            vec![LawKind::HsfSmc, LawKind::Smc]
+        );
+        assert!(load("case9")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown scenario 'case9'"));
+    }
+}

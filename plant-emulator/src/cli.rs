@@ -1,0 +1,183 @@
+//! The `plant-emulator` command line: two SRV02 servos answering the pantograph protocol.
+
+use crate::config::{EmulatorConfig, Mode, ScheduledDisturbance};
+use crate::disturbance::Disturbance;
+use crate::run::{run, RunOptions};
+use anyhow::{bail, Context, Result};
+use bus::BusSpec;
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Two Quanser SRV02 servos (quantised encoders, amplifier saturation, friction, hard stops,
+/// disturbances, a command watchdog) behind the pantograph CAN protocol. Options override the
+/// TOML file given with --config, which overrides the defaults.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Cli {
+    /// Bus to serve: socketcan:IFACE (e.g. socketcan:vcan0) or local[:NAME].
+    #[arg(long)]
+    bus: String,
+    /// TOML configuration file (same fields as the options, plus per-axis overrides in
+    /// [axis1]/[axis2], [[disturbances]] and [faults]).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Plant profile: nominal (the paper), with-links, realistic, six-volt.
+    #[arg(long)]
+    profile: Option<String>,
+    /// lockstep (one period per SYNC, deterministic) or realtime (follows the wall clock).
+    #[arg(long)]
+    mode: Option<Mode>,
+    /// MCAP log of the bus traffic and the plant's truth.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Control period in ms (lock-step: how far one SYNC advances time).
+    #[arg(long)]
+    period_ms: Option<f64>,
+    /// Integration sub-step in ms.
+    #[arg(long)]
+    substep_ms: Option<f64>,
+    /// Command watchdog in ms.
+    #[arg(long)]
+    watchdog_ms: Option<f64>,
+    /// Absolute joint angles at power-up, rad, as THETA1,THETA2 (default: IK of (5, 5) in).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    initial_angles: Option<Vec<f64>>,
+    /// The paper's case 3 disturbance: +0.2 V on both inputs for t in [4.0, 4.1) s.
+    #[arg(long)]
+    case3_impulse: bool,
+    /// Seed of the fault injection.
+    #[arg(long)]
+    fault_seed: Option<u64>,
+    /// Probability of dropping each outgoing feedback frame.
+    #[arg(long)]
+    drop_probability: Option<f64>,
+    /// Probability of sending a feedback frame twice.
+    #[arg(long)]
+    duplicate_probability: Option<f64>,
+    /// Probability of flipping one bit of a feedback frame.
+    #[arg(long)]
+    corrupt_probability: Option<f64>,
+    /// Probability of holding a feedback frame back by --delay-ms.
+    #[arg(long)]
+    delay_probability: Option<f64>,
+    #[arg(long)]
+    delay_ms: Option<f64>,
+    /// Drop the feedback of these SYNC cycles (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    drop_feedback_at: Option<Vec<u32>>,
+    /// Deliberately wrong DAQ, for the conformance check: the watchdog never trips.
+    #[arg(long)]
+    ignore_watchdog: bool,
+    /// Deliberately wrong DAQ: ESTOP frames are ignored.
+    #[arg(long)]
+    ignore_estop: bool,
+    /// Deliberately wrong DAQ: frames with a bad CRC are acted on.
+    #[arg(long)]
+    accept_bad_crc: bool,
+    /// Stop after this many seconds of wall time (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    max_seconds: Option<f64>,
+}
+
+fn config(cli: &Cli) -> Result<EmulatorConfig> {
+    let mut c = match &cli.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            EmulatorConfig::from_toml(&text)
+                .map_err(|e| anyhow::anyhow!("bad config {}: {e}", path.display()))?
+        }
+        None => EmulatorConfig::default(),
+    };
+    macro_rules! set {
+        ($field:expr, $opt:expr) => {
+            if let Some(v) = $opt.clone() {
+                $field = v;
+            }
+        };
+    }
+    set!(c.profile, cli.profile);
+    set!(c.mode, cli.mode);
+    set!(c.period_ms, cli.period_ms);
+    set!(c.substep_ms, cli.substep_ms);
+    set!(c.watchdog_ms, cli.watchdog_ms);
+    set!(c.faults.seed, cli.fault_seed);
+    set!(c.faults.drop_probability, cli.drop_probability);
+    set!(c.faults.duplicate_probability, cli.duplicate_probability);
+    set!(c.faults.corrupt_probability, cli.corrupt_probability);
+    set!(c.faults.delay_probability, cli.delay_probability);
+    set!(c.faults.delay_ms, cli.delay_ms);
+    set!(c.faults.drop_feedback_at_cycles, cli.drop_feedback_at);
+    if let Some(a) = &cli.initial_angles {
+        c.initial_angles_rad = [a[0], a[1]];
+    }
+    if cli.case3_impulse {
+        c.disturbances.push(ScheduledDisturbance {
+            axis: None,
+            disturbance: Disturbance::PAPER_CASE3,
+        });
+    }
+    c.faults.ignore_watchdog |= cli.ignore_watchdog;
+    c.faults.ignore_estop |= cli.ignore_estop;
+    c.faults.accept_bad_crc |= cli.accept_bad_crc;
+    c.validate()?;
+    Ok(c)
+}
+
+/// Run the command line `args` (program name first); returns the exit status.
+pub fn main_with_args<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    bus::init_tracing();
+    match real_main(cli) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("plant-emulator: {e:#}");
+            2
+        }
+    }
+}
+
+fn real_main(cli: Cli) -> Result<()> {
+    let config = config(&cli)?;
+    let bus = BusSpec::parse(&cli.bus)?;
+    let max_wall = match cli.max_seconds {
+        Some(s) if !(s.is_finite() && s > 0.0) => bail!("--max-seconds must be positive, got {s}"),
+        Some(s) => Some(Duration::from_secs_f64(s)),
+        None => None,
+    };
+    bus::shutdown::install();
+    // Opened before the log is created: a bus that cannot be opened leaves no log behind.
+    let raw = bus.open(&[])?;
+    let result = run(
+        RunOptions {
+            log: cli.log.clone(),
+            config,
+            max_wall,
+            stop: None,
+        },
+        raw,
+    );
+    match result {
+        Ok(summary) => {
+            eprintln!(
+                "plant-emulator: answered {} SYNCs, rejected {} frames, {:.3} s simulated",
+                summary.syncs_answered,
+                summary.rejected.values().sum::<u64>(),
+                summary.node_time_s
+            );
+            Ok(())
+        }
+        Err(e) => Err(e),
+    }
+}
