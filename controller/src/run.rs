@@ -273,13 +273,18 @@ fn control_inner(
         Ok(last)
     };
     let startup = cfg.safety.startup_timeout_ms;
-    if wait_state(link, startup, None)?.is_none() {
-        if bus::shutdown::requested() {
-            return Err(RunError::Interrupted {
-                cycle: 0,
-                signal: bus::shutdown::signal(),
-            });
+    let interrupted = |link: &mut Link| {
+        link.send_safe_stop(EStopReason::Operator);
+        RunError::Interrupted {
+            cycle: 0,
+            signal: bus::shutdown::signal(),
         }
+    };
+    let first = wait_state(link, startup, None)?;
+    if bus::shutdown::requested() {
+        return Err(interrupted(link));
+    }
+    if first.is_none() {
         return Err(RunError::NoDaq {
             bus: bus_name.to_owned(),
             ms: startup,
@@ -290,6 +295,9 @@ fn control_inner(
         watchdog_ms: cfg.safety.daq_watchdog_ms,
     }))?;
     let state = wait_state(link, 1000.0, Some(NodeState::Operational))?;
+    if bus::shutdown::requested() {
+        return Err(interrupted(link));
+    }
     if state != Some(NodeState::Operational) {
         return Err(RunError::NotEnabled { state });
     }

@@ -98,7 +98,10 @@ impl Trajectory {
                         points_in.len()
                     ));
                 }
-                if let Some(w) = times_s.windows(2).find(|w| !(w[1] > w[0])) {
+                if let Some(w) = times_s
+                    .windows(2)
+                    .find(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
+                {
                     return Err(format!(
                         "waypoint times must increase, got {} then {}",
                         w[0], w[1]

@@ -15,6 +15,7 @@ use plant_emulator::disturbance::Disturbance;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+#[derive(Debug)]
 pub struct Outcome {
     pub records: Vec<CycleRecord>,
     pub summary: controller::run::RunSummary,

@@ -129,7 +129,7 @@ fn run_cmd(
     scenario: &str,
     bus: Option<&str>,
     uml: bool,
-    out: &PathBuf,
+    out: &std::path::Path,
     laws: Option<Vec<controller::laws::LawKind>>,
     duration: Option<f64>,
     mode: Option<controller::config::Mode>,

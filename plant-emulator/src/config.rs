@@ -311,6 +311,17 @@ impl EmulatorConfig {
     }
 }
 
+/// A TOML error as one line: where, and what.
+pub fn one_line_toml_error(e: &toml::de::Error) -> String {
+    let first = e
+        .to_string()
+        .lines()
+        .next()
+        .unwrap_or("bad TOML")
+        .to_owned();
+    format!("{first} ({})", e.message())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -381,15 +392,4 @@ volts = -0.1
         let back: EmulatorConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
     }
-}
-
-/// A TOML error as one line: where, and what.
-pub fn one_line_toml_error(e: &toml::de::Error) -> String {
-    let first = e
-        .to_string()
-        .lines()
-        .next()
-        .unwrap_or("bad TOML")
-        .to_owned();
-    format!("{first} ({})", e.message())
 }

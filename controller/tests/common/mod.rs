@@ -1,0 +1,91 @@
+#![allow(dead_code)]
+//! A scripted DAQ on the in-process bus: answers SYNC and heartbeats like the real thing until
+//! told to misbehave, and keeps every frame it heard.
+
+use bus::inproc::InProcBus;
+use bus::{BusEvent, CanBus};
+use protocol::e2e::CounterSource;
+use protocol::messages::{FeedbackStatus, PROTOCOL_VERSION};
+use protocol::{
+    decode, encode, CanFrame, ControlRequest, FaultBits, Feedback, Heartbeat, Message, NodeId,
+    NodeState,
+};
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+#[derive(Clone, Copy, Default)]
+pub struct Script {
+    /// Stop answering SYNC from this cycle on.
+    pub silent_from: Option<u16>,
+    /// Stop sending heartbeats from this cycle on.
+    pub no_heartbeat_from: Option<u16>,
+    /// Report a tripped watchdog in the heartbeat from this cycle on.
+    pub fault_from: Option<u16>,
+}
+
+pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<Vec<CanFrame>> {
+    std::thread::spawn(move || {
+        let mut heard = vec![];
+        let mut alive: BTreeMap<u16, CounterSource> = BTreeMap::new();
+        let mut next = |id: u16| alive.entry(id).or_default().next_value();
+        let mut state = NodeState::Ready;
+        let hb = |state: NodeState, fault: bool| {
+            Message::Heartbeat(Heartbeat {
+                node: NodeId::Daq,
+                state,
+                faults: FaultBits {
+                    watchdog_tripped: fault,
+                    ..Default::default()
+                },
+                rejected_frames: 0,
+                protocol_version: PROTOCOL_VERSION,
+            })
+        };
+        let m = hb(state, false);
+        bus.send(&encode(&m, next(m.id()))).unwrap();
+        // Ends when the controller has been quiet for a second.
+        while let Ok(Some(BusEvent::Frame(f))) = bus.recv(Some(Duration::from_secs(1))) {
+            heard.push(f.frame);
+            let Ok(d) = decode(&f.frame) else { continue };
+            match d.message {
+                Message::NodeControl(nc) if nc.request == ControlRequest::Enable => {
+                    state = NodeState::Operational;
+                    let m = hb(state, false);
+                    bus.send(&encode(&m, next(m.id()))).unwrap();
+                }
+                Message::Sync(s) => {
+                    let k = s.cycle;
+                    if script.no_heartbeat_from.is_none_or(|c| k < c) && k % 100 == 0 {
+                        let m = hb(state, script.fault_from.is_some_and(|c| k >= c));
+                        bus.send(&encode(&m, next(m.id()))).unwrap();
+                    }
+                    if script.fault_from.is_some_and(|c| k == c) {
+                        let m = hb(NodeState::Fault, true);
+                        bus.send(&encode(&m, next(m.id()))).unwrap();
+                    }
+                    if script.silent_from.is_none_or(|c| k < c) {
+                        let fb = Message::Feedback(Feedback {
+                            sync_echo: k as u8,
+                            counts: [0, 0],
+                            status: FeedbackStatus::default(),
+                        });
+                        bus.send(&encode(&fb, next(fb.id()))).unwrap();
+                    }
+                }
+                _ => {}
+            }
+        }
+        heard
+    })
+}
+
+/// The controller's last frames as the DAQ heard them, decoded.
+pub fn tail(heard: &[CanFrame], n: usize) -> Vec<Message> {
+    heard
+        .iter()
+        .rev()
+        .take(n)
+        .rev()
+        .filter_map(|f| decode(f).ok().map(|d| d.message))
+        .collect()
+}

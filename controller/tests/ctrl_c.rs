@@ -1,0 +1,52 @@
+//! Ctrl-C (the process-wide stop flag SIGINT sets) ends at 0 V with an e-stop and a finished log.
+//! Its own test binary: the flag is process-wide.
+
+mod common;
+
+use bus::inproc::InProcHub;
+use common::{fake_daq, tail, Script};
+use controller::config::ControllerConfig;
+use controller::run::{run, RunError, RunOptions};
+use protocol::{Command, EStopReason, Message};
+
+#[test]
+fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
+    let hub = InProcHub::new();
+    let ctl = hub.endpoint("controller");
+    let daq = fake_daq(hub.endpoint("daq"), Script::default());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("c.mcap");
+    let stopper = std::thread::spawn(|| {
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        bus::shutdown::request();
+    });
+    let cfg = ControllerConfig {
+        duration_s: 3600.0,
+        mode: controller::Mode::Realtime,
+        ..Default::default()
+    };
+    let result = run(
+        RunOptions {
+            config: cfg,
+            log: Some(path.clone()),
+        },
+        Box::new(ctl),
+    );
+    stopper.join().unwrap();
+    assert!(
+        matches!(result, Err(RunError::Interrupted { .. })),
+        "{result:?}"
+    );
+    let last = tail(&daq.join().unwrap(), 2);
+    assert_eq!(last[0], Message::Command(Command::zero()));
+    assert!(matches!(last[1], Message::EStop(e) if e.reason == EStopReason::Operator));
+    let log = bus::log::read_log(&path).unwrap();
+    assert!(log.complete, "the log was finished");
+    let events: Vec<String> = log
+        .decode::<bus::log::EventRecord>(bus::log::EVENTS_TOPIC)
+        .unwrap()
+        .into_iter()
+        .map(|(_, e)| e.kind)
+        .collect();
+    assert!(events.contains(&"stopped".to_owned()), "{events:?}");
+}

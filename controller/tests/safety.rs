@@ -1,0 +1,158 @@
+//! The supervisor ends every bad situation at 0 V with an e-stop, checked on the bus.
+
+mod common;
+
+use bus::inproc::InProcHub;
+use common::{fake_daq, tail, Script};
+use controller::config::ControllerConfig;
+use controller::run::{run, RunError, RunOptions};
+use protocol::{Command, EStopReason, Message};
+
+fn run_against(
+    script: Script,
+    cfg: ControllerConfig,
+) -> (Result<controller::run::RunSummary, RunError>, Vec<Message>) {
+    let hub = InProcHub::new();
+    // The controller's endpoint first, so it hears the DAQ's first heartbeat.
+    let ctl = hub.endpoint("controller");
+    let daq = fake_daq(hub.endpoint("daq"), script);
+    let result = run(
+        RunOptions {
+            config: cfg,
+            log: None,
+        },
+        Box::new(ctl),
+    );
+    let heard = daq.join().unwrap();
+    (result, tail(&heard, 2))
+}
+
+fn short() -> ControllerConfig {
+    ControllerConfig {
+        duration_s: 2.0,
+        safety: controller::config::SafetyConfig {
+            lockstep_feedback_timeout_ms: 20.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+fn assert_safe_stop(last: &[Message], reason: EStopReason) {
+    assert_eq!(last.len(), 2, "{last:?}");
+    assert_eq!(
+        last[0],
+        Message::Command(Command::zero()),
+        "0 V, disabled, before the e-stop"
+    );
+    match last[1] {
+        Message::EStop(e) => assert_eq!((e.reason, e.source), (reason, 1)),
+        ref other => panic!("expected the e-stop last, got {other:?}"),
+    }
+}
+
+#[test]
+fn stale_feedback_stops_after_five_cycles() {
+    let (result, last) = run_against(
+        Script {
+            silent_from: Some(300),
+            ..Default::default()
+        },
+        short(),
+    );
+    match result {
+        Err(RunError::SafetyStop {
+            cycle,
+            reason,
+            detail,
+        }) => {
+            // Cycles 300..=304 have no feedback: the fifth missing one is cycle 304.
+            assert_eq!((cycle, reason), (304, EStopReason::StaleFeedback));
+            assert!(
+                detail.contains("no valid feedback for 5 cycles"),
+                "{detail}"
+            );
+        }
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+    assert_safe_stop(&last, EStopReason::StaleFeedback);
+}
+
+#[test]
+fn a_lost_heartbeat_stops_the_run() {
+    let (result, last) = run_against(
+        Script {
+            no_heartbeat_from: Some(500),
+            ..Default::default()
+        },
+        short(),
+    );
+    match result {
+        // The last heartbeat came at cycle 400; the timeout is 350 ms of node time.
+        Err(RunError::SafetyStop { cycle, reason, .. }) => {
+            assert_eq!(reason, EStopReason::HeartbeatLost);
+            assert_eq!(cycle, 751);
+        }
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+    assert_safe_stop(&last, EStopReason::HeartbeatLost);
+}
+
+#[test]
+fn a_latched_daq_fault_stops_the_run() {
+    let (result, last) = run_against(
+        Script {
+            fault_from: Some(250),
+            ..Default::default()
+        },
+        short(),
+    );
+    match result {
+        Err(RunError::SafetyStop {
+            cycle,
+            reason,
+            detail,
+        }) => {
+            assert_eq!((cycle, reason), (250, EStopReason::PeerFault));
+            assert!(detail.contains("watchdog tripped: true"), "{detail}");
+        }
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+    assert_safe_stop(&last, EStopReason::PeerFault);
+}
+
+#[test]
+fn a_normal_end_disables_the_daq_without_an_estop() {
+    let (result, last) = run_against(Script::default(), short());
+    let s = result.unwrap();
+    assert_eq!(s.cycles, 2000);
+    assert_eq!(last[0], Message::Command(Command::zero()));
+    assert!(
+        matches!(last[1], Message::NodeControl(nc) if nc.request == protocol::ControlRequest::Disable)
+    );
+}
+
+#[test]
+fn no_daq_is_a_clear_error() {
+    let hub = InProcHub::new();
+    let cfg = ControllerConfig {
+        safety: controller::config::SafetyConfig {
+            startup_timeout_ms: 200.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let err = run(
+        RunOptions {
+            config: cfg,
+            log: None,
+        },
+        Box::new(hub.endpoint("c")),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("no heartbeat from the DAQ on inproc:c within 200 ms"),
+        "{err}"
+    );
+}
