@@ -18,19 +18,25 @@ echo "== workspace tests (native)"
 cargo test --workspace --all-targets "$@"
 
 echo "== SocketCAN tests on real vcan"
-# Every test binary whose name says vcan holds SocketCAN tests.
-mapfile -t vcan_tests < <(cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null \
-    | python3 -c '
+# Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests
+# run again with the bus under test set to vcan0.
+list_tests() {
+    cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null | python3 -c '
 import json, sys
 for line in sys.stdin:
     m = json.loads(line)
-    if m.get("reason") == "compiler-artifact" and m.get("executable") and "vcan" in m["target"]["name"]:
-        print(m["executable"])')
+    if m.get("reason") == "compiler-artifact" and m.get("executable"):
+        name, pkg = m["target"]["name"], m["package_id"]
+        if "vcan" in name or ("hil-tests" in pkg and m["target"]["kind"] == ["test"]):
+            print(m["executable"])'
+}
+mapfile -t vcan_tests < <(list_tests "$@")
 [ ${#vcan_tests[@]} -gt 0 ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
 run_vcan_tests() {
     for t in "${vcan_tests[@]}"; do
         # One at a time: the tests share vcan0.
-        PANTOGRAPH_REQUIRE_VCAN=1 "$t" --test-threads=1 --color never
+        PANTOGRAPH_REQUIRE_VCAN=1 PANTOGRAPH_TEST_BUS=socketcan:vcan0 PANTOGRAPH_SKIP_BUILD=1 \
+            "$t" --test-threads=1 --color never
     done
 }
 if ./vcan-setup.sh --check vcan0; then

@@ -1,1 +1,207 @@
+//! Helpers of the end-to-end tests: the built binaries, the bus under test, runs of `hil` and
+//! reading their logs back.
+//!
+//! The bus is the user-space bus unless `PANTOGRAPH_TEST_BUS` names another (the test script
+//! sets `socketcan:vcan0` inside the UML guest), so the same tests run on both.
 
+use bus::log::{read_log, CanFrameRecord, LogContents};
+use controller::record::{CycleRecord, RECORD_TOPIC};
+use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Once;
+
+static BUILD: Once = Once::new();
+static SERIAL: AtomicU32 = AtomicU32::new(0);
+
+/// The directory of the workspace's built binaries (beside this test's `deps/`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target profile directory")
+        .to_path_buf()
+}
+
+/// A workspace binary, brought up to date first (`cargo test -p hil-tests` alone does not
+/// build other packages' binaries); `PANTOGRAPH_SKIP_BUILD=1` skips that where the binaries
+/// are known to be fresh (the test script inside the UML guest).
+pub fn binary(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    BUILD.call_once(|| {
+        if std::env::var_os("PANTOGRAPH_SKIP_BUILD").is_none() {
+            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+            let release = bin_dir().ends_with("release");
+            let mut cmd = Command::new(cargo);
+            cmd.args(["build", "-p", "hil", "-p", "bus", "--bins"]);
+            if release {
+                cmd.arg("--release");
+            }
+            assert!(
+                cmd.status().expect("run cargo build").success(),
+                "cargo build of the binaries failed"
+            );
+        }
+    });
+    assert!(path.exists(), "{} is missing", path.display());
+    path
+}
+
+/// The bus under test; on the user-space bus a fresh one per call, so tests never share.
+pub fn test_bus(tag: &str) -> String {
+    match std::env::var("PANTOGRAPH_TEST_BUS") {
+        Ok(b) if !b.is_empty() => b,
+        _ => format!(
+            "local:t-{tag}-{}-{}",
+            std::process::id(),
+            SERIAL.fetch_add(1, Ordering::SeqCst)
+        ),
+    }
+}
+
+/// Whether the bus under test is real SocketCAN.
+pub fn on_socketcan() -> bool {
+    test_bus("probe").starts_with("socketcan:")
+}
+
+/// Run `hil ARGS...` to completion.
+pub fn hil(args: &[&str]) -> Output {
+    Command::new(binary("hil"))
+        .args(args)
+        .output()
+        .expect("run hil")
+}
+
+/// Write a scenario file into `dir` and run it with `hil run`; returns the run directory.
+pub fn run_scenario(dir: &Path, name: &str, toml_text: &str, bus: &str) -> (PathBuf, Output) {
+    let file = dir.join(format!("{name}.toml"));
+    std::fs::write(&file, toml_text).unwrap();
+    let out_dir = dir.join("runs");
+    let out = hil(&[
+        "run",
+        file.to_str().unwrap(),
+        "--bus",
+        bus,
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let run_dir = std::fs::read_dir(&out_dir)
+        .ok()
+        .and_then(|mut d| {
+            d.find_map(|e| {
+                e.ok()
+                    .map(|e| e.path())
+                    .filter(|p| p.is_dir() && p.to_string_lossy().contains(name))
+            })
+        })
+        .unwrap_or_else(|| {
+            panic!(
+                "no run directory for {name}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    (run_dir, out)
+}
+
+/// The controller's cycles from a log.
+pub fn cycles(log: &LogContents) -> Vec<CycleRecord> {
+    log.decode::<CycleRecord>(RECORD_TOPIC)
+        .unwrap()
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect()
+}
+
+/// The emulator's truth samples from a log.
+pub fn truth(log: &LogContents) -> Vec<TruthRecord> {
+    log.decode::<TruthRecord>(TRUTH_TOPIC)
+        .unwrap()
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect()
+}
+
+/// Every raw frame in a log: (sent by this node, ID, data), in order.
+pub fn frames(log: &LogContents) -> Vec<(bool, u32, Vec<u8>)> {
+    let mut out = vec![];
+    for t in log
+        .topics()
+        .into_iter()
+        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
+    {
+        out.extend(
+            log.decode::<CanFrameRecord>(&t)
+                .unwrap()
+                .into_iter()
+                .map(|(_, f)| (f.transmitted, f.id, f.data)),
+        );
+    }
+    out
+}
+
+/// The decoded messages of the loop itself, with their direction: from the first SYNC to the
+/// closing NODE_CONTROL (Disable). What comes before (heartbeats while the processes start,
+/// whose number follows the wall clock and so shifts the heartbeats' alive counters) and
+/// after (the emulator's shutdown) is not part of the simulation. A frame that does not
+/// decode is kept as its raw bytes.
+pub fn loop_frames(log: &LogContents) -> Vec<(bool, u32, String)> {
+    let all: Vec<(bool, u32, String)> = frames(log)
+        .into_iter()
+        .map(|(tx, id, data)| {
+            let text = protocol::CanFrame::new(id as u16, &data)
+                .and_then(|f| protocol::decode(&f).ok())
+                .map_or_else(
+                    || format!("raw {data:02X?}"),
+                    |d| format!("{:?}", d.message),
+                );
+            (tx, id, text)
+        })
+        .collect();
+    let sync = u32::from(protocol::id::SYNC);
+    let control = u32::from(protocol::id::NODE_CONTROL);
+    let first = all
+        .iter()
+        .position(|f| f.1 == sync)
+        .expect("a SYNC in the log");
+    let last = all
+        .iter()
+        .rposition(|f| f.1 == control)
+        .filter(|&l| l > first)
+        .unwrap_or(all.len() - 1);
+    all[first..=last].to_vec()
+}
+
+pub fn log_of(dir: &Path, run: &str, which: &str) -> LogContents {
+    read_log(&dir.join(run).join(format!("{which}.mcap")))
+        .unwrap_or_else(|e| panic!("{run}/{which}.mcap: {e}"))
+}
+
+/// A metadata summary (JSON) written at the end of a log.
+pub fn summary(log: &LogContents, name: &str) -> serde_json::Value {
+    let (_, m) = log
+        .metadata
+        .iter()
+        .find(|(n, _)| n == name)
+        .unwrap_or_else(|| panic!("no {name} in the log"));
+    serde_json::from_str(&m["summary"]).unwrap()
+}
+
+/// Per-joint signal from cycle records.
+pub fn joint(records: &[CycleRecord], j: usize, f: impl Fn(&CycleRecord) -> &Vec<f64>) -> Vec<f64> {
+    records.iter().map(|r| f(r)[j]).collect()
+}
+
+/// Panics naming the first place where two frame streams differ.
+pub fn assert_same_frames<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b: &[T]) {
+    if let Some(i) = (0..a.len().min(b.len())).find(|&i| a[i] != b[i]) {
+        let around = |s: &[T]| format!("{:?}", &s[i.saturating_sub(2)..(i + 3).min(s.len())]);
+        panic!(
+            "{what}: frame streams differ first at {i} of {}: {} vs {}",
+            a.len(),
+            around(a),
+            around(b)
+        );
+    }
+    assert_eq!(a.len(), b.len(), "{what}: frame counts differ");
+}

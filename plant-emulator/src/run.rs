@@ -192,6 +192,22 @@ fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> anyhow::Res
         io.send_all(out)?;
         io.log_node(node)?;
     }
+    // Frames already received are still handled (a controller's last command and disable
+    // arrive just before the stop request of a supervisor that saw it exit).
+    for _ in 0..10_000 {
+        match io.bus.recv(Some(Duration::ZERO))? {
+            Some(BusEvent::Frame(rx)) => {
+                let t = match node.mode() {
+                    Mode::Realtime => node_now(),
+                    Mode::Lockstep => node.now_ns(),
+                };
+                let out = node.on_frame(&rx.frame, t);
+                io.send_all(out)?;
+            }
+            Some(BusEvent::Error(_)) => {}
+            None => break,
+        }
+    }
     io.log_node(node)?;
     Ok(())
 }
