@@ -345,13 +345,16 @@ fn control_inner(
                 break;
             };
             let BusEvent::Frame(f) = ev else { continue };
-            match link.rx.accept(&f.frame).map(|a| a.message) {
-                Ok(Message::Feedback(fb)) if fb.sync_echo == k as u8 => {
+            // Feedback counts only when it echoes this cycle's SYNC.
+            let current =
+                |m: &Message| !matches!(m, Message::Feedback(fb) if fb.sync_echo != k as u8);
+            match link.rx.accept_where(&f.frame, current).map(|a| a.message) {
+                Ok(Message::Feedback(fb)) => {
                     feedback = Some(fb);
                     t_feedback = monotonic_ns();
                     break;
                 }
-                Ok(Message::Feedback(_)) => summary.stale_echo += 1,
+                Err(protocol::RxError::NotCurrent { .. }) => summary.stale_echo += 1,
                 Ok(Message::Heartbeat(h)) if h.node == NodeId::Daq => {
                     if let Some(s) = core.on_daq_heartbeat(t_s, &h) {
                         stop.get_or_insert(s);

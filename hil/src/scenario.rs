@@ -46,6 +46,8 @@ pub struct ScenarioFile {
     pub duration_s: Option<f64>,
     pub estimator: Option<EstimatorConfig>,
     pub max_voltage: Option<f64>,
+    /// The controller's supervisor limits ([safety] table).
+    pub safety: Option<controller::config::SafetyConfig>,
     pub cases: Vec<CaseFile>,
     /// Plant emulator settings (profile, [plant.axis1], [plant.faults], ...).
     #[serde(default)]
@@ -115,6 +117,7 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
         duration_s: None,
         estimator: None,
         max_voltage: None,
+        safety: None,
         cases,
         plant: EmulatorConfig::default(),
     };
@@ -217,6 +220,9 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
             }
             if let Some(v) = file.max_voltage {
                 cc.max_voltage = v;
+            }
+            if let Some(s) = file.safety {
+                cc.safety = s;
             }
             cc.validate()
                 .map_err(|e| anyhow!("case '{}', {}: {e}", c.name, law.label()))?;

@@ -63,6 +63,9 @@ struct Cli {
     delay_probability: Option<f64>,
     #[arg(long)]
     delay_ms: Option<f64>,
+    /// Probability of replaying an old feedback frame after a feedback frame.
+    #[arg(long)]
+    replay_probability: Option<f64>,
     /// Drop the feedback of these SYNC cycles (comma-separated).
     #[arg(long, value_delimiter = ',')]
     drop_feedback_at: Option<Vec<u32>>,
@@ -108,6 +111,7 @@ fn config(cli: &Cli) -> Result<EmulatorConfig> {
     set!(c.faults.corrupt_probability, cli.corrupt_probability);
     set!(c.faults.delay_probability, cli.delay_probability);
     set!(c.faults.delay_ms, cli.delay_ms);
+    set!(c.faults.replay_probability, cli.replay_probability);
     set!(c.faults.drop_feedback_at_cycles, cli.drop_feedback_at);
     if let Some(a) = &cli.initial_angles {
         c.initial_angles_rad = [a[0], a[1]];

@@ -16,6 +16,9 @@ pub struct FaultConfig {
     pub duplicate_probability: f64,
     pub corrupt_probability: f64,
     pub delay_probability: f64,
+    /// Probability of sending, after a feedback frame, the feedback of 5 cycles before again
+    /// (a replayed frame: valid CRC, old counter, old SYNC echo).
+    pub replay_probability: f64,
     /// How long a delayed frame is held, ms of node time.
     pub delay_ms: f64,
     /// Feedback frames of these SYNC cycles are dropped.
@@ -42,6 +45,7 @@ impl FaultConfig {
             ("duplicate_probability", self.duplicate_probability),
             ("corrupt_probability", self.corrupt_probability),
             ("delay_probability", self.delay_probability),
+            ("replay_probability", self.replay_probability),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(format!("{name} must be within [0, 1], got {p}"));
@@ -88,9 +92,14 @@ pub enum Outgoing {
 pub struct FaultInjector {
     config: FaultConfig,
     rng: ChaCha8Rng,
-    /// Injected faults by kind: `drop`, `duplicate`, `corrupt`, `delay`.
+    /// Injected faults by kind: `drop`, `duplicate`, `corrupt`, `delay`, `replay`.
     pub counts: BTreeMap<String, u64>,
+    /// The last feedback frames as sent, newest last, for replays.
+    history: std::collections::VecDeque<CanFrame>,
 }
+
+/// How many feedback frames back a replay reaches.
+pub const REPLAY_DEPTH: usize = 5;
 
 impl FaultInjector {
     pub fn new(config: FaultConfig) -> Self {
@@ -98,6 +107,7 @@ impl FaultInjector {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             config,
             counts: BTreeMap::new(),
+            history: std::collections::VecDeque::new(),
         }
     }
 
@@ -123,15 +133,29 @@ impl FaultInjector {
             return Outgoing::Now(vec![frame]);
         }
         // One draw per decision, always in the same order, so a seed fixes the whole run.
-        let (d, u, c, l): (f64, f64, f64, f64) = (
-            self.rng.random(),
-            self.rng.random(),
-            self.rng.random(),
-            self.rng.random(),
-        );
+        let draws: [f64; 5] = std::array::from_fn(|_| self.rng.random());
+        let [d, u, c, l, r] = draws;
+        let replay = (feedback_cycle.is_some()
+            && r < self.config.replay_probability
+            && self.history.len() == REPLAY_DEPTH)
+            .then(|| self.history.front().copied())
+            .flatten();
+        if feedback_cycle.is_some() {
+            self.history.push_back(frame);
+            if self.history.len() > REPLAY_DEPTH {
+                self.history.pop_front();
+            }
+        }
+        if replay.is_some() {
+            self.count("replay");
+        }
+        let with_replay = |mut v: Vec<CanFrame>| {
+            v.extend(replay);
+            v
+        };
         if d < self.config.drop_probability {
             self.count("drop");
-            return Outgoing::Now(vec![]);
+            return Outgoing::Now(with_replay(vec![]));
         }
         let mut frame = frame;
         if c < self.config.corrupt_probability && !frame.is_empty() {
@@ -145,9 +169,9 @@ impl FaultInjector {
         }
         if u < self.config.duplicate_probability {
             self.count("duplicate");
-            return Outgoing::Now(vec![frame, frame]);
+            return Outgoing::Now(with_replay(vec![frame, frame]));
         }
-        Outgoing::Now(vec![frame])
+        Outgoing::Now(with_replay(vec![frame]))
     }
 
     /// Encoder counts after the encoder faults at `cycle`; `frozen` holds the counts a stuck

@@ -554,6 +554,7 @@ impl EmulatorNode {
             at_stop: self.axes.iter().map(|a| a.at_stop != 0).collect(),
             saturated: self.saturated_since_sync,
             rejected_frames: self.rejected_total(),
+            last_command_s: self.last_command_ns as f64 / 1e9,
         };
         self.truth.push(rec);
     }

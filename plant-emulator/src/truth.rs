@@ -48,6 +48,9 @@ pub struct TruthRecord {
     /// Frames rejected so far, all reasons.
     #[prost(uint64, tag = "15")]
     pub rejected_frames: u64,
+    /// Node time of the last accepted command, s.
+    #[prost(double, tag = "16")]
+    pub last_command_s: f64,
 }
 
 impl LogSchema for TruthRecord {
@@ -71,6 +74,7 @@ impl LogSchema for TruthRecord {
             field("at_stop", 13, Kind::Bool, true),
             field("saturated", 14, Kind::Bool, false),
             field("rejected_frames", 15, Kind::U64, false),
+            field("last_command_s", 16, Kind::Double, false),
         ]
     }
 }

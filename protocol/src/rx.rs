@@ -15,6 +15,9 @@ pub enum RxError {
     Decode(#[from] DecodeError),
     #[error(transparent)]
     Counter(#[from] CounterError),
+    /// Valid, but not for now: `stale` (late) or `replayed` (an old frame again).
+    #[error("{reason} frame on ID 0x{id:03X}")]
+    NotCurrent { id: u16, reason: &'static str },
 }
 
 impl RxError {
@@ -23,6 +26,7 @@ impl RxError {
             RxError::Decode(e) => e.reason(),
             RxError::Counter(CounterError::Repeated { .. }) => "repeated_counter",
             RxError::Counter(CounterError::Skipped { .. }) => "skipped_counter",
+            RxError::NotCurrent { reason, .. } => reason,
         }
     }
 }
@@ -134,6 +138,48 @@ impl Receiver {
         })
     }
 
+    /// Check a frame whose use also depends on its content: `is_current` says whether the
+    /// message belongs to now (a feedback frame echoing this cycle's SYNC). A frame that is
+    /// in sequence but not current (late) advances the sequence and is rejected as `stale`; a
+    /// frame whose counter jumped and that is not current is an old frame played again: it is
+    /// rejected as `replayed` and leaves the sequence as it was, so the genuine next frame is
+    /// not mistaken for a loss.
+    pub fn accept_where(
+        &mut self,
+        frame: &CanFrame,
+        is_current: impl Fn(&Message) -> bool,
+    ) -> Result<Accepted, RxError> {
+        let before = self.checks.get(&frame.id()).copied();
+        let stats_before = self.stats.clone();
+        let result = self.accept(frame);
+        match result {
+            Ok(a) if is_current(&a.message) => Ok(a),
+            Ok(a) => {
+                let reason = if a.lost_before > 0 {
+                    "replayed"
+                } else {
+                    "stale"
+                };
+                if a.lost_before > 0 {
+                    // Undo: the sequence and the loss count stay as they were.
+                    match before {
+                        Some(c) => self.checks.insert(frame.id(), c),
+                        None => self.checks.remove(&frame.id()),
+                    };
+                    self.stats = stats_before;
+                } else {
+                    self.stats.accepted -= 1;
+                }
+                *self.stats.rejected.entry(reason.to_owned()).or_default() += 1;
+                Err(RxError::NotCurrent {
+                    id: frame.id(),
+                    reason,
+                })
+            }
+            Err(e) => Err(e),
+        }
+    }
+
     /// Forget the sequence of every ID (after a peer restarts).
     pub fn reset_sequences(&mut self) {
         self.checks.clear();
@@ -187,6 +233,41 @@ mod tests {
         rx.accept(&sync(0)).unwrap();
         assert_eq!(rx.accept(&sync(2)).unwrap_err().reason(), "skipped_counter");
         assert_eq!(rx.stats().lost_by_id[&0x080], 1);
+    }
+
+    #[test]
+    fn late_and_replayed_frames_are_told_apart() {
+        let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
+        let current =
+            |want: u16| move |m: &Message| matches!(m, Message::Sync(s) if s.cycle == want);
+        rx.accept_where(&sync(0), current(0)).unwrap();
+        rx.accept_where(&sync(1), current(1)).unwrap();
+        // An old frame played again: its counter jumps, its content is old.
+        let err = rx.accept_where(&sync(10), current(2)).unwrap_err();
+        assert_eq!(err.reason(), "replayed");
+        // The genuine next frame is in sequence: no loss counted.
+        assert_eq!(
+            rx.accept_where(&sync(2), current(2)).unwrap().lost_before,
+            0
+        );
+        // A late frame: in sequence, but not current.
+        assert_eq!(
+            rx.accept_where(&sync(3), current(4)).unwrap_err().reason(),
+            "stale"
+        );
+        assert_eq!(
+            rx.accept_where(&sync(4), current(4)).unwrap().lost_before,
+            0
+        );
+        assert_eq!(rx.stats().lost_total(), 0);
+        assert_eq!(
+            (
+                rx.stats().rejected_for("replayed"),
+                rx.stats().rejected_for("stale")
+            ),
+            (1, 1)
+        );
+        assert_eq!(rx.stats().accepted, 4);
     }
 
     #[test]

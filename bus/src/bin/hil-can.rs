@@ -39,6 +39,19 @@ enum Cmd {
         #[arg(required = true)]
         frames: Vec<String>,
     },
+    /// Put seeded random frames (random IDs, lengths and payloads) on the bus at a rate: foreign
+    /// traffic for robustness tests.
+    Flood {
+        #[arg(long)]
+        bus: BusSpec,
+        /// Frames per second.
+        #[arg(long, default_value_t = 5000.0)]
+        rate: f64,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Answer every valid SYNC with a FEEDBACK frame whose counts are the SYNC cycle and its
     /// negation; announce itself with a DAQ heartbeat first. For bus checks, not a plant.
     Respond {
@@ -112,7 +125,41 @@ fn run(cli: Cli) -> Result<()> {
             count,
             idle_timeout,
         } => respond(bus, count, idle_timeout)?,
+        Cmd::Flood {
+            bus,
+            rate,
+            seconds,
+            seed,
+        } => flood(bus, rate, seconds, seed)?,
     }
+    Ok(())
+}
+
+fn flood(spec: BusSpec, rate: f64, seconds: f64, seed: u64) -> Result<()> {
+    if !(rate.is_finite() && rate > 0.0 && seconds.is_finite() && seconds > 0.0) {
+        bail!("rate and seconds must be positive, got {rate} and {seconds}");
+    }
+    let mut b = spec.open(&[])?;
+    // xorshift64*: a few lines, seeded, enough for junk frames.
+    let mut x = seed.max(1);
+    let mut next = || {
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    };
+    let period_ns = (1e9 / rate) as u64;
+    let start = bus::clock::monotonic_ns();
+    let n = (rate * seconds) as u64;
+    for k in 0..n {
+        bus::clock::sleep_until_monotonic(start + k * period_ns);
+        let r = next();
+        let id = (r & 0x7FF) as u16;
+        let len = ((r >> 11) % 9) as usize;
+        let data = next().to_le_bytes();
+        b.send(&CanFrame::new(id, &data[..len]).expect("11-bit ID, at most 8 bytes"))?;
+    }
+    eprintln!("sent {n} foreign frames");
     Ok(())
 }
 
