@@ -44,12 +44,12 @@ impl ControllerCore {
         let start = cfg.start_angles()?;
         let t = cfg.period_s();
         let (km, tm) = (cfg.gains.km, cfg.gains.tm);
-        let est = || Estimator::new(cfg.estimator, km, tm, t);
+        let est = |j: usize| Estimator::new(cfg.estimator, km, tm, t, start[j]);
         let law = || JointLaw::new(cfg.law, cfg.gains, cfg.max_voltage);
         Ok(Self {
             start,
             rad_per_count: 2.0 * std::f64::consts::PI / f64::from(cfg.counts_per_rev),
-            estimators: [est(), est()],
+            estimators: [est(0), est(1)],
             laws: [law(), law()],
             u_prev: [0.0; 2],
             missing_in_a_row: 0,

@@ -59,13 +59,19 @@ pub enum Estimator {
 }
 
 impl Estimator {
-    pub fn new(cfg: EstimatorConfig, km: f64, tm: f64, period_s: f64) -> Self {
+    /// An estimator that, before its first measurement, believes the shaft at rest at
+    /// `initial_theta` (the power-up pose, where the encoders read zero).
+    pub fn new(cfg: EstimatorConfig, km: f64, tm: f64, period_s: f64, initial_theta: f64) -> Self {
         match cfg {
             EstimatorConfig::FilteredDifference { cutoff_hz } => {
-                Estimator::FilteredDifference(FilteredDifference::new(cutoff_hz, period_s))
+                let mut f = FilteredDifference::new(cutoff_hz, period_s);
+                f.initial = initial_theta;
+                Estimator::FilteredDifference(f)
             }
             EstimatorConfig::Observer { poles_hz } => {
-                Estimator::Observer(Observer::new(km, tm, period_s, poles_hz))
+                let mut o = Observer::new(km, tm, period_s, poles_hz);
+                o.initial = initial_theta;
+                Estimator::Observer(o)
             }
         }
     }
@@ -82,7 +88,7 @@ impl Estimator {
     /// A cycle without a measurement (feedback lost): predict only.
     pub fn predict(&mut self, u_prev: f64) -> (f64, f64) {
         match self {
-            Estimator::FilteredDifference(f) => (f.last.unwrap_or(0.0), f.omega),
+            Estimator::FilteredDifference(f) => (f.last.unwrap_or(f.initial), f.omega),
             Estimator::Observer(o) => o.predict(u_prev),
         }
     }
@@ -90,6 +96,7 @@ impl Estimator {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct FilteredDifference {
+    initial: f64,
     alpha: f64,
     period_s: f64,
     last: Option<f64>,
@@ -101,6 +108,7 @@ impl FilteredDifference {
         // Exact discretisation of 1/(τs + 1): y += (1 − e^(−T/τ))·(x − y).
         let tau = 1.0 / (2.0 * std::f64::consts::PI * cutoff_hz);
         Self {
+            initial: 0.0,
             alpha: -(-period_s / tau).exp_m1(),
             period_s,
             last: None,
@@ -120,6 +128,7 @@ impl FilteredDifference {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observer {
+    initial: f64,
     phi12: f64,
     a: f64,
     gamma: [f64; 2],
@@ -139,6 +148,7 @@ impl Observer {
         let l1 = 1.0 - z[0] * z[1] / a;
         let l2 = (1.0 - l1 + a - (z[0] + z[1])) / phi12;
         Self {
+            initial: 0.0,
             phi12,
             a,
             gamma,
@@ -153,7 +163,7 @@ impl Observer {
     }
 
     fn prior(&self, u: f64) -> [f64; 2] {
-        let [th, om] = self.x.unwrap_or([0.0, 0.0]);
+        let [th, om] = self.x.unwrap_or([self.initial, 0.0]);
         [
             th + self.phi12 * om + self.gamma[0] * u,
             self.a * om + self.gamma[1] * u,

@@ -52,6 +52,9 @@ pub struct RunSummary {
     pub cycles: u64,
     pub feedback_received: u64,
     pub feedback_missing: u64,
+    /// Feedback that never came: cycles without feedback less those whose feedback came late.
+    pub feedback_lost: u64,
+    /// Valid feedback frames not for the current cycle (late, or replayed).
     pub stale_echo: u64,
     pub rejected: BTreeMap<String, u64>,
     pub lost_by_id: BTreeMap<u16, u64>,
@@ -220,6 +223,8 @@ fn control(
     };
     let result = control_inner(&mut core, &mut link, log, summary, &cfg, &bus_name);
     summary.rejected = link.rx.stats().rejected.clone();
+    let late = link.rx.stats().rejected_for("stale");
+    summary.feedback_lost = summary.feedback_missing.saturating_sub(late);
     summary.lost_by_id = link.rx.stats().lost_by_id.clone();
     summary.frames_sent = link.sent;
     if let Err(e) = &result {

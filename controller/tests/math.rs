@@ -215,7 +215,7 @@ fn both_estimators_follow_a_known_motion() {
             diff_bound,
         ),
     ] {
-        let mut est = Estimator::new(cfg, km, tm, dt);
+        let mut est = Estimator::new(cfg, km, tm, dt, 0.0);
         let mut worst: f64 = 0.0;
         let mut u_prev = 0.0;
         for k in 0..3000 {

@@ -157,11 +157,13 @@ impl FaultInjector {
             self.count("drop");
             return Outgoing::Now(with_replay(vec![]));
         }
+        // At most one fault per frame, so every fault is counted once by its receiver.
         let mut frame = frame;
         if c < self.config.corrupt_probability && !frame.is_empty() {
             let bit = self.rng.random_range(0..frame.len() * 8);
             frame.data_mut()[bit / 8] ^= 1 << (bit % 8);
             self.count("corrupt");
+            return Outgoing::Now(with_replay(vec![frame]));
         }
         if l < self.config.delay_probability {
             self.count("delay");

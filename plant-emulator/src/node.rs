@@ -395,8 +395,9 @@ impl EmulatorNode {
             Message::Command(c) => {
                 if self.state != NodeState::Operational {
                     self.ignore("command_while_not_operational");
-                } else if self.command_seen_this_cycle {
-                    // One command per SYNC: a second one is a replay or a foreign sender.
+                } else if self.command_seen_this_cycle && (c.enable || c.millivolts != [0, 0]) {
+                    // One driving command per SYNC: a second one is a replay or a foreign
+                    // sender. A stop (disabled, 0 V) is always obeyed.
                     *self
                         .extra_rejected
                         .entry("extra_command".into())
