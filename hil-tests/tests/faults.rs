@@ -103,7 +103,7 @@ fn controller_killed_the_emulator_is_at_zero_volts_within_the_watchdog_time() {
     println!("controller killed: outputs at 0 V {node_ms:.2} ms after the last command (emulator time; watchdog 20 ms)");
     // The trip is checked every 0.1 ms sub-step.
     assert!(
-        node_ms <= 20.0 + 0.1 + 1e-9 && node_ms >= 20.0 - 1e-9,
+        (20.0 - 1e-9..=20.0 + 0.1 + 1e-9).contains(&node_ms),
         "{node_ms}"
     );
     assert!(t
