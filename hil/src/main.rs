@@ -1,6 +1,7 @@
 //! `hil`: the pantograph HIL tool.
 
 mod analysis;
+mod conformance;
 mod runner;
 mod scenario;
 mod table;
@@ -46,6 +47,22 @@ enum Cmd {
         /// lockstep or realtime, overriding the scenario's.
         #[arg(long)]
         mode: Option<controller::config::Mode>,
+    },
+    /// Check whatever answers on the bus against the protocol (as a lab checks a new DAQ):
+    /// one pass/fail line per rule with its figure; exit 1 when any rule fails.
+    Conformance {
+        /// socketcan:IFACE or local[:NAME].
+        #[arg(long)]
+        bus: String,
+        /// SYNC period, ms.
+        #[arg(long, default_value_t = 1.0)]
+        period_ms: f64,
+        /// Feedback must answer SYNC within this many µs (p99).
+        #[arg(long, default_value_t = 200.0)]
+        latency_bound_us: f64,
+        /// Watchdog time to configure and check, ms.
+        #[arg(long, default_value_t = 20)]
+        watchdog_ms: u16,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -243,6 +260,44 @@ fn uml_rerun() -> Result<i32> {
     Ok(status.code().unwrap_or(1))
 }
 
+fn conformance_cmd(bus: &str, period_ms: f64, latency_bound_us: f64, watchdog_ms: u16) -> i32 {
+    if !(0.5..=10.0).contains(&period_ms) || !(latency_bound_us > 0.0) || watchdog_ms == 0 {
+        eprintln!("hil conformance: period must be 0.5-10 ms and the bounds positive, got {period_ms} ms, {latency_bound_us} us, {watchdog_ms} ms");
+        return 2;
+    }
+    let mut b = match BusSpec::parse(bus).and_then(|s| s.open(&[])) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("hil conformance: {:#}", anyhow::Error::from(e));
+            return 2;
+        }
+    };
+    let opts = conformance::Options {
+        period_ms,
+        latency_bound_us,
+        watchdog_ms,
+    };
+    match conformance::check(b.as_mut(), &opts) {
+        Ok(verdicts) => {
+            for v in &verdicts {
+                println!(
+                    "{} {:<44} {}",
+                    if v.pass { "PASS" } else { "FAIL" },
+                    v.rule,
+                    v.figure
+                );
+            }
+            let failed = verdicts.iter().filter(|v| !v.pass).count();
+            println!("{} rules, {failed} failed", verdicts.len());
+            i32::from(failed > 0)
+        }
+        Err(e) => {
+            eprintln!("hil conformance: {e:#}");
+            1
+        }
+    }
+}
+
 fn main() {
     let cli = Cli::parse();
     let code = match cli.command {
@@ -259,6 +314,12 @@ fn main() {
                 2
             }
         },
+        Cmd::Conformance {
+            bus,
+            period_ms,
+            latency_bound_us,
+            watchdog_ms,
+        } => conformance_cmd(&bus, period_ms, latency_bound_us, watchdog_ms),
         Cmd::Scenarios => {
             for (n, d) in scenario::BUILTIN {
                 println!("{n:<10} {d}");

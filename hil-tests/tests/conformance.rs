@@ -1,0 +1,62 @@
+//! `hil conformance` against the emulator: it passes; a deliberately wrong emulator fails the
+//! matching rule (and only rules that depend on it).
+
+use hil_tests::*;
+use std::process::{Command, Stdio};
+
+fn check(faults: &[&str]) -> (bool, String) {
+    let bus = test_bus("conf");
+    let mut plant = Command::new(binary("hil"))
+        .args(["plant-emulator", "--bus", &bus, "--mode", "realtime"])
+        .args(faults)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Timing is not what these tests check (a shared machine stalls now and then; benchmarks
+    // measure latency): the bound is loose, 1 ms natively and 20 ms under UML's 10 ms tick.
+    let bound = if on_socketcan() { "20000" } else { "1000" };
+    let out = Command::new(binary("hil"))
+        .args(["conformance", "--bus", &bus, "--latency-bound-us", bound])
+        .output()
+        .unwrap();
+    plant.kill().unwrap();
+    plant.wait().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!("{faults:?}:\n{text}");
+    (out.status.success(), text)
+}
+
+fn failed_rules(text: &str) -> Vec<String> {
+    text.lines()
+        .filter(|l| l.starts_with("FAIL"))
+        .map(|l| l[5..49].trim().to_owned())
+        .collect()
+}
+
+#[test]
+fn the_emulator_passes_every_rule() {
+    let (ok, text) = check(&[]);
+    assert!(ok, "{text}");
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("PASS")).count(),
+        8,
+        "{text}"
+    );
+}
+
+#[test]
+fn each_wrong_behaviour_fails_its_rule() {
+    for (flag, rule) in [
+        (
+            "--ignore-watchdog",
+            "the watchdog trips on silence and latches",
+        ),
+        ("--ignore-estop", "an e-stop latches 0 V"),
+        ("--accept-bad-crc", "a frame with a bad CRC is not acted on"),
+    ] {
+        let (ok, text) = check(&[flag]);
+        assert!(!ok, "{flag}: {text}");
+        assert_eq!(failed_rules(&text), vec![rule.to_owned()], "{flag}: {text}");
+    }
+}

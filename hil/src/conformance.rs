@@ -1,0 +1,391 @@
+//! `hil conformance`: check whatever answers on a bus against the protocol, as a lab checks a
+//! new DAQ box. One pass/fail line per rule, with the figure measured.
+//!
+//! The checks drive the DAQ in real time (SYNC every period) and only ever command small
+//! voltages (±0.5 V for 50 ms), so a real bench is not put at risk; everything ends with 0 V,
+//! an e-stop and a disable.
+
+use anyhow::Result;
+use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::{BusEvent, CanBus};
+use protocol::e2e::CounterSource;
+use protocol::messages::{ControlRequest, EStop, NodeControl, PROTOCOL_VERSION};
+use protocol::{
+    encode, id, Command, EStopReason, Feedback, Heartbeat, Message, NodeId, NodeState, Receiver,
+    SkipPolicy, Sync,
+};
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+/// One rule's verdict.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Verdict {
+    pub rule: &'static str,
+    pub pass: bool,
+    pub figure: String,
+}
+
+pub struct Options {
+    pub period_ms: f64,
+    /// Feedback must answer SYNC within this, µs (p99).
+    pub latency_bound_us: f64,
+    /// The watchdog time the DAQ is configured with, ms.
+    pub watchdog_ms: u16,
+}
+
+struct Tester<'a> {
+    bus: &'a mut dyn CanBus,
+    rx: Receiver,
+    alive: BTreeMap<u16, CounterSource>,
+    cycle: u16,
+    period_ns: u64,
+    next_sync: u64,
+    heartbeats: Vec<(u64, Heartbeat)>,
+    bad_frames: u64,
+}
+
+/// What one SYNC brought back.
+struct Answer {
+    feedback: Option<Feedback>,
+    latency_ns: u64,
+    /// Feedback frames that came in meanwhile for one of the last few SYNCs (late ones).
+    late: u32,
+    /// Feedback frames whose echo matches no recent SYNC.
+    wrong_echo: u32,
+}
+
+impl Tester<'_> {
+    fn send(&mut self, m: Message) -> Result<()> {
+        let a = self.alive.entry(m.id()).or_default().next_value();
+        self.bus.send(&encode(&m, a))?;
+        Ok(())
+    }
+
+    fn note(&mut self, f: &protocol::CanFrame, at: u64) -> Option<Message> {
+        match self.rx.accept(f) {
+            Ok(a) => {
+                if let Message::Heartbeat(h) = a.message {
+                    if h.node == NodeId::Daq {
+                        self.heartbeats.push((at, h));
+                    }
+                }
+                Some(a.message)
+            }
+            Err(_) => {
+                if matches!(f.id(), id::FEEDBACK | id::HEARTBEAT_DAQ) {
+                    self.bad_frames += 1;
+                }
+                None
+            }
+        }
+    }
+
+    /// Listen for `ms` without sending.
+    fn listen(&mut self, ms: f64) -> Result<()> {
+        let end = monotonic_ns() + (ms * 1e6) as u64;
+        while monotonic_ns() < end {
+            let left = Duration::from_nanos(end.saturating_sub(monotonic_ns()));
+            if let Some(BusEvent::Frame(f)) = self.bus.recv(Some(left))? {
+                self.note(&f.frame, monotonic_ns());
+            }
+        }
+        Ok(())
+    }
+
+    /// One period: SYNC on its deadline, the feedback, then `command` if any.
+    fn cycle(&mut self, command: Option<Command>) -> Result<Answer> {
+        sleep_until_monotonic(self.next_sync);
+        self.next_sync = self.next_sync.max(monotonic_ns()) + self.period_ns;
+        let k = self.cycle;
+        self.cycle = self.cycle.wrapping_add(1);
+        let t0 = monotonic_ns();
+        self.send(Message::Sync(Sync { cycle: k }))?;
+        let mut answer = Answer {
+            feedback: None,
+            latency_ns: 0,
+            late: 0,
+            wrong_echo: 0,
+        };
+        let deadline = t0 + self.period_ns * 8 / 10;
+        while answer.feedback.is_none() {
+            let left = deadline.saturating_sub(monotonic_ns());
+            if left == 0 {
+                break;
+            }
+            let Some(BusEvent::Frame(f)) = self.bus.recv(Some(Duration::from_nanos(left)))? else {
+                break;
+            };
+            let at = monotonic_ns();
+            if let Some(Message::Feedback(fb)) = self.note(&f.frame, at) {
+                let behind = (k as u8).wrapping_sub(fb.sync_echo);
+                match behind {
+                    0 => {
+                        answer.feedback = Some(fb);
+                        answer.latency_ns = at - t0;
+                    }
+                    1..=4 => answer.late += 1,
+                    _ => answer.wrong_echo += 1,
+                }
+            }
+        }
+        if let Some(c) = command {
+            self.send(Message::Command(c))?;
+        }
+        Ok(answer)
+    }
+
+    fn enable(&mut self, watchdog_ms: u16) -> Result<Option<NodeState>> {
+        self.send(Message::NodeControl(NodeControl {
+            request: ControlRequest::Enable,
+            watchdog_ms,
+        }))?;
+        let before = self.heartbeats.len();
+        let end = monotonic_ns() + 200_000_000;
+        while monotonic_ns() < end {
+            if let Some(BusEvent::Frame(f)) = self.bus.recv(Some(Duration::from_millis(10)))? {
+                self.note(&f.frame, monotonic_ns());
+            }
+            if let Some((_, h)) = self.heartbeats[before..]
+                .iter()
+                .find(|(_, h)| h.state == NodeState::Operational)
+            {
+                return Ok(Some(h.state));
+            }
+        }
+        Ok(self.heartbeats.last().map(|(_, h)| h.state))
+    }
+
+    fn latest_heartbeat(&self) -> Option<&Heartbeat> {
+        self.heartbeats.last().map(|(_, h)| h)
+    }
+}
+
+fn pct(mut v: Vec<u64>, p: f64) -> u64 {
+    if v.is_empty() {
+        return 0;
+    }
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+fn zero() -> Command {
+    Command::from_volts(true, [0.0, 0.0])
+}
+
+/// Run every check against the DAQ on `bus`.
+pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
+    let period_ns = (opts.period_ms * 1e6) as u64;
+    let mut t = Tester {
+        bus,
+        rx: Receiver::new(SkipPolicy::AcceptAndCount),
+        alive: BTreeMap::new(),
+        cycle: 0,
+        period_ns,
+        next_sync: monotonic_ns(),
+        heartbeats: vec![],
+        bad_frames: 0,
+    };
+    let mut out = vec![];
+    let mut verdict = |rule, pass, figure: String| out.push(Verdict { rule, pass, figure });
+
+    // 1. Heartbeat: present, at its rate, right version.
+    t.listen(550.0)?;
+    let times: Vec<u64> = t.heartbeats.iter().map(|(at, _)| *at).collect();
+    let gaps: Vec<f64> = times
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f64 / 1e6)
+        .collect();
+    let mean = if gaps.is_empty() {
+        f64::NAN
+    } else {
+        gaps.iter().sum::<f64>() / gaps.len() as f64
+    };
+    let version_ok = t
+        .heartbeats
+        .iter()
+        .all(|(_, h)| h.protocol_version == PROTOCOL_VERSION);
+    verdict(
+        "heartbeat every 100 ms",
+        gaps.len() >= 3 && (80.0..=120.0).contains(&mean) && version_ok,
+        format!("{} heartbeats in 550 ms, mean interval {mean:.1} ms, protocol version ok: {version_ok}", times.len()),
+    );
+    if t.heartbeats.is_empty() {
+        verdict(
+            "DAQ present",
+            false,
+            "no heartbeat from node 2: nothing to check".into(),
+        );
+        return Ok(out);
+    }
+
+    // 2. Enable.
+    let state = t.enable(opts.watchdog_ms)?;
+    verdict(
+        "enable makes it operational",
+        state == Some(NodeState::Operational),
+        format!("state after enable: {state:?}"),
+    );
+
+    // 3. Feedback answers SYNC, echo, counters and CRCs right.
+    let mut lat = vec![];
+    let mut echo_bad = 0;
+    let mut missing = 0;
+    let mut late = 0;
+    for _ in 0..1000 {
+        let a = t.cycle(Some(zero()))?;
+        echo_bad += a.wrong_echo;
+        late += a.late;
+        match a.feedback {
+            Some(_) => lat.push(a.latency_ns),
+            None => missing += 1,
+        }
+    }
+    let (p50, p99, max) = (pct(lat.clone(), 0.5), pct(lat.clone(), 0.99), pct(lat, 1.0));
+    // A shared machine stalls now and then: up to 1 % of SYNCs may go unanswered in time
+    // (counted, and shown), the p99 must hold.
+    verdict(
+        "feedback answers SYNC in time",
+        missing <= 10 && (p99 as f64) <= opts.latency_bound_us * 1e3,
+        format!(
+            "1000 SYNCs: {missing} not answered within 0.8 period ({late} answers late), latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {} us)",
+            p50 as f64 / 1e3,
+            p99 as f64 / 1e3,
+            max as f64 / 1e3,
+            opts.latency_bound_us
+        ),
+    );
+    let rej = t.rx.stats().rejected.clone();
+    let lost = t.rx.stats().lost_total();
+    verdict(
+        "echo, alive counters and CRCs right",
+        echo_bad == 0 && t.bad_frames == 0 && lost == 0,
+        format!(
+            "{echo_bad} wrong echoes, {} bad frames from the DAQ ({rej:?}), {lost} lost by counter",
+            t.bad_frames
+        ),
+    );
+
+    // 4. A positive command turns the shaft the positive way (counts up).
+    let before = t
+        .cycle(Some(Command::from_volts(true, [0.5, 0.5])))?
+        .feedback
+        .map(|f| f.counts);
+    for _ in 0..50 {
+        t.cycle(Some(Command::from_volts(true, [0.5, 0.5])))?;
+    }
+    let after = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    for _ in 0..100 {
+        t.cycle(Some(zero()))?;
+    }
+    let moved = match (before, after) {
+        (Some(b), Some(a)) => [
+            i32::from(a[0]) - i32::from(b[0]),
+            i32::from(a[1]) - i32::from(b[1]),
+        ],
+        _ => [0, 0],
+    };
+    verdict(
+        "+0.5 V for 50 ms counts up",
+        moved[0] > 0 && moved[1] > 0,
+        format!("counts moved by {moved:?}"),
+    );
+
+    // 5. Rejected frames are not acted on: a command with a bad CRC, then silence about it.
+    let rest = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    let rejected_before = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
+    let mut bad = encode(&Message::Command(Command::from_volts(true, [3.0, 3.0])), 9);
+    bad.data_mut()[0] ^= 0xFF;
+    let a = t.cycle(None)?;
+    t.bus.send(&bad)?;
+    let _ = a;
+    for _ in 0..10 {
+        t.cycle(None)?;
+    }
+    let still = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    t.listen(150.0)?;
+    let next_sync = monotonic_ns();
+    t.next_sync = next_sync;
+    let rejected_after = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
+    let crc_flag = t
+        .latest_heartbeat()
+        .is_some_and(|h| h.faults.crc_errors_seen);
+    verdict(
+        "a frame with a bad CRC is not acted on",
+        rest.is_some() && rest == still && crc_flag && rejected_after > rejected_before,
+        format!(
+            "counts before {rest:?}, after {still:?}; rejected count {rejected_before} -> {rejected_after}, CRC flag {crc_flag}"
+        ),
+    );
+
+    // 6. The watchdog trips on silence and latches.
+    let state = t.enable(opts.watchdog_ms)?;
+    let _ = state;
+    for _ in 0..20 {
+        t.cycle(Some(zero()))?;
+    }
+    let silence_start = monotonic_ns();
+    let mut tripped_after_ms = None;
+    for _ in 0..(3 * u32::from(opts.watchdog_ms)).max(60) {
+        let a = t.cycle(None)?;
+        if tripped_after_ms.is_none() && a.feedback.is_some_and(|f| f.status.output_disabled) {
+            tripped_after_ms = Some((monotonic_ns() - silence_start) as f64 / 1e6);
+        }
+    }
+    // Commands again: it must stay off until an explicit enable.
+    let mut latched = true;
+    for _ in 0..30 {
+        let a = t.cycle(Some(zero()))?;
+        if a.feedback.is_some_and(|f| !f.status.output_disabled) {
+            latched = false;
+        }
+    }
+    let hb_flag = t
+        .latest_heartbeat()
+        .is_some_and(|h| h.faults.watchdog_tripped);
+    let wd = f64::from(opts.watchdog_ms);
+    verdict(
+        "the watchdog trips on silence and latches",
+        tripped_after_ms.is_some_and(|ms| ms <= 2.0 * wd + 2.0 * opts.period_ms) && latched && hb_flag,
+        format!(
+            "outputs off {} after the last command (watchdog {wd} ms), latched: {latched}, heartbeat flag: {hb_flag}",
+            tripped_after_ms.map_or("never".to_owned(), |ms| format!("{ms:.1} ms"))
+        ),
+    );
+
+    // 7. The e-stop latches.
+    t.enable(opts.watchdog_ms)?;
+    for _ in 0..20 {
+        t.cycle(Some(zero()))?;
+    }
+    t.send(Message::EStop(EStop {
+        source: NodeId::Controller as u8,
+        reason: EStopReason::Operator,
+    }))?;
+    let mut off = 0;
+    for _ in 0..30 {
+        if t.cycle(Some(zero()))?
+            .feedback
+            .is_some_and(|f| f.status.output_disabled)
+        {
+            off += 1;
+        }
+    }
+    t.listen(120.0)?;
+    t.next_sync = monotonic_ns();
+    let estop_flag = t
+        .latest_heartbeat()
+        .is_some_and(|h| h.faults.estop_latched && h.state == NodeState::Fault);
+    verdict(
+        "an e-stop latches 0 V",
+        off >= 29 && estop_flag,
+        format!("outputs off in {off} of 30 cycles after the e-stop with commands going on, heartbeat flag: {estop_flag}"),
+    );
+
+    // Leave it safe: 0 V, e-stop, disabled.
+    t.send(Message::Command(Command::zero()))?;
+    t.send(Message::EStop(EStop {
+        source: NodeId::Controller as u8,
+        reason: EStopReason::Shutdown,
+    }))?;
+    Ok(out)
+}
