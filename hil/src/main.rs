@@ -261,12 +261,10 @@ fn uml_rerun() -> Result<i32> {
 }
 
 fn conformance_cmd(bus: &str, period_ms: f64, latency_bound_us: f64, watchdog_ms: u16) -> i32 {
-    if !(0.5..=10.0).contains(&period_ms)
-        || !(latency_bound_us.is_finite()
-            && latency_bound_us.is_sign_positive()
-            && latency_bound_us != 0.0)
-        || watchdog_ms == 0
-    {
+    let valid = (0.5..=10.0).contains(&period_ms)
+        && (1.0..=1e6).contains(&latency_bound_us)
+        && watchdog_ms > 0;
+    if !valid {
         eprintln!("hil conformance: period must be 0.5-10 ms and the bounds positive, got {period_ms} ms, {latency_bound_us} us, {watchdog_ms} ms");
         return 2;
     }
