@@ -7,19 +7,29 @@ use controller::metrics::{
     joint_convergence_time, max_abs, rms, total_variation_per_s, zero_crossings_per_s,
 };
 use controller::record::{CycleRecord, RECORD_TOPIC};
+use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Hysteresis band of the S zero-crossing count, rad/s.
 pub const S_BAND: f64 = 1e-3;
+/// |S| below which the sliding surface counts as reached, rad/s.
+pub const S_REACHED: f64 = 0.05;
+/// Chattering is the part of u above this frequency, Hz.
+pub const HF_CUTOFF_HZ: f64 = 20.0;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct JointMetrics {
     pub rms_rad: f64,
     pub max_rad: f64,
     pub convergence_s: Option<f64>,
+    /// First t after which |S| ≤ 0.05 rad/s for good.
+    pub reaching_s: Option<f64>,
     pub tv_u_per_s: f64,
+    /// RMS of u above 20 Hz, V, and its energy, V²·s.
+    pub hf_u_rms_v: f64,
+    pub hf_u_energy_v2s: f64,
     pub s_zero_crossings_per_s: f64,
     pub saturation_duty: f64,
 }
@@ -28,6 +38,49 @@ pub struct JointMetrics {
 pub struct TaskMetrics {
     pub rms_mm: f64,
     pub max_mm: f64,
+    pub rms_in: f64,
+    pub max_in: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Percentiles {
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Self {
+            p50: at(0.5),
+            p99: at(0.99),
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingMetrics {
+    pub mode: String,
+    /// |period − nominal| of SYNC-to-SYNC intervals, µs (meaningful in real-time mode).
+    pub period_jitter_us: Percentiles,
+    /// SYNC to command sent, µs.
+    pub latency_us: Percentiles,
+    pub sync_to_feedback_us: Percentiles,
+    pub deadline_misses: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BusLoad {
+    pub bitrate: f64,
+    pub unstuffed_percent: f64,
+    pub worst_case_percent: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -37,10 +90,14 @@ pub struct RunMetrics {
     pub params: String,
     pub cycles: u64,
     pub duration_s: f64,
+    pub t0_s: f64,
     pub joints: Vec<JointMetrics>,
     pub task: TaskMetrics,
-    /// Frames by kind and direction as the controller logged them, and its counters.
+    /// Frames by direction and kind (`sent.SYNC`, `received.FEEDBACK`, `received.foreign`),
+    /// and the controller's counters (`feedback_missing`, `rejected.<reason>`, `lost`).
     pub frames: BTreeMap<String, u64>,
+    pub timing: TimingMetrics,
+    pub bus_load: BusLoad,
     /// The log had no footer (its writer was killed): figures cover what was recovered.
     pub recovered_from_truncated_log: bool,
 }
@@ -53,17 +110,102 @@ pub fn stored_config(log: &LogContents) -> Result<ControllerConfig> {
     serde_json::from_str(json).context("the stored configuration does not parse")
 }
 
-/// Metrics of a controller log, excluding t < t0.
-pub fn analyse_controller_log(path: &Path, t0: f64) -> Result<RunMetrics> {
+/// Read a log of this harness, saying so when it had to be recovered.
+pub fn open_log(path: &Path, want: &str) -> Result<LogContents> {
     let log = read_log(path)?;
     match log.info("kind") {
-        Some("controller") => {}
-        Some(other) => bail!("{} is a {other} log, not a controller log", path.display()),
+        Some(k) if k == want => {}
+        Some(other) => bail!("{} is a {other} log, not a {want} log", path.display()),
         None => bail!(
-            "{} is not a log of this harness (no pantograph metadata)",
+            "{} is an MCAP file but not a log of this harness (no pantograph metadata)",
             path.display()
         ),
     }
+    if !log.complete {
+        let span = match (log.messages.first(), log.messages.last()) {
+            (Some(a), Some(b)) => (b.log_time_ns.saturating_sub(a.log_time_ns)) as f64 / 1e9,
+            _ => 0.0,
+        };
+        eprintln!(
+            "note: {} has no footer (its writer was killed?): recovered {} messages over {span:.2} s, up to the last whole chunk",
+            path.display(),
+            log.messages.len()
+        );
+    }
+    Ok(log)
+}
+
+/// A controller log given as itself or as a run directory holding one (or several).
+pub fn controller_logs(arg: &Path) -> Result<Vec<PathBuf>> {
+    if arg.is_dir() {
+        let mut found = vec![];
+        let direct = arg.join("controller.mcap");
+        if direct.exists() {
+            found.push(direct);
+        }
+        let mut subdirs: Vec<PathBuf> = std::fs::read_dir(arg)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        subdirs.sort();
+        for d in subdirs {
+            let c = d.join("controller.mcap");
+            if c.exists() {
+                found.push(c);
+            }
+        }
+        if found.is_empty() {
+            bail!(
+                "{} holds no controller.mcap (is it a run directory?)",
+                arg.display()
+            );
+        }
+        Ok(found)
+    } else if arg.exists() {
+        Ok(vec![arg.to_owned()])
+    } else {
+        bail!("{} does not exist", arg.display())
+    }
+}
+
+/// High-pass part of x above `cutoff_hz`: x minus its zero-phase (forward-backward) second-
+/// order Butterworth low-pass.
+pub fn high_pass(x: &[f64], cutoff_hz: f64, dt: f64) -> Vec<f64> {
+    if x.len() < 3 {
+        return vec![0.0; x.len()];
+    }
+    // Bilinear-transform Butterworth biquad.
+    let k = (std::f64::consts::PI * cutoff_hz * dt).tan();
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let norm = 1.0 / (1.0 + k / q + k * k);
+    let b0 = k * k * norm;
+    let (b1, b2) = (2.0 * b0, b0);
+    let a1 = 2.0 * (k * k - 1.0) * norm;
+    let a2 = (1.0 - k / q + k * k) * norm;
+    let run = |input: &[f64]| -> Vec<f64> {
+        let mut out = Vec::with_capacity(input.len());
+        // Start at rest on the first sample, so no start-up step is mistaken for chattering.
+        let (mut x1, mut x2, mut y1, mut y2) = (input[0], input[0], input[0], input[0]);
+        for &v in input {
+            let y = b0 * v + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            x2 = x1;
+            x1 = v;
+            y2 = y1;
+            y1 = y;
+            out.push(y);
+        }
+        out
+    };
+    let forward = run(x);
+    let mut rev: Vec<f64> = forward.into_iter().rev().collect();
+    rev = run(&rev);
+    rev.reverse();
+    x.iter().zip(rev).map(|(a, b)| a - b).collect()
+}
+
+/// Metrics of a controller log, excluding t < t0; bus load at `bitrate`.
+pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunMetrics> {
+    let log = open_log(path, "controller")?;
     let cfg = stored_config(&log)?;
     let records: Vec<CycleRecord> = log
         .decode::<CycleRecord>(RECORD_TOPIC)?
@@ -77,18 +219,23 @@ pub fn analyse_controller_log(path: &Path, t0: f64) -> Result<RunMetrics> {
     if kept.is_empty() {
         bail!("{}: no control cycles after t0 = {t0} s", path.display());
     }
+    let dt = cfg.period_s();
     let t: Vec<f64> = kept.iter().map(|r| r.t_s).collect();
-    let span = kept.len() as f64 * cfg.period_s();
+    let span = kept.len() as f64 * dt;
     let joints = (0..2)
         .map(|j| {
             let e: Vec<f64> = kept.iter().map(|r| r.e[j]).collect();
             let u: Vec<f64> = kept.iter().map(|r| r.u[j]).collect();
             let s: Vec<f64> = kept.iter().map(|r| r.s[j]).collect();
+            let hf = high_pass(&u, HF_CUTOFF_HZ, dt);
             JointMetrics {
                 rms_rad: rms(&e),
                 max_rad: max_abs(&e),
                 convergence_s: joint_convergence_time(&t, &e),
+                reaching_s: controller::metrics::convergence_time(&t, &s, S_REACHED, 0.0),
                 tv_u_per_s: total_variation_per_s(&u, span),
+                hf_u_rms_v: rms(&hf),
+                hf_u_energy_v2s: hf.iter().map(|v| v * v).sum::<f64>() * dt,
                 s_zero_crossings_per_s: zero_crossings_per_s(&s, S_BAND, span),
                 saturation_duty: kept.iter().filter(|r| r.saturated[j]).count() as f64
                     / kept.len() as f64,
@@ -101,19 +248,24 @@ pub fn analyse_controller_log(path: &Path, t0: f64) -> Result<RunMetrics> {
             ((r.xy_desired_m[0] - r.xy_measured_m[0]).powi(2)
                 + (r.xy_desired_m[1] - r.xy_measured_m[1]).powi(2))
             .sqrt()
-                * 1e3
         })
         .collect();
+    let (task_rms, task_max) = (rms(&task_err), max_abs(&task_err));
     let mut frames = BTreeMap::new();
+    let mut bits = (0u64, 0u64);
+    let mut span_ns = (u64::MAX, 0u64);
     for topic in log
         .topics()
         .iter()
         .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
     {
-        for (_, f) in log.decode::<CanFrameRecord>(topic)? {
+        for (at, f) in log.decode::<CanFrameRecord>(topic)? {
             let kind = protocol::messages::spec_of(f.id as u16).map_or("foreign", |s| s.name);
             let dir = if f.transmitted { "sent" } else { "received" };
             *frames.entry(format!("{dir}.{kind}")).or_default() += 1;
+            bits.0 += u64::from(frame_bits_unstuffed(f.data.len()));
+            bits.1 += u64::from(frame_bits_worst_case(f.data.len()));
+            span_ns = (span_ns.0.min(at), span_ns.1.max(at));
         }
     }
     let summary: Option<serde_json::Value> = log
@@ -123,7 +275,12 @@ pub fn analyse_controller_log(path: &Path, t0: f64) -> Result<RunMetrics> {
         .and_then(|(_, m)| m.get("summary"))
         .and_then(|s| serde_json::from_str(s).ok());
     if let Some(s) = &summary {
-        for key in ["feedback_missing", "stale_echo", "deadline_misses"] {
+        for key in [
+            "feedback_missing",
+            "feedback_lost",
+            "stale_echo",
+            "deadline_misses",
+        ] {
             frames.insert(key.to_owned(), s[key].as_u64().unwrap_or(0));
         }
         if let Some(r) = s["rejected"].as_object() {
@@ -132,21 +289,179 @@ pub fn analyse_controller_log(path: &Path, t0: f64) -> Result<RunMetrics> {
             }
         }
         if let Some(l) = s["lost_by_id"].as_object() {
-            frames.insert("lost".into(), l.values().filter_map(|v| v.as_u64()).sum());
+            frames.insert(
+                "lost_by_counter".into(),
+                l.values().filter_map(|v| v.as_u64()).sum(),
+            );
         }
     }
+    let nominal_ns = cfg.period_ms * 1e6;
+    let us = |f: fn(&CycleRecord) -> u64| -> Vec<f64> {
+        kept.iter().map(|r| f(r) as f64 / 1e3).collect()
+    };
+    let jitter: Vec<f64> = kept
+        .iter()
+        .filter(|r| r.period_ns > 0)
+        .map(|r| (r.period_ns as f64 - nominal_ns).abs() / 1e3)
+        .collect();
+    let fb: Vec<f64> = kept
+        .iter()
+        .filter(|r| r.feedback_valid)
+        .map(|r| r.sync_to_feedback_ns as f64 / 1e3)
+        .collect();
+    let timing = TimingMetrics {
+        mode: format!("{:?}", cfg.mode).to_lowercase(),
+        period_jitter_us: Percentiles::of(&jitter),
+        latency_us: Percentiles::of(&us(|r| r.sync_to_command_ns)),
+        sync_to_feedback_us: Percentiles::of(&fb),
+        deadline_misses: kept.iter().filter(|r| r.deadline_missed).count() as u64,
+    };
+    // The load the logged traffic would put on a real bus over the run's simulated time.
+    let seconds = records.len() as f64 * dt;
+    let bus_load = BusLoad {
+        bitrate,
+        unstuffed_percent: bits.0 as f64 / seconds.max(1e-9) / bitrate * 100.0,
+        worst_case_percent: bits.1 as f64 / seconds.max(1e-9) / bitrate * 100.0,
+    };
+    let _ = span_ns;
     Ok(RunMetrics {
         scenario: cfg.scenario.clone(),
         law: cfg.law.label().to_owned(),
         params: cfg.params.clone(),
         cycles: records.len() as u64,
         duration_s: span,
+        t0_s: t0,
         joints,
         task: TaskMetrics {
-            rms_mm: rms(&task_err),
-            max_mm: max_abs(&task_err),
+            rms_mm: task_rms * 1e3,
+            max_mm: task_max * 1e3,
+            rms_in: task_rms / controller::kinematics::INCH,
+            max_in: task_max / controller::kinematics::INCH,
         },
         frames,
+        timing,
+        bus_load,
         recovered_from_truncated_log: !log.complete,
     })
+}
+
+/// The human report of one run.
+pub fn render_report(path: &Path, m: &RunMetrics) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let opt = |v: Option<f64>| v.map_or("never".to_owned(), |x| format!("{x:.3} s"));
+    let _ = writeln!(
+        o,
+        "{}: {} on {} ({}), {} cycles, {:.3} s analysed from t0 = {} s",
+        path.display(),
+        m.law,
+        m.scenario,
+        m.params,
+        m.cycles,
+        m.duration_s,
+        m.t0_s
+    );
+    if m.recovered_from_truncated_log {
+        let _ = writeln!(o, "  (recovered from a log without footer)");
+    }
+    let _ = writeln!(
+        o,
+        "  {:<36} {:>14} {:>14}",
+        "", "joint 1 (A)", "joint 2 (B)"
+    );
+    type Row = (&'static str, fn(&JointMetrics) -> String);
+    let rows: [Row; 10] = [
+        ("RMS error [rad]", |j| format!("{:.5}", j.rms_rad)),
+        ("max |error| [rad]", |j| format!("{:.5}", j.max_rad)),
+        ("convergence", |j| {
+            j.convergence_s
+                .map_or("never".into(), |v| format!("{v:.3} s"))
+        }),
+        ("reaching of S (|S| <= 0.05)", |j| {
+            j.reaching_s.map_or("never".into(), |v| format!("{v:.3} s"))
+        }),
+        ("total variation of u [V/s]", |j| {
+            format!("{:.1}", j.tv_u_per_s)
+        }),
+        ("u above 20 Hz, RMS [V]", |j| format!("{:.4}", j.hf_u_rms_v)),
+        ("u above 20 Hz, energy [V^2 s]", |j| {
+            format!("{:.3e}", j.hf_u_energy_v2s)
+        }),
+        ("S zero crossings [1/s]", |j| {
+            format!("{:.1}", j.s_zero_crossings_per_s)
+        }),
+        ("saturation duty", |j| {
+            format!("{:.2} %", j.saturation_duty * 100.0)
+        }),
+        ("", |_| String::new()),
+    ];
+    for (name, f) in rows.iter().filter(|(n, _)| !n.is_empty()) {
+        let _ = writeln!(
+            o,
+            "  {name:<36} {:>14} {:>14}",
+            f(&m.joints[0]),
+            f(&m.joints[1])
+        );
+    }
+    let _ = opt;
+    let _ = writeln!(
+        o,
+        "  task-space error: RMS {:.3} mm ({:.4} in), max {:.3} mm ({:.4} in)",
+        m.task.rms_mm, m.task.rms_in, m.task.max_mm, m.task.max_in
+    );
+    let frames: Vec<String> = m.frames.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let _ = writeln!(o, "  frames: {}", frames.join(", "));
+    let t = &m.timing;
+    let _ = writeln!(
+        o,
+        "  timing ({} mode{}): period jitter p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.1} us; {} deadline misses",
+        t.mode,
+        if t.mode == "lockstep" { ", periods are as fast as the bus allows" } else { "" },
+        t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
+        t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
+        t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
+        t.deadline_misses
+    );
+    let _ = writeln!(
+        o,
+        "  bus load of this traffic at {:.0} kbit/s: {:.1} % without stuffing, {:.1} % worst case",
+        m.bus_load.bitrate / 1e3,
+        m.bus_load.unstuffed_percent,
+        m.bus_load.worst_case_percent
+    );
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn high_pass_keeps_the_fast_part_only() {
+        let dt = 1e-3;
+        let slow: Vec<f64> = (0..10_000)
+            .map(|k| 2.0 * (2.0 * std::f64::consts::PI * 1.0 * k as f64 * dt).sin())
+            .collect();
+        let fast: Vec<f64> = (0..10_000)
+            .map(|k| 0.3 * (2.0 * std::f64::consts::PI * 150.0 * k as f64 * dt).sin())
+            .collect();
+        let sum: Vec<f64> = slow.iter().zip(&fast).map(|(a, b)| a + b).collect();
+        let hf = high_pass(&sum, 20.0, dt);
+        // 150 Hz passes (RMS 0.3/√2), 1 Hz is attenuated by (1/20)^4 after the double pass.
+        let mid = &hf[1000..9000];
+        assert!(
+            (rms(mid) - 0.3 / 2f64.sqrt()).abs() < 0.01 * 0.3,
+            "{}",
+            rms(mid)
+        );
+        assert!(rms(&high_pass(&slow, 20.0, dt)[1000..9000]) < 1e-3);
+    }
+
+    #[test]
+    fn percentiles() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        let p = Percentiles::of(&v);
+        assert_eq!((p.p50, p.max), (51.0, 100.0));
+        assert_eq!(p.p99, 99.0);
+    }
 }

@@ -2,6 +2,7 @@
 
 mod analysis;
 mod conformance;
+mod replay;
 mod runner;
 mod scenario;
 mod table;
@@ -63,6 +64,51 @@ enum Cmd {
         /// Watchdog time to configure and check, ms.
         #[arg(long, default_value_t = 20)]
         watchdog_ms: u16,
+    },
+    /// The metrics of runs (controller logs, or run directories).
+    Report {
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// Leave out t < T0 seconds (the start transient).
+        #[arg(long, default_value_t = 0.0)]
+        t0: f64,
+        /// Bit rate for the bus-load figure, bit/s.
+        #[arg(long, default_value_t = 1_000_000.0)]
+        bitrate: f64,
+        /// One JSON object per run instead of text (a list when several).
+        #[arg(long)]
+        json: bool,
+    },
+    /// One table across runs, laid out like the paper's Table 3.
+    Compare {
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        #[arg(long, default_value_t = 0.0)]
+        t0: f64,
+    },
+    /// Decoded signals as CSV (controller logs), raw frames as a candump -L log (any log).
+    Export {
+        log: PathBuf,
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        #[arg(long)]
+        candump: Option<PathBuf>,
+    },
+    /// Re-run a fresh controller from the configuration in the log on the logged feedback and
+    /// check its commands equal the logged ones bit for bit.
+    Resim { log: PathBuf },
+    /// Put a log's frames back on a bus with their original timing (an MCAP log of this
+    /// harness, or a candump -L log).
+    Play {
+        log: PathBuf,
+        #[arg(long)]
+        bus: String,
+        /// Playback speed (2 = twice as fast).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Only these IDs (hex, comma-separated, e.g. 080,180).
+        #[arg(long, value_delimiter = ',')]
+        only: Option<Vec<String>>,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -260,6 +306,132 @@ fn uml_rerun() -> Result<i32> {
     Ok(status.code().unwrap_or(1))
 }
 
+/// Run a log tool: its errors are bad input (exit 2); a failed check returns 1 itself.
+fn tool(f: impl FnOnce() -> Result<i32>) -> i32 {
+    match f() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("hil: {e:#}");
+            2
+        }
+    }
+}
+
+fn all_controller_logs(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut v = vec![];
+    for a in args {
+        v.extend(analysis::controller_logs(a)?);
+    }
+    Ok(v)
+}
+
+fn report_cmd(logs: &[PathBuf], t0: f64, bitrate: f64, json: bool) -> Result<i32> {
+    if !(t0.is_finite() && t0 >= 0.0 && bitrate.is_finite() && bitrate >= 1000.0) {
+        bail!("--t0 must be zero or positive and --bitrate at least 1000, got {t0} and {bitrate}");
+    }
+    let paths = all_controller_logs(logs)?;
+    let mut all = vec![];
+    for p in &paths {
+        let m = analysis::analyse_controller_log(p, t0, bitrate)?;
+        if !json {
+            println!("{}", analysis::render_report(p, &m));
+        }
+        all.push(m);
+    }
+    if json {
+        let v = if all.len() == 1 {
+            serde_json::to_value(&all[0])?
+        } else {
+            serde_json::to_value(&all)?
+        };
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    }
+    Ok(0)
+}
+
+fn compare_cmd(logs: &[PathBuf], t0: f64) -> Result<i32> {
+    let paths = all_controller_logs(logs)?;
+    let metrics = paths
+        .iter()
+        .map(|p| analysis::analyse_controller_log(p, t0, 1e6))
+        .collect::<Result<Vec<_>>>()?;
+    let refs: Vec<&analysis::RunMetrics> = metrics.iter().collect();
+    print!("{}", table::render(&refs));
+    Ok(0)
+}
+
+fn export_cmd(
+    log: &std::path::Path,
+    csv: Option<&std::path::Path>,
+    candump: Option<&std::path::Path>,
+) -> Result<i32> {
+    if csv.is_none() && candump.is_none() {
+        bail!("nothing to export: give --csv FILE and/or --candump FILE");
+    }
+    let contents = replay::open_any(log)?;
+    if let Some(c) = csv {
+        if contents.info("kind") != Some("controller") {
+            bail!(
+                "--csv needs a controller log; {} is a {} log",
+                log.display(),
+                contents.info("kind").unwrap_or("?")
+            );
+        }
+        let n = replay::export_csv(&contents, c)?;
+        eprintln!("{n} cycles to {}", c.display());
+    }
+    if let Some(c) = candump {
+        let n = replay::export_candump(&contents, c)?;
+        eprintln!("{n} frames to {}", c.display());
+    }
+    Ok(0)
+}
+
+fn resim_cmd(log: &std::path::Path) -> Result<i32> {
+    let contents = analysis::open_log(log, "controller")?;
+    match replay::resim(&contents)? {
+        replay::Resim::Identical { cycles } => {
+            println!("resim: {cycles} cycles, every command identical to the log, bit for bit");
+            Ok(0)
+        }
+        replay::Resim::Diverged {
+            cycle,
+            logged,
+            resimulated,
+        } => {
+            println!(
+                "resim: commands diverge first at cycle {cycle}: logged {:?} mV, re-simulated {:?} mV",
+                logged, resimulated
+            );
+            Ok(1)
+        }
+    }
+}
+
+fn play_cmd(log: &std::path::Path, bus: &str, speed: f64, only: Option<&[String]>) -> Result<i32> {
+    if !(speed.is_finite() && speed > 0.0) {
+        bail!("--speed must be positive, got {speed}");
+    }
+    let ids = only
+        .map(|v| {
+            v.iter()
+                .map(|s| {
+                    u16::from_str_radix(s.trim_start_matches("0x"), 16)
+                        .map_err(|_| anyhow::anyhow!("--only: '{s}' is not a hex CAN ID"))
+                })
+                .collect::<Result<Vec<u16>>>()
+        })
+        .transpose()?;
+    let frames = replay::playable_frames(log)?;
+    let mut b = BusSpec::parse(bus)?.open(&[])?;
+    let r = replay::play(&frames, b.as_mut(), speed, ids.as_deref())?;
+    println!(
+        "played {} frames on {bus} at {speed}x: timing error against the log p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        r.frames, r.error_us.p50, r.error_us.p99, r.error_us.max
+    );
+    Ok(0)
+}
+
 fn conformance_cmd(bus: &str, period_ms: f64, latency_bound_us: f64, watchdog_ms: u16) -> i32 {
     let valid = (0.5..=10.0).contains(&period_ms)
         && (1.0..=1e6).contains(&latency_bound_us)
@@ -323,6 +495,23 @@ fn main() {
             latency_bound_us,
             watchdog_ms,
         } => conformance_cmd(&bus, period_ms, latency_bound_us, watchdog_ms),
+        Cmd::Report {
+            logs,
+            t0,
+            bitrate,
+            json,
+        } => tool(|| report_cmd(&logs, t0, bitrate, json)),
+        Cmd::Compare { logs, t0 } => tool(|| compare_cmd(&logs, t0)),
+        Cmd::Export { log, csv, candump } => {
+            tool(|| export_cmd(&log, csv.as_deref(), candump.as_deref()))
+        }
+        Cmd::Resim { log } => tool(|| resim_cmd(&log)),
+        Cmd::Play {
+            log,
+            bus,
+            speed,
+            only,
+        } => tool(|| play_cmd(&log, &bus, speed, only.as_deref())),
         Cmd::Scenarios => {
             for (n, d) in scenario::BUILTIN {
                 println!("{n:<10} {d}");

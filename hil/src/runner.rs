@@ -173,7 +173,7 @@ async fn run_one(
     );
     let ctl_log = dir.join("controller.mcap");
     let metrics = if ctl_log.exists() {
-        analyse_controller_log(&ctl_log, 0.0).ok()
+        analyse_controller_log(&ctl_log, 0.0, 1e6).ok()
     } else {
         None
     };

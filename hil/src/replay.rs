@@ -1,0 +1,325 @@
+//! What reads a log back besides the report: CSV and candump export, bit-exact
+//! re-simulation, and playback onto a bus.
+
+use crate::analysis::{open_log, stored_config, Percentiles};
+use anyhow::{bail, Context, Result};
+use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::log::{CanFrameRecord, LogContents};
+use bus::CanBus;
+use controller::record::{CycleRecord, RECORD_TOPIC};
+use controller::ControllerCore;
+use protocol::{decode, CanFrame, Message, Receiver, SkipPolicy};
+use std::io::Write;
+use std::path::Path;
+
+/// Raw frames of a log with their log time and interface name, in file order.
+pub fn raw_frames(log: &LogContents) -> Result<Vec<(u64, String, CanFrameRecord)>> {
+    let mut out = vec![];
+    for topic in log
+        .topics()
+        .into_iter()
+        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
+    {
+        let iface = topic.trim_start_matches("/can/").to_owned();
+        for (at, f) in log.decode::<CanFrameRecord>(&topic)? {
+            out.push((at, iface.clone(), f));
+        }
+    }
+    out.sort_by_key(|(at, _, _)| *at);
+    Ok(out)
+}
+
+/// The CSV columns, with units.
+pub const CSV_HEADER: &str = "cycle,t_s,theta_d1_rad,theta_d2_rad,theta_dot_d1_rad_s,theta_dot_d2_rad_s,theta_hat1_rad,theta_hat2_rad,omega_hat1_rad_s,omega_hat2_rad_s,e1_rad,e2_rad,e_dot1_rad_s,e_dot2_rad_s,s1_rad_s,s2_rad_s,u_eq1_V,u_eq2_V,u_sw1_V,u_sw2_V,u1_V,u2_V,saturated1,saturated2,x_desired_m,y_desired_m,x_measured_m,y_measured_m,feedback_valid,counts1,counts2,period_us,sync_to_feedback_us,compute_us,sync_to_command_us,deadline_missed";
+
+/// One row per control cycle of a controller log.
+pub fn export_csv(log: &LogContents, out: &Path) -> Result<usize> {
+    let rows: Vec<CycleRecord> = log
+        .decode::<CycleRecord>(RECORD_TOPIC)?
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect();
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?,
+    );
+    writeln!(w, "{CSV_HEADER}")?;
+    let pair = |v: &[f64]| {
+        format!(
+            "{},{}",
+            v.first().copied().unwrap_or(f64::NAN),
+            v.get(1).copied().unwrap_or(f64::NAN)
+        )
+    };
+    for r in &rows {
+        let c = |i: usize| r.counts.get(i).map_or(String::new(), |v| v.to_string());
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{}",
+            r.cycle,
+            r.t_s,
+            pair(&r.theta_d),
+            pair(&r.theta_dot_d),
+            pair(&r.theta_hat),
+            pair(&r.omega_hat),
+            pair(&r.e),
+            pair(&r.e_dot),
+            pair(&r.s),
+            pair(&r.u_eq),
+            pair(&r.u_sw),
+            pair(&r.u),
+            u8::from(r.saturated.first().copied().unwrap_or(false)),
+            u8::from(r.saturated.get(1).copied().unwrap_or(false)),
+            pair(&r.xy_desired_m),
+            pair(&r.xy_measured_m),
+            u8::from(r.feedback_valid),
+            c(0),
+            c(1),
+            r.period_ns as f64 / 1e3,
+            r.sync_to_feedback_ns as f64 / 1e3,
+            r.compute_ns as f64 / 1e3,
+            r.sync_to_command_ns as f64 / 1e3,
+            u8::from(r.deadline_missed),
+        )?;
+    }
+    w.flush()?;
+    Ok(rows.len())
+}
+
+/// Every raw frame in candump's `-L` format: `(seconds.micros) iface ID#DATA`.
+pub fn export_candump(log: &LogContents, out: &Path) -> Result<usize> {
+    let frames = raw_frames(log)?;
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?,
+    );
+    for (_, iface, f) in &frames {
+        let t = f.timestamp_ns;
+        let data: String = f.data.iter().map(|b| format!("{b:02X}")).collect();
+        writeln!(
+            w,
+            "({}.{:06}) {} {:03X}#{}",
+            t / 1_000_000_000,
+            (t % 1_000_000_000) / 1000,
+            iface,
+            f.id,
+            data
+        )?;
+    }
+    w.flush()?;
+    Ok(frames.len())
+}
+
+/// Parse candump `-L` lines back: (timestamp ns, iface, frame).
+pub fn parse_candump(text: &str) -> Result<Vec<(u64, String, CanFrame)>> {
+    let mut out = vec![];
+    for (n, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let bad = || anyhow::anyhow!("candump line {}: cannot parse '{line}'", n + 1);
+        let mut parts = line.split_whitespace();
+        let ts = parts
+            .next()
+            .ok_or_else(bad)?
+            .trim_start_matches('(')
+            .trim_end_matches(')');
+        let (s, us) = ts.split_once('.').ok_or_else(bad)?;
+        let t = s.parse::<u64>().map_err(|_| bad())? * 1_000_000_000
+            + us.parse::<u64>().map_err(|_| bad())? * 1000;
+        let iface = parts.next().ok_or_else(bad)?.to_owned();
+        let (id, data) = parts
+            .next()
+            .ok_or_else(bad)?
+            .split_once('#')
+            .ok_or_else(bad)?;
+        let id = u16::from_str_radix(id, 16).map_err(|_| bad())?;
+        let bytes = (0..data.len() / 2)
+            .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16))
+            .collect::<Result<Vec<u8>, _>>()
+            .map_err(|_| bad())?;
+        out.push((t, iface, CanFrame::new(id, &bytes).ok_or_else(bad)?));
+    }
+    Ok(out)
+}
+
+/// How a re-simulation went.
+#[derive(Debug)]
+pub enum Resim {
+    Identical {
+        cycles: u64,
+    },
+    Diverged {
+        cycle: u64,
+        logged: [i16; 2],
+        resimulated: [i16; 2],
+    },
+}
+
+/// Feed the logged feedback to a fresh controller built from the stored configuration and
+/// compare its commands with the logged ones, bit for bit.
+pub fn resim(log: &LogContents) -> Result<Resim> {
+    let cfg = stored_config(log)?;
+    let mut core = ControllerCore::new(cfg.clone())
+        .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
+    let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
+    let mut cycle: Option<u64> = None;
+    let mut feedback = None;
+    let mut checked = 0u64;
+    for (_, _, f) in raw_frames(log)? {
+        let Some(frame) = CanFrame::new(f.id as u16, &f.data) else {
+            continue;
+        };
+        if f.transmitted {
+            let Ok(d) = decode(&frame) else { continue };
+            match d.message {
+                Message::Sync(s) => {
+                    // Cycles count on from the first SYNC; the wire carries the low 16 bits.
+                    let k = match cycle {
+                        None => u64::from(s.cycle),
+                        Some(prev) => prev + u64::from(s.cycle.wrapping_sub(prev as u16)),
+                    };
+                    cycle = Some(k);
+                    feedback = None;
+                }
+                Message::Command(logged) => {
+                    let Some(k) = cycle else { continue };
+                    if checked > k {
+                        // The zero command after the last cycle, or after a stop.
+                        continue;
+                    }
+                    let out = core.step(k, feedback.as_ref());
+                    let mine = if out.stop.is_some() {
+                        protocol::Command::zero()
+                    } else {
+                        out.command
+                    };
+                    if mine != logged {
+                        return Ok(Resim::Diverged {
+                            cycle: k,
+                            logged: logged.millivolts,
+                            resimulated: mine.millivolts,
+                        });
+                    }
+                    checked = k + 1;
+                    if out.stop.is_some() {
+                        break;
+                    }
+                }
+                _ => {}
+            }
+        } else if let Some(k) = cycle {
+            let current =
+                |m: &Message| !matches!(m, Message::Feedback(fb) if fb.sync_echo != k as u8);
+            match rx.accept_where(&frame, current).map(|a| a.message) {
+                Ok(Message::Feedback(fb)) if feedback.is_none() => feedback = Some(fb),
+                Ok(Message::Heartbeat(h)) if h.node == protocol::NodeId::Daq => {
+                    let _ = core.on_daq_heartbeat(k as f64 * cfg.period_s(), &h);
+                }
+                _ => {}
+            }
+        } else if let Ok(Message::Heartbeat(h)) = rx.accept(&frame).map(|a| a.message) {
+            let _ = core.on_daq_heartbeat(0.0, &h);
+        }
+    }
+    if checked == 0 {
+        bail!("the log holds no control cycles to re-simulate");
+    }
+    Ok(Resim::Identical { cycles: checked })
+}
+
+/// The timing error of a playback against the log, µs.
+#[derive(Debug)]
+pub struct PlayReport {
+    pub frames: usize,
+    pub error_us: Percentiles,
+}
+
+/// The frames to play from a file: an MCAP log of this harness, or a candump `-L` log (from
+/// `hil export --candump`, can-utils or python-can).
+pub fn playable_frames(path: &Path) -> Result<Vec<(u64, CanFrame)>> {
+    let mut head = [0u8; 8];
+    let n = std::io::Read::read(
+        &mut std::fs::File::open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?,
+        &mut head,
+    )?;
+    if n == 8 && head == *mcap::MAGIC {
+        let log = open_any(path)?;
+        return Ok(raw_frames(&log)?
+            .into_iter()
+            .filter_map(|(_, _, f)| {
+                CanFrame::new(f.id as u16, &f.data).map(|c| (f.timestamp_ns, c))
+            })
+            .collect());
+    }
+    let text = std::fs::read_to_string(path).map_err(|_| {
+        anyhow::anyhow!(
+            "{} is neither an MCAP log nor a candump log",
+            path.display()
+        )
+    })?;
+    let frames = parse_candump(&text).with_context(|| {
+        format!(
+            "{} is neither an MCAP log nor a candump log",
+            path.display()
+        )
+    })?;
+    Ok(frames.into_iter().map(|(t, _, f)| (t, f)).collect())
+}
+
+/// Put frames back on `bus` at their original times (÷ `speed`), each on its absolute
+/// deadline (never accumulated sleeps), optionally only some IDs.
+pub fn play(
+    frames: &[(u64, CanFrame)],
+    bus: &mut dyn CanBus,
+    speed: f64,
+    only: Option<&[u16]>,
+) -> Result<PlayReport> {
+    let frames: Vec<&(u64, CanFrame)> = frames
+        .iter()
+        .filter(|(_, c)| only.is_none_or(|ids| ids.contains(&c.id())))
+        .collect();
+    if frames.is_empty() {
+        bail!(
+            "nothing to play: no frames{}",
+            if only.is_some() {
+                " with those IDs"
+            } else {
+                ""
+            }
+        );
+    }
+    let t0_log = frames[0].0;
+    let start = monotonic_ns() + 20_000_000;
+    let mut errors = Vec::with_capacity(frames.len());
+    for (t, f) in &frames {
+        let due = start + ((t - t0_log) as f64 / speed) as u64;
+        sleep_until_monotonic(due);
+        let at = monotonic_ns();
+        bus.send(f)?;
+        errors.push(at.saturating_sub(due) as f64 / 1e3);
+    }
+    Ok(PlayReport {
+        frames: frames.len(),
+        error_us: Percentiles::of(&errors),
+    })
+}
+
+/// Read a log for the replay tools, any writer.
+pub fn open_any(path: &Path) -> Result<LogContents> {
+    let log = bus::log::read_log(path)?;
+    let kind = log.info("kind").map(str::to_owned);
+    match kind.as_deref() {
+        Some("controller") | Some("plant-emulator") => {
+            open_log(path, kind.as_deref().unwrap_or_default())
+        }
+        Some(other) => bail!(
+            "{} is a log of '{other}', not of the controller or the emulator",
+            path.display()
+        ),
+        None => bail!(
+            "{} is an MCAP file but not a log of this harness (no pantograph metadata)",
+            path.display()
+        ),
+    }
+}
