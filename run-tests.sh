@@ -14,6 +14,13 @@ if ! python3 -c 'import mcap, mcap_protobuf, cantools, can' 2>/dev/null; then
         || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack
 fi
 
+# The plots need a TrueType font for their labels.
+if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
+    echo "run-tests: installing fonts-dejavu-core for the plots" >&2
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends fonts-dejavu-core >/dev/null \
+        || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends fonts-dejavu-core >/dev/null; }
+fi
+
 echo "== workspace tests (native)"
 cargo test --workspace --all-targets "$@"
 

@@ -429,3 +429,50 @@ fn bad_logs_get_one_clear_line_and_a_truncated_one_is_recovered() {
     println!("cut at 2/3 of the file: {cycles} of 500 cycles recovered");
     assert!(cycles > 100 && cycles < 500, "{report}");
 }
+
+#[test]
+fn plot_draws_the_four_figures_as_png_and_svg_with_a_legend_per_law() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = stdout(&[
+        "plot",
+        golden("case2-hsf-smc").to_str().unwrap(),
+        golden("case2-smc").to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+        "--zoom",
+        "0.1:0.4",
+    ]);
+    let files: Vec<&str> = out.lines().collect();
+    assert_eq!(files.len(), 8, "{out}");
+    for name in [
+        "tracking",
+        "joint_errors",
+        "control_inputs",
+        "sliding_surfaces",
+    ] {
+        let png = std::fs::read(dir.path().join(format!("{name}_zoom_0.1-0.4.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{name}: not a PNG");
+        // IHDR: width and height, big-endian, right after the signature and chunk header.
+        let (w, h) = (
+            u32::from_be_bytes(png[16..20].try_into().unwrap()),
+            u32::from_be_bytes(png[20..24].try_into().unwrap()),
+        );
+        assert_eq!((w, h), (1200, 900));
+        let svg =
+            std::fs::read_to_string(dir.path().join(format!("{name}_zoom_0.1-0.4.svg"))).unwrap();
+        assert!(
+            svg.contains("HSF-SMC (case2)") && svg.contains("SMC (case2)") && svg.contains("t [s]"),
+            "{name}: legend or axis missing"
+        );
+    }
+    let bad = hil(&[
+        "plot",
+        golden("case2-smc").to_str().unwrap(),
+        "-o",
+        dir.path().to_str().unwrap(),
+        "--zoom",
+        "3:1",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("T0 < T1"));
+}

@@ -2,6 +2,7 @@
 
 mod analysis;
 mod conformance;
+mod plot;
 mod replay;
 mod runner;
 mod scenario;
@@ -85,6 +86,21 @@ enum Cmd {
         logs: Vec<PathBuf>,
         #[arg(long, default_value_t = 0.0)]
         t0: f64,
+    },
+    /// The paper's figures (tracking, joint errors, control inputs, sliding surfaces) as PNG
+    /// and SVG, several runs overlaid.
+    Plot {
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// Only this time window, T0:T1 seconds.
+        #[arg(long)]
+        zoom: Option<String>,
+        /// TrueType font for the labels (default: DejaVu Sans from the system).
+        #[arg(long)]
+        font: Option<PathBuf>,
     },
     /// Decoded signals as CSV (controller logs), raw frames as a candump -L log (any log).
     Export {
@@ -360,6 +376,31 @@ fn compare_cmd(logs: &[PathBuf], t0: f64) -> Result<i32> {
     Ok(0)
 }
 
+fn plot_cmd(
+    logs: &[PathBuf],
+    out: &std::path::Path,
+    zoom: Option<&str>,
+    font: Option<&std::path::Path>,
+) -> Result<i32> {
+    let zoom = zoom
+        .map(|z| {
+            let (a, b) = z
+                .split_once(':')
+                .ok_or_else(|| anyhow::anyhow!("--zoom takes T0:T1, got '{z}'"))?;
+            let p = |v: &str| {
+                v.parse::<f64>()
+                    .map_err(|_| anyhow::anyhow!("--zoom: '{v}' is not a number"))
+            };
+            Ok::<_, anyhow::Error>((p(a)?, p(b)?))
+        })
+        .transpose()?;
+    let files = plot::plot(&all_controller_logs(logs)?, out, zoom, font)?;
+    for f in files {
+        println!("{}", f.display());
+    }
+    Ok(0)
+}
+
 fn export_cmd(
     log: &std::path::Path,
     csv: Option<&std::path::Path>,
@@ -502,6 +543,12 @@ fn main() {
             json,
         } => tool(|| report_cmd(&logs, t0, bitrate, json)),
         Cmd::Compare { logs, t0 } => tool(|| compare_cmd(&logs, t0)),
+        Cmd::Plot {
+            logs,
+            out,
+            zoom,
+            font,
+        } => tool(|| plot_cmd(&logs, &out, zoom.as_deref(), font.as_deref())),
         Cmd::Export { log, csv, candump } => {
             tool(|| export_cmd(&log, csv.as_deref(), candump.as_deref()))
         }
