@@ -42,17 +42,16 @@ struct Run {
     records: Vec<CycleRecord>,
 }
 
-struct Series<'a> {
+struct Series {
     label: String,
     color: RGBColor,
     dashed: bool,
     points: Vec<(f64, f64)>,
-    _run: &'a str,
 }
 
-struct Panel<'a> {
+struct Panel {
     y_label: &'static str,
-    series: Vec<Series<'a>>,
+    series: Vec<Series>,
 }
 
 const COLORS: [RGBColor; 6] = [
@@ -147,10 +146,10 @@ fn joint_panel<'a>(
     runs: &'a [Run],
     y_label: &'static str,
     f: fn(&CycleRecord) -> &Vec<f64>,
-) -> Vec<Panel<'a>> {
+) -> Vec<Panel> {
     (0..2)
         .map(|j| Panel {
-            y_label: if j == 0 { y_label } else { y_label },
+            y_label,
             series: runs
                 .iter()
                 .enumerate()
@@ -169,7 +168,6 @@ fn joint_panel<'a>(
                         .zip(&r.records)
                         .map(|(t, c)| (*t, f(c)[j]))
                         .collect(),
-                    _run: &r.label,
                 })
                 .collect(),
         })
@@ -208,7 +206,7 @@ pub fn plot(
         .filter_map(|r| r.t.last().copied())
         .fold(0.0, f64::max);
     let window = zoom.unwrap_or((0.0, end));
-    if !(window.0 < window.1) {
+    if window.0.partial_cmp(&window.1) != Some(std::cmp::Ordering::Less) {
         bail!("--zoom needs T0 < T1, got {}:{}", window.0, window.1);
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -225,7 +223,6 @@ pub fn plot(
                     .zip(&runs[0].records)
                     .map(|(t, c)| (*t, c.xy_desired_m[axis] / INCH))
                     .collect(),
-                _run: "desired",
             }];
             for (i, r) in runs.iter().enumerate() {
                 series.push(Series {
@@ -238,7 +235,6 @@ pub fn plot(
                         .zip(&r.records)
                         .map(|(t, c)| (*t, c.xy_measured_m[axis] / INCH))
                         .collect(),
-                    _run: &r.label,
                 });
             }
             Panel {
