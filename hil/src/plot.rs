@@ -142,8 +142,8 @@ where
     Ok(())
 }
 
-fn joint_panel<'a>(
-    runs: &'a [Run],
+fn joint_panel(
+    runs: &[Run],
     y_label: &'static str,
     f: fn(&CycleRecord) -> &Vec<f64>,
 ) -> Vec<Panel> {
