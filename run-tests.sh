@@ -40,11 +40,13 @@ for line in sys.stdin:
 mapfile -t vcan_tests < <(list_tests "$@")
 [ ${#vcan_tests[@]} -gt 0 ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
 run_vcan_tests() {
+    local failed=0
     for t in "${vcan_tests[@]}"; do
         # One at a time: the tests share vcan0.
         PANTOGRAPH_REQUIRE_VCAN=1 PANTOGRAPH_TEST_BUS=socketcan:vcan0 PANTOGRAPH_SKIP_BUILD=1 \
-            "$t" --test-threads=1 --color never
+            "$t" --test-threads=1 --color never || failed=1
     done
+    return $failed
 }
 if ./vcan-setup.sh --check vcan0; then
     run_vcan_tests

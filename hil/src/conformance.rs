@@ -291,7 +291,21 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     );
 
     // 5. Rejected frames are not acted on: a command with a bad CRC, then silence about it.
-    let rest = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    // First let the shaft come to rest (counts unchanged for 30 cycles, at most 2 s).
+    let mut rest = None;
+    let mut same = 0;
+    for _ in 0..2000 {
+        let now = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+        same = if now.is_some() && now == rest {
+            same + 1
+        } else {
+            0
+        };
+        rest = now;
+        if same >= 30 {
+            break;
+        }
+    }
     let rejected_before = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
     let mut bad = encode(&Message::Command(Command::from_volts(true, [3.0, 3.0])), 9);
     bad.data_mut()[0] ^= 0xFF;
@@ -309,9 +323,19 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let crc_flag = t
         .latest_heartbeat()
         .is_some_and(|h| h.faults.crc_errors_seen);
+    // Acted on, 3 V for the 10 ms until the watchdog-free silence ends moves a shaft at rest by
+    // Km·3·h²/(2·Tm) ≈ 0.009 rad ≈ 6 counts (nominal SRV02); at rest it moves by none. One
+    // count of slack for a shaft that was still creeping across a count boundary.
+    let drift = match (rest, still) {
+        (Some(a), Some(b)) => (0..2)
+            .map(|i| (i32::from(a[i]) - i32::from(b[i])).abs())
+            .max()
+            .unwrap_or(0),
+        _ => i32::MAX,
+    };
     verdict(
         "a frame with a bad CRC is not acted on",
-        rest.is_some() && rest == still && crc_flag && rejected_after > rejected_before,
+        drift <= 1 && crc_flag && rejected_after > rejected_before,
         format!(
             "counts before {rest:?}, after {still:?}; rejected count {rejected_before} -> {rejected_after}, CRC flag {crc_flag}"
         ),
