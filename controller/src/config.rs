@@ -138,9 +138,11 @@ impl ControllerConfig {
         self.gains.validate()?;
         self.geometry.validate()?;
         self.trajectory.validate()?;
-        if !(self.period_ms >= 0.5 && self.period_ms <= 10.0) {
+        // 0.5-10 ms is the range for a real bus (below 0.5 ms the frame plan does not fit
+        // 1 Mbit/s); down to 0.2 ms is allowed for vcan and the user-space bus (benchmarks).
+        if !(self.period_ms >= 0.2 && self.period_ms <= 10.0) {
             return Err(format!(
-                "period must be within 0.5-10 ms, got {} ms",
+                "period must be within 0.2-10 ms (0.5-10 ms on a real bus), got {} ms",
                 self.period_ms
             ));
         }

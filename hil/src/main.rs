@@ -1,6 +1,7 @@
 //! `hil`: the pantograph HIL tool.
 
 mod analysis;
+mod bench;
 mod conformance;
 mod plot;
 mod replay;
@@ -125,6 +126,19 @@ enum Cmd {
         /// Only these IDs (hex, comma-separated, e.g. 080,180).
         #[arg(long, value_delimiter = ',')]
         only: Option<Vec<String>>,
+    },
+    /// The figures of BENCHMARKS.md: lock-step throughput, round trips, real-time timing,
+    /// bus load, report speed.
+    Bench {
+        /// The bus of the two-process figures.
+        #[arg(long, default_value = "local")]
+        bus: String,
+        /// Length of each real-time run (1, 2 and 5 kHz), s.
+        #[arg(long, default_value_t = 60.0)]
+        realtime_seconds: f64,
+        /// Length of the log the report is timed on, minutes (0 skips it).
+        #[arg(long, default_value_t = 10.0)]
+        report_minutes: f64,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -559,6 +573,18 @@ fn main() {
             speed,
             only,
         } => tool(|| play_cmd(&log, &bus, speed, only.as_deref())),
+        Cmd::Bench {
+            bus,
+            realtime_seconds,
+            report_minutes,
+        } => tool(|| {
+            bench::run(&bench::BenchOptions {
+                bus,
+                realtime_seconds,
+                report_minutes,
+            })
+            .map(|()| 0)
+        }),
         Cmd::Scenarios => {
             for (n, d) in scenario::BUILTIN {
                 println!("{n:<10} {d}");

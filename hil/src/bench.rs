@@ -1,0 +1,374 @@
+//! `hil bench`: the figures of BENCHMARKS.md, measured on this machine and printed.
+
+use crate::analysis::{analyse_controller_log, Percentiles};
+use anyhow::{Context, Result};
+use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::inproc::InProcHub;
+use bus::{BusEvent, BusSpec, CanBus};
+use controller::config::{ControllerConfig, Mode};
+use plant_emulator::EmulatorConfig;
+use protocol::{encode, Message, Sync};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The closed loop in one thread without any bus: the compute floor.
+fn pure_cycles_per_s(cycles: u64) -> f64 {
+    let cfg = ControllerConfig {
+        duration_s: cycles as f64 * 1e-3,
+        ..Default::default()
+    };
+    let mut core = controller::ControllerCore::new(cfg).unwrap();
+    let mut node = plant_emulator::EmulatorNode::new(EmulatorConfig::default()).unwrap();
+    let mut alive = protocol::e2e::CounterSource::new();
+    node.startup();
+    node.on_frame(
+        &encode(
+            &Message::NodeControl(protocol::NodeControl {
+                request: protocol::ControlRequest::Enable,
+                watchdog_ms: 20,
+            }),
+            0,
+        ),
+        0,
+    );
+    let start = Instant::now();
+    for k in 0..cycles {
+        let out = node.on_frame(
+            &encode(&Message::Sync(Sync { cycle: k as u16 }), k as u8),
+            0,
+        );
+        let fb = out
+            .iter()
+            .find_map(|f| match protocol::decode(f).ok()?.message {
+                Message::Feedback(fb) => Some(fb),
+                _ => None,
+            });
+        let c = core.step(k, fb.as_ref());
+        node.on_frame(&encode(&Message::Command(c.command), alive.next_value()), 0);
+        let _ = node.drain_truth();
+    }
+    cycles as f64 / start.elapsed().as_secs_f64()
+}
+
+/// The real loops on two threads over the in-process bus.
+fn inproc_cycles_per_s(seconds: f64) -> f64 {
+    let hub = InProcHub::new();
+    let ctl = hub.endpoint("controller");
+    let daq = hub.endpoint("daq");
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    let plant = std::thread::spawn(move || {
+        plant_emulator::run::run(
+            plant_emulator::run::RunOptions {
+                log: None,
+                config: EmulatorConfig::default(),
+                max_wall: None,
+                stop: Some(s2),
+            },
+            Box::new(daq),
+        )
+    });
+    let cfg = ControllerConfig {
+        duration_s: seconds,
+        ..Default::default()
+    };
+    let start = Instant::now();
+    let s = controller::run::run(
+        controller::run::RunOptions {
+            config: cfg,
+            log: None,
+        },
+        Box::new(ctl),
+    )
+    .expect("in-process run");
+    let wall = start.elapsed().as_secs_f64();
+    stop.store(true, Ordering::SeqCst);
+    let _ = plant.join();
+    s.cycles as f64 / wall
+}
+
+fn spawn(exe: &Path, args: &[&str]) -> Result<Child> {
+    Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .context("spawn")
+}
+
+fn stop(mut c: Child) {
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    let _ = c.wait();
+}
+
+/// Two processes, lock-step, on `bus`; wall time of the controller's run (after start-up).
+fn two_process_cycles_per_s(exe: &Path, bus: &str, seconds: f64, dir: &Path) -> Result<f64> {
+    let plant = spawn(exe, &["plant-emulator", "--bus", bus])?;
+    let log = dir.join("tp.mcap");
+    let status = Command::new(exe)
+        .args([
+            "controller",
+            "--bus",
+            bus,
+            "--duration",
+            &seconds.to_string(),
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .status()?;
+    stop(plant);
+    anyhow::ensure!(status.success(), "the controller did not finish");
+    let l = bus::log::read_log(&log)?;
+    let cycles: Vec<(u64, controller::record::CycleRecord)> =
+        l.decode(controller::record::RECORD_TOPIC)?;
+    let span = (cycles.last().unwrap().0 - cycles[0].0) as f64 / 1e9;
+    Ok(cycles.len() as f64 / span)
+}
+
+/// A sleep loop at 1 ms beside the measurement: how late the machine wakes a sleeper.
+fn stall_monitor(flag: Arc<AtomicBool>) -> std::thread::JoinHandle<Percentiles> {
+    std::thread::spawn(move || {
+        let mut late = vec![];
+        let mut next = monotonic_ns();
+        while !flag.load(Ordering::SeqCst) {
+            next += 1_000_000;
+            sleep_until_monotonic(next);
+            let now = monotonic_ns();
+            late.push(now.saturating_sub(next) as f64 / 1e3);
+            next = next.max(now);
+        }
+        Percentiles::of(&late)
+    })
+}
+
+fn realtime(exe: &Path, bus: &str, hz: f64, seconds: f64, dir: &Path) -> Result<String> {
+    let period = 1000.0 / hz;
+    let plant = spawn(
+        exe,
+        &[
+            "plant-emulator",
+            "--bus",
+            bus,
+            "--mode",
+            "realtime",
+            "--period-ms",
+            &period.to_string(),
+        ],
+    )?;
+    let cfg_path = dir.join("rt.toml");
+    std::fs::write(
+        &cfg_path,
+        "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 60000.0\n",
+    )?;
+    let log = dir.join(format!("rt-{hz}.mcap"));
+    let flag = Arc::new(AtomicBool::new(false));
+    let monitor = stall_monitor(flag.clone());
+    let status = Command::new(exe)
+        .args([
+            "controller",
+            "--bus",
+            bus,
+            "--config",
+            cfg_path.to_str().unwrap(),
+            "--mode",
+            "realtime",
+            "--period-ms",
+            &period.to_string(),
+            "--duration",
+            &seconds.to_string(),
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .status()?;
+    flag.store(true, Ordering::SeqCst);
+    let stalls = monitor.join().unwrap();
+    stop(plant);
+    anyhow::ensure!(status.success(), "the real-time controller did not finish");
+    let m = analyse_controller_log(&log, 0.0, 1e6)?;
+    let t = &m.timing;
+    let missing = m.frames.get("feedback_missing").copied().unwrap_or(0);
+    Ok(format!(
+        "{hz:>5.0} Hz, {seconds} s: period jitter p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.0} us; deadline misses {} of {} ({:.3} %); feedback missing {missing}; a 1 ms sleeper beside it woke late p50 {:.0} / p99 {:.0} / max {:.0} us",
+        t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
+        t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
+        t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
+        t.deadline_misses, m.cycles, t.deadline_misses as f64 / m.cycles.max(1) as f64 * 100.0,
+        stalls.p50, stalls.p99, stalls.max
+    ))
+}
+
+/// SYNC to FEEDBACK round trips against an emulator process (lock-step), µs.
+fn round_trip(exe: &Path, bus: &str, n: usize) -> Result<Percentiles> {
+    let plant = spawn(exe, &["plant-emulator", "--bus", bus])?;
+    let mut b =
+        BusSpec::parse(bus)?.open(&[protocol::id::FEEDBACK, protocol::id::HEARTBEAT_DAQ])?;
+    // Wait for it to be there.
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        anyhow::ensure!(Instant::now() < end, "no emulator heartbeat");
+        if let Some(BusEvent::Frame(f)) = b.recv(Some(Duration::from_millis(50)))? {
+            if f.frame.id() == protocol::id::HEARTBEAT_DAQ {
+                break;
+            }
+        }
+    }
+    let mut rtt = vec![];
+    for k in 0..n {
+        let t0 = monotonic_ns();
+        b.send(&encode(&Message::Sync(Sync { cycle: k as u16 }), k as u8))?;
+        loop {
+            match b.recv(Some(Duration::from_secs(1)))? {
+                Some(BusEvent::Frame(f)) if f.frame.id() == protocol::id::FEEDBACK => break,
+                Some(_) => continue,
+                None => anyhow::bail!("no feedback for SYNC {k}"),
+            }
+        }
+        rtt.push((monotonic_ns() - t0) as f64 / 1e3);
+    }
+    stop(plant);
+    Ok(Percentiles::of(&rtt[100.min(rtt.len() - 1)..]))
+}
+
+pub struct BenchOptions {
+    pub bus: String,
+    pub realtime_seconds: f64,
+    pub report_minutes: f64,
+}
+
+pub fn run(opts: &BenchOptions) -> Result<()> {
+    let exe = std::env::current_exe()?;
+    let dir = tempfile::tempdir()?;
+    let on_local = opts.bus.starts_with("local");
+    let bus_for = |tag: &str| {
+        if on_local {
+            format!("local:bench-{tag}-{}", std::process::id())
+        } else {
+            opts.bus.clone()
+        }
+    };
+    println!(
+        "hil bench on {} ({} cores); medians of 3 runs after a warm-up",
+        opts.bus,
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
+    println!();
+    println!(
+        "lock-step throughput, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):"
+    );
+    pure_cycles_per_s(2000);
+    let pure = median((0..3).map(|_| pure_cycles_per_s(10_000)).collect());
+    println!(
+        "  in one thread, no bus (the compute floor): {pure:>10.0} cycles/s = {:>6.0}x real time",
+        pure / 1000.0
+    );
+    inproc_cycles_per_s(1.0);
+    let inproc = median((0..3).map(|_| inproc_cycles_per_s(10.0)).collect());
+    println!(
+        "  in-process, two threads, in-process bus:  {inproc:>10.0} cycles/s = {:>6.0}x real time",
+        inproc / 1000.0
+    );
+    let two = median(
+        (0..3)
+            .map(|i| two_process_cycles_per_s(&exe, &bus_for(&format!("tp{i}")), 10.0, dir.path()))
+            .collect::<Result<Vec<_>>>()?,
+    );
+    println!("  two processes on {:<24} {two:>10.0} cycles/s = {:>6.0}x real time (with the controller's MCAP log)", opts.bus, two / 1000.0);
+    println!();
+    let rt = round_trip(&exe, &bus_for("rtt"), 5000)?;
+    println!("SYNC-to-feedback round trip against an emulator process on {}: p50 {:.1} / p99 {:.1} / max {:.0} us (5000 trips)", opts.bus, rt.p50, rt.p99, rt.max);
+    println!();
+    println!(
+        "real time on {}{}:",
+        opts.bus,
+        if on_local {
+            ""
+        } else {
+            " (vcan in a UML guest has a 10 ms tick: no timing reference)"
+        }
+    );
+    for hz in [1000.0, 2000.0, 5000.0] {
+        println!(
+            "  {}",
+            realtime(
+                &exe,
+                &bus_for(&format!("rt{hz}")),
+                hz,
+                opts.realtime_seconds,
+                dir.path()
+            )?
+        );
+    }
+    println!();
+    println!("bus load of the frame plan (worst case with stuffing / without):");
+    for (hz, br) in [(1000.0, 1e6), (1000.0, 5e5), (2000.0, 1e6), (2000.0, 5e5)] {
+        let (lo, hi) = protocol::busload::bus_load(&protocol::busload::frame_plan(hz), br);
+        println!(
+            "  {hz:>5.0} Hz at {:>4.0} kbit/s: {:>6.1} % / {:>6.1} %",
+            br / 1e3,
+            hi * 100.0,
+            lo * 100.0
+        );
+    }
+    println!();
+    if opts.report_minutes > 0.0 {
+        let log = dir.path().join("long.mcap");
+        let secs = opts.report_minutes * 60.0;
+        let hub = InProcHub::new();
+        let ctl = hub.endpoint("c");
+        let daq = hub.endpoint("d");
+        let stop_flag = Arc::new(AtomicBool::new(false));
+        let s2 = stop_flag.clone();
+        let plant = std::thread::spawn(move || {
+            plant_emulator::run::run(
+                plant_emulator::run::RunOptions {
+                    log: None,
+                    config: EmulatorConfig::default(),
+                    max_wall: None,
+                    stop: Some(s2),
+                },
+                Box::new(daq),
+            )
+        });
+        let cfg = ControllerConfig {
+            duration_s: secs,
+            mode: Mode::Lockstep,
+            ..Default::default()
+        };
+        controller::run::run(
+            controller::run::RunOptions {
+                config: cfg,
+                log: Some(log.clone()),
+            },
+            Box::new(ctl),
+        )?;
+        stop_flag.store(true, Ordering::SeqCst);
+        let _ = plant.join();
+        let size = std::fs::metadata(&log)?.len() as f64 / 1e6;
+        let frames = bus::log::read_log(&log)?.messages.len();
+        let times: Vec<f64> = (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                analyse_controller_log(&log, 0.0, 1e6).map(|_| t.elapsed().as_secs_f64())
+            })
+            .collect::<Result<Vec<_>>>()?;
+        println!(
+            "report on a {:.0}-minute controller log ({size:.0} MB, {frames} messages): median {:.2} s ({:.0} k messages/s)",
+            opts.report_minutes,
+            median(times.clone()),
+            frames as f64 / median(times) / 1e3
+        );
+    }
+    Ok(())
+}
