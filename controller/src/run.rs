@@ -184,8 +184,14 @@ pub fn run(opts: RunOptions, bus: Box<dyn CanBus>) -> Result<RunSummary, RunErro
     result.map(|()| summary)
 }
 
-/// SCHED_FIFO and locked memory when asked for and permitted; a warning otherwise.
+/// The control thread's timing: a 1 ns timer slack always (the default 50 µs slack of an
+/// ordinary thread delays every absolute-deadline wake-up), and SCHED_FIFO with locked memory
+/// when asked for and permitted; a warning otherwise.
 fn set_realtime(priority: Option<i32>) {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) on the calling thread with a valid value.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
     let Some(prio) = priority else { return };
     let param = libc::sched_param {
         sched_priority: prio,

@@ -152,7 +152,14 @@ fn stall_monitor(flag: Arc<AtomicBool>) -> std::thread::JoinHandle<Percentiles> 
     })
 }
 
-fn realtime(exe: &Path, bus: &str, hz: f64, seconds: f64, dir: &Path) -> Result<String> {
+fn realtime(
+    exe: &Path,
+    bus: &str,
+    hz: f64,
+    seconds: f64,
+    dir: &Path,
+    rt_priority: Option<i32>,
+) -> Result<String> {
     let period = 1000.0 / hz;
     let plant = spawn(
         exe,
@@ -169,7 +176,9 @@ fn realtime(exe: &Path, bus: &str, hz: f64, seconds: f64, dir: &Path) -> Result<
     let cfg_path = dir.join("rt.toml");
     std::fs::write(
         &cfg_path,
-        "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 60000.0\n",
+        // Timing is measured here, not safety: a stalled machine must not end the run (the
+        // watchdog and the supervisor are tested elsewhere), so both are generous.
+        "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 1000\n",
     )?;
     let log = dir.join(format!("rt-{hz}.mcap"));
     let flag = Arc::new(AtomicBool::new(false));
@@ -190,12 +199,20 @@ fn realtime(exe: &Path, bus: &str, hz: f64, seconds: f64, dir: &Path) -> Result<
             "--log",
             log.to_str().unwrap(),
         ])
-        .stderr(Stdio::null())
-        .status()?;
+        .args(
+            rt_priority
+                .map(|p| vec!["--rt-priority".to_owned(), p.to_string()])
+                .unwrap_or_default(),
+        )
+        .output()?;
     flag.store(true, Ordering::SeqCst);
     let stalls = monitor.join().unwrap();
     stop(plant);
-    anyhow::ensure!(status.success(), "the real-time controller did not finish");
+    anyhow::ensure!(
+        status.status.success(),
+        "the real-time controller at {hz} Hz did not finish: {}",
+        String::from_utf8_lossy(&status.stderr).trim()
+    );
     let m = analyse_controller_log(&log, 0.0, 1e6)?;
     let t = &m.timing;
     let missing = m.frames.get("feedback_missing").copied().unwrap_or(0);
@@ -306,10 +323,23 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
                 &bus_for(&format!("rt{hz}")),
                 hz,
                 opts.realtime_seconds,
-                dir.path()
+                dir.path(),
+                None
             )?
         );
     }
+    println!("  the same at 1 kHz with the control thread SCHED_FIFO 80 and memory locked (--rt-priority 80):");
+    println!(
+        "  {}",
+        realtime(
+            &exe,
+            &bus_for("rtfifo"),
+            1000.0,
+            opts.realtime_seconds,
+            dir.path(),
+            Some(80)
+        )?
+    );
     println!();
     println!("bus load of the frame plan (worst case with stuffing / without):");
     for (hz, br) in [(1000.0, 1e6), (1000.0, 5e5), (2000.0, 1e6), (2000.0, 5e5)] {
