@@ -7,27 +7,7 @@ use crate::laws::{Gains, LawKind};
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
-/// How the loop is clocked.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// The next SYNC goes out as soon as the cycle is done.
-    #[default]
-    Lockstep,
-    /// SYNC every period from an absolute-deadline timer.
-    Realtime,
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "lockstep" => Ok(Mode::Lockstep),
-            "realtime" => Ok(Mode::Realtime),
-            _ => Err(format!("unknown mode '{s}': expected lockstep or realtime")),
-        }
-    }
-}
+pub use protocol::Mode;
 
 /// The supervisor's limits.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -58,8 +58,8 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
     cycles as f64 / start.elapsed().as_secs_f64()
 }
 
-/// The real loops on two threads over the in-process bus.
-fn inproc_cycles_per_s(seconds: f64) -> f64 {
+/// The real loops on two threads over the in-process bus: (cycles, wall seconds).
+fn in_process(cfg: ControllerConfig, log: Option<std::path::PathBuf>) -> Result<(u64, f64)> {
     let hub = InProcHub::new();
     let ctl = hub.endpoint("controller");
     let daq = hub.endpoint("daq");
@@ -76,23 +76,27 @@ fn inproc_cycles_per_s(seconds: f64) -> f64 {
             Box::new(daq),
         )
     });
-    let cfg = ControllerConfig {
-        duration_s: seconds,
-        ..Default::default()
-    };
     let start = Instant::now();
-    let s = controller::run::run(
-        controller::run::RunOptions {
-            config: cfg,
-            log: None,
-        },
+    let result = controller::run::run(
+        controller::run::RunOptions { config: cfg, log },
         Box::new(ctl),
-    )
-    .expect("in-process run");
+    );
     let wall = start.elapsed().as_secs_f64();
     stop.store(true, Ordering::SeqCst);
     let _ = plant.join();
-    s.cycles as f64 / wall
+    Ok((result?.cycles, wall))
+}
+
+fn inproc_cycles_per_s(seconds: f64) -> f64 {
+    let (cycles, wall) = in_process(
+        ControllerConfig {
+            duration_s: seconds,
+            ..Default::default()
+        },
+        None,
+    )
+    .expect("in-process run");
+    cycles as f64 / wall
 }
 
 fn spawn(exe: &Path, args: &[&str]) -> Result<Child> {
@@ -354,37 +358,12 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     println!();
     if opts.report_minutes > 0.0 {
         let log = dir.path().join("long.mcap");
-        let secs = opts.report_minutes * 60.0;
-        let hub = InProcHub::new();
-        let ctl = hub.endpoint("c");
-        let daq = hub.endpoint("d");
-        let stop_flag = Arc::new(AtomicBool::new(false));
-        let s2 = stop_flag.clone();
-        let plant = std::thread::spawn(move || {
-            plant_emulator::run::run(
-                plant_emulator::run::RunOptions {
-                    log: None,
-                    config: EmulatorConfig::default(),
-                    max_wall: None,
-                    stop: Some(s2),
-                },
-                Box::new(daq),
-            )
-        });
         let cfg = ControllerConfig {
-            duration_s: secs,
+            duration_s: opts.report_minutes * 60.0,
             mode: Mode::Lockstep,
             ..Default::default()
         };
-        controller::run::run(
-            controller::run::RunOptions {
-                config: cfg,
-                log: Some(log.clone()),
-            },
-            Box::new(ctl),
-        )?;
-        stop_flag.store(true, Ordering::SeqCst);
-        let _ = plant.join();
+        in_process(cfg, Some(log.clone()))?;
         let size = std::fs::metadata(&log)?.len() as f64 / 1e6;
         let frames = bus::log::read_log(&log)?.messages.len();
         let times: Vec<f64> = (0..3)

@@ -233,10 +233,7 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
                 )
             })?;
             let mut p = plant.clone();
-            p.mode = match cc.mode {
-                Mode::Lockstep => plant_emulator::Mode::Lockstep,
-                Mode::Realtime => plant_emulator::Mode::Realtime,
-            };
+            p.mode = cc.mode;
             p.period_ms = cc.period_ms;
             p.initial_angles_rad = cc.start_angles().map_err(|e| anyhow!(e))?;
             p.validate()

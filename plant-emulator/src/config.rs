@@ -17,27 +17,7 @@ pub enum ConfigError {
     Invalid(String),
 }
 
-/// How simulated time advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// Exactly one period per SYNC: deterministic, as fast as the bus allows.
-    #[default]
-    Lockstep,
-    /// Simulated time follows the wall clock.
-    Realtime,
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "lockstep" => Ok(Mode::Lockstep),
-            "realtime" => Ok(Mode::Realtime),
-            _ => Err(format!("unknown mode '{s}': expected lockstep or realtime")),
-        }
-    }
-}
+pub use protocol::Mode;
 
 /// The named plant profiles of pantograph-model.md §1.
 pub fn profile(name: &str) -> Result<AxisParams, ConfigError> {

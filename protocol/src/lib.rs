@@ -14,6 +14,7 @@ pub mod frame;
 pub mod messages;
 pub mod rx;
 pub mod signal;
+pub mod timing;
 
 pub use frame::CanFrame;
 pub use messages::{
@@ -21,6 +22,7 @@ pub use messages::{
     Feedback, FeedbackStatus, Heartbeat, Message, NodeControl, NodeId, NodeState, Sync,
 };
 pub use rx::{Accepted, Receiver, RxError, RxStats, SkipPolicy};
+pub use timing::Mode;
 
 /// The DBC text, for attaching to logs.
 pub const DBC: &str = include_str!("../pantograph.dbc");
