@@ -36,6 +36,24 @@ pub fn init_tracing() {
         .try_init();
 }
 
+/// Parse a command line for a `main_with_args`: help and version print and give exit status
+/// 0, usage errors print and give 2.
+pub fn parse_args<C, I, T>(args: I) -> Result<C, i32>
+where
+    C: clap::Parser,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    C::try_parse_from(args).map_err(|e| {
+        let _ = e.print();
+        if e.use_stderr() {
+            2
+        } else {
+            0
+        }
+    })
+}
+
 /// A frame as received, with its receive time (wall clock, ns since the epoch).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RxFrame {

@@ -373,7 +373,7 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             })
             .collect::<Result<Vec<_>>>()?;
         println!(
-            "report on a {:.0}-minute controller log ({size:.0} MB, {frames} messages): median {:.2} s ({:.0} k messages/s)",
+            "report on a {}-minute controller log ({size:.0} MB, {frames} messages): median {:.2} s ({:.0} k messages/s)",
             opts.report_minutes,
             median(times.clone()),
             frames as f64 / median(times) / 1e3
