@@ -406,3 +406,72 @@ fn a_killed_writer_loses_at_most_the_flush_period() {
     // The bound is the flush period; the rest is scheduling of a loaded machine.
     assert!(lost_ms <= 100.0 + 150.0, "{lost_ms} ms");
 }
+
+#[test]
+fn ctrl_c_during_hil_run_stops_both_processes_safely_and_keeps_the_logs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("runs");
+    let file = dir.path().join("long.toml");
+    std::fs::write(&file, "name = \"long\"\nlaws = [\"hsf-smc\", \"smc\"]\nduration_s = 600.0\n[[cases]]\nname = \"case2\"\n").unwrap();
+    let bus = test_bus("ctrl-c");
+    let mut hil_run = Command::new(binary("hil"))
+        .args([
+            "run",
+            file.to_str().unwrap(),
+            "--bus",
+            &bus,
+            "--out",
+            out_dir.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let log_path = || {
+        std::fs::read_dir(&out_dir)
+            .ok()?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path().join("case2-hsf-smc/controller.mcap"))
+            .find(|p| p.exists())
+    };
+    wait_for(
+        "the first run to log 1000 cycles",
+        Duration::from_secs(30),
+        || log_path().is_some_and(|p| cycles_so_far(&p) >= 1000),
+    );
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(hil_run.id() as i32, libc::SIGINT) };
+    let status = hil_run.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let log = read_log(&log_path().unwrap()).unwrap();
+    assert!(log.complete, "the controller finished its log");
+    let sent: Vec<_> = frames(&log).into_iter().filter(|f| f.0).collect();
+    let tail: Vec<u32> = sent[sent.len() - 2..].iter().map(|f| f.1).collect();
+    assert_eq!(
+        tail,
+        vec![
+            u32::from(protocol::id::COMMAND),
+            u32::from(protocol::id::ESTOP)
+        ],
+        "0 V, then the e-stop"
+    );
+    let run_dir = log_path()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    assert!(
+        run_dir.join("case2-hsf-smc/plant.mcap").exists(),
+        "the emulator's log is kept"
+    );
+    assert!(
+        !run_dir.join("case2-smc").exists(),
+        "no further run started after Ctrl-C"
+    );
+    println!(
+        "Ctrl-C after {} cycles: exit 130, 0 V and e-stop sent, both logs kept",
+        cycles(&log).len()
+    );
+}

@@ -1,0 +1,164 @@
+//! Bad input: one line naming the problem and the value, exit status 2, nothing sent, nothing
+//! left behind (no log, no run directory).
+
+use bus::{BusEvent, BusSpec};
+use hil_tests::*;
+use std::process::Command;
+use std::time::Duration;
+
+fn run(args: &[&str]) -> (Option<i32>, String) {
+    let out = Command::new(binary("hil")).args(args).output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).trim().to_owned(),
+    )
+}
+
+fn one_line(err: &str) -> bool {
+    err.lines().count() == 1
+}
+
+#[test]
+fn the_emulator_refuses_bad_input_without_leaving_a_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("p.mcap");
+    let bad_config = dir.path().join("bad.toml");
+    std::fs::write(&bad_config, "profile = \"nominal\"\n[axis1]\ntm = -0.02\n").unwrap();
+    let bus = test_bus("bad");
+    for (args, expect) in [
+        (vec!["--profile", "bogus"], "unknown profile 'bogus'"),
+        (
+            vec!["--config", bad_config.to_str().unwrap()],
+            "axis 1: tm must be positive, got -0.02",
+        ),
+        (
+            vec!["--config", "/nonexistent/plant.toml"],
+            "cannot read config /nonexistent/plant.toml",
+        ),
+        (
+            vec!["--drop-probability", "1.5"],
+            "drop_probability must be within [0, 1], got 1.5",
+        ),
+    ] {
+        let mut a = vec![
+            "plant-emulator",
+            "--bus",
+            &bus,
+            "--log",
+            log.to_str().unwrap(),
+        ];
+        a.extend(args);
+        let (code, err) = run(&a);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(one_line(&err) && err.contains(expect), "{err}");
+        assert!(!log.exists(), "a log was left behind for {expect}");
+    }
+    let (code, err) = run(&[
+        "plant-emulator",
+        "--bus",
+        "udp:1",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(2));
+    assert!(
+        one_line(&err) && err.contains("unknown bus 'udp:1'"),
+        "{err}"
+    );
+    assert!(!log.exists());
+}
+
+#[test]
+fn the_controller_refuses_bad_input_sending_nothing_and_leaving_no_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("c.mcap");
+    let bus = test_bus("bad-ctl");
+    let mut listener = BusSpec::parse(&bus).unwrap().open(&[]).unwrap();
+    let far = dir.path().join("far.toml");
+    std::fs::write(&far, "[trajectory]\nkind = \"line\"\nfrom_in = [5.0, 5.0]\nto_in = [5.0, 14.0]\nduration_s = 2.0\n").unwrap();
+    for (args, expect) in [
+        (vec!["--law", "bang-bang"], "unknown law 'bang-bang'"),
+        (vec!["--params", "table9"], "unknown parameter set 'table9'"),
+        (
+            vec!["--gain", "hsf.c1=-1"],
+            "hsf.c1 must be zero or positive, got -1",
+        ),
+        (vec!["--period-ms", "50"], "period must be within"),
+        (vec!["--scenario", "case7"], "unknown scenario 'case7'"),
+        (
+            vec!["--scenario", far.to_str().unwrap()],
+            "trajectory rejected by the kinematic guard",
+        ),
+        (
+            vec!["--max-voltage=-3"],
+            "max voltage must be within (0, 24] V, got -3",
+        ),
+    ] {
+        let mut a = vec!["controller", "--bus", &bus, "--log", log.to_str().unwrap()];
+        a.extend(args);
+        let (code, err) = run(&a);
+        assert_eq!(code, Some(2), "{err}");
+        // clap's own usage errors come with a usage hint; ours are one line.
+        assert!(err.contains(expect), "{err}");
+        if !err.starts_with("error:") {
+            assert!(one_line(&err), "{err}");
+        }
+        assert!(!log.exists(), "a log was left behind for {expect}");
+    }
+    // Where the guard refused, it said where and why.
+    let (_, err) = run(&[
+        "controller",
+        "--bus",
+        &bus,
+        "--scenario",
+        far.to_str().unwrap(),
+    ]);
+    assert!(err.contains("in:") && err.contains("reach"), "{err}");
+    assert!(
+        !matches!(
+            listener.recv(Some(Duration::from_millis(200))).unwrap(),
+            Some(BusEvent::Frame(_))
+        ),
+        "a refused controller sent a frame"
+    );
+}
+
+#[test]
+fn hil_run_refuses_bad_input_without_a_run_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("runs");
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "laws = [\"smc\"]\ncases = [ { name = \"case1\", trajectori = 1 } ]\n",
+    )
+    .unwrap();
+    let far = dir.path().join("far.toml");
+    std::fs::write(&far, "[[cases]]\nname = \"far\"\ntrajectory = { kind = \"circle\", center_in = [5.0, 5.0], radius_in = 9.0, period_s = 4.0 }\n").unwrap();
+    for (scenario, bus, expect) in [
+        ("case9", "local", "unknown scenario 'case9'"),
+        (bad.to_str().unwrap(), "local", "unknown field `trajectori`"),
+        (
+            far.to_str().unwrap(),
+            "local",
+            "rejected by the kinematic guard",
+        ),
+        (
+            "case2",
+            "socketcan:nosuchcan0",
+            "cannot open socketcan:nosuchcan0",
+        ),
+    ] {
+        let (code, err) = run(&[
+            "run",
+            scenario,
+            "--bus",
+            bus,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(one_line(&err) && err.contains(expect), "{err}");
+        assert!(!out.exists(), "a run directory was left for {expect}");
+    }
+}
