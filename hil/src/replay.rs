@@ -227,6 +227,9 @@ pub fn resim(log: &LogContents) -> Result<Resim> {
     Ok(Resim::Identical { cycles: checked })
 }
 
+/// How long before each deadline `play` stops sleeping and waits awake.
+const SPIN_NS: u64 = 150_000;
+
 /// The timing error of a playback against the log, µs.
 #[derive(Debug)]
 pub struct PlayReport {
@@ -290,11 +293,23 @@ pub fn play(
         );
     }
     let t0_log = frames[0].0;
+    // SAFETY: prctl(PR_SET_TIMERSLACK) on the calling thread with a valid value: without it a
+    // sleep ends up to 50 µs late.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
     let start = monotonic_ns() + 20_000_000;
     let mut errors = Vec::with_capacity(frames.len());
     for (t, f) in &frames {
         let due = start + ((t - t0_log) as f64 / speed) as u64;
-        sleep_until_monotonic(due);
+        // Sleep to just before the deadline, then wait the last stretch awake: a wake-up is
+        // never exact, a clock read is.
+        if due > monotonic_ns() + SPIN_NS {
+            sleep_until_monotonic(due - SPIN_NS);
+        }
+        while monotonic_ns() < due {
+            std::hint::spin_loop();
+        }
         let at = monotonic_ns();
         bus.send(f)?;
         errors.push(at.saturating_sub(due) as f64 / 1e3);
