@@ -22,7 +22,9 @@ if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ "$(
 fi
 
 echo "== workspace tests (native)"
-cargo test --workspace --all-targets "$@"
+# `cargo test --workspace` builds every binary before any test runs: the end-to-end tests need
+# not build them again (with other feature unification, which would recompile half the tree).
+PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets "$@"
 
 echo "== SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests
