@@ -22,8 +22,9 @@ if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ "$(
 fi
 
 echo "== workspace tests (native)"
-# `cargo test --workspace` builds every binary before any test runs: the end-to-end tests need
-# not build them again (with other feature unification, which would recompile half the tree).
+# The binaries the end-to-end tests start (hil, hil-can, ...), built once here so the tests
+# need not build them themselves.
+cargo build --workspace --bins "$@"
 PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets "$@"
 
 echo "== SocketCAN tests on real vcan"
