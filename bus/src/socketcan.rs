@@ -16,6 +16,9 @@ use socketcan::{
 use std::os::fd::AsRawFd;
 use std::time::{Duration, UNIX_EPOCH};
 
+/// Receive buffer asked for, bytes (the kernel doubles it for bookkeeping).
+pub const RECEIVE_BUFFER: i32 = 4 << 20;
+
 /// Attempts at one frame while the transmit queue is full.
 pub const TX_ATTEMPTS: u32 = 100;
 /// Back-off between those attempts: 100 x 50 us bounds the wait at about 5 ms.
@@ -63,6 +66,15 @@ impl SocketCanBus {
             socket.set_filters(&filters).map_err(open_err)?;
         }
         socket.set_error_filter_accept_all().map_err(open_err)?;
+        // A deep receive queue: SocketCAN drops silently when it overflows, and a burst (a
+        // fast playback, a stalled reader) is a few thousand frames. Beyond net.core.rmem_max
+        // only root may go (SO_RCVBUFFORCE); otherwise the kernel's cap applies.
+        if socket
+            .set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, RECEIVE_BUFFER)
+            .is_err()
+        {
+            let _ = socket.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUF, RECEIVE_BUFFER);
+        }
         socket.set_recv_timestamp(true).map_err(open_err)?;
         Ok(Self {
             socket,

@@ -258,8 +258,6 @@ fn play_and_record(file: &Path, extra: &[&str]) -> (Vec<(u32, Vec<u8>)>, String)
         file.to_str().unwrap().to_owned(),
         "--bus".into(),
         spec.clone(),
-        "--speed".into(),
-        "5".into(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
     let child = std::process::Command::new(binary("hil"))

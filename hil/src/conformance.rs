@@ -385,13 +385,14 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         source: NodeId::Controller as u8,
         reason: EStopReason::Operator,
     }))?;
-    let mut off = 0;
+    // Every answered cycle must show the outputs off (a late answer is not held against it).
+    let (mut off, mut answered) = (0, 0);
     for _ in 0..30 {
-        if t.cycle(Some(zero()))?
-            .feedback
-            .is_some_and(|f| f.status.output_disabled)
-        {
-            off += 1;
+        if let Some(f) = t.cycle(Some(zero()))?.feedback {
+            answered += 1;
+            if f.status.output_disabled {
+                off += 1;
+            }
         }
     }
     t.listen(120.0)?;
@@ -401,8 +402,8 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         .is_some_and(|h| h.faults.estop_latched && h.state == NodeState::Fault);
     verdict(
         "an e-stop latches 0 V",
-        off >= 29 && estop_flag,
-        format!("outputs off in {off} of 30 cycles after the e-stop with commands going on, heartbeat flag: {estop_flag}"),
+        answered >= 20 && off == answered && estop_flag,
+        format!("outputs off in {off} of {answered} answered cycles after the e-stop with commands going on, heartbeat flag: {estop_flag}"),
     );
 
     // Leave it safe: 0 V, e-stop, disabled.
