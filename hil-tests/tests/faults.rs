@@ -174,6 +174,15 @@ fn emulator_killed_the_controller_stops_safely_within_five_cycles() {
     );
 }
 
+/// RMS of joint 2's error in the case 2 HSF-SMC run of a run directory.
+fn rms_e2(run: &Path) -> f64 {
+    rms(&joint(
+        &cycles(&log_of(run, "case2-hsf-smc", "controller")),
+        1,
+        |r| &r.e,
+    ))
+}
+
 fn faulted_run(dir: &Path, name: &str, faults: &str) -> (std::path::PathBuf, std::process::Output) {
     let scenario = format!(
         "name = \"{name}\"\nlaws = [\"hsf-smc\"]\nduration_s = 3.0\n[safety]\nlockstep_feedback_timeout_ms = 20.0\n[[cases]]\nname = \"case2\"\n[plant.faults]\n{faults}\n"
@@ -271,14 +280,7 @@ fn corrupted_duplicated_and_replayed_frames_are_all_rejected_by_reason() {
         cs["lost_by_id"]["384"].as_u64().unwrap_or(0),
         n(&injected, "corrupt")
     );
-    let e = |dir: &Path| {
-        rms(&joint(
-            &cycles(&log_of(dir, "case2-hsf-smc", "controller")),
-            1,
-            |r| &r.e,
-        ))
-    };
-    let (a, b) = (e(&clean), e(&run));
+    let (a, b) = (rms_e2(&clean), rms_e2(&run));
     println!("RMS e2 clean {a:.5} rad, with the faults {b:.5} rad");
     // 2 % of feedback lost costs the observer a prediction step now and then: within 10 %.
     assert!((b - a).abs() <= 0.1 * a, "{a} vs {b}");
@@ -349,14 +351,7 @@ fn foreign_traffic_is_ignored_and_counted() {
     println!("foreign traffic: the emulator received {undecodable} undecodable frames and rejected {rejected} ({})", ps["rejected"]);
     assert!(undecodable > 1000, "the flood did not overlap the run");
     assert!(rejected >= undecodable);
-    let e = |dir: &Path| {
-        rms(&joint(
-            &cycles(&log_of(dir, "case2-hsf-smc", "controller")),
-            1,
-            |r| &r.e,
-        ))
-    };
-    let (a, b) = (e(&clean), e(&noisy));
+    let (a, b) = (rms_e2(&clean), rms_e2(&noisy));
     println!("RMS e2 quiet {a:.6} rad, under foreign traffic {b:.6} rad");
     // Lock-step: rejected frames change nothing; allow 1 % for the record.
     assert!((a - b).abs() <= 0.01 * a, "{a} vs {b}");
