@@ -253,19 +253,17 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
     let (task_rms, task_max) = (rms(&task_err), max_abs(&task_err));
     let mut frames = BTreeMap::new();
     let mut bits = (0u64, 0u64);
-    let mut span_ns = (u64::MAX, 0u64);
     for topic in log
         .topics()
         .iter()
         .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
     {
-        for (at, f) in log.decode::<CanFrameRecord>(topic)? {
+        for (_, f) in log.decode::<CanFrameRecord>(topic)? {
             let kind = protocol::messages::spec_of(f.id as u16).map_or("foreign", |s| s.name);
             let dir = if f.transmitted { "sent" } else { "received" };
             *frames.entry(format!("{dir}.{kind}")).or_default() += 1;
             bits.0 += u64::from(frame_bits_unstuffed(f.data.len()));
             bits.1 += u64::from(frame_bits_worst_case(f.data.len()));
-            span_ns = (span_ns.0.min(at), span_ns.1.max(at));
         }
     }
     let summary: Option<serde_json::Value> = log
@@ -323,7 +321,6 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
         unstuffed_percent: bits.0 as f64 / seconds.max(1e-9) / bitrate * 100.0,
         worst_case_percent: bits.1 as f64 / seconds.max(1e-9) / bitrate * 100.0,
     };
-    let _ = span_ns;
     Ok(RunMetrics {
         scenario: cfg.scenario.clone(),
         law: cfg.law.label().to_owned(),
@@ -349,7 +346,6 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
 pub fn render_report(path: &Path, m: &RunMetrics) -> String {
     use std::fmt::Write;
     let mut o = String::new();
-    let opt = |v: Option<f64>| v.map_or("never".to_owned(), |x| format!("{x:.3} s"));
     let _ = writeln!(
         o,
         "{}: {} on {} ({}), {} cycles, {:.3} s analysed from t0 = {} s",
@@ -370,7 +366,7 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
         "", "joint 1 (A)", "joint 2 (B)"
     );
     type Row = (&'static str, fn(&JointMetrics) -> String);
-    let rows: [Row; 10] = [
+    let rows: [Row; 9] = [
         ("RMS error [rad]", |j| format!("{:.5}", j.rms_rad)),
         ("max |error| [rad]", |j| format!("{:.5}", j.max_rad)),
         ("convergence", |j| {
@@ -393,9 +389,8 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
         ("saturation duty", |j| {
             format!("{:.2} %", j.saturation_duty * 100.0)
         }),
-        ("", |_| String::new()),
     ];
-    for (name, f) in rows.iter().filter(|(n, _)| !n.is_empty()) {
+    for (name, f) in rows.iter() {
         let _ = writeln!(
             o,
             "  {name:<36} {:>14} {:>14}",
@@ -403,7 +398,6 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
             f(&m.joints[1])
         );
     }
-    let _ = opt;
     let _ = writeln!(
         o,
         "  task-space error: RMS {:.3} mm ({:.4} in), max {:.3} mm ({:.4} in)",

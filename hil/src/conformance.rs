@@ -309,16 +309,14 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let rejected_before = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
     let mut bad = encode(&Message::Command(Command::from_volts(true, [3.0, 3.0])), 9);
     bad.data_mut()[0] ^= 0xFF;
-    let a = t.cycle(None)?;
+    t.cycle(None)?;
     t.bus.send(&bad)?;
-    let _ = a;
     for _ in 0..10 {
         t.cycle(None)?;
     }
     let still = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
     t.listen(150.0)?;
-    let next_sync = monotonic_ns();
-    t.next_sync = next_sync;
+    t.next_sync = monotonic_ns();
     let rejected_after = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
     let crc_flag = t
         .latest_heartbeat()
@@ -342,8 +340,7 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     );
 
     // 6. The watchdog trips on silence and latches.
-    let state = t.enable(opts.watchdog_ms)?;
-    let _ = state;
+    t.enable(opts.watchdog_ms)?;
     for _ in 0..20 {
         t.cycle(Some(zero()))?;
     }
