@@ -60,9 +60,10 @@ fn every_frame_sent_and_received_is_in_the_log() {
         (&rx_path, false, "test-receiver"),
     ] {
         let log = read_log(path).unwrap();
-        assert!(log.complete);
+        assert!(log.summary.complete);
         assert_eq!(log.info("kind"), Some(kind));
         assert!(log
+            .summary
             .attachments
             .iter()
             .any(|(n, d)| n == "pantograph.dbc" && d == protocol::DBC.as_bytes()));
@@ -136,7 +137,7 @@ fn a_killed_writer_loses_only_the_unflushed_tail() {
     // The process dies: nothing after the last flush reaches the file.
     std::mem::forget(log);
     let got = read_log(&path).unwrap();
-    assert!(!got.complete);
+    assert!(!got.summary.complete);
     let frames = got.decode::<CanFrameRecord>("/can/x").unwrap();
     assert_eq!(frames.len(), 200, "both flushed chunks and nothing else");
     assert!(frames.iter().enumerate().all(|(k, (t, _))| *t == k as u64));

@@ -41,7 +41,7 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
     assert_eq!(last[0], Message::Command(Command::zero()));
     assert!(matches!(last[1], Message::EStop(e) if e.reason == EStopReason::Operator));
     let log = bus::log::read_log(&path).unwrap();
-    assert!(log.complete, "the log was finished");
+    assert!(log.summary.complete, "the log was finished");
     let events: Vec<String> = log
         .decode::<bus::log::EventRecord>(bus::log::EVENTS_TOPIC)
         .unwrap()

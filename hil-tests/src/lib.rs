@@ -179,10 +179,9 @@ pub fn log_of(dir: &Path, run: &str, which: &str) -> LogContents {
 
 /// A metadata summary (JSON) written at the end of a log.
 pub fn summary(log: &LogContents, name: &str) -> serde_json::Value {
-    let (_, m) = log
-        .metadata
-        .iter()
-        .find(|(n, _)| n == name)
+    let m = log
+        .summary
+        .metadata_named(name)
         .unwrap_or_else(|| panic!("no {name} in the log"));
     serde_json::from_str(&m["summary"]).unwrap()
 }

@@ -327,7 +327,7 @@ fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize)
         if i % flush_every == flush_every - 1 {
             w.flush().unwrap();
         }
-        let topic = log.channels[&m.channel].topic.clone();
+        let topic = log.summary.channels[&m.channel].topic.clone();
         use prost::Message as _;
         if topic.starts_with("/can/") {
             let mut f = CanFrameRecord::decode(m.data.as_slice()).unwrap();

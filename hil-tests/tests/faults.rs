@@ -110,7 +110,7 @@ fn controller_killed_the_emulator_is_at_zero_volts_within_the_watchdog_time() {
         .iter()
         .filter(|s| s.time_s >= trip.time_s)
         .all(|s| s.applied_v == vec![0.0, 0.0] && !s.output_enabled));
-    assert!(log.complete, "the emulator's log was finished");
+    assert!(log.summary.complete, "the emulator's log was finished");
 }
 
 #[test]
@@ -151,7 +151,7 @@ fn emulator_killed_the_controller_stops_safely_within_five_cycles() {
         "{message}"
     );
     let log = read_log(&ctl_log).unwrap();
-    assert!(log.complete, "the controller's log is complete");
+    assert!(log.summary.complete, "the controller's log is complete");
     let c = cycles(&log);
     let last_good = c.iter().rposition(|r| r.feedback_valid).unwrap();
     let after = c.len() - 1 - last_good;
@@ -390,7 +390,7 @@ fn a_killed_writer_loses_at_most_the_flush_period() {
     ctl.wait().unwrap();
     sigterm(&mut plant);
     let log = read_log(&ctl_log).unwrap();
-    assert!(!log.complete, "a killed writer leaves no footer");
+    assert!(!log.summary.complete, "a killed writer leaves no footer");
     let last = log.messages.iter().map(|m| m.log_time_ns).max().unwrap();
     let lost_ms = (killed_at.saturating_sub(last)) as f64 / 1e6;
     println!(
@@ -439,7 +439,7 @@ fn ctrl_c_during_hil_run_stops_both_processes_safely_and_keeps_the_logs() {
     let status = hil_run.wait().unwrap();
     assert_eq!(status.code(), Some(130));
     let log = read_log(&log_path().unwrap()).unwrap();
-    assert!(log.complete, "the controller finished its log");
+    assert!(log.summary.complete, "the controller finished its log");
     let sent: Vec<_> = frames(&log).into_iter().filter(|f| f.0).collect();
     let tail: Vec<u32> = sent[sent.len() - 2..].iter().map(|f| f.1).collect();
     assert_eq!(

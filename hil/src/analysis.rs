@@ -1,7 +1,10 @@
 //! Metrics of a run, from its logs (pantograph-model.md §5).
 
 use anyhow::{anyhow, bail, Context, Result};
-use bus::log::{read_log, CanFrameRecord, LogContents};
+use bus::log::{
+    decode_into, read_log, scan_log_with, CanFrameRecord, LogContents, LogError, LogSummary,
+    MessageRef,
+};
 use controller::config::ControllerConfig;
 use controller::metrics::{
     joint_convergence_time, max_abs, rms, total_variation_per_s, zero_crossings_per_s,
@@ -50,18 +53,22 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
+    /// p50 and p99 (nearest rank) and the maximum; selection, not a sort, as logs are long.
     pub fn of(values: &[f64]) -> Self {
         if values.is_empty() {
             return Self::default();
         }
         let mut v = values.to_vec();
-        v.sort_by(f64::total_cmp);
-        let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-        Self {
-            p50: at(0.5),
-            p99: at(0.99),
-            max: v[v.len() - 1],
-        }
+        let rank = |p: f64| ((v.len() - 1) as f64 * p).round() as usize;
+        let (i50, i99) = (rank(0.5), rank(0.99));
+        let (below, &mut p99, above) = v.select_nth_unstable_by(i99, f64::total_cmp);
+        let max = above.iter().copied().fold(p99, f64::max);
+        let p50 = if i50 == i99 {
+            p99
+        } else {
+            *below.select_nth_unstable_by(i50, f64::total_cmp).1
+        };
+        Self { p50, p99, max }
     }
 }
 
@@ -103,16 +110,16 @@ pub struct RunMetrics {
 }
 
 /// The controller's configuration stored in its log.
-pub fn stored_config(log: &LogContents) -> Result<ControllerConfig> {
+pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
     let json = log
         .info("config")
         .ok_or_else(|| anyhow!("the log has no stored configuration"))?;
     serde_json::from_str(json).context("the stored configuration does not parse")
 }
 
-/// Read a log of this harness, saying so when it had to be recovered.
-pub fn open_log(path: &Path, want: &str) -> Result<LogContents> {
-    let log = read_log(path)?;
+/// Check that a log was written by this harness's `want` (controller, plant-emulator, ...),
+/// and say how much was recovered when its writer was killed.
+pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
     match log.info("kind") {
         Some(k) if k == want => {}
         Some(other) => bail!("{} is a {other} log, not a {want} log", path.display()),
@@ -122,16 +129,20 @@ pub fn open_log(path: &Path, want: &str) -> Result<LogContents> {
         ),
     }
     if !log.complete {
-        let span = match (log.messages.first(), log.messages.last()) {
-            (Some(a), Some(b)) => (b.log_time_ns.saturating_sub(a.log_time_ns)) as f64 / 1e9,
-            _ => 0.0,
-        };
         eprintln!(
-            "note: {} has no footer (its writer was killed?): recovered {} messages over {span:.2} s, up to the last whole chunk",
+            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s, up to the last whole chunk",
             path.display(),
-            log.messages.len()
+            log.message_count,
+            log.span_s()
         );
     }
+    Ok(())
+}
+
+/// Read a log of this harness into memory, saying so when it had to be recovered.
+pub fn open_log(path: &Path, want: &str) -> Result<LogContents> {
+    let log = read_log(path)?;
+    check_log(path, &log.summary, want)?;
     Ok(log)
 }
 
@@ -203,76 +214,187 @@ pub fn high_pass(x: &[f64], cutoff_hz: f64, dt: f64) -> Vec<f64> {
     x.iter().zip(rev).map(|(a, b)| a - b).collect()
 }
 
-/// Metrics of a controller log, excluding t < t0; bus load at `bitrate`.
+/// What the report needs of one control cycle.
+#[derive(Debug, Clone, Copy)]
+struct CycleSample {
+    t: f64,
+    e: [f64; 2],
+    u: [f64; 2],
+    s: [f64; 2],
+    saturated: [bool; 2],
+    task_err: f64,
+    period_ns: u64,
+    sync_to_command_ns: u64,
+    /// SYNC to feedback, when the feedback arrived.
+    sync_to_feedback_ns: Option<u64>,
+    deadline_missed: bool,
+}
+
+impl CycleSample {
+    /// The sample of a record with both joints, if it has them.
+    fn of(r: &CycleRecord) -> Option<Self> {
+        let pair = |v: &[f64]| -> Option<[f64; 2]> { v.get(..2)?.try_into().ok() };
+        let (d, m) = (pair(&r.xy_desired_m)?, pair(&r.xy_measured_m)?);
+        Some(Self {
+            t: r.t_s,
+            e: pair(&r.e)?,
+            u: pair(&r.u)?,
+            s: pair(&r.s)?,
+            saturated: [0, 1].map(|j| r.saturated.get(j).copied().unwrap_or(false)),
+            task_err: ((d[0] - m[0]).powi(2) + (d[1] - m[1]).powi(2)).sqrt(),
+            period_ns: r.period_ns,
+            sync_to_command_ns: r.sync_to_command_ns,
+            sync_to_feedback_ns: r.feedback_valid.then_some(r.sync_to_feedback_ns),
+            deadline_missed: r.deadline_missed,
+        })
+    }
+}
+
+/// The signals of the analysed cycles (t ≥ t0), one column per signal.
+#[derive(Debug, Default)]
+struct Columns {
+    t: Vec<f64>,
+    e: [Vec<f64>; 2],
+    u: [Vec<f64>; 2],
+    s: [Vec<f64>; 2],
+    saturated: [u64; 2],
+    task_err: Vec<f64>,
+    period_ns: Vec<u64>,
+    sync_to_command_ns: Vec<u64>,
+    /// SYNC to feedback of the cycles whose feedback arrived.
+    sync_to_feedback_ns: Vec<u64>,
+    deadline_misses: u64,
+}
+
+impl Columns {
+    fn push(&mut self, c: &CycleSample) {
+        self.t.push(c.t);
+        for j in 0..2 {
+            self.e[j].push(c.e[j]);
+            self.u[j].push(c.u[j]);
+            self.s[j].push(c.s[j]);
+            self.saturated[j] += u64::from(c.saturated[j]);
+        }
+        self.task_err.push(c.task_err);
+        self.period_ns.push(c.period_ns);
+        self.sync_to_command_ns.push(c.sync_to_command_ns);
+        self.sync_to_feedback_ns.extend(c.sync_to_feedback_ns);
+        self.deadline_misses += u64::from(c.deadline_missed);
+    }
+}
+
+/// One message as the report's decoder leaves it.
+#[derive(Debug)]
+enum Decoded {
+    /// A control cycle (`None`: a record without both joints).
+    Cycle(Option<CycleSample>),
+    Frame {
+        transmitted: bool,
+        id: u32,
+        len: usize,
+    },
+    Other,
+}
+
+/// The report's decoder, one per worker thread: each message is decoded once, into buffers
+/// reused from message to message.
+#[derive(Debug, Clone, Default)]
+struct ReportDecoder {
+    record: CycleRecord,
+    frame: CanFrameRecord,
+}
+
+impl ReportDecoder {
+    fn decode(&mut self, m: MessageRef<'_>) -> Result<Decoded, LogError> {
+        let topic = &m.channel.topic;
+        Ok(if topic == RECORD_TOPIC {
+            decode_into(topic, m.data, &mut self.record)?;
+            Decoded::Cycle(CycleSample::of(&self.record))
+        } else if topic.starts_with("/can/") && !topic.ends_with("/errors") {
+            decode_into(topic, m.data, &mut self.frame)?;
+            Decoded::Frame {
+                transmitted: self.frame.transmitted,
+                id: self.frame.id,
+                len: self.frame.data.len(),
+            }
+        } else {
+            Decoded::Other
+        })
+    }
+}
+
+/// Metrics of a controller log, excluding t < t0; bus load at `bitrate`. One pass over the log,
+/// decoding on every core.
 pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunMetrics> {
-    let log = open_log(path, "controller")?;
-    let cfg = stored_config(&log)?;
-    let records: Vec<CycleRecord> = log
-        .decode::<CycleRecord>(RECORD_TOPIC)?
-        .into_iter()
-        .map(|(_, r)| r)
-        .collect();
-    let kept: Vec<&CycleRecord> = records
-        .iter()
-        .filter(|r| r.t_s >= t0 && r.e.len() == 2)
-        .collect();
-    if kept.is_empty() {
+    let mut cols = Columns::default();
+    let mut cycles = 0u64;
+    // Frames by (transmitted, ID), and their bits without and with worst-case stuffing.
+    let mut by_id: BTreeMap<(bool, u32), u64> = BTreeMap::new();
+    let mut bits = (0u64, 0u64);
+    let mut decoder = ReportDecoder::default();
+    let summary = scan_log_with(
+        path,
+        move |m| decoder.decode(m),
+        |_, decoded| -> Result<()> {
+            match decoded? {
+                Decoded::Cycle(sample) => {
+                    cycles += 1;
+                    if let Some(c) = sample.filter(|c| c.t >= t0) {
+                        cols.push(&c);
+                    }
+                }
+                Decoded::Frame {
+                    transmitted,
+                    id,
+                    len,
+                } => {
+                    *by_id.entry((transmitted, id)).or_default() += 1;
+                    bits.0 += u64::from(frame_bits_unstuffed(len));
+                    bits.1 += u64::from(frame_bits_worst_case(len));
+                }
+                Decoded::Other => {}
+            }
+            Ok(())
+        },
+    )?;
+    check_log(path, &summary, "controller")?;
+    let cfg = stored_config(&summary)?;
+    if cols.t.is_empty() {
         bail!("{}: no control cycles after t0 = {t0} s", path.display());
     }
     let dt = cfg.period_s();
-    let t: Vec<f64> = kept.iter().map(|r| r.t_s).collect();
-    let span = kept.len() as f64 * dt;
+    let n = cols.t.len();
+    let span = n as f64 * dt;
     let joints = (0..2)
         .map(|j| {
-            let e: Vec<f64> = kept.iter().map(|r| r.e[j]).collect();
-            let u: Vec<f64> = kept.iter().map(|r| r.u[j]).collect();
-            let s: Vec<f64> = kept.iter().map(|r| r.s[j]).collect();
-            let hf = high_pass(&u, HF_CUTOFF_HZ, dt);
+            let (e, u, s) = (&cols.e[j], &cols.u[j], &cols.s[j]);
+            let hf = high_pass(u, HF_CUTOFF_HZ, dt);
             JointMetrics {
-                rms_rad: rms(&e),
-                max_rad: max_abs(&e),
-                convergence_s: joint_convergence_time(&t, &e),
-                reaching_s: controller::metrics::convergence_time(&t, &s, S_REACHED, 0.0),
-                tv_u_per_s: total_variation_per_s(&u, span),
+                rms_rad: rms(e),
+                max_rad: max_abs(e),
+                convergence_s: joint_convergence_time(&cols.t, e),
+                reaching_s: controller::metrics::convergence_time(&cols.t, s, S_REACHED, 0.0),
+                tv_u_per_s: total_variation_per_s(u, span),
                 hf_u_rms_v: rms(&hf),
                 hf_u_energy_v2s: hf.iter().map(|v| v * v).sum::<f64>() * dt,
-                s_zero_crossings_per_s: zero_crossings_per_s(&s, S_BAND, span),
-                saturation_duty: kept.iter().filter(|r| r.saturated[j]).count() as f64
-                    / kept.len() as f64,
+                s_zero_crossings_per_s: zero_crossings_per_s(s, S_BAND, span),
+                saturation_duty: cols.saturated[j] as f64 / n as f64,
             }
         })
         .collect();
-    let task_err: Vec<f64> = kept
-        .iter()
-        .map(|r| {
-            ((r.xy_desired_m[0] - r.xy_measured_m[0]).powi(2)
-                + (r.xy_desired_m[1] - r.xy_measured_m[1]).powi(2))
-            .sqrt()
-        })
-        .collect();
-    let (task_rms, task_max) = (rms(&task_err), max_abs(&task_err));
+    let task_err = &cols.task_err;
+    let (task_rms, task_max) = (rms(task_err), max_abs(task_err));
     let mut frames = BTreeMap::new();
-    let mut bits = (0u64, 0u64);
-    for topic in log
-        .topics()
-        .iter()
-        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
-    {
-        for (_, f) in log.decode::<CanFrameRecord>(topic)? {
-            let kind = protocol::messages::spec_of(f.id as u16).map_or("foreign", |s| s.name);
-            let dir = if f.transmitted { "sent" } else { "received" };
-            *frames.entry(format!("{dir}.{kind}")).or_default() += 1;
-            bits.0 += u64::from(frame_bits_unstuffed(f.data.len()));
-            bits.1 += u64::from(frame_bits_worst_case(f.data.len()));
-        }
+    for ((transmitted, id), count) in by_id {
+        let kind = protocol::messages::spec_of(id as u16).map_or("foreign", |s| s.name);
+        let dir = if transmitted { "sent" } else { "received" };
+        *frames.entry(format!("{dir}.{kind}")).or_default() += count;
     }
-    let summary: Option<serde_json::Value> = log
-        .metadata
-        .iter()
-        .find(|(n, _)| n == "controller-summary")
-        .and_then(|(_, m)| m.get("summary"))
+    let counters: Option<serde_json::Value> = summary
+        .metadata_named("controller-summary")
+        .and_then(|m| m.get("summary"))
         .and_then(|s| serde_json::from_str(s).ok());
-    if let Some(s) = &summary {
+    if let Some(s) = &counters {
         for key in [
             "feedback_missing",
             "feedback_lost",
@@ -294,28 +416,22 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
         }
     }
     let nominal_ns = cfg.period_ms * 1e6;
-    let us = |f: fn(&CycleRecord) -> u64| -> Vec<f64> {
-        kept.iter().map(|r| f(r) as f64 / 1e3).collect()
-    };
-    let jitter: Vec<f64> = kept
+    let us = |ns: &[u64]| -> Vec<f64> { ns.iter().map(|&v| v as f64 / 1e3).collect() };
+    let jitter: Vec<f64> = cols
+        .period_ns
         .iter()
-        .filter(|r| r.period_ns > 0)
-        .map(|r| (r.period_ns as f64 - nominal_ns).abs() / 1e3)
-        .collect();
-    let fb: Vec<f64> = kept
-        .iter()
-        .filter(|r| r.feedback_valid)
-        .map(|r| r.sync_to_feedback_ns as f64 / 1e3)
+        .filter(|&&p| p > 0)
+        .map(|&p| (p as f64 - nominal_ns).abs() / 1e3)
         .collect();
     let timing = TimingMetrics {
         mode: format!("{:?}", cfg.mode).to_lowercase(),
         period_jitter_us: Percentiles::of(&jitter),
-        latency_us: Percentiles::of(&us(|r| r.sync_to_command_ns)),
-        sync_to_feedback_us: Percentiles::of(&fb),
-        deadline_misses: kept.iter().filter(|r| r.deadline_missed).count() as u64,
+        latency_us: Percentiles::of(&us(&cols.sync_to_command_ns)),
+        sync_to_feedback_us: Percentiles::of(&us(&cols.sync_to_feedback_ns)),
+        deadline_misses: cols.deadline_misses,
     };
     // The load the logged traffic would put on a real bus over the run's simulated time.
-    let seconds = records.len() as f64 * dt;
+    let seconds = cycles as f64 * dt;
     let bus_load = BusLoad {
         bitrate,
         unstuffed_percent: bits.0 as f64 / seconds.max(1e-9) / bitrate * 100.0,
@@ -325,7 +441,7 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
         scenario: cfg.scenario.clone(),
         law: cfg.law.label().to_owned(),
         params: cfg.params.clone(),
-        cycles: records.len() as u64,
+        cycles,
         duration_s: span,
         t0_s: t0,
         joints,
@@ -338,7 +454,7 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
         frames,
         timing,
         bus_load,
-        recovered_from_truncated_log: !log.complete,
+        recovered_from_truncated_log: !summary.complete,
     })
 }
 

@@ -185,7 +185,7 @@ pub fn plot(
     let mut runs = vec![];
     for p in logs {
         let log = open_log(p, "controller")?;
-        let cfg = stored_config(&log)?;
+        let cfg = stored_config(&log.summary)?;
         let records: Vec<CycleRecord> = log
             .decode::<CycleRecord>(RECORD_TOPIC)?
             .into_iter()

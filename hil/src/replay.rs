@@ -158,7 +158,7 @@ pub enum Resim {
 /// Feed the logged feedback to a fresh controller built from the stored configuration and
 /// compare its commands with the logged ones, bit for bit.
 pub fn resim(log: &LogContents) -> Result<Resim> {
-    let cfg = stored_config(log)?;
+    let cfg = stored_config(&log.summary)?;
     let mut core = ControllerCore::new(cfg.clone())
         .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);

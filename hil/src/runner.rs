@@ -106,11 +106,8 @@ fn last_line(path: &Path) -> Option<String> {
 }
 
 fn plant_summary(path: &Path) -> Option<serde_json::Value> {
-    let log = bus::log::read_log(path).ok()?;
-    let (_, m) = log
-        .metadata
-        .iter()
-        .find(|(n, _)| n == "plant-emulator-summary")?;
+    let log = bus::log::scan_log(path, |_| Ok::<(), bus::log::LogError>(())).ok()?;
+    let m = log.metadata_named("plant-emulator-summary")?;
     serde_json::from_str(m.get("summary")?).ok()
 }
 

@@ -10,7 +10,10 @@ pub mod reader;
 pub mod schema;
 pub mod writer;
 
-pub use reader::{read_log, LogContents, LogMessage};
+pub use reader::{
+    decode_as, decode_into, read_log, scan_log, scan_log_with, ChannelInfo, LogContents,
+    LogMessage, LogSummary, MessageRef,
+};
 pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, LogSchema};
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
 

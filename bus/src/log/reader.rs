@@ -1,23 +1,41 @@
-//! Reading a log back, front to back, with the MCAP crate's sans-IO linear reader.
+//! Reading a log back, front to back.
+//!
+//! The data section is walked record by record (MCAP framing: opcode, length, body); chunks are
+//! read, decompressed, checked and split into records on worker threads, several at once, where
+//! a caller's decoder also runs; the messages then reach the caller's visitor in file order,
+//! borrowed from their decompressed chunk. Records are parsed by the MCAP crate, and buffers
+//! are reused from chunk to chunk: a 10-minute log (2.4 million messages) is read with no copy
+//! and no allocation per message, on every core.
 //!
 //! A log whose writer was killed has no summary and no footer, and may end inside a chunk: it is
-//! read up to the last complete chunk (chunk CRCs are checked before a chunk's records are used),
-//! and [`LogContents::complete`] says whether the footer was there.
+//! read up to the last complete chunk (a chunk's CRC is checked before any of its records is
+//! used), and [`LogSummary::complete`] says whether the footer was there.
 
 use super::schema::LogSchema;
 use super::{LogError, METADATA_NAME};
-use mcap::records::Record;
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::records::{op, Record};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
+use std::ops::Range;
+use std::os::unix::fs::FileExt;
 use std::path::Path;
+use std::sync::{mpsc, Arc, Mutex};
 
-/// One message of a log: its channel's topic and schema name, its log time and its bytes.
+/// One message of a log, owned: its channel, its log time and its bytes.
 #[derive(Debug, Clone)]
 pub struct LogMessage {
     pub channel: u16,
     pub log_time_ns: u64,
     pub data: Vec<u8>,
+}
+
+/// One message as [`scan_log`] hands it over, borrowed from its chunk.
+#[derive(Debug, Clone, Copy)]
+pub struct MessageRef<'a> {
+    pub channel_id: u16,
+    pub channel: &'a ChannelInfo,
+    pub log_time_ns: u64,
+    pub data: &'a [u8],
 }
 
 #[derive(Debug, Clone, Default)]
@@ -27,20 +45,23 @@ pub struct ChannelInfo {
     pub message_encoding: String,
 }
 
-/// Everything read from one log.
+/// Everything in a log but its messages.
 #[derive(Debug, Clone, Default)]
-pub struct LogContents {
+pub struct LogSummary {
     pub channels: HashMap<u16, ChannelInfo>,
-    pub messages: Vec<LogMessage>,
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     pub attachments: Vec<(String, Vec<u8>)>,
     /// The footer was read: the writer finished the log.
     pub complete: bool,
     /// Why reading stopped before a footer, when it did (a torn chunk, or the end of the file).
     pub torn_tail: Option<String>,
+    /// Messages read (all of them, or up to the last whole chunk).
+    pub message_count: u64,
+    /// Log times of the first and the last message read, ns.
+    pub time_span_ns: Option<(u64, u64)>,
 }
 
-impl LogContents {
+impl LogSummary {
     /// The `pantograph` metadata entry `key` (`kind`, `config`, ...).
     pub fn info(&self, key: &str) -> Option<&str> {
         self.metadata
@@ -48,6 +69,14 @@ impl LogContents {
             .find(|(name, _)| name == METADATA_NAME)
             .and_then(|(_, m)| m.get(key))
             .map(String::as_str)
+    }
+
+    /// The metadata record called `name`.
+    pub fn metadata_named(&self, name: &str) -> Option<&BTreeMap<String, String>> {
+        self.metadata
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, m)| m)
     }
 
     /// The channel IDs whose topic is `topic`.
@@ -59,24 +88,6 @@ impl LogContents {
             .collect()
     }
 
-    /// Every message on `topic`, decoded as `M`, with its log time, in file order.
-    pub fn decode<M: LogSchema>(&self, topic: &str) -> Result<Vec<(u64, M)>, LogError> {
-        let ids = self.channel_ids(topic);
-        self.messages
-            .iter()
-            .filter(|m| ids.contains(&m.channel))
-            .map(|m| {
-                M::decode(m.data.as_slice())
-                    .map(|d| (m.log_time_ns, d))
-                    .map_err(|source| LogError::Decode {
-                        schema: M::NAME,
-                        topic: topic.to_owned(),
-                        source,
-                    })
-            })
-            .collect()
-    }
-
     /// Topics in the log, sorted.
     pub fn topics(&self) -> Vec<String> {
         let mut t: Vec<String> = self.channels.values().map(|c| c.topic.clone()).collect();
@@ -84,10 +95,456 @@ impl LogContents {
         t.dedup();
         t
     }
+
+    /// Seconds between the first and the last message read.
+    pub fn span_s(&self) -> f64 {
+        self.time_span_ns
+            .map_or(0.0, |(a, b)| b.saturating_sub(a) as f64 / 1e9)
+    }
 }
 
-/// Read a whole log.
+/// Everything read from one log, its messages held in memory.
+#[derive(Debug, Clone, Default)]
+pub struct LogContents {
+    pub summary: LogSummary,
+    pub messages: Vec<LogMessage>,
+}
+
+impl LogContents {
+    /// The `pantograph` metadata entry `key` (`kind`, `config`, ...).
+    pub fn info(&self, key: &str) -> Option<&str> {
+        self.summary.info(key)
+    }
+
+    /// Topics in the log, sorted.
+    pub fn topics(&self) -> Vec<String> {
+        self.summary.topics()
+    }
+
+    /// Every message on `topic`, decoded as `M`, with its log time, in file order.
+    pub fn decode<M: LogSchema>(&self, topic: &str) -> Result<Vec<(u64, M)>, LogError> {
+        let ids = self.summary.channel_ids(topic);
+        self.messages
+            .iter()
+            .filter(|m| ids.contains(&m.channel))
+            .map(|m| decode_as::<M>(topic, &m.data).map(|d| (m.log_time_ns, d)))
+            .collect()
+    }
+}
+
+/// Decode one message of `topic` as `M`.
+pub fn decode_as<M: LogSchema>(topic: &str, data: &[u8]) -> Result<M, LogError> {
+    M::decode(data).map_err(|source| LogError::Decode {
+        schema: M::NAME,
+        topic: topic.to_owned(),
+        source,
+    })
+}
+
+/// Decode one message of `topic` into `into`, reusing its buffers: no allocation once warm.
+pub fn decode_into<M: LogSchema>(topic: &str, data: &[u8], into: &mut M) -> Result<(), LogError> {
+    into.clear();
+    into.merge(data).map_err(|source| LogError::Decode {
+        schema: M::NAME,
+        topic: topic.to_owned(),
+        source,
+    })
+}
+
+/// Read a whole log into memory.
 pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
+    let mut messages = Vec::new();
+    let summary = scan_log(path, |m| {
+        messages.push(LogMessage {
+            channel: m.channel_id,
+            log_time_ns: m.log_time_ns,
+            data: m.data.to_vec(),
+        });
+        Ok::<(), LogError>(())
+    })?;
+    Ok(LogContents { summary, messages })
+}
+
+/// A record that matters to a reader, in file order; a message's bytes are a range of its batch.
+enum Item {
+    Schema {
+        id: u16,
+        name: String,
+    },
+    Channel {
+        id: u16,
+        schema_id: u16,
+        topic: String,
+        encoding: String,
+    },
+    Message {
+        channel: u16,
+        log_time_ns: u64,
+        data: Range<usize>,
+    },
+    Metadata(String, BTreeMap<String, String>),
+    Attachment(String, Vec<u8>),
+    Footer,
+}
+
+/// The records of one chunk (or one record outside any chunk) and the bytes they point into,
+/// with what a worker decoded of its messages (one entry per message; `None` where the worker
+/// did not know the message's channel yet).
+struct Batch<T> {
+    bytes: Vec<u8>,
+    items: Vec<Item>,
+    decoded: Vec<Option<T>>,
+}
+
+/// The schemas and channels the workers have seen so far, shared between them.
+#[derive(Default)]
+struct Known {
+    schema_names: HashMap<u16, String>,
+    channels: Vec<Option<ChannelInfo>>,
+}
+
+impl Known {
+    fn learn(&mut self, item: &Item) {
+        match item {
+            Item::Schema { id, name } => {
+                self.schema_names.insert(*id, name.clone());
+            }
+            Item::Channel {
+                id,
+                schema_id,
+                topic,
+                encoding,
+            } => {
+                let at = usize::from(*id);
+                if self.channels.len() <= at {
+                    self.channels.resize(at + 1, None);
+                }
+                self.channels[at] = Some(ChannelInfo {
+                    topic: topic.clone(),
+                    schema_name: self
+                        .schema_names
+                        .get(schema_id)
+                        .cloned()
+                        .unwrap_or_default(),
+                    message_encoding: encoding.clone(),
+                });
+            }
+            _ => {}
+        }
+    }
+
+    fn channel(&self, id: u16) -> Option<&ChannelInfo> {
+        self.channels.get(usize::from(id)).and_then(Option::as_ref)
+    }
+}
+
+impl<T> Batch<T> {
+    fn empty() -> Self {
+        Self {
+            bytes: Vec::new(),
+            items: Vec::new(),
+            decoded: Vec::new(),
+        }
+    }
+
+    /// Split `bytes`, framed as in a chunk (opcode, length, body), into items.
+    fn split_records(&mut self) -> Result<(), String> {
+        let bytes = &self.bytes;
+        let mut at = 0usize;
+        while at < bytes.len() {
+            let header = bytes
+                .get(at..at + 9)
+                .ok_or_else(|| format!("a record header is cut at byte {at}"))?;
+            let opcode = header[0];
+            let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes")) as usize;
+            let body_start = at + 9;
+            let body_end = body_start
+                .checked_add(len)
+                .filter(|end| *end <= bytes.len())
+                .ok_or_else(|| format!("a record of {len} bytes overruns its chunk"))?;
+            if let Some(item) = item_of(opcode, &bytes[body_start..body_end], body_start)? {
+                self.items.push(item);
+            }
+            at = body_end;
+        }
+        Ok(())
+    }
+
+    /// Decompress and check a chunk record's body into this (emptied) batch, and split it into
+    /// records.
+    fn fill_from_chunk(
+        &mut self,
+        record: &[u8],
+        zstd: &mut zstd::bulk::Decompressor<'_>,
+    ) -> Result<(), String> {
+        self.bytes.clear();
+        self.items.clear();
+        self.decoded.clear();
+        let Record::Chunk { header, data } =
+            mcap::parse_record(op::CHUNK, record).map_err(|e| e.to_string())?
+        else {
+            unreachable!("parse_record of a chunk opcode gives a chunk")
+        };
+        let size = usize::try_from(header.uncompressed_size)
+            .map_err(|_| format!("a chunk of {} bytes", header.uncompressed_size))?;
+        match header.compression.as_str() {
+            "" => self.bytes.extend_from_slice(&data),
+            "zstd" => {
+                self.bytes.reserve(size);
+                zstd.decompress_to_buffer(&data, &mut self.bytes)
+                    .map_err(|e| format!("a zstd chunk does not decompress: {e}"))?;
+            }
+            other => {
+                return Err(format!(
+                    "chunk compression {other:?} is not supported (this harness writes zstd)"
+                ))
+            }
+        }
+        if self.bytes.len() != size {
+            return Err(format!(
+                "a chunk decompressed to {} bytes, its header says {size}",
+                self.bytes.len()
+            ));
+        }
+        if header.uncompressed_crc != 0 {
+            let crc = crc32fast::hash(&self.bytes);
+            if crc != header.uncompressed_crc {
+                return Err(format!(
+                    "chunk CRC mismatch: computed {crc:#010x}, stored {:#010x}",
+                    header.uncompressed_crc
+                ));
+            }
+        }
+        self.split_records()
+    }
+
+    /// Decode every message whose channel is known, after learning this batch's channels.
+    fn decode_known<D: FnMut(MessageRef<'_>) -> T>(
+        &mut self,
+        known: &Mutex<Known>,
+        decode: &mut D,
+    ) {
+        let table = {
+            let mut k = known.lock().expect("no worker panics");
+            self.items.iter().for_each(|i| k.learn(i));
+            k.channels.clone()
+        };
+        let table = Known {
+            schema_names: HashMap::new(),
+            channels: table,
+        };
+        let bytes = &self.bytes;
+        let decoded = self.items.iter().filter_map(|item| match item {
+            Item::Message {
+                channel,
+                log_time_ns,
+                data,
+            } => Some(table.channel(*channel).map(|info| {
+                decode(MessageRef {
+                    channel_id: *channel,
+                    channel: info,
+                    log_time_ns: *log_time_ns,
+                    data: &bytes[data.clone()],
+                })
+            })),
+            _ => None,
+        });
+        self.decoded.extend(decoded);
+    }
+}
+
+/// Buffers handed back for reuse: a scan touches the same few megabytes over and over instead
+/// of faulting in fresh pages for every chunk.
+struct Pool<B>(Mutex<Vec<B>>);
+
+impl<B> Pool<B> {
+    fn new() -> Self {
+        Self(Mutex::new(Vec::new()))
+    }
+
+    fn take(&self, fresh: impl FnOnce() -> B) -> B {
+        let reused = self.0.lock().expect("no pool user panics").pop();
+        reused.unwrap_or_else(fresh)
+    }
+
+    fn give(&self, b: B) {
+        self.0.lock().expect("no pool user panics").push(b);
+    }
+}
+
+/// Records a reader looks into; the others (indexes, statistics, data end) only help seeking.
+fn is_interesting(opcode: u8) -> bool {
+    [
+        op::MESSAGE,
+        op::SCHEMA,
+        op::CHANNEL,
+        op::METADATA,
+        op::ATTACHMENT,
+        op::FOOTER,
+    ]
+    .contains(&opcode)
+}
+
+/// The item of one record whose body starts at `offset` in its batch, if it matters.
+fn item_of(opcode: u8, body: &[u8], offset: usize) -> Result<Option<Item>, String> {
+    // Messages are most records: their fixed header is read without building a Record.
+    if opcode == op::MESSAGE {
+        // channel_id u16, sequence u32, log_time u64, publish_time u64, then the data.
+        if body.len() < 22 {
+            return Err(format!("a message record of {} bytes", body.len()));
+        }
+        return Ok(Some(Item::Message {
+            channel: u16::from_le_bytes([body[0], body[1]]),
+            log_time_ns: u64::from_le_bytes(body[6..14].try_into().expect("8 bytes")),
+            data: offset + 22..offset + body.len(),
+        }));
+    }
+    if !is_interesting(opcode) {
+        return Ok(None);
+    }
+    let item = match mcap::parse_record(opcode, body).map_err(|e| e.to_string())? {
+        Record::Schema { header, .. } => Item::Schema {
+            id: header.id,
+            name: header.name,
+        },
+        Record::Channel(c) => Item::Channel {
+            id: c.id,
+            schema_id: c.schema_id,
+            topic: c.topic,
+            encoding: c.message_encoding,
+        },
+        Record::Metadata(m) => Item::Metadata(m.name, m.metadata),
+        Record::Attachment { header, data, .. } => Item::Attachment(header.name, data.into_owned()),
+        Record::Footer(_) => Item::Footer,
+        _ => return Ok(None),
+    };
+    Ok(Some(item))
+}
+
+/// What a scan knows so far, in file order, and the visitor.
+struct Scan<D, V> {
+    summary: LogSummary,
+    known: Known,
+    /// Decodes the messages the workers could not (their channel was not known to them yet).
+    decode: D,
+    visit: V,
+}
+
+impl<T, E, D, V> Scan<D, V>
+where
+    D: FnMut(MessageRef<'_>) -> T,
+    V: FnMut(MessageRef<'_>, T) -> Result<(), E>,
+{
+    fn apply(&mut self, batch: &mut Batch<T>) -> Result<(), E> {
+        let Batch {
+            bytes,
+            items,
+            decoded,
+        } = batch;
+        let mut decoded = decoded.drain(..);
+        for item in items.iter() {
+            match item {
+                Item::Message {
+                    channel,
+                    log_time_ns,
+                    data,
+                } => {
+                    let ready = decoded.next().flatten();
+                    let Some(info) = self.known.channel(*channel) else {
+                        // A message on a channel never announced: nothing can decode it.
+                        continue;
+                    };
+                    self.summary.message_count += 1;
+                    let span = self
+                        .summary
+                        .time_span_ns
+                        .get_or_insert((*log_time_ns, *log_time_ns));
+                    span.1 = *log_time_ns;
+                    let m = MessageRef {
+                        channel_id: *channel,
+                        channel: info,
+                        log_time_ns: *log_time_ns,
+                        data: &bytes[data.clone()],
+                    };
+                    let value = match ready {
+                        Some(v) => v,
+                        None => (self.decode)(m),
+                    };
+                    (self.visit)(m, value)?;
+                }
+                Item::Schema { .. } => self.known.learn(item),
+                Item::Channel { id, .. } => {
+                    self.known.learn(item);
+                    let info = self.known.channel(*id).cloned().unwrap_or_default();
+                    self.summary.channels.insert(*id, info);
+                }
+                Item::Metadata(name, m) => self.summary.metadata.push((name.clone(), m.clone())),
+                Item::Attachment(name, data) => {
+                    self.summary.attachments.push((name.clone(), data.clone()))
+                }
+                Item::Footer => self.summary.complete = true,
+            }
+        }
+        Ok(())
+    }
+}
+
+type Pending<T> = BTreeMap<u64, Result<Batch<T>, String>>;
+
+/// Apply every batch that is next in file order; a bad chunk ends the scan there.
+fn apply_ready<T, E, D, V>(
+    pending: &mut Pending<T>,
+    pool: &Pool<Batch<T>>,
+    applied: &mut u64,
+    stopped: &mut bool,
+    scan: &mut Scan<D, V>,
+) -> Result<(), E>
+where
+    D: FnMut(MessageRef<'_>) -> T,
+    V: FnMut(MessageRef<'_>, T) -> Result<(), E>,
+{
+    while let Some(batch) = pending.remove(applied) {
+        *applied += 1;
+        if *stopped {
+            continue;
+        }
+        match batch {
+            Ok(mut b) => {
+                scan.apply(&mut b)?;
+                pool.give(b);
+            }
+            Err(e) => {
+                scan.summary.torn_tail = Some(e);
+                *stopped = true;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// How many chunks may be read ahead of the visitor (bounds the memory of a scan).
+const CHUNKS_IN_FLIGHT_PER_WORKER: u64 = 2;
+
+/// Read a log front to back, calling `visit` on every message in file order. Chunks are
+/// decompressed on worker threads while the visitor runs.
+pub fn scan_log<E, F>(path: &Path, mut visit: F) -> Result<LogSummary, E>
+where
+    E: From<LogError>,
+    F: FnMut(MessageRef<'_>) -> Result<(), E>,
+{
+    scan_log_with(path, |_| (), move |m, ()| visit(m))
+}
+
+/// Read a log front to back: `decode` runs on worker threads (one clone each) on every
+/// message, and `visit` gets each message and what `decode` made of it, in file order, on the
+/// calling thread.
+pub fn scan_log_with<T, E, D, V>(path: &Path, decode: D, visit: V) -> Result<LogSummary, E>
+where
+    T: Send,
+    E: From<LogError>,
+    D: FnMut(MessageRef<'_>) -> T + Clone + Send,
+    V: FnMut(MessageRef<'_>, T) -> Result<(), E>,
+{
     let display = path.display().to_string();
     let read_err = |source| LogError::Read {
         path: display.clone(),
@@ -97,87 +554,173 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     let mut magic = [0u8; 8];
     let got = file.read(&mut magic).map_err(read_err)?;
     if got < 8 || magic != *mcap::MAGIC {
-        return Err(LogError::NotMcap { path: display });
+        return Err(LogError::NotMcap { path: display }.into());
     }
-    let mut file = std::fs::File::open(path).map_err(read_err)?;
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_end_magic(false)
-            .with_prevalidate_chunk_crcs(true),
-    );
-    let mut out = LogContents::default();
-    let mut schema_names: HashMap<u16, String> = HashMap::new();
-    let mut committed = 0usize;
-    let mut at_eof = false;
-    while let Some(event) = reader.next_event() {
-        let event = match event {
-            Ok(e) => e,
-            // A file without its footer (a killed writer) ends in a torn chunk, or just
-            // ends: keep every whole chunk read so far.
-            Err(e) if !out.messages.is_empty() || at_eof || committed > 0 => {
-                out.torn_tail = Some(e.to_string());
-                break;
-            }
-            Err(e) => {
-                return Err(LogError::Malformed {
-                    path: display,
-                    detail: e.to_string(),
-                })
-            }
-        };
-        match event {
-            LinearReadEvent::ReadRequest(need) => {
-                let n = file.read(reader.insert(need)).map_err(read_err)?;
-                reader.notify_read(n);
-                if n == 0 {
-                    if at_eof {
+    let file_len = file.metadata().map_err(read_err)?.len();
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get().min(8));
+    let known = Mutex::new(Known::default());
+    let (batches, records) = (Pool::new(), Pool::<Vec<u8>>::new());
+    let mut scan = Scan {
+        summary: LogSummary::default(),
+        known: Known::default(),
+        decode: decode.clone(),
+        visit,
+    };
+    let file = &file;
+    std::thread::scope(|s| -> Result<(), E> {
+        // A job is a chunk record's body: where it starts in the file and how long it is. The
+        // workers read it themselves, so the copy out of the page cache is spread over them.
+        let (job_tx, job_rx) = mpsc::channel::<(u64, u64, usize)>();
+        let job_rx = Arc::new(Mutex::new(job_rx));
+        let (done_tx, done_rx) = mpsc::channel::<(u64, Result<Batch<T>, String>)>();
+        for _ in 0..workers {
+            let (job_rx, done_tx) = (Arc::clone(&job_rx), done_tx.clone());
+            let (known, batches, records) = (&known, &batches, &records);
+            let mut decode = decode.clone();
+            s.spawn(move || {
+                let mut zstd = zstd::bulk::Decompressor::new()
+                    .map_err(|e| format!("cannot make a zstd context: {e}"));
+                loop {
+                    let job = job_rx.lock().expect("no worker panics").recv();
+                    let Ok((seq, offset, len)) = job else { break };
+                    let mut record = records.take(Vec::new);
+                    record.resize(len, 0);
+                    let mut batch = batches.take(Batch::empty);
+                    let filled = match (&mut zstd, file.read_exact_at(&mut record, offset)) {
+                        (Ok(z), Ok(())) => batch.fill_from_chunk(&record, z),
+                        (Err(e), _) => Err(e.clone()),
+                        (_, Err(e)) => Err(format!("cannot read a chunk at byte {offset}: {e}")),
+                    };
+                    records.give(record);
+                    let batch = filled.map(|()| {
+                        batch.decode_known(known, &mut decode);
+                        batch
+                    });
+                    if done_tx.send((seq, batch)).is_err() {
                         break;
                     }
-                    at_eof = true;
                 }
-            }
-            LinearReadEvent::Record { data, opcode } => {
-                let record = mcap::parse_record(opcode, data).map_err(|e| LogError::Malformed {
-                    path: display.clone(),
-                    detail: e.to_string(),
-                })?;
-                match record {
-                    Record::Channel(c) => {
-                        out.channels.insert(
-                            c.id,
-                            ChannelInfo {
-                                topic: c.topic,
-                                schema_name: schema_names
-                                    .get(&c.schema_id)
-                                    .cloned()
-                                    .unwrap_or_default(),
-                                message_encoding: c.message_encoding,
-                            },
-                        );
-                    }
-                    Record::Schema { header, .. } => {
-                        schema_names.insert(header.id, header.name);
-                    }
-                    Record::Message { header, data } => out.messages.push(LogMessage {
-                        channel: header.channel_id,
-                        log_time_ns: header.log_time,
-                        data: data.into_owned(),
-                    }),
-                    Record::Metadata(m) => out.metadata.push((m.name, m.metadata)),
-                    Record::Attachment { header, data, .. } => {
-                        out.attachments.push((header.name, data.into_owned()))
-                    }
-                    Record::Footer(_) => out.complete = true,
-                    // The writer puts message indexes right after each chunk it closes (and
-                    // DataEnd after the last): the messages before them are whole.
-                    Record::MessageIndex(_) | Record::DataEnd(_) => committed = out.messages.len(),
-                    _ => {}
-                }
-            }
+            });
         }
-    }
-    if !out.complete {
-        out.messages.truncate(committed);
-    }
-    Ok(out)
+        drop(done_tx);
+        let mut pending = Pending::new();
+        let (mut submitted, mut applied) = (0u64, 0u64);
+        let mut stopped = false;
+        // The data section, record by record: opcode (1 byte), length (8), body.
+        let mut at = mcap::MAGIC.len() as u64;
+        while !stopped {
+            let mut header = [0u8; 9];
+            if at + 9 > file_len {
+                // The file just ends: its writer was killed between records.
+                break;
+            }
+            file.read_exact_at(&mut header, at).map_err(read_err)?;
+            let opcode = header[0];
+            let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes"));
+            let body_at = at + 9;
+            if at == mcap::MAGIC.len() as u64 && opcode != op::HEADER {
+                return Err(LogError::Malformed {
+                    path: display.clone(),
+                    detail: format!("the first record has opcode {opcode:#04x}, not a header"),
+                }
+                .into());
+            }
+            if len > file_len - body_at {
+                // A torn record (a chunk the writer did not finish): keep what came before.
+                pending.insert(
+                    submitted,
+                    Err(format!(
+                        "a record of {len} bytes at byte {at} runs past the end of the file ({file_len} bytes)"
+                    )),
+                );
+                submitted += 1;
+                break;
+            }
+            let body_len = usize::try_from(len).map_err(|_| LogError::Malformed {
+                path: display.clone(),
+                detail: format!("a record of {len} bytes"),
+            })?;
+            if opcode == op::CHUNK {
+                while submitted - applied >= CHUNKS_IN_FLIGHT_PER_WORKER * workers as u64 {
+                    let (seq, batch) = done_rx.recv().expect("the workers outlive the jobs");
+                    pending.insert(seq, batch);
+                    apply_ready(
+                        &mut pending,
+                        &batches,
+                        &mut applied,
+                        &mut stopped,
+                        &mut scan,
+                    )?;
+                }
+                job_tx
+                    .send((submitted, body_at, body_len))
+                    .expect("the workers outlive the jobs");
+                submitted += 1;
+            } else if is_interesting(opcode) {
+                // A record outside any chunk keeps its place among the chunks.
+                let mut bytes = vec![0u8; 9 + body_len];
+                file.read_exact_at(&mut bytes[9..], body_at)
+                    .map_err(read_err)?;
+                let item =
+                    item_of(opcode, &bytes[9..], 9).map_err(|detail| LogError::Malformed {
+                        path: display.clone(),
+                        detail,
+                    })?;
+                if let Some(item) = item {
+                    let is_footer = matches!(item, Item::Footer);
+                    if is_footer {
+                        let mut magic = [0u8; 8];
+                        let end = file.read_exact_at(&mut magic, body_at + len);
+                        if end.is_err() || magic != *mcap::MAGIC {
+                            pending.insert(submitted, Err("no end magic after the footer".into()));
+                            submitted += 1;
+                            break;
+                        }
+                    }
+                    if !matches!(item, Item::Message { .. }) {
+                        bytes = Vec::new();
+                    }
+                    pending.insert(
+                        submitted,
+                        Ok(Batch {
+                            bytes,
+                            items: vec![item],
+                            decoded: Vec::new(),
+                        }),
+                    );
+                    submitted += 1;
+                    if is_footer {
+                        break;
+                    }
+                }
+            }
+            at = body_at + len;
+            while let Ok((seq, batch)) = done_rx.try_recv() {
+                pending.insert(seq, batch);
+            }
+            apply_ready(
+                &mut pending,
+                &batches,
+                &mut applied,
+                &mut stopped,
+                &mut scan,
+            )?;
+        }
+        drop(job_tx);
+        while applied < submitted {
+            if !pending.contains_key(&applied) {
+                let (seq, batch) = done_rx.recv().expect("every job is answered");
+                pending.insert(seq, batch);
+            }
+            apply_ready(
+                &mut pending,
+                &batches,
+                &mut applied,
+                &mut stopped,
+                &mut scan,
+            )?;
+        }
+        Ok(())
+    })?;
+    Ok(scan.summary)
 }
