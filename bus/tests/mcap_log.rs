@@ -167,3 +167,101 @@ fn a_file_that_is_not_mcap_is_named() {
         "{err}"
     );
 }
+
+/// Offsets of the chunk records' bodies in an MCAP file, found by walking its records here
+/// (opcode, 8-byte length, body), independently of the reader under test.
+fn chunk_bodies(bytes: &[u8]) -> Vec<usize> {
+    let mut at = 8;
+    let mut found = vec![];
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == mcap::records::op::CHUNK {
+            found.push(at + 9);
+        }
+        at += 9 + len;
+    }
+    found
+}
+
+/// A log of `chunks` chunks of `per_chunk` frames each; from chunk `late` on, a second
+/// channel interleaves with the first. Returns the (topic, log time) of every message.
+fn many_chunk_log(
+    path: &std::path::Path,
+    chunks: u64,
+    per_chunk: u64,
+    late: u64,
+) -> Vec<(String, u64)> {
+    let mut log = LogWriter::create(path, "test", "{}").unwrap();
+    let a = log.channel::<CanFrameRecord>("/can/a").unwrap();
+    let mut b = None;
+    let mut written = vec![];
+    for c in 0..chunks {
+        for i in 0..per_chunk {
+            let k = c * per_chunk + i;
+            let (ch, topic) = match b {
+                Some(b) if k % 2 == 1 => (b, "/can/b"),
+                _ => (a, "/can/a"),
+            };
+            let rec = CanFrameRecord {
+                timestamp_ns: k * 7,
+                id: (k % 0x7ff) as u32,
+                data: vec![k as u8; (k % 9) as usize],
+                transmitted: k % 3 == 0,
+            };
+            log.write(ch, k, &rec).unwrap();
+            written.push((topic.to_owned(), k));
+        }
+        log.flush().unwrap();
+        if c + 1 == late {
+            b = Some(log.channel::<CanFrameRecord>("/can/b").unwrap());
+        }
+    }
+    log.finish().unwrap();
+    written
+}
+
+#[test]
+fn a_log_of_many_chunks_is_visited_in_file_order_and_decoded_on_the_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("many.mcap");
+    let written = many_chunk_log(&path, 60, 200, 25);
+    assert_eq!(chunk_bodies(&std::fs::read(&path).unwrap()).len(), 60);
+    let mut seen = vec![];
+    let summary = bus::log::scan_log_with(
+        &path,
+        |m| bus::log::decode_as::<CanFrameRecord>(&m.channel.topic, m.data).unwrap(),
+        |m, rec: CanFrameRecord| {
+            // What the worker decoded belongs to this very message.
+            assert_eq!(rec.timestamp_ns, m.log_time_ns * 7);
+            seen.push((m.channel.topic.clone(), m.log_time_ns));
+            Ok::<(), bus::log::LogError>(())
+        },
+    )
+    .unwrap();
+    assert!(summary.complete && summary.torn_tail.is_none());
+    assert_eq!(summary.message_count, written.len() as u64);
+    assert_eq!(summary.time_span_ns, Some((0, 60 * 200 - 1)));
+    assert_eq!(seen, written);
+}
+
+#[test]
+fn a_corrupt_chunk_ends_the_read_there_and_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("good.mcap");
+    let written = many_chunk_log(&path, 30, 100, 0);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let bodies = chunk_bodies(&bytes);
+    assert_eq!(bodies.len(), 30);
+    // Damage the compressed data of the 12th chunk (its fixed header is 36 bytes plus the
+    // compression name): the chunks before it are whole, nothing after it may be trusted.
+    bytes[bodies[11] + 80] ^= 0x5a;
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let got = read_log(&bad).unwrap();
+    assert!(!got.summary.complete);
+    let why = got.summary.torn_tail.clone().expect("a reason");
+    assert!(why.contains("chunk"), "{why}");
+    let times: Vec<u64> = got.messages.iter().map(|m| m.log_time_ns).collect();
+    let expected: Vec<u64> = written[..11 * 100].iter().map(|(_, t)| *t).collect();
+    assert_eq!(times, expected);
+}
