@@ -60,6 +60,36 @@ pub struct CycleRecord {
     pub deadline_missed: bool,
 }
 
+/// The fields of a [`CycleRecord`] that the metrics read, under the same tags: decoding a
+/// logged record as this view skips the rest of it (a 10-minute log holds 600 000 records).
+#[derive(Clone, PartialEq, Message)]
+pub struct CycleMetricsView {
+    #[prost(double, tag = "2")]
+    pub t_s: f64,
+    #[prost(double, repeated, tag = "7")]
+    pub e: Vec<f64>,
+    #[prost(double, repeated, tag = "9")]
+    pub s: Vec<f64>,
+    #[prost(double, repeated, tag = "12")]
+    pub u: Vec<f64>,
+    #[prost(bool, repeated, tag = "13")]
+    pub saturated: Vec<bool>,
+    #[prost(double, repeated, tag = "14")]
+    pub xy_desired_m: Vec<f64>,
+    #[prost(double, repeated, tag = "15")]
+    pub xy_measured_m: Vec<f64>,
+    #[prost(bool, tag = "16")]
+    pub feedback_valid: bool,
+    #[prost(uint64, tag = "18")]
+    pub period_ns: u64,
+    #[prost(uint64, tag = "19")]
+    pub sync_to_feedback_ns: u64,
+    #[prost(uint64, tag = "21")]
+    pub sync_to_command_ns: u64,
+    #[prost(bool, tag = "22")]
+    pub deadline_missed: bool,
+}
+
 impl LogSchema for CycleRecord {
     const NAME: &'static str = "pantograph.ControllerCycle";
     fn fields() -> Vec<FieldDescriptorProto> {
@@ -90,5 +120,55 @@ impl LogSchema for CycleRecord {
             field("sync_to_command_ns", 21, Kind::U64, false),
             field("deadline_missed", 22, Kind::Bool, false),
         ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_metrics_view_reads_its_fields_of_a_full_record() {
+        let pair = |a: f64| vec![a, -2.0 * a];
+        let full = CycleRecord {
+            cycle: 77,
+            t_s: 0.077,
+            theta_d: pair(1.0),
+            theta_dot_d: pair(2.0),
+            theta_hat: pair(3.0),
+            omega_hat: pair(4.0),
+            e: pair(5.0),
+            e_dot: pair(6.0),
+            s: pair(7.0),
+            u_eq: pair(8.0),
+            u_sw: pair(9.0),
+            u: pair(10.0),
+            saturated: vec![true, false],
+            xy_desired_m: pair(11.0),
+            xy_measured_m: pair(12.0),
+            feedback_valid: true,
+            counts: vec![-5, 6],
+            period_ns: 1_000_123,
+            sync_to_feedback_ns: 456,
+            compute_ns: 789,
+            sync_to_command_ns: 1011,
+            deadline_missed: true,
+        };
+        let view = CycleMetricsView::decode(full.encode_to_vec().as_slice()).unwrap();
+        let expected = CycleMetricsView {
+            t_s: full.t_s,
+            e: full.e.clone(),
+            s: full.s.clone(),
+            u: full.u.clone(),
+            saturated: full.saturated.clone(),
+            xy_desired_m: full.xy_desired_m.clone(),
+            xy_measured_m: full.xy_measured_m.clone(),
+            feedback_valid: full.feedback_valid,
+            period_ns: full.period_ns,
+            sync_to_feedback_ns: full.sync_to_feedback_ns,
+            sync_to_command_ns: full.sync_to_command_ns,
+            deadline_missed: full.deadline_missed,
+        };
+        assert_eq!(view, expected);
     }
 }

@@ -2,14 +2,14 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
-    decode_into, read_log, scan_log_with, CanFrameRecord, LogContents, LogError, LogSummary,
+    decode_into, read_log, scan_log_with, CanFrameRecord, FrameHeader, LogContents, LogSummary,
     MessageRef,
 };
 use controller::config::ControllerConfig;
 use controller::metrics::{
     joint_convergence_time, max_abs, rms, total_variation_per_s, zero_crossings_per_s,
 };
-use controller::record::{CycleRecord, RECORD_TOPIC};
+use controller::record::{CycleMetricsView, RECORD_TOPIC};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -232,7 +232,7 @@ struct CycleSample {
 
 impl CycleSample {
     /// The sample of a record with both joints, if it has them.
-    fn of(r: &CycleRecord) -> Option<Self> {
+    fn of(r: &CycleMetricsView) -> Option<Self> {
         let pair = |v: &[f64]| -> Option<[f64; 2]> { v.get(..2)?.try_into().ok() };
         let (d, m) = (pair(&r.xy_desired_m)?, pair(&r.xy_measured_m)?);
         Some(Self {
@@ -288,11 +288,7 @@ impl Columns {
 enum Decoded {
     /// A control cycle (`None`: a record without both joints).
     Cycle(Option<CycleSample>),
-    Frame {
-        transmitted: bool,
-        id: u32,
-        len: usize,
-    },
+    Frame(FrameHeader),
     Other,
 }
 
@@ -300,23 +296,20 @@ enum Decoded {
 /// reused from message to message.
 #[derive(Debug, Clone, Default)]
 struct ReportDecoder {
-    record: CycleRecord,
-    frame: CanFrameRecord,
+    record: CycleMetricsView,
 }
 
 impl ReportDecoder {
-    fn decode(&mut self, m: MessageRef<'_>) -> Result<Decoded, LogError> {
+    fn decode(&mut self, m: MessageRef<'_>) -> Result<Decoded> {
         let topic = &m.channel.topic;
         Ok(if topic == RECORD_TOPIC {
             decode_into(topic, m.data, &mut self.record)?;
             Decoded::Cycle(CycleSample::of(&self.record))
         } else if topic.starts_with("/can/") && !topic.ends_with("/errors") {
-            decode_into(topic, m.data, &mut self.frame)?;
-            Decoded::Frame {
-                transmitted: self.frame.transmitted,
-                id: self.frame.id,
-                len: self.frame.data.len(),
-            }
+            Decoded::Frame(
+                CanFrameRecord::peek(m.data)
+                    .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?,
+            )
         } else {
             Decoded::Other
         })
@@ -343,11 +336,11 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
                         cols.push(&c);
                     }
                 }
-                Decoded::Frame {
+                Decoded::Frame(FrameHeader {
                     transmitted,
                     id,
                     len,
-                } => {
+                }) => {
                     *by_id.entry((transmitted, id)).or_default() += 1;
                     bits.0 += u64::from(frame_bits_unstuffed(len));
                     bits.1 += u64::from(frame_bits_worst_case(len));
@@ -365,23 +358,26 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
     let dt = cfg.period_s();
     let n = cols.t.len();
     let span = n as f64 * dt;
-    let joints = (0..2)
-        .map(|j| {
-            let (e, u, s) = (&cols.e[j], &cols.u[j], &cols.s[j]);
-            let hf = high_pass(u, HF_CUTOFF_HZ, dt);
-            JointMetrics {
-                rms_rad: rms(e),
-                max_rad: max_abs(e),
-                convergence_s: joint_convergence_time(&cols.t, e),
-                reaching_s: controller::metrics::convergence_time(&cols.t, s, S_REACHED, 0.0),
-                tv_u_per_s: total_variation_per_s(u, span),
-                hf_u_rms_v: rms(&hf),
-                hf_u_energy_v2s: hf.iter().map(|v| v * v).sum::<f64>() * dt,
-                s_zero_crossings_per_s: zero_crossings_per_s(s, S_BAND, span),
-                saturation_duty: cols.saturated[j] as f64 / n as f64,
-            }
-        })
-        .collect();
+    let joint = |j: usize| {
+        let (e, u, s) = (&cols.e[j], &cols.u[j], &cols.s[j]);
+        let hf = high_pass(u, HF_CUTOFF_HZ, dt);
+        JointMetrics {
+            rms_rad: rms(e),
+            max_rad: max_abs(e),
+            convergence_s: joint_convergence_time(&cols.t, e),
+            reaching_s: controller::metrics::convergence_time(&cols.t, s, S_REACHED, 0.0),
+            tv_u_per_s: total_variation_per_s(u, span),
+            hf_u_rms_v: rms(&hf),
+            hf_u_energy_v2s: hf.iter().map(|v| v * v).sum::<f64>() * dt,
+            s_zero_crossings_per_s: zero_crossings_per_s(s, S_BAND, span),
+            saturation_duty: cols.saturated[j] as f64 / n as f64,
+        }
+    };
+    // The two joints' figures are independent: one on another core.
+    let joints: Vec<JointMetrics> = std::thread::scope(|scope| {
+        let second = scope.spawn(|| joint(1));
+        vec![joint(0), second.join().expect("no panic in the metrics")]
+    });
     let task_err = &cols.task_err;
     let (task_rms, task_max) = (rms(task_err), max_abs(task_err));
     let mut frames = BTreeMap::new();

@@ -262,10 +262,28 @@ fn round_trip(exe: &Path, bus: &str, n: usize) -> Result<Percentiles> {
     Ok(Percentiles::of(&rtt[100.min(rtt.len() - 1)..]))
 }
 
+/// The parts of `hil bench`, each of which can be run alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Section {
+    /// Lock-step cycles per second: compute floor, in-process, two processes.
+    Throughput,
+    /// SYNC-to-feedback round trips against an emulator process.
+    RoundTrip,
+    /// Real-time runs at 1, 2 and 5 kHz, and 1 kHz under SCHED_FIFO.
+    Realtime,
+    /// Bus load of the frame plan.
+    BusLoad,
+    /// `hil report` on a long controller log.
+    Report,
+}
+
+#[derive(Debug)]
 pub struct BenchOptions {
     pub bus: String,
     pub realtime_seconds: f64,
     pub report_minutes: f64,
+    /// The sections to run; empty runs them all.
+    pub only: Vec<Section>,
 }
 
 pub fn run(opts: &BenchOptions) -> Result<()> {
@@ -285,6 +303,33 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!();
+    let want = |s: Section| opts.only.is_empty() || opts.only.contains(&s);
+    if want(Section::Throughput) {
+        throughput(opts, &exe, &bus_for, dir.path())?;
+    }
+    if want(Section::RoundTrip) {
+        let rt = round_trip(&exe, &bus_for("rtt"), 5000)?;
+        println!("SYNC-to-feedback round trip against an emulator process on {}: p50 {:.1} / p99 {:.1} / max {:.0} us (5000 trips)", opts.bus, rt.p50, rt.p99, rt.max);
+        println!();
+    }
+    if want(Section::Realtime) {
+        realtime_section(opts, &exe, &bus_for, on_local, dir.path())?;
+    }
+    if want(Section::BusLoad) {
+        bus_load_section();
+    }
+    if want(Section::Report) && opts.report_minutes > 0.0 {
+        report_section(opts.report_minutes, dir.path())?;
+    }
+    Ok(())
+}
+
+fn throughput(
+    opts: &BenchOptions,
+    exe: &Path,
+    bus_for: &dyn Fn(&str) -> String,
+    dir: &Path,
+) -> Result<()> {
     println!(
         "lock-step throughput, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):"
     );
@@ -302,14 +347,21 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     );
     let two = median(
         (0..3)
-            .map(|i| two_process_cycles_per_s(&exe, &bus_for(&format!("tp{i}")), 10.0, dir.path()))
+            .map(|i| two_process_cycles_per_s(exe, &bus_for(&format!("tp{i}")), 10.0, dir))
             .collect::<Result<Vec<_>>>()?,
     );
     println!("  two processes on {:<24} {two:>10.0} cycles/s = {:>6.0}x real time (with the controller's MCAP log)", opts.bus, two / 1000.0);
     println!();
-    let rt = round_trip(&exe, &bus_for("rtt"), 5000)?;
-    println!("SYNC-to-feedback round trip against an emulator process on {}: p50 {:.1} / p99 {:.1} / max {:.0} us (5000 trips)", opts.bus, rt.p50, rt.p99, rt.max);
-    println!();
+    Ok(())
+}
+
+fn realtime_section(
+    opts: &BenchOptions,
+    exe: &Path,
+    bus_for: &dyn Fn(&str) -> String,
+    on_local: bool,
+    dir: &Path,
+) -> Result<()> {
     println!(
         "real time on {}{}:",
         opts.bus,
@@ -323,11 +375,11 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         println!(
             "  {}",
             realtime(
-                &exe,
+                exe,
                 &bus_for(&format!("rt{hz}")),
                 hz,
                 opts.realtime_seconds,
-                dir.path(),
+                dir,
                 None
             )?
         );
@@ -336,15 +388,19 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     println!(
         "  {}",
         realtime(
-            &exe,
+            exe,
             &bus_for("rtfifo"),
             1000.0,
             opts.realtime_seconds,
-            dir.path(),
+            dir,
             Some(80)
         )?
     );
     println!();
+    Ok(())
+}
+
+fn bus_load_section() {
     println!("bus load of the frame plan (worst case with stuffing / without):");
     for (hz, br) in [(1000.0, 1e6), (1000.0, 5e5), (2000.0, 1e6), (2000.0, 5e5)] {
         let (lo, hi) = protocol::busload::bus_load(&protocol::busload::frame_plan(hz), br);
@@ -356,16 +412,19 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         );
     }
     println!();
-    if opts.report_minutes > 0.0 {
-        let log = dir.path().join("long.mcap");
+}
+
+fn report_section(minutes: f64, dir: &Path) -> Result<()> {
+    {
+        let log = dir.join("long.mcap");
         let cfg = ControllerConfig {
-            duration_s: opts.report_minutes * 60.0,
+            duration_s: minutes * 60.0,
             mode: Mode::Lockstep,
             ..Default::default()
         };
         in_process(cfg, Some(log.clone()))?;
         let size = std::fs::metadata(&log)?.len() as f64 / 1e6;
-        let frames = bus::log::read_log(&log)?.messages.len();
+        let frames = bus::log::scan_log(&log, |_| Ok::<(), bus::log::LogError>(()))?.message_count;
         let times: Vec<f64> = (0..3)
             .map(|_| {
                 let t = Instant::now();
@@ -374,7 +433,7 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             .collect::<Result<Vec<_>>>()?;
         println!(
             "report on a {}-minute controller log ({size:.0} MB, {frames} messages): median {:.2} s ({:.0} k messages/s)",
-            opts.report_minutes,
+            minutes,
             median(times.clone()),
             frames as f64 / median(times) / 1e3
         );

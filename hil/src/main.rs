@@ -139,6 +139,9 @@ enum Cmd {
         /// Length of the log the report is timed on, minutes (0 skips it).
         #[arg(long, default_value_t = 10.0)]
         report_minutes: f64,
+        /// Run only these sections (comma-separated); all of them by default.
+        #[arg(long, value_enum, value_delimiter = ',')]
+        only: Vec<bench::Section>,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -577,11 +580,13 @@ fn main() {
             bus,
             realtime_seconds,
             report_minutes,
+            only,
         } => tool(|| {
             bench::run(&bench::BenchOptions {
                 bus,
                 realtime_seconds,
                 report_minutes,
+                only,
             })
             .map(|()| 0)
         }),

@@ -14,7 +14,7 @@ pub use reader::{
     decode_as, decode_into, read_log, scan_log, scan_log_with, ChannelInfo, LogContents,
     LogMessage, LogSummary, MessageRef,
 };
-pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, LogSchema};
+pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, FrameHeader, LogSchema};
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
 
 use thiserror::Error;

@@ -142,10 +142,15 @@ pub fn decode_as<M: LogSchema>(topic: &str, data: &[u8]) -> Result<M, LogError> 
 }
 
 /// Decode one message of `topic` into `into`, reusing its buffers: no allocation once warm.
-pub fn decode_into<M: LogSchema>(topic: &str, data: &[u8], into: &mut M) -> Result<(), LogError> {
+/// `M` may be a view that declares only some of the logged message's fields.
+pub fn decode_into<M: prost::Message>(
+    topic: &str,
+    data: &[u8],
+    into: &mut M,
+) -> Result<(), LogError> {
     into.clear();
     into.merge(data).map_err(|source| LogError::Decode {
-        schema: M::NAME,
+        schema: std::any::type_name::<M>(),
         topic: topic.to_owned(),
         source,
     })

@@ -97,6 +97,77 @@ impl LogSchema for CanFrameRecord {
     }
 }
 
+/// What the bus figures need of a logged frame: its ID, direction and payload length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameHeader {
+    pub id: u32,
+    pub transmitted: bool,
+    pub len: usize,
+}
+
+impl CanFrameRecord {
+    /// Read a record's ID, direction and payload length straight from its protobuf encoding,
+    /// without building the record. A report counts millions of frames, and decoding each one
+    /// with prost allocates its payload. `None` for bytes that are not a valid encoding.
+    pub fn peek(mut buf: &[u8]) -> Option<FrameHeader> {
+        let mut h = FrameHeader::default();
+        while !buf.is_empty() {
+            let key = varint(&mut buf)?;
+            // Wire types: 0 varint, 1 fixed 64-bit, 2 length-delimited, 5 fixed 32-bit. As in
+            // protobuf, the last occurrence of a field wins and unknown fields are skipped.
+            match (key >> 3, key & 7) {
+                (2, 0) => h.id = varint(&mut buf)? as u32,
+                (4, 0) => h.transmitted = varint(&mut buf)? != 0,
+                (3, 2) => {
+                    let n = usize::try_from(varint(&mut buf)?).ok()?;
+                    buf = buf.get(n..)?;
+                    h.len = n;
+                }
+                (tag, wire) => skip_field(&mut buf, tag, wire, 0)?,
+            }
+        }
+        Some(h)
+    }
+}
+
+/// Skip the value of a field of wire type `wire` (groups included, as prost does).
+fn skip_field(buf: &mut &[u8], tag: u64, wire: u64, depth: u32) -> Option<()> {
+    match wire {
+        0 => {
+            varint(buf)?;
+        }
+        1 => *buf = buf.get(8..)?,
+        2 => {
+            let n = usize::try_from(varint(buf)?).ok()?;
+            *buf = buf.get(n..)?;
+        }
+        5 => *buf = buf.get(4..)?,
+        // A group runs to the end-group key of the same field.
+        3 if depth < 100 => loop {
+            let key = varint(buf)?;
+            match (key >> 3, key & 7) {
+                (t, 4) if t == tag => break,
+                (t, w) => skip_field(buf, t, w, depth + 1)?,
+            }
+        },
+        _ => return None,
+    }
+    Some(())
+}
+
+/// A protobuf varint (at most 10 bytes), advancing `buf` past it.
+fn varint(buf: &mut &[u8]) -> Option<u64> {
+    let mut value = 0u64;
+    for (i, &b) in buf.iter().take(10).enumerate() {
+        value |= u64::from(b & 0x7f) << (7 * i);
+        if b < 0x80 {
+            *buf = &buf[i + 1..];
+            return Some(value);
+        }
+    }
+    None
+}
+
 /// A CAN error frame.
 #[derive(Clone, PartialEq, Message)]
 pub struct BusErrorRecord {
