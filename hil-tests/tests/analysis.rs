@@ -426,6 +426,18 @@ fn bad_logs_get_one_clear_line_and_a_truncated_one_is_recovered() {
         .unwrap();
     println!("cut at 2/3 of the file: {cycles} of 500 cycles recovered");
     assert!(cycles > 100 && cycles < 500, "{report}");
+
+    // Cut before anything but the header: one line saying there is nothing to recover.
+    let stub = dir.path().join("stub.mcap");
+    std::fs::write(&stub, &bytes[..40]).unwrap();
+    let out = hil(&["report", stub.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("stub.mcap ends before the harness's metadata"),
+        "{err}"
+    );
 }
 
 #[test]

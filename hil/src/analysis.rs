@@ -123,6 +123,11 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
     match log.info("kind") {
         Some(k) if k == want => {}
         Some(other) => bail!("{} is a {other} log, not a {want} log", path.display()),
+        None if !log.complete => bail!(
+            "{} ends before the harness's metadata ({} messages, no footer): nothing to recover",
+            path.display(),
+            log.message_count
+        ),
         None => bail!(
             "{} is an MCAP file but not a log of this harness (no pantograph metadata)",
             path.display()
@@ -130,7 +135,7 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
     }
     if !log.complete {
         eprintln!(
-            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s, up to the last whole chunk",
+            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of log time, up to the last whole chunk",
             path.display(),
             log.message_count,
             log.span_s()
