@@ -11,8 +11,10 @@
 //! a strict ping-pong that gains nothing from an executor.
 //!
 //! [`log`] writes and reads the MCAP logs; [`recorder::RecordingBus`] wraps any bus and logs
-//! every frame it sends and receives.
+//! every frame it sends and receives; [`busy_poll::BusyPoll`] wraps any bus and polls it for a
+//! few microseconds before each blocking wait (lock-step throughput with a core per process).
 
+pub mod busy_poll;
 pub mod clock;
 pub mod inproc;
 pub mod local;

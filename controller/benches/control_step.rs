@@ -6,7 +6,7 @@ use controller::laws::{Gains, JointLaw, LawInput, LawKind};
 use controller::trajectory::{joint_reference, Trajectory};
 use controller::{ControllerConfig, ControllerCore};
 use criterion::{criterion_group, criterion_main, Criterion};
-use protocol::{Feedback, FeedbackStatus};
+use protocol::{FaultBits, Feedback, FeedbackStatus, Heartbeat, NodeId, NodeState};
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {
@@ -48,13 +48,26 @@ fn benches(c: &mut Criterion) {
         counts: [10, -20],
         status: FeedbackStatus::default(),
     };
+    // A live DAQ, as in a run: without its heartbeat the supervisor would stop every cycle
+    // (and the figure would be the cost of formatting the stop's message).
+    let heartbeat = Heartbeat {
+        node: NodeId::Daq,
+        state: NodeState::Operational,
+        faults: FaultBits::default(),
+        rejected_frames: 0,
+        protocol_version: 1,
+    };
     let mut k = 0u64;
     c.bench_function(
         "control cycle (core step: estimators, reference, laws, supervisor)",
         |b| {
             b.iter(|| {
                 k += 1;
-                core.step(black_box(k % 10_000), Some(&fb))
+                let cycle = k % 10_000;
+                core.on_daq_heartbeat(cycle as f64 * 1e-3, &heartbeat);
+                let out = core.step(black_box(cycle), Some(&fb));
+                assert!(out.stop.is_none(), "{:?}", out.stop);
+                out
             })
         },
     );

@@ -75,17 +75,30 @@ pub fn hil(args: &[&str]) -> Output {
 
 /// Write a scenario file into `dir` and run it with `hil run`; returns the run directory.
 pub fn run_scenario(dir: &Path, name: &str, toml_text: &str, bus: &str) -> (PathBuf, Output) {
+    run_scenario_with(dir, name, toml_text, bus, &[])
+}
+
+/// [`run_scenario`] with more options for `hil run`.
+pub fn run_scenario_with(
+    dir: &Path,
+    name: &str,
+    toml_text: &str,
+    bus: &str,
+    extra: &[&str],
+) -> (PathBuf, Output) {
     let file = dir.join(format!("{name}.toml"));
     std::fs::write(&file, toml_text).unwrap();
     let out_dir = dir.join("runs");
-    let out = hil(&[
+    let mut args = vec![
         "run",
         file.to_str().unwrap(),
         "--bus",
         bus,
         "--out",
         out_dir.to_str().unwrap(),
-    ]);
+    ];
+    args.extend(extra);
+    let out = hil(&args);
     let run_dir = std::fs::read_dir(&out_dir)
         .ok()
         .and_then(|mut d| {

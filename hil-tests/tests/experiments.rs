@@ -77,11 +77,11 @@ fn the_paper_cases_over_two_processes() {
     assert_ne!(at(&t3, 4050), at(&t2, 4050));
 }
 
-fn lockstep_case3(dir: &std::path::Path, name: &str) -> std::path::PathBuf {
+fn lockstep_case3(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path::PathBuf {
     let scenario = format!(
         "name = \"{name}\"\nlaws = [\"hsf-smc\"]\nduration_s = 5.0\n[[cases]]\nname = \"case3\"\n"
     );
-    let (run, out) = run_scenario(dir, name, &scenario, &test_bus(name));
+    let (run, out) = run_scenario_with(dir, name, &scenario, &test_bus(name), extra);
     assert!(
         out.status.success(),
         "{}",
@@ -103,10 +103,11 @@ fn values(r: &controller::record::CycleRecord) -> controller::record::CycleRecor
 }
 
 #[test]
-fn lockstep_runs_are_deterministic() {
+fn lockstep_runs_are_deterministic_blocking_or_busy_polling() {
     let dir = tempfile::tempdir().unwrap();
-    let a = lockstep_case3(dir.path(), "det-a");
-    let b = lockstep_case3(dir.path(), "det-b");
+    let a = lockstep_case3(dir.path(), "det-a", &[]);
+    // Polling the bus instead of sleeping on it changes the timing, never a frame.
+    let b = lockstep_case3(dir.path(), "det-b", &["--busy-poll-us", "50"]);
     for which in ["controller", "plant"] {
         let fa = loop_frames(&log_of(&a, "case3-hsf-smc", which));
         let fb = loop_frames(&log_of(&b, "case3-hsf-smc", which));
@@ -130,7 +131,7 @@ fn two_processes_give_the_in_process_result() {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::Arc;
     let dir = tempfile::tempdir().unwrap();
-    let two = lockstep_case3(dir.path(), "two-proc");
+    let two = lockstep_case3(dir.path(), "two-proc", &[]);
     // The same configurations, as the run stored them, in one process over the in-process bus.
     let ccfg: controller::ControllerConfig = toml::from_str(
         &std::fs::read_to_string(two.join("case3-hsf-smc/controller.toml")).unwrap(),

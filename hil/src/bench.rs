@@ -2,6 +2,7 @@
 
 use crate::analysis::{analyse_controller_log, Percentiles};
 use anyhow::{Context, Result};
+use bus::busy_poll::with_busy_poll;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
@@ -13,6 +14,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+/// The busy-poll budget of the throughput figures: longer than one hand-off, shorter than a
+/// scheduler tick.
+const BUSY_POLL_US: u64 = 100;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -45,24 +50,35 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
             &encode(&Message::Sync(Sync { cycle: k as u16 }), k as u8),
             0,
         );
-        let fb = out
-            .iter()
-            .find_map(|f| match protocol::decode(f).ok()?.message {
-                Message::Feedback(fb) => Some(fb),
-                _ => None,
-            });
+        let mut fb = None;
+        for f in &out {
+            match protocol::decode(f).map(|d| d.message) {
+                Ok(Message::Feedback(x)) => fb = Some(x),
+                // The supervisor watches the DAQ's heartbeat, as in a run.
+                Ok(Message::Heartbeat(h)) => {
+                    let _ = core.on_daq_heartbeat(k as f64 * 1e-3, &h);
+                }
+                _ => {}
+            }
+        }
         let c = core.step(k, fb.as_ref());
+        assert!(c.stop.is_none(), "the pure loop stopped: {:?}", c.stop);
         node.on_frame(&encode(&Message::Command(c.command), alive.next_value()), 0);
         let _ = node.drain_truth();
     }
     cycles as f64 / start.elapsed().as_secs_f64()
 }
 
-/// The real loops on two threads over the in-process bus: (cycles, wall seconds).
-fn in_process(cfg: ControllerConfig, log: Option<std::path::PathBuf>) -> Result<(u64, f64)> {
+/// The real loops on two threads over the in-process bus, each polling for `busy_poll` before
+/// it blocks: (cycles, wall seconds).
+fn in_process(
+    cfg: ControllerConfig,
+    log: Option<std::path::PathBuf>,
+    busy_poll: Duration,
+) -> Result<(u64, f64)> {
     let hub = InProcHub::new();
-    let ctl = hub.endpoint("controller");
-    let daq = hub.endpoint("daq");
+    let ctl = with_busy_poll(Box::new(hub.endpoint("controller")), busy_poll);
+    let daq = with_busy_poll(Box::new(hub.endpoint("daq")), busy_poll);
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();
     let plant = std::thread::spawn(move || {
@@ -73,27 +89,25 @@ fn in_process(cfg: ControllerConfig, log: Option<std::path::PathBuf>) -> Result<
                 max_wall: None,
                 stop: Some(s2),
             },
-            Box::new(daq),
+            daq,
         )
     });
     let start = Instant::now();
-    let result = controller::run::run(
-        controller::run::RunOptions { config: cfg, log },
-        Box::new(ctl),
-    );
+    let result = controller::run::run(controller::run::RunOptions { config: cfg, log }, ctl);
     let wall = start.elapsed().as_secs_f64();
     stop.store(true, Ordering::SeqCst);
     let _ = plant.join();
     Ok((result?.cycles, wall))
 }
 
-fn inproc_cycles_per_s(seconds: f64) -> f64 {
+fn inproc_cycles_per_s(seconds: f64, busy_poll: Duration) -> f64 {
     let (cycles, wall) = in_process(
         ControllerConfig {
             duration_s: seconds,
             ..Default::default()
         },
         None,
+        busy_poll,
     )
     .expect("in-process run");
     cycles as f64 / wall
@@ -116,8 +130,18 @@ fn stop(mut c: Child) {
 }
 
 /// Two processes, lock-step, on `bus`; wall time of the controller's run (after start-up).
-fn two_process_cycles_per_s(exe: &Path, bus: &str, seconds: f64, dir: &Path) -> Result<f64> {
-    let plant = spawn(exe, &["plant-emulator", "--bus", bus])?;
+fn two_process_cycles_per_s(
+    exe: &Path,
+    bus: &str,
+    seconds: f64,
+    dir: &Path,
+    busy_poll: Duration,
+) -> Result<f64> {
+    let poll_us = busy_poll.as_micros().to_string();
+    let plant = spawn(
+        exe,
+        &["plant-emulator", "--bus", bus, "--busy-poll-us", &poll_us],
+    )?;
     let log = dir.join("tp.mcap");
     let status = Command::new(exe)
         .args([
@@ -128,6 +152,8 @@ fn two_process_cycles_per_s(exe: &Path, bus: &str, seconds: f64, dir: &Path) -> 
             &seconds.to_string(),
             "--log",
             log.to_str().unwrap(),
+            "--busy-poll-us",
+            &poll_us,
         ])
         .stderr(Stdio::null())
         .status()?;
@@ -333,24 +359,39 @@ fn throughput(
     println!(
         "lock-step throughput, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):"
     );
+    let line = |what: &str, cps: f64, note: &str| {
+        println!(
+            "  {what:<56} {cps:>8.0} cycles/s = {:>5.0}x real time{note}",
+            cps / 1000.0
+        )
+    };
     pure_cycles_per_s(2000);
     let pure = median((0..3).map(|_| pure_cycles_per_s(10_000)).collect());
-    println!(
-        "  in one thread, no bus (the compute floor): {pure:>10.0} cycles/s = {:>6.0}x real time",
-        pure / 1000.0
-    );
-    inproc_cycles_per_s(1.0);
-    let inproc = median((0..3).map(|_| inproc_cycles_per_s(10.0)).collect());
-    println!(
-        "  in-process, two threads, in-process bus:  {inproc:>10.0} cycles/s = {:>6.0}x real time",
-        inproc / 1000.0
-    );
-    let two = median(
-        (0..3)
-            .map(|i| two_process_cycles_per_s(exe, &bus_for(&format!("tp{i}")), 10.0, dir))
-            .collect::<Result<Vec<_>>>()?,
-    );
-    println!("  two processes on {:<24} {two:>10.0} cycles/s = {:>6.0}x real time (with the controller's MCAP log)", opts.bus, two / 1000.0);
+    line("one thread, no bus (the compute floor)", pure, "");
+    for poll_us in [0u64, BUSY_POLL_US] {
+        let poll = Duration::from_micros(poll_us);
+        let how = if poll_us == 0 {
+            "blocking".to_owned()
+        } else {
+            format!("busy-poll {poll_us} us")
+        };
+        inproc_cycles_per_s(1.0, poll);
+        let inproc = median((0..3).map(|_| inproc_cycles_per_s(10.0, poll)).collect());
+        line(&format!("two threads, in-process bus, {how}"), inproc, "");
+        let two = median(
+            (0..3)
+                .map(|i| {
+                    let bus = bus_for(&format!("tp{poll_us}-{i}"));
+                    two_process_cycles_per_s(exe, &bus, 10.0, dir, poll)
+                })
+                .collect::<Result<Vec<_>>>()?,
+        );
+        line(
+            &format!("two processes on {}, {how}", opts.bus),
+            two,
+            " (controller logging)",
+        );
+    }
     println!();
     Ok(())
 }
@@ -422,7 +463,7 @@ fn report_section(minutes: f64, dir: &Path) -> Result<()> {
             mode: Mode::Lockstep,
             ..Default::default()
         };
-        in_process(cfg, Some(log.clone()))?;
+        in_process(cfg, Some(log.clone()), Duration::ZERO)?;
         let size = std::fs::metadata(&log)?.len() as f64 / 1e6;
         let frames = bus::log::scan_log(&log, |_| Ok::<(), bus::log::LogError>(()))?.message_count;
         let times: Vec<f64> = (0..3)

@@ -50,6 +50,10 @@ enum Cmd {
         /// lockstep or realtime, overriding the scenario's.
         #[arg(long)]
         mode: Option<controller::config::Mode>,
+        /// Both processes poll the bus this many microseconds before blocking: lock-step runs
+        /// about 4x faster when each process has a core of its own (0: never).
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
+        busy_poll_us: u64,
     },
     /// Check whatever answers on the bus against the protocol (as a lab checks a new DAQ):
     /// one pass/fail line per rule with its figure; exit 1 when any rule fails.
@@ -229,6 +233,7 @@ fn run_cmd(
     laws: Option<Vec<controller::laws::LawKind>>,
     duration: Option<f64>,
     mode: Option<controller::config::Mode>,
+    options: runner::ProcessOptions,
 ) -> Result<i32, BadInput> {
     if uml {
         return uml_rerun().map_err(BadInput);
@@ -270,7 +275,7 @@ fn run_cmd(
         .build()
         .expect("tokio runtime");
     let (dir, outcomes, interrupted) = rt
-        .block_on(runner::run_scenario(&sc, &spec, out))
+        .block_on(runner::run_scenario(&sc, &spec, out, options))
         .map_err(BadInput)?;
     let metrics: Vec<&analysis::RunMetrics> =
         outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
@@ -604,7 +609,17 @@ fn main() {
             laws,
             duration,
             mode,
-        } => match run_cmd(&scenario, bus.as_deref(), uml, &out, laws, duration, mode) {
+            busy_poll_us,
+        } => match run_cmd(
+            &scenario,
+            bus.as_deref(),
+            uml,
+            &out,
+            laws,
+            duration,
+            mode,
+            runner::ProcessOptions { busy_poll_us },
+        ) {
             Ok(c) => c,
             Err(BadInput(e)) => {
                 eprintln!("hil run: {e:#}");

@@ -52,6 +52,13 @@ fn bus_for(spec: &BusSpec, index: usize) -> BusSpec {
     }
 }
 
+/// How both processes of every run are started, beyond their configuration files.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProcessOptions {
+    /// Each process polls the bus this long before blocking (`--busy-poll-us`); 0: never.
+    pub busy_poll_us: u64,
+}
+
 fn spawn(
     exe: &Path,
     role: &str,
@@ -59,6 +66,7 @@ fn spawn(
     config: &Path,
     log: &Path,
     stderr: &Path,
+    options: ProcessOptions,
 ) -> Result<Child> {
     let err = std::fs::File::create(stderr)
         .with_context(|| format!("cannot create {}", stderr.display()))?;
@@ -70,6 +78,8 @@ fn spawn(
         .arg(config)
         .arg("--log")
         .arg(log)
+        .arg("--busy-poll-us")
+        .arg(options.busy_poll_us.to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err)
@@ -119,6 +129,7 @@ async fn run_one(
     plan: &RunPlan,
     dir: &Path,
     label: &str,
+    options: ProcessOptions,
 ) -> Result<(RunOutcome, bool)> {
     std::fs::create_dir_all(dir)?;
     let ctl_cfg = dir.join("controller.toml");
@@ -133,6 +144,7 @@ async fn run_one(
         &plant_cfg,
         &dir.join("plant.mcap"),
         &dir.join("plant.stderr.txt"),
+        options,
     )?;
     let mut ctl = spawn(
         exe,
@@ -141,6 +153,7 @@ async fn run_one(
         &ctl_cfg,
         &dir.join("controller.mcap"),
         &dir.join("controller.stderr.txt"),
+        options,
     )?;
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     // A live line only where someone watches; a log file gets the final line alone.
@@ -196,6 +209,7 @@ pub async fn run_scenario(
     scenario: &Scenario,
     bus: &BusSpec,
     out: &Path,
+    options: ProcessOptions,
 ) -> Result<(PathBuf, Vec<RunOutcome>, bool)> {
     let exe = std::env::current_exe().context("cannot find this program's own path")?;
     let stamp = {
@@ -243,7 +257,7 @@ pub async fn run_scenario(
             plan.case,
             plan.law.label()
         );
-        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label).await?;
+        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label, options).await?;
         outcomes.push(o);
         if stop {
             interrupted = true;
