@@ -23,38 +23,42 @@ struct Cli {
     command: Cmd,
 }
 
+/// The options of `hil run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// case1, case2 (default), case3, sim-4.1, sim-4.2, or a scenario TOML file.
+    #[arg(default_value = "case2")]
+    scenario: String,
+    /// socketcan:IFACE or local[:NAME]; default: vcan0 when it works here, else the
+    /// user-space bus.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Run everything on real vcan inside a User-Mode Linux guest (kernels without CAN).
+    #[arg(long)]
+    uml: bool,
+    /// Where run directories go.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Run only these laws (comma-separated), overriding the scenario's.
+    #[arg(long, value_delimiter = ',')]
+    laws: Option<Vec<controller::laws::LawKind>>,
+    /// Override every case's duration, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// lockstep or realtime, overriding the scenario's.
+    #[arg(long)]
+    mode: Option<controller::config::Mode>,
+    /// Both processes poll the bus this many microseconds before blocking: lock-step runs
+    /// about 4x faster when each process has a core of its own (0: never).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    busy_poll_us: u64,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a scenario: the plant emulator and the controller as two processes on one bus, one
     /// run per case and law, then a comparison like the paper's Table 3.
-    Run {
-        /// case1, case2 (default), case3, sim-4.1, sim-4.2, or a scenario TOML file.
-        #[arg(default_value = "case2")]
-        scenario: String,
-        /// socketcan:IFACE or local[:NAME]; default: vcan0 when it works here, else the
-        /// user-space bus.
-        #[arg(long)]
-        bus: Option<String>,
-        /// Run everything on real vcan inside a User-Mode Linux guest (kernels without CAN).
-        #[arg(long)]
-        uml: bool,
-        /// Where run directories go.
-        #[arg(long, default_value = "runs")]
-        out: PathBuf,
-        /// Run only these laws (comma-separated), overriding the scenario's.
-        #[arg(long, value_delimiter = ',')]
-        laws: Option<Vec<controller::laws::LawKind>>,
-        /// Override every case's duration, s.
-        #[arg(long)]
-        duration: Option<f64>,
-        /// lockstep or realtime, overriding the scenario's.
-        #[arg(long)]
-        mode: Option<controller::config::Mode>,
-        /// Both processes poll the bus this many microseconds before blocking: lock-step runs
-        /// about 4x faster when each process has a core of its own (0: never).
-        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
-        busy_poll_us: u64,
-    },
+    Run(RunArgs),
     /// Check whatever answers on the bus against the protocol (as a lab checks a new DAQ):
     /// one pass/fail line per rule with its figure; exit 1 when any rule fails.
     Conformance {
@@ -225,20 +229,22 @@ fn busload(loop_hz: &[f64], bitrates: &[f64]) -> Result<()> {
 /// Errors of input: exit status 2 and nothing created.
 struct BadInput(anyhow::Error);
 
-fn run_cmd(
-    scenario: &str,
-    bus: Option<&str>,
-    uml: bool,
-    out: &std::path::Path,
-    laws: Option<Vec<controller::laws::LawKind>>,
-    duration: Option<f64>,
-    mode: Option<controller::config::Mode>,
-    options: runner::ProcessOptions,
-) -> Result<i32, BadInput> {
+fn run_cmd(args: RunArgs) -> Result<i32, BadInput> {
+    let RunArgs {
+        scenario,
+        bus,
+        uml,
+        out,
+        laws,
+        duration,
+        mode,
+        busy_poll_us,
+    } = args;
+    let options = runner::ProcessOptions { busy_poll_us };
     if uml {
         return uml_rerun().map_err(BadInput);
     }
-    let mut sc = scenario::load(scenario).map_err(BadInput)?;
+    let mut sc = scenario::load(&scenario).map_err(BadInput)?;
     if laws.is_some() || duration.is_some() || mode.is_some() {
         let mut file = sc.source.clone();
         if let Some(l) = laws {
@@ -259,7 +265,7 @@ fn run_cmd(
     }
     let (spec, why) = match bus {
         Some(b) => (
-            BusSpec::parse(b).map_err(|e| BadInput(e.into()))?,
+            BusSpec::parse(&b).map_err(|e| BadInput(e.into()))?,
             "as asked",
         ),
         None => runner::best_bus(),
@@ -275,7 +281,7 @@ fn run_cmd(
         .build()
         .expect("tokio runtime");
     let (dir, outcomes, interrupted) = rt
-        .block_on(runner::run_scenario(&sc, &spec, out, options))
+        .block_on(runner::run_scenario(&sc, &spec, &out, options))
         .map_err(BadInput)?;
     let metrics: Vec<&analysis::RunMetrics> =
         outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
@@ -601,25 +607,7 @@ fn main() {
             }
             0
         }
-        Cmd::Run {
-            scenario,
-            bus,
-            uml,
-            out,
-            laws,
-            duration,
-            mode,
-            busy_poll_us,
-        } => match run_cmd(
-            &scenario,
-            bus.as_deref(),
-            uml,
-            &out,
-            laws,
-            duration,
-            mode,
-            runner::ProcessOptions { busy_poll_us },
-        ) {
+        Cmd::Run(args) => match run_cmd(args) {
             Ok(c) => c,
             Err(BadInput(e)) => {
                 eprintln!("hil run: {e:#}");
