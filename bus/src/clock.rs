@@ -43,3 +43,16 @@ pub fn sleep_until_monotonic(deadline_ns: u64) {
         }
     }
 }
+
+/// Wait until the monotonic clock reads `deadline_ns`: sleep until `spin_ns` before it, then
+/// spin on the clock. A sleeper wakes tens of microseconds late on a loaded or virtual machine
+/// (timer slack, scheduler latency); a clock read is exact, at the price of a busy core for
+/// the last `spin_ns` of each wait.
+pub fn wait_until_monotonic(deadline_ns: u64, spin_ns: u64) {
+    if deadline_ns > monotonic_ns() + spin_ns {
+        sleep_until_monotonic(deadline_ns - spin_ns);
+    }
+    while monotonic_ns() < deadline_ns {
+        std::hint::spin_loop();
+    }
+}

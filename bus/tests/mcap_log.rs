@@ -120,7 +120,7 @@ print(n)
 fn a_killed_writer_loses_only_the_unflushed_tail() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
-    let mut log = LogWriter::create(&path, "test", "{}").unwrap();
+    let mut log = LogWriter::create_manual(&path, "test", "{}").unwrap();
     let ch = log.channel::<CanFrameRecord>("/can/x").unwrap();
     let rec = |k: u64| CanFrameRecord {
         timestamp_ns: k,
@@ -191,7 +191,7 @@ fn many_chunk_log(
     per_chunk: u64,
     late: u64,
 ) -> Vec<(String, u64)> {
-    let mut log = LogWriter::create(path, "test", "{}").unwrap();
+    let mut log = LogWriter::create_manual(path, "test", "{}").unwrap();
     let a = log.channel::<CanFrameRecord>("/can/a").unwrap();
     let mut b = None;
     let mut written = vec![];

@@ -66,6 +66,10 @@ struct Cli {
     /// Real-time mode: try SCHED_FIFO at this priority and lock memory.
     #[arg(long)]
     rt_priority: Option<i32>,
+    /// Real-time mode: spin on the clock for the last this many µs before each SYNC instead of
+    /// sleeping through them (less jitter, a busy core).
+    #[arg(long)]
+    rt_spin_us: Option<f64>,
     /// The DAQ's command watchdog to set at enable, ms.
     #[arg(long)]
     watchdog_ms: Option<u16>,
@@ -150,6 +154,9 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
     }
     if let Some(f) = cli.cutoff_hz {
         c.estimator = EstimatorConfig::FilteredDifference { cutoff_hz: f };
+    }
+    if let Some(spin) = cli.rt_spin_us {
+        c.rt_spin_us = spin;
     }
     if cli.rt_priority.is_some() {
         c.rt_priority = cli.rt_priority;

@@ -68,6 +68,9 @@ pub struct ControllerConfig {
     pub safety: SafetyConfig,
     /// Try SCHED_FIFO at this priority (real-time mode); none: normal scheduling.
     pub rt_priority: Option<i32>,
+    /// Real-time mode: sleep until this long before each SYNC is due, then spin on the clock
+    /// (0: sleep all the way). Trades a busy core for wake-up jitter, µs.
+    pub rt_spin_us: f64,
 }
 
 impl Default for ControllerConfig {
@@ -90,6 +93,7 @@ impl Default for ControllerConfig {
             guard: GuardLimits::default(),
             safety: SafetyConfig::default(),
             rt_priority: None,
+            rt_spin_us: 0.0,
         }
     }
 }
@@ -124,6 +128,13 @@ impl ControllerConfig {
             return Err(format!(
                 "period must be within 0.2-10 ms (0.5-10 ms on a real bus), got {} ms",
                 self.period_ms
+            ));
+        }
+        if !(self.rt_spin_us >= 0.0 && self.rt_spin_us * 1e-3 < self.period_ms) {
+            return Err(format!(
+                "the real-time spin must be within [0, period) = [0, {} us), got {} us",
+                self.period_ms * 1e3,
+                self.rt_spin_us
             ));
         }
         if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {

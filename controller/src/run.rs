@@ -8,7 +8,7 @@
 use crate::config::{ControllerConfig, Mode};
 use crate::core::{ControllerCore, Stop};
 use crate::record::{CycleRecord, RECORD_TOPIC};
-use bus::clock::{monotonic_ns, sleep_until_monotonic, wall_ns};
+use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
@@ -321,6 +321,7 @@ fn control_inner(
     }
 
     let period_ns = (cfg.period_ms * 1e6).round() as u64;
+    let spin_ns = (cfg.rt_spin_us * 1e3).round() as u64;
     let feedback_wait_ns = match cfg.mode {
         // Feedback not in by half a period is lost (protocol/README.md).
         Mode::Realtime => period_ns / 2,
@@ -338,7 +339,7 @@ fn control_inner(
             });
         }
         if cfg.mode == Mode::Realtime {
-            sleep_until_monotonic(start_ns + k * period_ns);
+            wait_until_monotonic(start_ns + k * period_ns, spin_ns);
         }
         let t_sync = monotonic_ns();
         link.send(Message::Sync(Sync { cycle: k as u16 }))?;

@@ -318,7 +318,7 @@ fn play_puts_the_same_frames_back_in_the_same_order() {
 /// when `cycle` is past the end), its chunks closed every `flush_every` messages.
 fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize) {
     let log = read_log(src).unwrap();
-    let mut w = LogWriter::create(dst, "controller", log.info("config").unwrap()).unwrap();
+    let mut w = LogWriter::create_manual(dst, "controller", log.info("config").unwrap()).unwrap();
     let mut syncs = 0u64;
     let mut done = false;
     let mut msgs: Vec<_> = log.messages.clone();

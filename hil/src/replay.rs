@@ -3,7 +3,7 @@
 
 use crate::analysis::{open_log, stored_config, Percentiles};
 use anyhow::{bail, Context, Result};
-use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::{CanFrameRecord, LogContents};
 use bus::CanBus;
 use controller::record::{CycleRecord, RECORD_TOPIC};
@@ -304,12 +304,7 @@ pub fn play(
         let due = start + ((t - t0_log) as f64 / speed) as u64;
         // Sleep to just before the deadline, then wait the last stretch awake: a wake-up is
         // never exact, a clock read is.
-        if due > monotonic_ns() + SPIN_NS {
-            sleep_until_monotonic(due - SPIN_NS);
-        }
-        while monotonic_ns() < due {
-            std::hint::spin_loop();
-        }
+        wait_until_monotonic(due, SPIN_NS);
         let at = monotonic_ns();
         bus.send(f)?;
         errors.push(at.saturating_sub(due) as f64 / 1e3);

@@ -53,6 +53,8 @@ pub enum LogError {
     NotMcap { path: String },
     #[error("{path}: malformed MCAP: {detail}")]
     Malformed { path: String, detail: String },
+    #[error("the log's flusher thread failed: {0}")]
+    Flusher(String),
     #[error("MCAP write failed: {0}")]
     Mcap(#[from] mcap::McapError),
     #[error("cannot decode a {schema} message on {topic}")]

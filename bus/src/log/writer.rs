@@ -6,8 +6,10 @@ use mcap::records::{MessageHeader, Metadata};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
 
 /// The open chunk is written out at least this often (wall clock): a killed writer loses at
 /// most the messages of the last 100 ms (the chunk being filled), everything before stays
@@ -24,14 +26,61 @@ pub struct ChannelId(u16);
 /// One log, shared by the recorder and the node's own channels.
 pub type SharedLog = Arc<Mutex<LogWriter>>;
 
+/// Messages written but not yet handed to the MCAP writer: their encodings end to end, and
+/// where each one is.
+#[derive(Default)]
+struct Pending {
+    bytes: Vec<u8>,
+    messages: Vec<(MessageHeader, Range<usize>)>,
+    /// The first failure of the flusher thread, reported by the next call that can.
+    failed: Option<String>,
+}
+
+/// The MCAP writer and the queue in front of it. A node's loop only ever appends to the
+/// queue; compressing and writing chunks (hundreds of microseconds each) happens in
+/// [`drain`], on the flusher thread or in an explicit flush, never inside `write`.
+struct Inner {
+    mcap: Mutex<mcap::Writer<BufWriter<File>>>,
+    pending: Mutex<Pending>,
+    /// Set to stop the flusher thread; its condition variable wakes it at once.
+    stop: Mutex<bool>,
+    wake: Condvar,
+}
+
+impl Inner {
+    /// Hand every queued message to the MCAP writer; with `close_chunk`, also compress and
+    /// write out the open chunk.
+    fn drain(&self, spare: &mut Pending, close_chunk: bool) -> Result<(), LogError> {
+        {
+            let mut p = self.pending.lock().expect("log queue lock");
+            if let Some(e) = p.failed.take() {
+                return Err(LogError::Flusher(e));
+            }
+            std::mem::swap(&mut p.bytes, &mut spare.bytes);
+            std::mem::swap(&mut p.messages, &mut spare.messages);
+        }
+        let mut mcap = self.mcap.lock().expect("mcap lock");
+        for (header, range) in spare.messages.drain(..) {
+            mcap.write_to_known_channel(&header, &spare.bytes[range])?;
+        }
+        spare.bytes.clear();
+        if close_chunk {
+            mcap.flush()?;
+        }
+        Ok(())
+    }
+}
+
 pub struct LogWriter {
-    mcap: mcap::Writer<BufWriter<File>>,
+    inner: Arc<Inner>,
+    flusher: Option<JoinHandle<()>>,
     path: PathBuf,
     schemas: HashMap<&'static str, u16>,
     channels: HashMap<String, ChannelId>,
     sequence: u32,
-    last_flush_ns: u64,
-    buffer: Vec<u8>,
+    /// The buffers [`Inner::drain`] swaps with the queue when called from this side.
+    spare: Pending,
+    finished: bool,
 }
 
 impl std::fmt::Debug for LogWriter {
@@ -44,28 +93,37 @@ impl std::fmt::Debug for LogWriter {
 
 impl LogWriter {
     /// Create the log at `path`; `kind` names the writer (`controller`, `plant-emulator`, ...)
-    /// and `config` (JSON) is stored beside it in the `pantograph` metadata record.
+    /// and `config` (JSON) is stored beside it in the `pantograph` metadata record. A thread
+    /// writes the queued messages out every [`FLUSH_PERIOD_NS`].
     pub fn create(path: &Path, kind: &str, config_json: &str) -> Result<Self, LogError> {
+        let mut log = Self::create_manual(path, kind, config_json)?;
+        let inner = Arc::clone(&log.inner);
+        let flusher = std::thread::Builder::new()
+            .name("log-flusher".into())
+            .spawn(move || flush_periodically(&inner))
+            .map_err(|source| LogError::Create {
+                path: path.display().to_string(),
+                source,
+            })?;
+        log.flusher = Some(flusher);
+        Ok(log)
+    }
+
+    /// [`create`](Self::create) without the flusher thread: messages reach the file only on
+    /// [`flush`](Self::flush) and [`finish`](Self::finish), so the caller decides where chunks
+    /// end (tools that rewrite logs, and tests).
+    pub fn create_manual(path: &Path, kind: &str, config_json: &str) -> Result<Self, LogError> {
         let file = File::create(path).map_err(|source| LogError::Create {
             path: path.display().to_string(),
             source,
         })?;
-        let mcap = mcap::WriteOptions::new()
+        let mut mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
             .chunk_size(Some(CHUNK_SIZE))
             .profile("")
             .library(format!("pantograph-hil {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))?;
-        let mut log = Self {
-            mcap,
-            path: path.to_owned(),
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            sequence: 0,
-            last_flush_ns: crate::clock::monotonic_ns(),
-            buffer: Vec::with_capacity(256),
-        };
         let mut meta = BTreeMap::new();
         meta.insert("kind".to_owned(), kind.to_owned());
         meta.insert("config".to_owned(), config_json.to_owned());
@@ -73,19 +131,33 @@ impl LogWriter {
             "protocol_version".to_owned(),
             protocol::messages::PROTOCOL_VERSION.to_string(),
         );
-        log.mcap.write_metadata(&Metadata {
+        mcap.write_metadata(&Metadata {
             name: METADATA_NAME.to_owned(),
             metadata: meta,
         })?;
         let now = crate::clock::wall_ns();
-        log.mcap.attach(&mcap::Attachment {
+        mcap.attach(&mcap::Attachment {
             log_time: now,
             create_time: now,
             name: "pantograph.dbc".to_owned(),
             media_type: "text/plain".to_owned(),
             data: std::borrow::Cow::Borrowed(protocol::DBC.as_bytes()),
         })?;
-        Ok(log)
+        Ok(Self {
+            inner: Arc::new(Inner {
+                mcap: Mutex::new(mcap),
+                pending: Mutex::new(Pending::default()),
+                stop: Mutex::new(false),
+                wake: Condvar::new(),
+            }),
+            flusher: None,
+            path: path.to_owned(),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            sequence: 0,
+            spare: Pending::default(),
+            finished: false,
+        })
     }
 
     pub fn into_shared(self) -> SharedLog {
@@ -101,77 +173,119 @@ impl LogWriter {
         if let Some(id) = self.channels.get(topic) {
             return Ok(*id);
         }
+        let mut mcap = self.inner.mcap.lock().expect("mcap lock");
         let schema_id = match self.schemas.get(M::NAME) {
             Some(id) => *id,
             None => {
-                let id = self
-                    .mcap
-                    .add_schema(M::NAME, "protobuf", &M::file_descriptor_set())?;
+                let id = mcap.add_schema(M::NAME, "protobuf", &M::file_descriptor_set())?;
                 self.schemas.insert(M::NAME, id);
                 id
             }
         };
-        let id =
-            ChannelId(
-                self.mcap
-                    .add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?,
-            );
+        let id = ChannelId(mcap.add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?);
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
 
-    /// Write one message at `log_time_ns` (wall clock, ns since the epoch).
+    /// Queue one message at `log_time_ns` (wall clock, ns since the epoch): an encoding into a
+    /// buffer, no I/O and, once the buffer has grown, no allocation.
     pub fn write<M: LogSchema>(
         &mut self,
         channel: ChannelId,
         log_time_ns: u64,
         message: &M,
     ) -> Result<(), LogError> {
-        self.buffer.clear();
-        message
-            .encode(&mut self.buffer)
-            .expect("a Vec grows as needed");
         self.sequence = self.sequence.wrapping_add(1);
-        self.mcap.write_to_known_channel(
-            &MessageHeader {
+        let mut p = self.inner.pending.lock().expect("log queue lock");
+        if let Some(e) = p.failed.take() {
+            return Err(LogError::Flusher(e));
+        }
+        let start = p.bytes.len();
+        message.encode(&mut p.bytes).expect("a Vec grows as needed");
+        let end = p.bytes.len();
+        p.messages.push((
+            MessageHeader {
                 channel_id: channel.0,
                 sequence: self.sequence,
                 log_time: log_time_ns,
                 publish_time: log_time_ns,
             },
-            &self.buffer,
-        )?;
-        let now = crate::clock::monotonic_ns();
-        if now.saturating_sub(self.last_flush_ns) >= FLUSH_PERIOD_NS {
-            self.flush()?;
-        }
+            start..end,
+        ));
         Ok(())
     }
 
-    /// Write a metadata record (for example a run's final counters).
+    /// Write a metadata record (for example a run's final counters), after every message
+    /// queued before it.
     pub fn metadata(
         &mut self,
         name: &str,
         entries: BTreeMap<String, String>,
     ) -> Result<(), LogError> {
-        self.mcap.write_metadata(&Metadata {
-            name: name.to_owned(),
-            metadata: entries,
-        })?;
+        self.inner.drain(&mut self.spare, false)?;
+        self.inner
+            .mcap
+            .lock()
+            .expect("mcap lock")
+            .write_metadata(&Metadata {
+                name: name.to_owned(),
+                metadata: entries,
+            })?;
         Ok(())
     }
 
-    /// Close the open chunk and push it to the file.
+    /// Write every queued message out and close the open chunk.
     pub fn flush(&mut self) -> Result<(), LogError> {
-        self.mcap.flush()?;
-        self.last_flush_ns = crate::clock::monotonic_ns();
+        self.inner.drain(&mut self.spare, true)
+    }
+
+    /// Write the rest, the summary and the footer. Later calls do nothing.
+    pub fn finish(&mut self) -> Result<(), LogError> {
+        if self.finished {
+            return Ok(());
+        }
+        self.finished = true;
+        self.stop_flusher();
+        self.inner.drain(&mut self.spare, false)?;
+        self.inner.mcap.lock().expect("mcap lock").finish()?;
         Ok(())
     }
 
-    /// Write the summary and footer.
-    pub fn finish(&mut self) -> Result<(), LogError> {
-        self.mcap.finish()?;
-        Ok(())
+    fn stop_flusher(&mut self) {
+        if let Some(t) = self.flusher.take() {
+            *self.inner.stop.lock().expect("stop lock") = true;
+            self.inner.wake.notify_all();
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for LogWriter {
+    /// A log dropped unfinished (an error path) is finished: nothing queued is lost.
+    fn drop(&mut self) {
+        if let Err(e) = self.finish() {
+            tracing::error!(path = %self.path.display(), "the log could not be finished: {e}");
+        }
+    }
+}
+
+/// The flusher thread: every period, the queue goes to the file as one chunk.
+fn flush_periodically(inner: &Inner) {
+    let mut spare = Pending::default();
+    let period = std::time::Duration::from_nanos(FLUSH_PERIOD_NS);
+    let mut stop = inner.stop.lock().expect("stop lock");
+    loop {
+        let (guard, _) = inner.wake.wait_timeout(stop, period).expect("stop lock");
+        stop = guard;
+        if *stop {
+            return;
+        }
+        drop(stop);
+        if let Err(e) = inner.drain(&mut spare, true) {
+            let mut p = inner.pending.lock().expect("log queue lock");
+            p.failed.get_or_insert(e.to_string());
+        }
+        stop = inner.stop.lock().expect("stop lock");
     }
 }
 
