@@ -84,6 +84,10 @@ fn the_controller_refuses_bad_input_sending_nothing_and_leaving_no_log() {
             "hsf.c1 must be zero or positive, got -1",
         ),
         (vec!["--period-ms", "50"], "period must be within"),
+        (
+            vec!["--rt-spin-us", "1500"],
+            "the real-time spin must be within [0, period) = [0, 1000 us), got 1500 us",
+        ),
         (vec!["--scenario", "case7"], "unknown scenario 'case7'"),
         (
             vec!["--scenario", far.to_str().unwrap()],

@@ -188,21 +188,22 @@ fn realtime(
     hz: f64,
     seconds: f64,
     dir: &Path,
-    rt_priority: Option<i32>,
+    controller_options: &[&str],
+    emulator_options: &[&str],
 ) -> Result<String> {
     let period = 1000.0 / hz;
-    let plant = spawn(
-        exe,
-        &[
-            "plant-emulator",
-            "--bus",
-            bus,
-            "--mode",
-            "realtime",
-            "--period-ms",
-            &period.to_string(),
-        ],
-    )?;
+    let period_ms = period.to_string();
+    let mut plant_args = vec![
+        "plant-emulator",
+        "--bus",
+        bus,
+        "--mode",
+        "realtime",
+        "--period-ms",
+        &period_ms,
+    ];
+    plant_args.extend(emulator_options);
+    let plant = spawn(exe, &plant_args)?;
     let cfg_path = dir.join("rt.toml");
     std::fs::write(
         &cfg_path,
@@ -229,11 +230,7 @@ fn realtime(
             "--log",
             log.to_str().unwrap(),
         ])
-        .args(
-            rt_priority
-                .map(|p| vec!["--rt-priority".to_owned(), p.to_string()])
-                .unwrap_or_default(),
-        )
+        .args(controller_options)
         .output()?;
     flag.store(true, Ordering::SeqCst);
     let stalls = monitor.join().unwrap();
@@ -421,7 +418,8 @@ fn realtime_section(
                 hz,
                 opts.realtime_seconds,
                 dir,
-                None
+                &[],
+                &[],
             )?
         );
     }
@@ -434,7 +432,21 @@ fn realtime_section(
             1000.0,
             opts.realtime_seconds,
             dir,
-            Some(80)
+            &["--rt-priority", "80"],
+            &[],
+        )?
+    );
+    println!("  the same at 1 kHz at the price of two busy cores: the controller spins the last 200 us before each SYNC and polls for feedback (--rt-spin-us 200 --busy-poll-us 500), the emulator polls for SYNC (--busy-poll-us 2000):");
+    println!(
+        "  {}",
+        realtime(
+            exe,
+            &bus_for("rtspin"),
+            1000.0,
+            opts.realtime_seconds,
+            dir,
+            &["--rt-spin-us", "200", "--busy-poll-us", "500"],
+            &["--busy-poll-us", "2000"],
         )?
     );
     println!();
