@@ -2,7 +2,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
-    decode_into, read_log, scan_log_with, CanFrameRecord, FrameHeader, LogContents, LogSummary,
+    decode_into, scan_log, scan_log_with, CanFrameRecord, FrameHeader, LogError, LogSummary,
     MessageRef,
 };
 use controller::config::ControllerConfig;
@@ -117,11 +117,12 @@ pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
     serde_json::from_str(json).context("the stored configuration does not parse")
 }
 
-/// Check that a log was written by this harness's `want` (controller, plant-emulator, ...),
-/// and say how much was recovered when its writer was killed.
-pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
+/// Check that a log was written by one of this harness's `wants` (controller,
+/// plant-emulator); its kind.
+fn check_kind(path: &Path, log: &LogSummary, wants: &[&str]) -> Result<String> {
+    let want = wants.join(" or ");
     match log.info("kind") {
-        Some(k) if k == want => {}
+        Some(k) if wants.contains(&k) => Ok(k.to_owned()),
         Some(other) => bail!("{} is a {other} log, not a {want} log", path.display()),
         None if !log.complete => bail!(
             "{} ends before the harness's metadata ({} messages, no footer): nothing to recover",
@@ -133,6 +134,32 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
             path.display()
         ),
     }
+}
+
+/// Check a log's kind from its front matter, before reading any of it: its kind, and the
+/// metadata (configuration included) found there.
+pub fn check_front(path: &Path, wants: &[&str]) -> Result<(String, LogSummary)> {
+    let front = bus::log::front_matter(path)?;
+    match front.info("kind") {
+        Some(k) if wants.contains(&k) => Ok((k.to_owned(), front)),
+        // Wrong or missing: the whole log names the problem (or has its metadata later on).
+        _ => {
+            let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
+            Ok((check_kind(path, &whole, wants)?, whole))
+        }
+    }
+}
+
+/// Check that a log was written by this harness's `want` (controller, plant-emulator, ...),
+/// and say how much was recovered when its writer was killed.
+pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
+    check_kind(path, log, &[want])?;
+    note_recovery(path, log);
+    Ok(())
+}
+
+/// Say how much of a log was recovered when its writer was killed.
+pub fn note_recovery(path: &Path, log: &LogSummary) {
     if !log.complete {
         eprintln!(
             "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of log time, up to the last whole chunk",
@@ -141,14 +168,6 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
             log.span_s()
         );
     }
-    Ok(())
-}
-
-/// Read a log of this harness into memory, saying so when it had to be recovered.
-pub fn open_log(path: &Path, want: &str) -> Result<LogContents> {
-    let log = read_log(path)?;
-    check_log(path, &log.summary, want)?;
-    Ok(log)
 }
 
 /// A controller log given as itself or as a run directory holding one (or several).

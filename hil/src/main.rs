@@ -437,28 +437,27 @@ fn export_cmd(
     if csv.is_none() && candump.is_none() {
         bail!("nothing to export: give --csv FILE and/or --candump FILE");
     }
-    let contents = replay::open_any(log)?;
+    let (kind, _) = analysis::check_front(log, &["controller", "plant-emulator"])?;
     if let Some(c) = csv {
-        if contents.info("kind") != Some("controller") {
+        if kind != "controller" {
             bail!(
-                "--csv needs a controller log; {} is a {} log",
-                log.display(),
-                contents.info("kind").unwrap_or("?")
+                "--csv needs a controller log; {} is a {kind} log",
+                log.display()
             );
         }
-        let n = replay::export_csv(&contents, c)?;
+        let n = replay::export_csv(log, c)?;
         eprintln!("{n} cycles to {}", c.display());
     }
     if let Some(c) = candump {
-        let n = replay::export_candump(&contents, c)?;
+        let n = replay::export_candump(log, c)?;
         eprintln!("{n} frames to {}", c.display());
     }
     Ok(0)
 }
 
 fn resim_cmd(log: &std::path::Path) -> Result<i32> {
-    let contents = analysis::open_log(log, "controller")?;
-    match replay::resim(&contents)? {
+    let (_, front) = analysis::check_front(log, &["controller"])?;
+    match replay::resim(log, &front)? {
         replay::Resim::Identical { cycles } => {
             println!("resim: {cycles} cycles, every command identical to the log, bit for bit");
             Ok(0)

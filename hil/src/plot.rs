@@ -1,10 +1,11 @@
 //! `hil plot`: the paper's figures from logs: x and y tracking against the desired path, joint
 //! errors, control inputs and sliding surfaces, several runs overlaid, as PNG and SVG.
 
-use crate::analysis::{open_log, stored_config};
+use crate::analysis::{check_front, note_recovery, stored_config};
 use anyhow::{anyhow, bail, Context, Result};
+use bus::log::{decode_into, scan_log_with};
 use controller::kinematics::INCH;
-use controller::record::{CycleRecord, RECORD_TOPIC};
+use controller::record::{CycleMetricsView, RECORD_TOPIC};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -39,7 +40,7 @@ fn register_font(explicit: Option<&Path>) -> Result<()> {
 struct Run {
     label: String,
     t: Vec<f64>,
-    records: Vec<CycleRecord>,
+    records: Vec<CycleMetricsView>,
 }
 
 struct Series {
@@ -145,7 +146,7 @@ where
 fn joint_panel(
     runs: &[Run],
     y_label: &'static str,
-    f: fn(&CycleRecord) -> &Vec<f64>,
+    f: fn(&CycleMetricsView) -> &Vec<f64>,
 ) -> Vec<Panel> {
     (0..2)
         .map(|j| Panel {
@@ -184,14 +185,26 @@ pub fn plot(
     register_font(font)?;
     let mut runs = vec![];
     for p in logs {
-        let log = open_log(p, "controller")?;
-        let cfg = stored_config(&log.summary)?;
-        let records: Vec<CycleRecord> = log
-            .decode::<CycleRecord>(RECORD_TOPIC)?
-            .into_iter()
-            .map(|(_, r)| r)
-            .filter(|r| r.e.len() == 2)
-            .collect();
+        let (_, front) = check_front(p, &["controller"])?;
+        let cfg = stored_config(&front)?;
+        let mut scratch = CycleMetricsView::default();
+        let mut records = vec![];
+        let summary = scan_log_with(
+            p,
+            move |m| {
+                (m.channel.topic == RECORD_TOPIC).then(|| {
+                    decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| scratch.clone())
+                })
+            },
+            |_, r| {
+                match r.transpose()? {
+                    Some(r) if r.e.len() == 2 => records.push(r),
+                    _ => {}
+                }
+                Ok::<(), anyhow::Error>(())
+            },
+        )?;
+        note_recovery(p, &summary);
         if records.is_empty() {
             bail!("{}: no control cycles to plot", p.display());
         }

@@ -1,10 +1,10 @@
 //! What reads a log back besides the report: CSV and candump export, bit-exact
 //! re-simulation, and playback onto a bus.
 
-use crate::analysis::{open_log, stored_config, Percentiles};
+use crate::analysis::{check_front, note_recovery, stored_config, Percentiles};
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
-use bus::log::{CanFrameRecord, LogContents};
+use bus::log::{decode_as, decode_into, scan_log_with, CanFrameRecord, LogSummary};
 use bus::CanBus;
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::ControllerCore;
@@ -12,37 +12,37 @@ use protocol::{decode, CanFrame, Message, Receiver, SkipPolicy};
 use std::io::Write;
 use std::path::Path;
 
-/// Raw frames of a log with their log time and interface name, in file order.
-pub fn raw_frames(log: &LogContents) -> Result<Vec<(u64, String, CanFrameRecord)>> {
-    let mut out = vec![];
-    for topic in log
-        .topics()
-        .into_iter()
-        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
-    {
-        let iface = topic.trim_start_matches("/can/").to_owned();
-        for (at, f) in log.decode::<CanFrameRecord>(&topic)? {
-            out.push((at, iface.clone(), f));
-        }
-    }
-    out.sort_by_key(|(at, _, _)| *at);
-    Ok(out)
+/// The interface of a raw-frames topic (`/can/vcan0` → `vcan0`); none for other topics.
+fn frames_iface(topic: &str) -> Option<&str> {
+    topic
+        .strip_prefix("/can/")
+        .filter(|_| !topic.ends_with("/errors"))
+}
+
+/// Every raw frame of the log at `path`, in file order, with its interface; frames are decoded
+/// on the reader's worker threads.
+pub fn scan_frames(
+    path: &Path,
+    mut visit: impl FnMut(&str, CanFrameRecord) -> Result<()>,
+) -> Result<LogSummary> {
+    scan_log_with(
+        path,
+        |m| {
+            frames_iface(&m.channel.topic)
+                .map(|_| decode_as::<CanFrameRecord>(&m.channel.topic, m.data))
+        },
+        |m, frame| match frame {
+            Some(f) => visit(frames_iface(&m.channel.topic).unwrap_or_default(), f?),
+            None => Ok(()),
+        },
+    )
 }
 
 /// The CSV columns, with units.
 pub const CSV_HEADER: &str = "cycle,t_s,theta_d1_rad,theta_d2_rad,theta_dot_d1_rad_s,theta_dot_d2_rad_s,theta_hat1_rad,theta_hat2_rad,omega_hat1_rad_s,omega_hat2_rad_s,e1_rad,e2_rad,e_dot1_rad_s,e_dot2_rad_s,s1_rad_s,s2_rad_s,u_eq1_V,u_eq2_V,u_sw1_V,u_sw2_V,u1_V,u2_V,saturated1,saturated2,x_desired_m,y_desired_m,x_measured_m,y_measured_m,feedback_valid,counts1,counts2,period_us,sync_to_feedback_us,compute_us,sync_to_command_us,deadline_missed";
 
-/// One row per control cycle of a controller log.
-pub fn export_csv(log: &LogContents, out: &Path) -> Result<usize> {
-    let rows: Vec<CycleRecord> = log
-        .decode::<CycleRecord>(RECORD_TOPIC)?
-        .into_iter()
-        .map(|(_, r)| r)
-        .collect();
-    let mut w = std::io::BufWriter::new(
-        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?,
-    );
-    writeln!(w, "{CSV_HEADER}")?;
+/// One CSV row (no newline) of a cycle record.
+fn csv_row(r: &CycleRecord) -> String {
     let pair = |v: &[f64]| {
         format!(
             "{},{}",
@@ -50,62 +50,123 @@ pub fn export_csv(log: &LogContents, out: &Path) -> Result<usize> {
             v.get(1).copied().unwrap_or(f64::NAN)
         )
     };
-    for r in &rows {
-        let c = |i: usize| r.counts.get(i).map_or(String::new(), |v| v.to_string());
-        writeln!(
-            w,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{}",
-            r.cycle,
-            r.t_s,
-            pair(&r.theta_d),
-            pair(&r.theta_dot_d),
-            pair(&r.theta_hat),
-            pair(&r.omega_hat),
-            pair(&r.e),
-            pair(&r.e_dot),
-            pair(&r.s),
-            pair(&r.u_eq),
-            pair(&r.u_sw),
-            pair(&r.u),
-            u8::from(r.saturated.first().copied().unwrap_or(false)),
-            u8::from(r.saturated.get(1).copied().unwrap_or(false)),
-            pair(&r.xy_desired_m),
-            pair(&r.xy_measured_m),
-            u8::from(r.feedback_valid),
-            c(0),
-            c(1),
-            r.period_ns as f64 / 1e3,
-            r.sync_to_feedback_ns as f64 / 1e3,
-            r.compute_ns as f64 / 1e3,
-            r.sync_to_command_ns as f64 / 1e3,
-            u8::from(r.deadline_missed),
-        )?;
-    }
-    w.flush()?;
-    Ok(rows.len())
+    let c = |i: usize| r.counts.get(i).map_or(String::new(), |v| v.to_string());
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{}",
+        r.cycle,
+        r.t_s,
+        pair(&r.theta_d),
+        pair(&r.theta_dot_d),
+        pair(&r.theta_hat),
+        pair(&r.omega_hat),
+        pair(&r.e),
+        pair(&r.e_dot),
+        pair(&r.s),
+        pair(&r.u_eq),
+        pair(&r.u_sw),
+        pair(&r.u),
+        u8::from(r.saturated.first().copied().unwrap_or(false)),
+        u8::from(r.saturated.get(1).copied().unwrap_or(false)),
+        pair(&r.xy_desired_m),
+        pair(&r.xy_measured_m),
+        u8::from(r.feedback_valid),
+        c(0),
+        c(1),
+        r.period_ns as f64 / 1e3,
+        r.sync_to_feedback_ns as f64 / 1e3,
+        r.compute_ns as f64 / 1e3,
+        r.sync_to_command_ns as f64 / 1e3,
+        u8::from(r.deadline_missed),
+    )
 }
 
-/// Every raw frame in candump's `-L` format: `(seconds.micros) iface ID#DATA`.
-pub fn export_candump(log: &LogContents, out: &Path) -> Result<usize> {
-    let frames = raw_frames(log)?;
-    let mut w = std::io::BufWriter::new(
-        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?,
-    );
-    for (_, iface, f) in &frames {
-        let t = f.timestamp_ns;
-        let data: String = f.data.iter().map(|b| format!("{b:02X}")).collect();
-        writeln!(
-            w,
-            "({}.{:06}) {} {:03X}#{}",
-            t / 1_000_000_000,
-            (t % 1_000_000_000) / 1000,
-            iface,
-            f.id,
-            data
-        )?;
+/// Write `out` line by line as `each` gives lines; on an error the partial file is removed.
+fn write_lines(
+    out: &Path,
+    header: Option<&str>,
+    each: impl FnOnce(&mut dyn FnMut(&str) -> Result<()>) -> Result<LogSummary>,
+) -> Result<(usize, LogSummary)> {
+    let file =
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut n = 0usize;
+    let result = (|| {
+        if let Some(h) = header {
+            writeln!(w, "{h}")?;
+        }
+        let summary = each(&mut |line| {
+            n += 1;
+            writeln!(w, "{line}").map_err(Into::into)
+        })?;
+        w.flush()?;
+        Ok(summary)
+    })();
+    match result {
+        Ok(summary) => Ok((n, summary)),
+        Err(e) => {
+            let _ = std::fs::remove_file(out);
+            Err(e)
+        }
     }
-    w.flush()?;
-    Ok(frames.len())
+}
+
+/// One row per control cycle of the controller log at `path`, formatted on the reader's
+/// worker threads; the number of rows.
+pub fn export_csv(path: &Path, out: &Path) -> Result<usize> {
+    let mut scratch = CycleRecord::default();
+    let (n, summary) = write_lines(out, Some(CSV_HEADER), |line| {
+        scan_log_with(
+            path,
+            move |m| {
+                (m.channel.topic == RECORD_TOPIC).then(|| {
+                    decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| csv_row(&scratch))
+                })
+            },
+            |_, row| match row {
+                Some(r) => line(&r?),
+                None => Ok(()),
+            },
+        )
+    })?;
+    note_recovery(path, &summary);
+    Ok(n)
+}
+
+/// Every raw frame of the log at `path` in candump's `-L` format, `(seconds.micros) iface
+/// ID#DATA`, in file order; the number of frames.
+pub fn export_candump(path: &Path, out: &Path) -> Result<usize> {
+    let (n, summary) = write_lines(out, None, |line| {
+        scan_log_with(
+            path,
+            |m| {
+                let iface = frames_iface(&m.channel.topic)?;
+                Some(
+                    decode_as::<CanFrameRecord>(&m.channel.topic, m.data)
+                        .map(|f| candump_line(iface, &f)),
+                )
+            },
+            |_, l| match l {
+                Some(l) => line(&l?),
+                None => Ok(()),
+            },
+        )
+    })?;
+    note_recovery(path, &summary);
+    Ok(n)
+}
+
+/// A frame as a candump `-L` line (no newline).
+fn candump_line(iface: &str, f: &CanFrameRecord) -> String {
+    let t = f.timestamp_ns;
+    let data: String = f.data.iter().map(|b| format!("{b:02X}")).collect();
+    format!(
+        "({}.{:06}) {} {:03X}#{}",
+        t / 1_000_000_000,
+        (t % 1_000_000_000) / 1000,
+        iface,
+        f.id,
+        data
+    )
 }
 
 /// Parse candump `-L` lines back: (timestamp ns, iface, frame).
@@ -155,22 +216,28 @@ pub enum Resim {
     },
 }
 
-/// Feed the logged feedback to a fresh controller built from the stored configuration and
-/// compare its commands with the logged ones, bit for bit.
-pub fn resim(log: &LogContents) -> Result<Resim> {
-    let cfg = stored_config(&log.summary)?;
+/// Feed the logged feedback of the controller log at `path` to a fresh controller built from
+/// the configuration stored in it, and compare its commands with the logged ones, bit for bit.
+pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
+    let cfg = stored_config(front)?;
     let mut core = ControllerCore::new(cfg.clone())
         .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
     let mut cycle: Option<u64> = None;
     let mut feedback = None;
     let mut checked = 0u64;
-    for (_, _, f) in raw_frames(log)? {
+    // Set at the first divergence, or when the logged run stopped: the rest is not compared.
+    let mut verdict: Option<Resim> = None;
+    let mut done = false;
+    let summary = scan_frames(path, |_, f| {
+        if done {
+            return Ok(());
+        }
         let Some(frame) = CanFrame::new(f.id as u16, &f.data) else {
-            continue;
+            return Ok(());
         };
         if f.transmitted {
-            let Ok(d) = decode(&frame) else { continue };
+            let Ok(d) = decode(&frame) else { return Ok(()) };
             match d.message {
                 Message::Sync(s) => {
                     // Cycles count on from the first SYNC; the wire carries the low 16 bits.
@@ -182,10 +249,10 @@ pub fn resim(log: &LogContents) -> Result<Resim> {
                     feedback = None;
                 }
                 Message::Command(logged) => {
-                    let Some(k) = cycle else { continue };
+                    let Some(k) = cycle else { return Ok(()) };
                     if checked > k {
                         // The zero command after the last cycle, or after a stop.
-                        continue;
+                        return Ok(());
                     }
                     let out = core.step(k, feedback.as_ref());
                     let mine = if out.stop.is_some() {
@@ -194,16 +261,16 @@ pub fn resim(log: &LogContents) -> Result<Resim> {
                         out.command
                     };
                     if mine != logged {
-                        return Ok(Resim::Diverged {
+                        verdict = Some(Resim::Diverged {
                             cycle: k,
                             logged: logged.millivolts,
                             resimulated: mine.millivolts,
                         });
+                        done = true;
+                        return Ok(());
                     }
                     checked = k + 1;
-                    if out.stop.is_some() {
-                        break;
-                    }
+                    done = out.stop.is_some();
                 }
                 _ => {}
             }
@@ -220,6 +287,11 @@ pub fn resim(log: &LogContents) -> Result<Resim> {
         } else if let Ok(Message::Heartbeat(h)) = rx.accept(&frame).map(|a| a.message) {
             let _ = core.on_daq_heartbeat(0.0, &h);
         }
+        Ok(())
+    })?;
+    note_recovery(path, &summary);
+    if let Some(v) = verdict {
+        return Ok(v);
     }
     if checked == 0 {
         bail!("the log holds no control cycles to re-simulate");
@@ -247,13 +319,14 @@ pub fn playable_frames(path: &Path) -> Result<Vec<(u64, CanFrame)>> {
         &mut head,
     )?;
     if n == 8 && head == *mcap::MAGIC {
-        let log = open_any(path)?;
-        return Ok(raw_frames(&log)?
-            .into_iter()
-            .filter_map(|(_, _, f)| {
-                CanFrame::new(f.id as u16, &f.data).map(|c| (f.timestamp_ns, c))
-            })
-            .collect());
+        check_front(path, &["controller", "plant-emulator"])?;
+        let mut frames = vec![];
+        let summary = scan_frames(path, |_, f| {
+            frames.extend(CanFrame::new(f.id as u16, &f.data).map(|c| (f.timestamp_ns, c)));
+            Ok(())
+        })?;
+        note_recovery(path, &summary);
+        return Ok(frames);
     }
     let text = std::fs::read_to_string(path).map_err(|_| {
         anyhow::anyhow!(
@@ -313,23 +386,4 @@ pub fn play(
         frames: frames.len(),
         error_us: Percentiles::of(&errors),
     })
-}
-
-/// Read a log for the replay tools, any writer.
-pub fn open_any(path: &Path) -> Result<LogContents> {
-    let log = bus::log::read_log(path)?;
-    let kind = log.info("kind").map(str::to_owned);
-    match kind.as_deref() {
-        Some("controller") | Some("plant-emulator") => {
-            open_log(path, kind.as_deref().unwrap_or_default())
-        }
-        Some(other) => bail!(
-            "{} is a log of '{other}', not of the controller or the emulator",
-            path.display()
-        ),
-        None => bail!(
-            "{} is an MCAP file but not a log of this harness (no pantograph metadata)",
-            path.display()
-        ),
-    }
 }

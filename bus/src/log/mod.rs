@@ -11,8 +11,8 @@ pub mod schema;
 pub mod writer;
 
 pub use reader::{
-    decode_as, decode_into, read_log, scan_log, scan_log_with, ChannelInfo, LogContents,
-    LogMessage, LogSummary, MessageRef,
+    decode_as, decode_into, front_matter, read_log, scan_log, scan_log_with, ChannelInfo,
+    LogContents, LogMessage, LogSummary, MessageRef,
 };
 pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, FrameHeader, LogSchema};
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};

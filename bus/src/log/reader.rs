@@ -527,6 +527,69 @@ where
     Ok(())
 }
 
+/// Open `path` as an MCAP file: the file and its length, or a clear error when it is not one.
+fn open_mcap(path: &Path) -> Result<(std::fs::File, u64), LogError> {
+    let read_err = |source| LogError::Read {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(read_err)?;
+    let mut magic = [0u8; 8];
+    let got = file.read(&mut magic).map_err(read_err)?;
+    if got < 8 || magic != *mcap::MAGIC {
+        return Err(LogError::NotMcap {
+            path: path.display().to_string(),
+        });
+    }
+    let len = file.metadata().map_err(read_err)?.len();
+    Ok((file, len))
+}
+
+/// The opcode and body length of the record at byte `at`, if a whole header is there.
+fn record_header(
+    file: &std::fs::File,
+    at: u64,
+    file_len: u64,
+) -> std::io::Result<Option<(u8, u64)>> {
+    if at + 9 > file_len {
+        return Ok(None);
+    }
+    let mut header = [0u8; 9];
+    file.read_exact_at(&mut header, at)?;
+    let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes"));
+    Ok(Some((header[0], len)))
+}
+
+/// The metadata and attachments written before a log's first message: what this harness's
+/// writer puts there (its kind and configuration, the DBC), read without touching the data,
+/// so a tool can refuse a log of the wrong kind before doing any work.
+pub fn front_matter(path: &Path) -> Result<LogSummary, LogError> {
+    let (file, file_len) = open_mcap(path)?;
+    let read_err = |source| LogError::Read {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut summary = LogSummary::default();
+    let mut at = mcap::MAGIC.len() as u64;
+    while let Some((opcode, len)) = record_header(&file, at, file_len).map_err(read_err)? {
+        let body_at = at + 9;
+        if [op::CHUNK, op::MESSAGE, op::DATA_END].contains(&opcode) || len > file_len - body_at {
+            break;
+        }
+        if opcode == op::METADATA || opcode == op::ATTACHMENT {
+            let mut body = vec![0u8; usize::try_from(len).unwrap_or(usize::MAX)];
+            file.read_exact_at(&mut body, body_at).map_err(read_err)?;
+            match item_of(opcode, &body, 0) {
+                Ok(Some(Item::Metadata(name, m))) => summary.metadata.push((name, m)),
+                Ok(Some(Item::Attachment(name, data))) => summary.attachments.push((name, data)),
+                _ => {}
+            }
+        }
+        at = body_at + len;
+    }
+    Ok(summary)
+}
+
 /// How many chunks may be read ahead of the visitor (bounds the memory of a scan).
 const CHUNKS_IN_FLIGHT_PER_WORKER: u64 = 2;
 
@@ -555,13 +618,7 @@ where
         path: display.clone(),
         source,
     };
-    let mut file = std::fs::File::open(path).map_err(read_err)?;
-    let mut magic = [0u8; 8];
-    let got = file.read(&mut magic).map_err(read_err)?;
-    if got < 8 || magic != *mcap::MAGIC {
-        return Err(LogError::NotMcap { path: display }.into());
-    }
-    let file_len = file.metadata().map_err(read_err)?.len();
+    let (file, file_len) = open_mcap(path)?;
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get().min(8));
     let known = Mutex::new(Known::default());
     let (batches, records) = (Pool::new(), Pool::<Vec<u8>>::new());
@@ -614,14 +671,10 @@ where
         // The data section, record by record: opcode (1 byte), length (8), body.
         let mut at = mcap::MAGIC.len() as u64;
         while !stopped {
-            let mut header = [0u8; 9];
-            if at + 9 > file_len {
+            let Some((opcode, len)) = record_header(file, at, file_len).map_err(read_err)? else {
                 // The file just ends: its writer was killed between records.
                 break;
-            }
-            file.read_exact_at(&mut header, at).map_err(read_err)?;
-            let opcode = header[0];
-            let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes"));
+            };
             let body_at = at + 9;
             if at == mcap::MAGIC.len() as u64 && opcode != op::HEADER {
                 return Err(LogError::Malformed {
