@@ -142,8 +142,9 @@ pub fn check_front(path: &Path, wants: &[&str]) -> Result<(String, LogSummary)> 
     let front = bus::log::front_matter(path)?;
     match front.info("kind") {
         Some(k) if wants.contains(&k) => Ok((k.to_owned(), front)),
-        // Wrong or missing: the whole log names the problem (or has its metadata later on).
-        _ => {
+        Some(_) => Err(check_kind(path, &front, wants).expect_err("a kind not wanted")),
+        // Missing: the whole log says why (cut short, or not this harness's), or has it later.
+        None => {
             let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
             Ok((check_kind(path, &whole, wants)?, whole))
         }
