@@ -532,56 +532,58 @@ pub struct Decoded {
 pub fn encode(message: &Message, alive: u8) -> CanFrame {
     use layout::*;
     let id = message.id();
-    let mut data = [0u8; 8];
+    // The payload is little-endian: every signal is a masked field of one 64-bit word.
+    let mut w = 0u64;
     let len = match message {
         Message::EStop(m) => {
-            estop::REASON.put(&mut data, m.reason as u64);
-            estop::SOURCE.put(&mut data, u64::from(m.source));
+            w |= estop::REASON.place(m.reason as u64);
+            w |= estop::SOURCE.place(u64::from(m.source));
             estop::LEN
         }
         Message::Sync(m) => {
-            sync::CYCLE.put(&mut data, u64::from(m.cycle));
+            w |= sync::CYCLE.place(u64::from(m.cycle));
             sync::LEN
         }
         Message::Command(m) => {
-            command::ENABLE.put_bool(&mut data, m.enable);
-            command::VOLTAGE_1.put_signed(&mut data, i64::from(m.millivolts[0]));
-            command::VOLTAGE_2.put_signed(&mut data, i64::from(m.millivolts[1]));
+            w |= command::ENABLE.place(u64::from(m.enable));
+            w |= command::VOLTAGE_1.place(i64::from(m.millivolts[0]) as u64);
+            w |= command::VOLTAGE_2.place(i64::from(m.millivolts[1]) as u64);
             command::LEN
         }
         Message::Feedback(m) => {
-            feedback::AT_STOP_1.put_bool(&mut data, m.status.at_stop[0]);
-            feedback::AT_STOP_2.put_bool(&mut data, m.status.at_stop[1]);
-            feedback::SATURATING.put_bool(&mut data, m.status.saturating);
-            feedback::OUTPUT_DISABLED.put_bool(&mut data, m.status.output_disabled);
-            feedback::SYNC_ECHO.put(&mut data, u64::from(m.sync_echo));
-            feedback::COUNTS_1.put_signed(&mut data, i64::from(m.counts[0]));
-            feedback::COUNTS_2.put_signed(&mut data, i64::from(m.counts[1]));
+            w |= feedback::AT_STOP_1.place(u64::from(m.status.at_stop[0]));
+            w |= feedback::AT_STOP_2.place(u64::from(m.status.at_stop[1]));
+            w |= feedback::SATURATING.place(u64::from(m.status.saturating));
+            w |= feedback::OUTPUT_DISABLED.place(u64::from(m.status.output_disabled));
+            w |= feedback::SYNC_ECHO.place(u64::from(m.sync_echo));
+            w |= feedback::COUNTS_1.place(i64::from(m.counts[0]) as u64);
+            w |= feedback::COUNTS_2.place(i64::from(m.counts[1]) as u64);
             feedback::LEN
         }
         Message::NodeControl(m) => {
-            node_control::REQUEST.put(&mut data, m.request as u64);
-            node_control::WATCHDOG_MS.put(&mut data, u64::from(m.watchdog_ms));
+            w |= node_control::REQUEST.place(m.request as u64);
+            w |= node_control::WATCHDOG_MS.place(u64::from(m.watchdog_ms));
             node_control::LEN
         }
         Message::Heartbeat(m) => {
             let f = &m.faults;
-            heartbeat::STATE.put(&mut data, m.state as u64);
-            heartbeat::WATCHDOG_TRIPPED.put_bool(&mut data, f.watchdog_tripped);
-            heartbeat::ESTOP_LATCHED.put_bool(&mut data, f.estop_latched);
-            heartbeat::SATURATING.put_bool(&mut data, f.saturating);
-            heartbeat::AT_STOP_1.put_bool(&mut data, f.at_stop[0]);
-            heartbeat::AT_STOP_2.put_bool(&mut data, f.at_stop[1]);
-            heartbeat::CRC_ERRORS_SEEN.put_bool(&mut data, f.crc_errors_seen);
-            heartbeat::COUNTER_ERRORS_SEEN.put_bool(&mut data, f.counter_errors_seen);
-            heartbeat::ENCODER_RANGE.put_bool(&mut data, f.encoder_range);
-            heartbeat::REJECTED_FRAMES.put(&mut data, u64::from(m.rejected_frames));
-            heartbeat::PROTOCOL_VERSION.put(&mut data, u64::from(m.protocol_version));
+            w |= heartbeat::STATE.place(m.state as u64);
+            w |= heartbeat::WATCHDOG_TRIPPED.place(u64::from(f.watchdog_tripped));
+            w |= heartbeat::ESTOP_LATCHED.place(u64::from(f.estop_latched));
+            w |= heartbeat::SATURATING.place(u64::from(f.saturating));
+            w |= heartbeat::AT_STOP_1.place(u64::from(f.at_stop[0]));
+            w |= heartbeat::AT_STOP_2.place(u64::from(f.at_stop[1]));
+            w |= heartbeat::CRC_ERRORS_SEEN.place(u64::from(f.crc_errors_seen));
+            w |= heartbeat::COUNTER_ERRORS_SEEN.place(u64::from(f.counter_errors_seen));
+            w |= heartbeat::ENCODER_RANGE.place(u64::from(f.encoder_range));
+            w |= heartbeat::REJECTED_FRAMES.place(u64::from(m.rejected_frames));
+            w |= heartbeat::PROTOCOL_VERSION.place(u64::from(m.protocol_version));
             heartbeat::LEN
         }
     };
     // The alive counter sits in the same place in every message.
-    sync::ALIVE.put(&mut data, u64::from(alive % 16));
+    w |= sync::ALIVE.place(u64::from(alive % 16));
+    let mut data = w.to_le_bytes();
     data[0] = frame_crc(id, &data[1..len]);
     CanFrame::new(id, &data[..len]).expect("catalogue lengths are at most 8")
 }

@@ -32,28 +32,48 @@ impl SignalSpec {
         }
     }
 
-    /// Write the low `size` bits of `raw` into `data`.
+    /// The field's bits within the payload read as one little-endian 64-bit word.
+    fn mask(&self) -> u64 {
+        let ones = if self.size >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.size) - 1
+        };
+        ones << self.start
+    }
+
+    /// The first `end_byte()` bytes of `data` as a little-endian word (the rest zero).
+    fn word(&self, data: &[u8]) -> u64 {
+        let n = self.end_byte();
+        assert!(
+            n <= data.len() && n <= 8,
+            "signal {} needs {n} bytes, the payload has {}",
+            self.name,
+            data.len()
+        );
+        let mut w = [0u8; 8];
+        w[..n].copy_from_slice(&data[..n]);
+        u64::from_le_bytes(w)
+    }
+
+    /// The low `size` bits of `raw` at the field's place in a little-endian payload word:
+    /// a message is encoded by OR-ing its fields' places.
+    pub fn place(&self, raw: u64) -> u64 {
+        (raw << self.start) & self.mask()
+    }
+
+    /// Write the low `size` bits of `raw` into `data`. One masked word operation: the
+    /// payload is little-endian, so bit `start` of the DBC is bit `start` of the word.
     pub fn put(&self, data: &mut [u8], raw: u64) {
-        for i in 0..u32::from(self.size) {
-            let bit = u32::from(self.start) + i;
-            let (byte, shift) = ((bit / 8) as usize, bit % 8);
-            if (raw >> i) & 1 == 1 {
-                data[byte] |= 1 << shift;
-            } else {
-                data[byte] &= !(1 << shift);
-            }
-        }
+        let mask = self.mask();
+        let w = (self.word(data) & !mask) | ((raw << self.start) & mask);
+        let n = self.end_byte();
+        data[..n].copy_from_slice(&w.to_le_bytes()[..n]);
     }
 
     /// Read the field as an unsigned raw value.
     pub fn get(&self, data: &[u8]) -> u64 {
-        let mut raw = 0u64;
-        for i in 0..u32::from(self.size) {
-            let bit = u32::from(self.start) + i;
-            let (byte, shift) = ((bit / 8) as usize, bit % 8);
-            raw |= u64::from((data[byte] >> shift) & 1) << i;
-        }
-        raw
+        (self.word(data) & self.mask()) >> self.start
     }
 
     /// Read the field sign-extended when the signal is signed.
