@@ -1,5 +1,6 @@
 //! One control step, the kinematics and the observer: the controller's per-cycle costs.
 
+use controller::core::CycleOutput;
 use controller::estimator::{Estimator, EstimatorConfig};
 use controller::kinematics::{fk, ik, jacobian, Geometry, INCH};
 use controller::laws::{Gains, JointLaw, LawInput, LawKind};
@@ -58,6 +59,8 @@ fn benches(c: &mut Criterion) {
         protocol_version: 1,
     };
     let mut k = 0u64;
+    // As the loop runs it: one output reused, so the record's arrays are not reallocated.
+    let mut out = CycleOutput::default();
     c.bench_function(
         "control cycle (core step: estimators, reference, laws, supervisor)",
         |b| {
@@ -65,9 +68,8 @@ fn benches(c: &mut Criterion) {
                 k += 1;
                 let cycle = k % 10_000;
                 core.on_daq_heartbeat(cycle as f64 * 1e-3, &heartbeat);
-                let out = core.step(black_box(cycle), Some(&fb));
+                core.step_into(black_box(cycle), Some(&fb), &mut out);
                 assert!(out.stop.is_none(), "{:?}", out.stop);
-                out
             })
         },
     );

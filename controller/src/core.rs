@@ -26,6 +26,16 @@ pub struct CycleOutput {
     pub stop: Option<Stop>,
 }
 
+impl Default for CycleOutput {
+    fn default() -> Self {
+        Self {
+            command: Command::zero(),
+            record: CycleRecord::default(),
+            stop: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct ControllerCore {
     cfg: ControllerConfig,
@@ -86,6 +96,14 @@ impl ControllerCore {
 
     /// One cycle at nominal time t = cycle·T with its feedback (None when it was lost).
     pub fn step(&mut self, cycle: u64, feedback: Option<&Feedback>) -> CycleOutput {
+        let mut out = CycleOutput::default();
+        self.step_into(cycle, feedback, &mut out);
+        out
+    }
+
+    /// [`step`](Self::step) into `output`, reusing its record's arrays: a loop that keeps one
+    /// output allocates nothing per cycle.
+    pub fn step_into(&mut self, cycle: u64, feedback: Option<&Feedback>, output: &mut CycleOutput) {
         let t = cycle as f64 * self.cfg.period_s();
         let mut stop = None;
         let mut theta_hat = [0.0; 2];
@@ -174,30 +192,71 @@ impl ControllerCore {
         // The observer must see what the plant gets: the command as quantised on the wire.
         self.u_prev = command.volts();
         let measured = fk(&self.cfg.geometry, theta_hat).unwrap_or([f64::NAN; 2]);
-        let record = CycleRecord {
-            cycle,
-            t_s: t,
-            theta_d: reference.theta.to_vec(),
-            theta_dot_d: reference.theta_dot.to_vec(),
-            theta_hat: theta_hat.to_vec(),
-            omega_hat: omega_hat.to_vec(),
-            e: e.to_vec(),
-            e_dot: e_dot.to_vec(),
-            s: out.iter().map(|o| o.s).collect(),
-            u_eq: out.iter().map(|o| o.u_eq).collect(),
-            u_sw: out.iter().map(|o| o.u_sw).collect(),
-            u: command.volts().to_vec(),
-            saturated: out.iter().map(|o| o.saturated).collect(),
-            xy_desired_m: reference.position.to_vec(),
-            xy_measured_m: measured.to_vec(),
-            feedback_valid: feedback.is_some(),
-            counts: counts.map_or(vec![], |c| c.iter().map(|&x| i32::from(x)).collect()),
-            ..Default::default()
-        };
-        CycleOutput {
-            command,
-            record,
-            stop,
+        fn set<T: Copy>(v: &mut Vec<T>, values: &[T]) {
+            v.clear();
+            v.extend_from_slice(values);
+        }
+        let r = &mut output.record;
+        r.cycle = cycle;
+        r.t_s = t;
+        set(&mut r.theta_d, &reference.theta);
+        set(&mut r.theta_dot_d, &reference.theta_dot);
+        set(&mut r.theta_hat, &theta_hat);
+        set(&mut r.omega_hat, &omega_hat);
+        set(&mut r.e, &e);
+        set(&mut r.e_dot, &e_dot);
+        set(&mut r.s, &out.map(|o| o.s));
+        set(&mut r.u_eq, &out.map(|o| o.u_eq));
+        set(&mut r.u_sw, &out.map(|o| o.u_sw));
+        set(&mut r.u, &command.volts());
+        set(&mut r.saturated, &out.map(|o| o.saturated));
+        set(&mut r.xy_desired_m, &reference.position);
+        set(&mut r.xy_measured_m, &measured);
+        r.feedback_valid = feedback.is_some();
+        match counts {
+            Some(c) => set(&mut r.counts, &c.map(i32::from)),
+            None => r.counts.clear(),
+        }
+        // Filled in by the loop that times the cycle.
+        r.period_ns = 0;
+        r.sync_to_feedback_ns = 0;
+        r.compute_ns = 0;
+        r.sync_to_command_ns = 0;
+        r.deadline_missed = false;
+        output.command = command;
+        output.stop = stop;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+    use protocol::FeedbackStatus;
+
+    #[test]
+    fn a_reused_output_gets_what_a_fresh_one_gets() {
+        let mut fresh = ControllerCore::new(ControllerConfig::default()).unwrap();
+        let mut reused = fresh.clone();
+        let mut out = CycleOutput::default();
+        for k in 0..300u64 {
+            // Feedback lost every 7th cycle: the record's counts must then be empty again.
+            let fb = (k % 7 != 3).then(|| Feedback {
+                sync_echo: k as u8,
+                counts: [(k as i16) * 3, -(k as i16)],
+                status: FeedbackStatus::default(),
+            });
+            let a = fresh.step(k, fb.as_ref());
+            reused.step_into(k, fb.as_ref(), &mut out);
+            // Bit for bit (NaN included, where the fake counts leave the workspace).
+            assert_eq!(
+                a.record.encode_to_vec(),
+                out.record.encode_to_vec(),
+                "cycle {k}"
+            );
+            assert_eq!(a.command, out.command, "cycle {k}");
+            assert_eq!(a.stop.is_some(), out.stop.is_some(), "cycle {k}");
+            assert_eq!(out.record.counts.is_empty(), fb.is_none(), "cycle {k}");
         }
     }
 }

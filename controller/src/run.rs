@@ -6,7 +6,7 @@
 //! sends the next SYNC as soon as a cycle is done.
 
 use crate::config::{ControllerConfig, Mode};
-use crate::core::{ControllerCore, Stop};
+use crate::core::{ControllerCore, CycleOutput, Stop};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
@@ -330,6 +330,8 @@ fn control_inner(
     let heartbeat_every = (protocol::messages::HEARTBEAT_PERIOD_NS / period_ns).max(1);
     let start_ns = monotonic_ns() + period_ns;
     let mut last_sync_ns: Option<u64> = None;
+    // One output for the whole run: its record's arrays are reused, cycle after cycle.
+    let mut out = CycleOutput::default();
     for k in 0..cfg.cycles() {
         if bus::shutdown::requested() {
             link.send_safe_stop(EStopReason::Operator);
@@ -382,7 +384,7 @@ fn control_inner(
             }
         }
         let t_compute = monotonic_ns();
-        let mut out = core.step(k, feedback.as_ref());
+        core.step_into(k, feedback.as_ref(), &mut out);
         if out.stop.is_none() {
             out.stop = stop;
         }
@@ -424,7 +426,7 @@ fn control_inner(
                 tracing::error!("cannot log cycle {k}: {e}");
             }
         }
-        if let Some(s) = out.stop {
+        if let Some(s) = out.stop.take() {
             link.send_safe_stop(s.reason);
             return Err(RunError::SafetyStop {
                 cycle: k,

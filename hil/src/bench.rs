@@ -44,6 +44,7 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
         ),
         0,
     );
+    let mut c = controller::core::CycleOutput::default();
     let start = Instant::now();
     for k in 0..cycles {
         let out = node.on_frame(
@@ -61,7 +62,7 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
                 _ => {}
             }
         }
-        let c = core.step(k, fb.as_ref());
+        core.step_into(k, fb.as_ref(), &mut c);
         assert!(c.stop.is_none(), "the pure loop stopped: {:?}", c.stop);
         node.on_frame(&encode(&Message::Command(c.command), alive.next_value()), 0);
         let _ = node.drain_truth();

@@ -265,20 +265,20 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         ),
     );
 
-    // 4. A positive command turns the shaft the positive way (counts up).
-    let before = t
-        .cycle(Some(Command::from_volts(true, [0.5, 0.5])))?
-        .feedback
-        .map(|f| f.counts);
-    for _ in 0..50 {
-        t.cycle(Some(Command::from_volts(true, [0.5, 0.5])))?;
+    // 4. A positive command turns the shaft the positive way (counts up). The first and the
+    // last answered cycles of the drive are compared, so a SYNC lost to a stall of the
+    // machine does not decide the rule.
+    let mut answered = vec![];
+    for _ in 0..51 {
+        let a = t.cycle(Some(Command::from_volts(true, [0.5, 0.5])))?;
+        answered.extend(a.feedback.map(|f| f.counts));
     }
-    let after = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    answered.extend(t.cycle(Some(zero()))?.feedback.map(|f| f.counts));
     for _ in 0..100 {
         t.cycle(Some(zero()))?;
     }
-    let moved = match (before, after) {
-        (Some(b), Some(a)) => [
+    let moved = match (answered.first(), answered.last()) {
+        (Some(b), Some(a)) if answered.len() >= 2 => [
             i32::from(a[0]) - i32::from(b[0]),
             i32::from(a[1]) - i32::from(b[1]),
         ],
@@ -287,7 +287,10 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     verdict(
         "+0.5 V for 50 ms counts up",
         moved[0] > 0 && moved[1] > 0,
-        format!("counts moved by {moved:?}"),
+        format!(
+            "counts moved by {moved:?} ({} of 52 cycles answered)",
+            answered.len()
+        ),
     );
 
     // 5. Rejected frames are not acted on: a command with a bad CRC, then silence about it.
