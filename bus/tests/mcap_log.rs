@@ -265,3 +265,34 @@ fn a_corrupt_chunk_ends_the_read_there_and_says_why() {
     let expected: Vec<u64> = written[..11 * 100].iter().map(|(_, t)| *t).collect();
     assert_eq!(times, expected);
 }
+
+#[test]
+fn the_flusher_and_explicit_flushes_keep_the_file_in_write_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("order.mcap");
+    let mut log = LogWriter::create(&path, "test", "{}").unwrap();
+    let ch = log.channel::<CanFrameRecord>("/can/x").unwrap();
+    // The flusher thread drains every 100 ms while this thread writes and drains too.
+    let n = 150_000u64;
+    for k in 0..n {
+        let rec = CanFrameRecord {
+            timestamp_ns: k,
+            id: 0x80,
+            data: vec![k as u8],
+            transmitted: true,
+        };
+        log.write(ch, k, &rec).unwrap();
+        if k % 997 == 0 {
+            log.flush().unwrap();
+        }
+    }
+    log.finish().unwrap();
+    let got = read_log(&path).unwrap();
+    assert!(got.summary.complete);
+    let times: Vec<u64> = got.messages.iter().map(|m| m.log_time_ns).collect();
+    assert_eq!(times.len() as u64, n);
+    assert!(
+        times.windows(2).all(|w| w[0] < w[1]),
+        "messages out of write order"
+    );
+}

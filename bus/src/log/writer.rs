@@ -51,6 +51,10 @@ impl Inner {
     /// Hand every queued message to the MCAP writer; with `close_chunk`, also compress and
     /// write out the open chunk.
     fn drain(&self, spare: &mut Pending, close_chunk: bool) -> Result<(), LogError> {
+        // The writer is locked before the queue is taken, so two drains (the flusher's and an
+        // explicit flush) cannot write their batches in the wrong order. The queue itself is
+        // held only for the swap: a loop's `write` never waits for compression.
+        let mut mcap = self.mcap.lock().expect("mcap lock");
         {
             let mut p = self.pending.lock().expect("log queue lock");
             if let Some(e) = p.failed.take() {
@@ -59,7 +63,6 @@ impl Inner {
             std::mem::swap(&mut p.bytes, &mut spare.bytes);
             std::mem::swap(&mut p.messages, &mut spare.messages);
         }
-        let mut mcap = self.mcap.lock().expect("mcap lock");
         for (header, range) in spare.messages.drain(..) {
             mcap.write_to_known_channel(&header, &spare.bytes[range])?;
         }
@@ -275,6 +278,10 @@ fn flush_periodically(inner: &Inner) {
     let period = std::time::Duration::from_nanos(FLUSH_PERIOD_NS);
     let mut stop = inner.stop.lock().expect("stop lock");
     loop {
+        // Checked before waiting too: a stop asked for during a drain is not waited out.
+        if *stop {
+            return;
+        }
         let (guard, _) = inner.wake.wait_timeout(stop, period).expect("stop lock");
         stop = guard;
         if *stop {
