@@ -49,10 +49,14 @@ struct RunArgs {
     #[arg(long)]
     mode: Option<controller::config::Mode>,
     /// Both processes poll the bus this many microseconds before blocking: lock-step runs
-    /// about 4x faster when each process has a core of its own (0: never).
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
-    busy_poll_us: u64,
+    /// about 4x faster, with the same results, when each process has a core of its own
+    /// (0: never). Default: 100 on a machine with at least 4 cores, else 0.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    busy_poll_us: Option<u64>,
 }
+
+/// Cores from which `hil run` busy-polls by default: one per process and two to spare.
+const BUSY_POLL_MIN_CORES: usize = 4;
 
 #[derive(Subcommand)]
 enum Cmd {
@@ -240,6 +244,8 @@ fn run_cmd(args: RunArgs) -> Result<i32, BadInput> {
         mode,
         busy_poll_us,
     } = args;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
     let options = runner::ProcessOptions { busy_poll_us };
     if uml {
         return uml_rerun().map_err(BadInput);
@@ -272,9 +278,14 @@ fn run_cmd(args: RunArgs) -> Result<i32, BadInput> {
     };
     runner::check_bus(&spec).map_err(BadInput)?;
     eprintln!(
-        "hil run: scenario {}, {} run(s), on {spec} ({why})",
+        "hil run: scenario {}, {} run(s), on {spec} ({why}){}",
         sc.name,
-        sc.runs.len()
+        sc.runs.len(),
+        if busy_poll_us > 0 {
+            format!(", busy-polling {busy_poll_us} us")
+        } else {
+            String::new()
+        }
     );
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
