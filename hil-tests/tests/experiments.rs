@@ -105,7 +105,7 @@ fn values(r: &controller::record::CycleRecord) -> controller::record::CycleRecor
 #[test]
 fn lockstep_runs_are_deterministic_blocking_or_busy_polling() {
     let dir = tempfile::tempdir().unwrap();
-    let a = lockstep_case3(dir.path(), "det-a", &[]);
+    let a = lockstep_case3(dir.path(), "det-a", &["--busy-poll-us", "0"]);
     // Polling the bus instead of sleeping on it changes the timing, never a frame.
     let b = lockstep_case3(dir.path(), "det-b", &["--busy-poll-us", "50"]);
     for which in ["controller", "plant"] {
