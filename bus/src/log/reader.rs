@@ -494,37 +494,77 @@ where
     }
 }
 
-type Pending<T> = BTreeMap<u64, Result<Batch<T>, String>>;
+/// The batches of a scan, put back in file order: each gets a sequence number when it is
+/// queued or sent to a worker, and is applied once all before it have been.
+struct InOrder<T> {
+    pending: BTreeMap<u64, Result<Batch<T>, String>>,
+    submitted: u64,
+    applied: u64,
+    /// A bad chunk (or a torn end) was applied: nothing after it is.
+    stopped: bool,
+}
 
-/// Apply every batch that is next in file order; a bad chunk ends the scan there.
-fn apply_ready<T, E, D, V>(
-    pending: &mut Pending<T>,
-    pool: &Pool<Batch<T>>,
-    applied: &mut u64,
-    stopped: &mut bool,
-    scan: &mut Scan<D, V>,
-) -> Result<(), E>
-where
-    D: FnMut(MessageRef<'_>) -> T,
-    V: FnMut(MessageRef<'_>, T) -> Result<(), E>,
-{
-    while let Some(batch) = pending.remove(applied) {
-        *applied += 1;
-        if *stopped {
-            continue;
-        }
-        match batch {
-            Ok(mut b) => {
-                scan.apply(&mut b)?;
-                pool.give(b);
-            }
-            Err(e) => {
-                scan.summary.torn_tail = Some(e);
-                *stopped = true;
-            }
+impl<T> InOrder<T> {
+    fn new() -> Self {
+        Self {
+            pending: BTreeMap::new(),
+            submitted: 0,
+            applied: 0,
+            stopped: false,
         }
     }
-    Ok(())
+
+    /// The sequence number of the next batch.
+    fn next_seq(&mut self) -> u64 {
+        self.submitted += 1;
+        self.submitted - 1
+    }
+
+    /// A batch made here, next in file order.
+    fn queue(&mut self, batch: Result<Batch<T>, String>) {
+        let seq = self.next_seq();
+        self.pending.insert(seq, batch);
+    }
+
+    /// A batch back from a worker.
+    fn arrived(&mut self, seq: u64, batch: Result<Batch<T>, String>) {
+        self.pending.insert(seq, batch);
+    }
+
+    /// Batches submitted and not applied yet.
+    fn in_flight(&self) -> u64 {
+        self.submitted - self.applied
+    }
+
+    /// Whether the next batch to apply is still with a worker.
+    fn waiting(&self) -> bool {
+        self.applied < self.submitted && !self.pending.contains_key(&self.applied)
+    }
+
+    /// Apply every batch that is next in file order; a bad chunk ends the scan there.
+    fn apply<E, D, V>(&mut self, pool: &Pool<Batch<T>>, scan: &mut Scan<D, V>) -> Result<(), E>
+    where
+        D: FnMut(MessageRef<'_>) -> T,
+        V: FnMut(MessageRef<'_>, T) -> Result<(), E>,
+    {
+        while let Some(batch) = self.pending.remove(&self.applied) {
+            self.applied += 1;
+            if self.stopped {
+                continue;
+            }
+            match batch {
+                Ok(mut b) => {
+                    scan.apply(&mut b)?;
+                    pool.give(b);
+                }
+                Err(e) => {
+                    scan.summary.torn_tail = Some(e);
+                    self.stopped = true;
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Open `path` as an MCAP file: the file and its length, or a clear error when it is not one.
@@ -665,12 +705,10 @@ where
             });
         }
         drop(done_tx);
-        let mut pending = Pending::new();
-        let (mut submitted, mut applied) = (0u64, 0u64);
-        let mut stopped = false;
+        let mut order = InOrder::new();
         // The data section, record by record: opcode (1 byte), length (8), body.
         let mut at = mcap::MAGIC.len() as u64;
-        while !stopped {
+        while !order.stopped {
             let Some((opcode, len)) = record_header(file, at, file_len).map_err(read_err)? else {
                 // The file just ends: its writer was killed between records.
                 break;
@@ -685,13 +723,9 @@ where
             }
             if len > file_len - body_at {
                 // A torn record (a chunk the writer did not finish): keep what came before.
-                pending.insert(
-                    submitted,
-                    Err(format!(
-                        "a record of {len} bytes at byte {at} runs past the end of the file ({file_len} bytes)"
-                    )),
-                );
-                submitted += 1;
+                order.queue(Err(format!(
+                    "a record of {len} bytes at byte {at} runs past the end of the file ({file_len} bytes)"
+                )));
                 break;
             }
             let body_len = usize::try_from(len).map_err(|_| LogError::Malformed {
@@ -699,54 +733,40 @@ where
                 detail: format!("a record of {len} bytes"),
             })?;
             if opcode == op::CHUNK {
-                while submitted - applied >= CHUNKS_IN_FLIGHT_PER_WORKER * workers as u64 {
+                while order.in_flight() >= CHUNKS_IN_FLIGHT_PER_WORKER * workers as u64 {
                     let (seq, batch) = done_rx.recv().expect("the workers outlive the jobs");
-                    pending.insert(seq, batch);
-                    apply_ready(
-                        &mut pending,
-                        &batches,
-                        &mut applied,
-                        &mut stopped,
-                        &mut scan,
-                    )?;
+                    order.arrived(seq, batch);
+                    order.apply(&batches, &mut scan)?;
                 }
                 job_tx
-                    .send((submitted, body_at, body_len))
+                    .send((order.next_seq(), body_at, body_len))
                     .expect("the workers outlive the jobs");
-                submitted += 1;
             } else if is_interesting(opcode) {
                 // A record outside any chunk keeps its place among the chunks.
-                let mut bytes = vec![0u8; 9 + body_len];
-                file.read_exact_at(&mut bytes[9..], body_at)
-                    .map_err(read_err)?;
-                let item =
-                    item_of(opcode, &bytes[9..], 9).map_err(|detail| LogError::Malformed {
-                        path: display.clone(),
-                        detail,
-                    })?;
+                let mut bytes = vec![0u8; body_len];
+                file.read_exact_at(&mut bytes, body_at).map_err(read_err)?;
+                let item = item_of(opcode, &bytes, 0).map_err(|detail| LogError::Malformed {
+                    path: display.clone(),
+                    detail,
+                })?;
                 if let Some(item) = item {
                     let is_footer = matches!(item, Item::Footer);
                     if is_footer {
                         let mut magic = [0u8; 8];
                         let end = file.read_exact_at(&mut magic, body_at + len);
                         if end.is_err() || magic != *mcap::MAGIC {
-                            pending.insert(submitted, Err("no end magic after the footer".into()));
-                            submitted += 1;
+                            order.queue(Err("no end magic after the footer".into()));
                             break;
                         }
                     }
                     if !matches!(item, Item::Message { .. }) {
                         bytes = Vec::new();
                     }
-                    pending.insert(
-                        submitted,
-                        Ok(Batch {
-                            bytes,
-                            items: vec![item],
-                            decoded: Vec::new(),
-                        }),
-                    );
-                    submitted += 1;
+                    order.queue(Ok(Batch {
+                        bytes,
+                        items: vec![item],
+                        decoded: Vec::new(),
+                    }));
                     if is_footer {
                         break;
                     }
@@ -754,29 +774,17 @@ where
             }
             at = body_at + len;
             while let Ok((seq, batch)) = done_rx.try_recv() {
-                pending.insert(seq, batch);
+                order.arrived(seq, batch);
             }
-            apply_ready(
-                &mut pending,
-                &batches,
-                &mut applied,
-                &mut stopped,
-                &mut scan,
-            )?;
+            order.apply(&batches, &mut scan)?;
         }
         drop(job_tx);
-        while applied < submitted {
-            if !pending.contains_key(&applied) {
+        while order.in_flight() > 0 {
+            if order.waiting() {
                 let (seq, batch) = done_rx.recv().expect("every job is answered");
-                pending.insert(seq, batch);
+                order.arrived(seq, batch);
             }
-            apply_ready(
-                &mut pending,
-                &batches,
-                &mut applied,
-                &mut stopped,
-                &mut scan,
-            )?;
+            order.apply(&batches, &mut scan)?;
         }
         Ok(())
     })?;
