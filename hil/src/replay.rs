@@ -4,7 +4,9 @@
 use crate::analysis::{check_front, note_recovery, stored_config, Percentiles};
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
-use bus::log::{decode_as, decode_into, scan_log_with, CanFrameRecord, LogSummary};
+use bus::log::{
+    decode_as, decode_into, scan_log_with, CanFrameRecord, LogError, LogSummary, MessageRef,
+};
 use bus::CanBus;
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::ControllerCore;
@@ -80,29 +82,36 @@ fn csv_row(r: &CycleRecord) -> String {
     )
 }
 
-/// Write `out` line by line as `each` gives lines; on an error the partial file is removed.
-fn write_lines(
-    out: &Path,
-    header: Option<&str>,
-    each: impl FnOnce(&mut dyn FnMut(&str) -> Result<()>) -> Result<LogSummary>,
-) -> Result<(usize, LogSummary)> {
+/// Write `out` from the log at `path`: an optional header, then one line per message that
+/// `line_of` turns into one (it runs on the reader's workers), in file order. On an error the
+/// partial file is removed. The number of lines.
+fn export_lines<F>(path: &Path, out: &Path, header: Option<&str>, line_of: F) -> Result<usize>
+where
+    F: FnMut(MessageRef<'_>) -> Option<Result<String, LogError>> + Clone + Send,
+{
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut w = std::io::BufWriter::new(file);
     let mut n = 0usize;
-    let result = (|| {
+    let write = || -> Result<LogSummary> {
         if let Some(h) = header {
             writeln!(w, "{h}")?;
         }
-        let summary = each(&mut |line| {
-            n += 1;
-            writeln!(w, "{line}").map_err(Into::into)
+        let summary = scan_log_with(path, line_of, |_, line| match line {
+            Some(l) => {
+                n += 1;
+                writeln!(w, "{}", l?).map_err(anyhow::Error::from)
+            }
+            None => Ok(()),
         })?;
         w.flush()?;
         Ok(summary)
-    })();
-    match result {
-        Ok(summary) => Ok((n, summary)),
+    };
+    match write() {
+        Ok(summary) => {
+            note_recovery(path, &summary);
+            Ok(n)
+        }
         Err(e) => {
             let _ = std::fs::remove_file(out);
             Err(e)
@@ -114,45 +123,20 @@ fn write_lines(
 /// worker threads; the number of rows.
 pub fn export_csv(path: &Path, out: &Path) -> Result<usize> {
     let mut scratch = CycleRecord::default();
-    let (n, summary) = write_lines(out, Some(CSV_HEADER), |line| {
-        scan_log_with(
-            path,
-            move |m| {
-                (m.channel.topic == RECORD_TOPIC).then(|| {
-                    decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| csv_row(&scratch))
-                })
-            },
-            |_, row| match row {
-                Some(r) => line(&r?),
-                None => Ok(()),
-            },
-        )
-    })?;
-    note_recovery(path, &summary);
-    Ok(n)
+    export_lines(path, out, Some(CSV_HEADER), move |m| {
+        (m.channel.topic == RECORD_TOPIC).then(|| {
+            decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| csv_row(&scratch))
+        })
+    })
 }
 
 /// Every raw frame of the log at `path` in candump's `-L` format, `(seconds.micros) iface
 /// ID#DATA`, in file order; the number of frames.
 pub fn export_candump(path: &Path, out: &Path) -> Result<usize> {
-    let (n, summary) = write_lines(out, None, |line| {
-        scan_log_with(
-            path,
-            |m| {
-                let iface = frames_iface(&m.channel.topic)?;
-                Some(
-                    decode_as::<CanFrameRecord>(&m.channel.topic, m.data)
-                        .map(|f| candump_line(iface, &f)),
-                )
-            },
-            |_, l| match l {
-                Some(l) => line(&l?),
-                None => Ok(()),
-            },
-        )
-    })?;
-    note_recovery(path, &summary);
-    Ok(n)
+    export_lines(path, out, None, |m| {
+        let iface = frames_iface(&m.channel.topic)?;
+        Some(decode_as::<CanFrameRecord>(&m.channel.topic, m.data).map(|f| candump_line(iface, &f)))
+    })
 }
 
 /// A frame as a candump `-L` line (no newline).
