@@ -67,6 +67,22 @@ pub fn with_busy_poll(bus: Box<dyn CanBus>, budget: Duration) -> Box<dyn CanBus>
     }
 }
 
+/// The `--busy-poll-us` option of the node binaries (controller, emulator).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct BusyPollArg {
+    /// Before each blocking wait for a frame, poll the bus for up to this many microseconds
+    /// (lock-step speed with a core per process; 0: never).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    pub busy_poll_us: u64,
+}
+
+impl BusyPollArg {
+    /// `bus`, polled as asked.
+    pub fn wrap(&self, bus: Box<dyn CanBus>) -> Box<dyn CanBus> {
+        with_busy_poll(bus, Duration::from_micros(self.busy_poll_us))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

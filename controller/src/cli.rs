@@ -73,10 +73,8 @@ struct Cli {
     /// The DAQ's command watchdog to set at enable, ms.
     #[arg(long)]
     watchdog_ms: Option<u16>,
-    /// Before each blocking wait for a frame, poll the bus for up to this many microseconds
-    /// (lock-step speed with a core per process; 0: never).
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
-    busy_poll_us: u64,
+    #[command(flatten)]
+    busy_poll: bus::busy_poll::BusyPollArg,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -194,9 +192,7 @@ where
         return 0;
     }
     let bus = match spec.open(&RECEIVE_IDS) {
-        Ok(b) => {
-            bus::busy_poll::with_busy_poll(b, std::time::Duration::from_micros(cli.busy_poll_us))
-        }
+        Ok(b) => cli.busy_poll.wrap(b),
         Err(e) => {
             eprintln!("controller: {:#}", anyhow!(e));
             return 2;

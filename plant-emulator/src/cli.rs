@@ -81,10 +81,8 @@ struct Cli {
     /// Stop after this many seconds of wall time (default: until SIGINT/SIGTERM).
     #[arg(long)]
     max_seconds: Option<f64>,
-    /// Before each blocking wait for a frame, poll the bus for up to this many microseconds
-    /// (lock-step speed with a core per process; 0: never).
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100_000))]
-    busy_poll_us: u64,
+    #[command(flatten)]
+    busy_poll: bus::busy_poll::BusyPollArg,
 }
 
 fn config(cli: &Cli) -> Result<EmulatorConfig> {
@@ -163,8 +161,7 @@ fn real_main(cli: Cli) -> Result<()> {
     };
     bus::shutdown::install();
     // Opened before the log is created: a bus that cannot be opened leaves no log behind.
-    let raw =
-        bus::busy_poll::with_busy_poll(bus.open(&[])?, Duration::from_micros(cli.busy_poll_us));
+    let raw = cli.busy_poll.wrap(bus.open(&[])?);
     let result = run(
         RunOptions {
             log: cli.log.clone(),
