@@ -140,15 +140,13 @@ fn check_kind(path: &Path, log: &LogSummary, wants: &[&str]) -> Result<String> {
 /// metadata (configuration included) found there.
 pub fn check_front(path: &Path, wants: &[&str]) -> Result<(String, LogSummary)> {
     let front = bus::log::front_matter(path)?;
-    match front.info("kind") {
-        Some(k) if wants.contains(&k) => Ok((k.to_owned(), front)),
-        Some(_) => Err(check_kind(path, &front, wants).expect_err("a kind not wanted")),
-        // Missing: the whole log says why (cut short, or not this harness's), or has it later.
-        None => {
-            let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
-            Ok((check_kind(path, &whole, wants)?, whole))
-        }
+    if front.info("kind").is_some() {
+        return Ok((check_kind(path, &front, wants)?, front));
     }
+    // No kind up front: the whole log says why (cut short, or not this harness's), or has it
+    // later on.
+    let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
+    Ok((check_kind(path, &whole, wants)?, whole))
 }
 
 /// Check that a log was written by this harness's `want` (controller, plant-emulator, ...),
