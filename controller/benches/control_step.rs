@@ -1,13 +1,13 @@
 //! One control step, the kinematics and the observer: the controller's per-cycle costs.
 
 use controller::core::CycleOutput;
+use controller::daq::{DaqProfile, DaqStatus, NativeProfile};
 use controller::estimator::{Estimator, EstimatorConfig};
 use controller::kinematics::{fk, ik, jacobian, Geometry, INCH};
 use controller::laws::{Gains, JointLaw, LawInput, LawKind};
 use controller::trajectory::{joint_reference, Trajectory};
 use controller::{ControllerConfig, ControllerCore};
 use criterion::{criterion_group, criterion_main, Criterion};
-use protocol::{FaultBits, Feedback, FeedbackStatus, Heartbeat, NodeId, NodeState};
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {
@@ -44,20 +44,14 @@ fn benches(c: &mut Criterion) {
         b.iter(|| obs.update(black_box(0.1), black_box(0.5)))
     });
     let mut core = ControllerCore::new(ControllerConfig::default()).unwrap();
-    let fb = Feedback {
-        sync_echo: 0,
-        counts: [10, -20],
-        status: FeedbackStatus::default(),
-    };
+    let counts = [10, -20];
     // A live DAQ, as in a run: without its heartbeat the supervisor would stop every cycle
     // (and the figure would be the cost of formatting the stop's message).
-    let heartbeat = Heartbeat {
-        node: NodeId::Daq,
-        state: NodeState::Operational,
-        faults: FaultBits::default(),
-        rejected_frames: 0,
-        protocol_version: 1,
+    let alive = DaqStatus {
+        operational: true,
+        latched_fault: None,
     };
+    let profile = NativeProfile::new();
     let mut k = 0u64;
     // As the loop runs it: one output reused, so the record's arrays are not reallocated.
     let mut out = CycleOutput::default();
@@ -67,8 +61,13 @@ fn benches(c: &mut Criterion) {
             b.iter(|| {
                 k += 1;
                 let cycle = k % 10_000;
-                core.on_daq_heartbeat(cycle as f64 * 1e-3, &heartbeat);
-                core.step_into(black_box(cycle), Some(&fb), &mut out);
+                core.on_daq_status(cycle as f64 * 1e-3, &alive);
+                core.step_into(
+                    black_box(cycle),
+                    Some(counts),
+                    |v| profile.quantise(v),
+                    &mut out,
+                );
                 assert!(out.stop.is_none(), "{:?}", out.stop);
             })
         },

@@ -1,7 +1,7 @@
 //! The `controller` command line: drives the pantograph over CAN, against the plant emulator
 //! or a real DAQ.
 
-use crate::config::{ControllerConfig, Mode};
+use crate::config::{ControllerConfig, ErrorAngle, Mode};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind};
@@ -57,6 +57,10 @@ struct Cli {
     /// Observer poles in Hz, P1,P2 (default 25,25).
     #[arg(long, value_delimiter = ',', num_args = 2)]
     observer_poles_hz: Option<Vec<f64>>,
+    /// The angle the tracking error is taken from: measured (the encoder counts, as the
+    /// paper) or estimated (the speed estimator's filtered angle).
+    #[arg(long)]
+    error_angle: Option<ErrorAngle>,
     /// Cut-off of the filtered difference, Hz (default 50).
     #[arg(long)]
     cutoff_hz: Option<f64>,
@@ -153,6 +157,9 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
     if let Some(f) = cli.cutoff_hz {
         c.estimator = EstimatorConfig::FilteredDifference { cutoff_hz: f };
     }
+    if let Some(a) = cli.error_angle {
+        c.error_angle = a;
+    }
     if let Some(spin) = cli.rt_spin_us {
         c.rt_spin_us = spin;
     }
@@ -162,9 +169,8 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
     if let Some(w) = cli.watchdog_ms {
         c.safety.daq_watchdog_ms = w;
     }
+    // The kinematic guard runs in `run` itself, before anything is sent or logged.
     c.validate().map_err(|e| anyhow!(e))?;
-    c.check_motion()
-        .map_err(|e| anyhow!("trajectory rejected by the kinematic guard: {e}"))?;
     Ok(c)
 }
 
@@ -219,7 +225,7 @@ where
             eprintln!("controller: {e}");
             match e {
                 RunError::Interrupted { .. } => 130,
-                RunError::Config(_) => 2,
+                RunError::Config(_) | RunError::Rejected(_) => 2,
                 _ => 1,
             }
         }

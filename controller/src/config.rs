@@ -1,6 +1,7 @@
 //! Controller configuration: what a run needs, resolved and validated; stored in the log so a
 //! run can be re-simulated from it.
 
+use crate::error::ConfigError;
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::{check_point, ik, Geometry, GuardError, GuardLimits, INCH};
 use crate::laws::{Gains, LawKind};
@@ -43,6 +44,33 @@ impl Default for SafetyConfig {
     }
 }
 
+/// Which angle the tracking error is taken from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ErrorAngle {
+    /// The angle of the encoder counts (pantograph-model.md §3: e = θd − θ̂).
+    #[default]
+    Measured,
+    /// The speed estimator's filtered angle (smoother, not the paper's comparison). Logs
+    /// written before this setting existed used it.
+    Estimated,
+}
+
+impl std::str::FromStr for ErrorAngle {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        match s {
+            "measured" => Ok(Self::Measured),
+            "estimated" => Ok(Self::Estimated),
+            _ => Err(ConfigError::Unknown {
+                what: "error angle",
+                value: s.to_owned(),
+                expected: "measured or estimated",
+            }),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
@@ -51,6 +79,8 @@ pub struct ControllerConfig {
     pub params: String,
     pub gains: Gains,
     pub estimator: EstimatorConfig,
+    /// The angle e = θd − θ is taken from.
+    pub error_angle: ErrorAngle,
     pub geometry: Geometry,
     pub trajectory: Trajectory,
     /// Name of the scenario (case1, a file name, ...), for reports.
@@ -80,6 +110,7 @@ impl Default for ControllerConfig {
             params: "table1".into(),
             gains: Gains::TABLE1,
             estimator: EstimatorConfig::default(),
+            error_angle: ErrorAngle::Measured,
             geometry: Geometry::PAPER,
             trajectory: Trajectory::PaperCase2,
             scenario: "case2".into(),
@@ -99,6 +130,18 @@ impl Default for ControllerConfig {
 }
 
 impl ControllerConfig {
+    /// The configuration stored in a log. Fields added since the log was written take their
+    /// defaults, except the error angle: logs from before it was a setting used the
+    /// estimator's angle, so they re-simulate as they ran.
+    pub fn from_logged_json(json: &str) -> Result<Self, serde_json::Error> {
+        let mut value: serde_json::Value = serde_json::from_str(json)?;
+        if let Some(map) = value.as_object_mut() {
+            map.entry("error_angle")
+                .or_insert_with(|| serde_json::Value::from("estimated"));
+        }
+        serde_json::from_value(value)
+    }
+
     pub fn period_s(&self) -> f64 {
         self.period_ms / 1e3
     }
@@ -109,64 +152,71 @@ impl ControllerConfig {
     }
 
     /// Joint angles at power-up.
-    pub fn start_angles(&self) -> Result<[f64; 2], String> {
+    pub fn start_angles(&self) -> Result<[f64; 2], ConfigError> {
         ik(
             &self.geometry,
             [self.start_in[0] * INCH, self.start_in[1] * INCH],
         )
-        .map_err(|e| format!("start pose: {e}"))
+        .map_err(ConfigError::StartPose)
     }
 
     /// Everything but the motion guard.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.gains.validate()?;
         self.geometry.validate()?;
         self.trajectory.validate()?;
         // 0.5-10 ms is the range for a real bus (below 0.5 ms the frame plan does not fit
         // 1 Mbit/s); down to 0.2 ms is allowed for vcan and the user-space bus (benchmarks).
         if !(self.period_ms >= 0.2 && self.period_ms <= 10.0) {
-            return Err(format!(
-                "period must be within 0.2-10 ms (0.5-10 ms on a real bus), got {} ms",
-                self.period_ms
-            ));
+            return Err(ConfigError::OutOfRange {
+                name: "period".into(),
+                value: self.period_ms,
+                expected: "within 0.2-10 ms (0.5-10 ms on a real bus)".into(),
+                unit: " ms",
+            });
         }
         if !(self.rt_spin_us >= 0.0 && self.rt_spin_us * 1e-3 < self.period_ms) {
-            return Err(format!(
-                "the real-time spin must be within [0, period) = [0, {} us), got {} us",
-                self.period_ms * 1e3,
-                self.rt_spin_us
-            ));
+            return Err(ConfigError::OutOfRange {
+                name: "the real-time spin".into(),
+                value: self.rt_spin_us,
+                expected: format!("within [0, period) = [0, {} us)", self.period_ms * 1e3),
+                unit: " us",
+            });
         }
         if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {
-            return Err(format!(
-                "duration must be within (0, 86400] s, got {}",
-                self.duration_s
+            return Err(ConfigError::range(
+                "duration",
+                self.duration_s,
+                "within (0, 86400] s",
             ));
         }
         if !(self.max_voltage.is_finite() && self.max_voltage > 0.0 && self.max_voltage <= 24.0) {
-            return Err(format!(
-                "max voltage must be within (0, 24] V, got {}",
-                self.max_voltage
+            return Err(ConfigError::range(
+                "max voltage",
+                self.max_voltage,
+                "within (0, 24] V",
             ));
         }
         if self.counts_per_rev == 0 {
-            return Err("counts per revolution must be positive, got 0".into());
+            return Err(ConfigError::range("counts per revolution", 0.0, "positive"));
         }
         for d in self.encoder_direction {
             if d != 1 && d != -1 {
-                return Err(format!("encoder direction must be 1 or -1, got {d}"));
+                return Err(ConfigError::range(
+                    "encoder direction",
+                    f64::from(d),
+                    "1 or -1",
+                ));
             }
         }
         self.estimator.validate(self.period_s())?;
         let s = &self.safety;
         if s.stale_cycles == 0 {
-            return Err("stale_cycles must be at least 1, got 0".into());
+            return Err(ConfigError::range("stale_cycles", 0.0, "at least 1"));
         }
         let (lo, hi) = s.soft_limits_rad;
         if !(lo < 0.0 && hi > 0.0) {
-            return Err(format!(
-                "soft limits must bracket the start pose, got ({lo}, {hi})"
-            ));
+            return Err(ConfigError::SoftLimits { lo, hi });
         }
         self.start_angles()?;
         Ok(())

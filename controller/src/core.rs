@@ -1,14 +1,16 @@
-//! The control loop's core, sans-IO: one call per cycle with that cycle's feedback (or none),
-//! one command out. Deterministic in its inputs, so a logged run can be re-simulated exactly.
+//! The control cycle, sans-IO: one call per cycle with that cycle's encoder counts (or none),
+//! the volts to drive out. Deterministic in its inputs, so a logged run can be re-simulated
+//! exactly. It knows no wire format: the DAQ profile quantises the volts ([`crate::daq`]).
 
-use crate::config::ControllerConfig;
+use crate::config::{ControllerConfig, ErrorAngle};
+use crate::daq::DaqStatus;
+use crate::error::ConfigError;
 use crate::estimator::Estimator;
 use crate::kinematics::fk;
 use crate::laws::{JointLaw, LawInput, LawOutput};
 use crate::record::CycleRecord;
 use crate::trajectory::joint_reference;
-use protocol::messages::{Feedback, Heartbeat};
-use protocol::{Command, EStopReason};
+use protocol::EStopReason;
 
 /// Why the supervisor stopped the run.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,22 +20,15 @@ pub struct Stop {
 }
 
 /// The result of one cycle.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct CycleOutput {
-    pub command: Command,
+    /// Outputs enabled: false when the supervisor stops the run (the volts are then 0).
+    pub enable: bool,
+    /// The volts to drive, limited and quantised as the DAQ will apply them.
+    pub volts: [f64; 2],
     pub record: CycleRecord,
-    /// Set when the supervisor ends the run: the command is then 0 V and disabled.
+    /// Set when the supervisor ends the run: the outputs are then off at 0 V.
     pub stop: Option<Stop>,
-}
-
-impl Default for CycleOutput {
-    fn default() -> Self {
-        Self {
-            command: Command::zero(),
-            record: CycleRecord::default(),
-            stop: None,
-        }
-    }
 }
 
 #[derive(Debug, Clone)]
@@ -49,7 +44,7 @@ pub struct ControllerCore {
 }
 
 impl ControllerCore {
-    pub fn new(cfg: ControllerConfig) -> Result<Self, String> {
+    pub fn new(cfg: ControllerConfig) -> Result<Self, ConfigError> {
         cfg.validate()?;
         let start = cfg.start_angles()?;
         let t = cfg.period_s();
@@ -72,52 +67,62 @@ impl ControllerCore {
         &self.cfg
     }
 
-    /// A heartbeat from the DAQ at node time `t_s`; a latched fault there stops the run.
-    pub fn on_daq_heartbeat(&mut self, t_s: f64, hb: &Heartbeat) -> Option<Stop> {
+    /// The DAQ's status at node time `t_s`; a latched fault there stops the run.
+    pub fn on_daq_status(&mut self, t_s: f64, status: &DaqStatus) -> Option<Stop> {
         self.last_daq_heartbeat_s = t_s;
-        let f = hb.faults;
-        if f.watchdog_tripped || f.estop_latched {
-            return Some(Stop {
-                reason: EStopReason::PeerFault,
-                detail: format!(
-                    "the DAQ reports a latched fault (watchdog tripped: {}, e-stop latched: {})",
-                    f.watchdog_tripped, f.estop_latched
-                ),
-            });
-        }
-        None
+        status.latched_fault.as_ref().map(|detail| Stop {
+            reason: EStopReason::PeerFault,
+            detail: detail.clone(),
+        })
     }
 
     /// The absolute joint angle of encoder counts.
-    pub fn angle_of(&self, joint: usize, counts: i16) -> f64 {
+    pub fn angle_of(&self, joint: usize, counts: i32) -> f64 {
         self.start[joint]
             + f64::from(self.cfg.encoder_direction[joint]) * f64::from(counts) * self.rad_per_count
     }
 
-    /// One cycle at nominal time t = cycle·T with its feedback (None when it was lost).
-    pub fn step(&mut self, cycle: u64, feedback: Option<&Feedback>) -> CycleOutput {
+    /// One cycle at nominal time t = cycle·T with its encoder counts (None when they were
+    /// lost); `quantise` gives the volts the DAQ applies for the volts asked.
+    pub fn step(
+        &mut self,
+        cycle: u64,
+        counts: Option<[i32; 2]>,
+        quantise: impl Fn([f64; 2]) -> [f64; 2],
+    ) -> CycleOutput {
         let mut out = CycleOutput::default();
-        self.step_into(cycle, feedback, &mut out);
+        self.step_into(cycle, counts, quantise, &mut out);
         out
     }
 
     /// [`step`](Self::step) into `output`, reusing its record's arrays: a loop that keeps one
     /// output allocates nothing per cycle.
-    pub fn step_into(&mut self, cycle: u64, feedback: Option<&Feedback>, output: &mut CycleOutput) {
+    pub fn step_into(
+        &mut self,
+        cycle: u64,
+        counts: Option<[i32; 2]>,
+        quantise: impl Fn([f64; 2]) -> [f64; 2],
+        output: &mut CycleOutput,
+    ) {
         let t = cycle as f64 * self.cfg.period_s();
         let mut stop = None;
         let mut theta_hat = [0.0; 2];
         let mut omega_hat = [0.0; 2];
-        let counts = feedback.map(|f| f.counts);
         for j in 0..2 {
-            let (th, om) = match counts {
-                Some(c) => self.estimators[j].update(self.angle_of(j, c[j]), self.u_prev[j]),
+            let measured = counts.map(|c| self.angle_of(j, c[j]));
+            let (th, om) = match measured {
+                Some(m) => self.estimators[j].update(m, self.u_prev[j]),
                 None => self.estimators[j].predict(self.u_prev[j]),
             };
-            theta_hat[j] = th;
+            // pantograph-model.md §3: e = θd − θ̂ with θ̂ the angle of the counts; without
+            // counts this cycle, the estimator's prediction stands in.
+            theta_hat[j] = match self.cfg.error_angle {
+                ErrorAngle::Measured => measured.unwrap_or(th),
+                ErrorAngle::Estimated => th,
+            };
             omega_hat[j] = om;
         }
-        if feedback.is_some() {
+        if counts.is_some() {
             self.missing_in_a_row = 0;
         } else {
             self.missing_in_a_row += 1;
@@ -184,13 +189,14 @@ impl ControllerCore {
                 dt: self.cfg.period_s(),
             });
         }
-        let command = if stop.is_some() {
-            Command::zero()
+        let enable = stop.is_none();
+        let volts = if enable {
+            quantise([out[0].u, out[1].u])
         } else {
-            Command::from_volts(true, [out[0].u, out[1].u])
+            [0.0; 2]
         };
         // The observer must see what the plant gets: the command as quantised on the wire.
-        self.u_prev = command.volts();
+        self.u_prev = volts;
         let measured = fk(&self.cfg.geometry, theta_hat).unwrap_or([f64::NAN; 2]);
         fn set<T: Copy>(v: &mut Vec<T>, values: &[T]) {
             v.clear();
@@ -208,13 +214,13 @@ impl ControllerCore {
         set(&mut r.s, &out.map(|o| o.s));
         set(&mut r.u_eq, &out.map(|o| o.u_eq));
         set(&mut r.u_sw, &out.map(|o| o.u_sw));
-        set(&mut r.u, &command.volts());
+        set(&mut r.u, &volts);
         set(&mut r.saturated, &out.map(|o| o.saturated));
         set(&mut r.xy_desired_m, &reference.position);
         set(&mut r.xy_measured_m, &measured);
-        r.feedback_valid = feedback.is_some();
+        r.feedback_valid = counts.is_some();
         match counts {
-            Some(c) => set(&mut r.counts, &c.map(i32::from)),
+            Some(c) => set(&mut r.counts, &c),
             None => r.counts.clear(),
         }
         // Filled in by the loop that times the cycle.
@@ -223,7 +229,8 @@ impl ControllerCore {
         r.compute_ns = 0;
         r.sync_to_command_ns = 0;
         r.deadline_missed = false;
-        output.command = command;
+        output.enable = enable;
+        output.volts = volts;
         output.stop = stop;
     }
 }
@@ -232,7 +239,10 @@ impl ControllerCore {
 mod tests {
     use super::*;
     use prost::Message;
-    use protocol::FeedbackStatus;
+
+    fn wire(v: [f64; 2]) -> [f64; 2] {
+        v.map(|x| (x * 1e3).round() / 1e3)
+    }
 
     #[test]
     fn a_reused_output_gets_what_a_fresh_one_gets() {
@@ -241,20 +251,16 @@ mod tests {
         let mut out = CycleOutput::default();
         for k in 0..300u64 {
             // Feedback lost every 7th cycle: the record's counts must then be empty again.
-            let fb = (k % 7 != 3).then(|| Feedback {
-                sync_echo: k as u8,
-                counts: [(k as i16) * 3, -(k as i16)],
-                status: FeedbackStatus::default(),
-            });
-            let a = fresh.step(k, fb.as_ref());
-            reused.step_into(k, fb.as_ref(), &mut out);
+            let fb = (k % 7 != 3).then(|| [(k as i32) * 3, -(k as i32)]);
+            let a = fresh.step(k, fb, wire);
+            reused.step_into(k, fb, wire, &mut out);
             // Bit for bit (NaN included, where the fake counts leave the workspace).
             assert_eq!(
                 a.record.encode_to_vec(),
                 out.record.encode_to_vec(),
                 "cycle {k}"
             );
-            assert_eq!(a.command, out.command, "cycle {k}");
+            assert_eq!(a.volts, out.volts, "cycle {k}");
             assert_eq!(a.stop.is_some(), out.stop.is_some(), "cycle {k}");
             assert_eq!(out.record.counts.is_empty(), fb.is_none(), "cycle {k}");
         }

@@ -11,6 +11,7 @@
 //!   speed (about 17 rad/s per rad at 1 kHz) keeps quantisation noise to a few hundredths of
 //!   a rad/s.
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// Which estimator and its tuning.
@@ -30,14 +31,16 @@ impl Default for EstimatorConfig {
 }
 
 impl EstimatorConfig {
-    pub fn validate(&self, period_s: f64) -> Result<(), String> {
+    pub fn validate(&self, period_s: f64) -> Result<(), ConfigError> {
         let nyquist = 0.5 / period_s;
         let check = |name: &str, f: f64| {
             if f.is_finite() && f > 0.0 && f < nyquist {
                 Ok(())
             } else {
-                Err(format!(
-                    "{name} must be in (0, {nyquist}) Hz (below Nyquist), got {f}"
+                Err(ConfigError::range(
+                    name,
+                    f,
+                    format!("in (0, {nyquist}) Hz (below Nyquist)"),
                 ))
             }
         };

@@ -4,6 +4,7 @@
 //! servos; distal links CE, DE of length L meet at the end-effector E. θ1 is the angle of AC
 //! and θ2 of BD, both from +x, counter-clockwise. Units: m and rad.
 
+use crate::error::ConfigError;
 use crate::jet::Jet;
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -52,15 +53,12 @@ impl Geometry {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if !(self.link.is_finite() && self.link > 0.0) {
-            return Err(format!("link length must be positive, got {}", self.link));
+            return Err(ConfigError::range("link length", self.link, "positive"));
         }
         if !(self.base.is_finite() && self.base >= 0.0 && self.base < 4.0 * self.link) {
-            return Err(format!(
-                "base distance must be in [0, 4L), got {}",
-                self.base
-            ));
+            return Err(ConfigError::range("base distance", self.base, "in [0, 4L)"));
         }
         for (n, s) in [
             ("sigma1", self.sigma1),
@@ -68,7 +66,7 @@ impl Geometry {
             ("sigma", self.sigma),
         ] {
             if s != 1 && s != -1 {
-                return Err(format!("{n} must be 1 or -1, got {s}"));
+                return Err(ConfigError::range(n, f64::from(s), "1 or -1"));
             }
         }
         Ok(())

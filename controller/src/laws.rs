@@ -2,6 +2,7 @@
 //! e = θd − θ̂, ė = θ̇d − ω̂, S = ė + λ·e, u_eq = (Tm/Km)·(θ̈d + ω̂/Tm + λ·ė), and each
 //! sliding-mode law u = u_eq + (Tm/Km)·Q(S).
 
+use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// Which law.
@@ -51,15 +52,15 @@ impl LawKind {
 }
 
 impl std::str::FromStr for LawKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
         LawKind::ALL
             .into_iter()
             .find(|l| l.name() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown law '{s}': expected smc, hsf-smc, hsf-smc-additive, power-rate or pid"
-                )
+            .ok_or_else(|| ConfigError::Unknown {
+                what: "law",
+                value: s.to_owned(),
+                expected: "smc, hsf-smc, hsf-smc-additive, power-rate or pid",
             })
     }
 }
@@ -175,7 +176,7 @@ impl Gains {
     }
 
     /// Set one gain by its dotted name, e.g. `hsf.c1` or `km`.
-    pub fn set(&mut self, name: &str, value: f64) -> Result<(), String> {
+    pub fn set(&mut self, name: &str, value: f64) -> Result<(), ConfigError> {
         let slot = match name {
             "km" => &mut self.km,
             "tm" => &mut self.tm,
@@ -191,13 +192,13 @@ impl Gains {
             "pid.kp" => &mut self.pid.kp,
             "pid.ki" => &mut self.pid.ki,
             "pid.kd" => &mut self.pid.kd,
-            other => return Err(format!("unknown gain '{other}': expected km, tm, smc.lambda, smc.k, hsf.lambda, hsf.k, hsf.c1, power_rate.c, power_rate.k, power_rate.n, power_rate.alpha, pid.kp, pid.ki or pid.kd")),
+            other => return Err(ConfigError::Unknown { what: "gain", value: other.to_owned(), expected: "km, tm, smc.lambda, smc.k, hsf.lambda, hsf.k, hsf.c1, power_rate.c, power_rate.k, power_rate.n, power_rate.alpha, pid.kp, pid.ki or pid.kd" }),
         };
         *slot = value;
         self.validate()
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         for (n, v) in [
             ("km", self.km),
             ("tm", self.tm),
@@ -206,7 +207,7 @@ impl Gains {
             ("power_rate.c", self.power_rate.c),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{n} must be positive, got {v}"));
+                return Err(ConfigError::range(n, v, "positive"));
             }
         }
         for (n, v) in [
@@ -220,12 +221,12 @@ impl Gains {
             ("pid.kd", self.pid.kd),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{n} must be zero or positive, got {v}"));
+                return Err(ConfigError::range(n, v, "zero or positive"));
             }
         }
         let a = self.power_rate.alpha;
         if !(a > 0.0 && a < 1.0) {
-            return Err(format!("power_rate.alpha must be in (0, 1), got {a}"));
+            return Err(ConfigError::range("power_rate.alpha", a, "in (0, 1)"));
         }
         Ok(())
     }

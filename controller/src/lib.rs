@@ -6,20 +6,29 @@
 //! - [`estimator`]: speed from counts (filtered difference, model-based observer);
 //! - [`laws`]: SMC, HSF-SMC (product and additive), power-rate SMC, PID;
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
-//! - [`run`]: the I/O loop (real-time thread or lock-step) with the MCAP log.
+//! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
+//! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
+//!   the outcome out), driven by every loop;
+//! - [`resim`]: a logged run through a fresh node, command for command;
+//! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
 
 pub mod cli;
 pub mod config;
 pub mod core;
+pub mod daq;
+pub mod error;
 pub mod estimator;
 pub mod jet;
 pub mod kinematics;
 pub mod laws;
 pub mod metrics;
+pub mod node;
 pub mod record;
+pub mod resim;
 pub mod run;
 pub mod scenario;
 pub mod trajectory;
 
 pub use config::{ControllerConfig, Mode};
 pub use core::ControllerCore;
+pub use node::ControllerNode;

@@ -1,25 +1,23 @@
-//! The controller's I/O loop: it produces SYNC, waits for the DAQ's feedback, runs the core
-//! and sends the command, on one bus, logging everything to MCAP.
+//! The controller's I/O edge: one loop that drives the [`ControllerNode`] over one bus, with
+//! the clock and the stop request, logging everything to MCAP.
 //!
 //! Real-time mode runs on a dedicated thread that sleeps to absolute deadlines
 //! (clock_nanosleep, TIMER_ABSTIME), optionally SCHED_FIFO with locked memory. Lock-step mode
 //! sends the next SYNC as soon as a cycle is done.
 
 use crate::config::{ControllerConfig, Mode};
-use crate::core::{ControllerCore, CycleOutput, Stop};
+use crate::error::ConfigError;
+use crate::kinematics::GuardError;
+use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
-use protocol::e2e::CounterSource;
-use protocol::messages::{ControlRequest, EStop, Heartbeat, NodeControl, PROTOCOL_VERSION};
-use protocol::{
-    encode, id, Command, EStopReason, FaultBits, Message, NodeId, NodeState, Receiver, SkipPolicy,
-    Sync,
-};
+use protocol::{id, EStopReason};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 
@@ -36,32 +34,19 @@ pub enum RunError {
     Interrupted { cycle: u64, signal: i32 },
     #[error("no heartbeat from the DAQ on {bus} within {ms} ms: is the plant emulator (or the DAQ) running on that bus?")]
     NoDaq { bus: String, ms: f64 },
-    #[error("the DAQ did not become operational after the enable request (its state: {state:?})")]
-    NotEnabled { state: Option<NodeState> },
+    #[error("the DAQ did not become operational after the enable request (it answered: {heard})")]
+    NotEnabled { heard: bool },
     #[error("bad configuration: {0}")]
-    Config(String),
+    Config(#[from] ConfigError),
+    #[error("trajectory rejected by the kinematic guard: {0}")]
+    Rejected(#[from] GuardError),
     #[error(transparent)]
     Bus(#[from] bus::BusError),
     #[error(transparent)]
     Log(#[from] bus::log::LogError),
 }
 
-/// Counts of a finished (or stopped) run.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct RunSummary {
-    pub cycles: u64,
-    pub feedback_received: u64,
-    pub feedback_missing: u64,
-    /// Feedback that never came: cycles without feedback less those whose feedback came late.
-    pub feedback_lost: u64,
-    /// Valid feedback frames not for the current cycle (late, or replayed).
-    pub stale_echo: u64,
-    pub rejected: BTreeMap<String, u64>,
-    pub lost_by_id: BTreeMap<u16, u64>,
-    pub deadline_misses: u64,
-    pub frames_sent: u64,
-    pub stop: Option<String>,
-}
+pub use crate::node::{RunSummary, TransportStats};
 
 #[derive(Debug)]
 pub struct RunOptions {
@@ -69,39 +54,27 @@ pub struct RunOptions {
     pub log: Option<PathBuf>,
 }
 
-struct Link<'a> {
-    bus: &'a mut dyn CanBus,
-    rx: Receiver,
-    alive: BTreeMap<u16, CounterSource>,
-    sent: u64,
+/// Where the loop learns that it must stop, polled once per pass: the process's signals by
+/// default, a flag for runs inside a larger program.
+pub trait StopRequest: Sync {
+    /// The signal that asks for a stop (0 when asked from inside), none while running.
+    fn requested(&self) -> Option<i32>;
 }
 
-impl Link<'_> {
-    fn send(&mut self, m: Message) -> Result<(), bus::BusError> {
-        let a = self.alive.entry(m.id()).or_default().next_value();
-        self.bus.send(&encode(&m, a))?;
-        self.sent += 1;
-        Ok(())
-    }
+/// SIGINT and SIGTERM, as routed by `bus::shutdown::install`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProcessSignals;
 
-    /// Best effort on the way out: a failing bus must not hide the reason for stopping.
-    fn send_safe_stop(&mut self, reason: EStopReason) {
-        let _ = self.send(Message::Command(Command::zero()));
-        let _ = self.send(Message::EStop(EStop {
-            source: NodeId::Controller as u8,
-            reason,
-        }));
+impl StopRequest for ProcessSignals {
+    fn requested(&self) -> Option<i32> {
+        bus::shutdown::requested().then(bus::shutdown::signal)
     }
 }
 
-fn heartbeat(state: NodeState) -> Message {
-    Message::Heartbeat(Heartbeat {
-        node: NodeId::Controller,
-        state,
-        faults: FaultBits::default(),
-        rejected_frames: 0,
-        protocol_version: PROTOCOL_VERSION,
-    })
+impl StopRequest for AtomicBool {
+    fn requested(&self) -> Option<i32> {
+        self.load(Ordering::SeqCst).then_some(0)
+    }
 }
 
 struct Log {
@@ -111,29 +84,52 @@ struct Log {
 }
 
 impl Log {
-    fn event(&self, t: f64, kind: &str, detail: &str) {
+    fn event(&self, e: &NodeEvent) {
         let now = wall_ns();
         let rec = EventRecord {
             timestamp_ns: now,
-            time_s: t,
-            kind: kind.into(),
-            detail: detail.into(),
+            time_s: e.t_s,
+            kind: e.kind.into(),
+            detail: e.detail.clone(),
         };
-        if let Err(e) = self
+        if let Err(err) = self
             .log
             .lock()
             .expect("log lock")
             .write(self.events, now, &rec)
         {
-            tracing::error!("cannot log event: {e}");
+            tracing::error!("cannot log event: {err}");
+        }
+    }
+
+    fn cycle(&self, r: &CycleRecord) {
+        let now = wall_ns();
+        if let Err(e) = self
+            .log
+            .lock()
+            .expect("log lock")
+            .write(self.cycles, now, r)
+        {
+            tracing::error!("cannot log cycle {}: {e}", r.cycle);
         }
     }
 }
 
-/// Run the controller over `bus` (already open). The log, when asked for, is finished on
-/// every path out, errors included.
+/// Run the controller over `bus` (already open), stopped by SIGINT or SIGTERM.
 pub fn run(opts: RunOptions, bus: Box<dyn CanBus>) -> Result<RunSummary, RunError> {
-    let core = ControllerCore::new(opts.config.clone()).map_err(RunError::Config)?;
+    run_with(opts, bus, &ProcessSignals)
+}
+
+/// Run the controller over `bus` (already open) until the run ends or `stop` asks. The
+/// configuration and the whole motion are checked before anything is sent; the log, when
+/// asked for, is finished on every path out, errors included.
+pub fn run_with(
+    opts: RunOptions,
+    bus: Box<dyn CanBus>,
+    stop: &dyn StopRequest,
+) -> Result<RunSummary, RunError> {
+    let node = ControllerNode::native(opts.config.clone())?;
+    opts.config.check_motion()?;
     let (mut bus, log): (Box<dyn CanBus>, Option<Log>) = match &opts.log {
         Some(path) => {
             let json = serde_json::to_string(&opts.config).expect("config serialises");
@@ -156,20 +152,20 @@ pub fn run(opts: RunOptions, bus: Box<dyn CanBus>) -> Result<RunSummary, RunErro
         }
         None => (bus, None),
     };
-    let mut summary = RunSummary::default();
-    let result = match opts.config.mode {
+    let spin_ns = (opts.config.rt_spin_us * 1e3).round() as u64;
+    let (result, summary) = match opts.config.mode {
         Mode::Realtime => {
             // A dedicated thread for the timed loop.
             std::thread::scope(|s| {
                 s.spawn(|| {
                     set_realtime(opts.config.rt_priority);
-                    control(core, bus.as_mut(), log.as_ref(), &mut summary)
+                    drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns)
                 })
                 .join()
                 .expect("control thread panicked")
             })
         }
-        Mode::Lockstep => control(core, bus.as_mut(), log.as_ref(), &mut summary),
+        Mode::Lockstep => drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns),
     };
     if let Some(l) = &log {
         let mut w = l.log.lock().expect("log lock");
@@ -213,246 +209,117 @@ fn set_realtime(priority: Option<i32>) {
     }
 }
 
-fn control(
-    mut core: ControllerCore,
+/// The one loop of the controller: it asks the node what to do next, does the I/O and the
+/// waiting, and hands the node frames and the time.
+fn drive(
+    mut node: ControllerNode,
     bus: &mut dyn CanBus,
     log: Option<&Log>,
-    summary: &mut RunSummary,
-) -> Result<(), RunError> {
-    let cfg = core.config().clone();
+    stop: &dyn StopRequest,
+    spin_ns: u64,
+) -> (Result<(), RunError>, RunSummary) {
     let bus_name = bus.name().to_owned();
-    let mut link = Link {
-        bus,
-        rx: Receiver::new(SkipPolicy::AcceptAndCount),
-        alive: BTreeMap::new(),
-        sent: 0,
+    let mut fx = Effects::default();
+    let result = (|| -> Result<(), RunError> {
+        node.start(monotonic_ns(), &mut fx);
+        loop {
+            flush(bus, &mut fx, log)?;
+            if let Some(signal) = stop.requested() {
+                node.request_stop(signal, &mut fx);
+                flush(bus, &mut fx, log)?;
+            }
+            match node.wake() {
+                Wake::Done => return Ok(()),
+                Wake::Sleep { until_ns } => {
+                    wait_until_monotonic(until_ns, spin_ns);
+                    node.on_time(monotonic_ns(), &mut fx);
+                }
+                Wake::Listen { until_ns } => {
+                    // At most 20 ms at a time, so that a stop request is seen.
+                    let left = until_ns.saturating_sub(monotonic_ns()).min(20_000_000);
+                    let ev = if left == 0 {
+                        None
+                    } else {
+                        bus.recv(Some(Duration::from_nanos(left)))?
+                    };
+                    match ev {
+                        Some(BusEvent::Frame(f)) => {
+                            node.on_frame(monotonic_ns(), &f.frame, &mut fx)
+                        }
+                        Some(BusEvent::Error(_)) => {}
+                        None => node.on_time(monotonic_ns(), &mut fx),
+                    }
+                }
+            }
+            if std::mem::take(&mut fx.cycle_done) {
+                send_all(bus, &mut fx)?;
+                let record = node.cycle_sent(monotonic_ns(), &mut fx);
+                if let Some(l) = log {
+                    l.cycle(record);
+                }
+            }
+        }
+    })();
+    let result = result.inspect_err(|_| {
+        // A failing bus must not hide the reason for stopping: 0 V and an e-stop, best effort.
+        node.request_stop(0, &mut fx);
+        let _ = send_all(bus, &mut fx);
+    });
+    let mut summary = node.summary();
+    let tx = bus.tx_stats();
+    summary.transport = TransportStats {
+        retries: tx.retries,
+        dropped: tx.dropped,
     };
-    let result = control_inner(&mut core, &mut link, log, summary, &cfg, &bus_name);
-    summary.rejected = link.rx.stats().rejected.clone();
-    let late = link.rx.stats().rejected_for("stale");
-    summary.feedback_lost = summary.feedback_missing.saturating_sub(late);
-    summary.lost_by_id = link.rx.stats().lost_by_id.clone();
-    summary.frames_sent = link.sent;
+    let result = result.and_then(|()| match node.outcome() {
+        Some(Outcome::Finished) => Ok(()),
+        Some(Outcome::SafetyStop { cycle, stop }) => Err(RunError::SafetyStop {
+            cycle: *cycle,
+            reason: stop.reason,
+            detail: stop.detail.clone(),
+        }),
+        Some(Outcome::Interrupted { cycle, signal }) => Err(RunError::Interrupted {
+            cycle: *cycle,
+            signal: *signal,
+        }),
+        Some(Outcome::NoDaq { waited_ms }) => Err(RunError::NoDaq {
+            bus: bus_name.clone(),
+            ms: *waited_ms,
+        }),
+        Some(Outcome::NotEnabled { heard }) => Err(RunError::NotEnabled { heard: *heard }),
+        None => unreachable!("the loop returns only when the node is done"),
+    });
     if let Err(e) = &result {
         summary.stop = Some(e.to_string());
-        if let Some(l) = log {
-            l.event(
-                summary.cycles as f64 * cfg.period_s(),
-                "stopped",
-                &e.to_string(),
-            );
+    }
+    if let Some(l) = log {
+        for e in fx.events.drain(..) {
+            l.event(&e);
         }
     }
-    result
+    (result, summary)
 }
 
-fn control_inner(
-    core: &mut ControllerCore,
-    link: &mut Link,
-    log: Option<&Log>,
-    summary: &mut RunSummary,
-    cfg: &ControllerConfig,
-    bus_name: &str,
-) -> Result<(), RunError> {
-    // Start-up: the DAQ's heartbeat first, then the explicit enable.
-    link.send(heartbeat(NodeState::Ready))?;
-    let wait_state = |link: &mut Link,
-                      timeout_ms: f64,
-                      want: Option<NodeState>|
-     -> Result<Option<NodeState>, RunError> {
-        let end = monotonic_ns() + (timeout_ms * 1e6) as u64;
-        let mut last = None;
-        while monotonic_ns() < end {
-            if bus::shutdown::requested() {
-                return Ok(last);
-            }
-            let left = Duration::from_nanos(end.saturating_sub(monotonic_ns()))
-                .min(Duration::from_millis(20));
-            if let Some(BusEvent::Frame(f)) = link.bus.recv(Some(left))? {
-                if let Ok(a) = link.rx.accept(&f.frame) {
-                    if let Message::Heartbeat(h) = a.message {
-                        if h.node == NodeId::Daq {
-                            last = Some(h.state);
-                            if want.is_none_or(|w| w == h.state) {
-                                return Ok(last);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        Ok(last)
-    };
-    let startup = cfg.safety.startup_timeout_ms;
-    let interrupted = |link: &mut Link| {
-        link.send_safe_stop(EStopReason::Operator);
-        RunError::Interrupted {
-            cycle: 0,
-            signal: bus::shutdown::signal(),
-        }
-    };
-    let first = wait_state(link, startup, None)?;
-    if bus::shutdown::requested() {
-        return Err(interrupted(link));
-    }
-    if first.is_none() {
-        return Err(RunError::NoDaq {
-            bus: bus_name.to_owned(),
-            ms: startup,
-        });
-    }
-    link.send(Message::NodeControl(NodeControl {
-        request: ControlRequest::Enable,
-        watchdog_ms: cfg.safety.daq_watchdog_ms,
-    }))?;
-    let state = wait_state(link, 1000.0, Some(NodeState::Operational))?;
-    if bus::shutdown::requested() {
-        return Err(interrupted(link));
-    }
-    if state != Some(NodeState::Operational) {
-        return Err(RunError::NotEnabled { state });
-    }
-    if let Some(l) = log {
-        l.event(
-            0.0,
-            "started",
-            &format!("{} on {bus_name}, {:?}", cfg.law.label(), cfg.mode),
-        );
-    }
-
-    let period_ns = (cfg.period_ms * 1e6).round() as u64;
-    let spin_ns = (cfg.rt_spin_us * 1e3).round() as u64;
-    let feedback_wait_ns = match cfg.mode {
-        // Feedback not in by half a period is lost (protocol/README.md).
-        Mode::Realtime => period_ns / 2,
-        Mode::Lockstep => (cfg.safety.lockstep_feedback_timeout_ms * 1e6) as u64,
-    };
-    let heartbeat_every = (protocol::messages::HEARTBEAT_PERIOD_NS / period_ns).max(1);
-    let start_ns = monotonic_ns() + period_ns;
-    let mut last_sync_ns: Option<u64> = None;
-    // One output for the whole run: its record's arrays are reused, cycle after cycle.
-    let mut out = CycleOutput::default();
-    for k in 0..cfg.cycles() {
-        if bus::shutdown::requested() {
-            link.send_safe_stop(EStopReason::Operator);
-            return Err(RunError::Interrupted {
-                cycle: k,
-                signal: bus::shutdown::signal(),
-            });
-        }
-        if cfg.mode == Mode::Realtime {
-            wait_until_monotonic(start_ns + k * period_ns, spin_ns);
-        }
-        let t_sync = monotonic_ns();
-        link.send(Message::Sync(Sync { cycle: k as u16 }))?;
-        let mut feedback = None;
-        let mut t_feedback = 0;
-        let mut stop: Option<Stop> = None;
-        let t_s = k as f64 * cfg.period_s();
-        // Wait for this cycle's feedback; handle whatever else comes meanwhile.
-        loop {
-            let left = (t_sync + feedback_wait_ns).saturating_sub(monotonic_ns());
-            if left == 0 {
-                break;
-            }
-            let Some(ev) = link.bus.recv(Some(Duration::from_nanos(left)))? else {
-                break;
-            };
-            let BusEvent::Frame(f) = ev else { continue };
-            // Feedback counts only when it echoes this cycle's SYNC.
-            let current =
-                |m: &Message| !matches!(m, Message::Feedback(fb) if fb.sync_echo != k as u8);
-            match link.rx.accept_where(&f.frame, current).map(|a| a.message) {
-                Ok(Message::Feedback(fb)) => {
-                    feedback = Some(fb);
-                    t_feedback = monotonic_ns();
-                    break;
-                }
-                Err(protocol::RxError::NotCurrent { .. }) => summary.stale_echo += 1,
-                Ok(Message::Heartbeat(h)) if h.node == NodeId::Daq => {
-                    if let Some(s) = core.on_daq_heartbeat(t_s, &h) {
-                        stop.get_or_insert(s);
-                    }
-                }
-                Ok(Message::EStop(e)) if e.source != NodeId::Controller as u8 => {
-                    stop.get_or_insert(Stop {
-                        reason: EStopReason::PeerFault,
-                        detail: format!("e-stop from node {} ({:?})", e.source, e.reason),
-                    });
-                }
-                _ => {}
-            }
-        }
-        let t_compute = monotonic_ns();
-        core.step_into(k, feedback.as_ref(), &mut out);
-        if out.stop.is_none() {
-            out.stop = stop;
-        }
-        if out.stop.is_some() {
-            out.command = Command::zero();
-            out.record.u = vec![0.0, 0.0];
-        }
-        link.send(Message::Command(out.command))?;
-        let t_command = monotonic_ns();
-        summary.cycles = k + 1;
-        if feedback.is_some() {
-            summary.feedback_received += 1;
-        } else {
-            summary.feedback_missing += 1;
-        }
-        let r = &mut out.record;
-        r.period_ns = last_sync_ns.map_or(0, |p| t_sync - p);
-        r.sync_to_feedback_ns = if feedback.is_some() {
-            t_feedback - t_sync
-        } else {
-            0
-        };
-        r.compute_ns = t_command.saturating_sub(t_compute);
-        r.sync_to_command_ns = t_command - t_sync;
-        r.deadline_missed =
-            cfg.mode == Mode::Realtime && t_command > start_ns + (k + 1) * period_ns;
-        if r.deadline_missed {
-            summary.deadline_misses += 1;
-        }
-        last_sync_ns = Some(t_sync);
-        if let Some(l) = log {
-            let now = wall_ns();
-            if let Err(e) = l
-                .log
-                .lock()
-                .expect("log lock")
-                .write(l.cycles, now, &out.record)
-            {
-                tracing::error!("cannot log cycle {k}: {e}");
-            }
-        }
-        if let Some(s) = out.stop.take() {
-            link.send_safe_stop(s.reason);
-            return Err(RunError::SafetyStop {
-                cycle: k,
-                reason: s.reason,
-                detail: s.detail,
-            });
-        }
-        if (k + 1) % heartbeat_every == 0 {
-            link.send(heartbeat(NodeState::Operational))?;
-        }
-    }
-    // A clean end: outputs off, the DAQ disabled (no fault latched).
-    link.send(Message::Command(Command::zero()))?;
-    link.send(Message::NodeControl(NodeControl {
-        request: ControlRequest::Disable,
-        watchdog_ms: 0,
-    }))?;
-    if let Some(l) = log {
-        l.event(
-            cfg.duration_s,
-            "finished",
-            &format!("{} cycles", summary.cycles),
-        );
+fn send_all(bus: &mut dyn CanBus, fx: &mut Effects) -> Result<(), bus::BusError> {
+    for f in fx.frames.drain(..) {
+        bus.send(&f)?;
     }
     Ok(())
 }
 
-/// Every frame the controller needs to hear (the kernel filters the rest on SocketCAN).
+/// Send what the node produced and log its events.
+fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&Log>) -> Result<(), bus::BusError> {
+    send_all(bus, fx)?;
+    if let Some(l) = log {
+        for e in fx.events.drain(..) {
+            l.event(&e);
+        }
+    } else {
+        fx.events.clear();
+    }
+    Ok(())
+}
+
+/// Every frame the controller needs to hear on the native protocol (the kernel filters the
+/// rest on SocketCAN).
 pub const RECEIVE_IDS: [u16; 3] = [id::ESTOP, id::FEEDBACK, id::HEARTBEAT_DAQ];

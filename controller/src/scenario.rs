@@ -1,5 +1,6 @@
 //! The motion part of a scenario: the paper's cases by name, or a TOML file.
 
+use crate::error::ConfigError;
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -45,7 +46,7 @@ pub fn builtin(name: &str) -> Option<Motion> {
 
 impl MotionFile {
     /// Resolve against the file's directory (for the CSV) into a motion.
-    pub fn resolve(self, file: &Path) -> Result<Motion, String> {
+    pub fn resolve(self, file: &Path) -> Result<Motion, ConfigError> {
         let stem = file
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -54,16 +55,25 @@ impl MotionFile {
             (Some(t), None) => t,
             (None, Some(csv)) => {
                 let path = file.parent().unwrap_or(Path::new(".")).join(&csv);
-                let text = std::fs::read_to_string(&path)
-                    .map_err(|e| format!("cannot read waypoints {}: {e}", path.display()))?;
-                Trajectory::waypoints_from_csv(&text)
-                    .map_err(|e| format!("{}: {e}", path.display()))?
+                let text = std::fs::read_to_string(&path).map_err(|e| ConfigError::Read {
+                    what: "waypoints",
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+                Trajectory::waypoints_from_csv(&text).map_err(|e| ConfigError::InFile {
+                    path,
+                    source: Box::new(e),
+                })?
             }
             (Some(_), Some(_)) => {
-                return Err("give either [trajectory] or waypoints_csv, not both".into())
+                return Err(ConfigError::Path(
+                    "give either [trajectory] or waypoints_csv, not both".into(),
+                ))
             }
             (None, None) => {
-                return Err("no motion: give a [trajectory] table or waypoints_csv".into())
+                return Err(ConfigError::Path(
+                    "no motion: give a [trajectory] table or waypoints_csv".into(),
+                ))
             }
         };
         trajectory.validate()?;
@@ -78,19 +88,26 @@ impl MotionFile {
 }
 
 /// A built-in name, or a TOML file.
-pub fn load(name_or_file: &str) -> Result<Motion, String> {
+pub fn load(name_or_file: &str) -> Result<Motion, ConfigError> {
     if let Some(m) = builtin(name_or_file) {
         return Ok(m);
     }
     let path = Path::new(name_or_file);
     if !path.exists() {
-        return Err(format!(
-            "unknown scenario '{name_or_file}': expected case1, case2, case3 or a TOML file"
-        ));
+        return Err(ConfigError::Unknown {
+            what: "scenario",
+            value: name_or_file.to_owned(),
+            expected: "case1, case2, case3 or a TOML file",
+        });
     }
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read scenario {}: {e}", path.display()))?;
-    let file: MotionFile = toml::from_str(&text)
-        .map_err(|e| format!("bad scenario {}: {}", path.display(), e.message()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+        what: "scenario",
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let file: MotionFile = toml::from_str(&text).map_err(|e| ConfigError::BadScenario {
+        path: path.to_owned(),
+        reason: e.message().to_owned(),
+    })?;
     file.resolve(path)
 }

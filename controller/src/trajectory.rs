@@ -1,6 +1,7 @@
 //! Desired end-effector paths, written over [`Jet`] so that velocity and acceleration are
 //! exact, and the joint references θd, θ̇d, θ̈d derived from them through the inverse kinematics.
 
+use crate::error::ConfigError;
 use crate::jet::Jet;
 use crate::kinematics::{ik_jet, Geometry, KinematicsError, INCH};
 use serde::{Deserialize, Serialize};
@@ -58,12 +59,12 @@ fn smooth_progress(t: Jet, duration: f64) -> Jet {
 }
 
 impl Trajectory {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let pos = |name: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("{name} must be positive, got {v}"))
+                Err(ConfigError::range(name, v, "positive"))
             }
         };
         match self {
@@ -83,29 +84,29 @@ impl Trajectory {
             } => {
                 pos("segment_s", *segment_s)?;
                 if points_in.len() < 2 {
-                    return Err(format!(
+                    return Err(ConfigError::Path(format!(
                         "point-to-point needs at least 2 points, got {}",
                         points_in.len()
-                    ));
+                    )));
                 }
                 Ok(())
             }
             Trajectory::Waypoints { times_s, points_in } => {
                 if times_s.len() != points_in.len() || times_s.len() < 2 {
-                    return Err(format!(
+                    return Err(ConfigError::Path(format!(
                         "waypoints need at least 2 times and as many points, got {} times and {} points",
                         times_s.len(),
                         points_in.len()
-                    ));
+                    )));
                 }
                 if let Some(w) = times_s
                     .windows(2)
                     .find(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
                 {
-                    return Err(format!(
+                    return Err(ConfigError::Path(format!(
                         "waypoint times must increase, got {} then {}",
                         w[0], w[1]
-                    ));
+                    )));
                 }
                 Ok(())
             }
@@ -184,7 +185,7 @@ impl Trajectory {
     }
 
     /// Read waypoints from CSV text: a header, then rows `t_s,x_in,y_in`.
-    pub fn waypoints_from_csv(text: &str) -> Result<Trajectory, String> {
+    pub fn waypoints_from_csv(text: &str) -> Result<Trajectory, ConfigError> {
         let mut times = vec![];
         let mut points = vec![];
         for (n, line) in text.lines().enumerate() {
@@ -203,10 +204,10 @@ impl Trajectory {
                     points.push([v[1], v[2]]);
                 }
                 _ => {
-                    return Err(format!(
-                        "waypoint line {}: expected t_s,x_in,y_in, got '{line}'",
-                        n + 1
-                    ))
+                    return Err(ConfigError::WaypointLine {
+                        line: n + 1,
+                        text: line.to_owned(),
+                    })
                 }
             }
         }
@@ -321,6 +322,6 @@ mod tests {
         }
         assert!(Trajectory::waypoints_from_csv("t,x,y\n0,1,1\n0,2,2\n").is_err());
         let bad = Trajectory::waypoints_from_csv("t,x,y\n0,1\n").unwrap_err();
-        assert!(bad.contains("line 2"), "{bad}");
+        assert!(bad.to_string().contains("line 2"), "{bad}");
     }
 }

@@ -21,7 +21,8 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
         bus::shutdown::request();
     });
     let cfg = ControllerConfig {
-        duration_s: 3600.0,
+        // Long enough never to end by itself (the guard checks the whole motion first).
+        duration_s: 60.0,
         mode: controller::Mode::Realtime,
         ..Default::default()
     };

@@ -156,3 +156,117 @@ fn no_daq_is_a_clear_error() {
         "{err}"
     );
 }
+
+/// 1.5 rad from the start pose is 1.5 / (2π/4096) = 977.8 counts.
+fn beyond_the_soft_limit(k: u16) -> [i16; 2] {
+    if k < 200 {
+        [0, 0]
+    } else {
+        [0, 1000]
+    }
+}
+
+#[test]
+fn leaving_the_soft_joint_limits_stops_the_run() {
+    let (result, last) = run_against(
+        Script {
+            counts: Some(beyond_the_soft_limit),
+            ..Default::default()
+        },
+        short(),
+    );
+    match result {
+        // The measured angle decides (error angle "measured"): the first cycle out stops.
+        Err(RunError::SafetyStop {
+            cycle,
+            reason,
+            detail,
+        }) => {
+            assert_eq!(
+                (cycle, reason),
+                (200, EStopReason::LimitViolated),
+                "{detail}"
+            );
+            assert!(
+                detail.contains("joint 2") && detail.contains("soft limits"),
+                "{detail}"
+            );
+        }
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+    assert_safe_stop(&last, EStopReason::LimitViolated);
+}
+
+/// 10 counts per 1 ms cycle is 10 · 2π/4096 / 1e-3 = 15.3 rad/s, beyond the 12 rad/s limit;
+/// the soft limit (978 counts) would take 98 cycles to reach.
+fn too_fast(k: u16) -> [i16; 2] {
+    [k.saturating_sub(200) as i16 * 10, 0]
+}
+
+#[test]
+fn exceeding_the_speed_limit_stops_the_run() {
+    // The speed from the counts alone (the observer also believes the commanded voltage,
+    // which here brakes against the motion).
+    let cfg = ControllerConfig {
+        estimator: controller::estimator::EstimatorConfig::FilteredDifference { cutoff_hz: 50.0 },
+        ..short()
+    };
+    let (result, last) = run_against(
+        Script {
+            counts: Some(too_fast),
+            ..Default::default()
+        },
+        cfg,
+    );
+    match result {
+        Err(RunError::SafetyStop {
+            cycle,
+            reason,
+            detail,
+        }) => {
+            assert_eq!(reason, EStopReason::LimitViolated, "{detail}");
+            assert!(detail.contains("joint 1 speed"), "{detail}");
+            // A 50 Hz first-order filter (τ = 3.2 ms) passes 12 of 15.3 rad/s after
+            // τ·ln(15.3/3.3) = 4.9 ms: within ten cycles, long before the soft limit.
+            assert!(
+                (201..212).contains(&cycle),
+                "stopped at cycle {cycle}: {detail}"
+            );
+        }
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+    assert_safe_stop(&last, EStopReason::LimitViolated);
+}
+
+#[test]
+fn the_run_itself_refuses_a_motion_the_guard_rejects_before_anything_is_sent() {
+    let hub = InProcHub::new();
+    let mut quiet = hub.endpoint("daq");
+    let cfg = ControllerConfig {
+        // A circle of 6 in radius around (5, 5) in leaves the reach of 5 in links.
+        trajectory: controller::trajectory::Trajectory::Circle {
+            center_in: [5.0, 5.0],
+            radius_in: 6.0,
+            period_s: 2.0,
+            phase_rad: 0.0,
+        },
+        ..short()
+    };
+    let err = run(
+        RunOptions {
+            config: cfg,
+            log: None,
+        },
+        Box::new(hub.endpoint("controller")),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&err, RunError::Rejected(_)) && err.to_string().contains("kinematic guard"),
+        "{err}"
+    );
+    use bus::CanBus;
+    let heard = quiet
+        .recv(Some(std::time::Duration::from_millis(50)))
+        .unwrap();
+    assert!(heard.is_none(), "the controller sent {heard:?}");
+}

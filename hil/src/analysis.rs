@@ -114,7 +114,7 @@ pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
     let json = log
         .info("config")
         .ok_or_else(|| anyhow!("the log has no stored configuration"))?;
-    serde_json::from_str(json).context("the stored configuration does not parse")
+    ControllerConfig::from_logged_json(json).context("the stored configuration does not parse")
 }
 
 /// Check that a log was written by one of this harness's `wants` (controller,

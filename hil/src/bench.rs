@@ -7,8 +7,11 @@ use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
+use controller::node::{Effects, Outcome, Wake};
+use controller::ControllerNode;
 use plant_emulator::EmulatorConfig;
-use protocol::{encode, Message, Sync};
+use protocol::{encode, CanFrame, Message, Sync};
+use std::collections::VecDeque;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,50 +27,48 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// The closed loop in one thread without any bus: the compute floor.
+/// The closed loop in one thread without any bus: the controller node and the emulator node
+/// hand each other their frames directly, in lock-step. The compute floor.
 fn pure_cycles_per_s(cycles: u64) -> f64 {
     let cfg = ControllerConfig {
         duration_s: cycles as f64 * 1e-3,
         ..Default::default()
     };
-    let mut core = controller::ControllerCore::new(cfg).unwrap();
-    let mut node = plant_emulator::EmulatorNode::new(EmulatorConfig::default()).unwrap();
-    let mut alive = protocol::e2e::CounterSource::new();
-    node.startup();
-    node.on_frame(
-        &encode(
-            &Message::NodeControl(protocol::NodeControl {
-                request: protocol::ControlRequest::Enable,
-                watchdog_ms: 20,
-            }),
-            0,
-        ),
-        0,
-    );
-    let mut c = controller::core::CycleOutput::default();
+    let mut ctl = ControllerNode::native(cfg).expect("the default configuration is valid");
+    let mut plant = plant_emulator::EmulatorNode::new(EmulatorConfig::default())
+        .expect("the default emulator configuration is valid");
+    let mut fx = Effects::default();
+    let mut inbox: VecDeque<CanFrame> = plant.startup().into();
     let start = Instant::now();
-    for k in 0..cycles {
-        let out = node.on_frame(
-            &encode(&Message::Sync(Sync { cycle: k as u16 }), k as u8),
-            0,
-        );
-        let mut fb = None;
-        for f in &out {
-            match protocol::decode(f).map(|d| d.message) {
-                Ok(Message::Feedback(x)) => fb = Some(x),
-                // The supervisor watches the DAQ's heartbeat, as in a run.
-                Ok(Message::Heartbeat(h)) => {
-                    let _ = core.on_daq_heartbeat(k as f64 * 1e-3, &h);
+    ctl.start(0, &mut fx);
+    let mut now = 0;
+    loop {
+        for f in fx.frames.drain(..) {
+            inbox.extend(plant.on_frame(&f, 0));
+        }
+        let _ = plant.drain_truth();
+        if std::mem::take(&mut fx.cycle_done) {
+            ctl.cycle_sent(now, &mut fx);
+        } else if let Some(f) = inbox.pop_front() {
+            ctl.on_frame(now, &f, &mut fx);
+        } else {
+            match ctl.wake() {
+                Wake::Done => break,
+                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
+                    now = now.max(until_ns);
+                    ctl.on_time(now, &mut fx);
                 }
-                _ => {}
             }
         }
-        core.step_into(k, fb.as_ref(), &mut c);
-        assert!(c.stop.is_none(), "the pure loop stopped: {:?}", c.stop);
-        node.on_frame(&encode(&Message::Command(c.command), alive.next_value()), 0);
-        let _ = node.drain_truth();
     }
-    cycles as f64 / start.elapsed().as_secs_f64()
+    let elapsed = start.elapsed().as_secs_f64();
+    assert_eq!(
+        ctl.outcome(),
+        Some(&Outcome::Finished),
+        "the pure loop stopped: {:?}",
+        ctl.summary().stop
+    );
+    ctl.summary().cycles as f64 / elapsed
 }
 
 /// The real loops on two threads over the in-process bus, each polling for `busy_poll` before

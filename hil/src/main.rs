@@ -479,8 +479,9 @@ fn resim_cmd(log: &std::path::Path) -> Result<i32> {
             resimulated,
         } => {
             println!(
-                "resim: commands diverge first at cycle {cycle}: logged {:?} mV, re-simulated {:?} mV",
-                logged, resimulated
+                "resim: commands diverge first at cycle {cycle}: logged {:?} mV, re-simulated {}",
+                logged,
+                resimulated.map_or("no command".into(), |m| format!("{m:?} mV"))
             );
             Ok(1)
         }

@@ -9,8 +9,8 @@ use bus::log::{
 };
 use bus::CanBus;
 use controller::record::{CycleRecord, RECORD_TOPIC};
-use controller::ControllerCore;
-use protocol::{decode, CanFrame, Message, Receiver, SkipPolicy};
+use controller::resim::{Resimulator, Verdict};
+use protocol::CanFrame;
 use std::io::Write;
 use std::path::Path;
 
@@ -196,91 +196,42 @@ pub enum Resim {
     Diverged {
         cycle: u64,
         logged: [i16; 2],
-        resimulated: [i16; 2],
+        /// None: the re-simulated controller sent no command there.
+        resimulated: Option<[i16; 2]>,
     },
 }
 
-/// Feed the logged feedback of the controller log at `path` to a fresh controller built from
-/// the configuration stored in it, and compare its commands with the logged ones, bit for bit.
+/// Feed the frames of the controller log at `path`, in the order the controller saw them, to
+/// a fresh controller node built from the configuration stored in it, and compare every
+/// command it sends with the logged ones, bit for bit.
 pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
-    let mut core = ControllerCore::new(cfg.clone())
-        .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
-    let mut rx = Receiver::new(SkipPolicy::AcceptAndCount);
-    let mut cycle: Option<u64> = None;
-    let mut feedback = None;
-    let mut checked = 0u64;
-    // Set at the first divergence, or when the logged run stopped: the rest is not compared.
-    let mut verdict: Option<Resim> = None;
-    let mut done = false;
+    let mut sim =
+        Resimulator::new(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let summary = scan_frames(path, |_, f| {
-        if done {
-            return Ok(());
-        }
-        let Some(frame) = CanFrame::new(f.id as u16, &f.data) else {
-            return Ok(());
-        };
-        if f.transmitted {
-            let Ok(d) = decode(&frame) else { return Ok(()) };
-            match d.message {
-                Message::Sync(s) => {
-                    // Cycles count on from the first SYNC; the wire carries the low 16 bits.
-                    let k = match cycle {
-                        None => u64::from(s.cycle),
-                        Some(prev) => prev + u64::from(s.cycle.wrapping_sub(prev as u16)),
-                    };
-                    cycle = Some(k);
-                    feedback = None;
-                }
-                Message::Command(logged) => {
-                    let Some(k) = cycle else { return Ok(()) };
-                    if checked > k {
-                        // The zero command after the last cycle, or after a stop.
-                        return Ok(());
-                    }
-                    let out = core.step(k, feedback.as_ref());
-                    let mine = if out.stop.is_some() {
-                        protocol::Command::zero()
-                    } else {
-                        out.command
-                    };
-                    if mine != logged {
-                        verdict = Some(Resim::Diverged {
-                            cycle: k,
-                            logged: logged.millivolts,
-                            resimulated: mine.millivolts,
-                        });
-                        done = true;
-                        return Ok(());
-                    }
-                    checked = k + 1;
-                    done = out.stop.is_some();
-                }
-                _ => {}
+        if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
+            if !sim.diverged() {
+                sim.frame(f.timestamp_ns, f.transmitted, &frame);
             }
-        } else if let Some(k) = cycle {
-            let current =
-                |m: &Message| !matches!(m, Message::Feedback(fb) if fb.sync_echo != k as u8);
-            match rx.accept_where(&frame, current).map(|a| a.message) {
-                Ok(Message::Feedback(fb)) if feedback.is_none() => feedback = Some(fb),
-                Ok(Message::Heartbeat(h)) if h.node == protocol::NodeId::Daq => {
-                    let _ = core.on_daq_heartbeat(k as f64 * cfg.period_s(), &h);
-                }
-                _ => {}
-            }
-        } else if let Ok(Message::Heartbeat(h)) = rx.accept(&frame).map(|a| a.message) {
-            let _ = core.on_daq_heartbeat(0.0, &h);
         }
         Ok(())
     })?;
     note_recovery(path, &summary);
-    if let Some(v) = verdict {
-        return Ok(v);
-    }
-    if checked == 0 {
-        bail!("the log holds no control cycles to re-simulate");
-    }
-    Ok(Resim::Identical { cycles: checked })
+    Ok(match sim.finish() {
+        Verdict::Identical { cycles: 0, .. } => {
+            bail!("the log holds no control cycles to re-simulate")
+        }
+        Verdict::Identical { cycles, .. } => Resim::Identical { cycles },
+        Verdict::Diverged {
+            cycle,
+            logged,
+            resimulated,
+        } => Resim::Diverged {
+            cycle,
+            logged: logged.millivolts,
+            resimulated: resimulated.map(|c| c.millivolts),
+        },
+    })
 }
 
 /// How long before each deadline `play` stops sleeping and waits awake.

@@ -21,6 +21,8 @@ pub struct Script {
     pub no_heartbeat_from: Option<u16>,
     /// Report a tripped watchdog in the heartbeat from this cycle on.
     pub fault_from: Option<u16>,
+    /// The encoder counts it reports at each cycle (default: at rest, 0).
+    pub counts: Option<fn(u16) -> [i16; 2]>,
 }
 
 pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<Vec<CanFrame>> {
@@ -66,7 +68,7 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
                     if script.silent_from.is_none_or(|c| k < c) {
                         let fb = Message::Feedback(Feedback {
                             sync_echo: k as u8,
-                            counts: [0, 0],
+                            counts: script.counts.map_or([0, 0], |f| f(k)),
                             status: FeedbackStatus::default(),
                         });
                         bus.send(&encode(&fb, next(fb.id()))).unwrap();

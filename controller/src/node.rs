@@ -1,0 +1,472 @@
+//! The controller as one sans-IO node: received frames and the time in, as values; frames to
+//! send, the cycle record, events and the run's outcome out. The real-time loop, the lock-step
+//! loop, `hil resim`, `hil bench` and the in-process runs all drive this node, so what the
+//! controller does with a frame is decided in one place.
+//!
+//! A run goes through four phases: wait for the DAQ to be heard, enable it and wait for it to
+//! be operational, the control cycles (SYNC, wait for the measurement, compute, command), and
+//! the end (a clean finish or a safety stop, both leaving the outputs at 0 V). The DAQ's wire
+//! protocol is a [`DaqProfile`]; the control law, estimator and supervisor are the
+//! [`ControllerCore`].
+
+use crate::config::{ControllerConfig, Mode};
+use crate::core::{ControllerCore, CycleOutput, Stop};
+use crate::daq::{ControllerHealth, DaqInput, DaqProfile, LinkStats, NativeProfile};
+use crate::error::ConfigError;
+use crate::record::CycleRecord;
+use protocol::{CanFrame, EStopReason};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// What the driving loop should do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Receive frames (each through [`ControllerNode::on_frame`]) until this monotonic time,
+    /// then call [`ControllerNode::on_time`].
+    Listen { until_ns: u64 },
+    /// Real time: sleep precisely until this time (frames wait in the queue), then call
+    /// [`ControllerNode::on_time`]; it sends the next SYNC.
+    Sleep { until_ns: u64 },
+    /// The run is over: see [`ControllerNode::outcome`].
+    Done,
+}
+
+/// A lifecycle or safety event, for the log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeEvent {
+    /// Nominal run time, s.
+    pub t_s: f64,
+    pub kind: &'static str,
+    pub detail: String,
+}
+
+/// What one call produced. The loop sends `frames` in order, logs `events`, and when
+/// `cycle_done` is set calls [`ControllerNode::cycle_sent`] once the frames are out.
+#[derive(Debug, Default)]
+pub struct Effects {
+    pub frames: Vec<CanFrame>,
+    pub events: Vec<NodeEvent>,
+    pub cycle_done: bool,
+}
+
+impl Effects {
+    pub fn clear(&mut self) {
+        self.frames.clear();
+        self.events.clear();
+        self.cycle_done = false;
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Every cycle ran; the DAQ was disabled at 0 V.
+    Finished,
+    /// The supervisor (or the DAQ) stopped the run; 0 V and an e-stop were sent.
+    SafetyStop { cycle: u64, stop: Stop },
+    /// The operator asked for a stop (a signal); 0 V and an e-stop were sent.
+    Interrupted { cycle: u64, signal: i32 },
+    /// The DAQ was never heard within the start-up time.
+    NoDaq { waited_ms: f64 },
+    /// The DAQ did not become operational after the enable (`heard`: whether it answered).
+    NotEnabled { heard: bool },
+}
+
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Outcome::Finished => write!(f, "finished"),
+            Outcome::SafetyStop { cycle, stop } => write!(
+                f,
+                "safety stop at cycle {cycle}: {} (0 V and e-stop sent)",
+                stop.detail
+            ),
+            Outcome::Interrupted { cycle, signal } => write!(
+                f,
+                "interrupted by signal {signal} at cycle {cycle} (0 V and e-stop sent)"
+            ),
+            Outcome::NoDaq { waited_ms } => {
+                write!(f, "no heartbeat from the DAQ within {waited_ms} ms")
+            }
+            Outcome::NotEnabled { heard } => write!(
+                f,
+                "the DAQ did not become operational after the enable request (answered: {heard})"
+            ),
+        }
+    }
+}
+
+/// Counts of a finished (or stopped) run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub cycles: u64,
+    pub feedback_received: u64,
+    pub feedback_missing: u64,
+    /// Feedback that never came: cycles without feedback less those whose feedback came late.
+    pub feedback_lost: u64,
+    /// Valid feedback frames not for the current cycle (late, or replayed).
+    pub stale_echo: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub lost_by_id: BTreeMap<u16, u64>,
+    pub deadline_misses: u64,
+    pub frames_sent: u64,
+    /// The transport's own counts: retries after a full queue, frames given up on.
+    pub transport: TransportStats,
+    pub stop: Option<String>,
+}
+
+/// Send-side counts of the transport, as the bus keeps them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct TransportStats {
+    pub retries: u64,
+    pub dropped: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Idle,
+    AwaitDaq {
+        until_ns: u64,
+    },
+    Enabling {
+        until_ns: u64,
+        heard: bool,
+    },
+    /// Waiting to send SYNC of cycle `next` at `at_ns`.
+    BetweenCycles {
+        at_ns: u64,
+    },
+    /// SYNC sent; the measurement may come until `deadline_ns`.
+    AwaitMeasurement {
+        deadline_ns: u64,
+    },
+    /// The command of the cycle is computed; waiting for [`ControllerNode::cycle_sent`].
+    Sending,
+    Done,
+}
+
+/// The controller node over a DAQ profile (the native protocol by default).
+#[derive(Debug)]
+pub struct ControllerNode<P: DaqProfile = NativeProfile> {
+    core: ControllerCore,
+    profile: P,
+    phase: Phase,
+    outcome: Option<Outcome>,
+    period_ns: u64,
+    feedback_wait_ns: u64,
+    heartbeat_every: u64,
+    realtime: bool,
+    /// Monotonic time of cycle 0's SYNC (real time).
+    start_ns: u64,
+    /// The cycle being run (or next to run).
+    cycle: u64,
+    sync_ns: u64,
+    last_sync_ns: Option<u64>,
+    feedback_ns: Option<u64>,
+    compute_ns: u64,
+    measurement: Option<[i32; 2]>,
+    /// A stop heard from the DAQ while the cycle waited; it wins over the law's command.
+    pending_stop: Option<Stop>,
+    saturating: bool,
+    out: CycleOutput,
+    summary: RunSummary,
+}
+
+impl ControllerNode<NativeProfile> {
+    /// A node speaking the native pantograph protocol.
+    pub fn native(cfg: ControllerConfig) -> Result<Self, ConfigError> {
+        Self::new(cfg, NativeProfile::new())
+    }
+}
+
+impl<P: DaqProfile> ControllerNode<P> {
+    pub fn new(cfg: ControllerConfig, profile: P) -> Result<Self, ConfigError> {
+        let core = ControllerCore::new(cfg)?;
+        let cfg = core.config();
+        let period_ns = (cfg.period_ms * 1e6).round() as u64;
+        let feedback_wait_ns = match cfg.mode {
+            // Feedback not in by half a period is lost (protocol/README.md).
+            Mode::Realtime => period_ns / 2,
+            Mode::Lockstep => (cfg.safety.lockstep_feedback_timeout_ms * 1e6) as u64,
+        };
+        Ok(Self {
+            heartbeat_every: (profile.heartbeat_period_ns() / period_ns).max(1),
+            realtime: cfg.mode == Mode::Realtime,
+            core,
+            profile,
+            phase: Phase::Idle,
+            outcome: None,
+            period_ns,
+            feedback_wait_ns,
+            start_ns: 0,
+            cycle: 0,
+            sync_ns: 0,
+            last_sync_ns: None,
+            feedback_ns: None,
+            compute_ns: 0,
+            measurement: None,
+            pending_stop: None,
+            saturating: false,
+            out: CycleOutput::default(),
+            summary: RunSummary::default(),
+        })
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        self.core.config()
+    }
+
+    pub fn profile(&self) -> &P {
+        &self.profile
+    }
+
+    /// The cycle being run, or next to run.
+    pub fn cycle(&self) -> u64 {
+        self.cycle
+    }
+
+    /// The last cycle's output: its command and record.
+    pub fn cycle_output(&self) -> &CycleOutput {
+        &self.out
+    }
+
+    pub fn outcome(&self) -> Option<&Outcome> {
+        self.outcome.as_ref()
+    }
+
+    /// The run's counts so far, the profile's receive statistics included.
+    pub fn summary(&self) -> RunSummary {
+        let mut s = self.summary.clone();
+        let LinkStats {
+            rejected,
+            lost_by_id,
+        } = self.profile.stats();
+        let late = rejected.get("stale").copied().unwrap_or(0);
+        s.feedback_lost = s.feedback_missing.saturating_sub(late);
+        s.rejected = rejected;
+        s.lost_by_id = lost_by_id;
+        s
+    }
+
+    fn t_s(&self) -> f64 {
+        self.cycle as f64 * self.core.config().period_s()
+    }
+
+    fn emit(&mut self, fx: &mut Effects, f: impl FnOnce(&mut P, &mut Vec<CanFrame>)) {
+        let before = fx.frames.len();
+        f(&mut self.profile, &mut fx.frames);
+        self.summary.frames_sent += (fx.frames.len() - before) as u64;
+    }
+
+    fn end(&mut self, outcome: Outcome, fx: &mut Effects) {
+        if outcome != Outcome::Finished {
+            let detail = outcome.to_string();
+            fx.events.push(NodeEvent {
+                t_s: self.summary.cycles as f64 * self.core.config().period_s(),
+                kind: "stopped",
+                detail: detail.clone(),
+            });
+            self.summary.stop = Some(detail);
+        }
+        self.phase = Phase::Done;
+        self.outcome = Some(outcome);
+    }
+
+    /// Start-up at `now_ns`: the first frames go out, then the DAQ must be heard.
+    pub fn start(&mut self, now_ns: u64, fx: &mut Effects) {
+        debug_assert_eq!(self.phase, Phase::Idle, "start once");
+        self.emit(fx, |p, out| p.hello(out));
+        let ms = self.core.config().safety.startup_timeout_ms;
+        self.phase = Phase::AwaitDaq {
+            until_ns: now_ns + (ms * 1e6) as u64,
+        };
+    }
+
+    /// What the loop should do next.
+    pub fn wake(&self) -> Wake {
+        match self.phase {
+            Phase::Idle | Phase::Sending => Wake::Listen { until_ns: 0 },
+            Phase::AwaitDaq { until_ns } | Phase::Enabling { until_ns, .. } => {
+                Wake::Listen { until_ns }
+            }
+            Phase::AwaitMeasurement { deadline_ns } => Wake::Listen {
+                until_ns: deadline_ns,
+            },
+            Phase::BetweenCycles { at_ns } => Wake::Sleep { until_ns: at_ns },
+            Phase::Done => Wake::Done,
+        }
+    }
+
+    /// A frame received at `now_ns`.
+    pub fn on_frame(&mut self, now_ns: u64, frame: &CanFrame, fx: &mut Effects) {
+        let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
+        let cycle =
+            (waiting || matches!(self.phase, Phase::BetweenCycles { .. })).then_some(self.cycle);
+        let input = self
+            .profile
+            .receive(frame, if waiting { cycle } else { None });
+        match (self.phase, input) {
+            (Phase::AwaitDaq { .. }, DaqInput::Status(_)) => {
+                let wd = self.core.config().safety.daq_watchdog_ms;
+                self.emit(fx, |p, out| p.enable(wd, out));
+                self.phase = Phase::Enabling {
+                    until_ns: now_ns + 1_000_000_000,
+                    heard: true,
+                };
+            }
+            (Phase::Enabling { .. }, DaqInput::Status(s)) if s.operational => {
+                let c = self.core.config();
+                fx.events.push(NodeEvent {
+                    t_s: 0.0,
+                    kind: "started",
+                    detail: format!(
+                        "{} on the {} DAQ profile, {:?}, error angle {:?}",
+                        c.law.label(),
+                        self.profile.name(),
+                        c.mode,
+                        c.error_angle
+                    ),
+                });
+                self.start_ns = now_ns + self.period_ns;
+                self.phase = Phase::BetweenCycles {
+                    at_ns: if self.realtime { self.start_ns } else { now_ns },
+                };
+            }
+            (Phase::AwaitMeasurement { .. }, DaqInput::Measurement(m)) => {
+                self.measurement = Some(m);
+                self.feedback_ns = Some(now_ns);
+                self.compute(now_ns, fx);
+            }
+            (Phase::AwaitMeasurement { .. }, DaqInput::StaleMeasurement) => {
+                self.summary.stale_echo += 1
+            }
+            (Phase::AwaitMeasurement { .. }, DaqInput::Status(s)) => {
+                let t = self.t_s();
+                if let Some(stop) = self.core.on_daq_status(t, &s) {
+                    self.pending_stop.get_or_insert(stop);
+                }
+            }
+            (Phase::AwaitMeasurement { .. }, DaqInput::Fault(detail)) => {
+                self.pending_stop.get_or_insert(Stop {
+                    reason: EStopReason::PeerFault,
+                    detail,
+                });
+            }
+            _ => {}
+        }
+    }
+
+    /// The time is `now_ns`: whatever was due happens (a time-out, the next SYNC).
+    pub fn on_time(&mut self, now_ns: u64, fx: &mut Effects) {
+        match self.phase {
+            Phase::AwaitDaq { until_ns } if now_ns >= until_ns => {
+                let waited_ms = self.core.config().safety.startup_timeout_ms;
+                self.end(Outcome::NoDaq { waited_ms }, fx);
+            }
+            Phase::Enabling { until_ns, heard } if now_ns >= until_ns => {
+                self.end(Outcome::NotEnabled { heard }, fx);
+            }
+            Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
+                let k = self.cycle;
+                self.emit(fx, |p, out| p.sync(k, out));
+                self.sync_ns = now_ns;
+                self.measurement = None;
+                self.feedback_ns = None;
+                self.phase = Phase::AwaitMeasurement {
+                    deadline_ns: now_ns + self.feedback_wait_ns,
+                };
+            }
+            Phase::AwaitMeasurement { deadline_ns } if now_ns >= deadline_ns => {
+                self.compute(now_ns, fx);
+            }
+            _ => {}
+        }
+    }
+
+    /// The operator asks for a stop (a signal): 0 V and an e-stop at once.
+    pub fn request_stop(&mut self, signal: i32, fx: &mut Effects) {
+        if self.phase == Phase::Done {
+            return;
+        }
+        self.emit(fx, |p, out| p.safe_stop(EStopReason::Operator, out));
+        let cycle = self.cycle;
+        self.end(Outcome::Interrupted { cycle, signal }, fx);
+    }
+
+    fn compute(&mut self, now_ns: u64, fx: &mut Effects) {
+        let k = self.cycle;
+        self.compute_ns = now_ns;
+        let profile = &self.profile;
+        self.core
+            .step_into(k, self.measurement, |v| profile.quantise(v), &mut self.out);
+        if self.out.stop.is_none() {
+            self.out.stop = self.pending_stop.take();
+        }
+        if self.out.stop.is_some() {
+            self.out.enable = false;
+            self.out.volts = [0.0; 2];
+            self.out.record.u.clear();
+            self.out.record.u.extend_from_slice(&[0.0, 0.0]);
+        }
+        self.saturating |= self.out.record.saturated.iter().any(|&s| s);
+        let (enable, volts) = (self.out.enable, self.out.volts);
+        self.emit(fx, |p, out| p.command(enable, volts, out));
+        self.summary.cycles = k + 1;
+        if self.measurement.is_some() {
+            self.summary.feedback_received += 1;
+        } else {
+            self.summary.feedback_missing += 1;
+        }
+        self.phase = Phase::Sending;
+        fx.cycle_done = true;
+    }
+
+    /// The cycle's command went out at `now_ns`: its record is complete (timing included), and
+    /// the heartbeat, the next SYNC, the finish or the safety stop follow.
+    pub fn cycle_sent(&mut self, now_ns: u64, fx: &mut Effects) -> &CycleRecord {
+        debug_assert_eq!(self.phase, Phase::Sending);
+        let k = self.cycle;
+        let r = &mut self.out.record;
+        r.period_ns = self.last_sync_ns.map_or(0, |p| self.sync_ns - p);
+        r.sync_to_feedback_ns = self.feedback_ns.map_or(0, |t| t - self.sync_ns);
+        r.compute_ns = now_ns.saturating_sub(self.compute_ns);
+        r.sync_to_command_ns = now_ns.saturating_sub(self.sync_ns);
+        r.deadline_missed = self.realtime && now_ns > self.start_ns + (k + 1) * self.period_ns;
+        if r.deadline_missed {
+            self.summary.deadline_misses += 1;
+        }
+        self.last_sync_ns = Some(self.sync_ns);
+        if let Some(stop) = self.out.stop.take() {
+            self.emit(fx, |p, out| p.safe_stop(stop.reason, out));
+            self.end(Outcome::SafetyStop { cycle: k, stop }, fx);
+        } else {
+            if (k + 1) % self.heartbeat_every == 0 {
+                let health = ControllerHealth {
+                    saturating: std::mem::take(&mut self.saturating),
+                    stopping: false,
+                };
+                self.emit(fx, |p, out| p.heartbeat(health, out));
+            }
+            self.cycle = k + 1;
+            if self.cycle >= self.core.config().cycles() {
+                // A clean end: outputs off, the DAQ disabled (no fault latched).
+                self.emit(fx, |p, out| p.finish(out));
+                let d = self.core.config().duration_s;
+                fx.events.push(NodeEvent {
+                    t_s: d,
+                    kind: "finished",
+                    detail: format!("{} cycles", self.summary.cycles),
+                });
+                self.end(Outcome::Finished, fx);
+            } else {
+                let at_ns = if self.realtime {
+                    self.start_ns + self.cycle * self.period_ns
+                } else {
+                    now_ns
+                };
+                self.phase = Phase::BetweenCycles { at_ns };
+            }
+        }
+        &self.out.record
+    }
+}
