@@ -1,6 +1,7 @@
 //! `hil bench`: the figures of BENCHMARKS.md, measured on this machine and printed.
 
-use crate::analysis::{analyse_controller_log, Percentiles};
+use crate::logs::analyse_controller_log;
+use crate::stats::{median, Percentiles};
 use anyhow::{Context, Result};
 use bus::busy_poll::with_busy_poll;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
@@ -18,11 +19,6 @@ use std::time::{Duration, Instant};
 /// The busy-poll budget of the throughput figures: longer than one hand-off, shorter than a
 /// scheduler tick.
 const BUSY_POLL_US: u64 = 100;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 /// The closed loop in one thread without any bus: the compute floor.
 fn pure_cycles_per_s(cycles: u64) -> f64 {

@@ -5,6 +5,7 @@
 //! voltages (±0.5 V for 50 ms), so a real bench is not put at risk; everything ends with 0 V,
 //! an e-stop and a disable.
 
+use crate::stats::Percentiles;
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
@@ -160,14 +161,6 @@ impl Tester<'_> {
     }
 }
 
-fn pct(mut v: Vec<u64>, p: f64) -> u64 {
-    if v.is_empty() {
-        return 0;
-    }
-    v.sort_unstable();
-    v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
 fn zero() -> Command {
     Command::from_volts(true, [0.0, 0.0])
 }
@@ -227,7 +220,7 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     );
 
     // 3. Feedback answers SYNC, echo, counters and CRCs right.
-    let mut lat = vec![];
+    let mut lat_us = vec![];
     let mut echo_bad = 0;
     let mut missing = 0;
     let mut late = 0;
@@ -236,22 +229,19 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         echo_bad += a.wrong_echo;
         late += a.late;
         match a.feedback {
-            Some(_) => lat.push(a.latency_ns),
+            Some(_) => lat_us.push(a.latency_ns as f64 / 1e3),
             None => missing += 1,
         }
     }
-    let (p50, p99, max) = (pct(lat.clone(), 0.5), pct(lat.clone(), 0.99), pct(lat, 1.0));
+    let p = Percentiles::of(&lat_us);
     // A shared machine stalls now and then: up to 1 % of SYNCs may go unanswered in time
     // (counted, and shown), the p99 must hold.
     verdict(
         "feedback answers SYNC in time",
-        missing <= 10 && (p99 as f64) <= opts.latency_bound_us * 1e3,
+        missing <= 10 && p.p99 <= opts.latency_bound_us,
         format!(
             "1000 SYNCs: {missing} not answered within 0.8 period ({late} answers late), latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {} us)",
-            p50 as f64 / 1e3,
-            p99 as f64 / 1e3,
-            max as f64 / 1e3,
-            opts.latency_bound_us
+            p.p50, p.p99, p.max, opts.latency_bound_us
         ),
     );
     let rej = t.rx.stats().rejected.clone();

@@ -1,7 +1,8 @@
 //! What reads a log back besides the report: CSV and candump export, bit-exact
 //! re-simulation, and playback onto a bus.
 
-use crate::analysis::{check_front, note_recovery, stored_config, Percentiles};
+use crate::logs::{check_front, note_recovery, stored_config};
+use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::{

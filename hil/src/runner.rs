@@ -1,15 +1,93 @@
 //! `hil run`: the plant emulator and the controller as two processes on one bus, one run per
 //! case and law, each into its own directory of the run directory.
 
-use crate::analysis::{analyse_controller_log, RunMetrics};
+use crate::logs::analyse_controller_log;
+use crate::metrics::RunMetrics;
 use crate::scenario::{RunPlan, Scenario};
 use anyhow::{bail, Context, Result};
 use bus::BusSpec;
 use std::io::Write;
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::Stdio;
+use std::process::{ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use tokio::process::{Child, Command};
+
+/// How one process of a run ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ProcessEnd {
+    /// Its exit status, when it exited.
+    pub exit: Option<i32>,
+    /// The name of the signal that ended it (`SIGKILL`), when one did.
+    pub signal: Option<String>,
+    /// Its last line on stderr, when it did not exit 0.
+    pub message: Option<String>,
+}
+
+impl ProcessEnd {
+    /// The end of a process with `status`, whose stderr went to `stderr`.
+    fn of(status: ExitStatus, stderr: &Path) -> Self {
+        let exit = status.code();
+        Self {
+            exit,
+            signal: status.signal().map(signal_name),
+            message: if exit == Some(0) {
+                None
+            } else {
+                last_line(stderr)
+            },
+        }
+    }
+
+    pub fn succeeded(&self) -> bool {
+        self.exit == Some(0)
+    }
+
+    /// `exit 1`, `killed by SIGKILL`.
+    pub fn status(&self) -> String {
+        match (&self.signal, self.exit) {
+            (Some(sig), _) => format!("killed by {sig}"),
+            (None, Some(code)) => format!("exit {code}"),
+            (None, None) => "no exit status".into(),
+        }
+    }
+
+    /// `(exit 1): its last line`.
+    fn describe(&self) -> String {
+        match &self.message {
+            Some(m) => format!("({}): {m}", self.status()),
+            None => format!("({})", self.status()),
+        }
+    }
+}
+
+/// The name of a signal (`SIGKILL`), or its number for one without a usual name.
+pub fn signal_name(sig: i32) -> String {
+    const NAMES: &[(i32, &str)] = &[
+        (libc::SIGHUP, "SIGHUP"),
+        (libc::SIGINT, "SIGINT"),
+        (libc::SIGQUIT, "SIGQUIT"),
+        (libc::SIGILL, "SIGILL"),
+        (libc::SIGTRAP, "SIGTRAP"),
+        (libc::SIGABRT, "SIGABRT"),
+        (libc::SIGBUS, "SIGBUS"),
+        (libc::SIGFPE, "SIGFPE"),
+        (libc::SIGKILL, "SIGKILL"),
+        (libc::SIGUSR1, "SIGUSR1"),
+        (libc::SIGSEGV, "SIGSEGV"),
+        (libc::SIGUSR2, "SIGUSR2"),
+        (libc::SIGPIPE, "SIGPIPE"),
+        (libc::SIGALRM, "SIGALRM"),
+        (libc::SIGTERM, "SIGTERM"),
+        (libc::SIGXCPU, "SIGXCPU"),
+        (libc::SIGXFSZ, "SIGXFSZ"),
+        (libc::SIGSYS, "SIGSYS"),
+    ];
+    NAMES
+        .iter()
+        .find(|(n, _)| *n == sig)
+        .map_or_else(|| format!("signal {sig}"), |(_, name)| (*name).to_owned())
+}
 
 /// How one run went.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -17,13 +95,51 @@ pub struct RunOutcome {
     pub case: String,
     pub law: String,
     pub dir: PathBuf,
-    pub controller_exit: Option<i32>,
-    /// The controller's last line when it did not finish cleanly.
-    pub controller_message: Option<String>,
+    pub controller: ProcessEnd,
+    pub plant: ProcessEnd,
+    /// The plant emulator outlived the grace after SIGTERM and was killed.
+    pub plant_hung: bool,
     pub wall_s: f64,
     pub metrics: Option<RunMetrics>,
+    /// Why there are no metrics.
+    pub analysis_error: Option<String>,
     pub plant_summary: Option<serde_json::Value>,
 }
+
+impl RunOutcome {
+    /// One line per way this run failed: a process that did not exit 0, a log that could not
+    /// be analysed.
+    pub fn failures(&self) -> Vec<String> {
+        let run = format!("{} {}", self.case, self.law);
+        let mut v = vec![];
+        if !self.controller.succeeded() {
+            v.push(format!(
+                "{run}: the controller did not finish {}",
+                self.controller.describe()
+            ));
+        }
+        if self.plant_hung {
+            v.push(format!(
+                "{run}: the plant emulator did not stop within {} s of SIGTERM and was killed",
+                PLANT_GRACE.as_secs()
+            ));
+        } else if !self.plant.succeeded() {
+            v.push(format!(
+                "{run}: the plant emulator failed {}",
+                self.plant.describe()
+            ));
+        }
+        if let Some(e) = &self.analysis_error {
+            v.push(format!(
+                "{run}: the analysis of its controller log failed: {e}"
+            ));
+        }
+        v
+    }
+}
+
+/// How long the plant emulator has to finish its log once asked to stop.
+const PLANT_GRACE: Duration = Duration::from_secs(5);
 
 /// The best bus here: vcan0 when this kernel has it up and it opens, else the user-space bus.
 pub fn best_bus() -> (BusSpec, &'static str) {
@@ -95,15 +211,14 @@ fn signal(child: &Child, sig: i32) {
     }
 }
 
-async fn stop_child(child: &mut Child, grace: Duration) -> Option<i32> {
+/// SIGTERM, then SIGKILL after `grace`: how it ended, and whether it needed the SIGKILL.
+async fn stop_child(child: &mut Child, grace: Duration) -> Result<(ExitStatus, bool)> {
     signal(child, libc::SIGTERM);
-    match tokio::time::timeout(grace, child.wait()).await {
-        Ok(Ok(s)) => s.code(),
-        _ => {
-            let _ = child.kill().await;
-            None
-        }
+    if let Ok(status) = tokio::time::timeout(grace, child.wait()).await {
+        return Ok((status?, false));
     }
+    child.kill().await?;
+    Ok((child.wait().await?, true))
 }
 
 fn last_line(path: &Path) -> Option<String> {
@@ -159,9 +274,13 @@ async fn run_one(
     // A live line only where someone watches; a log file gets the final line alone.
     let show_progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut interrupted = false;
-    let status = loop {
+    // The plant emulator runs until stopped: an end of its own is its failure, kept for the
+    // report (the controller sees its feedback stop and stops by itself).
+    let mut plant_status = None;
+    let ctl_status = loop {
         tokio::select! {
-            s = ctl.wait() => break s?.code(),
+            s = ctl.wait() => break s?,
+            s = plant.wait(), if plant_status.is_none() => plant_status = Some(s?),
             _ = tokio::signal::ctrl_c(), if !interrupted => {
                 // The controller sends 0 V and an e-stop and finishes its log on SIGINT.
                 interrupted = true;
@@ -174,31 +293,37 @@ async fn run_one(
             }
         }
     };
-    let _ = stop_child(&mut plant, Duration::from_secs(5)).await;
+    let (plant_status, plant_hung) = match plant_status {
+        Some(s) => (s, false),
+        None => stop_child(&mut plant, PLANT_GRACE).await?,
+    };
     let wall_s = start.elapsed().as_secs_f64();
+    let controller = ProcessEnd::of(ctl_status, &dir.join("controller.stderr.txt"));
+    let plant = ProcessEnd::of(plant_status, &dir.join("plant.stderr.txt"));
     let cr = if show_progress { "\r" } else { "" };
     eprintln!(
         "{cr}  {label:<40} {} in {wall_s:.2} s",
-        if status == Some(0) { "done" } else { "STOPPED" }
+        if controller.succeeded() && plant.succeeded() && !plant_hung {
+            "done"
+        } else {
+            "STOPPED"
+        }
     );
-    let ctl_log = dir.join("controller.mcap");
-    let metrics = if ctl_log.exists() {
-        analyse_controller_log(&ctl_log, 0.0, 1e6).ok()
-    } else {
-        None
-    };
+    let (metrics, analysis_error) =
+        match analyse_controller_log(&dir.join("controller.mcap"), 0.0, 1e6) {
+            Ok(m) => (Some(m), None),
+            Err(e) => (None, Some(format!("{e:#}"))),
+        };
     let outcome = RunOutcome {
         case: plan.case.clone(),
         law: plan.law.label().to_owned(),
         dir: dir.to_owned(),
-        controller_exit: status,
-        controller_message: if status == Some(0) {
-            None
-        } else {
-            last_line(&dir.join("controller.stderr.txt"))
-        },
+        controller,
+        plant,
+        plant_hung,
         wall_s,
         metrics,
+        analysis_error,
         plant_summary: plant_summary(&dir.join("plant.mcap")),
     };
     Ok((outcome, interrupted))
@@ -296,6 +421,29 @@ pub fn check_bus(spec: &BusSpec) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn a_killed_process_is_named_by_its_signal() {
+        let dir = tempfile::tempdir().unwrap();
+        let stderr = dir.path().join("err.txt");
+        std::fs::write(&stderr, "starting\nsafety stop: no feedback\n\n").unwrap();
+        // Wait statuses as waitpid(2) gives them: a signal in the low 7 bits, an exit code
+        // in the next 8.
+        let killed = ProcessEnd::of(ExitStatus::from_raw(libc::SIGKILL), &stderr);
+        assert_eq!(killed.status(), "killed by SIGKILL");
+        assert!(!killed.succeeded());
+        let failed = ProcessEnd::of(ExitStatus::from_raw(1 << 8), &stderr);
+        assert_eq!(failed.describe(), "(exit 1): safety stop: no feedback");
+        let done = ProcessEnd::of(ExitStatus::from_raw(0), &stderr);
+        assert!(done.succeeded() && done.message.is_none());
+        assert_eq!(signal_name(libc::SIGTERM), "SIGTERM");
+        assert_eq!(
+            signal_name(libc::SIGRTMIN() + 1),
+            format!("signal {}", libc::SIGRTMIN() + 1)
+        );
+    }
+
     #[test]
     fn civil_dates() {
         assert_eq!(super::civil_from_days(0), (1970, 1, 1));

@@ -130,16 +130,42 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
     })
 }
 
-/// A built-in name or a TOML file.
-pub fn load(name_or_file: &str) -> Result<Scenario> {
-    if let Some(f) = builtin_file(name_or_file) {
-        return resolve(f, Path::new("."));
+/// What `hil run` overrides of a scenario from its command line.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    pub laws: Option<Vec<LawKind>>,
+    pub duration_s: Option<f64>,
+    pub mode: Option<Mode>,
+}
+
+impl Overrides {
+    fn apply(&self, file: &mut ScenarioFile) {
+        if let Some(l) = &self.laws {
+            file.laws.clone_from(l);
+        }
+        file.duration_s = self.duration_s.or(file.duration_s);
+        file.mode = self.mode.or(file.mode);
     }
-    let path = Path::new(name_or_file);
+}
+
+/// A built-in name or a TOML file, with `overrides` applied before it is resolved (paths in a
+/// file stay relative to the file).
+pub fn load(name_or_file: &str, overrides: &Overrides) -> Result<Scenario> {
+    let (mut file, path) = match builtin_file(name_or_file) {
+        Some(f) => (f, Path::new(".")),
+        None => (read_file(Path::new(name_or_file))?, Path::new(name_or_file)),
+    };
+    overrides.apply(&mut file);
+    resolve(file, path)
+}
+
+/// A scenario file, named after itself when it has no name.
+fn read_file(path: &Path) -> Result<ScenarioFile> {
     if !path.exists() {
         let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
         bail!(
-            "unknown scenario '{name_or_file}': expected {} or a TOML file",
+            "unknown scenario '{}': expected {} or a TOML file",
+            path.display(),
             names.join(", ")
         );
     }
@@ -157,7 +183,7 @@ pub fn load(name_or_file: &str) -> Result<Scenario> {
     if file.name.is_none() {
         file.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
     }
-    resolve(file, path)
+    Ok(file)
 }
 
 fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
@@ -259,7 +285,7 @@ mod tests {
 
     #[test]
     fn builtins_resolve_to_the_paper_studies() {
-        let s = load("sim-4.1").unwrap();
+        let s = load("sim-4.1", &Overrides::default()).unwrap();
         assert_eq!(s.runs.len(), 6);
         assert!(s
             .runs
@@ -271,16 +297,51 @@ mod tests {
             .iter()
             .filter(|r| r.case == "case2")
             .all(|r| r.plant.disturbances.is_empty()));
-        let s = load("sim-4.2").unwrap();
+        let s = load("sim-4.2", &Overrides::default()).unwrap();
         assert_eq!(s.runs[0].controller.gains.smc.k, 0.14);
-        let d = load("case2").unwrap();
+        let d = load("case2", &Overrides::default()).unwrap();
         assert_eq!(
             d.runs.iter().map(|r| r.law).collect::<Vec<_>>(),
             vec![LawKind::HsfSmc, LawKind::Smc]
         );
-        assert!(load("case9")
+        assert!(load("case9", &Overrides::default())
             .unwrap_err()
             .to_string()
             .contains("unknown scenario 'case9'"));
+    }
+
+    #[test]
+    fn overrides_apply_in_memory_and_paths_stay_relative_to_the_file() {
+        let file =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/waypoints-with-faults.toml");
+        let file = file.to_str().unwrap();
+        let plain = load(file, &Overrides::default()).unwrap();
+        assert_eq!(plain.name, "waypoints-with-faults");
+        assert_eq!(plain.runs.len(), 2, "hsf-smc and smc");
+        let o = Overrides {
+            laws: Some(vec![LawKind::Smc]),
+            duration_s: Some(0.5),
+            mode: Some(Mode::Realtime),
+        };
+        let s = load(file, &o).unwrap();
+        assert_eq!(s.name, "waypoints-with-faults");
+        assert_eq!(s.runs.len(), 1);
+        let run = &s.runs[0];
+        assert_eq!(run.law, LawKind::Smc);
+        assert_eq!(run.controller.duration_s, 0.5);
+        assert_eq!(
+            (run.controller.mode, run.plant.mode),
+            (Mode::Realtime, Mode::Realtime)
+        );
+        // The waypoints came from the CSV beside the file, whatever the working directory.
+        assert_eq!(
+            run.controller.trajectory,
+            plain.runs[0].controller.trajectory
+        );
+        assert_eq!(
+            s.source.laws,
+            vec![LawKind::Smc],
+            "the stored scenario has the overrides"
+        );
     }
 }

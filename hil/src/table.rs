@@ -1,7 +1,7 @@
 //! The comparison table of `hil run` and `hil compare`, laid out like the paper's Table 3:
 //! rows per case and error, columns per law.
 
-use crate::analysis::RunMetrics;
+use crate::metrics::RunMetrics;
 use std::fmt::Write;
 
 /// The paper's hardware results (Table 3, RMS of the joint errors, rad). Its e1 is the joint

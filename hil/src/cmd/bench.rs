@@ -1,0 +1,36 @@
+//! `hil bench`: the figures of BENCHMARKS.md.
+
+use crate::bench::{self, BenchOptions, Section};
+use anyhow::Result;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The bus of the two-process figures.
+    #[arg(long, default_value = "local")]
+    bus: String,
+    /// Length of each real-time run (1, 2 and 5 kHz), s.
+    #[arg(long, default_value_t = 60.0)]
+    realtime_seconds: f64,
+    /// Length of the log the report is timed on, minutes (0 skips it).
+    #[arg(long, default_value_t = 10.0)]
+    report_minutes: f64,
+    /// Run only these sections (comma-separated); all of them by default.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    only: Vec<Section>,
+}
+
+pub fn run(args: Args) -> Result<i32> {
+    let Args {
+        bus,
+        realtime_seconds,
+        report_minutes,
+        only,
+    } = args;
+    bench::run(&BenchOptions {
+        bus,
+        realtime_seconds,
+        report_minutes,
+        only,
+    })?;
+    Ok(0)
+}

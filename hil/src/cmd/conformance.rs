@@ -1,0 +1,57 @@
+//! `hil conformance`: whatever answers on the bus checked against the protocol, one pass/fail
+//! line per rule.
+
+use super::Failed;
+use crate::conformance::{check, Options};
+use anyhow::{bail, Result};
+use bus::BusSpec;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// socketcan:IFACE or local[:NAME].
+    #[arg(long)]
+    bus: String,
+    /// SYNC period, ms.
+    #[arg(long, default_value_t = 1.0)]
+    period_ms: f64,
+    /// Feedback must answer SYNC within this many µs (p99).
+    #[arg(long, default_value_t = 200.0)]
+    latency_bound_us: f64,
+    /// Watchdog time to configure and check, ms.
+    #[arg(long, default_value_t = 20)]
+    watchdog_ms: u16,
+}
+
+/// 1 when any rule fails.
+pub fn run(args: Args) -> Result<i32> {
+    let Args {
+        bus,
+        period_ms,
+        latency_bound_us,
+        watchdog_ms,
+    } = args;
+    let valid = (0.5..=10.0).contains(&period_ms)
+        && (1.0..=1e6).contains(&latency_bound_us)
+        && watchdog_ms > 0;
+    if !valid {
+        bail!("period must be 0.5-10 ms and the bounds positive, got {period_ms} ms, {latency_bound_us} us, {watchdog_ms} ms");
+    }
+    let mut b = BusSpec::parse(&bus)?.open(&[])?;
+    let opts = Options {
+        period_ms,
+        latency_bound_us,
+        watchdog_ms,
+    };
+    let verdicts = check(b.as_mut(), &opts).map_err(Failed)?;
+    for v in &verdicts {
+        println!(
+            "{} {:<44} {}",
+            if v.pass { "PASS" } else { "FAIL" },
+            v.rule,
+            v.figure
+        );
+    }
+    let failed = verdicts.iter().filter(|v| !v.pass).count();
+    println!("{} rules, {failed} failed", verdicts.len());
+    Ok(i32::from(failed > 0))
+}

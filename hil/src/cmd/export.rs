@@ -1,0 +1,39 @@
+//! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L log (any
+//! log).
+
+use crate::logs::check_front;
+use crate::replay;
+use anyhow::{bail, Result};
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    log: PathBuf,
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    #[arg(long)]
+    candump: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<i32> {
+    let Args { log, csv, candump } = args;
+    if csv.is_none() && candump.is_none() {
+        bail!("nothing to export: give --csv FILE and/or --candump FILE");
+    }
+    let (kind, _) = check_front(&log, &["controller", "plant-emulator"])?;
+    if let Some(c) = &csv {
+        if kind != "controller" {
+            bail!(
+                "--csv needs a controller log; {} is a {kind} log",
+                log.display()
+            );
+        }
+        let n = replay::export_csv(&log, c)?;
+        eprintln!("{n} cycles to {}", c.display());
+    }
+    if let Some(c) = &candump {
+        let n = replay::export_candump(&log, c)?;
+        eprintln!("{n} frames to {}", c.display());
+    }
+    Ok(0)
+}

@@ -1,0 +1,33 @@
+//! `hil resim`: a fresh controller re-run on a log's feedback, its commands checked bit for
+//! bit against the logged ones.
+
+use crate::logs::check_front;
+use crate::replay::{self, Resim};
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    log: PathBuf,
+}
+
+pub fn run(args: Args) -> Result<i32> {
+    let (_, front) = check_front(&args.log, &["controller"])?;
+    match replay::resim(&args.log, &front)? {
+        Resim::Identical { cycles } => {
+            println!("resim: {cycles} cycles, every command identical to the log, bit for bit");
+            Ok(0)
+        }
+        Resim::Diverged {
+            cycle,
+            logged,
+            resimulated,
+        } => {
+            println!(
+                "resim: commands diverge first at cycle {cycle}: logged {:?} mV, re-simulated {:?} mV",
+                logged, resimulated
+            );
+            Ok(1)
+        }
+    }
+}

@@ -1,0 +1,161 @@
+//! `hil run`: a scenario's runs, both processes on one bus each time, then the comparison.
+
+use super::Failed;
+use crate::runner::{self, ProcessOptions};
+use crate::scenario::{self, Overrides};
+use anyhow::{anyhow, bail, Context, Result};
+use bus::BusSpec;
+use std::ffi::OsString;
+use std::path::PathBuf;
+
+/// The options of `hil run`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// case1, case2 (default), case3, sim-4.1, sim-4.2, or a scenario TOML file.
+    #[arg(default_value = "case2")]
+    scenario: String,
+    /// socketcan:IFACE or local[:NAME]; default: vcan0 when it works here, else the
+    /// user-space bus.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Run everything on real vcan inside a User-Mode Linux guest (kernels without CAN).
+    #[arg(long)]
+    uml: bool,
+    /// Where run directories go.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Run only these laws (comma-separated), overriding the scenario's.
+    #[arg(long, value_delimiter = ',')]
+    laws: Option<Vec<controller::laws::LawKind>>,
+    /// Override every case's duration, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// lockstep or realtime, overriding the scenario's.
+    #[arg(long)]
+    mode: Option<controller::config::Mode>,
+    /// Both processes poll the bus this many microseconds before blocking: lock-step runs
+    /// about 4x faster, with the same results, when each process has a core of its own
+    /// (0: never). Default: 100 on a machine with at least 4 cores, else 0.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=100_000))]
+    busy_poll_us: Option<u64>,
+}
+
+/// Cores from which `hil run` busy-polls by default: one per process and two to spare.
+const BUSY_POLL_MIN_CORES: usize = 4;
+
+/// Exit status of a run stopped by Ctrl-C.
+const INTERRUPTED: i32 = 130;
+
+/// 0 when every run finished and was analysed; errors of input before anything is created
+/// (status 2), a failed run (a process, or the analysis of its log) after the report
+/// (status 1).
+pub fn run(args: Args) -> Result<i32> {
+    let Args {
+        scenario,
+        bus,
+        uml,
+        out,
+        laws,
+        duration,
+        mode,
+        busy_poll_us,
+    } = args;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
+    let options = ProcessOptions { busy_poll_us };
+    if uml {
+        return uml_rerun();
+    }
+    let overrides = Overrides {
+        laws,
+        duration_s: duration,
+        mode,
+    };
+    let sc = scenario::load(&scenario, &overrides)?;
+    let (spec, why) = match bus {
+        Some(b) => (BusSpec::parse(&b)?, "as asked"),
+        None => runner::best_bus(),
+    };
+    runner::check_bus(&spec)?;
+    eprintln!(
+        "hil run: scenario {}, {} run(s), on {spec} ({why}){}",
+        sc.name,
+        sc.runs.len(),
+        if busy_poll_us > 0 {
+            format!(", busy-polling {busy_poll_us} us")
+        } else {
+            String::new()
+        }
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("tokio runtime");
+    let (dir, outcomes, interrupted) =
+        rt.block_on(runner::run_scenario(&sc, &spec, &out, options))?;
+    let metrics: Vec<_> = outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
+    let mut report = format!(
+        "Scenario {} on {spec}; logs in {}\n\n",
+        sc.name,
+        dir.display()
+    );
+    report += &crate::table::render(&metrics);
+    let failures: Vec<String> = outcomes.iter().flat_map(|o| o.failures()).collect();
+    for f in &failures {
+        report += &format!("\n{f}\n");
+    }
+    println!("{report}");
+    let _ = std::fs::write(dir.join("report.txt"), &report);
+    if interrupted {
+        return Ok(INTERRUPTED);
+    }
+    match failures.as_slice() {
+        [] => Ok(0),
+        [one] => Err(Failed(anyhow!("{one}")).into()),
+        [first, rest @ ..] => Err(Failed(anyhow!(
+            "{first} (and {} more failure(s), listed in {})",
+            rest.len(),
+            dir.join("report.txt").display()
+        ))
+        .into()),
+    }
+}
+
+/// `hil run --uml`: the same command again inside a UML guest, on its vcan0.
+fn uml_rerun() -> Result<i32> {
+    let exe = std::env::current_exe()?;
+    let setup = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../vcan-setup.sh");
+    if !setup.exists() {
+        bail!(
+            "--uml needs vcan-setup.sh of the source tree ({} is missing)",
+            setup.display()
+        );
+    }
+    let mut args: Vec<OsString> = vec![];
+    let mut skip = false;
+    for a in std::env::args_os().skip(1) {
+        if skip {
+            skip = false;
+            continue;
+        }
+        match a.to_str() {
+            Some("--uml") => continue,
+            Some("--bus") => {
+                skip = true;
+                continue;
+            }
+            Some(s) if s.starts_with("--bus=") => continue,
+            _ => args.push(a),
+        }
+    }
+    let status = std::process::Command::new(setup)
+        .arg("--uml")
+        .arg("--")
+        .arg(exe)
+        .args(args)
+        .arg("--bus")
+        .arg("socketcan:vcan0")
+        .status()
+        .context("cannot start vcan-setup.sh --uml")?;
+    Ok(status.code().unwrap_or(1))
+}

@@ -1,0 +1,213 @@
+//! Finding, checking and reading the logs of this harness: the kind and front matter of a log,
+//! the controller logs of run directories, and the samples the metrics are computed from.
+
+use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
+use anyhow::{anyhow, bail, Context, Result};
+use bus::log::{
+    decode_into, scan_log, scan_log_with, CanFrameRecord, FrameHeader, LogError, LogSummary,
+    MessageRef,
+};
+use controller::config::ControllerConfig;
+use controller::record::{CycleMetricsView, RECORD_TOPIC};
+use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
+use std::path::{Path, PathBuf};
+
+/// The controller's configuration stored in its log.
+pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
+    let json = log
+        .info("config")
+        .ok_or_else(|| anyhow!("the log has no stored configuration"))?;
+    serde_json::from_str(json).context("the stored configuration does not parse")
+}
+
+/// Check that a log was written by one of this harness's `wants` (controller,
+/// plant-emulator); its kind.
+fn check_kind(path: &Path, log: &LogSummary, wants: &[&str]) -> Result<String> {
+    let want = wants.join(" or ");
+    match log.info("kind") {
+        Some(k) if wants.contains(&k) => Ok(k.to_owned()),
+        Some(other) => bail!("{} is a {other} log, not a {want} log", path.display()),
+        None if !log.complete => bail!(
+            "{} ends before the harness's metadata ({} messages, no footer): nothing to recover",
+            path.display(),
+            log.message_count
+        ),
+        None => bail!(
+            "{} is an MCAP file but not a log of this harness (no pantograph metadata)",
+            path.display()
+        ),
+    }
+}
+
+/// Check a log's kind from its front matter, before reading any of it: its kind, and the
+/// metadata (configuration included) found there.
+pub fn check_front(path: &Path, wants: &[&str]) -> Result<(String, LogSummary)> {
+    let front = bus::log::front_matter(path)?;
+    if front.info("kind").is_some() {
+        return Ok((check_kind(path, &front, wants)?, front));
+    }
+    // No kind up front: the whole log says why (cut short, or not this harness's), or has it
+    // later on.
+    let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
+    Ok((check_kind(path, &whole, wants)?, whole))
+}
+
+/// Check that a log was written by this harness's `want` (controller, plant-emulator, ...),
+/// and say how much was recovered when its writer was killed.
+pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
+    check_kind(path, log, &[want])?;
+    note_recovery(path, log);
+    Ok(())
+}
+
+/// Say how much of a log was recovered when its writer was killed.
+pub fn note_recovery(path: &Path, log: &LogSummary) {
+    if !log.complete {
+        eprintln!(
+            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of log time, up to the last whole chunk",
+            path.display(),
+            log.message_count,
+            log.span_s()
+        );
+    }
+}
+
+/// A controller log given as itself or as a run directory holding one (or several).
+pub fn controller_logs(arg: &Path) -> Result<Vec<PathBuf>> {
+    if arg.is_dir() {
+        let mut found = vec![];
+        let direct = arg.join("controller.mcap");
+        if direct.exists() {
+            found.push(direct);
+        }
+        let mut subdirs: Vec<PathBuf> = std::fs::read_dir(arg)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        subdirs.sort();
+        for d in subdirs {
+            let c = d.join("controller.mcap");
+            if c.exists() {
+                found.push(c);
+            }
+        }
+        if found.is_empty() {
+            bail!(
+                "{} holds no controller.mcap (is it a run directory?)",
+                arg.display()
+            );
+        }
+        Ok(found)
+    } else if arg.exists() {
+        Ok(vec![arg.to_owned()])
+    } else {
+        bail!("{} does not exist", arg.display())
+    }
+}
+
+/// The controller logs of every argument, in order (see [`controller_logs`]).
+pub fn all_controller_logs(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut v = vec![];
+    for a in args {
+        v.extend(controller_logs(a)?);
+    }
+    Ok(v)
+}
+
+/// The sample of a record with both joints, if it has them.
+fn sample_of(r: &CycleMetricsView) -> Option<CycleSample> {
+    let pair = |v: &[f64]| -> Option<[f64; 2]> { v.get(..2)?.try_into().ok() };
+    let (d, m) = (pair(&r.xy_desired_m)?, pair(&r.xy_measured_m)?);
+    Some(CycleSample {
+        t: r.t_s,
+        e: pair(&r.e)?,
+        u: pair(&r.u)?,
+        s: pair(&r.s)?,
+        saturated: [0, 1].map(|j| r.saturated.get(j).copied().unwrap_or(false)),
+        task_err: ((d[0] - m[0]).powi(2) + (d[1] - m[1]).powi(2)).sqrt(),
+        period_ns: r.period_ns,
+        sync_to_command_ns: r.sync_to_command_ns,
+        sync_to_feedback_ns: r.feedback_valid.then_some(r.sync_to_feedback_ns),
+        deadline_missed: r.deadline_missed,
+    })
+}
+
+/// One message as the report's decoder leaves it.
+#[derive(Debug)]
+enum Decoded {
+    /// A control cycle (`None`: a record without both joints).
+    Cycle(Option<CycleSample>),
+    Frame(FrameHeader),
+    Other,
+}
+
+/// The report's decoder, one per worker thread: each message is decoded once, into buffers
+/// reused from message to message.
+#[derive(Debug, Clone, Default)]
+struct ReportDecoder {
+    record: CycleMetricsView,
+}
+
+impl ReportDecoder {
+    fn decode(&mut self, m: MessageRef<'_>) -> Result<Decoded> {
+        let topic = &m.channel.topic;
+        Ok(if topic == RECORD_TOPIC {
+            decode_into(topic, m.data, &mut self.record)?;
+            Decoded::Cycle(sample_of(&self.record))
+        } else if topic.starts_with("/can/") && !topic.ends_with("/errors") {
+            Decoded::Frame(
+                CanFrameRecord::peek(m.data)
+                    .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?,
+            )
+        } else {
+            Decoded::Other
+        })
+    }
+}
+
+/// The samples of a controller log from t0 on, and its stored configuration. One pass over
+/// the log, decoding on every core.
+pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, ControllerConfig)> {
+    let mut samples = RunSamples::default();
+    let mut decoder = ReportDecoder::default();
+    let summary = scan_log_with(
+        path,
+        move |m| decoder.decode(m),
+        |_, decoded| -> Result<()> {
+            match decoded? {
+                Decoded::Cycle(sample) => {
+                    samples.cycles += 1;
+                    if let Some(c) = sample.filter(|c| c.t >= t0) {
+                        samples.columns.push(&c);
+                    }
+                }
+                Decoded::Frame(FrameHeader {
+                    transmitted,
+                    id,
+                    len,
+                }) => {
+                    *samples.frames_by_id.entry((transmitted, id)).or_default() += 1;
+                    samples.bits.0 += u64::from(frame_bits_unstuffed(len));
+                    samples.bits.1 += u64::from(frame_bits_worst_case(len));
+                }
+                Decoded::Other => {}
+            }
+            Ok(())
+        },
+    )?;
+    check_log(path, &summary, "controller")?;
+    let cfg = stored_config(&summary)?;
+    samples.counters = summary
+        .metadata_named("controller-summary")
+        .and_then(|m| m.get("summary"))
+        .and_then(|s| serde_json::from_str(s).ok());
+    samples.complete = summary.complete;
+    Ok((samples, cfg))
+}
+
+/// Metrics of a controller log, excluding t < t0; bus load at `bitrate`.
+pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunMetrics> {
+    let (samples, cfg) = read_controller_log(path, t0)?;
+    run_metrics(&samples, &cfg, t0, bitrate)
+        .ok_or_else(|| anyhow!("{}: no control cycles after t0 = {t0} s", path.display()))
+}

@@ -1,0 +1,387 @@
+//! Metrics of a run (pantograph-model.md §5): pure functions over the samples read from its
+//! controller log (`logs::read_controller_log` gathers them).
+
+use crate::stats::Percentiles;
+use controller::config::ControllerConfig;
+use controller::metrics::{
+    convergence_time, joint_convergence_time, max_abs, rms, total_variation_per_s,
+    zero_crossings_per_s,
+};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// Hysteresis band of the S zero-crossing count, rad/s.
+pub const S_BAND: f64 = 1e-3;
+/// |S| below which the sliding surface counts as reached, rad/s.
+pub const S_REACHED: f64 = 0.05;
+/// Chattering is the part of u above this frequency, Hz.
+pub const HF_CUTOFF_HZ: f64 = 20.0;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JointMetrics {
+    pub rms_rad: f64,
+    pub max_rad: f64,
+    pub convergence_s: Option<f64>,
+    /// First t after which |S| ≤ 0.05 rad/s for good.
+    pub reaching_s: Option<f64>,
+    pub tv_u_per_s: f64,
+    /// RMS of u above 20 Hz, V, and its energy, V²·s.
+    pub hf_u_rms_v: f64,
+    pub hf_u_energy_v2s: f64,
+    pub s_zero_crossings_per_s: f64,
+    pub saturation_duty: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskMetrics {
+    pub rms_mm: f64,
+    pub max_mm: f64,
+    pub rms_in: f64,
+    pub max_in: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingMetrics {
+    pub mode: String,
+    /// |period − nominal| of SYNC-to-SYNC intervals, µs (meaningful in real-time mode).
+    pub period_jitter_us: Percentiles,
+    /// SYNC to command sent, µs.
+    pub latency_us: Percentiles,
+    pub sync_to_feedback_us: Percentiles,
+    pub deadline_misses: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BusLoad {
+    pub bitrate: f64,
+    pub unstuffed_percent: f64,
+    pub worst_case_percent: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RunMetrics {
+    pub scenario: String,
+    pub law: String,
+    pub params: String,
+    pub cycles: u64,
+    pub duration_s: f64,
+    pub t0_s: f64,
+    pub joints: Vec<JointMetrics>,
+    pub task: TaskMetrics,
+    /// Frames by direction and kind (`sent.SYNC`, `received.FEEDBACK`, `received.foreign`),
+    /// and the controller's counters (`feedback_missing`, `rejected.<reason>`, `lost`).
+    pub frames: BTreeMap<String, u64>,
+    pub timing: TimingMetrics,
+    pub bus_load: BusLoad,
+    /// The log had no footer (its writer was killed): figures cover what was recovered.
+    pub recovered_from_truncated_log: bool,
+}
+
+/// High-pass part of x above `cutoff_hz`: x minus its zero-phase (forward-backward) second-
+/// order Butterworth low-pass.
+pub fn high_pass(x: &[f64], cutoff_hz: f64, dt: f64) -> Vec<f64> {
+    if x.len() < 3 {
+        return vec![0.0; x.len()];
+    }
+    // Bilinear-transform Butterworth biquad.
+    let k = (std::f64::consts::PI * cutoff_hz * dt).tan();
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let norm = 1.0 / (1.0 + k / q + k * k);
+    let b0 = k * k * norm;
+    let (b1, b2) = (2.0 * b0, b0);
+    let a1 = 2.0 * (k * k - 1.0) * norm;
+    let a2 = (1.0 - k / q + k * k) * norm;
+    let run = |input: &[f64]| -> Vec<f64> {
+        let mut out = Vec::with_capacity(input.len());
+        // Start at rest on the first sample, so no start-up step is mistaken for chattering.
+        let (mut x1, mut x2, mut y1, mut y2) = (input[0], input[0], input[0], input[0]);
+        for &v in input {
+            let y = b0 * v + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            x2 = x1;
+            x1 = v;
+            y2 = y1;
+            y1 = y;
+            out.push(y);
+        }
+        out
+    };
+    let forward = run(x);
+    let mut rev: Vec<f64> = forward.into_iter().rev().collect();
+    rev = run(&rev);
+    rev.reverse();
+    x.iter().zip(rev).map(|(a, b)| a - b).collect()
+}
+
+/// What the report needs of one control cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleSample {
+    pub t: f64,
+    pub e: [f64; 2],
+    pub u: [f64; 2],
+    pub s: [f64; 2],
+    pub saturated: [bool; 2],
+    /// Distance between the desired and the measured tool point, m.
+    pub task_err: f64,
+    pub period_ns: u64,
+    pub sync_to_command_ns: u64,
+    /// SYNC to feedback, when the feedback arrived.
+    pub sync_to_feedback_ns: Option<u64>,
+    pub deadline_missed: bool,
+}
+
+/// The signals of the analysed cycles (t ≥ t0), one column per signal.
+#[derive(Debug, Default)]
+pub struct Columns {
+    pub t: Vec<f64>,
+    pub e: [Vec<f64>; 2],
+    pub u: [Vec<f64>; 2],
+    pub s: [Vec<f64>; 2],
+    pub saturated: [u64; 2],
+    pub task_err: Vec<f64>,
+    pub period_ns: Vec<u64>,
+    pub sync_to_command_ns: Vec<u64>,
+    /// SYNC to feedback of the cycles whose feedback arrived.
+    pub sync_to_feedback_ns: Vec<u64>,
+    pub deadline_misses: u64,
+}
+
+impl Columns {
+    pub fn push(&mut self, c: &CycleSample) {
+        self.t.push(c.t);
+        for j in 0..2 {
+            self.e[j].push(c.e[j]);
+            self.u[j].push(c.u[j]);
+            self.s[j].push(c.s[j]);
+            self.saturated[j] += u64::from(c.saturated[j]);
+        }
+        self.task_err.push(c.task_err);
+        self.period_ns.push(c.period_ns);
+        self.sync_to_command_ns.push(c.sync_to_command_ns);
+        self.sync_to_feedback_ns.extend(c.sync_to_feedback_ns);
+        self.deadline_misses += u64::from(c.deadline_missed);
+    }
+}
+
+/// Everything the metrics are computed from, as read from one controller log.
+#[derive(Debug, Default)]
+pub struct RunSamples {
+    /// The analysed cycles (t ≥ t0).
+    pub columns: Columns,
+    /// Every cycle record of the log, analysed or not.
+    pub cycles: u64,
+    /// Frames by (transmitted, ID).
+    pub frames_by_id: BTreeMap<(bool, u32), u64>,
+    /// Bits of those frames without and with worst-case stuffing.
+    pub bits: (u64, u64),
+    /// The controller's `controller-summary` counters, when the log has them.
+    pub counters: Option<serde_json::Value>,
+    /// The log had its footer.
+    pub complete: bool,
+}
+
+/// One joint's figures from its columns, `dt` apart over `span` seconds.
+fn joint_metrics(cols: &Columns, j: usize, dt: f64, span: f64) -> JointMetrics {
+    let (e, u, s) = (&cols.e[j], &cols.u[j], &cols.s[j]);
+    let hf = high_pass(u, HF_CUTOFF_HZ, dt);
+    JointMetrics {
+        rms_rad: rms(e),
+        max_rad: max_abs(e),
+        convergence_s: joint_convergence_time(&cols.t, e),
+        reaching_s: convergence_time(&cols.t, s, S_REACHED, 0.0),
+        tv_u_per_s: total_variation_per_s(u, span),
+        hf_u_rms_v: rms(&hf),
+        hf_u_energy_v2s: hf.iter().map(|v| v * v).sum::<f64>() * dt,
+        s_zero_crossings_per_s: zero_crossings_per_s(s, S_BAND, span),
+        saturation_duty: cols.saturated[j] as f64 / cols.t.len() as f64,
+    }
+}
+
+/// Frames by direction and kind, and the controller's own counters.
+fn frame_counts(samples: &RunSamples) -> BTreeMap<String, u64> {
+    let mut frames = BTreeMap::new();
+    for (&(transmitted, id), &count) in &samples.frames_by_id {
+        let kind = protocol::messages::spec_of(id as u16).map_or("foreign", |s| s.name);
+        let dir = if transmitted { "sent" } else { "received" };
+        *frames.entry(format!("{dir}.{kind}")).or_default() += count;
+    }
+    if let Some(s) = &samples.counters {
+        for key in [
+            "feedback_missing",
+            "feedback_lost",
+            "stale_echo",
+            "deadline_misses",
+        ] {
+            frames.insert(key.to_owned(), s[key].as_u64().unwrap_or(0));
+        }
+        if let Some(r) = s["rejected"].as_object() {
+            for (k, v) in r {
+                frames.insert(format!("rejected.{k}"), v.as_u64().unwrap_or(0));
+            }
+        }
+        if let Some(l) = s["lost_by_id"].as_object() {
+            frames.insert(
+                "lost_by_counter".into(),
+                l.values().filter_map(|v| v.as_u64()).sum(),
+            );
+        }
+    }
+    frames
+}
+
+/// The metrics of a run configured by `cfg`, from t0 on; bus load at `bitrate`. None when no
+/// cycle is at or after t0.
+pub fn run_metrics(
+    samples: &RunSamples,
+    cfg: &ControllerConfig,
+    t0: f64,
+    bitrate: f64,
+) -> Option<RunMetrics> {
+    let cols = &samples.columns;
+    if cols.t.is_empty() {
+        return None;
+    }
+    let dt = cfg.period_s();
+    let span = cols.t.len() as f64 * dt;
+    // The two joints' figures are independent: one on another core.
+    let joints: Vec<JointMetrics> = std::thread::scope(|scope| {
+        let second = scope.spawn(|| joint_metrics(cols, 1, dt, span));
+        vec![
+            joint_metrics(cols, 0, dt, span),
+            second.join().expect("no panic in the metrics"),
+        ]
+    });
+    let (task_rms, task_max) = (rms(&cols.task_err), max_abs(&cols.task_err));
+    let nominal_ns = cfg.period_ms * 1e6;
+    let us = |ns: &[u64]| -> Vec<f64> { ns.iter().map(|&v| v as f64 / 1e3).collect() };
+    let jitter: Vec<f64> = cols
+        .period_ns
+        .iter()
+        .filter(|&&p| p > 0)
+        .map(|&p| (p as f64 - nominal_ns).abs() / 1e3)
+        .collect();
+    let timing = TimingMetrics {
+        mode: format!("{:?}", cfg.mode).to_lowercase(),
+        period_jitter_us: Percentiles::of(&jitter),
+        latency_us: Percentiles::of(&us(&cols.sync_to_command_ns)),
+        sync_to_feedback_us: Percentiles::of(&us(&cols.sync_to_feedback_ns)),
+        deadline_misses: cols.deadline_misses,
+    };
+    // The load the logged traffic would put on a real bus over the run's simulated time.
+    let seconds = (samples.cycles as f64 * dt).max(1e-9);
+    let bus_load = BusLoad {
+        bitrate,
+        unstuffed_percent: samples.bits.0 as f64 / seconds / bitrate * 100.0,
+        worst_case_percent: samples.bits.1 as f64 / seconds / bitrate * 100.0,
+    };
+    Some(RunMetrics {
+        scenario: cfg.scenario.clone(),
+        law: cfg.law.label().to_owned(),
+        params: cfg.params.clone(),
+        cycles: samples.cycles,
+        duration_s: span,
+        t0_s: t0,
+        joints,
+        task: TaskMetrics {
+            rms_mm: task_rms * 1e3,
+            max_mm: task_max * 1e3,
+            rms_in: task_rms / controller::kinematics::INCH,
+            max_in: task_max / controller::kinematics::INCH,
+        },
+        frames: frame_counts(samples),
+        timing,
+        bus_load,
+        recovered_from_truncated_log: !samples.complete,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn high_pass_keeps_the_fast_part_only() {
+        let dt = 1e-3;
+        let slow: Vec<f64> = (0..10_000)
+            .map(|k| 2.0 * (2.0 * std::f64::consts::PI * 1.0 * k as f64 * dt).sin())
+            .collect();
+        let fast: Vec<f64> = (0..10_000)
+            .map(|k| 0.3 * (2.0 * std::f64::consts::PI * 150.0 * k as f64 * dt).sin())
+            .collect();
+        let sum: Vec<f64> = slow.iter().zip(&fast).map(|(a, b)| a + b).collect();
+        let hf = high_pass(&sum, 20.0, dt);
+        // 150 Hz passes (RMS 0.3/√2), 1 Hz is attenuated by (1/20)^4 after the double pass.
+        let mid = &hf[1000..9000];
+        assert!(
+            (rms(mid) - 0.3 / 2f64.sqrt()).abs() < 0.01 * 0.3,
+            "{}",
+            rms(mid)
+        );
+        assert!(rms(&high_pass(&slow, 20.0, dt)[1000..9000]) < 1e-3);
+    }
+
+    /// `n` cycles 1 ms apart with errors `e`, joint 1 saturated every other cycle.
+    fn samples(n: usize, e: [f64; 2]) -> RunSamples {
+        let mut s = RunSamples {
+            cycles: n as u64,
+            complete: true,
+            ..Default::default()
+        };
+        for k in 0..n {
+            s.columns.push(&CycleSample {
+                t: k as f64 * 1e-3,
+                e,
+                u: [1.0, -1.0],
+                s: [0.0, 0.0],
+                saturated: [k % 2 == 0, false],
+                task_err: 0.002,
+                period_ns: 1_000_000 + 10_000,
+                sync_to_command_ns: 50_000,
+                sync_to_feedback_ns: (k % 4 != 0).then_some(20_000),
+                deadline_missed: false,
+            });
+        }
+        s
+    }
+
+    #[test]
+    fn run_metrics_of_known_samples() {
+        let cfg = ControllerConfig::default();
+        assert_eq!(cfg.period_ms, 1.0, "the samples are 1 ms apart");
+        let mut s = samples(1000, [0.1, -0.2]);
+        s.frames_by_id
+            .insert((true, u32::from(protocol::id::SYNC)), 1000);
+        s.frames_by_id.insert((false, 0x7FF), 3);
+        // 100 000 bits over 1000 cycles of 1 ms: 10 % of 1 Mbit/s.
+        s.bits = (100_000, 150_000);
+        let m = run_metrics(&s, &cfg, 0.0, 1e6).unwrap();
+        assert_eq!(m.cycles, 1000);
+        assert!((m.duration_s - 1.0).abs() < 1e-12);
+        assert!((m.joints[0].rms_rad - 0.1).abs() < 1e-12);
+        assert!((m.joints[1].max_rad - 0.2).abs() < 1e-12);
+        assert_eq!(m.joints[0].saturation_duty, 0.5);
+        assert_eq!(m.joints[1].saturation_duty, 0.0);
+        // Constant u: no variation and nothing above 20 Hz.
+        assert_eq!(m.joints[0].tv_u_per_s, 0.0);
+        assert!(m.joints[0].hf_u_rms_v < 1e-9);
+        assert!((m.task.rms_mm - 2.0).abs() < 1e-9 && (m.task.max_mm - 2.0).abs() < 1e-9);
+        assert!((m.timing.period_jitter_us.p99 - 10.0).abs() < 1e-9);
+        assert_eq!(m.timing.latency_us.max, 50.0);
+        assert_eq!(m.timing.sync_to_feedback_us.p50, 20.0);
+        assert!((m.bus_load.unstuffed_percent - 10.0).abs() < 1e-9);
+        assert!((m.bus_load.worst_case_percent - 15.0).abs() < 1e-9);
+        assert_eq!(m.frames["sent.SYNC"], 1000);
+        assert_eq!(m.frames["received.foreign"], 3);
+        assert!(!m.recovered_from_truncated_log);
+    }
+
+    #[test]
+    fn no_cycles_no_metrics() {
+        assert!(run_metrics(
+            &samples(0, [0.0; 2]),
+            &ControllerConfig::default(),
+            0.0,
+            1e6
+        )
+        .is_none());
+    }
+}

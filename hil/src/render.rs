@@ -1,0 +1,88 @@
+//! The text output of the report: one run's metrics as the human reads them.
+
+use crate::metrics::{JointMetrics, RunMetrics};
+use std::path::Path;
+
+/// The human report of one run.
+pub fn render_report(path: &Path, m: &RunMetrics) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{}: {} on {} ({}), {} cycles, {:.3} s analysed from t0 = {} s",
+        path.display(),
+        m.law,
+        m.scenario,
+        m.params,
+        m.cycles,
+        m.duration_s,
+        m.t0_s
+    );
+    if m.recovered_from_truncated_log {
+        let _ = writeln!(o, "  (recovered from a log without footer)");
+    }
+    let _ = writeln!(
+        o,
+        "  {:<36} {:>14} {:>14}",
+        "", "joint 1 (A)", "joint 2 (B)"
+    );
+    type Row = (&'static str, fn(&JointMetrics) -> String);
+    let rows: [Row; 9] = [
+        ("RMS error [rad]", |j| format!("{:.5}", j.rms_rad)),
+        ("max |error| [rad]", |j| format!("{:.5}", j.max_rad)),
+        ("convergence", |j| {
+            j.convergence_s
+                .map_or("never".into(), |v| format!("{v:.3} s"))
+        }),
+        ("reaching of S (|S| <= 0.05)", |j| {
+            j.reaching_s.map_or("never".into(), |v| format!("{v:.3} s"))
+        }),
+        ("total variation of u [V/s]", |j| {
+            format!("{:.1}", j.tv_u_per_s)
+        }),
+        ("u above 20 Hz, RMS [V]", |j| format!("{:.4}", j.hf_u_rms_v)),
+        ("u above 20 Hz, energy [V^2 s]", |j| {
+            format!("{:.3e}", j.hf_u_energy_v2s)
+        }),
+        ("S zero crossings [1/s]", |j| {
+            format!("{:.1}", j.s_zero_crossings_per_s)
+        }),
+        ("saturation duty", |j| {
+            format!("{:.2} %", j.saturation_duty * 100.0)
+        }),
+    ];
+    for (name, f) in rows.iter() {
+        let _ = writeln!(
+            o,
+            "  {name:<36} {:>14} {:>14}",
+            f(&m.joints[0]),
+            f(&m.joints[1])
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  task-space error: RMS {:.3} mm ({:.4} in), max {:.3} mm ({:.4} in)",
+        m.task.rms_mm, m.task.rms_in, m.task.max_mm, m.task.max_in
+    );
+    let frames: Vec<String> = m.frames.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let _ = writeln!(o, "  frames: {}", frames.join(", "));
+    let t = &m.timing;
+    let _ = writeln!(
+        o,
+        "  timing ({} mode{}): period jitter p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.1} us; {} deadline misses",
+        t.mode,
+        if t.mode == "lockstep" { ", periods are as fast as the bus allows" } else { "" },
+        t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
+        t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
+        t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
+        t.deadline_misses
+    );
+    let _ = writeln!(
+        o,
+        "  bus load of this traffic at {:.0} kbit/s: {:.1} % without stuffing, {:.1} % worst case",
+        m.bus_load.bitrate / 1e3,
+        m.bus_load.unstuffed_percent,
+        m.bus_load.worst_case_percent
+    );
+    o
+}

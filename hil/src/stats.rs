@@ -1,0 +1,72 @@
+//! Order statistics shared by every figure of the tool (report, play, bench, conformance): one
+//! definition of p50/p99, nearest rank.
+
+use serde::Serialize;
+
+#[derive(Debug, Clone, Copy, Serialize, Default, PartialEq)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// The nearest-rank index of quantile `p` in `n` sorted values.
+fn rank(n: usize, p: f64) -> usize {
+    ((n - 1) as f64 * p).round() as usize
+}
+
+impl Percentiles {
+    /// p50 and p99 (nearest rank) and the maximum; selection, not a sort, as logs are long.
+    /// All zero for no values.
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let mut v = values.to_vec();
+        let (i50, i99) = (rank(v.len(), 0.5), rank(v.len(), 0.99));
+        let (below, &mut p99, above) = v.select_nth_unstable_by(i99, f64::total_cmp);
+        let max = above.iter().copied().fold(p99, f64::max);
+        let p50 = if i50 == i99 {
+            p99
+        } else {
+            *below.select_nth_unstable_by(i50, f64::total_cmp).1
+        };
+        Self { p50, p99, max }
+    }
+}
+
+/// The median (nearest rank, as [`Percentiles::p50`]) of a few values, e.g. repeated timings.
+/// Panics on none.
+pub fn median(mut values: Vec<f64>) -> f64 {
+    assert!(!values.is_empty(), "the median of no values");
+    let i = rank(values.len(), 0.5);
+    *values.select_nth_unstable_by(i, f64::total_cmp).1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_by_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        let p = Percentiles::of(&v);
+        // Ranks round(99 · 0.5) = 50 and round(99 · 0.99) = 98, from 0.
+        assert_eq!((p.p50, p.p99, p.max), (51.0, 99.0, 100.0));
+        let mut shuffled = v.clone();
+        shuffled.reverse();
+        assert_eq!(Percentiles::of(&shuffled), p, "order does not matter");
+        assert_eq!(Percentiles::of(&[]), Percentiles::default());
+        let one = Percentiles::of(&[3.0]);
+        assert_eq!((one.p50, one.p99, one.max), (3.0, 3.0, 3.0));
+    }
+
+    #[test]
+    fn median_agrees_with_p50() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        // Even counts take the upper middle value (rank round(1.5) = 2).
+        assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 3.0);
+        let v = vec![5.0, 9.0, 1.0, 7.0];
+        assert_eq!(median(v.clone()), Percentiles::of(&v).p50);
+    }
+}
