@@ -99,7 +99,13 @@ pub fn run_scenario_with(
     ];
     args.extend(extra);
     let out = hil(&args);
-    let run_dir = std::fs::read_dir(&out_dir)
+    (run_dir(&out_dir, name, &out), out)
+}
+
+/// The run directory of scenario `name` under `out_dir`; panics with `hil run`'s stderr when
+/// there is none.
+pub fn run_dir(out_dir: &Path, name: &str, out: &Output) -> PathBuf {
+    std::fs::read_dir(out_dir)
         .ok()
         .and_then(|mut d| {
             d.find_map(|e| {
@@ -113,8 +119,40 @@ pub fn run_scenario_with(
                 "no run directory for {name}: {}",
                 String::from_utf8_lossy(&out.stderr)
             )
-        });
-    (run_dir, out)
+        })
+}
+
+/// The workspace's root directory (where `scenarios/` is).
+pub fn workspace_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the workspace holds hil-tests")
+        .to_path_buf()
+}
+
+/// Run `hil ARGS...` to completion in the working directory `cwd`.
+pub fn hil_in(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(binary("hil"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run hil")
+}
+
+/// The last line a process wrote, trimmed.
+pub fn last_line(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes)
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("")
+        .trim()
+        .to_owned()
+}
+
+/// The controller configuration stored in a controller log, as JSON.
+pub fn stored_config(log: &LogContents) -> serde_json::Value {
+    serde_json::from_str(log.info("config").expect("a stored configuration")).unwrap()
 }
 
 /// The controller's cycles from a log.

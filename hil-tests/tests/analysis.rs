@@ -24,7 +24,7 @@ fn stdout(args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-/// python3 with `modules`; in CI their absence fails the test.
+/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
 fn python_with(modules: &str) -> bool {
     let ok = std::process::Command::new("python3")
         .args(["-c", &format!("import {modules}")])
@@ -32,7 +32,7 @@ fn python_with(modules: &str) -> bool {
         .is_ok_and(|s| s.success());
     if !ok {
         assert!(
-            std::env::var_os("CI").is_none(),
+            std::env::var("CI").map_or(true, |v| v != "true"),
             "python3 with {modules} is required in CI"
         );
         eprintln!("skipping the independent check: python3 with {modules} is not available");
@@ -148,7 +148,7 @@ fn compare_lays_the_runs_out_like_table_3() {
 fn csv_export_has_the_documented_columns_one_row_per_cycle() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("c.csv");
-    hil(&[
+    stdout(&[
         "export",
         golden("case2-smc").to_str().unwrap(),
         "--csv",
@@ -213,7 +213,7 @@ fn log_frames(path: &Path) -> Vec<(u32, Vec<u8>)> {
 fn candump_export_reimports_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("c.log");
-    hil(&[
+    stdout(&[
         "export",
         golden("case2-hsf-smc").to_str().unwrap(),
         "--candump",
@@ -221,6 +221,9 @@ fn candump_export_reimports_the_same_frames() {
     ]);
     let expected = log_frames(&golden("case2-hsf-smc"));
     assert!(expected.len() > 1500);
+    // candump -L: one line per frame.
+    let text = std::fs::read_to_string(&dump).unwrap();
+    assert_eq!(text.lines().count(), expected.len());
     if python_with("can") {
         // python-can's reader of candump -L logs.
         let script = r#"
@@ -300,7 +303,7 @@ fn play_puts_the_same_frames_back_in_the_same_order() {
     // A subset, from the candump export (the project's own candump reader).
     let dir = tempfile::tempdir().unwrap();
     let dump = dir.path().join("c.log");
-    hil(&[
+    stdout(&[
         "export",
         path.to_str().unwrap(),
         "--candump",

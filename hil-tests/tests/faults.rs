@@ -470,3 +470,39 @@ fn ctrl_c_during_hil_run_stops_both_processes_safely_and_keeps_the_logs() {
         cycles(&log).len()
     );
 }
+
+#[test]
+fn the_same_seed_injects_the_same_faults() {
+    let dir = tempfile::tempdir().unwrap();
+    // Every kind of fault at 1 %: about 10 of each in 1000 feedback frames, none missing but
+    // with odds of e^-10.
+    let faults = "seed = 5\ndrop_probability = 0.01\ncorrupt_probability = 0.01\nduplicate_probability = 0.01\nreplay_probability = 0.01";
+    let scenario = |name: &str| {
+        format!(
+            "name = \"{name}\"\nlaws = [\"hsf-smc\"]\nduration_s = 1.0\n[safety]\nlockstep_feedback_timeout_ms = 20.0\n[[cases]]\nname = \"case2\"\n[plant.faults]\n{faults}\n"
+        )
+    };
+    let mut seen = vec![];
+    for name in ["seeded-a", "seeded-b"] {
+        let (run, out) = run_scenario(dir.path(), name, &scenario(name), &test_bus(name));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let plant = log_of(&run, "case2-hsf-smc", "plant");
+        let injected = summary(&plant, "plant-emulator-summary")["injected"].clone();
+        seen.push((injected, loop_frames(&plant)));
+    }
+    let (a, b) = (&seen[0], &seen[1]);
+    println!("seed 5, twice: injected {} and {}", a.0, b.0);
+    for kind in ["drop", "corrupt", "duplicate", "replay"] {
+        assert!(
+            a.0[kind].as_u64().unwrap_or(0) > 0,
+            "no {kind} injected: {}",
+            a.0
+        );
+    }
+    assert_eq!(a.0, b.0, "the injected counts differ");
+    assert_same_frames("the emulator's frames", &a.1, &b.1);
+}

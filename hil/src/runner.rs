@@ -20,7 +20,8 @@ pub struct ProcessEnd {
     pub exit: Option<i32>,
     /// The name of the signal that ended it (`SIGKILL`), when one did.
     pub signal: Option<String>,
-    /// Its last line on stderr, when it did not exit 0.
+    /// Its last line on stderr, when it exited with a status other than 0 (a process killed
+    /// by a signal had no last word).
     pub message: Option<String>,
 }
 
@@ -31,11 +32,7 @@ impl ProcessEnd {
         Self {
             exit,
             signal: status.signal().map(signal_name),
-            message: if exit == Some(0) {
-                None
-            } else {
-                last_line(stderr)
-            },
+            message: exit.filter(|&c| c != 0).and_then(|_| last_line(stderr)),
         }
     }
 
@@ -108,16 +105,10 @@ pub struct RunOutcome {
 
 impl RunOutcome {
     /// One line per way this run failed: a process that did not exit 0, a log that could not
-    /// be analysed.
+    /// be analysed; the plant emulator first, as its failure stops the controller too.
     pub fn failures(&self) -> Vec<String> {
         let run = format!("{} {}", self.case, self.law);
         let mut v = vec![];
-        if !self.controller.succeeded() {
-            v.push(format!(
-                "{run}: the controller did not finish {}",
-                self.controller.describe()
-            ));
-        }
         if self.plant_hung {
             v.push(format!(
                 "{run}: the plant emulator did not stop within {} s of SIGTERM and was killed",
@@ -127,6 +118,12 @@ impl RunOutcome {
             v.push(format!(
                 "{run}: the plant emulator failed {}",
                 self.plant.describe()
+            ));
+        }
+        if !self.controller.succeeded() {
+            v.push(format!(
+                "{run}: the controller did not finish {}",
+                self.controller.describe()
             ));
         }
         if let Some(e) = &self.analysis_error {
@@ -431,7 +428,7 @@ mod tests {
         // Wait statuses as waitpid(2) gives them: a signal in the low 7 bits, an exit code
         // in the next 8.
         let killed = ProcessEnd::of(ExitStatus::from_raw(libc::SIGKILL), &stderr);
-        assert_eq!(killed.status(), "killed by SIGKILL");
+        assert_eq!(killed.describe(), "(killed by SIGKILL)");
         assert!(!killed.succeeded());
         let failed = ProcessEnd::of(ExitStatus::from_raw(1 << 8), &stderr);
         assert_eq!(failed.describe(), "(exit 1): safety stop: no feedback");
