@@ -214,10 +214,12 @@ where
     ) {
         Ok(s) => {
             eprintln!(
-                "controller: {} cycles, {} feedback frames missing, {} rejected",
+                "controller: {} cycles, {} feedback frames missing, {} rejected; transport: {} send retries, {} dropped",
                 s.cycles,
                 s.feedback_missing,
-                s.rejected.values().sum::<u64>()
+                s.rejected.values().sum::<u64>(),
+                s.transport.retries,
+                s.transport.dropped
             );
             0
         }
