@@ -270,3 +270,47 @@ fn the_run_itself_refuses_a_motion_the_guard_rejects_before_anything_is_sent() {
         .unwrap();
     assert!(heard.is_none(), "the controller sent {heard:?}");
 }
+
+#[test]
+fn the_controller_heartbeat_reports_what_it_rejected() {
+    use controller::run::RunSummary;
+    let hub = InProcHub::new();
+    let ctl = hub.endpoint("controller");
+    let daq = fake_daq(
+        hub.endpoint("daq"),
+        Script {
+            corrupt_at: Some(150),
+            ..Default::default()
+        },
+    );
+    let summary: RunSummary = run(
+        RunOptions {
+            config: ControllerConfig {
+                duration_s: 0.5,
+                ..short()
+            },
+            log: None,
+        },
+        Box::new(ctl),
+    )
+    .unwrap();
+    assert_eq!(summary.rejected.get("bad_crc"), Some(&1), "{summary:?}");
+    let heard = daq.join().unwrap();
+    let heartbeats: Vec<protocol::Heartbeat> = heard
+        .iter()
+        .filter_map(|f| match protocol::decode(f).map(|d| d.message) {
+            Ok(Message::Heartbeat(h)) if h.node == protocol::NodeId::Controller => Some(h),
+            _ => None,
+        })
+        .collect();
+    // One at start-up, then every 100 cycles: after cycles 99, 199, 299, 399 and 499.
+    assert_eq!(heartbeats.len(), 6, "{heartbeats:?}");
+    for h in &heartbeats[..2] {
+        assert_eq!(h.rejected_frames, 0, "before the bad frame: {h:?}");
+        assert!(!h.faults.crc_errors_seen, "{h:?}");
+    }
+    for h in &heartbeats[2..] {
+        assert_eq!(h.rejected_frames, 1, "after the bad frame: {h:?}");
+        assert!(h.faults.crc_errors_seen, "{h:?}");
+    }
+}

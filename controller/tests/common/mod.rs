@@ -23,6 +23,8 @@ pub struct Script {
     pub fault_from: Option<u16>,
     /// The encoder counts it reports at each cycle (default: at rest, 0).
     pub counts: Option<fn(u16) -> [i16; 2]>,
+    /// At this cycle, send a copy of the feedback with one bit flipped first (a bad CRC).
+    pub corrupt_at: Option<u16>,
 }
 
 pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<Vec<CanFrame>> {
@@ -71,7 +73,13 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
                             counts: script.counts.map_or([0, 0], |f| f(k)),
                             status: FeedbackStatus::default(),
                         });
-                        bus.send(&encode(&fb, next(fb.id()))).unwrap();
+                        let frame = encode(&fb, next(fb.id()));
+                        if script.corrupt_at == Some(k) {
+                            let mut bad = frame;
+                            bad.data_mut()[3] ^= 0x10;
+                            bus.send(&bad).unwrap();
+                        }
+                        bus.send(&frame).unwrap();
                     }
                 }
                 _ => {}
