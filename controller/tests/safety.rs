@@ -27,6 +27,20 @@ fn run_against(
     (result, tail(&heard, 2))
 }
 
+/// The cycle, reason and detail of the safety stop that `result` must be.
+fn safety_stop(
+    result: Result<controller::run::RunSummary, RunError>,
+) -> (u64, EStopReason, String) {
+    match result {
+        Err(RunError::SafetyStop {
+            cycle,
+            reason,
+            detail,
+        }) => (cycle, reason, detail),
+        other => panic!("expected a safety stop, got {other:?}"),
+    }
+}
+
 fn short() -> ControllerConfig {
     ControllerConfig {
         duration_s: 2.0,
@@ -60,21 +74,13 @@ fn stale_feedback_stops_after_five_cycles() {
         },
         short(),
     );
-    match result {
-        Err(RunError::SafetyStop {
-            cycle,
-            reason,
-            detail,
-        }) => {
-            // Cycles 300..=304 have no feedback: the fifth missing one is cycle 304.
-            assert_eq!((cycle, reason), (304, EStopReason::StaleFeedback));
-            assert!(
-                detail.contains("no valid feedback for 5 cycles"),
-                "{detail}"
-            );
-        }
-        other => panic!("expected a safety stop, got {other:?}"),
-    }
+    let (cycle, reason, detail) = safety_stop(result);
+    // Cycles 300..=304 have no feedback: the fifth missing one is cycle 304.
+    assert_eq!((cycle, reason), (304, EStopReason::StaleFeedback));
+    assert!(
+        detail.contains("no valid feedback for 5 cycles"),
+        "{detail}"
+    );
     assert_safe_stop(&last, EStopReason::StaleFeedback);
 }
 
@@ -87,14 +93,10 @@ fn a_lost_heartbeat_stops_the_run() {
         },
         short(),
     );
-    match result {
-        // The last heartbeat came at cycle 400; the timeout is 350 ms of node time.
-        Err(RunError::SafetyStop { cycle, reason, .. }) => {
-            assert_eq!(reason, EStopReason::HeartbeatLost);
-            assert_eq!(cycle, 751);
-        }
-        other => panic!("expected a safety stop, got {other:?}"),
-    }
+    // The last heartbeat came at cycle 400; the timeout is 350 ms of node time.
+    let (cycle, reason, _) = safety_stop(result);
+    assert_eq!(reason, EStopReason::HeartbeatLost);
+    assert_eq!(cycle, 751);
     assert_safe_stop(&last, EStopReason::HeartbeatLost);
 }
 
@@ -107,17 +109,9 @@ fn a_latched_daq_fault_stops_the_run() {
         },
         short(),
     );
-    match result {
-        Err(RunError::SafetyStop {
-            cycle,
-            reason,
-            detail,
-        }) => {
-            assert_eq!((cycle, reason), (250, EStopReason::PeerFault));
-            assert!(detail.contains("watchdog tripped: true"), "{detail}");
-        }
-        other => panic!("expected a safety stop, got {other:?}"),
-    }
+    let (cycle, reason, detail) = safety_stop(result);
+    assert_eq!((cycle, reason), (250, EStopReason::PeerFault));
+    assert!(detail.contains("watchdog tripped: true"), "{detail}");
     assert_safe_stop(&last, EStopReason::PeerFault);
 }
 
@@ -175,25 +169,17 @@ fn leaving_the_soft_joint_limits_stops_the_run() {
         },
         short(),
     );
-    match result {
-        // The measured angle decides (error angle "measured"): the first cycle out stops.
-        Err(RunError::SafetyStop {
-            cycle,
-            reason,
-            detail,
-        }) => {
-            assert_eq!(
-                (cycle, reason),
-                (200, EStopReason::LimitViolated),
-                "{detail}"
-            );
-            assert!(
-                detail.contains("joint 2") && detail.contains("soft limits"),
-                "{detail}"
-            );
-        }
-        other => panic!("expected a safety stop, got {other:?}"),
-    }
+    // The measured angle decides (error angle "measured"): the first cycle out stops.
+    let (cycle, reason, detail) = safety_stop(result);
+    assert_eq!(
+        (cycle, reason),
+        (200, EStopReason::LimitViolated),
+        "{detail}"
+    );
+    assert!(
+        detail.contains("joint 2") && detail.contains("soft limits"),
+        "{detail}"
+    );
     assert_safe_stop(&last, EStopReason::LimitViolated);
 }
 
@@ -218,23 +204,15 @@ fn exceeding_the_speed_limit_stops_the_run() {
         },
         cfg,
     );
-    match result {
-        Err(RunError::SafetyStop {
-            cycle,
-            reason,
-            detail,
-        }) => {
-            assert_eq!(reason, EStopReason::LimitViolated, "{detail}");
-            assert!(detail.contains("joint 1 speed"), "{detail}");
-            // A 50 Hz first-order filter (τ = 3.2 ms) passes 12 of 15.3 rad/s after
-            // τ·ln(15.3/3.3) = 4.9 ms: within ten cycles, long before the soft limit.
-            assert!(
-                (201..212).contains(&cycle),
-                "stopped at cycle {cycle}: {detail}"
-            );
-        }
-        other => panic!("expected a safety stop, got {other:?}"),
-    }
+    let (cycle, reason, detail) = safety_stop(result);
+    assert_eq!(reason, EStopReason::LimitViolated, "{detail}");
+    assert!(detail.contains("joint 1 speed"), "{detail}");
+    // A 50 Hz first-order filter (τ = 3.2 ms) passes 12 of 15.3 rad/s after
+    // τ·ln(15.3/3.3) = 4.9 ms: within ten cycles, long before the soft limit.
+    assert!(
+        (201..212).contains(&cycle),
+        "stopped at cycle {cycle}: {detail}"
+    );
     assert_safe_stop(&last, EStopReason::LimitViolated);
 }
 
