@@ -390,6 +390,25 @@ fn resim_reproduces_a_lockstep_log_and_names_an_altered_cycle() {
 }
 
 #[test]
+fn golden_logs_from_before_newer_settings_still_report_and_resimulate() {
+    for name in ["case2-hsf-smc", "case2-smc"] {
+        let path = golden(name);
+        let log = read_log(&path).unwrap();
+        let stored: serde_json::Value =
+            serde_json::from_str(log.summary.info("config").unwrap()).unwrap();
+        // Written before the error angle was a setting: the field is absent, and the run used
+        // the estimator's angle, which a measured-angle replay would not reproduce.
+        assert!(stored.get("error_angle").is_none(), "{name}: {stored}");
+        let cfg = controller::ControllerConfig::from_logged_json(&stored.to_string()).unwrap();
+        assert_eq!(cfg.error_angle, controller::config::ErrorAngle::Estimated);
+        let out = stdout(&["resim", path.to_str().unwrap()]);
+        assert!(out.contains("every command identical"), "{name}: {out}");
+        let report = stdout(&["report", path.to_str().unwrap(), "--json"]);
+        assert!(report.contains("\"joints\""), "{name}: {report}");
+    }
+}
+
+#[test]
 fn bad_logs_get_one_clear_line_and_a_truncated_one_is_recovered() {
     let dir = tempfile::tempdir().unwrap();
     let not_mcap = dir.path().join("notes.mcap");
