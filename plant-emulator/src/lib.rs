@@ -5,14 +5,23 @@
 //! - [`disturbance`]: input disturbances on a schedule;
 //! - [`faults`]: seeded fault injection on outgoing frames and encoders;
 //! - [`config`]: profiles, overrides, modes (TOML);
-//! - [`node`]: the emulator as a sans-IO protocol node (frames and time in, frames out);
+//! - [`plant`]: the physics behind the DAQ as a [`plant::Plant`]: the two servos and their
+//!   disturbances;
+//! - [`daq`]: the DAQ's state machine (enable, watchdog, e-stop latch, heartbeat, feedback on
+//!   SYNC), sans-IO and generic over the plant and the wire profile;
+//! - [`profile`]: the wire profiles: the native protocol's frame codec;
+//! - [`node`]: the emulator as a sans-IO protocol node (frames and time in, frames out): the
+//!   DAQ over the servos, speaking the native protocol;
 //! - [`run`]: the I/O loop over a bus, with the MCAP truth log.
 
 pub mod cli;
 pub mod config;
+pub mod daq;
 pub mod disturbance;
 pub mod faults;
 pub mod node;
+pub mod plant;
+pub mod profile;
 pub mod run;
 pub mod servo;
 pub mod truth;

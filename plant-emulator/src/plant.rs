@@ -1,0 +1,130 @@
+//! The physics behind the DAQ: a [`Plant`] turns the voltages at the DAQ's two outputs into
+//! motion and encoder readings. It knows nothing of the bus, the protocol or the safety logic:
+//! the DAQ state machine ([`crate::daq`]) decides which voltages reach it (0 V while the outputs
+//! are off) and when it is stepped.
+//!
+//! [`ServoPlant`] is the pantograph's plant: two SRV02 axes ([`crate::servo`]) with their input
+//! disturbances ([`crate::disturbance`]).
+
+use crate::config::{ConfigError, EmulatorConfig};
+use crate::disturbance::{total, Disturbance};
+use crate::servo::{Axis, StepReport};
+
+/// One reading of an encoder channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EncoderReading {
+    /// Counts, within the 16-bit wire range.
+    pub counts: i16,
+    /// Whether the true count was outside that range (and `counts` is clamped).
+    pub clamped: bool,
+}
+
+/// What one step of the plant did, for the DAQ's status bits.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Advanced {
+    /// An amplifier saturated during the step.
+    pub saturated: bool,
+}
+
+/// The plant's side of a truth record, per axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantTruth {
+    /// True joint angles, absolute (power-up pose included), rad.
+    pub theta_rad: [f64; 2],
+    pub omega_rad_s: [f64; 2],
+    /// After the amplifier during the last step, V.
+    pub applied_v: [f64; 2],
+    /// What drove the shafts during the last step, after disturbance and friction, V.
+    pub effective_v: [f64; 2],
+    /// The input disturbance during the last step, V.
+    pub disturbance_v: [f64; 2],
+    pub at_stop: [bool; 2],
+}
+
+/// A two-channel plant behind a DAQ (two voltage outputs, two encoder inputs).
+pub trait Plant {
+    /// Integrate over `dt_ns` of node time from `from_ns`, with `volts` at the outputs.
+    fn advance(&mut self, from_ns: u64, dt_ns: u64, volts: [f64; 2]) -> Advanced;
+    /// The encoders as they read now.
+    fn encoder_counts(&self) -> [EncoderReading; 2];
+    /// Whether each axis rests against a hard stop.
+    fn at_stop(&self) -> [bool; 2];
+    /// The true state, for the truth log.
+    fn truth(&self) -> PlantTruth;
+    /// One phrase naming the plant, for the power-up event (e.g. `profile nominal`).
+    fn describe(&self) -> String;
+}
+
+/// Two SRV02 servos and the disturbances at their inputs.
+#[derive(Debug, Clone)]
+pub struct ServoPlant {
+    profile: String,
+    axes: [Axis; 2],
+    disturbances: [Vec<Disturbance>; 2],
+    initial_angles_rad: [f64; 2],
+    last_report: [StepReport; 2],
+    last_disturbance: [f64; 2],
+}
+
+impl ServoPlant {
+    /// The plant of `cfg`: its profile and per-axis overrides, sub-step, disturbances and
+    /// power-up pose.
+    pub fn new(cfg: &EmulatorConfig) -> Result<Self, ConfigError> {
+        let [p1, p2] = cfg.axes()?;
+        let substep_s = cfg.substep_ms / 1e3;
+        Ok(Self {
+            profile: cfg.profile.clone(),
+            axes: [Axis::new(p1, substep_s), Axis::new(p2, substep_s)],
+            disturbances: [cfg.disturbances_of(0), cfg.disturbances_of(1)],
+            initial_angles_rad: cfg.initial_angles_rad,
+            last_report: [StepReport::default(); 2],
+            last_disturbance: [0.0; 2],
+        })
+    }
+
+    pub fn axes(&self) -> &[Axis; 2] {
+        &self.axes
+    }
+}
+
+impl Plant for ServoPlant {
+    fn advance(&mut self, from_ns: u64, dt_ns: u64, volts: [f64; 2]) -> Advanced {
+        let t = from_ns as f64 / 1e9;
+        let h = dt_ns as f64 / 1e9;
+        let mut saturated = false;
+        for i in 0..2 {
+            let d = total(&self.disturbances[i], t);
+            self.last_disturbance[i] = d;
+            let r = self.axes[i].step_for(h, volts[i], d);
+            saturated |= r.saturated;
+            self.last_report[i] = r;
+        }
+        Advanced { saturated }
+    }
+
+    fn encoder_counts(&self) -> [EncoderReading; 2] {
+        self.axes.each_ref().map(|a| {
+            let (counts, clamped) = a.encoder_counts();
+            EncoderReading { counts, clamped }
+        })
+    }
+
+    fn at_stop(&self) -> [bool; 2] {
+        self.axes.each_ref().map(|a| a.at_stop != 0)
+    }
+
+    fn truth(&self) -> PlantTruth {
+        PlantTruth {
+            theta_rad: std::array::from_fn(|i| self.initial_angles_rad[i] + self.axes[i].theta),
+            omega_rad_s: self.axes.each_ref().map(|a| a.omega),
+            applied_v: self.last_report.map(|r| r.applied_v),
+            effective_v: self.last_report.map(|r| r.effective_v),
+            disturbance_v: self.last_disturbance,
+            at_stop: self.at_stop(),
+        }
+    }
+
+    fn describe(&self) -> String {
+        format!("profile {}", self.profile)
+    }
+}
