@@ -1,13 +1,46 @@
 //! The `plant-emulator` command line: two SRV02 servos answering the pantograph protocol.
 
-use crate::config::{EmulatorConfig, Mode, ScheduledDisturbance};
+use crate::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
 use crate::disturbance::Disturbance;
-use crate::run::{run, RunOptions};
-use anyhow::{bail, Context, Result};
-use bus::BusSpec;
+use crate::run::{run, RunError, RunOptions};
+use bus::{BusError, BusSpec};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
+use thiserror::Error;
+
+/// Why the command line could not run.
+#[derive(Debug, Error)]
+enum CliError {
+    #[error("cannot read config {}", path.display())]
+    ReadConfig {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("bad config {}: {problem}", path.display())]
+    BadConfig { path: PathBuf, problem: ConfigError },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("--max-seconds must be positive, got {0}")]
+    MaxSeconds(f64),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Run(#[from] RunError),
+}
+
+/// An error and its sources on one line, `outer: inner: ...`.
+fn with_sources(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut next = e.source();
+    while let Some(s) = next {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        next = s.source();
+    }
+    text
+}
 
 /// Two Quanser SRV02 servos (quantised encoders, amplifier saturation, friction, hard stops,
 /// disturbances, a command watchdog) behind the pantograph CAN protocol. Options override the
@@ -85,13 +118,17 @@ struct Cli {
     busy_poll: bus::busy_poll::BusyPollArg,
 }
 
-fn config(cli: &Cli) -> Result<EmulatorConfig> {
+fn config(cli: &Cli) -> Result<EmulatorConfig, CliError> {
     let mut c = match &cli.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read config {}", path.display()))?;
-            EmulatorConfig::from_toml(&text)
-                .map_err(|e| anyhow::anyhow!("bad config {}: {e}", path.display()))?
+            let text = std::fs::read_to_string(path).map_err(|source| CliError::ReadConfig {
+                path: path.clone(),
+                source,
+            })?;
+            EmulatorConfig::from_toml(&text).map_err(|problem| CliError::BadConfig {
+                path: path.clone(),
+                problem,
+            })?
         }
         None => EmulatorConfig::default(),
     };
@@ -145,17 +182,17 @@ where
     match real_main(cli) {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("plant-emulator: {e:#}");
+            eprintln!("plant-emulator: {}", with_sources(&e));
             2
         }
     }
 }
 
-fn real_main(cli: Cli) -> Result<()> {
+fn real_main(cli: Cli) -> Result<(), CliError> {
     let config = config(&cli)?;
     let bus = BusSpec::parse(&cli.bus)?;
     let max_wall = match cli.max_seconds {
-        Some(s) if !(s.is_finite() && s > 0.0) => bail!("--max-seconds must be positive, got {s}"),
+        Some(s) if !(s.is_finite() && s > 0.0) => return Err(CliError::MaxSeconds(s)),
         Some(s) => Some(Duration::from_secs_f64(s)),
         None => None,
     };
@@ -181,6 +218,6 @@ fn real_main(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Err(e) => Err(e),
+        Err(e) => Err(e.into()),
     }
 }

@@ -1,20 +1,51 @@
 //! Emulator configuration: profiles, per-axis overrides, modes, disturbances and faults, from
 //! a TOML file and the command line.
 
-use crate::disturbance::Disturbance;
-use crate::faults::FaultConfig;
-use crate::servo::AxisParams;
+use crate::disturbance::{Disturbance, DisturbanceError};
+use crate::faults::{FaultConfig, FaultConfigError};
+use crate::servo::{AxisParamError, AxisParams};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-#[derive(Debug, Error, PartialEq)]
+/// Why a configuration is refused, with the offending value.
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum ConfigError {
     #[error("unknown profile '{0}': expected nominal, with-links, realistic or six-volt")]
     UnknownProfile(String),
-    #[error("axis {axis}: {detail}")]
-    Axis { axis: usize, detail: String },
-    #[error("{0}")]
-    Invalid(String),
+    #[error("axis {axis}: {problem}")]
+    Axis {
+        axis: usize,
+        problem: AxisParamError,
+    },
+    #[error("{name} must be within [{lo}, {hi}], got {value}")]
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+    },
+    #[error("period_ms ({period_ms}) must be a whole number of substep_ms ({substep_ms})")]
+    PeriodNotWholeSubsteps { period_ms: f64, substep_ms: f64 },
+    #[error(transparent)]
+    Disturbance(#[from] DisturbanceError),
+    #[error("disturbance axis must be 1 or 2, got {0}")]
+    DisturbanceAxis(u8),
+    #[error(transparent)]
+    Faults(#[from] FaultConfigError),
+    #[error("initial angle must be finite, got {0}")]
+    InitialAngle(f64),
+    /// A TOML file that does not parse, as one line: where, and what.
+    #[error("{location} ({message})")]
+    Toml { location: String, message: String },
+}
+
+/// A `[[disturbances]]` entry that does not describe a disturbance.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum DisturbanceEntryError {
+    #[error("{kind} disturbance needs {field}")]
+    Missing { kind: String, field: &'static str },
+    #[error("unknown disturbance kind '{0}': expected impulse, step or sine")]
+    UnknownKind(String),
 }
 
 pub use protocol::Mode;
@@ -98,10 +129,13 @@ struct DisturbanceEntry {
 }
 
 impl TryFrom<DisturbanceEntry> for ScheduledDisturbance {
-    type Error = String;
-    fn try_from(e: DisturbanceEntry) -> Result<Self, String> {
-        let need = |name: &str, v: Option<f64>| {
-            v.ok_or_else(|| format!("{} disturbance needs {name}", e.kind))
+    type Error = DisturbanceEntryError;
+    fn try_from(e: DisturbanceEntry) -> Result<Self, DisturbanceEntryError> {
+        let need = |field: &'static str, v: Option<f64>| {
+            v.ok_or_else(|| DisturbanceEntryError::Missing {
+                kind: e.kind.clone(),
+                field,
+            })
         };
         let disturbance = match e.kind.as_str() {
             "impulse" => Disturbance::Impulse {
@@ -119,11 +153,7 @@ impl TryFrom<DisturbanceEntry> for ScheduledDisturbance {
                 freq_hz: need("freq_hz", e.freq_hz)?,
                 phase_rad: e.phase_rad.unwrap_or(0.0),
             },
-            other => {
-                return Err(format!(
-                    "unknown disturbance kind '{other}': expected impulse, step or sine"
-                ))
-            }
+            other => return Err(DisturbanceEntryError::UnknownKind(other.to_owned())),
         };
         Ok(Self {
             axis: e.axis,
@@ -224,9 +254,9 @@ impl EmulatorConfig {
         let base = profile(&self.profile)?;
         let axes = [self.axis1.apply(base), self.axis2.apply(base)];
         for (i, a) in axes.iter().enumerate() {
-            a.validate().map_err(|detail| ConfigError::Axis {
+            a.validate().map_err(|problem| ConfigError::Axis {
                 axis: i + 1,
-                detail,
+                problem,
             })?;
         }
         Ok(axes)
@@ -234,13 +264,16 @@ impl EmulatorConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.axes()?;
-        let check = |name: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && v >= lo && v <= hi {
+        let check = |name: &'static str, value: f64, lo: f64, hi: f64| {
+            if value.is_finite() && value >= lo && value <= hi {
                 Ok(())
             } else {
-                Err(ConfigError::Invalid(format!(
-                    "{name} must be within [{lo}, {hi}], got {v}"
-                )))
+                Err(ConfigError::OutOfRange {
+                    name,
+                    value,
+                    lo,
+                    hi,
+                })
             }
         };
         check("period_ms", self.period_ms, 0.05, 100.0)?;
@@ -250,27 +283,23 @@ impl EmulatorConfig {
         check("heartbeat_ms", self.heartbeat_ms, 1.0, 10_000.0)?;
         let ratio = self.period_ms / self.substep_ms;
         if (ratio - ratio.round()).abs() > 1e-9 {
-            return Err(ConfigError::Invalid(format!(
-                "period_ms ({}) must be a whole number of substep_ms ({})",
-                self.period_ms, self.substep_ms
-            )));
+            return Err(ConfigError::PeriodNotWholeSubsteps {
+                period_ms: self.period_ms,
+                substep_ms: self.substep_ms,
+            });
         }
         for d in &self.disturbances {
-            d.disturbance.validate().map_err(ConfigError::Invalid)?;
+            d.disturbance.validate()?;
             if let Some(a) = d.axis {
                 if a != 1 && a != 2 {
-                    return Err(ConfigError::Invalid(format!(
-                        "disturbance axis must be 1 or 2, got {a}"
-                    )));
+                    return Err(ConfigError::DisturbanceAxis(a));
                 }
             }
         }
-        self.faults.validate().map_err(ConfigError::Invalid)?;
+        self.faults.validate()?;
         for a in self.initial_angles_rad {
             if !a.is_finite() {
-                return Err(ConfigError::Invalid(format!(
-                    "initial angle must be finite, got {a}"
-                )));
+                return Err(ConfigError::InitialAngle(a));
             }
         }
         Ok(())
@@ -286,20 +315,25 @@ impl EmulatorConfig {
     }
 
     /// Parse a TOML configuration; the error is one line naming the place and the problem.
-    pub fn from_toml(text: &str) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| one_line_toml_error(&e))
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::from_toml(&e))
     }
 }
 
-/// A TOML error as one line: where, and what.
-pub fn one_line_toml_error(e: &toml::de::Error) -> String {
-    let first = e
-        .to_string()
-        .lines()
-        .next()
-        .unwrap_or("bad TOML")
-        .to_owned();
-    format!("{first} ({})", e.message())
+impl ConfigError {
+    /// A TOML error as one line: where (the first line of its report), and what.
+    pub fn from_toml(e: &toml::de::Error) -> Self {
+        let location = e
+            .to_string()
+            .lines()
+            .next()
+            .unwrap_or("bad TOML")
+            .to_owned();
+        ConfigError::Toml {
+            location,
+            message: e.message().to_owned(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -325,22 +359,68 @@ mod tests {
     }
 
     #[test]
-    fn bad_values_are_named() {
+    fn bad_values_are_named_with_the_offending_value() {
         let mut c = EmulatorConfig::default();
         c.axis1.tm = Some(-0.1);
+        let e = c.validate().unwrap_err();
         assert_eq!(
-            c.validate().unwrap_err().to_string(),
-            "axis 1: tm must be positive, got -0.1"
+            e,
+            ConfigError::Axis {
+                axis: 1,
+                problem: AxisParamError::NotPositive {
+                    name: "tm",
+                    value: -0.1
+                }
+            }
         );
+        assert_eq!(e.to_string(), "axis 1: tm must be positive, got -0.1");
         let c = EmulatorConfig {
             substep_ms: 0.3,
             ..Default::default()
         };
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("whole number"));
+        assert_eq!(
+            c.validate(),
+            Err(ConfigError::PeriodNotWholeSubsteps {
+                period_ms: 1.0,
+                substep_ms: 0.3
+            })
+        );
+        let c = EmulatorConfig {
+            watchdog_ms: 0.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::OutOfRange { name: "watchdog_ms", value, .. }) if value == 0.0
+        ));
+        let mut c = EmulatorConfig::default();
+        c.faults.drop_probability = 1.5;
+        assert_eq!(
+            c.validate(),
+            Err(ConfigError::Faults(FaultConfigError::Probability {
+                name: "drop_probability",
+                value: 1.5
+            }))
+        );
+    }
+
+    #[test]
+    fn a_config_written_before_newer_fields_still_reads() {
+        // As an old log's metadata stores it: only some fields, nested tables partial.
+        let old = r#"{"profile":"realistic","watchdog_ms":30.0,"axis2":{"tm":0.05},"faults":{"seed":3,"drop_probability":0.1}}"#;
+        let c: EmulatorConfig = serde_json::from_str(old).unwrap();
+        let mut expected = EmulatorConfig {
+            profile: "realistic".into(),
+            watchdog_ms: 30.0,
+            ..Default::default()
+        };
+        expected.axis2.tm = Some(0.05);
+        expected.faults.seed = 3;
+        expected.faults.drop_probability = 0.1;
+        assert_eq!(c, expected);
+        let from_toml =
+            EmulatorConfig::from_toml("[faults]\nseed = 3\ndrop_probability = 0.1\n").unwrap();
+        assert_eq!(from_toml.faults, expected.faults);
     }
 
     #[test]
@@ -368,7 +448,10 @@ volts = -0.1
             "[[disturbances]]\nkind = \"impulse\"\nstart_s = 1.0\nvolt = 0.2",
         )
         .unwrap_err();
-        assert!(bad.contains("volt"), "{bad}");
+        assert!(
+            matches!(&bad, ConfigError::Toml { message, .. } if message.contains("volt")),
+            "{bad}"
+        );
         let back: EmulatorConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
     }

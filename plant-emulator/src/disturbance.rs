@@ -1,6 +1,18 @@
 //! Input disturbances on a schedule, in volts at the motor input.
 
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A disturbance that cannot be scheduled, with the offending value.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum DisturbanceError {
+    #[error("disturbance {name} must be finite, got {value}")]
+    NotFinite { name: &'static str, value: f64 },
+    #[error("impulse end_s ({end_s}) must be after start_s ({start_s})")]
+    EmptyImpulse { start_s: f64, end_s: f64 },
+    #[error("sine freq_hz must be zero or positive, got {0}")]
+    NegativeFrequency(f64),
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -66,12 +78,12 @@ impl Disturbance {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
-        let finite = |name: &str, v: f64| {
-            if v.is_finite() {
+    pub fn validate(&self) -> Result<(), DisturbanceError> {
+        let finite = |name: &'static str, value: f64| {
+            if value.is_finite() {
                 Ok(())
             } else {
-                Err(format!("disturbance {name} must be finite, got {v}"))
+                Err(DisturbanceError::NotFinite { name, value })
             }
         };
         match *self {
@@ -84,9 +96,7 @@ impl Disturbance {
                 finite("end_s", end_s)?;
                 finite("volts", volts)?;
                 if end_s <= start_s {
-                    return Err(format!(
-                        "impulse end_s ({end_s}) must be after start_s ({start_s})"
-                    ));
+                    return Err(DisturbanceError::EmptyImpulse { start_s, end_s });
                 }
                 Ok(())
             }
@@ -104,9 +114,7 @@ impl Disturbance {
                 finite("amplitude_v", amplitude_v)?;
                 finite("phase_rad", phase_rad)?;
                 if !(freq_hz.is_finite() && freq_hz >= 0.0) {
-                    return Err(format!(
-                        "sine freq_hz must be zero or positive, got {freq_hz}"
-                    ));
+                    return Err(DisturbanceError::NegativeFrequency(freq_hz));
                 }
                 Ok(())
             }

@@ -6,6 +6,18 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use thiserror::Error;
+
+/// A fault configuration out of range, with the offending value.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FaultConfigError {
+    #[error("{name} must be within [0, 1], got {value}")]
+    Probability { name: &'static str, value: f64 },
+    #[error("delay_ms must be zero or positive, got {0}")]
+    NegativeDelay(f64),
+    #[error("encoder fault axis must be 0 or 1, got {0}")]
+    EncoderAxis(usize),
+}
 
 /// What to do to outgoing frames and encoders. Probabilities are per frame, in [0, 1].
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -39,23 +51,20 @@ pub struct FaultConfig {
 }
 
 impl FaultConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        for (name, p) in [
+    pub fn validate(&self) -> Result<(), FaultConfigError> {
+        for (name, value) in [
             ("drop_probability", self.drop_probability),
             ("duplicate_probability", self.duplicate_probability),
             ("corrupt_probability", self.corrupt_probability),
             ("delay_probability", self.delay_probability),
             ("replay_probability", self.replay_probability),
         ] {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(format!("{name} must be within [0, 1], got {p}"));
+            if !(0.0..=1.0).contains(&value) {
+                return Err(FaultConfigError::Probability { name, value });
             }
         }
         if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
-            return Err(format!(
-                "delay_ms must be zero or positive, got {}",
-                self.delay_ms
-            ));
+            return Err(FaultConfigError::NegativeDelay(self.delay_ms));
         }
         for (axis, _) in self
             .stuck_encoder
@@ -64,7 +73,7 @@ impl FaultConfig {
             .chain(self.jump_encoder.map(|(a, c, _)| (a, c)))
         {
             if axis > 1 {
-                return Err(format!("encoder fault axis must be 0 or 1, got {axis}"));
+                return Err(FaultConfigError::EncoderAxis(axis));
             }
         }
         Ok(())

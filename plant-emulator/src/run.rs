@@ -1,16 +1,30 @@
 //! The emulator's I/O loop: one bus, the clock, the MCAP log around the sans-IO node.
 
-use crate::config::{EmulatorConfig, Mode};
+use crate::config::{ConfigError, EmulatorConfig, Mode};
 use crate::node::EmulatorNode;
 use crate::truth::{TruthRecord, TRUTH_TOPIC};
 use bus::clock::{monotonic_ns, wall_ns};
-use bus::log::{EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
+use bus::log::{EventRecord, LogError, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
-use bus::{BusEvent, CanBus};
+use bus::{BusError, BusEvent, CanBus};
 use protocol::{id, CanFrame};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
+use thiserror::Error;
+
+/// Why a run stopped short.
+#[derive(Debug, Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error("cannot write the run's configuration or summary as JSON")]
+    Json(#[from] serde_json::Error),
+}
 
 /// Counters of a finished run.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -48,7 +62,7 @@ struct Io {
 }
 
 impl Io {
-    fn send_all(&mut self, frames: Vec<CanFrame>) -> anyhow::Result<()> {
+    fn send_all(&mut self, frames: Vec<CanFrame>) -> Result<(), RunError> {
         for f in frames {
             self.bus.send(&f)?;
             self.sent += 1;
@@ -56,7 +70,7 @@ impl Io {
         Ok(())
     }
 
-    fn log_node(&mut self, node: &mut EmulatorNode) -> anyhow::Result<()> {
+    fn log_node(&mut self, node: &mut EmulatorNode) -> Result<(), RunError> {
         let truth = node.drain_truth();
         let events = node.drain_events();
         if let Some((log, truth_ch, events_ch)) = &self.log {
@@ -81,7 +95,7 @@ impl Io {
 
 /// Run the emulator until a stop is requested ([`bus::shutdown`]) or `max_wall` passes.
 /// The bus should be opened without a receive filter, so foreign frames are counted too.
-pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> anyhow::Result<RunSummary> {
+pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunError> {
     let mut node = EmulatorNode::new(opts.config.clone())?;
     let mut io = match &opts.log {
         Some(path) => {
@@ -131,7 +145,7 @@ pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> anyhow::Result<RunSummary>
     result.and(logged).map(|()| summary)
 }
 
-fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> anyhow::Result<()> {
+fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> Result<(), RunError> {
     let start = monotonic_ns();
     let heartbeat_ns = (opts.config.heartbeat_ms * 1e6) as u64;
     let silence_ns = (opts.config.peer_silence_ms * 1e6) as u64;

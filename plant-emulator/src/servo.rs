@@ -7,6 +7,22 @@
 
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A physical parameter of an axis out of its range, with the offending value.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum AxisParamError {
+    #[error("{name} must be positive, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("coulomb_v must be zero or positive, got {0}")]
+    NegativeCoulomb(f64),
+    #[error("stops_rad must bracket the start pose (lower < 0 < upper), got ({lower}, {upper})")]
+    StopsDoNotBracketStart { lower: f64, upper: f64 },
+    #[error("counts_per_rev must be positive, got 0")]
+    NoCounts,
+    #[error("encoder_direction must be 1 or -1, got {0}")]
+    EncoderDirection(i8),
+}
 
 /// Physical parameters of one axis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -46,38 +62,30 @@ impl AxisParams {
         encoder_direction: 1,
     };
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), AxisParamError> {
         let positive = [
             ("km", self.km),
             ("tm", self.tm),
             ("saturation_v", self.saturation_v),
             ("amplifier_gain", self.amplifier_gain),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be positive, got {v}"));
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(AxisParamError::NotPositive { name, value });
             }
         }
         if !(self.coulomb_v.is_finite() && self.coulomb_v >= 0.0) {
-            return Err(format!(
-                "coulomb_v must be zero or positive, got {}",
-                self.coulomb_v
-            ));
+            return Err(AxisParamError::NegativeCoulomb(self.coulomb_v));
         }
-        let (lo, hi) = self.stops_rad;
-        if !(lo < 0.0 && hi > 0.0) {
-            return Err(format!(
-                "stops_rad must bracket the start pose (lower < 0 < upper), got ({lo}, {hi})"
-            ));
+        let (lower, upper) = self.stops_rad;
+        if !(lower < 0.0 && upper > 0.0) {
+            return Err(AxisParamError::StopsDoNotBracketStart { lower, upper });
         }
         if self.counts_per_rev == 0 {
-            return Err("counts_per_rev must be positive, got 0".into());
+            return Err(AxisParamError::NoCounts);
         }
         if self.encoder_direction != 1 && self.encoder_direction != -1 {
-            return Err(format!(
-                "encoder_direction must be 1 or -1, got {}",
-                self.encoder_direction
-            ));
+            return Err(AxisParamError::EncoderDirection(self.encoder_direction));
         }
         Ok(())
     }
