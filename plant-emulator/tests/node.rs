@@ -4,34 +4,11 @@
 use plant_emulator::config::{EmulatorConfig, Mode, ScheduledDisturbance};
 use plant_emulator::disturbance::Disturbance;
 use plant_emulator::EmulatorNode;
-use protocol::e2e::CounterSource;
-use protocol::messages::{ControlRequest, EStop, EStopReason, NodeControl};
-use protocol::{decode, encode, CanFrame, Command, Message, NodeState, Sync};
+use protocol::messages::{EStop, EStopReason};
+use protocol::{decode, CanFrame, Message, NodeState};
 
-/// A controller stand-in that numbers its frames properly.
-#[derive(Default)]
-struct Ctl {
-    alive: std::collections::BTreeMap<u16, CounterSource>,
-}
-
-impl Ctl {
-    fn frame(&mut self, m: Message) -> CanFrame {
-        let a = self.alive.entry(m.id()).or_default().next_value();
-        encode(&m, a)
-    }
-    fn sync(&mut self, cycle: u16) -> CanFrame {
-        self.frame(Message::Sync(Sync { cycle }))
-    }
-    fn command(&mut self, v: [f64; 2]) -> CanFrame {
-        self.frame(Message::Command(Command::from_volts(true, v)))
-    }
-    fn enable(&mut self) -> CanFrame {
-        self.frame(Message::NodeControl(NodeControl {
-            request: ControlRequest::Enable,
-            watchdog_ms: 0,
-        }))
-    }
-}
+mod common;
+use common::Ctl;
 
 fn feedback_counts(frames: &[CanFrame]) -> Option<[i16; 2]> {
     frames.iter().find_map(|f| match decode(f).ok()?.message {

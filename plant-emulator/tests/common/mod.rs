@@ -1,0 +1,42 @@
+//! A controller stand-in for the emulator's tests: frames numbered as a controller numbers them.
+
+use protocol::e2e::CounterSource;
+use protocol::messages::{ControlRequest, NodeControl};
+use protocol::{decode, encode, CanFrame, Command, Feedback, Message, Sync};
+
+#[derive(Default)]
+pub struct Ctl {
+    alive: std::collections::BTreeMap<u16, CounterSource>,
+}
+
+#[allow(dead_code)]
+impl Ctl {
+    pub fn frame(&mut self, m: Message) -> CanFrame {
+        let a = self.alive.entry(m.id()).or_default().next_value();
+        encode(&m, a)
+    }
+    pub fn sync(&mut self, cycle: u16) -> CanFrame {
+        self.frame(Message::Sync(Sync { cycle }))
+    }
+    pub fn command(&mut self, v: [f64; 2]) -> CanFrame {
+        self.frame(Message::Command(Command::from_volts(true, v)))
+    }
+    pub fn enable(&mut self) -> CanFrame {
+        self.frame(Message::NodeControl(NodeControl {
+            request: ControlRequest::Enable,
+            watchdog_ms: 0,
+        }))
+    }
+}
+
+/// The feedback frames among `frames`, decoded.
+#[allow(dead_code)]
+pub fn feedbacks(frames: &[CanFrame]) -> Vec<Feedback> {
+    frames
+        .iter()
+        .filter_map(|f| match decode(f).ok()?.message {
+            Message::Feedback(fb) => Some(fb),
+            _ => None,
+        })
+        .collect()
+}
