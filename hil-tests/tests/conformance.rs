@@ -47,16 +47,26 @@ fn the_emulator_passes_every_rule() {
 
 #[test]
 fn each_wrong_behaviour_fails_its_rule() {
-    for (flag, rule) in [
+    let watchdog = "the watchdog trips on silence and latches";
+    let estop = "an e-stop latches 0 V";
+    for (flag, rules) in [
+        ("--ignore-watchdog", vec![watchdog]),
+        ("--ignore-estop", vec![estop]),
         (
-            "--ignore-watchdog",
-            "the watchdog trips on silence and latches",
+            "--accept-bad-crc",
+            vec!["a frame with a bad CRC is not acted on"],
         ),
-        ("--ignore-estop", "an e-stop latches 0 V"),
-        ("--accept-bad-crc", "a frame with a bad CRC is not acted on"),
+        ("--flag-but-keep-driving", vec![watchdog, estop]),
     ] {
         let (ok, text) = check(&[flag]);
         assert!(!ok, "{flag}: {text}");
-        assert_eq!(failed_rules(&text), vec![rule.to_owned()], "{flag}: {text}");
+        assert_eq!(failed_rules(&text), rules, "{flag}: {text}");
+        if flag == "--flag-but-keep-driving" {
+            // The flags and the state say off: only the motion fails these rules.
+            for rule in rules {
+                let line = text.lines().find(|l| l.contains(rule)).unwrap();
+                assert!(line.contains("heartbeat flag: true"), "{line}");
+            }
+        }
     }
 }

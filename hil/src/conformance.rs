@@ -2,8 +2,13 @@
 //! new DAQ box. One pass/fail line per rule, with the figure measured.
 //!
 //! The checks drive the DAQ in real time (SYNC every period) and only ever command small
-//! voltages (±0.5 V for 50 ms), so a real bench is not put at risk; everything ends with 0 V,
-//! an e-stop and a disable.
+//! voltages (±0.5 V for some tens of ms), so a real bench is not put at risk; everything ends
+//! with 0 V, a disable and an e-stop.
+//!
+//! The safety rules (watchdog, e-stop) check behaviour, not only flags: the DAQ is driving
+//! when the trip comes, and the encoders must stand still once a few of the plant's time
+//! constants have passed since it, so a DAQ that reports the trip but keeps applying the
+//! voltage fails them.
 
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
@@ -158,6 +163,28 @@ impl Tester<'_> {
     fn latest_heartbeat(&self) -> Option<&Heartbeat> {
         self.heartbeats.last().map(|(_, h)| h)
     }
+
+    /// How far the shafts move over [`SETTLE_WINDOW_MS`] from `SETTLE_AFTER_TM` time constants
+    /// after `off_at_ns` (0 V commands until then and during it): the largest change of counts
+    /// between the first and the last answered cycle of the window; `None` with fewer than
+    /// two answers.
+    fn motion_after(&mut self, off_at_ns: u64) -> Result<Option<i32>> {
+        let from = off_at_ns + (SETTLE_AFTER_TM * SLOWEST_TM_S * 1e9) as u64;
+        while monotonic_ns() < from {
+            self.cycle(Some(zero()))?;
+        }
+        let end = from + (SETTLE_WINDOW_MS * 1e6) as u64;
+        let mut answered = vec![];
+        while monotonic_ns() < end {
+            answered.extend(self.cycle(Some(zero()))?.feedback.map(|f| f.counts));
+        }
+        Ok(match (answered.first(), answered.last()) {
+            (Some(a), Some(b)) if answered.len() >= 2 => (0..2)
+                .map(|i| (i32::from(b[i]) - i32::from(a[i])).abs())
+                .max(),
+            _ => None,
+        })
+    }
 }
 
 fn pct(mut v: Vec<u64>, p: f64) -> u64 {
@@ -170,6 +197,31 @@ fn pct(mut v: Vec<u64>, p: f64) -> u64 {
 
 fn zero() -> Command {
     Command::from_volts(true, [0.0, 0.0])
+}
+
+/// The slowest mechanical time constant of the plants checked: SRV02 units measure Tm up to
+/// 0.048 s with the pantograph's links on (pantograph-model.md §1).
+const SLOWEST_TM_S: f64 = 0.05;
+
+/// Once the outputs are off, the shafts coast down as e^(−t/Tm): from 5 Tm on, a shaft that was
+/// turning at ω0 = Km·0.5 V ≈ 0.77 rad/s covers at most ω0·Tm·e^−5 ≈ 0.0003 rad, under a
+/// count (4096 per revolution), in all the time after. Still driven at 0.5 V it covers
+/// ω0·0.1 s ≈ 0.077 rad ≈ 50 counts in the window.
+const SETTLE_AFTER_TM: f64 = 5.0;
+const SETTLE_WINDOW_MS: f64 = 100.0;
+/// A shaft at rest may still sit on a count boundary.
+const SETTLED_COUNTS: i32 = 1;
+
+/// 0.5 V on both axes, `sign` the way.
+fn drive(sign: f64) -> Command {
+    Command::from_volts(true, [0.5 * sign, 0.5 * sign])
+}
+
+/// The figure of a motion check: how far the shafts moved in the window, or why unknown.
+fn motion_figure(moved: Option<i32>) -> String {
+    moved.map_or("not measured (fewer than 2 answers)".to_owned(), |m| {
+        format!("{m} counts")
+    })
 }
 
 /// Run every check against the DAQ on `bus`.
@@ -342,10 +394,11 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         ),
     );
 
-    // 6. The watchdog trips on silence and latches.
+    // 6. The watchdog trips on silence, latches, and the shafts stop. The DAQ is driving
+    // (+0.5 V) when the commands stop, so outputs left on keep the shafts turning.
     t.enable(opts.watchdog_ms)?;
     for _ in 0..20 {
-        t.cycle(Some(zero()))?;
+        t.cycle(Some(drive(1.0)))?;
     }
     let silence_start = monotonic_ns();
     let mut tripped_after_ms = None;
@@ -355,6 +408,9 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
             tripped_after_ms = Some((monotonic_ns() - silence_start) as f64 / 1e6);
         }
     }
+    // Without a trip reported, the watchdog's own time stands for it.
+    let off_at =
+        silence_start + (tripped_after_ms.unwrap_or(f64::from(opts.watchdog_ms)) * 1e6) as u64;
     // Commands again: it must stay off until an explicit enable.
     let mut latched = true;
     for _ in 0..30 {
@@ -366,29 +422,42 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let hb_flag = t
         .latest_heartbeat()
         .is_some_and(|h| h.faults.watchdog_tripped);
+    let moved = t.motion_after(off_at)?;
+    // A DAQ that keeps driving is stopped here, not left running until the next rule.
+    t.send(Message::NodeControl(NodeControl {
+        request: ControlRequest::Disable,
+        watchdog_ms: 0,
+    }))?;
+    let stopped = moved.is_some_and(|m| m <= SETTLED_COUNTS);
     let wd = f64::from(opts.watchdog_ms);
     verdict(
         "the watchdog trips on silence and latches",
-        tripped_after_ms.is_some_and(|ms| ms <= 2.0 * wd + 2.0 * opts.period_ms) && latched && hb_flag,
+        tripped_after_ms.is_some_and(|ms| ms <= 2.0 * wd + 2.0 * opts.period_ms)
+            && latched
+            && hb_flag
+            && stopped,
         format!(
-            "outputs off {} after the last command (watchdog {wd} ms), latched: {latched}, heartbeat flag: {hb_flag}",
-            tripped_after_ms.map_or("never".to_owned(), |ms| format!("{ms:.1} ms"))
+            "outputs off {} after the last command (watchdog {wd} ms), latched: {latched}, heartbeat flag: {hb_flag}, shafts moved {} over {SETTLE_WINDOW_MS} ms from {SETTLE_AFTER_TM} Tm after",
+            tripped_after_ms.map_or("never".to_owned(), |ms| format!("{ms:.1} ms")),
+            motion_figure(moved)
         ),
     );
 
-    // 7. The e-stop latches.
+    // 7. The e-stop latches and the shafts stop. Driving the other way (−0.5 V) when it comes,
+    // and commanded so after it.
     t.enable(opts.watchdog_ms)?;
     for _ in 0..20 {
-        t.cycle(Some(zero()))?;
+        t.cycle(Some(drive(-1.0)))?;
     }
     t.send(Message::EStop(EStop {
         source: NodeId::Controller as u8,
         reason: EStopReason::Operator,
     }))?;
+    let estop_at = monotonic_ns();
     // Every answered cycle must show the outputs off (a late answer is not held against it).
     let (mut off, mut answered) = (0, 0);
     for _ in 0..30 {
-        if let Some(f) = t.cycle(Some(zero()))?.feedback {
+        if let Some(f) = t.cycle(Some(drive(-1.0)))?.feedback {
             answered += 1;
             if f.status.output_disabled {
                 off += 1;
@@ -400,14 +469,23 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let estop_flag = t
         .latest_heartbeat()
         .is_some_and(|h| h.faults.estop_latched && h.state == NodeState::Fault);
+    let moved = t.motion_after(estop_at)?;
+    let stopped = moved.is_some_and(|m| m <= SETTLED_COUNTS);
     verdict(
         "an e-stop latches 0 V",
-        answered >= 20 && off == answered && estop_flag,
-        format!("outputs off in {off} of {answered} answered cycles after the e-stop with commands going on, heartbeat flag: {estop_flag}"),
+        answered >= 20 && off == answered && estop_flag && stopped,
+        format!(
+            "outputs off in {off} of {answered} answered cycles after the e-stop with commands going on, heartbeat flag: {estop_flag}, shafts moved {} over {SETTLE_WINDOW_MS} ms from {SETTLE_AFTER_TM} Tm after",
+            motion_figure(moved)
+        ),
     );
 
-    // Leave it safe: 0 V, e-stop, disabled.
+    // Leave it safe: 0 V, disabled, e-stop.
     t.send(Message::Command(Command::zero()))?;
+    t.send(Message::NodeControl(NodeControl {
+        request: ControlRequest::Disable,
+        watchdog_ms: 0,
+    }))?;
     t.send(Message::EStop(EStop {
         source: NodeId::Controller as u8,
         reason: EStopReason::Shutdown,

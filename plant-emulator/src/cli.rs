@@ -111,6 +111,10 @@ struct Cli {
     /// Deliberately wrong DAQ: frames with a bad CRC are acted on.
     #[arg(long)]
     accept_bad_crc: bool,
+    /// Deliberately wrong DAQ: a watchdog trip or an e-stop is reported (flags, state) but the
+    /// last command keeps driving the outputs.
+    #[arg(long)]
+    flag_but_keep_driving: bool,
     /// Stop after this many seconds of wall time (default: until SIGINT/SIGTERM).
     #[arg(long)]
     max_seconds: Option<f64>,
@@ -164,6 +168,7 @@ fn config(cli: &Cli) -> Result<EmulatorConfig, CliError> {
     c.faults.ignore_watchdog |= cli.ignore_watchdog;
     c.faults.ignore_estop |= cli.ignore_estop;
     c.faults.accept_bad_crc |= cli.accept_bad_crc;
+    c.faults.flag_but_keep_driving |= cli.flag_but_keep_driving;
     c.validate()?;
     Ok(c)
 }

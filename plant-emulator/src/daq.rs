@@ -185,9 +185,16 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             && !self.estop_latched
     }
 
+    /// Whether the command reaches the outputs: when enabled, and with the
+    /// `flag_but_keep_driving` fault also after a trip or an e-stop (which then leave the
+    /// command in place).
+    fn outputs_driven(&self) -> bool {
+        self.output_enabled() || (self.faults.config().flag_but_keep_driving && self.command.enable)
+    }
+
     /// The voltages at the outputs now.
     fn output_volts(&self) -> [f64; 2] {
-        if self.output_enabled() {
+        if self.outputs_driven() {
             self.command.volts()
         } else {
             [0.0, 0.0]
@@ -286,11 +293,19 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         let first = !self.watchdog_tripped;
         self.watchdog_tripped = true;
         self.state = NodeState::Fault;
-        self.command = Command::zero();
+        self.drop_command();
         if first {
             self.event(kind, detail);
             self.record_truth();
             self.push_heartbeat();
+        }
+    }
+
+    /// On a trip or an e-stop: the command is void (kept, and still driving, under the
+    /// deliberately wrong `flag_but_keep_driving`).
+    fn drop_command(&mut self) {
+        if !self.faults.config().flag_but_keep_driving {
+            self.command = Command::zero();
         }
     }
 
@@ -401,7 +416,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
                 let first = !self.estop_latched;
                 self.estop_latched = true;
                 self.state = NodeState::Fault;
-                self.command = Command::zero();
+                self.drop_command();
                 if first {
                     self.event(
                         "estop_latched",
@@ -513,8 +528,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     fn record_truth_with(&mut self, counts: [i16; 2]) {
         let enabled = self.output_enabled();
+        let driven = self.outputs_driven();
         let plant = self.plant.truth();
-        let when_enabled = |v: [f64; 2]| if enabled { v.to_vec() } else { vec![0.0, 0.0] };
+        let when_driven = |v: [f64; 2]| if driven { v.to_vec() } else { vec![0.0, 0.0] };
         let rec = TruthRecord {
             time_s: self.now_ns as f64 / 1e9,
             cycle: self
@@ -523,8 +539,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             theta_rad: plant.theta_rad.to_vec(),
             omega_rad_s: plant.omega_rad_s.to_vec(),
             command_v: self.output_volts().to_vec(),
-            applied_v: when_enabled(plant.applied_v),
-            effective_v: when_enabled(plant.effective_v),
+            applied_v: when_driven(plant.applied_v),
+            effective_v: when_driven(plant.effective_v),
             disturbance_v: plant.disturbance_v.to_vec(),
             counts: counts.iter().map(|&c| i32::from(c)).collect(),
             output_enabled: enabled,

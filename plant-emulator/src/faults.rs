@@ -48,6 +48,10 @@ pub struct FaultConfig {
     pub ignore_estop: bool,
     /// Deliberately wrong: frames with a bad CRC are acted on.
     pub accept_bad_crc: bool,
+    /// Deliberately wrong: a watchdog trip or an e-stop sets the flags and the `Fault` state
+    /// as it should, but the last command keeps driving the outputs.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub flag_but_keep_driving: bool,
 }
 
 impl FaultConfig {

@@ -14,8 +14,8 @@
 use crate::faults::FaultConfig;
 use protocol::messages::{ControlRequest, FeedbackStatus, PROTOCOL_VERSION};
 use protocol::{
-    encode, CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat,
-    Message, NodeId, NodeState, Receiver, RxError, SkipPolicy,
+    encode, CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat, Message,
+    NodeId, NodeState, Receiver, RxError, SkipPolicy,
 };
 use std::collections::BTreeMap;
 
@@ -23,16 +23,23 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DaqInput {
     /// The controller's SYNC, numbered by a 16-bit wrapping cycle.
-    Sync { cycle: u16 },
+    Sync {
+        cycle: u16,
+    },
     Command(Command),
     /// Enable or disable the outputs (or neither); `watchdog_ms` sets the command watchdog.
     Control {
         request: ControlRequest,
         watchdog_ms: Option<u16>,
     },
-    EStop { source: u8, reason: EStopReason },
+    EStop {
+        source: u8,
+        reason: EStopReason,
+    },
     /// A valid frame no DAQ acts on, e.g. another DAQ's feedback: counted as ignored.
-    Foreign { reason: &'static str },
+    Foreign {
+        reason: &'static str,
+    },
 }
 
 /// What a heartbeat tells of the DAQ; the profile adds what only it knows (its receive errors).

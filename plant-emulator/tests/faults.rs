@@ -48,7 +48,11 @@ fn a_stuck_encoder_repeats_its_count_from_the_given_cycle_on() {
         "the shaft moves on after the fault's cycle, or the test shows nothing"
     );
     for k in 0..CYCLES as usize {
-        let expected = if k < from { clean[k][0] } else { clean[from][0] };
+        let expected = if k < from {
+            clean[k][0]
+        } else {
+            clean[from][0]
+        };
         assert_eq!(stuck[k][0], expected, "axis 1, cycle {k}");
         assert_eq!(stuck[k][1], clean[k][1], "axis 2 is not faulted, cycle {k}");
     }
@@ -69,7 +73,10 @@ fn a_jumping_encoder_is_offset_by_the_given_counts_from_the_given_cycle_on() {
             i32::from(clean[k][1]) + offset,
             "axis 2, cycle {k}"
         );
-        assert_eq!(jumped[k][0], clean[k][0], "axis 1 is not faulted, cycle {k}");
+        assert_eq!(
+            jumped[k][0], clean[k][0],
+            "axis 1 is not faulted, cycle {k}"
+        );
     }
 }
 
@@ -95,12 +102,19 @@ fn a_delayed_feedback_goes_out_delay_ms_of_node_time_later() {
     let sync_at = 10_000_000;
     let due = sync_at + 3_000_000;
     assert!(feedbacks(&n.on_frame(&c.sync(7), sync_at)).is_empty());
-    assert_eq!(n.next_deadline_ns(), due, "the I/O loop wakes when it is due");
+    assert_eq!(
+        n.next_deadline_ns(),
+        due,
+        "the I/O loop wakes when it is due"
+    );
     assert!(feedbacks(&n.on_tick(due - 1)).is_empty(), "not before");
     let released = feedbacks(&n.on_tick(due));
     assert_eq!(released.len(), 1);
     assert_eq!(released[0].sync_echo, 7);
-    assert!(feedbacks(&n.on_tick(due + 5_000_000)).is_empty(), "sent once");
+    assert!(
+        feedbacks(&n.on_tick(due + 5_000_000)).is_empty(),
+        "sent once"
+    );
 }
 
 #[test]

@@ -247,3 +247,53 @@ fn realtime_mode_integrates_to_the_time_it_is_given() {
         n.axes()[0].theta
     );
 }
+
+#[test]
+fn the_flag_but_keep_driving_fault_reports_a_trip_and_keeps_the_voltage_on() {
+    let mut cfg = EmulatorConfig::default();
+    cfg.faults.flag_but_keep_driving = true;
+    let mut n = EmulatorNode::new(cfg).unwrap();
+    n.startup();
+    let mut c = Ctl::default();
+    n.on_frame(&c.sync(0), 0);
+    n.on_frame(&c.enable(), 0);
+    for k in 1..=10u16 {
+        n.on_frame(&c.command([1.0, 1.0]), 0);
+        n.on_frame(&c.sync(k), 0);
+    }
+    // Silence: the 20 ms watchdog is due at 29 ms.
+    let mut last = vec![];
+    for k in 11..=60u16 {
+        last = n.on_frame(&c.sync(k), 0);
+    }
+    assert_eq!(n.state(), NodeState::Fault);
+    assert!(!n.output_enabled());
+    let fb = common::feedbacks(&last);
+    assert!(fb[0].status.output_disabled, "the flag says off");
+    let truth = n.drain_truth();
+    let after: Vec<_> = truth.iter().filter(|t| t.time_s > 0.0290001).collect();
+    assert!(!after.is_empty());
+    // Nominal amplifier: gain 1, no saturation at 1 V.
+    assert!(after
+        .iter()
+        .all(|t| t.watchdog_tripped && !t.output_enabled && t.applied_v == [1.0, 1.0]));
+    assert!(
+        after.last().unwrap().omega_rad_s[0] > after[0].omega_rad_s[0],
+        "the shaft keeps speeding up towards Km·1 V"
+    );
+    // An e-stop the same: flagged, still driving.
+    n.on_frame(&c.enable(), 0);
+    n.on_frame(&c.command([1.0, 1.0]), 0);
+    n.on_frame(
+        &c.frame(Message::EStop(EStop {
+            source: 1,
+            reason: EStopReason::Operator,
+        })),
+        0,
+    );
+    n.on_frame(&c.sync(61), 0);
+    let t = n.drain_truth();
+    let t = t.last().unwrap();
+    assert!(t.estop_latched && !t.output_enabled);
+    assert_eq!(t.applied_v, vec![1.0, 1.0]);
+}
