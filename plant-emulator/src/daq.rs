@@ -554,3 +554,83 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         self.truth.push(rec);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{Advanced, EncoderReading, PlantTruth};
+    use crate::profile::NativeProfile;
+    use protocol::messages::NodeControl;
+    use protocol::{encode, Message, Sync};
+
+    /// A plant that only records the voltages it was given, per sub-step.
+    #[derive(Default)]
+    struct VoltsRecorder {
+        volts: Vec<(u64, [f64; 2])>,
+    }
+
+    impl Plant for VoltsRecorder {
+        fn advance(&mut self, from_ns: u64, _dt_ns: u64, volts: [f64; 2]) -> Advanced {
+            self.volts.push((from_ns, volts));
+            Advanced::default()
+        }
+        fn encoder_counts(&self) -> [EncoderReading; 2] {
+            [EncoderReading {
+                counts: 0,
+                clamped: false,
+            }; 2]
+        }
+        fn at_stop(&self) -> [bool; 2] {
+            [false; 2]
+        }
+        fn truth(&self) -> PlantTruth {
+            PlantTruth {
+                theta_rad: [0.0; 2],
+                omega_rad_s: [0.0; 2],
+                applied_v: [0.0; 2],
+                effective_v: [0.0; 2],
+                disturbance_v: [0.0; 2],
+                at_stop: [false; 2],
+            }
+        }
+        fn describe(&self) -> String {
+            "a voltage recorder".into()
+        }
+    }
+
+    #[test]
+    fn the_state_machine_drives_any_plant_and_the_watchdog_takes_the_voltage_off_it() {
+        let timing = DaqTiming {
+            mode: Mode::Lockstep,
+            period_ns: 1_000_000,
+            substep_ns: 500_000,
+            watchdog_ns: 5_000_000,
+            heartbeat_ns: 100_000_000,
+        };
+        let faults = FaultConfig::default();
+        let wire = NativeProfile::new(&faults);
+        let mut n = DaqNode::with_parts(timing, faults, VoltsRecorder::default(), wire);
+        n.startup();
+        let enable = Message::NodeControl(NodeControl {
+            request: ControlRequest::Enable,
+            watchdog_ms: 0,
+        });
+        n.on_frame(&encode(&Message::Sync(Sync { cycle: 0 }), 0), 0);
+        n.on_frame(&encode(&enable, 0), 0);
+        n.on_frame(
+            &encode(&Message::Command(Command::from_volts(true, [1.5, -2.0])), 0),
+            0,
+        );
+        // Silence from here: the command holds for the 5 ms watchdog, then 0 V.
+        for k in 1..=10u16 {
+            n.on_frame(&encode(&Message::Sync(Sync { cycle: k }), k as u8), 0);
+        }
+        assert_eq!(n.state(), NodeState::Fault);
+        let volts = &n.plant().volts;
+        assert_eq!(volts.len(), 20, "two sub-steps per period");
+        for &(t, v) in volts {
+            let expected = if t < 5_000_000 { [1.5, -2.0] } else { [0.0; 2] };
+            assert_eq!(v, expected, "at {t} ns");
+        }
+    }
+}
