@@ -2,10 +2,11 @@
 //! or a real DAQ.
 
 use crate::config::{ControllerConfig, ErrorAngle, Mode};
+use crate::daq::{DaqProfile, NativeProfile};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind};
-use crate::run::{run, RunError, RunOptions, RECEIVE_IDS};
+use crate::run::{run, RunError, RunOptions};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use clap::Parser;
@@ -197,7 +198,8 @@ where
         print!("{}", toml::to_string(&cfg).expect("config serialises"));
         return 0;
     }
-    let bus = match spec.open(&RECEIVE_IDS) {
+    // The kernel filters the rest on SocketCAN.
+    let bus = match spec.open(&NativeProfile::new().receive_ids()) {
         Ok(b) => cli.busy_poll.wrap(b),
         Err(e) => {
             eprintln!("controller: {:#}", anyhow!(e));

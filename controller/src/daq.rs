@@ -38,6 +38,16 @@ pub struct DaqStatus {
     pub latched_fault: Option<String>,
 }
 
+/// What a frame the controller sent was, for re-simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SentKind {
+    /// The start of a control cycle.
+    Sync,
+    /// The outputs driven (a cycle's command, or the 0 V of a stop or finish).
+    Command,
+    Other,
+}
+
 /// What the controller says of itself in its own heartbeat.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ControllerHealth {
@@ -95,6 +105,8 @@ pub trait DaqProfile {
     fn stats(&self) -> LinkStats;
     /// How often the controller's heartbeat goes out, ns.
     fn heartbeat_period_ns(&self) -> u64;
+    /// What a frame this profile sends is.
+    fn sent_kind(&self, frame: &CanFrame) -> SentKind;
 }
 
 /// The pantograph protocol of protocol/README.md: SYNC 0x080, one command and one feedback
@@ -259,5 +271,13 @@ impl DaqProfile for NativeProfile {
 
     fn heartbeat_period_ns(&self) -> u64 {
         protocol::messages::HEARTBEAT_PERIOD_NS
+    }
+
+    fn sent_kind(&self, frame: &CanFrame) -> SentKind {
+        match frame.id() {
+            id::SYNC => SentKind::Sync,
+            id::COMMAND => SentKind::Command,
+            _ => SentKind::Other,
+        }
     }
 }

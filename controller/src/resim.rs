@@ -1,7 +1,8 @@
 //! Re-simulation, sans-IO: the frames of a controller log, in the order the controller saw
-//! them, go through a fresh [`ControllerNode`]; every command it sends must equal the logged
-//! one bit for bit. The node is the one that ran: start-up, feedback matching, heartbeats,
-//! DAQ faults and e-stops, stops and the finish are decided by the same code.
+//! them, go through a fresh [`ControllerNode`]; every command frame it sends must equal the
+//! logged one byte for byte (volts, enable, alive counter and CRC). The node is the one that
+//! ran: start-up, feedback matching, heartbeats, DAQ faults and e-stops, stops and the finish
+//! are decided by the same code, over the same DAQ profile.
 //!
 //! The log gives the decisions that hung on the wall clock (a measurement that came too late
 //! is logged after the command sent without it), so the clock passed to the node is the log's
@@ -9,9 +10,10 @@
 //! computed means the measurement's wait ran out.
 
 use crate::config::ControllerConfig;
+use crate::daq::{DaqProfile, NativeProfile, SentKind};
 use crate::error::ConfigError;
 use crate::node::{ControllerNode, Effects, Wake};
-use protocol::{decode, CanFrame, Command, Message};
+use protocol::CanFrame;
 use std::collections::VecDeque;
 
 /// How a re-simulation went.
@@ -19,29 +21,37 @@ use std::collections::VecDeque;
 pub enum Verdict {
     /// Every logged command was reproduced.
     Identical { cycles: u64, commands: u64 },
-    /// The first command that differs, in cycle `cycle`.
+    /// The first command frame that differs, in cycle `cycle`; none re-simulated: the node
+    /// sent no command there.
     Diverged {
         cycle: u64,
-        logged: Command,
-        resimulated: Option<Command>,
+        logged: CanFrame,
+        resimulated: Option<CanFrame>,
     },
 }
 
 /// Feeds a logged run through a fresh node.
 #[derive(Debug)]
-pub struct Resimulator {
-    node: ControllerNode,
+pub struct Resimulator<P: DaqProfile = NativeProfile> {
+    node: ControllerNode<P>,
     fx: Effects,
-    /// Commands the node sent that the log has not shown yet, with their cycle.
-    sent: VecDeque<(u64, Command)>,
+    /// Command frames the node sent that the log has not shown yet, with their cycle.
+    sent: VecDeque<(u64, CanFrame)>,
     commands: u64,
     now_ns: u64,
     verdict: Option<Verdict>,
 }
 
-impl Resimulator {
-    pub fn new(cfg: ControllerConfig) -> Result<Self, ConfigError> {
-        let mut node = ControllerNode::native(cfg)?;
+impl Resimulator<NativeProfile> {
+    /// A re-simulation of a log of the native protocol.
+    pub fn native(cfg: ControllerConfig) -> Result<Self, ConfigError> {
+        Self::new(cfg, NativeProfile::new())
+    }
+}
+
+impl<P: DaqProfile> Resimulator<P> {
+    pub fn new(cfg: ControllerConfig, profile: P) -> Result<Self, ConfigError> {
+        let mut node = ControllerNode::new(cfg, profile)?;
         let mut fx = Effects::default();
         node.start(0, &mut fx);
         let mut r = Self {
@@ -73,9 +83,8 @@ impl Resimulator {
             self.collect();
             return;
         }
-        let Ok(d) = decode(frame) else { return };
-        match d.message {
-            Message::Sync(_) => {
+        match self.node.profile().sent_kind(frame) {
+            SentKind::Sync => {
                 // The logged controller sent its next SYNC: it is due for the node too.
                 if let Wake::Sleep { until_ns } = self.node.wake() {
                     self.now_ns = self.now_ns.max(until_ns);
@@ -83,7 +92,7 @@ impl Resimulator {
                     self.collect();
                 }
             }
-            Message::Command(logged) => {
+            SentKind::Command => {
                 if self.sent.is_empty() {
                     // Sent without a measurement: the node's wait runs out too.
                     if let Wake::Listen { until_ns } = self.node.wake() {
@@ -94,34 +103,35 @@ impl Resimulator {
                 }
                 let cycle = self.node.cycle();
                 match self.sent.pop_front() {
-                    Some((_, mine)) if mine == logged => self.commands += 1,
+                    Some((_, mine)) if mine == *frame => self.commands += 1,
                     Some((k, mine)) => {
                         self.verdict = Some(Verdict::Diverged {
                             cycle: k,
-                            logged,
+                            logged: *frame,
                             resimulated: Some(mine),
                         })
                     }
                     None => {
                         self.verdict = Some(Verdict::Diverged {
                             cycle,
-                            logged,
+                            logged: *frame,
                             resimulated: None,
                         })
                     }
                 }
             }
-            _ => {}
+            SentKind::Other => {}
         }
     }
 
-    /// Take the node's commands; complete a computed cycle as sent.
+    /// Take the node's command frames; complete a computed cycle as sent.
     fn collect(&mut self) {
         loop {
             let cycle = self.node.cycle();
+            let profile = self.node.profile();
             for f in self.fx.frames.drain(..) {
-                if let Ok(Message::Command(c)) = decode(&f).map(|d| d.message) {
-                    self.sent.push_back((cycle, c));
+                if profile.sent_kind(&f) == SentKind::Command {
+                    self.sent.push_back((cycle, f));
                 }
             }
             self.fx.events.clear();

@@ -6,6 +6,7 @@
 //! sends the next SYNC as soon as a cycle is done.
 
 use crate::config::{ControllerConfig, Mode};
+use crate::daq::{DaqProfile, NativeProfile};
 use crate::error::ConfigError;
 use crate::kinematics::GuardError;
 use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
@@ -14,7 +15,7 @@ use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
-use protocol::{id, EStopReason};
+use protocol::EStopReason;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -128,7 +129,17 @@ pub fn run_with(
     bus: Box<dyn CanBus>,
     stop: &dyn StopRequest,
 ) -> Result<RunSummary, RunError> {
-    let node = ControllerNode::native(opts.config.clone())?;
+    run_profile(opts, NativeProfile::new(), bus, stop)
+}
+
+/// [`run_with`] over any DAQ profile.
+pub fn run_profile<P: DaqProfile + Send>(
+    opts: RunOptions,
+    profile: P,
+    bus: Box<dyn CanBus>,
+    stop: &dyn StopRequest,
+) -> Result<RunSummary, RunError> {
+    let node = ControllerNode::new(opts.config.clone(), profile)?;
     opts.config.check_motion()?;
     let (mut bus, log): (Box<dyn CanBus>, Option<Log>) = match &opts.log {
         Some(path) => {
@@ -211,8 +222,8 @@ fn set_realtime(priority: Option<i32>) {
 
 /// The one loop of the controller: it asks the node what to do next, does the I/O and the
 /// waiting, and hands the node frames and the time.
-fn drive(
-    mut node: ControllerNode,
+fn drive<P: DaqProfile>(
+    mut node: ControllerNode<P>,
     bus: &mut dyn CanBus,
     log: Option<&Log>,
     stop: &dyn StopRequest,
@@ -319,7 +330,3 @@ fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&Log>) -> Result<()
     }
     Ok(())
 }
-
-/// Every frame the controller needs to hear on the native protocol (the kernel filters the
-/// rest on SocketCAN).
-pub const RECEIVE_IDS: [u16; 3] = [id::ESTOP, id::FEEDBACK, id::HEARTBEAT_DAQ];

@@ -196,10 +196,23 @@ pub enum Resim {
     },
     Diverged {
         cycle: u64,
-        logged: [i16; 2],
+        /// The command as logged, in words.
+        logged: String,
         /// None: the re-simulated controller sent no command there.
-        resimulated: Option<[i16; 2]>,
+        resimulated: Option<String>,
     },
+}
+
+/// A command frame in words: its millivolts and enable when it decodes, else its bytes.
+fn describe(frame: &CanFrame) -> String {
+    match protocol::decode(frame).map(|d| d.message) {
+        Ok(protocol::Message::Command(c)) => format!(
+            "{:?} mV{}",
+            c.millivolts,
+            if c.enable { "" } else { " (disabled)" }
+        ),
+        _ => format!("{frame}"),
+    }
 }
 
 /// Feed the frames of the controller log at `path`, in the order the controller saw them, to
@@ -208,7 +221,7 @@ pub enum Resim {
 pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
     let mut sim =
-        Resimulator::new(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
+        Resimulator::native(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let summary = scan_frames(path, |_, f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             if !sim.diverged() {
@@ -229,8 +242,8 @@ pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
             resimulated,
         } => Resim::Diverged {
             cycle,
-            logged: logged.millivolts,
-            resimulated: resimulated.map(|c| c.millivolts),
+            logged: describe(&logged),
+            resimulated: resimulated.as_ref().map(describe),
         },
     })
 }

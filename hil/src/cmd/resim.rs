@@ -24,9 +24,8 @@ pub fn run(args: Args) -> Result<i32> {
             resimulated,
         } => {
             println!(
-                "resim: commands diverge first at cycle {cycle}: logged {:?} mV, re-simulated {}",
-                logged,
-                resimulated.map_or("no command".into(), |m| format!("{m:?} mV"))
+                "resim: commands diverge first at cycle {cycle}: logged {logged}, re-simulated {}",
+                resimulated.as_deref().unwrap_or("no command")
             );
             Ok(1)
         }
