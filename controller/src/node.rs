@@ -470,3 +470,191 @@ impl<P: DaqProfile> ControllerNode<P> {
         &self.out.record
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::messages::{FeedbackStatus, Heartbeat, PROTOCOL_VERSION};
+    use protocol::{decode, encode, FaultBits, Feedback, Message, NodeId, NodeState};
+
+    fn daq_heartbeat(state: NodeState, alive: u8) -> CanFrame {
+        encode(
+            &Message::Heartbeat(Heartbeat {
+                node: NodeId::Daq,
+                state,
+                faults: FaultBits::default(),
+                rejected_frames: 0,
+                protocol_version: PROTOCOL_VERSION,
+            }),
+            alive,
+        )
+    }
+
+    fn feedback(cycle: u64, counts: [i16; 2]) -> CanFrame {
+        encode(
+            &Message::Feedback(Feedback {
+                sync_echo: cycle as u8,
+                counts,
+                status: FeedbackStatus::default(),
+            }),
+            cycle as u8,
+        )
+    }
+
+    fn messages(fx: &mut Effects) -> Vec<Message> {
+        fx.frames
+            .drain(..)
+            .map(|f| decode(&f).unwrap().message)
+            .collect()
+    }
+
+    fn realtime(duration_s: f64) -> ControllerConfig {
+        ControllerConfig {
+            mode: Mode::Realtime,
+            duration_s,
+            ..Default::default()
+        }
+    }
+
+    /// A node through start-up at time 0 (ms = 1e6 ns); the first SYNC is due at 1 ms.
+    fn started(cfg: ControllerConfig) -> (ControllerNode, Effects) {
+        let mut node = ControllerNode::native(cfg).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        assert!(matches!(messages(&mut fx)[..], [Message::Heartbeat(_)]));
+        node.on_frame(0, &daq_heartbeat(NodeState::Ready, 0), &mut fx);
+        assert!(matches!(messages(&mut fx)[..], [Message::NodeControl(_)]));
+        node.on_frame(0, &daq_heartbeat(NodeState::Operational, 1), &mut fx);
+        assert_eq!(fx.events[0].kind, "started");
+        (node, fx)
+    }
+
+    #[test]
+    fn a_real_time_cycle_is_sync_then_measurement_then_command_on_its_deadlines() {
+        let (mut node, mut fx) = started(realtime(1.0));
+        assert_eq!(
+            node.wake(),
+            Wake::Sleep {
+                until_ns: 1_000_000
+            }
+        );
+        // Too early: nothing happens.
+        node.on_time(999_999, &mut fx);
+        assert!(fx.frames.is_empty());
+        node.on_time(1_000_000, &mut fx);
+        assert!(matches!(messages(&mut fx)[..], [Message::Sync(s)] if s.cycle == 0));
+        // The measurement may come until half a period after the SYNC.
+        assert_eq!(
+            node.wake(),
+            Wake::Listen {
+                until_ns: 1_500_000
+            }
+        );
+        node.on_frame(1_100_000, &feedback(0, [0, 0]), &mut fx);
+        assert!(fx.cycle_done);
+        assert!(matches!(messages(&mut fx)[..], [Message::Command(c)] if c.enable));
+        let r = node.cycle_sent(1_120_000, &mut fx).clone();
+        assert_eq!(
+            (r.sync_to_feedback_ns, r.sync_to_command_ns, r.compute_ns),
+            (100_000, 120_000, 20_000)
+        );
+        assert!(!r.deadline_missed);
+        // The next SYNC on the absolute grid, not a period after this one's end.
+        assert_eq!(
+            node.wake(),
+            Wake::Sleep {
+                until_ns: 2_000_000
+            }
+        );
+    }
+
+    #[test]
+    fn a_missing_measurement_computes_at_the_deadline_and_five_stop_the_run() {
+        let (mut node, mut fx) = started(realtime(1.0));
+        for k in 0..5u64 {
+            let sync_at = (k + 1) * 1_000_000;
+            node.on_time(sync_at, &mut fx);
+            fx.frames.clear();
+            node.on_time(sync_at + 500_000, &mut fx);
+            assert!(fx.cycle_done, "cycle {k} computed at its deadline");
+            fx.cycle_done = false;
+            let r = node.cycle_sent(sync_at + 500_000, &mut fx);
+            assert!(!r.feedback_valid);
+        }
+        match node.outcome() {
+            Some(Outcome::SafetyStop { cycle: 4, stop }) => {
+                assert_eq!(stop.reason, EStopReason::StaleFeedback)
+            }
+            other => panic!("expected a stale-feedback stop at cycle 4, got {other:?}"),
+        }
+        // 0 V and the e-stop follow the zero command.
+        assert!(matches!(
+            messages(&mut fx)[..],
+            [Message::Command(_), Message::Command(c), Message::EStop(_)] if !c.enable
+        ));
+        assert_eq!(node.wake(), Wake::Done);
+        assert_eq!(node.summary().feedback_missing, 5);
+    }
+
+    #[test]
+    fn an_estop_from_the_daq_while_waiting_wins_over_the_law() {
+        let (mut node, mut fx) = started(ControllerConfig::default());
+        node.on_time(0, &mut fx);
+        fx.frames.clear();
+        let estop = encode(
+            &Message::EStop(protocol::messages::EStop {
+                source: NodeId::Daq as u8,
+                reason: EStopReason::Operator,
+            }),
+            0,
+        );
+        node.on_frame(10, &estop, &mut fx);
+        node.on_frame(20, &feedback(0, [0, 0]), &mut fx);
+        assert!(
+            matches!(messages(&mut fx)[..], [Message::Command(c)] if !c.enable && c.millivolts == [0, 0])
+        );
+        node.cycle_sent(30, &mut fx);
+        assert!(matches!(
+            node.outcome(),
+            Some(Outcome::SafetyStop { cycle: 0, stop }) if stop.reason == EStopReason::PeerFault
+        ));
+    }
+
+    #[test]
+    fn no_daq_within_the_startup_time_ends_without_a_cycle() {
+        let mut node = ControllerNode::native(ControllerConfig::default()).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        let until = (ControllerConfig::default().safety.startup_timeout_ms * 1e6) as u64;
+        assert_eq!(node.wake(), Wake::Listen { until_ns: until });
+        node.on_time(until - 1, &mut fx);
+        assert_eq!(node.outcome(), None);
+        node.on_time(until, &mut fx);
+        assert!(matches!(node.outcome(), Some(Outcome::NoDaq { .. })));
+        assert_eq!(node.summary().cycles, 0);
+    }
+
+    #[test]
+    fn lock_step_sends_the_next_sync_as_soon_as_the_cycle_is_sent_and_finishes_cleanly() {
+        let (mut node, mut fx) = started(ControllerConfig {
+            duration_s: 0.002,
+            ..Default::default()
+        });
+        for k in 0..2u64 {
+            let t = 1000 * k;
+            assert_eq!(node.wake(), Wake::Sleep { until_ns: t });
+            node.on_time(t, &mut fx);
+            fx.frames.clear();
+            node.on_frame(t + 10, &feedback(k, [0, 0]), &mut fx);
+            fx.frames.clear();
+            fx.cycle_done = false;
+            node.cycle_sent(t + 1000, &mut fx);
+        }
+        assert_eq!(node.outcome(), Some(&Outcome::Finished));
+        assert!(matches!(
+            messages(&mut fx)[..],
+            [Message::Command(c), Message::NodeControl(nc)]
+                if !c.enable && nc.request == protocol::ControlRequest::Disable
+        ));
+    }
+}
