@@ -1,8 +1,6 @@
 //! Bus load of the frame plan: bits per classic CAN frame with and without stuffing, and the
 //! share of a bus a loop rate takes.
 
-use crate::messages::{layout, HEARTBEAT_PERIOD_NS};
-
 /// Bits of a classic data frame with an 11-bit ID and `len` data bytes, without stuffing:
 /// SOF 1, ID 11, RTR 1, IDE 1, r0 1, DLC 4, data 8·len, CRC 15, CRC delimiter 1, ACK 2,
 /// EOF 7, intermission 3 = 47 + 8·len.
@@ -28,10 +26,11 @@ pub struct PlannedFrame {
 
 /// The loop's frames at `loop_hz`: SYNC, command and feedback once per cycle, and both nodes'
 /// heartbeats at their nominal rate.
-pub fn frame_plan(loop_hz: f64) -> Vec<PlannedFrame> {
-    use crate::messages::id;
+#[cfg(feature = "alloc")]
+pub fn frame_plan(loop_hz: f64) -> alloc::vec::Vec<PlannedFrame> {
+    use crate::messages::{id, layout, HEARTBEAT_PERIOD_NS};
     let heartbeat_hz = 1e9 / HEARTBEAT_PERIOD_NS as f64;
-    vec![
+    alloc::vec![
         PlannedFrame {
             name: "SYNC",
             id: id::SYNC,

@@ -50,6 +50,7 @@ pub fn frame_crc(can_id: u16, payload_after_crc: &[u8]) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::vec::Vec;
 
     #[test]
     fn standard_check_value() {

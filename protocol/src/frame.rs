@@ -54,15 +54,15 @@ impl CanFrame {
     }
 }
 
-impl std::fmt::Debug for CanFrame {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Debug for CanFrame {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "{}", self)
     }
 }
 
 /// candump-style text: `080#0102AB`.
-impl std::fmt::Display for CanFrame {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Display for CanFrame {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "{:03X}#", self.id)?;
         for b in self.data() {
             write!(f, "{b:02X}")?;
@@ -109,6 +109,7 @@ impl embedded_can::Frame for CanFrame {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::string::ToString;
 
     #[test]
     fn rejects_out_of_range() {

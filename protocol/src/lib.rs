@@ -6,12 +6,25 @@
 //! - [`busload`]: the bus load of the frame plan;
 //! - `pantograph.dbc` (beside this crate's manifest), the layouts for other tools, held equal
 //!   to [`messages::CATALOGUE`] by a test.
+//!
+//! `no_std`, for DAQ firmware. Features: `alloc` adds [`rx`] and [`busload::frame_plan`];
+//! `std` (default) implies it and turns on the dependencies' std support.
+
+#![no_std]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
+// The tests use std freely.
+#[cfg(test)]
+#[macro_use]
+extern crate std;
 
 pub mod busload;
 pub mod crc;
 pub mod e2e;
 pub mod frame;
 pub mod messages;
+#[cfg(feature = "alloc")]
 pub mod rx;
 pub mod signal;
 pub mod timing;
@@ -21,6 +34,7 @@ pub use messages::{
     decode, encode, id, Command, ControlRequest, DecodeError, EStop, EStopReason, FaultBits,
     Feedback, FeedbackStatus, Heartbeat, Message, NodeControl, NodeId, NodeState, Sync,
 };
+#[cfg(feature = "alloc")]
 pub use rx::{Accepted, Receiver, RxError, RxStats, SkipPolicy};
 pub use timing::Mode;
 

@@ -395,9 +395,20 @@ pub fn volts_to_millivolts(volts: f64) -> i16 {
     if volts.is_nan() {
         return 0;
     }
-    (volts / VOLTS_PER_BIT)
-        .round()
-        .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+    // Clamped before rounding (the ends are whole numbers, so the order does not matter), and
+    // rounded by hand: `f64::round` needs std.
+    let mv = (volts / VOLTS_PER_BIT).clamp(f64::from(i16::MIN), f64::from(i16::MAX));
+    let whole = mv as i32;
+    // Exact: `mv` is below 2^15 in magnitude, so its fraction loses no bits.
+    let fraction = mv - f64::from(whole);
+    let rounded = if fraction >= 0.5 {
+        whole + 1
+    } else if fraction <= -0.5 {
+        whole - 1
+    } else {
+        whole
+    };
+    rounded as i16
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -742,5 +753,25 @@ mod tests {
         assert_eq!(volts_to_millivolts(-1.2345), -1235);
         assert_eq!(volts_to_millivolts(100.0), i16::MAX);
         assert_eq!(volts_to_millivolts(f64::NAN), 0);
+        assert_eq!(volts_to_millivolts(f64::NEG_INFINITY), i16::MIN);
+        // Halves go away from zero.
+        assert_eq!(volts_to_millivolts(0.0005), 1);
+        assert_eq!(volts_to_millivolts(-0.0005), -1);
+        assert_eq!(volts_to_millivolts(-32.7685), i16::MIN);
+    }
+
+    proptest::proptest! {
+        /// The hand-made rounding (no std) is std's `round` (half away from zero), clamped.
+        #[test]
+        fn voltage_quantisation_is_std_rounding(volts in proptest::num::f64::ANY) {
+            let reference = if volts.is_nan() {
+                0
+            } else {
+                (volts / VOLTS_PER_BIT)
+                    .round()
+                    .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+            };
+            proptest::prop_assert_eq!(volts_to_millivolts(volts), reference);
+        }
     }
 }

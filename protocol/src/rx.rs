@@ -4,8 +4,10 @@
 use crate::e2e::{CounterCheck, CounterError};
 use crate::frame::CanFrame;
 use crate::messages::{decode, id, DecodeError, Message};
+use alloc::borrow::ToOwned;
+use alloc::collections::BTreeMap;
+use alloc::string::String;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use thiserror::Error;
 
 /// Why a received frame was not acted on.

@@ -14,13 +14,16 @@ pub enum Mode {
     Realtime,
 }
 
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+#[cfg(feature = "alloc")]
+impl core::str::FromStr for Mode {
+    type Err = alloc::string::String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "lockstep" => Ok(Mode::Lockstep),
             "realtime" => Ok(Mode::Realtime),
-            _ => Err(format!("unknown mode '{s}': expected lockstep or realtime")),
+            _ => Err(alloc::format!(
+                "unknown mode '{s}': expected lockstep or realtime"
+            )),
         }
     }
 }
