@@ -10,18 +10,24 @@
 //! absolute-deadline sleeps (tokio's timer has millisecond granularity), and lock-step runs are
 //! a strict ping-pong that gains nothing from an executor.
 //!
-//! [`log`] writes and reads the MCAP logs; [`recorder::RecordingBus`] wraps any bus and logs
-//! every frame it sends and receives; [`busy_poll::BusyPoll`] wraps any bus and polls it for a
-//! few microseconds before each blocking wait (lock-step throughput with a core per process).
+//! [`log`] is the `hil-log` crate (MCAP writer, reader, record schemas), re-exported under its
+//! old path; [`recorder::RecordingBus`] wraps any bus and logs every frame it sends and
+//! receives; [`busy_poll::BusyPoll`] wraps any bus and polls it for a few microseconds before
+//! each blocking wait (lock-step throughput with a core per process).
+//!
+//! The `hil-can` tool and the command-line helpers ([`init_tracing`], [`parse_args`],
+//! [`busy_poll::BusyPollArg`]) stay here: the tool only drives buses, and every binary that
+//! needs the helpers already depends on this crate, which a crate of their own would not improve.
 
 pub mod busy_poll;
 pub mod clock;
 pub mod inproc;
 pub mod local;
-pub mod log;
 pub mod recorder;
 pub mod shutdown;
 pub mod socketcan;
+
+pub use hil_log as log;
 
 use protocol::CanFrame;
 use serde::{Deserialize, Serialize};

@@ -1,7 +1,7 @@
 //! The MCAP writer of every node.
 
-use super::schema::LogSchema;
-use super::{LogError, METADATA_NAME};
+use crate::schema::{LogSchema, FILE_DESCRIPTOR_SET};
+use crate::{LogError, METADATA_NAME};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -138,7 +138,10 @@ impl LogWriter {
             name: METADATA_NAME.to_owned(),
             metadata: meta,
         })?;
-        let now = crate::clock::wall_ns();
+        // Wall clock, the time base of the records (0 for a clock set before 1970).
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
         mcap.attach(&mcap::Attachment {
             log_time: now,
             create_time: now,
@@ -180,7 +183,7 @@ impl LogWriter {
         let schema_id = match self.schemas.get(M::NAME) {
             Some(id) => *id,
             None => {
-                let id = mcap.add_schema(M::NAME, "protobuf", &M::file_descriptor_set())?;
+                let id = mcap.add_schema(M::NAME, "protobuf", FILE_DESCRIPTOR_SET)?;
                 self.schemas.insert(M::NAME, id);
                 id
             }

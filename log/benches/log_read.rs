@@ -1,8 +1,8 @@
 //! Reading a log back, per message: the parallel scan with a decoder on its workers (what
 //! `hil report` does for every frame), on a log of 200 000 frames in 200 chunks.
 
-use bus::log::{scan_log_with, CanFrameRecord, LogError, LogWriter};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use hil_log::{scan_log_with, CanFrameRecord, LogError, LogWriter};
 
 const FRAMES: u64 = 200_000;
 

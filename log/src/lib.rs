@@ -1,8 +1,10 @@
-//! MCAP logs: the writer every node uses, the schemas of the bus channels, and a reader that
-//! also accepts a log whose writer was killed (no footer).
+//! MCAP logs: the writer every node uses, the schemas of every channel, and a reader that also
+//! accepts a log whose writer was killed (no footer). Apart from the transports (the `bus`
+//! crate records frames through this one), so tools can read logs without any CAN I/O.
 //!
 //! Encodings are MCAP well-known ones, so the official `mcap` CLI, its Python library and
-//! Foxglove read the logs: every channel is `protobuf`, its schema a `FileDescriptorSet`.
+//! Foxglove read the logs: every channel is `protobuf`, its schema the `FileDescriptorSet` of
+//! `proto/pantograph.proto`, compiled at build time (see [`schema`]).
 //! A log explains itself: a `pantograph` metadata record names the writer (`kind`) and holds its
 //! configuration, and the DBC is attached.
 
@@ -14,7 +16,10 @@ pub use reader::{
     decode_as, decode_into, front_matter, read_log, scan_log, scan_log_with, ChannelInfo,
     LogContents, LogMessage, LogSummary, MessageRef,
 };
-pub use schema::{BusErrorRecord, CanFrameRecord, EventRecord, FrameHeader, LogSchema};
+pub use schema::{
+    BusErrorRecord, CanFrameRecord, CycleMetricsView, CycleRecord, EventRecord, FrameHeader,
+    LogSchema, TruthRecord, FILE_DESCRIPTOR_SET,
+};
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
 
 use thiserror::Error;
@@ -31,6 +36,12 @@ pub fn errors_topic(iface: &str) -> String {
 
 /// Topic of safety and lifecycle events (watchdog, e-stop, faults, start and stop).
 pub const EVENTS_TOPIC: &str = "/events";
+
+/// Topic of the controller's internals, a [`CycleRecord`] per control cycle.
+pub const CYCLE_TOPIC: &str = "/controller/cycle";
+
+/// Topic of the plant emulator's truth, [`TruthRecord`]s.
+pub const TRUTH_TOPIC: &str = "/plant/truth";
 
 /// Name of the metadata record that says what wrote a log.
 pub const METADATA_NAME: &str = "pantograph";

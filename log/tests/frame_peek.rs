@@ -1,7 +1,7 @@
 //! `CanFrameRecord::peek` reads the same ID, direction and payload length as prost's full
 //! decode, for every record and for any bytes prost accepts.
 
-use bus::log::{CanFrameRecord, FrameHeader};
+use hil_log::{CanFrameRecord, FrameHeader};
 use proptest::prelude::*;
 use prost::Message;
 

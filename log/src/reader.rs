@@ -11,8 +11,8 @@
 //! read up to the last complete chunk (a chunk's CRC is checked before any of its records is
 //! used), and [`LogSummary::complete`] says whether the footer was there.
 
-use super::schema::LogSchema;
-use super::{LogError, METADATA_NAME};
+use crate::schema::LogSchema;
+use crate::{LogError, METADATA_NAME};
 use mcap::records::{op, Record};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;

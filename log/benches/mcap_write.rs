@@ -1,8 +1,8 @@
 //! MCAP write per frame: what the recorder costs a loop on every frame sent or received (the
 //! message is queued), and what writing it out costs the flusher (queue, compression, file).
 
-use bus::log::{CanFrameRecord, LogWriter};
 use criterion::{criterion_group, criterion_main, Criterion};
+use hil_log::{CanFrameRecord, LogWriter};
 use std::hint::black_box;
 
 fn record(t: u64) -> CanFrameRecord {
