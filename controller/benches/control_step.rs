@@ -22,10 +22,10 @@ fn benches(c: &mut Criterion) {
         b.iter(|| joint_reference(&g, &Trajectory::PaperCase2, black_box(1.234)))
     });
     for law in [
-        LawKind::Smc,
-        LawKind::HsfSmc,
-        LawKind::PowerRate,
-        LawKind::Pid,
+        LawKind::SMC,
+        LawKind::HSF_SMC,
+        LawKind::POWER_RATE,
+        LawKind::PID,
     ] {
         let mut l = JointLaw::new(law, Gains::TABLE1, 10.0);
         let input = LawInput {

@@ -4,7 +4,7 @@
 use crate::config::{ControllerConfig, ErrorAngle, Mode};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
-use crate::laws::{Gains, LawKind};
+use crate::laws::{Gains, LawKind, LAWS};
 use crate::run::{run, RunError, RunOptions, RECEIVE_IDS};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
@@ -24,14 +24,13 @@ struct Cli {
     /// TOML file with any ControllerConfig fields (see `--print-config`).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Control law: smc, hsf-smc, hsf-smc-additive, power-rate, pid.
-    #[arg(long)]
+    /// Control law (pantograph-model.md §3).
+    #[arg(long, value_parser = LawParser)]
     law: Option<LawKind>,
     /// Parameter set: table1 or table2 (pantograph-model.md §3).
     #[arg(long)]
     params: Option<String>,
-    /// Override one gain, NAME=VALUE (e.g. hsf.c1=10); repeatable.
-    #[arg(long = "gain", value_name = "NAME=VALUE")]
+    #[arg(long = "gain", value_name = "NAME=VALUE", help = gain_help())]
     gains: Vec<String>,
     /// case1, case2, case3, or a scenario TOML file ([trajectory] or waypoints_csv).
     #[arg(long)]
@@ -82,6 +81,42 @@ struct Cli {
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
+}
+
+/// A law by its name (the registry's error when there is none); `--help` lists every law with
+/// its description.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LawParser;
+
+impl clap::builder::TypedValueParser for LawParser {
+    type Value = LawKind;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> std::result::Result<LawKind, clap::Error> {
+        clap::builder::StringValueParser::new()
+            .try_map(|name| name.parse::<LawKind>())
+            .parse_ref(cmd, arg, value)
+    }
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(LAWS.iter().map(|l| {
+            clap::builder::PossibleValue::new(l.name).help(l.description)
+        })))
+    }
+}
+
+fn gain_help() -> String {
+    let names: Vec<&str> = Gains::specs().iter().map(|s| s.name).collect();
+    format!(
+        "Override one gain, NAME=VALUE (e.g. hsf.c1=10); repeatable. Gains: {}",
+        names.join(", ")
+    )
 }
 
 fn config(cli: &Cli) -> Result<ControllerConfig> {

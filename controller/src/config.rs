@@ -65,7 +65,7 @@ impl std::str::FromStr for ErrorAngle {
             _ => Err(ConfigError::Unknown {
                 what: "error angle",
                 value: s.to_owned(),
-                expected: "measured or estimated",
+                expected: "measured or estimated".into(),
             }),
         }
     }
@@ -106,7 +106,7 @@ pub struct ControllerConfig {
 impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
-            law: LawKind::HsfSmc,
+            law: LawKind::HSF_SMC,
             params: "table1".into(),
             gains: Gains::TABLE1,
             estimator: EstimatorConfig::default(),

@@ -20,7 +20,8 @@ pub enum ConfigError {
     Unknown {
         what: &'static str,
         value: String,
-        expected: &'static str,
+        /// The known names, "a, b or c".
+        expected: String,
     },
     #[error("soft limits must bracket the start pose, got ({lo}, {hi})")]
     SoftLimits { lo: f64, hi: f64 },

@@ -97,7 +97,7 @@ pub fn load(name_or_file: &str) -> Result<Motion, ConfigError> {
         return Err(ConfigError::Unknown {
             what: "scenario",
             value: name_or_file.to_owned(),
-            expected: "case1, case2, case3 or a TOML file",
+            expected: "case1, case2, case3 or a TOML file".into(),
         });
     }
     let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {

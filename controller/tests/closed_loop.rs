@@ -98,7 +98,7 @@ fn joint(records: &[CycleRecord], j: usize, f: impl Fn(&CycleRecord) -> &Vec<f64
 #[test]
 fn every_law_stays_stable_and_bounded_in_every_case() {
     for n in 1..=3 {
-        for law in LawKind::ALL {
+        for &law in LawKind::ALL {
             let o = run_case(n, law);
             assert_eq!(o.summary.cycles, 10_000, "case {n} {law:?}");
             assert_eq!(o.summary.feedback_missing, 0);
@@ -134,8 +134,8 @@ fn every_law_stays_stable_and_bounded_in_every_case() {
 #[test]
 fn hsf_smc_converges_faster_and_chatters_less_than_smc() {
     for n in [1, 2] {
-        let hsf = run_case(n, LawKind::HsfSmc);
-        let smc = run_case(n, LawKind::Smc);
+        let hsf = run_case(n, LawKind::HSF_SMC);
+        let smc = run_case(n, LawKind::SMC);
         let t: Vec<f64> = hsf.records.iter().map(|r| r.t_s).collect();
         // Joint 2 (the servo at B) carries the large initial error in this convention.
         let conv = |o: &Outcome| {
@@ -164,8 +164,8 @@ fn hsf_smc_converges_faster_and_chatters_less_than_smc() {
 
 #[test]
 fn the_case3_pulse_shows_in_the_errors_at_four_seconds() {
-    let with = run_case(3, LawKind::HsfSmc);
-    let without = run_case(2, LawKind::HsfSmc);
+    let with = run_case(3, LawKind::HSF_SMC);
+    let without = run_case(2, LawKind::HSF_SMC);
     // Before 4.0 s the two runs are the same run; from the pulse on they differ.
     let diff = |k: usize, j: usize| (with.records[k].e[j] - without.records[k].e[j]).abs();
     for k in 0..4000 {

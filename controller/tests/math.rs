@@ -116,17 +116,17 @@ fn each_sliding_mode_law_is_its_formula() {
         let s = ed + 14.0 * e;
         let ueq = b * (tdd + w / tm + 14.0 * ed);
         let expect = [
-            (LawKind::Smc, ueq + b * 14.0 * sgn(s)),
+            (LawKind::SMC, ueq + b * 14.0 * sgn(s)),
             (
-                LawKind::HsfSmc,
+                LawKind::HSF_SMC,
                 ueq + b * 6.5 * 14.0 * s.abs().powf(1.0 / s.abs().cosh()) * sgn(s),
             ),
             (
-                LawKind::HsfSmcAdditive,
+                LawKind::HSF_SMC_ADDITIVE,
                 ueq + b * (14.0 * sgn(s) + 6.5 * s.abs().powf(1.0 / s.abs().cosh()) * sgn(s)),
             ),
             (
-                LawKind::PowerRate,
+                LawKind::POWER_RATE,
                 ueq + b * (140.0 * s.abs().powf(0.2) * sgn(s) + 50.0 * s),
             ),
         ];
@@ -151,10 +151,10 @@ fn table2_uses_its_own_gains_per_law() {
     let (km, tm) = (1.53, 0.0254);
     let (e, ed) = (0.01, 0.1);
     // SMC with λ = 10, K = 0.14; HSF-SMC with λ = 14, K = 14, C1 = 27.
-    let smc = JointLaw::new(LawKind::Smc, g, 1e9).step(&input(e, ed, 0.0, 0.0));
+    let smc = JointLaw::new(LawKind::SMC, g, 1e9).step(&input(e, ed, 0.0, 0.0));
     let s = ed + 10.0 * e;
     assert!((smc.u - tm / km * (10.0 * ed + 0.14)).abs() < 1e-12 && (smc.s - s).abs() < 1e-15);
-    let hsf_out = JointLaw::new(LawKind::HsfSmc, g, 1e9).step(&input(e, ed, 0.0, 0.0));
+    let hsf_out = JointLaw::new(LawKind::HSF_SMC, g, 1e9).step(&input(e, ed, 0.0, 0.0));
     let s = ed + 14.0 * e;
     let expect = tm / km * (14.0 * ed + 27.0 * 14.0 * s.powf(1.0 / s.cosh()));
     assert!((hsf_out.u - expect).abs() < 1e-12);
@@ -162,7 +162,7 @@ fn table2_uses_its_own_gains_per_law() {
 
 #[test]
 fn outputs_are_clamped_and_flagged() {
-    let mut law = JointLaw::new(LawKind::Smc, Gains::TABLE1, 10.0);
+    let mut law = JointLaw::new(LawKind::SMC, Gains::TABLE1, 10.0);
     let out = law.step(&input(5.0, 50.0, 0.0, 0.0));
     assert!(out.u_raw > 10.0 && out.u == 10.0 && out.saturated);
     let out = law.step(&input(-5.0, -50.0, 0.0, 0.0));
@@ -172,7 +172,7 @@ fn outputs_are_clamped_and_flagged() {
 #[test]
 fn pid_integral_does_not_wind_up_while_saturated() {
     let g = Gains::TABLE1;
-    let mut law = JointLaw::new(LawKind::Pid, g, 1.0);
+    let mut law = JointLaw::new(LawKind::PID, g, 1.0);
     // A large constant error saturates the output for a long time.
     for _ in 0..10_000 {
         law.step(&input(1.0, 0.0, 0.0, 0.0));

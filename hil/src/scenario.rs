@@ -55,7 +55,7 @@ pub struct ScenarioFile {
 }
 
 fn default_laws() -> Vec<LawKind> {
-    vec![LawKind::HsfSmc, LawKind::Smc]
+    PAPER_PAIR.to_vec()
 }
 
 /// One process pair to start: a case with a law.
@@ -75,42 +75,94 @@ pub struct Scenario {
     pub runs: Vec<RunPlan>,
 }
 
-pub const BUILTIN: &[(&str, &str)] = &[
-    (
-        "case1",
-        "the paper's case 1 (single sine), HSF-SMC vs SMC, table 1 gains",
-    ),
-    (
-        "case2",
-        "the paper's case 2 (dual sine), HSF-SMC vs SMC, table 1 gains (the default)",
-    ),
-    (
-        "case3",
-        "case 2 with the 0.2 V input pulse at 4.0-4.1 s, HSF-SMC vs SMC",
-    ),
-    (
-        "sim-4.1",
-        "the paper's §4.1 study: cases 2 and 3, SMC vs HSF-SMC vs power-rate, table 1 gains",
-    ),
-    (
-        "sim-4.2",
-        "the paper's §4.2 study: the same with table 2 gains (its SMC K = 0.14 is kept as printed)",
-    ),
+/// The paper's comparison, every scenario's default: HSF-SMC against SMC.
+const PAPER_PAIR: &[LawKind] = &[LawKind::HSF_SMC, LawKind::SMC];
+/// The paper's §4 studies: SMC, HSF-SMC and the power-rate law standing for its ASMC.
+const STUDY: &[LawKind] = &[LawKind::SMC, LawKind::HSF_SMC, LawKind::POWER_RATE];
+
+/// A built-in scenario: one of the paper's cases or studies.
+#[derive(Debug)]
+pub struct Builtin {
+    pub name: &'static str,
+    /// What it runs, laws and gains aside.
+    what: &'static str,
+    cases: &'static [&'static str],
+    laws: &'static [LawKind],
+    params: &'static str,
+    note: &'static str,
+}
+
+impl Builtin {
+    /// One line: what it runs, its laws by label, its gains.
+    pub fn description(&self) -> String {
+        let laws: Vec<&str> = self.laws.iter().map(|l| l.label()).collect();
+        format!(
+            "{}: {}, {} gains{}",
+            self.what,
+            laws.join(" vs "),
+            self.params,
+            self.note
+        )
+    }
+}
+
+pub const BUILTIN: &[Builtin] = &[
+    Builtin {
+        name: "case1",
+        what: "the paper's case 1 (single sine)",
+        cases: &["case1"],
+        laws: PAPER_PAIR,
+        params: "table1",
+        note: "",
+    },
+    Builtin {
+        name: "case2",
+        what: "the paper's case 2 (dual sine; the default)",
+        cases: &["case2"],
+        laws: PAPER_PAIR,
+        params: "table1",
+        note: "",
+    },
+    Builtin {
+        name: "case3",
+        what: "case 2 with the 0.2 V input pulse at 4.0-4.1 s",
+        cases: &["case3"],
+        laws: PAPER_PAIR,
+        params: "table1",
+        note: "",
+    },
+    Builtin {
+        name: "sim-4.1",
+        what: "the paper's §4.1 study, cases 2 and 3",
+        cases: &["case2", "case3"],
+        laws: STUDY,
+        params: "table1",
+        note: "",
+    },
+    Builtin {
+        name: "sim-4.2",
+        what: "the paper's §4.2 study, cases 2 and 3",
+        cases: &["case2", "case3"],
+        laws: STUDY,
+        params: "table2",
+        note: " (its SMC K = 0.14 is kept as printed)",
+    },
 ];
 
 fn builtin_file(name: &str) -> Option<ScenarioFile> {
-    let case = |n: &str| CaseFile {
-        name: n.into(),
+    let b = BUILTIN.iter().find(|b| b.name == name)?;
+    let case = |n: &&str| CaseFile {
+        name: (*n).into(),
         trajectory: None,
         waypoints_csv: None,
         duration_s: None,
         start_in: None,
         disturbances: vec![],
     };
-    let base = |cases: Vec<CaseFile>, laws: Vec<LawKind>, params: &str| ScenarioFile {
+    Some(ScenarioFile {
         name: Some(name.into()),
-        laws,
-        params: Some(params.into()),
+        laws: b.laws.to_vec(),
+        params: Some(b.params.into()),
         gains: BTreeMap::new(),
         mode: None,
         period_ms: None,
@@ -118,15 +170,8 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
         estimator: None,
         max_voltage: None,
         safety: None,
-        cases,
+        cases: b.cases.iter().map(case).collect(),
         plant: EmulatorConfig::default(),
-    };
-    let study = vec![LawKind::Smc, LawKind::HsfSmc, LawKind::PowerRate];
-    Some(match name {
-        "case1" | "case2" | "case3" => base(vec![case(name)], default_laws(), "table1"),
-        "sim-4.1" => base(vec![case("case2"), case("case3")], study, "table1"),
-        "sim-4.2" => base(vec![case("case2"), case("case3")], study, "table2"),
-        _ => return None,
     })
 }
 
@@ -162,7 +207,7 @@ pub fn load(name_or_file: &str, overrides: &Overrides) -> Result<Scenario> {
 /// A scenario file, named after itself when it has no name.
 fn read_file(path: &Path) -> Result<ScenarioFile> {
     if !path.exists() {
-        let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+        let names: Vec<&str> = BUILTIN.iter().map(|b| b.name).collect();
         bail!(
             "unknown scenario '{}': expected {} or a TOML file",
             path.display(),
@@ -302,12 +347,28 @@ mod tests {
         let d = load("case2", &Overrides::default()).unwrap();
         assert_eq!(
             d.runs.iter().map(|r| r.law).collect::<Vec<_>>(),
-            vec![LawKind::HsfSmc, LawKind::Smc]
+            vec![LawKind::HSF_SMC, LawKind::SMC]
         );
         assert!(load("case9", &Overrides::default())
             .unwrap_err()
             .to_string()
             .contains("unknown scenario 'case9'"));
+    }
+
+    #[test]
+    fn builtin_descriptions_name_the_laws_they_run() {
+        for b in BUILTIN {
+            let s = load(b.name, &Overrides::default()).unwrap();
+            let d = b.description();
+            for r in &s.runs {
+                assert!(d.contains(r.law.label()), "{}: {d}", b.name);
+                assert!(d.contains(&r.controller.params), "{}: {d}", b.name);
+            }
+        }
+        assert_eq!(
+            BUILTIN[3].description(),
+            "the paper's §4.1 study, cases 2 and 3: SMC vs HSF-SMC vs power-rate SMC, table1 gains"
+        );
     }
 
     #[test]
@@ -319,7 +380,7 @@ mod tests {
         assert_eq!(plain.name, "waypoints-with-faults");
         assert_eq!(plain.runs.len(), 2, "hsf-smc and smc");
         let o = Overrides {
-            laws: Some(vec![LawKind::Smc]),
+            laws: Some(vec![LawKind::SMC]),
             duration_s: Some(0.5),
             mode: Some(Mode::Realtime),
         };
@@ -327,7 +388,7 @@ mod tests {
         assert_eq!(s.name, "waypoints-with-faults");
         assert_eq!(s.runs.len(), 1);
         let run = &s.runs[0];
-        assert_eq!(run.law, LawKind::Smc);
+        assert_eq!(run.law, LawKind::SMC);
         assert_eq!(run.controller.duration_s, 0.5);
         assert_eq!(
             (run.controller.mode, run.plant.mode),
@@ -340,7 +401,7 @@ mod tests {
         );
         assert_eq!(
             s.source.laws,
-            vec![LawKind::Smc],
+            vec![LawKind::SMC],
             "the stored scenario has the overrides"
         );
     }

@@ -25,7 +25,7 @@ pub struct Args {
     #[arg(long, default_value = "runs")]
     out: PathBuf,
     /// Run only these laws (comma-separated), overriding the scenario's.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = controller::cli::LawParser)]
     laws: Option<Vec<controller::laws::LawKind>>,
     /// Override every case's duration, s.
     #[arg(long)]
