@@ -60,7 +60,8 @@ pub const LAWS: &[LawSpec] = &[
     LawSpec {
         name: "pid",
         label: "PID",
-        description: "PID by pole placement, Kp·e + Ki·∫e + Kd·ė, conditional-integration anti-windup",
+        description:
+            "PID by pole placement, Kp·e + Ki·∫e + Kd·ė, conditional-integration anti-windup",
         gains: PID_GAINS,
         build: |g, max_v| Box::new(Pid::new(g, max_v)),
     },
@@ -768,8 +769,8 @@ mod tests {
         let s = e_dot + 14.0 * e;
         let u_eq = b * (theta_ddot_d + omega_hat / tm + 14.0 * e_dot);
         let hsf_s = s.powf(1.0 / s.cosh()); // S > 0
-        // PID: g = Km/Tm, ωn = 30 rad/s, ζ = 0.9; Kp = ωn²/g, Kd = (2ζωn − 1/Tm)/g,
-        // Ki = Kp·ωn/10; one step integrates e·dt.
+                                            // PID: g = Km/Tm, ωn = 30 rad/s, ζ = 0.9; Kp = ωn²/g, Kd = (2ζωn − 1/Tm)/g,
+                                            // Ki = Kp·ωn/10; one step integrates e·dt.
         let g = km / tm;
         let (kp, kd) = (900.0 / g, (2.0 * 0.9 * 30.0 - 1.0 / tm) / g);
         let ki = kp * 30.0 / 10.0;
@@ -799,7 +800,11 @@ mod tests {
                 ..input
             };
             let out = (spec.build)(&Gains::TABLE1, 1.0).step(&far);
-            assert!(out.u == 1.0 && out.u_raw > 1.0 && out.saturated, "{}", spec.name);
+            assert!(
+                out.u == 1.0 && out.u_raw > 1.0 && out.saturated,
+                "{}",
+                spec.name
+            );
         }
     }
 
@@ -830,7 +835,11 @@ mod tests {
             assert_eq!(g.get(name), Some(0.5));
             let pointer = format!("/{}", name.replace('.', "/"));
             let json = serde_json::to_value(g).unwrap();
-            assert_eq!(json.pointer(&pointer), Some(&serde_json::json!(0.5)), "{name}");
+            assert_eq!(
+                json.pointer(&pointer),
+                Some(&serde_json::json!(0.5)),
+                "{name}"
+            );
             let err = g.set(name, -1.0).unwrap_err();
             assert!(
                 matches!(&err, ConfigError::OutOfRange { name: n, value, .. } if n == name && *value == -1.0),
@@ -892,6 +901,9 @@ mod tests {
         let err = serde_json::from_str::<Gains>(r#"{"hsf":{"c9":1.0}}"#).unwrap_err();
         assert!(err.to_string().contains("unknown field `c9`"), "{err}");
         let err = serde_json::from_str::<Gains>(r#"{"bang_bang":{}}"#).unwrap_err();
-        assert!(err.to_string().contains("unknown field `bang_bang`"), "{err}");
+        assert!(
+            err.to_string().contains("unknown field `bang_bang`"),
+            "{err}"
+        );
     }
 }
