@@ -4,7 +4,8 @@
 //! - [`kinematics`]: FK, IK, Jacobian, condition number and the motion guard;
 //! - [`trajectory`]: the paper's paths, circles, lines, point-to-point moves, CSV waypoints;
 //! - [`estimator`]: speed from counts (filtered difference, model-based observer);
-//! - [`laws`]: SMC, HSF-SMC (product and additive), power-rate SMC, PID;
+//! - [`laws`]: the registry of control laws: SMC, HSF-SMC (product and additive), power-rate
+//!   SMC, PID;
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
 //! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
