@@ -45,6 +45,11 @@ pub enum SentKind {
     Sync,
     /// The outputs driven (a cycle's command, or the 0 V of a stop or finish).
     Command,
+    /// The controller's e-stop; `operator`: asked for by the operator (a signal), which
+    /// nothing in the log's frames foretells.
+    EStop {
+        operator: bool,
+    },
     Other,
 }
 
@@ -86,9 +91,16 @@ pub trait DaqProfile {
     fn hello(&mut self, out: &mut Vec<CanFrame>);
     /// Bring the DAQ's outputs up, with a command watchdog of `watchdog_ms`.
     fn enable(&mut self, watchdog_ms: u16, out: &mut Vec<CanFrame>);
-    /// Decode a received frame while cycle `cycle` waits for its measurement (none before the
-    /// first SYNC).
-    fn receive(&mut self, frame: &CanFrame, cycle: Option<u64>) -> DaqInput;
+    /// Decode a frame received at `now_ns` while cycle `cycle` waits for its measurement
+    /// (none outside that wait); a profile with a conversation of its own (SDO transfers at
+    /// start-up) answers into `out`.
+    fn receive(
+        &mut self,
+        now_ns: u64,
+        frame: &CanFrame,
+        cycle: Option<u64>,
+        out: &mut Vec<CanFrame>,
+    ) -> DaqInput;
     /// The start of control cycle `cycle`: the DAQ samples its encoders.
     fn sync(&mut self, cycle: u64, out: &mut Vec<CanFrame>);
     /// The volts the DAQ would apply for `volts`: the wire's quantisation (the observer must see
@@ -179,7 +191,13 @@ impl DaqProfile for NativeProfile {
         );
     }
 
-    fn receive(&mut self, frame: &CanFrame, cycle: Option<u64>) -> DaqInput {
+    fn receive(
+        &mut self,
+        _now_ns: u64,
+        frame: &CanFrame,
+        cycle: Option<u64>,
+        _out: &mut Vec<CanFrame>,
+    ) -> DaqInput {
         // Feedback counts only when it echoes the current cycle's SYNC.
         let current = |m: &Message| match (m, cycle) {
             (Message::Feedback(fb), Some(k)) => fb.sync_echo == k as u8,
@@ -277,6 +295,12 @@ impl DaqProfile for NativeProfile {
         match frame.id() {
             id::SYNC => SentKind::Sync,
             id::COMMAND => SentKind::Command,
+            id::ESTOP => SentKind::EStop {
+                operator: matches!(
+                    protocol::decode(frame).map(|d| d.message),
+                    Ok(Message::EStop(e)) if e.reason == EStopReason::Operator
+                ),
+            },
             _ => SentKind::Other,
         }
     }

@@ -68,8 +68,11 @@ pub enum Outcome {
     Interrupted { cycle: u64, signal: i32 },
     /// The DAQ was never heard within the start-up time.
     NoDaq { waited_ms: f64 },
-    /// The DAQ did not become operational after the enable (`heard`: whether it answered).
-    NotEnabled { heard: bool },
+    /// The DAQ did not become operational within 1 s of the enable; outputs off and a
+    /// disable were sent.
+    NotEnabled,
+    /// The run could not go on (the bus failed); 0 V and an e-stop were tried.
+    Aborted { cycle: u64, detail: String },
 }
 
 impl std::fmt::Display for Outcome {
@@ -88,9 +91,13 @@ impl std::fmt::Display for Outcome {
             Outcome::NoDaq { waited_ms } => {
                 write!(f, "no heartbeat from the DAQ within {waited_ms} ms")
             }
-            Outcome::NotEnabled { heard } => write!(
+            Outcome::NotEnabled => write!(
                 f,
-                "the DAQ did not become operational after the enable request (answered: {heard})"
+                "the DAQ did not become operational within 1 s of the enable request"
+            ),
+            Outcome::Aborted { cycle, detail } => write!(
+                f,
+                "aborted at cycle {cycle}: {detail} (0 V and e-stop tried)"
             ),
         }
     }
@@ -130,7 +137,6 @@ enum Phase {
     },
     Enabling {
         until_ns: u64,
-        heard: bool,
     },
     /// Waiting to send SYNC of cycle `next` at `at_ns`.
     BetweenCycles {
@@ -286,7 +292,7 @@ impl<P: DaqProfile> ControllerNode<P> {
     pub fn wake(&self) -> Wake {
         match self.phase {
             Phase::Idle | Phase::Sending => Wake::Listen { until_ns: 0 },
-            Phase::AwaitDaq { until_ns } | Phase::Enabling { until_ns, .. } => {
+            Phase::AwaitDaq { until_ns } | Phase::Enabling { until_ns } => {
                 Wake::Listen { until_ns }
             }
             Phase::AwaitMeasurement { deadline_ns } => Wake::Listen {
@@ -300,18 +306,18 @@ impl<P: DaqProfile> ControllerNode<P> {
     /// A frame received at `now_ns`.
     pub fn on_frame(&mut self, now_ns: u64, frame: &CanFrame, fx: &mut Effects) {
         let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
-        let cycle =
-            (waiting || matches!(self.phase, Phase::BetweenCycles { .. })).then_some(self.cycle);
-        let input = self
-            .profile
-            .receive(frame, if waiting { cycle } else { None });
+        let running = waiting || matches!(self.phase, Phase::BetweenCycles { .. });
+        let before = fx.frames.len();
+        let input =
+            self.profile
+                .receive(now_ns, frame, waiting.then_some(self.cycle), &mut fx.frames);
+        self.summary.frames_sent += (fx.frames.len() - before) as u64;
         match (self.phase, input) {
             (Phase::AwaitDaq { .. }, DaqInput::Status(_)) => {
                 let wd = self.core.config().safety.daq_watchdog_ms;
                 self.emit(fx, |p, out| p.enable(wd, out));
                 self.phase = Phase::Enabling {
                     until_ns: now_ns + 1_000_000_000,
-                    heard: true,
                 };
             }
             (Phase::Enabling { .. }, DaqInput::Status(s)) if s.operational => {
@@ -340,13 +346,20 @@ impl<P: DaqProfile> ControllerNode<P> {
             (Phase::AwaitMeasurement { .. }, DaqInput::StaleMeasurement) => {
                 self.summary.stale_echo += 1
             }
-            (Phase::AwaitMeasurement { .. }, DaqInput::Status(s)) => {
+            // The DAQ's word counts whenever cycles run (a driver may read between cycles).
+            (_, DaqInput::Status(s)) if running => {
                 let t = self.t_s();
                 if let Some(stop) = self.core.on_daq_status(t, &s) {
                     self.pending_stop.get_or_insert(stop);
+                } else if !s.operational {
+                    // A DAQ that reset or left operational does not follow commands.
+                    self.pending_stop.get_or_insert(Stop {
+                        reason: EStopReason::PeerFault,
+                        detail: "the DAQ is no longer operational".into(),
+                    });
                 }
             }
-            (Phase::AwaitMeasurement { .. }, DaqInput::Fault(detail)) => {
+            (_, DaqInput::Fault(detail)) if running => {
                 self.pending_stop.get_or_insert(Stop {
                     reason: EStopReason::PeerFault,
                     detail,
@@ -363,8 +376,10 @@ impl<P: DaqProfile> ControllerNode<P> {
                 let waited_ms = self.core.config().safety.startup_timeout_ms;
                 self.end(Outcome::NoDaq { waited_ms }, fx);
             }
-            Phase::Enabling { until_ns, heard } if now_ns >= until_ns => {
-                self.end(Outcome::NotEnabled { heard }, fx);
+            Phase::Enabling { until_ns } if now_ns >= until_ns => {
+                // The enable may still take effect: outputs off and disabled, to be sure.
+                self.emit(fx, |p, out| p.finish(out));
+                self.end(Outcome::NotEnabled, fx);
             }
             Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
                 let k = self.cycle;
@@ -380,6 +395,17 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.compute(now_ns, fx);
             }
             _ => {}
+        }
+    }
+
+    /// The run cannot go on (the bus failed, whatever the phase, the end included): 0 V and
+    /// an e-stop are emitted again, for the loop to try frame by frame.
+    pub fn abort(&mut self, detail: String, fx: &mut Effects) {
+        fx.frames.clear();
+        self.emit(fx, |p, out| p.safe_stop(EStopReason::InternalFault, out));
+        if self.phase != Phase::Done {
+            let cycle = self.cycle;
+            self.end(Outcome::Aborted { cycle, detail }, fx);
         }
     }
 
@@ -655,6 +681,59 @@ mod tests {
             messages(&mut fx)[..],
             [Message::Command(c), Message::NodeControl(nc)]
                 if !c.enable && nc.request == protocol::ControlRequest::Disable
+        ));
+    }
+
+    #[test]
+    fn a_daq_that_never_becomes_operational_is_disabled_again() {
+        let mut node = ControllerNode::native(ControllerConfig::default()).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        node.on_frame(0, &daq_heartbeat(NodeState::Ready, 0), &mut fx);
+        fx.frames.clear();
+        node.on_time(999_999_999, &mut fx);
+        assert_eq!(node.outcome(), None);
+        node.on_time(1_000_000_000, &mut fx);
+        assert_eq!(node.outcome(), Some(&Outcome::NotEnabled));
+        assert!(matches!(
+            messages(&mut fx)[..],
+            [Message::Command(c), Message::NodeControl(nc)]
+                if !c.enable && nc.request == protocol::ControlRequest::Disable
+        ));
+    }
+
+    #[test]
+    fn a_daq_that_leaves_operational_between_cycles_stops_the_next_one() {
+        let (mut node, mut fx) = started(ControllerConfig::default());
+        node.on_frame(5, &daq_heartbeat(NodeState::Ready, 2), &mut fx);
+        node.on_time(10, &mut fx);
+        fx.frames.clear();
+        node.on_frame(20, &feedback(0, [0, 0]), &mut fx);
+        assert!(matches!(messages(&mut fx)[..], [Message::Command(c)] if !c.enable));
+        node.cycle_sent(30, &mut fx);
+        assert!(matches!(
+            node.outcome(),
+            Some(Outcome::SafetyStop { cycle: 0, stop }) if stop.detail.contains("no longer operational")
+        ));
+    }
+
+    #[test]
+    fn an_abort_sends_zero_and_an_estop_even_after_the_end() {
+        let (mut node, mut fx) = started(ControllerConfig {
+            duration_s: 0.001,
+            ..Default::default()
+        });
+        node.on_time(0, &mut fx);
+        node.on_frame(1, &feedback(0, [0, 0]), &mut fx);
+        fx.cycle_done = false;
+        node.cycle_sent(2, &mut fx);
+        assert_eq!(node.outcome(), Some(&Outcome::Finished));
+        // Say the finish could not be sent: the abort replaces what was left unsent.
+        node.abort("the bus failed".into(), &mut fx);
+        assert!(matches!(
+            messages(&mut fx)[..],
+            [Message::Command(c), Message::EStop(e)]
+                if !c.enable && e.reason == EStopReason::InternalFault
         ));
     }
 }

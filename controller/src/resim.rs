@@ -7,7 +7,8 @@
 //! The log gives the decisions that hung on the wall clock (a measurement that came too late
 //! is logged after the command sent without it), so the clock passed to the node is the log's
 //! order: a logged SYNC means the node's next SYNC is due, a logged command before the node
-//! computed means the measurement's wait ran out.
+//! computed means the measurement's wait ran out. The e-stops are compared too; an operator's
+//! (a signal) ends the comparison, since nothing in the frames foretells it.
 
 use crate::config::ControllerConfig;
 use crate::daq::{DaqProfile, NativeProfile, SentKind};
@@ -39,6 +40,10 @@ pub struct Resimulator<P: DaqProfile = NativeProfile> {
     sent: VecDeque<(u64, CanFrame)>,
     commands: u64,
     now_ns: u64,
+    /// A command that differs, pending the next logged frame.
+    mismatch: Option<Verdict>,
+    /// The logged run was stopped by its operator: nothing after is compared.
+    interrupted: bool,
     verdict: Option<Verdict>,
 }
 
@@ -60,30 +65,43 @@ impl<P: DaqProfile> Resimulator<P> {
             sent: VecDeque::new(),
             commands: 0,
             now_ns: 0,
+            mismatch: None,
+            interrupted: false,
             verdict: None,
         };
         r.collect();
         Ok(r)
     }
 
-    /// Whether the comparison is over (a divergence was found).
-    pub fn diverged(&self) -> bool {
-        self.verdict.is_some()
+    /// Whether the comparison is over (a divergence was found, or the logged run was
+    /// interrupted by its operator).
+    pub fn done(&self) -> bool {
+        self.verdict.is_some() || self.interrupted
     }
 
     /// The next logged frame: `transmitted` by the controller, or received by it, at
     /// `timestamp_ns` (any clock that does not go back).
     pub fn frame(&mut self, timestamp_ns: u64, transmitted: bool, frame: &CanFrame) {
-        if self.verdict.is_some() {
+        if self.verdict.is_some() || self.interrupted {
             return;
         }
         self.now_ns = self.now_ns.max(timestamp_ns);
         if !transmitted {
+            self.settle();
             self.node.on_frame(self.now_ns, frame, &mut self.fx);
             self.collect();
             return;
         }
-        match self.node.profile().sent_kind(frame) {
+        let kind = self.node.profile().sent_kind(frame);
+        if kind == (SentKind::EStop { operator: true }) {
+            // An operator's stop (a signal), which nothing in the frames foretells; a zero
+            // command that differed just before it was its first half.
+            self.mismatch = None;
+            self.interrupted = true;
+            return;
+        }
+        self.settle();
+        match kind {
             SentKind::Sync => {
                 // The logged controller sent its next SYNC: it is due for the node too.
                 if let Wake::Sleep { until_ns } = self.node.wake() {
@@ -92,7 +110,7 @@ impl<P: DaqProfile> Resimulator<P> {
                     self.collect();
                 }
             }
-            SentKind::Command => {
+            SentKind::Command | SentKind::EStop { .. } => {
                 if self.sent.is_empty() {
                     // Sent without a measurement: the node's wait runs out too.
                     if let Wake::Listen { until_ns } = self.node.wake() {
@@ -104,15 +122,16 @@ impl<P: DaqProfile> Resimulator<P> {
                 let cycle = self.node.cycle();
                 match self.sent.pop_front() {
                     Some((_, mine)) if mine == *frame => self.commands += 1,
+                    // Decided at the next logged frame: an operator's e-stop may explain it.
                     Some((k, mine)) => {
-                        self.verdict = Some(Verdict::Diverged {
+                        self.mismatch = Some(Verdict::Diverged {
                             cycle: k,
                             logged: *frame,
                             resimulated: Some(mine),
                         })
                     }
                     None => {
-                        self.verdict = Some(Verdict::Diverged {
+                        self.mismatch = Some(Verdict::Diverged {
                             cycle,
                             logged: *frame,
                             resimulated: None,
@@ -124,13 +143,23 @@ impl<P: DaqProfile> Resimulator<P> {
         }
     }
 
+    /// A mismatch that the next frame did not explain is the verdict.
+    fn settle(&mut self) {
+        if let Some(v) = self.mismatch.take() {
+            self.verdict = Some(v);
+        }
+    }
+
     /// Take the node's command frames; complete a computed cycle as sent.
     fn collect(&mut self) {
         loop {
             let cycle = self.node.cycle();
             let profile = self.node.profile();
             for f in self.fx.frames.drain(..) {
-                if profile.sent_kind(&f) == SentKind::Command {
+                if matches!(
+                    profile.sent_kind(&f),
+                    SentKind::Command | SentKind::EStop { .. }
+                ) {
                     self.sent.push_back((cycle, f));
                 }
             }
@@ -144,7 +173,8 @@ impl<P: DaqProfile> Resimulator<P> {
 
     /// The verdict once the log is read: commands the node sent beyond the log's end are not
     /// held against it (a log cut short by a kill).
-    pub fn finish(self) -> Verdict {
+    pub fn finish(mut self) -> Verdict {
+        self.settle();
         match self.verdict {
             Some(v) => v,
             None => Verdict::Identical {

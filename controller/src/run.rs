@@ -35,8 +35,8 @@ pub enum RunError {
     Interrupted { cycle: u64, signal: i32 },
     #[error("no heartbeat from the DAQ on {bus} within {ms} ms: is the plant emulator (or the DAQ) running on that bus?")]
     NoDaq { bus: String, ms: f64 },
-    #[error("the DAQ did not become operational after the enable request (it answered: {heard})")]
-    NotEnabled { heard: bool },
+    #[error("the DAQ did not become operational within 1 s of the enable request (0 V and a disable sent)")]
+    NotEnabled,
     #[error("bad configuration: {0}")]
     Config(#[from] ConfigError),
     #[error("trajectory rejected by the kinematic guard: {0}")]
@@ -271,10 +271,13 @@ fn drive<P: DaqProfile>(
             }
         }
     })();
-    let result = result.inspect_err(|_| {
-        // A failing bus must not hide the reason for stopping: 0 V and an e-stop, best effort.
-        node.request_stop(0, &mut fx);
-        let _ = send_all(bus, &mut fx);
+    let result = result.inspect_err(|e| {
+        // A failing bus must not leave the DAQ driving: 0 V and an e-stop, each frame tried
+        // on its own, whatever was left unsent.
+        node.abort(e.to_string(), &mut fx);
+        for f in fx.frames.drain(..) {
+            let _ = bus.send(&f);
+        }
     });
     let mut summary = node.summary();
     let tx = bus.tx_stats();
@@ -297,7 +300,8 @@ fn drive<P: DaqProfile>(
             bus: bus_name.clone(),
             ms: *waited_ms,
         }),
-        Some(Outcome::NotEnabled { heard }) => Err(RunError::NotEnabled { heard: *heard }),
+        Some(Outcome::NotEnabled) => Err(RunError::NotEnabled),
+        Some(Outcome::Aborted { .. }) => unreachable!("an abort comes with its error"),
         None => unreachable!("the loop returns only when the node is done"),
     });
     if let Err(e) = &result {

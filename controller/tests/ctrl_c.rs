@@ -50,4 +50,33 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
         .map(|(_, e)| e.kind)
         .collect();
     assert!(events.contains(&"stopped".to_owned()), "{events:?}");
+    // The log of an interrupted run re-simulates: its zero command and e-stop are the
+    // operator's, which no frame foretells, and are not held against it.
+    let cfg = controller::ControllerConfig::from_logged_json(log.summary.info("config").unwrap())
+        .unwrap();
+    let mut sim = controller::resim::Resimulator::native(cfg).unwrap();
+    let mut frames = vec![];
+    for topic in log.topics() {
+        if topic.starts_with("/can/") && !topic.ends_with("/errors") {
+            frames.extend(log.decode::<bus::log::CanFrameRecord>(&topic).unwrap());
+        }
+    }
+    frames.sort_by_key(|(t, _)| *t);
+    for (_, f) in &frames {
+        sim.frame(
+            f.timestamp_ns,
+            f.transmitted,
+            &protocol::CanFrame::new(f.id as u16, &f.data).unwrap(),
+        );
+    }
+    match sim.finish() {
+        controller::resim::Verdict::Identical { cycles, commands } => {
+            // Every cycle's command but the one the stop replaced.
+            assert!(
+                cycles > 100 && commands + 1 >= cycles,
+                "{cycles} cycles, {commands} commands"
+            )
+        }
+        other => panic!("an interrupted log must re-simulate: {other:?}"),
+    }
 }

@@ -30,6 +30,8 @@ struct Faulty {
     seen: u64,
     after: u64,
     fault: Fault,
+    /// A real frame held back while the injected one is handed over first.
+    held: Option<BusEvent>,
 }
 
 fn estop(source: NodeId) -> CanFrame {
@@ -47,16 +49,20 @@ impl CanBus for Faulty {
         self.inner.send(frame)
     }
     fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
+        if let Some(ev) = self.held.take() {
+            return Ok(Some(ev));
+        }
         let ev = self.inner.recv(timeout)?;
         if matches!(ev, Some(BusEvent::Frame(_))) {
             self.seen += 1;
             if self.seen == self.after {
                 match self.fault {
                     Fault::LatchInDaq => {
+                        self.held = ev;
                         return Ok(Some(BusEvent::Frame(RxFrame {
                             frame: estop(NodeId::Controller),
                             timestamp_ns: 0,
-                        })))
+                        })));
                     }
                     Fault::EStopFromDaq => self.inner.send(&estop(NodeId::Daq))?,
                 }
@@ -82,6 +88,7 @@ fn faulted_run(dir: &Path, fault: Fault) -> (std::path::PathBuf, RunError) {
         seen: 0,
         after: 600,
         fault,
+        held: None,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let stop2 = stop.clone();
