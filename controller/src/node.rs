@@ -337,6 +337,10 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.phase = Phase::BetweenCycles {
                     at_ns: if self.realtime { self.start_ns } else { now_ns },
                 };
+                if self.core.config().cycles() == 0 {
+                    // A run shorter than one period: nothing to drive.
+                    self.finish(fx);
+                }
             }
             (Phase::AwaitMeasurement { .. }, DaqInput::Measurement(m)) => {
                 self.measurement = Some(m);
@@ -396,6 +400,18 @@ impl<P: DaqProfile> ControllerNode<P> {
             }
             _ => {}
         }
+    }
+
+    /// A clean end: outputs off, the DAQ disabled (no fault latched).
+    fn finish(&mut self, fx: &mut Effects) {
+        self.emit(fx, |p, out| p.finish(out));
+        let d = self.core.config().duration_s;
+        fx.events.push(NodeEvent {
+            t_s: d,
+            kind: "finished",
+            detail: format!("{} cycles", self.summary.cycles),
+        });
+        self.end(Outcome::Finished, fx);
     }
 
     /// The run cannot go on (the bus failed, whatever the phase, the end included): 0 V and
@@ -475,15 +491,7 @@ impl<P: DaqProfile> ControllerNode<P> {
             }
             self.cycle = k + 1;
             if self.cycle >= self.core.config().cycles() {
-                // A clean end: outputs off, the DAQ disabled (no fault latched).
-                self.emit(fx, |p, out| p.finish(out));
-                let d = self.core.config().duration_s;
-                fx.events.push(NodeEvent {
-                    t_s: d,
-                    kind: "finished",
-                    detail: format!("{} cycles", self.summary.cycles),
-                });
-                self.end(Outcome::Finished, fx);
+                self.finish(fx);
             } else {
                 let at_ns = if self.realtime {
                     self.start_ns + self.cycle * self.period_ns

@@ -163,11 +163,11 @@ fn laws_and_duration_override_a_scenario_whose_waypoints_stay_beside_it() {
 #[test]
 fn mode_overrides_the_scenarios_mode() {
     let tmp = tempfile::tempdir().unwrap();
-    // A patient supervisor: a loaded machine may miss real-time deadlines now and then.
+    // A patient supervisor and DAQ watchdog: a loaded machine may stall for tens of ms.
     let file = tmp.path().join("moded.toml");
     std::fs::write(
         &file,
-        "name = \"moded\"\nlaws = [\"smc\"]\nmode = \"lockstep\"\nperiod_ms = 2.0\n[safety]\nstale_cycles = 100\nheartbeat_timeout_ms = 2000.0\n[[cases]]\nname = \"case2\"\n",
+        "name = \"moded\"\nlaws = [\"smc\"]\nmode = \"lockstep\"\nperiod_ms = 2.0\n[safety]\nstale_cycles = 100\nheartbeat_timeout_ms = 2000.0\ndaq_watchdog_ms = 1000\n[[cases]]\nname = \"case2\"\n",
     )
     .unwrap();
     let duration = SHORT_S.to_string();
