@@ -12,8 +12,6 @@ use controller::run::{run, RunOptions};
 use controller::trajectory::Trajectory;
 use plant_emulator::config::{EmulatorConfig, ScheduledDisturbance};
 use plant_emulator::disturbance::Disturbance;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 #[derive(Debug)]
 pub struct Outcome {
@@ -25,19 +23,7 @@ pub fn closed_loop(cfg: ControllerConfig, plant: EmulatorConfig) -> Outcome {
     let hub = InProcHub::new();
     let daq_bus = Box::new(hub.endpoint("daq"));
     let ctl_bus = Box::new(hub.endpoint("controller"));
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let plant_thread = std::thread::spawn(move || {
-        plant_emulator::run::run(
-            plant_emulator::run::RunOptions {
-                log: None,
-                config: plant,
-                max_wall: None,
-                stop: Some(stop2),
-            },
-            daq_bus,
-        )
-    });
+    let plant_thread = plant_emulator::run::EmulatorThread::spawn(plant, None, daq_bus);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("controller.mcap");
     let summary = run(
@@ -48,8 +34,7 @@ pub fn closed_loop(cfg: ControllerConfig, plant: EmulatorConfig) -> Outcome {
         ctl_bus,
     )
     .expect("run completes");
-    stop.store(true, Ordering::SeqCst);
-    plant_thread.join().unwrap().unwrap();
+    plant_thread.stop().unwrap();
     let log = read_log(&path).unwrap();
     let records = log
         .decode::<CycleRecord>(RECORD_TOPIC)

@@ -128,8 +128,6 @@ fn lockstep_runs_are_deterministic_blocking_or_busy_polling() {
 #[test]
 fn two_processes_give_the_in_process_result() {
     use bus::inproc::InProcHub;
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
     let dir = tempfile::tempdir().unwrap();
     let two = lockstep_case3(dir.path(), "two-proc", &[]);
     // The same configurations, as the run stored them, in one process over the in-process bus.
@@ -143,19 +141,7 @@ fn two_processes_give_the_in_process_result() {
     let hub = InProcHub::new();
     let ctl = hub.endpoint("controller");
     let daq = hub.endpoint("daq");
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let plant = std::thread::spawn(move || {
-        plant_emulator::run::run(
-            plant_emulator::run::RunOptions {
-                log: None,
-                config: pcfg,
-                max_wall: None,
-                stop: Some(stop2),
-            },
-            Box::new(daq),
-        )
-    });
+    let plant = plant_emulator::run::EmulatorThread::spawn(pcfg, None, Box::new(daq));
     let log = dir.path().join("inproc.mcap");
     controller::run::run(
         controller::run::RunOptions {
@@ -165,8 +151,7 @@ fn two_processes_give_the_in_process_result() {
         Box::new(ctl),
     )
     .unwrap();
-    stop.store(true, Ordering::SeqCst);
-    plant.join().unwrap().unwrap();
+    plant.stop().unwrap();
     let inproc = bus::log::read_log(&log).unwrap();
     let twolog = log_of(&two, "case3-hsf-smc", "controller");
     // Same frames (the controller's view: sent and received, in order) and same errors.

@@ -10,8 +10,6 @@ use hil_tests::hil;
 use protocol::messages::EStop;
 use protocol::{encode, CanFrame, EStopReason, Message, NodeId};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 /// What the wrapped DAQ bus does once it has received `after` frames.
@@ -90,19 +88,11 @@ fn faulted_run(dir: &Path, fault: Fault) -> (std::path::PathBuf, RunError) {
         fault,
         held: None,
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let plant = std::thread::spawn(move || {
-        plant_emulator::run::run(
-            plant_emulator::run::RunOptions {
-                log: None,
-                config: plant_emulator::EmulatorConfig::default(),
-                max_wall: None,
-                stop: Some(stop2),
-            },
-            Box::new(daq),
-        )
-    });
+    let plant = plant_emulator::run::EmulatorThread::spawn(
+        plant_emulator::EmulatorConfig::default(),
+        None,
+        Box::new(daq),
+    );
     let log = dir.join(format!("{fault:?}.mcap"));
     let result = controller::run::run(
         RunOptions {
@@ -114,8 +104,7 @@ fn faulted_run(dir: &Path, fault: Fault) -> (std::path::PathBuf, RunError) {
         },
         Box::new(ctl),
     );
-    stop.store(true, Ordering::SeqCst);
-    plant.join().unwrap().unwrap();
+    plant.stop().unwrap();
     (log, result.expect_err("the DAQ's fault must stop the run"))
 }
 

@@ -77,24 +77,11 @@ fn in_process(
     let hub = InProcHub::new();
     let ctl = with_busy_poll(Box::new(hub.endpoint("controller")), busy_poll);
     let daq = with_busy_poll(Box::new(hub.endpoint("daq")), busy_poll);
-    let stop = Arc::new(AtomicBool::new(false));
-    let s2 = stop.clone();
-    let plant = std::thread::spawn(move || {
-        plant_emulator::run::run(
-            plant_emulator::run::RunOptions {
-                log: None,
-                config: EmulatorConfig::default(),
-                max_wall: None,
-                stop: Some(s2),
-            },
-            daq,
-        )
-    });
+    let plant = plant_emulator::run::EmulatorThread::spawn(EmulatorConfig::default(), None, daq);
     let start = Instant::now();
     let result = controller::run::run(controller::run::RunOptions { config: cfg, log }, ctl);
     let wall = start.elapsed().as_secs_f64();
-    stop.store(true, Ordering::SeqCst);
-    let _ = plant.join();
+    let _ = plant.stop();
     Ok((result?.cycles, wall))
 }
 

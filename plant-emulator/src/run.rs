@@ -225,3 +225,34 @@ fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> Result<(), 
     io.log_node(node)?;
     Ok(())
 }
+
+/// The emulator on a thread of its own, until [`EmulatorThread::stop`]: the plant side of an
+/// in-process run (tests, benchmarks, campaigns), as `run` would serve it in its own process.
+#[derive(Debug)]
+pub struct EmulatorThread {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    handle: std::thread::JoinHandle<Result<RunSummary, RunError>>,
+}
+
+impl EmulatorThread {
+    /// Serve `bus` with `config`, logging to `log` when given.
+    pub fn spawn(config: EmulatorConfig, log: Option<PathBuf>, bus: Box<dyn CanBus>) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let opts = RunOptions {
+            log,
+            config,
+            max_wall: None,
+            stop: Some(stop.clone()),
+        };
+        Self {
+            stop,
+            handle: std::thread::spawn(move || run(opts, bus)),
+        }
+    }
+
+    /// Stop it (outputs to 0 V, its log finished) and wait for it.
+    pub fn stop(self) -> Result<RunSummary, RunError> {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.handle.join().expect("the emulator thread panicked")
+    }
+}
