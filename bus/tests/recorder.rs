@@ -12,23 +12,10 @@ fn sync_frame(k: u16) -> protocol::CanFrame {
     encode(&Message::Sync(Sync { cycle: k }), k as u8)
 }
 
-/// Whether python3 with `modules` can run; in CI (CI set) their absence is a failure.
-fn python_with(modules: &[&str]) -> bool {
-    let ok = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(format!("import {}", modules.join(", ")))
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "python3 with {modules:?} is required in CI (pip install mcap mcap-protobuf-support)"
-        );
-        eprintln!("skipping the independent check: python3 with {modules:?} not available (pip install mcap mcap-protobuf-support)");
-    }
-    ok
-}
+// The Python check is the log crate's own.
+#[path = "../../log/tests/support/mod.rs"]
+mod support;
+use support::python_with;
 
 #[test]
 fn every_frame_sent_and_received_is_in_the_log() {

@@ -12,23 +12,8 @@ use prost_types::{DescriptorProto, FileDescriptorSet};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 
-/// Whether python3 with `modules` can run; in CI (CI set) their absence is a failure.
-fn python_with(modules: &[&str]) -> bool {
-    let ok = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(format!("import {}", modules.join(", ")))
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "python3 with {modules:?} is required in CI (pip install mcap mcap-protobuf-support)"
-        );
-        eprintln!("skipping the independent check: python3 with {modules:?} not available (pip install mcap mcap-protobuf-support)");
-    }
-    ok
-}
+mod support;
+use support::python_with;
 
 /// The message `full_name` (`package.Message`) of the descriptor set `set`.
 fn message(set: &[u8], full_name: &str) -> Option<DescriptorProto> {

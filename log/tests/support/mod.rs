@@ -1,0 +1,19 @@
+//! What the log's tests share with the recorder's (bus/tests/recorder.rs includes this file).
+
+/// Whether python3 with `modules` can run; in CI (CI set) their absence is a failure.
+pub fn python_with(modules: &[&str]) -> bool {
+    let ok = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(format!("import {}", modules.join(", ")))
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "python3 with {modules:?} is required in CI (pip install mcap mcap-protobuf-support)"
+        );
+        eprintln!("skipping the independent check: python3 with {modules:?} not available (pip install mcap mcap-protobuf-support)");
+    }
+    ok
+}
