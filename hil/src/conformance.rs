@@ -310,6 +310,10 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     // 4. A positive command turns the shaft the positive way (counts up). The first and the
     // last answered cycles of the drive are compared, so a SYNC lost to a stall of the
     // machine does not decide the rule.
+    // Each motion rule starts from a DAQ enabled again: a stall of the machine longer than the
+    // watchdog during the rule before must not decide this one (a latched, silent DAQ would
+    // fail it, and let the bad-CRC rule below pass for nothing).
+    t.enable(opts.watchdog_ms)?;
     let mut answered = vec![];
     for _ in 0..51 {
         let a = t.cycle(Some(Command::from_volts(true, [0.5, 0.5])))?;
@@ -337,6 +341,7 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
 
     // 5. Rejected frames are not acted on: a command with a bad CRC, then silence about it.
     // First let the shaft come to rest (counts unchanged for 30 cycles, at most 2 s).
+    t.enable(opts.watchdog_ms)?;
     let mut rest = None;
     let mut same = 0;
     for _ in 0..2000 {
