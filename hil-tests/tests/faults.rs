@@ -349,7 +349,9 @@ fn foreign_traffic_is_ignored_and_counted() {
         .filter_map(|v| v.as_u64())
         .sum();
     println!("foreign traffic: the emulator received {undecodable} undecodable frames and rejected {rejected} ({})", ps["rejected"]);
-    assert!(undecodable > 1000, "the flood did not overlap the run");
+    // At 5000 frames/s, 200 is 40 ms of overlap; a 4 s lock-step run lasts a few tenths of a
+    // second here, so the count says how long the flood and the run overlapped, not the run.
+    assert!(undecodable > 200, "the flood did not overlap the run");
     assert!(rejected >= undecodable);
     let (a, b) = (rms_e2(&clean), rms_e2(&noisy));
     println!("RMS e2 quiet {a:.6} rad, under foreign traffic {b:.6} rad");
