@@ -41,6 +41,8 @@ pub struct ControllerCore {
     u_prev: [f64; 2],
     missing_in_a_row: u32,
     last_daq_heartbeat_s: f64,
+    /// A stop the DAQ caused since the last cycle; the next cycle sends 0 V.
+    daq_stop: Option<Stop>,
 }
 
 impl ControllerCore {
@@ -59,6 +61,7 @@ impl ControllerCore {
             u_prev: [0.0; 2],
             missing_in_a_row: 0,
             last_daq_heartbeat_s: 0.0,
+            daq_stop: None,
             cfg,
         })
     }
@@ -67,13 +70,24 @@ impl ControllerCore {
         &self.cfg
     }
 
-    /// The DAQ's status at node time `t_s`; a latched fault there stops the run.
-    pub fn on_daq_status(&mut self, t_s: f64, status: &DaqStatus) -> Option<Stop> {
+    /// The DAQ's status at node time `t_s`: a latched fault there, or a DAQ that left
+    /// operational (it reset, and does not follow commands), stops the next cycle.
+    pub fn on_daq_status(&mut self, t_s: f64, status: &DaqStatus) {
         self.last_daq_heartbeat_s = t_s;
-        status.latched_fault.as_ref().map(|detail| Stop {
+        let detail = match &status.latched_fault {
+            Some(d) => d.clone(),
+            None if !status.operational => "the DAQ is no longer operational".into(),
+            None => return,
+        };
+        self.on_daq_fault(detail);
+    }
+
+    /// The DAQ itself stops the run (its e-stop): the next cycle sends 0 V.
+    pub fn on_daq_fault(&mut self, detail: String) {
+        self.daq_stop.get_or_insert(Stop {
             reason: EStopReason::PeerFault,
-            detail: detail.clone(),
-        })
+            detail,
+        });
     }
 
     /// The absolute joint angle of encoder counts.
@@ -163,6 +177,9 @@ impl ControllerCore {
                     ),
                 });
             }
+        }
+        if stop.is_none() {
+            stop = self.daq_stop.take();
         }
         let reference = match joint_reference(&self.cfg.geometry, &self.cfg.trajectory, t) {
             Ok(r) => r,

@@ -72,9 +72,6 @@ pub struct LinkStats {
 }
 
 impl LinkStats {
-    pub fn rejected_total(&self) -> u64 {
-        self.rejected.values().sum()
-    }
     pub fn rejected_for(&self, reason: &str) -> u64 {
         self.rejected.get(reason).copied().unwrap_or(0)
     }

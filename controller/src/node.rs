@@ -11,7 +11,7 @@
 
 use crate::config::{ControllerConfig, Mode};
 use crate::core::{ControllerCore, CycleOutput, Stop};
-use crate::daq::{ControllerHealth, DaqInput, DaqProfile, LinkStats, NativeProfile};
+use crate::daq::{ControllerHealth, DaqInput, DaqProfile, NativeProfile};
 use crate::error::ConfigError;
 use crate::record::CycleRecord;
 use protocol::{CanFrame, EStopReason};
@@ -171,8 +171,6 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     feedback_ns: Option<u64>,
     compute_ns: u64,
     measurement: Option<[i32; 2]>,
-    /// A stop heard from the DAQ while the cycle waited; it wins over the law's command.
-    pending_stop: Option<Stop>,
     saturating: bool,
     out: CycleOutput,
     summary: RunSummary,
@@ -211,15 +209,10 @@ impl<P: DaqProfile> ControllerNode<P> {
             feedback_ns: None,
             compute_ns: 0,
             measurement: None,
-            pending_stop: None,
             saturating: false,
             out: CycleOutput::default(),
             summary: RunSummary::default(),
         })
-    }
-
-    pub fn config(&self) -> &ControllerConfig {
-        self.core.config()
     }
 
     pub fn profile(&self) -> &P {
@@ -231,11 +224,6 @@ impl<P: DaqProfile> ControllerNode<P> {
         self.cycle
     }
 
-    /// The last cycle's output: its command and record.
-    pub fn cycle_output(&self) -> &CycleOutput {
-        &self.out
-    }
-
     pub fn outcome(&self) -> Option<&Outcome> {
         self.outcome.as_ref()
     }
@@ -243,14 +231,12 @@ impl<P: DaqProfile> ControllerNode<P> {
     /// The run's counts so far, the profile's receive statistics included.
     pub fn summary(&self) -> RunSummary {
         let mut s = self.summary.clone();
-        let LinkStats {
-            rejected,
-            lost_by_id,
-        } = self.profile.stats();
-        let late = rejected.get("stale").copied().unwrap_or(0);
-        s.feedback_lost = s.feedback_missing.saturating_sub(late);
-        s.rejected = rejected;
-        s.lost_by_id = lost_by_id;
+        let stats = self.profile.stats();
+        s.feedback_lost = s
+            .feedback_missing
+            .saturating_sub(stats.rejected_for("stale"));
+        s.rejected = stats.rejected;
+        s.lost_by_id = stats.lost_by_id;
         s
     }
 
@@ -258,10 +244,12 @@ impl<P: DaqProfile> ControllerNode<P> {
         self.cycle as f64 * self.core.config().period_s()
     }
 
-    fn emit(&mut self, fx: &mut Effects, f: impl FnOnce(&mut P, &mut Vec<CanFrame>)) {
+    /// Let the profile write frames, counted as sent.
+    fn emit<R>(&mut self, fx: &mut Effects, f: impl FnOnce(&mut P, &mut Vec<CanFrame>) -> R) -> R {
         let before = fx.frames.len();
-        f(&mut self.profile, &mut fx.frames);
+        let r = f(&mut self.profile, &mut fx.frames);
         self.summary.frames_sent += (fx.frames.len() - before) as u64;
+        r
     }
 
     fn end(&mut self, outcome: Outcome, fx: &mut Effects) {
@@ -307,11 +295,8 @@ impl<P: DaqProfile> ControllerNode<P> {
     pub fn on_frame(&mut self, now_ns: u64, frame: &CanFrame, fx: &mut Effects) {
         let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
         let running = waiting || matches!(self.phase, Phase::BetweenCycles { .. });
-        let before = fx.frames.len();
-        let input =
-            self.profile
-                .receive(now_ns, frame, waiting.then_some(self.cycle), &mut fx.frames);
-        self.summary.frames_sent += (fx.frames.len() - before) as u64;
+        let cycle = waiting.then_some(self.cycle);
+        let input = self.emit(fx, |p, out| p.receive(now_ns, frame, cycle, out));
         match (self.phase, input) {
             (Phase::AwaitDaq { .. }, DaqInput::Status(_)) => {
                 let wd = self.core.config().safety.daq_watchdog_ms;
@@ -350,25 +335,13 @@ impl<P: DaqProfile> ControllerNode<P> {
             (Phase::AwaitMeasurement { .. }, DaqInput::StaleMeasurement) => {
                 self.summary.stale_echo += 1
             }
-            // The DAQ's word counts whenever cycles run (a driver may read between cycles).
+            // The DAQ's word counts whenever cycles run (a driver may read between cycles);
+            // the supervisor in the core decides.
             (_, DaqInput::Status(s)) if running => {
                 let t = self.t_s();
-                if let Some(stop) = self.core.on_daq_status(t, &s) {
-                    self.pending_stop.get_or_insert(stop);
-                } else if !s.operational {
-                    // A DAQ that reset or left operational does not follow commands.
-                    self.pending_stop.get_or_insert(Stop {
-                        reason: EStopReason::PeerFault,
-                        detail: "the DAQ is no longer operational".into(),
-                    });
-                }
+                self.core.on_daq_status(t, &s);
             }
-            (_, DaqInput::Fault(detail)) if running => {
-                self.pending_stop.get_or_insert(Stop {
-                    reason: EStopReason::PeerFault,
-                    detail,
-                });
-            }
+            (_, DaqInput::Fault(detail)) if running => self.core.on_daq_fault(detail),
             _ => {}
         }
     }
@@ -441,15 +414,6 @@ impl<P: DaqProfile> ControllerNode<P> {
         let profile = &self.profile;
         self.core
             .step_into(k, self.measurement, |v| profile.quantise(v), &mut self.out);
-        if self.out.stop.is_none() {
-            self.out.stop = self.pending_stop.take();
-        }
-        if self.out.stop.is_some() {
-            self.out.enable = false;
-            self.out.volts = [0.0; 2];
-            self.out.record.u.clear();
-            self.out.record.u.extend_from_slice(&[0.0, 0.0]);
-        }
         self.saturating |= self.out.record.saturated.iter().any(|&s| s);
         let (enable, volts) = (self.out.enable, self.out.volts);
         self.emit(fx, |p, out| p.command(enable, volts, out));

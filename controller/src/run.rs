@@ -307,11 +307,7 @@ fn drive<P: DaqProfile>(
     if let Err(e) = &result {
         summary.stop = Some(e.to_string());
     }
-    if let Some(l) = log {
-        for e in fx.events.drain(..) {
-            l.event(&e);
-        }
-    }
+    log_events(&mut fx, log);
     (result, summary)
 }
 
@@ -325,12 +321,14 @@ fn send_all(bus: &mut dyn CanBus, fx: &mut Effects) -> Result<(), bus::BusError>
 /// Send what the node produced and log its events.
 fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&Log>) -> Result<(), bus::BusError> {
     send_all(bus, fx)?;
-    if let Some(l) = log {
-        for e in fx.events.drain(..) {
+    log_events(fx, log);
+    Ok(())
+}
+
+fn log_events(fx: &mut Effects, log: Option<&Log>) {
+    for e in fx.events.drain(..) {
+        if let Some(l) = log {
             l.event(&e);
         }
-    } else {
-        fx.events.clear();
     }
-    Ok(())
 }
