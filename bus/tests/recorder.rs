@@ -15,7 +15,7 @@ fn sync_frame(k: u16) -> protocol::CanFrame {
 // The Python check is the log crate's own.
 #[path = "../../log/tests/support/mod.rs"]
 mod support;
-use support::python_with;
+use support::{python, python_with};
 
 #[test]
 fn every_frame_sent_and_received_is_in_the_log() {
@@ -90,15 +90,7 @@ with open(sys.argv[1], "rb") as f:
     assert meta["pantograph"]["kind"] == "test-sender", meta
 print(n)
 "#;
-        let out = std::process::Command::new("python3")
-            .args(["-c", script, tx_path.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "python reader failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), N.to_string());
+        let out = python(script, &[tx_path.to_str().unwrap()]);
+        assert_eq!(out.trim(), N.to_string());
     }
 }

@@ -75,14 +75,14 @@ impl<P: DaqProfile> Resimulator<P> {
 
     /// Whether the comparison is over (a divergence was found, or the logged run was
     /// interrupted by its operator).
-    pub fn done(&self) -> bool {
+    fn done(&self) -> bool {
         self.verdict.is_some() || self.interrupted
     }
 
     /// The next logged frame: `transmitted` by the controller, or received by it, at
     /// `timestamp_ns` (any clock that does not go back).
     pub fn frame(&mut self, timestamp_ns: u64, transmitted: bool, frame: &CanFrame) {
-        if self.verdict.is_some() || self.interrupted {
+        if self.done() {
             return;
         }
         self.now_ns = self.now_ns.max(timestamp_ns);

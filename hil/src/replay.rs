@@ -224,9 +224,7 @@ pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
         Resimulator::native(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let summary = scan_frames(path, |_, f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
-            if !sim.done() {
-                sim.frame(f.timestamp_ns, f.transmitted, &frame);
-            }
+            sim.frame(f.timestamp_ns, f.transmitted, &frame);
         }
         Ok(())
     })?;

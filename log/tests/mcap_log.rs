@@ -13,7 +13,7 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 
 mod support;
-use support::python_with;
+use support::{python, python_with};
 
 /// The message `full_name` (`package.Message`) of the descriptor set `set`.
 fn message(set: &[u8], full_name: &str) -> Option<DescriptorProto> {
@@ -178,16 +178,8 @@ with open(sys.argv[1], "rb") as f:
         out[channel.topic] = {"schema": schema.name, "fields": fields}
 print(json.dumps(out))
 "#;
-    let out = std::process::Command::new("python3")
-        .args(["-c", script, path.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python reader failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let decoded: BTreeMap<String, Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let decoded: BTreeMap<String, Value> =
+        serde_json::from_str(&python(script, &[path.to_str().unwrap()])).unwrap();
     let names = [
         CanFrameRecord::NAME,
         BusErrorRecord::NAME,

@@ -17,3 +17,19 @@ pub fn python_with(modules: &[&str]) -> bool {
     }
     ok
 }
+
+/// The standard output of `python3 -c script args...`, which must succeed.
+pub fn python(script: &str, args: &[&str]) -> String {
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
