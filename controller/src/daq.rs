@@ -6,11 +6,10 @@
 //! [`NativeProfile`] is the pantograph protocol (protocol/README.md). A CANopen profile (CiA 401
 //! outputs, CiA 406 encoders) implements the same trait.
 
-use protocol::e2e::CounterSource;
 use protocol::messages::{ControlRequest, EStop, Heartbeat, NodeControl, PROTOCOL_VERSION};
 use protocol::{
-    encode, id, CanFrame, Command, EStopReason, FaultBits, Message, NodeId, NodeState, Receiver,
-    RxError, SkipPolicy, Sync,
+    id, CanFrame, Command, EStopReason, FaultBits, Message, NodeId, NodeState, Receiver, RxError,
+    Sender, SkipPolicy, Sync,
 };
 use std::collections::BTreeMap;
 
@@ -123,14 +122,14 @@ pub trait DaqProfile {
 #[derive(Debug)]
 pub struct NativeProfile {
     rx: Receiver,
-    alive: BTreeMap<u16, CounterSource>,
+    tx: Sender,
 }
 
 impl Default for NativeProfile {
     fn default() -> Self {
         Self {
             rx: Receiver::new(SkipPolicy::AcceptAndCount),
-            alive: BTreeMap::new(),
+            tx: Sender::new(),
         }
     }
 }
@@ -141,8 +140,7 @@ impl NativeProfile {
     }
 
     fn push(&mut self, m: Message, out: &mut Vec<CanFrame>) {
-        let a = self.alive.entry(m.id()).or_default().next_value();
-        out.push(encode(&m, a));
+        out.push(self.tx.encode(&m));
     }
 
     fn own_heartbeat(&mut self, state: NodeState, health: ControllerHealth) -> Message {

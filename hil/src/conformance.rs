@@ -14,13 +14,11 @@ use crate::stats::Percentiles;
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
-use protocol::e2e::CounterSource;
 use protocol::messages::{ControlRequest, EStop, NodeControl, PROTOCOL_VERSION};
 use protocol::{
     encode, id, Command, EStopReason, Feedback, Heartbeat, Message, NodeId, NodeState, Receiver,
-    SkipPolicy, Sync,
+    Sender, SkipPolicy, Sync,
 };
-use std::collections::BTreeMap;
 use std::time::Duration;
 
 /// One rule's verdict.
@@ -42,7 +40,7 @@ pub struct Options {
 struct Tester<'a> {
     bus: &'a mut dyn CanBus,
     rx: Receiver,
-    alive: BTreeMap<u16, CounterSource>,
+    tx: Sender,
     cycle: u16,
     period_ns: u64,
     next_sync: u64,
@@ -62,8 +60,7 @@ struct Answer {
 
 impl Tester<'_> {
     fn send(&mut self, m: Message) -> Result<()> {
-        let a = self.alive.entry(m.id()).or_default().next_value();
-        self.bus.send(&encode(&m, a))?;
+        self.bus.send(&self.tx.encode(&m))?;
         Ok(())
     }
 
@@ -223,7 +220,7 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let mut t = Tester {
         bus,
         rx: Receiver::new(SkipPolicy::AcceptAndCount),
-        alive: BTreeMap::new(),
+        tx: Sender::new(),
         cycle: 0,
         period_ns,
         next_sync: monotonic_ns(),

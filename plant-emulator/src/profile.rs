@@ -14,8 +14,8 @@
 use crate::faults::FaultConfig;
 use protocol::messages::{ControlRequest, FeedbackStatus, PROTOCOL_VERSION};
 use protocol::{
-    encode, CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat, Message,
-    NodeId, NodeState, Receiver, RxError, SkipPolicy,
+    CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat, Message, NodeId,
+    NodeState, Receiver, RxError, SkipPolicy,
 };
 use std::collections::BTreeMap;
 
@@ -88,7 +88,7 @@ pub trait WireProfile {
 #[derive(Debug)]
 pub struct NativeProfile {
     rx: Receiver,
-    alive: BTreeMap<u16, protocol::e2e::CounterSource>,
+    tx: protocol::Sender,
     /// Deliberately wrong, for the conformance check: frames with a bad CRC are acted on.
     accept_bad_crc: bool,
 }
@@ -97,14 +97,13 @@ impl NativeProfile {
     pub fn new(faults: &FaultConfig) -> Self {
         Self {
             rx: Receiver::new(SkipPolicy::AcceptAndCount),
-            alive: BTreeMap::new(),
+            tx: protocol::Sender::new(),
             accept_bad_crc: faults.accept_bad_crc,
         }
     }
 
     fn send(&mut self, message: &Message) -> CanFrame {
-        let alive = self.alive.entry(message.id()).or_default().next_value();
-        encode(message, alive)
+        self.tx.encode(message)
     }
 }
 

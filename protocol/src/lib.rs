@@ -3,11 +3,12 @@
 //! - [`messages`]: the frame catalogue (IDs, layouts, scaling) and the stateless codec;
 //! - [`crc`] and [`e2e`]: the AUTOSAR-E2E-style CRC-8 and 4-bit alive counter;
 //! - [`rx`]: the receiving rules (decode, sequence check, counts by reason);
+//! - [`tx`]: the sending rule (each ID's next alive counter);
 //! - [`busload`]: the bus load of the frame plan;
 //! - `pantograph.dbc` (beside this crate's manifest), the layouts for other tools, held equal
 //!   to [`messages::CATALOGUE`] by a test.
 //!
-//! `no_std`, for DAQ firmware. Features: `alloc` adds [`rx`] and [`busload::frame_plan`];
+//! `no_std`, for DAQ firmware. Features: `alloc` adds [`rx`], [`tx`] and [`busload::frame_plan`];
 //! `std` (default) implies it and turns on the dependencies' std support.
 
 #![no_std]
@@ -28,6 +29,8 @@ pub mod messages;
 pub mod rx;
 pub mod signal;
 pub mod timing;
+#[cfg(feature = "alloc")]
+pub mod tx;
 
 pub use frame::CanFrame;
 pub use messages::{
@@ -37,6 +40,8 @@ pub use messages::{
 #[cfg(feature = "alloc")]
 pub use rx::{Accepted, Receiver, RxError, RxStats, SkipPolicy};
 pub use timing::Mode;
+#[cfg(feature = "alloc")]
+pub use tx::Sender;
 
 /// The DBC text, for attaching to logs.
 pub const DBC: &str = include_str!("../pantograph.dbc");

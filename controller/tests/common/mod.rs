@@ -4,13 +4,10 @@
 
 use bus::inproc::InProcBus;
 use bus::{BusEvent, CanBus};
-use protocol::e2e::CounterSource;
 use protocol::messages::{FeedbackStatus, PROTOCOL_VERSION};
 use protocol::{
-    decode, encode, CanFrame, ControlRequest, FaultBits, Feedback, Heartbeat, Message, NodeId,
-    NodeState,
+    decode, CanFrame, ControlRequest, FaultBits, Feedback, Heartbeat, Message, NodeId, NodeState,
 };
-use std::collections::BTreeMap;
 use std::time::Duration;
 
 #[derive(Clone, Copy, Default)]
@@ -30,8 +27,7 @@ pub struct Script {
 pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<Vec<CanFrame>> {
     std::thread::spawn(move || {
         let mut heard = vec![];
-        let mut alive: BTreeMap<u16, CounterSource> = BTreeMap::new();
-        let mut next = |id: u16| alive.entry(id).or_default().next_value();
+        let mut tx = protocol::Sender::new();
         let mut state = NodeState::Ready;
         let hb = |state: NodeState, fault: bool| {
             Message::Heartbeat(Heartbeat {
@@ -46,7 +42,7 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
             })
         };
         let m = hb(state, false);
-        bus.send(&encode(&m, next(m.id()))).unwrap();
+        bus.send(&tx.encode(&m)).unwrap();
         // Ends when the controller has been quiet for a second.
         while let Ok(Some(BusEvent::Frame(f))) = bus.recv(Some(Duration::from_secs(1))) {
             heard.push(f.frame);
@@ -55,17 +51,17 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
                 Message::NodeControl(nc) if nc.request == ControlRequest::Enable => {
                     state = NodeState::Operational;
                     let m = hb(state, false);
-                    bus.send(&encode(&m, next(m.id()))).unwrap();
+                    bus.send(&tx.encode(&m)).unwrap();
                 }
                 Message::Sync(s) => {
                     let k = s.cycle;
                     if script.no_heartbeat_from.is_none_or(|c| k < c) && k % 100 == 0 {
                         let m = hb(state, script.fault_from.is_some_and(|c| k >= c));
-                        bus.send(&encode(&m, next(m.id()))).unwrap();
+                        bus.send(&tx.encode(&m)).unwrap();
                     }
                     if script.fault_from.is_some_and(|c| k == c) {
                         let m = hb(NodeState::Fault, true);
-                        bus.send(&encode(&m, next(m.id()))).unwrap();
+                        bus.send(&tx.encode(&m)).unwrap();
                     }
                     if script.silent_from.is_none_or(|c| k < c) {
                         let fb = Message::Feedback(Feedback {
@@ -73,7 +69,7 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
                             counts: script.counts.map_or([0, 0], |f| f(k)),
                             status: FeedbackStatus::default(),
                         });
-                        let frame = encode(&fb, next(fb.id()));
+                        let frame = tx.encode(&fb);
                         if script.corrupt_at == Some(k) {
                             let mut bad = frame;
                             bad.data_mut()[3] ^= 0x10;

@@ -1,19 +1,17 @@
 //! A controller stand-in for the emulator's tests: frames numbered as a controller numbers them.
 
-use protocol::e2e::CounterSource;
 use protocol::messages::{ControlRequest, NodeControl};
-use protocol::{decode, encode, CanFrame, Command, Feedback, Message, Sync};
+use protocol::{decode, CanFrame, Command, Feedback, Message, Sender, Sync};
 
 #[derive(Default)]
 pub struct Ctl {
-    alive: std::collections::BTreeMap<u16, CounterSource>,
+    tx: Sender,
 }
 
 #[allow(dead_code)]
 impl Ctl {
     pub fn frame(&mut self, m: Message) -> CanFrame {
-        let a = self.alive.entry(m.id()).or_default().next_value();
-        encode(&m, a)
+        self.tx.encode(&m)
     }
     pub fn sync(&mut self, cycle: u16) -> CanFrame {
         self.frame(Message::Sync(Sync { cycle }))
