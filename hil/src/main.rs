@@ -13,6 +13,7 @@ mod runner;
 mod scenario;
 mod stats;
 mod table;
+mod tune;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
@@ -50,6 +51,9 @@ enum Cmd {
     /// The figures of BENCHMARKS.md: lock-step throughput, round trips, real-time timing,
     /// bus load, report speed.
     Bench(cmd::bench::Args),
+    /// Optimise named gains within bounds for an objective over cases and plant variations;
+    /// writes a scenario with the best gains.
+    Tune(cmd::tune::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
@@ -93,6 +97,7 @@ fn main() {
         Cmd::Resim(a) => ("hil", cmd::resim::run(a)),
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
+        Cmd::Tune(a) => ("hil tune", cmd::tune::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

@@ -11,7 +11,7 @@ use plant_emulator::config::{EmulatorConfig, ScheduledDisturbance};
 use plant_emulator::disturbance::Disturbance;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One case of a scenario file: a paper case by name, or a motion of its own.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -196,12 +196,47 @@ impl Overrides {
 /// A built-in name or a TOML file, with `overrides` applied before it is resolved (paths in a
 /// file stay relative to the file).
 pub fn load(name_or_file: &str, overrides: &Overrides) -> Result<Scenario> {
-    let (mut file, path) = match builtin_file(name_or_file) {
-        Some(f) => (f, Path::new(".")),
-        None => (read_file(Path::new(name_or_file))?, Path::new(name_or_file)),
-    };
+    let (mut file, path) = load_file(name_or_file, Path::new(""))?;
     overrides.apply(&mut file);
-    resolve(file, path)
+    resolve(file, &path)
+}
+
+/// A built-in scenario by name, or a scenario TOML file relative to `dir`, unresolved: with the
+/// path its own relative paths are resolved against.
+pub fn load_file(name_or_file: &str, dir: &Path) -> Result<(ScenarioFile, PathBuf)> {
+    match builtin_file(name_or_file) {
+        Some(f) => Ok((f, PathBuf::from("."))),
+        None => {
+            let path = dir.join(name_or_file);
+            Ok((read_file(&path)?, path))
+        }
+    }
+}
+
+/// `file` with one value set by its dotted name (`plant.axis1.km`, `gains.hsf.c1`,
+/// `period_ms`): set in the file's TOML form, then read back, so that a name no field has is
+/// refused by the same checks as a scenario file.
+pub fn with_value(file: &ScenarioFile, name: &str, value: toml::Value) -> Result<ScenarioFile> {
+    let mut root = toml::Value::try_from(file).map_err(|e| anyhow!("cannot set {name}: {e}"))?;
+    let (path, last) = match name.rsplit_once('.') {
+        Some((p, l)) => (p.split('.').collect::<Vec<_>>(), l),
+        None => (vec![], name),
+    };
+    // Gains are one table keyed by dotted names (`"hsf.c1" = 10`), not nested tables.
+    let (path, last) = match path.first() {
+        Some(&"gains") => (vec!["gains"], &name["gains.".len()..]),
+        _ => (path, last),
+    };
+    let mut table = root.as_table_mut().expect("a scenario is a table");
+    for seg in path {
+        table = table
+            .entry(seg)
+            .or_insert_with(|| toml::Value::Table(Default::default()))
+            .as_table_mut()
+            .ok_or_else(|| anyhow!("cannot set {name}: {seg} is a value, not a table"))?;
+    }
+    table.insert(last.to_owned(), value);
+    ScenarioFile::deserialize(root).map_err(|e| anyhow!("cannot set {name}: {}", e.message()))
 }
 
 /// A scenario file, named after itself when it has no name.
@@ -229,6 +264,11 @@ fn read_file(path: &Path) -> Result<ScenarioFile> {
         file.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
     }
     Ok(file)
+}
+
+/// A scenario file resolved into its runs; `path` is what its relative paths are relative to.
+pub fn resolve_file(file: ScenarioFile, path: &Path) -> Result<Scenario> {
+    resolve(file, path)
 }
 
 fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {

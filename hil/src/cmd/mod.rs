@@ -13,6 +13,7 @@ pub mod report;
 pub mod resim;
 pub mod run;
 pub mod scenarios;
+pub mod tune;
 
 /// Exit status of an error of input.
 pub const BAD_INPUT: i32 = 2;
