@@ -29,9 +29,7 @@ fn tune(dir: &Path, text: &str) -> (serde_json::Value, std::path::PathBuf) {
         "hil tune failed: {}",
         String::from_utf8_lossy(&r.stderr)
     );
-    let text = String::from_utf8_lossy(&r.stdout);
-    let json_end = text.rfind(']').expect("a JSON list of results") + 1;
-    (serde_json::from_str(&text[..json_end]).unwrap(), out)
+    (serde_json::from_slice(&r.stdout).unwrap(), out)
 }
 
 #[test]

@@ -34,6 +34,10 @@ pub struct TuneFile {
     /// Objective evaluations per law, the starting simplex included.
     #[serde(default = "default_evaluations")]
     pub max_evaluations: u64,
+    /// Fresh simplexes at the best point so far, after the first one settles (within the same
+    /// budget of evaluations).
+    #[serde(default = "default_restarts")]
+    pub restarts: u32,
     /// The gains to tune by their dotted names (`smc.k`), with their bounds.
     pub gains: BTreeMap<String, GainBounds>,
     #[serde(default)]
@@ -46,6 +50,10 @@ pub struct TuneFile {
 
 fn default_evaluations() -> u64 {
     150
+}
+
+fn default_restarts() -> u32 {
+    2
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -353,7 +361,7 @@ impl Tuning {
             .iter()
             .map(|a| {
                 let v = gains.get(&a.name).expect("validated gain name");
-                (a.name.clone(), a.value(a.unit(v)))
+                (a.name.clone(), v.clamp(a.bounds.low, a.bounds.high))
             })
             .collect())
     }
@@ -404,22 +412,8 @@ impl Tuning {
         let start_gains = self.start(law)?;
         let start = self.evaluate(law, &start_gains, runner)?;
         progress(1, &start, &start);
-        let x0: Vec<f64> = axes.iter().map(|a| a.unit(start_gains[&a.name])).collect();
-        // The starting simplex: the start and one vertex per gain, a seeded step of 10–25 % of
-        // its range away, towards the inside of the box.
         let mut rng = ChaCha8Rng::seed_from_u64(self.file.seed);
-        let mut simplex = vec![x0.clone()];
-        for i in 0..axes.len() {
-            let mut v = x0.clone();
-            let step = rng.random_range(0.10..0.25);
-            v[i] = if v[i] + step <= 1.0 {
-                v[i] + step
-            } else {
-                v[i] - step
-            };
-            simplex.push(v);
-        }
-        let problem = Problem {
+        let mut problem = Problem {
             tuning: self,
             law,
             axes: &axes,
@@ -432,18 +426,41 @@ impl Tuning {
             )])),
             progress,
         };
-        let solver = NelderMead::new(simplex)
-            .with_sd_tolerance(1e-4)
-            .map_err(|e| anyhow!("{e}"))?;
-        // Each iteration costs one to n + 2 evaluations; the budget is checked in the cost.
-        let res = Executor::new(problem, solver)
-            .configure(|s| s.max_iters(self.file.max_evaluations))
-            .run();
-        let problem = res
-            .map_err(|e| anyhow!("{e}"))?
-            .problem
-            .problem
-            .expect("the executor gives its problem back");
+        // Nelder–Mead is local and its simplex collapses early on a rough cost: each restart
+        // begins a fresh simplex, larger, at the best point so far.
+        for restart in 0..=self.file.restarts {
+            let best = problem.best.lock().expect("not poisoned").gains.clone();
+            let x0: Vec<f64> = axes.iter().map(|a| a.unit(best[&a.name])).collect();
+            // The start and one vertex per gain, a seeded step of 10–25 % of its range away
+            // (twice that on a restart), towards the inside of the box.
+            let scale = if restart == 0 { 1.0 } else { 2.0 };
+            let mut simplex = vec![x0.clone()];
+            for i in 0..axes.len() {
+                let mut v = x0.clone();
+                let step = scale * rng.random_range(0.10..0.25);
+                v[i] = if v[i] + step <= 1.0 {
+                    v[i] + step
+                } else {
+                    (v[i] - step).max(0.0)
+                };
+                simplex.push(v);
+            }
+            let solver = NelderMead::new(simplex)
+                .with_sd_tolerance(1e-9)
+                .map_err(|e| anyhow!("{e}"))?;
+            // The simplex stops when its costs agree to 1e-9 or the budget is spent (checked
+            // in the cost: an iteration costs one to n + 2 evaluations).
+            problem = Executor::new(problem, solver)
+                .configure(|s| s.max_iters(self.file.max_evaluations))
+                .run()
+                .map_err(|e| anyhow!("{e}"))?
+                .problem
+                .problem
+                .expect("the executor gives its problem back");
+            if *problem.evaluations.lock().expect("not poisoned") >= self.file.max_evaluations {
+                break;
+            }
+        }
         let evaluations = *problem.evaluations.lock().expect("not poisoned");
         let best = problem.best.into_inner().expect("not poisoned");
         Ok(LawResult {

@@ -68,7 +68,13 @@ pub fn run(args: Args) -> Result<i32> {
             println!("{}", render(r));
         }
     }
-    println!("wrote {} (hil run {0})", out.display());
+    // Stdout stays one JSON document with --json.
+    let wrote = format!("wrote {} (hil run {0})", out.display());
+    if args.json {
+        eprintln!("{wrote}");
+    } else {
+        println!("{wrote}");
+    }
     Ok(0)
 }
 
