@@ -10,7 +10,8 @@ use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
 use controller::node::{Effects, Outcome, Wake};
 use controller::ControllerNode;
-use plant_emulator::EmulatorConfig;
+use plant_emulator::truth::TruthRecord;
+use plant_emulator::{EmulatorConfig, EmulatorNode};
 use protocol::{encode, CanFrame, Message, Sync};
 use std::collections::VecDeque;
 use std::path::Path;
@@ -24,25 +25,22 @@ use std::time::{Duration, Instant};
 const BUSY_POLL_US: u64 = 100;
 
 /// The closed loop in one thread without any bus: the controller node and the emulator node
-/// hand each other their frames directly, in lock-step. The compute floor.
-fn pure_cycles_per_s(cycles: u64) -> f64 {
-    let cfg = ControllerConfig {
-        duration_s: cycles as f64 * 1e-3,
-        ..Default::default()
-    };
-    let mut ctl = ControllerNode::native(cfg).expect("the default configuration is valid");
-    let mut plant = plant_emulator::EmulatorNode::new(EmulatorConfig::default())
-        .expect("the default emulator configuration is valid");
+/// hand each other their frames directly, in lock-step, until the controller is done. Each
+/// batch of the emulator's truth records goes to `truth`.
+pub fn pure_loop(
+    ctl: &mut ControllerNode,
+    plant: &mut EmulatorNode,
+    mut truth: impl FnMut(Vec<TruthRecord>),
+) {
     let mut fx = Effects::default();
     let mut inbox: VecDeque<CanFrame> = plant.startup().into();
-    let start = Instant::now();
     ctl.start(0, &mut fx);
     let mut now = 0;
     loop {
         for f in fx.frames.drain(..) {
             inbox.extend(plant.on_frame(&f, 0));
         }
-        let _ = plant.drain_truth();
+        truth(plant.drain_truth());
         if std::mem::take(&mut fx.cycle_done) {
             ctl.cycle_sent(now, &mut fx);
         } else if let Some(f) = inbox.pop_front() {
@@ -57,6 +55,23 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
             }
         }
     }
+}
+
+/// The compute floor: [`pure_loop`] on the default scenario, in cycles/s, with the plant's
+/// exact step or always sub-stepped; and the share of periods in one exact step.
+fn pure_cycles_per_s(cycles: u64, exact_step: bool) -> (f64, f64) {
+    let cfg = ControllerConfig {
+        duration_s: cycles as f64 * 1e-3,
+        ..Default::default()
+    };
+    let mut ctl = ControllerNode::native(cfg).expect("the default configuration is valid");
+    let mut plant = EmulatorNode::new(EmulatorConfig {
+        exact_step,
+        ..Default::default()
+    })
+    .expect("the default emulator configuration is valid");
+    let start = Instant::now();
+    pure_loop(&mut ctl, &mut plant, drop);
     let elapsed = start.elapsed().as_secs_f64();
     assert_eq!(
         ctl.outcome(),
@@ -64,7 +79,10 @@ fn pure_cycles_per_s(cycles: u64) -> f64 {
         "the pure loop stopped: {:?}",
         ctl.summary().stop
     );
-    ctl.summary().cycles as f64 / elapsed
+    let steps = plant.plant_steps();
+    let exact_share =
+        steps.exact_periods as f64 / (steps.exact_periods + steps.substepped_periods) as f64;
+    (ctl.summary().cycles as f64 / elapsed, exact_share)
 }
 
 /// The real loops on two threads over the in-process bus, each polling for `busy_poll` before
@@ -273,7 +291,10 @@ fn round_trip(exe: &Path, bus: &str, n: usize) -> Result<Percentiles> {
 /// The parts of `hil bench`, each of which can be run alone.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Section {
-    /// Lock-step cycles per second: compute floor, in-process, two processes.
+    /// The compute floor: the pure lock-step loop in one thread, with the plant's exact step
+    /// and always sub-stepped.
+    Floor,
+    /// Lock-step cycles per second over buses: in-process, two processes.
     Throughput,
     /// SYNC-to-feedback round trips against an emulator process.
     RoundTrip,
@@ -312,6 +333,9 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     );
     println!();
     let want = |s: Section| opts.only.is_empty() || opts.only.contains(&s);
+    if want(Section::Floor) {
+        floor_section();
+    }
     if want(Section::Throughput) {
         throughput(opts, &exe, &bus_for, dir.path())?;
     }
@@ -332,6 +356,37 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     Ok(())
 }
 
+fn throughput_line(what: &str, cps: f64, note: &str) {
+    println!(
+        "  {what:<56} {cps:>8.0} cycles/s = {:>5.0}x real time{note}",
+        cps / 1000.0
+    )
+}
+
+fn floor_section() {
+    println!("compute floor, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):");
+    pure_cycles_per_s(2000, true);
+    // The two ways in turn, so that the machine's drift falls on both alike.
+    let (mut exact, mut sub, mut share) = (vec![], vec![], 0.0);
+    for _ in 0..3 {
+        let (cps, s) = pure_cycles_per_s(10_000, true);
+        exact.push(cps);
+        share = s;
+        sub.push(pure_cycles_per_s(10_000, false).0);
+    }
+    throughput_line(
+        "one thread, no bus (the compute floor)",
+        median(exact),
+        &format!(" ({:.1} % of periods in one exact step)", share * 100.0),
+    );
+    throughput_line(
+        "the same, the plant always in 10 sub-steps per period",
+        median(sub),
+        "",
+    );
+    println!();
+}
+
 fn throughput(
     opts: &BenchOptions,
     exe: &Path,
@@ -341,15 +396,7 @@ fn throughput(
     println!(
         "lock-step throughput, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):"
     );
-    let line = |what: &str, cps: f64, note: &str| {
-        println!(
-            "  {what:<56} {cps:>8.0} cycles/s = {:>5.0}x real time{note}",
-            cps / 1000.0
-        )
-    };
-    pure_cycles_per_s(2000);
-    let pure = median((0..3).map(|_| pure_cycles_per_s(10_000)).collect());
-    line("one thread, no bus (the compute floor)", pure, "");
+    let line = throughput_line;
     for poll_us in [0u64, BUSY_POLL_US] {
         let poll = Duration::from_micros(poll_us);
         let how = if poll_us == 0 {
@@ -477,4 +524,67 @@ fn report_section(minutes: f64, dir: &Path) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{load, Overrides};
+
+    /// The emulator's truth of one closed-loop run, and its plant's steps.
+    fn truth_of(
+        plan: &crate::scenario::RunPlan,
+        profile: &str,
+        exact_step: bool,
+    ) -> (Vec<TruthRecord>, plant_emulator::daq::PlantSteps) {
+        let mut ctl = ControllerNode::native(plan.controller.clone()).unwrap();
+        let mut plant = EmulatorNode::new(EmulatorConfig {
+            profile: profile.into(),
+            exact_step,
+            ..plan.plant.clone()
+        })
+        .unwrap();
+        let mut truth = vec![];
+        pure_loop(&mut ctl, &mut plant, |t| truth.extend(t));
+        assert_eq!(ctl.outcome(), Some(&Outcome::Finished), "{}", plan.case);
+        (truth, plant.plant_steps())
+    }
+
+    #[test]
+    fn the_papers_cases_in_closed_loop_give_the_same_plant_with_and_without_the_exact_step() {
+        // Cases 1 to 3 with both laws, 10 s each, on the nominal plant and with friction.
+        let mut plans = load("case1", &Overrides::default()).unwrap().runs;
+        plans.extend(load("case3", &Overrides::default()).unwrap().runs);
+        for plan in &plans {
+            for profile in ["nominal", "realistic"] {
+                let what = format!("{} {} {profile}", plan.case, plan.law.label());
+                let (fast, steps) = truth_of(plan, profile, true);
+                let (reference, _) = truth_of(plan, profile, false);
+                assert_eq!(fast.len(), reference.len(), "{what}");
+                for (a, b) in fast.iter().zip(&reference) {
+                    for i in 0..2 {
+                        assert!(
+                            (a.theta_rad[i] - b.theta_rad[i]).abs() <= 1e-12
+                                && (a.omega_rad_s[i] - b.omega_rad_s[i]).abs() <= 1e-12,
+                            "{what} at {} s, axis {}: {:?} vs {:?}",
+                            a.time_s,
+                            i + 1,
+                            (a.theta_rad[i], a.omega_rad_s[i]),
+                            (b.theta_rad[i], b.omega_rad_s[i])
+                        );
+                    }
+                    assert_eq!(a.counts, b.counts, "{what} at {} s", a.time_s);
+                    assert_eq!(a.command_v, b.command_v, "{what} at {} s", a.time_s);
+                }
+                // Without friction nothing nonlinear acts within a period in these runs (the
+                // stops are far, the pulse starts and ends on period boundaries): every period
+                // is one exact step. With friction, some are.
+                if profile == "nominal" {
+                    assert_eq!(steps.substepped_periods, 0, "{what}: {steps:?}");
+                } else {
+                    assert!(steps.exact_periods > 1000, "{what}: {steps:?}");
+                }
+            }
+        }
+    }
 }

@@ -2,6 +2,9 @@
 //! (`cmd/`); an error becomes one line on stderr and the command's exit status.
 
 mod bench;
+// `hil campaign report` is wired into the command line with the rest of `hil campaign`.
+#[allow(dead_code)]
+mod campaign;
 mod cmd;
 mod conformance;
 mod logs;

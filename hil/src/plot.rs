@@ -18,7 +18,7 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 ];
 
-fn register_font(explicit: Option<&Path>) -> Result<()> {
+pub(crate) fn register_font(explicit: Option<&Path>) -> Result<()> {
     let path = match explicit {
         Some(p) => p.to_owned(),
         None => FONT_PATHS
@@ -55,7 +55,7 @@ struct Panel {
     series: Vec<Series>,
 }
 
-const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(0, 90, 181),
     RGBColor(220, 50, 32),
     RGBColor(0, 150, 60),

@@ -35,6 +35,35 @@ impl Percentiles {
     }
 }
 
+/// p5, p50 and p95 (nearest rank, as [`Percentiles`]) and the maximum of some values, with
+/// their count: the spread of a metric over the runs of a campaign. All zero for no values.
+#[derive(Debug, Clone, Copy, Serialize, Default, PartialEq)]
+pub struct Spread {
+    pub n: usize,
+    pub p5: f64,
+    pub p50: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let mut v = values.to_vec();
+        v.sort_unstable_by(f64::total_cmp);
+        let at = |p: f64| v[rank(v.len(), p)];
+        Self {
+            n: v.len(),
+            p5: at(0.05),
+            p50: at(0.5),
+            p95: at(0.95),
+            max: v[v.len() - 1],
+        }
+    }
+}
+
 /// The median (nearest rank, as [`Percentiles::p50`]) of a few values, e.g. repeated timings.
 /// Panics on none.
 pub fn median(mut values: Vec<f64>) -> f64 {
@@ -59,6 +88,16 @@ mod tests {
         assert_eq!(Percentiles::of(&[]), Percentiles::default());
         let one = Percentiles::of(&[3.0]);
         assert_eq!((one.p50, one.p99, one.max), (3.0, 3.0, 3.0));
+    }
+
+    #[test]
+    fn spread_by_nearest_rank() {
+        let v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        let s = Spread::of(&v);
+        // Ranks round(99 · 0.05) = 5, round(99 · 0.5) = 50, round(99 · 0.95) = 94, from 0.
+        assert_eq!((s.n, s.p5, s.p50, s.p95, s.max), (100, 6.0, 51.0, 95.0, 100.0));
+        assert_eq!(s.p50, Percentiles::of(&v).p50);
+        assert_eq!(Spread::of(&[]), Spread::default());
     }
 
     #[test]

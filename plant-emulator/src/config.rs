@@ -213,6 +213,10 @@ pub struct EmulatorConfig {
     pub period_ms: f64,
     /// Integration sub-step, ms.
     pub substep_ms: f64,
+    /// Integrate a period (or the part of it up to a timer) in one exact step when nothing
+    /// nonlinear can act within it: no friction stick or breakaway, no stop, no disturbance
+    /// edge (the result equals the sub-steps within rounding). False always sub-steps.
+    pub exact_step: bool,
     /// Command watchdog, ms of node time (simulated in lock-step).
     pub watchdog_ms: f64,
     /// Lock-step only: wall-clock ms without any frame from the controller after which the
@@ -235,6 +239,7 @@ impl Default for EmulatorConfig {
             mode: Mode::Lockstep,
             period_ms: 1.0,
             substep_ms: 0.1,
+            exact_step: true,
             watchdog_ms: 20.0,
             peer_silence_ms: 500.0,
             heartbeat_ms: 100.0,

@@ -3,7 +3,8 @@
 //!
 //! [`DaqNode`] is the DAQ's state machine, generic over the two things it sits between:
 //! - the [`Plant`] it drives: it only sees voltages in and encoder counts out, and is stepped
-//!   sub-step by sub-step so the timers below run between sub-steps;
+//!   sub-step by sub-step so the timers below run between sub-steps, or in one exact step up
+//!   to the next timer when the plant can take one ([`Plant::advance_exact`]);
 //! - the [`WireProfile`] that decodes and encodes frames: the state machine acts on
 //!   [`DaqInput`]s and reports in [`StatusReport`]s and [`FeedbackReport`]s, never in frames.
 //!
@@ -22,7 +23,7 @@
 
 use crate::config::{EmulatorConfig, Mode};
 use crate::faults::{FaultConfig, FaultInjector, Outgoing};
-use crate::plant::Plant;
+use crate::plant::{Advanced, Plant};
 use crate::profile::{DaqInput, FeedbackReport, StatusReport, WireProfile};
 use crate::truth::TruthRecord;
 use protocol::messages::ControlRequest;
@@ -64,6 +65,19 @@ impl DaqTiming {
     }
 }
 
+/// How the plant was integrated, for figures and tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlantSteps {
+    /// Advances (one per SYNC in lock-step) integrated in exact steps only.
+    pub exact_periods: u64,
+    /// Advances sub-stepped for at least part of their length.
+    pub substepped_periods: u64,
+    /// Exact steps taken: one per exact span (an advance a timer fires within takes two).
+    pub exact_steps: u64,
+    /// Sub-steps taken.
+    pub substeps: u64,
+}
+
 pub struct DaqNode<P, W> {
     plant: P,
     wire: W,
@@ -85,6 +99,7 @@ pub struct DaqNode<P, W> {
     saturated_since_heartbeat: bool,
     encoder_range: bool,
     next_heartbeat_ns: u64,
+    steps: PlantSteps,
     /// Frames held back by the delay fault, with the node time they are due.
     delayed: Vec<(u64, CanFrame)>,
     out: Vec<CanFrame>,
@@ -126,6 +141,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             saturated_since_heartbeat: false,
             encoder_range: false,
             next_heartbeat_ns: 0,
+            steps: PlantSteps::default(),
             delayed: vec![],
             out: vec![],
             truth: vec![],
@@ -153,6 +169,10 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     pub fn state(&self) -> NodeState {
         self.state
+    }
+
+    pub fn plant_steps(&self) -> PlantSteps {
+        self.steps
     }
 
     /// SYNCs answered so far.
@@ -309,29 +329,79 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         }
     }
 
-    /// Integrate the plant up to node time `target_ns`, sub-step by sub-step, running the
-    /// command watchdog and the heartbeat schedule on the way.
+    /// Integrate the plant up to node time `target_ns`, running the command watchdog and the
+    /// heartbeat schedule on the way at the sub-steps' ends: from one timer to the next in one
+    /// exact step where the plant can take it, sub-step by sub-step where it cannot.
     pub fn advance_to(&mut self, target_ns: u64) {
+        if self.now_ns >= target_ns {
+            self.release_delayed();
+            return;
+        }
+        let mut substepped = false;
         while self.now_ns < target_ns {
-            let h_ns = self.timing.substep_ns.min(target_ns - self.now_ns);
-            let volts = self.output_volts();
-            let step = self.plant.advance(self.now_ns, h_ns, volts);
-            self.saturated_since_sync |= step.saturated;
-            self.saturated_since_heartbeat |= step.saturated;
-            self.now_ns += h_ns;
-            self.check_watchdog();
-            if self.now_ns >= self.next_heartbeat_ns {
-                self.push_heartbeat();
-                self.next_heartbeat_ns += self.timing.heartbeat_ns;
+            let span_end = self.next_timer_ns(target_ns);
+            let exact = self.plant.advance_exact(
+                self.now_ns,
+                span_end - self.now_ns,
+                self.timing.substep_ns,
+                self.output_volts(),
+            );
+            if let Some(step) = exact {
+                self.steps.exact_steps += 1;
+                self.stepped(step, span_end);
+                continue;
             }
+            substepped = true;
+            while self.now_ns < span_end {
+                let h_ns = self.timing.substep_ns.min(span_end - self.now_ns);
+                let step = self.plant.advance(self.now_ns, h_ns, self.output_volts());
+                self.steps.substeps += 1;
+                self.stepped(step, self.now_ns + h_ns);
+            }
+        }
+        if substepped {
+            self.steps.substepped_periods += 1;
+        } else {
+            self.steps.exact_periods += 1;
         }
         self.release_delayed();
     }
 
-    fn check_watchdog(&mut self) {
-        if self.state == NodeState::Operational
+    /// The plant has stepped to `now_ns`: its flags, then the timers due there.
+    fn stepped(&mut self, step: Advanced, now_ns: u64) {
+        self.saturated_since_sync |= step.saturated;
+        self.saturated_since_heartbeat |= step.saturated;
+        self.now_ns = now_ns;
+        self.check_watchdog();
+        if self.now_ns >= self.next_heartbeat_ns {
+            self.push_heartbeat();
+            self.next_heartbeat_ns += self.timing.heartbeat_ns;
+        }
+    }
+
+    /// The first sub-step end, at most `target_ns`, at which the heartbeat or the watchdog
+    /// fires: nothing but the plant changes before it.
+    fn next_timer_ns(&self, target_ns: u64) -> u64 {
+        let sub = self.timing.substep_ns;
+        let first_end_at_or_after =
+            |due: u64| self.now_ns + due.saturating_sub(self.now_ns).div_ceil(sub).max(1) * sub;
+        let mut end = target_ns.min(first_end_at_or_after(self.next_heartbeat_ns));
+        if self.watchdog_armed() {
+            end = end.min(first_end_at_or_after(
+                self.last_command_ns + self.timing.watchdog_ns,
+            ));
+        }
+        end
+    }
+
+    fn watchdog_armed(&self) -> bool {
+        self.state == NodeState::Operational
             && !self.watchdog_tripped
             && !self.faults.config().ignore_watchdog
+    }
+
+    fn check_watchdog(&mut self) {
+        if self.watchdog_armed()
             && self.now_ns.saturating_sub(self.last_command_ns) >= self.timing.watchdog_ns
         {
             let ms = (self.now_ns - self.last_command_ns) as f64 / MS;
@@ -558,7 +628,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::{Advanced, EncoderReading, PlantTruth};
+    use crate::plant::{EncoderReading, PlantTruth};
     use crate::profile::NativeProfile;
     use protocol::messages::NodeControl;
     use protocol::{encode, Message, Sync};

@@ -45,6 +45,19 @@ pub struct PlantTruth {
 pub trait Plant {
     /// Integrate over `dt_ns` of node time from `from_ns`, with `volts` at the outputs.
     fn advance(&mut self, from_ns: u64, dt_ns: u64, volts: [f64; 2]) -> Advanced;
+    /// Integrate over `dt_ns` from `from_ns` in one exact step, when that equals the sub-steps
+    /// of `substep_ns` [`Self::advance`] would take (nothing nonlinear can act within the
+    /// span). None, with the plant untouched, when something may: the caller sub-steps. A
+    /// plant without an exact step always says None.
+    fn advance_exact(
+        &mut self,
+        _from_ns: u64,
+        _dt_ns: u64,
+        _substep_ns: u64,
+        _volts: [f64; 2],
+    ) -> Option<Advanced> {
+        None
+    }
     /// The encoders as they read now.
     fn encoder_counts(&self) -> [EncoderReading; 2];
     /// Whether each axis rests against a hard stop.
@@ -64,6 +77,8 @@ pub struct ServoPlant {
     initial_angles_rad: [f64; 2],
     last_report: [StepReport; 2],
     last_disturbance: [f64; 2],
+    /// Whether [`Plant::advance_exact`] may step a span in one piece.
+    exact_step: bool,
 }
 
 impl ServoPlant {
@@ -79,12 +94,32 @@ impl ServoPlant {
             initial_angles_rad: cfg.initial_angles_rad,
             last_report: [StepReport::default(); 2],
             last_disturbance: [0.0; 2],
+            exact_step: cfg.exact_step,
         })
     }
 
     pub fn axes(&self) -> &[Axis; 2] {
         &self.axes
     }
+}
+
+/// The disturbance of `list` at the start of every sub-step of `substep_ns` within the span
+/// (as [`Plant::advance`] would sample it), when it is one value; None when it changes (an
+/// edge within the span, a sine).
+fn held_disturbance(list: &[Disturbance], from_ns: u64, dt_ns: u64, substep_ns: u64) -> Option<f64> {
+    let at = |ns: u64| total(list, ns as f64 / 1e9);
+    let first = at(from_ns);
+    if list.is_empty() {
+        return Some(first);
+    }
+    let mut t = from_ns + substep_ns;
+    while t < from_ns + dt_ns {
+        if at(t) != first {
+            return None;
+        }
+        t += substep_ns;
+    }
+    Some(first)
 }
 
 impl Plant for ServoPlant {
@@ -100,6 +135,33 @@ impl Plant for ServoPlant {
             self.last_report[i] = r;
         }
         Advanced { saturated }
+    }
+
+    fn advance_exact(
+        &mut self,
+        from_ns: u64,
+        dt_ns: u64,
+        substep_ns: u64,
+        volts: [f64; 2],
+    ) -> Option<Advanced> {
+        if !self.exact_step {
+            return None;
+        }
+        let held = |i: usize| held_disturbance(&self.disturbances[i], from_ns, dt_ns, substep_ns);
+        let d = [held(0)?, held(1)?];
+        let h = dt_ns as f64 / 1e9;
+        let spans = [
+            self.axes[0].exact_span(h, volts[0], d[0])?,
+            self.axes[1].exact_span(h, volts[1], d[1])?,
+        ];
+        for i in 0..2 {
+            self.axes[i].take(&spans[i]);
+            self.last_report[i] = spans[i].report;
+        }
+        self.last_disturbance = d;
+        Some(Advanced {
+            saturated: spans[0].report.saturated || spans[1].report.saturated,
+        })
     }
 
     fn encoder_counts(&self) -> [EncoderReading; 2] {

@@ -1,6 +1,7 @@
 //! One SRV02 axis: first-order voltage-to-speed model, stepped exactly (zero-order hold) at a
 //! sub-step, with amplifier saturation, Coulomb friction with stiction and hard stops resolved
-//! between sub-steps.
+//! between sub-steps; or over a whole span in one exact step when none of them can act within
+//! it ([`Axis::exact_span`]).
 //!
 //! Model (pantograph-model.md §1): θ̈ = −θ̇/Tm + (Km/Tm)·(u + d). Over a step h with constant
 //! input, with a = e^(−h/Tm): θ' = θ + Tm(1−a)·ω + Km(h − Tm(1−a))·u, ω' = a·ω + Km(1−a)·u.
@@ -125,6 +126,19 @@ pub struct StepReport {
     pub saturated: bool,
 }
 
+/// Margins of [`Axis::exact_span`]'s tests against rounding: one exact step and its sub-steps
+/// agree to about 1e-15 of the state's size, far inside these.
+const SPEED_MARGIN: f64 = 1e-9;
+const ANGLE_MARGIN_RAD: f64 = 1e-9;
+
+/// An axis's state after a span integrated in one exact step, not yet taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExactSpan {
+    pub theta: f64,
+    pub omega: f64,
+    pub report: StepReport,
+}
+
 /// State of one axis.
 #[derive(Debug, Clone)]
 pub struct Axis {
@@ -137,6 +151,8 @@ pub struct Axis {
     pub at_stop: i8,
     zoh: Zoh,
     h: f64,
+    /// The discretisation of the last span [`Self::exact_span`] stepped, by its length.
+    span_zoh: Option<(f64, Zoh)>,
 }
 
 impl Axis {
@@ -149,6 +165,7 @@ impl Axis {
             at_stop: 0,
             zoh: Zoh::new(params.km, params.tm, substep_s),
             h: substep_s,
+            span_zoh: None,
         }
     }
 
@@ -177,6 +194,75 @@ impl Axis {
         }
         let zoh = Zoh::new(self.params.km, self.params.tm, h);
         self.step_with(command_v, disturbance_v, &zoh)
+    }
+
+    /// The state after `h` with `command_v` and `disturbance_v` held, as one exact step, when
+    /// every sub-step within would take the free-motion branch with the same effective voltage,
+    /// so that the step equals them within rounding. That holds when the shaft is off its
+    /// stops and cannot reach one within `h` (its speed stays between ω0 and Km·u, so it moves
+    /// at most max(|ω0|, |Km·u|)·h), and, with friction, when it moves and keeps its direction
+    /// to the end of `h` (the speed is monotonic, so then it never crosses zero, and the
+    /// friction is one constant voltage). The amplifier's saturation is no obstacle: the
+    /// command is held, so its clamp is one constant input. None when a sub-step could stick,
+    /// break away, reach or leave a stop; nothing is changed (take the step with
+    /// [`Self::take`]).
+    pub fn exact_span(&mut self, h: f64, command_v: f64, disturbance_v: f64) -> Option<ExactSpan> {
+        if self.at_stop != 0 {
+            return None;
+        }
+        let (applied_v, saturated) = self.amplify(command_v);
+        let input = applied_v + disturbance_v;
+        let uc = self.params.coulomb_v;
+        let omega0 = self.omega;
+        let effective_v = if uc > 0.0 {
+            if omega0 == 0.0 {
+                return None;
+            }
+            input - uc * omega0.signum()
+        } else {
+            input
+        };
+        let zoh = self.span_zoh(h);
+        let x = zoh.phi * Vector2::new(self.theta, omega0) + zoh.gamma * effective_v;
+        // The speed it tends to: Km·u.
+        let omega_limit = self.params.km * effective_v;
+        let keeps_direction = omega0 * x[1] > 0.0
+            && x[1].abs() > SPEED_MARGIN * (omega0.abs() + omega_limit.abs());
+        if uc > 0.0 && !keeps_direction {
+            return None;
+        }
+        let reach = omega0.abs().max(omega_limit.abs()) * h + ANGLE_MARGIN_RAD;
+        let (lo, hi) = self.params.stops_rad;
+        // Written so that a NaN anywhere refuses the step.
+        if !(self.theta - reach > lo && self.theta + reach < hi) {
+            return None;
+        }
+        Some(ExactSpan {
+            theta: x[0],
+            omega: x[1],
+            report: StepReport {
+                applied_v,
+                effective_v,
+                saturated,
+            },
+        })
+    }
+
+    /// Take a step [`Self::exact_span`] worked out.
+    pub fn take(&mut self, span: &ExactSpan) {
+        self.theta = span.theta;
+        self.omega = span.omega;
+    }
+
+    fn span_zoh(&mut self, h: f64) -> Zoh {
+        match self.span_zoh {
+            Some((len, zoh)) if len == h => zoh,
+            _ => {
+                let zoh = Zoh::new(self.params.km, self.params.tm, h);
+                self.span_zoh = Some((h, zoh));
+                zoh
+            }
+        }
     }
 
     fn step_with(&mut self, command_v: f64, disturbance_v: f64, zoh: &Zoh) -> StepReport {
