@@ -191,7 +191,7 @@ fn long_random_runs_give_the_sub_stepped_states_counts_and_frames() {
         let exact = fast.iter().filter(|p| p.exact()).count();
         // Both ways must have been exercised for the comparison to mean anything.
         assert!(
-            exact > fast.len() / 2 && exact < fast.len() - 100,
+            exact > 1000 && fast.len() - exact > 100,
             "{name}: {exact} of {} periods exact",
             fast.len()
         );
@@ -376,7 +376,7 @@ fn a_saturated_command_is_one_held_input_and_keeps_the_exact_step() {
         assert!(p.exact() && p.exact_steps == 1, "period {k}");
     }
     // It did saturate: 20 ms at 10 V from rest, against the continuous solution.
-    let (km, tm, t) = (1.53, 0.0254, 0.02);
+    let (km, tm, t): (f64, f64, f64) = (1.53, 0.0254, 0.02);
     let expected = km * 10.0 * (t - tm * (1.0 - (-t / tm).exp()));
     let moved = fast[19].theta[0] - EmulatorConfig::default().initial_angles_rad[0];
     assert!((moved - expected).abs() < 1e-9, "{moved} vs {expected}");
