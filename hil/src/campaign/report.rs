@@ -425,7 +425,10 @@ pub fn render(s: &Summary) -> String {
         s.campaign, s.rows, s.planned_runs, s.t0_s
     );
     for g in &s.groups {
-        let counts: Vec<String> = g.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        let counts: Vec<String> = Outcome::ALL
+            .iter()
+            .map(|o| format!("{} {}", o.label(), g.outcomes[o.label()]))
+            .collect();
         let _ = writeln!(
             out,
             "\n{} on {}: {} runs, success rate {:.1} % ({})",
@@ -497,7 +500,7 @@ pub fn render(s: &Summary) -> String {
                     String::new()
                 },
                 if v.left_out > 0 {
-                    format!(" ({} points without the figure for one of them left out)", v.left_out)
+                    format!(" ({} point(s) without the figure for one of them left out)", v.left_out)
                 } else {
                     String::new()
                 }
@@ -634,7 +637,7 @@ mod tests {
             for (j, &v) in volts.iter().enumerate() {
                 let params = vec![("plant.axis1.km", km), ("case3.pulse.volts", v)];
                 let hsf = [0.002 + 0.004 * v, 0.001 + 0.0001 * i as f64];
-                let smc = [0.001 + 0.002 * i as f64, 0.0015];
+                let smc = [0.001 + 0.002 * i as f64 + 0.0001 * j as f64, 0.0015];
                 let error = i == 1 && j == 2;
                 runs.push(Run {
                     point,
@@ -690,7 +693,9 @@ mod tests {
                 let sp = g.metrics[key];
                 assert_eq!(sp.n, values.len(), "{law} {key}");
                 for (p, got) in [(0.05, sp.p5), (0.5, sp.p50), (0.95, sp.p95), (1.0, sp.max)] {
-                    assert_eq!(got, nearest_rank(&values, p), "{law} {key} p{p}");
+                    // The JSON reader may round the last bit.
+                    let want = nearest_rank(&values, p);
+                    assert!((got - want).abs() <= 1e-12 * want.abs(), "{law} {key} p{p}: {got} vs {want}");
                 }
             };
             check("rms_e1_after_t0_rad", with.iter().map(|e| e[0]).collect());

@@ -238,6 +238,13 @@ where
                     .axis_desc_style(("sans-serif", 14))
                     .draw()
                     .map_err(e)?;
+                // Grey where a cell has no figure.
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(-0.5, -0.5), (xs.len() as f64 - 0.5, ys.len() as f64 - 0.5)],
+                        RGBColor(200, 200, 200).filled(),
+                    )))
+                    .map_err(e)?;
                 chart
                     .draw_series(cells.iter().map(|&(i, j, v)| {
                         let (x, y) = (i as f64, j as f64);
@@ -515,10 +522,7 @@ pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
                             .max(1e-300);
                         let shade = |v: f64| diverging(v / reach);
                         let (la, lb) = (&m.laws[a], &m.laws[b]);
-                        let title = format!(
-                            "{}, {case}: where {la} beats {lb} on RMS after t0 (blue: {la} better, red: {lb} better)",
-                            m.name
-                        );
+                        let title = format!("{}, {case}: where {la} beats {lb}", m.name);
                         let name = format!(
                             "beats_{}_vs_{}_{axes_slug}_{}",
                             slug(la),
@@ -526,8 +530,11 @@ pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
                             slug(case)
                         );
                         let label = format!("{lb} − {la} [rad]");
-                        let maps = [(format!("{lb} − {la}, {how}"), map)];
-                        png_and_svg!(written, out, name, (900, 680), |root| draw_maps(
+                        let maps = [(
+                            format!("RMS after t0, {lb} − {la}, {how} (blue: {la} better)"),
+                            map,
+                        )];
+                        png_and_svg!(written, out, name, (1000, 700), |root| draw_maps(
                             root,
                             &title,
                             (&ax.name, &ay.name),
