@@ -364,11 +364,15 @@ fn throughput_line(what: &str, cps: f64, note: &str) {
 }
 
 fn floor_section() {
-    println!("compute floor, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles):");
+    // A run is a few tens of ms: many of them, the two ways in turn, so that the machine's
+    // drift falls on both alike.
+    const RUNS: usize = 15;
+    println!(
+        "compute floor, 10 s scenario (case 2, HSF-SMC, nominal plant, 10 000 cycles), medians of {RUNS} runs each way, alternating:"
+    );
     pure_cycles_per_s(2000, true);
-    // The two ways in turn, so that the machine's drift falls on both alike.
     let (mut exact, mut sub, mut share) = (vec![], vec![], 0.0);
-    for _ in 0..3 {
+    for _ in 0..RUNS {
         let (cps, s) = pure_cycles_per_s(10_000, true);
         exact.push(cps);
         share = s;

@@ -95,7 +95,10 @@ mod tests {
         let v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
         let s = Spread::of(&v);
         // Ranks round(99 · 0.05) = 5, round(99 · 0.5) = 50, round(99 · 0.95) = 94, from 0.
-        assert_eq!((s.n, s.p5, s.p50, s.p95, s.max), (100, 6.0, 51.0, 95.0, 100.0));
+        assert_eq!(
+            (s.n, s.p5, s.p50, s.p95, s.max),
+            (100, 6.0, 51.0, 95.0, 100.0)
+        );
         assert_eq!(s.p50, Percentiles::of(&v).p50);
         assert_eq!(Spread::of(&[]), Spread::default());
     }

@@ -106,7 +106,12 @@ impl ServoPlant {
 /// The disturbance of `list` at the start of every sub-step of `substep_ns` within the span
 /// (as [`Plant::advance`] would sample it), when it is one value; None when it changes (an
 /// edge within the span, a sine).
-fn held_disturbance(list: &[Disturbance], from_ns: u64, dt_ns: u64, substep_ns: u64) -> Option<f64> {
+fn held_disturbance(
+    list: &[Disturbance],
+    from_ns: u64,
+    dt_ns: u64,
+    substep_ns: u64,
+) -> Option<f64> {
     let at = |ns: u64| total(list, ns as f64 / 1e9);
     let first = at(from_ns);
     if list.is_empty() {

@@ -226,8 +226,8 @@ impl Axis {
         let x = zoh.phi * Vector2::new(self.theta, omega0) + zoh.gamma * effective_v;
         // The speed it tends to: Km·u.
         let omega_limit = self.params.km * effective_v;
-        let keeps_direction = omega0 * x[1] > 0.0
-            && x[1].abs() > SPEED_MARGIN * (omega0.abs() + omega_limit.abs());
+        let keeps_direction =
+            omega0 * x[1] > 0.0 && x[1].abs() > SPEED_MARGIN * (omega0.abs() + omega_limit.abs());
         if uc > 0.0 && !keeps_direction {
             return None;
         }

@@ -61,7 +61,10 @@ fn run(
             let before = node.plant_steps();
             frames.extend(node.on_frame(&c.sync((k + 1) as u16), 0));
             let after = node.plant_steps();
-            let t = node.drain_truth().pop().expect("a truth record at each SYNC");
+            let t = node
+                .drain_truth()
+                .pop()
+                .expect("a truth record at each SYNC");
             Period {
                 theta: [t.theta_rad[0], t.theta_rad[1]],
                 omega: [t.omega_rad_s[0], t.omega_rad_s[1]],
@@ -90,7 +93,8 @@ fn both(
         assert_eq!(b.exact_steps, 0, "period {k}: the reference only sub-steps");
         for i in 0..2 {
             assert!(
-                (a.theta[i] - b.theta[i]).abs() <= 1e-12 && (a.omega[i] - b.omega[i]).abs() <= 1e-12,
+                (a.theta[i] - b.theta[i]).abs() <= 1e-12
+                    && (a.omega[i] - b.omega[i]).abs() <= 1e-12,
                 "period {k}, axis {}: exact ({}, {}) vs sub-stepped ({}, {})",
                 i + 1,
                 a.theta[i],

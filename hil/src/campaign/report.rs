@@ -109,14 +109,14 @@ struct RowIn {
 
 /// The main metrics, one column each: (key, label).
 pub const METRICS: [(&str, &str); 7] = [
-    (
-        "rms_after_t0_rad",
-        "RMS e after t0, sqrt(e1² + e2²) [rad]",
-    ),
+    ("rms_after_t0_rad", "RMS e after t0, sqrt(e1² + e2²) [rad]"),
     ("rms_e1_after_t0_rad", "RMS e joint 1 (A) after t0 [rad]"),
     ("rms_e2_after_t0_rad", "RMS e joint 2 (B) after t0 [rad]"),
     ("max_e_after_t0_rad", "max |e| after t0, both joints [rad]"),
-    ("tv_u_after_t0_per_s", "TV(u) per s after t0, joints summed [V/s]"),
+    (
+        "tv_u_after_t0_per_s",
+        "TV(u) per s after t0, joints summed [V/s]",
+    ),
     ("task_rms_after_t0_mm", "task-space RMS after t0 [mm]"),
     ("convergence_s", "convergence, slower joint, whole run [s]"),
 ];
@@ -210,8 +210,7 @@ pub fn load(dir: &Path) -> Result<Campaign> {
         let k = runs.index.len();
         let worst = runs.worst.entry((law, case)).or_insert((f64::NAN, k, None));
         // NaN (no metrics) never wins against a figure, and any figure beats NaN.
-        if metrics[RMS] > worst.0 || (worst.0.is_nan() && !metrics[RMS].is_nan()) || worst.1 == k
-        {
+        if metrics[RMS] > worst.0 || (worst.0.is_nan() && !metrics[RMS].is_nan()) || worst.1 == k {
             *worst = (metrics[RMS], k, row.log);
         }
         runs.index.push(row.index);
@@ -303,8 +302,7 @@ pub fn rms_by_point(c: &Campaign, case: usize) -> BTreeMap<u64, Vec<f64>> {
     for k in (0..r.index.len()).filter(|&k| r.case[k] == case) {
         by_point
             .entry(r.point[k])
-            .or_insert_with(|| vec![f64::NAN; c.manifest.laws.len()])[r.law[k]] =
-            r.metrics[k][RMS];
+            .or_insert_with(|| vec![f64::NAN; c.manifest.laws.len()])[r.law[k]] = r.metrics[k][RMS];
     }
     by_point
 }
@@ -473,9 +471,10 @@ pub fn render(s: &Summary) -> String {
             } else {
                 format!(", {}", params.join(", "))
             },
-            w.log
-                .as_ref()
-                .map_or(", log not kept".into(), |l| format!(", log {}", l.display()))
+            w.log.as_ref().map_or(", log not kept".into(), |l| format!(
+                ", log {}",
+                l.display()
+            ))
         );
     }
     if !s.law_vs_law.is_empty() {
@@ -500,7 +499,10 @@ pub fn render(s: &Summary) -> String {
                     String::new()
                 },
                 if v.left_out > 0 {
-                    format!(" ({} point(s) without the figure for one of them left out)", v.left_out)
+                    format!(
+                        " ({} point(s) without the figure for one of them left out)",
+                        v.left_out
+                    )
                 } else {
                     String::new()
                 }
@@ -695,14 +697,19 @@ mod tests {
                 for (p, got) in [(0.05, sp.p5), (0.5, sp.p50), (0.95, sp.p95), (1.0, sp.max)] {
                     // The JSON reader may round the last bit.
                     let want = nearest_rank(&values, p);
-                    assert!((got - want).abs() <= 1e-12 * want.abs(), "{law} {key} p{p}: {got} vs {want}");
+                    assert!(
+                        (got - want).abs() <= 1e-12 * want.abs(),
+                        "{law} {key} p{p}: {got} vs {want}"
+                    );
                 }
             };
             check("rms_e1_after_t0_rad", with.iter().map(|e| e[0]).collect());
             check("rms_e2_after_t0_rad", with.iter().map(|e| e[1]).collect());
             check(
                 "rms_after_t0_rad",
-                with.iter().map(|e| (e[0] * e[0] + e[1] * e[1]).sqrt()).collect(),
+                with.iter()
+                    .map(|e| (e[0] * e[0] + e[1] * e[1]).sqrt())
+                    .collect(),
             );
             check(
                 "max_e_after_t0_rad",
@@ -712,7 +719,10 @@ mod tests {
                 "tv_u_after_t0_per_s",
                 with.iter().map(|e| 100.0 * e[0] + 100.0 * e[1]).collect(),
             );
-            check("task_rms_after_t0_mm", with.iter().map(|e| 1e3 * e[0]).collect());
+            check(
+                "task_rms_after_t0_mm",
+                with.iter().map(|e| 1e3 * e[0]).collect(),
+            );
             check(
                 "convergence_s",
                 mine.iter()
@@ -757,7 +767,13 @@ mod tests {
         }
         assert!(a > 0 && b > 0, "the data must favour each law somewhere");
         assert_eq!(
-            (v.a.as_str(), v.b.as_str(), v.a_better, v.b_better, v.left_out),
+            (
+                v.a.as_str(),
+                v.b.as_str(),
+                v.a_better,
+                v.b_better,
+                v.left_out
+            ),
             ("HSF-SMC", "SMC", a, b, out)
         );
         assert_eq!(v.points, 12 - out);
@@ -821,13 +837,18 @@ mod tests {
         assert_eq!(v["law_vs_law"][0]["a_better"], json!(wins));
         assert_eq!(v["law_vs_law"][0]["points"], json!(30));
         assert_eq!(v["groups"][0]["success_rate"], json!(1.0));
-        assert_eq!(v["groups"][1]["metrics"]["rms_e1_after_t0_rad"]["n"], json!(30));
+        assert_eq!(
+            v["groups"][1]["metrics"]["rms_e1_after_t0_rad"]["n"],
+            json!(30)
+        );
         for name in [
             "metrics_vs_plant_axis1_tm_case3.png",
             "rms_plant_axis1_km_plant_axis1_tm_case3.svg",
             "beats_hsf_smc_vs_smc_plant_axis1_km_plant_axis1_tm_case3.png",
         ] {
-            let size = std::fs::metadata(out.join(name)).map(|m| m.len()).unwrap_or(0);
+            let size = std::fs::metadata(out.join(name))
+                .map(|m| m.len())
+                .unwrap_or(0);
             assert!(size > 5000, "{name} has {size} bytes");
         }
     }
@@ -836,7 +857,11 @@ mod tests {
     fn missing_or_malformed_files_get_one_clear_error_naming_the_file_and_line() {
         let dir = tempfile::tempdir().unwrap();
         let err = |d: &Path| format!("{:#}", load(d).unwrap_err());
-        assert!(err(dir.path()).contains("campaign.json"), "{}", err(dir.path()));
+        assert!(
+            err(dir.path()).contains("campaign.json"),
+            "{}",
+            err(dir.path())
+        );
         let axes = json!([{"name": "plant.axis1.km", "kind": "grid", "values": [1.5]}]);
         let run = |law: &'static str| Run {
             point: 0,
@@ -858,12 +883,18 @@ mod tests {
             ("{\"index\": 1, \"point\":", "line 2"),
             ("{\"index\": 1, \"point\": 0, \"law\": \"SMC\"}", "line 2"),
             (
-                &good.to_string().replace("\"SMC\"", "\"PID\"").replace("\"index\":0", "\"index\":1"),
+                &good
+                    .to_string()
+                    .replace("\"SMC\"", "\"PID\"")
+                    .replace("\"index\":0", "\"index\":1"),
                 "law 'PID'",
             ),
             (&good.to_string(), "run index 0 appears twice"),
             (
-                &good.to_string().replace("plant.axis1.km", "plant.axis2.km").replace("\"index\":0", "\"index\":1"),
+                &good
+                    .to_string()
+                    .replace("plant.axis1.km", "plant.axis2.km")
+                    .replace("\"index\":0", "\"index\":1"),
                 "no value for axis 'plant.axis1.km'",
             ),
         ];

@@ -40,7 +40,9 @@ fn padded(lo: f64, hi: f64) -> (f64, f64) {
     if !(lo.is_finite() && hi.is_finite()) {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.06).max(hi.abs().max(lo.abs()) * 1e-3).max(1e-12);
+    let pad = ((hi - lo) * 0.06)
+        .max(hi.abs().max(lo.abs()) * 1e-3)
+        .max(1e-12);
     (lo - pad, hi + pad)
 }
 
@@ -53,7 +55,11 @@ fn sequential(t: f64) -> RGBColor {
         (94.0, 201.0, 98.0),
         (253.0, 231.0, 37.0),
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 } * (STOPS.len() - 1) as f64;
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * (STOPS.len() - 1) as f64;
     let i = (t.floor() as usize).min(STOPS.len() - 2);
     let f = t - i as f64;
     let (a, b) = (STOPS[i], STOPS[i + 1]);
@@ -63,7 +69,11 @@ fn sequential(t: f64) -> RGBColor {
 
 /// Blue (`t` = 1) through white (0) to red (−1).
 fn diverging(t: f64) -> RGBColor {
-    let t = if t.is_finite() { t.clamp(-1.0, 1.0) } else { 0.0 };
+    let t = if t.is_finite() {
+        t.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    };
     let (towards, f) = if t >= 0.0 {
         (COLORS[0], t)
     } else {
@@ -193,7 +203,6 @@ fn grid_label(values: &[f64], x: f64) -> String {
 
 /// Maps side by side, one per (title, layer), coloured by `color` of the value over
 /// `range`, with a colour bar labelled `bar_label`.
-#[allow(clippy::too_many_arguments)]
 fn draw_maps<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
@@ -220,10 +229,7 @@ where
                     .margin(10)
                     .x_label_area_size(40)
                     .y_label_area_size(70)
-                    .build_cartesian_2d(
-                        -0.5..xs.len() as f64 - 0.5,
-                        -0.5..ys.len() as f64 - 0.5,
-                    )
+                    .build_cartesian_2d(-0.5..xs.len() as f64 - 0.5, -0.5..ys.len() as f64 - 0.5)
                     .map_err(e)?;
                 chart
                     .configure_mesh()
@@ -248,10 +254,7 @@ where
                 chart
                     .draw_series(cells.iter().map(|&(i, j, v)| {
                         let (x, y) = (i as f64, j as f64);
-                        Rectangle::new(
-                            [(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)],
-                            color(v).filled(),
-                        )
+                        Rectangle::new([(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)], color(v).filled())
                     }))
                     .map_err(e)?;
             }
@@ -346,7 +349,10 @@ fn groups_of(kind: AxisKind, values: &[f64]) -> (Vec<usize>, Vec<f64>) {
     let log = kind == AxisKind::LogUniform && values.iter().all(|&v| v > 0.0);
     let f = |v: f64| if log { v.ln() } else { v };
     let lo = values.iter().map(|&v| f(v)).fold(f64::INFINITY, f64::min);
-    let hi = values.iter().map(|&v| f(v)).fold(f64::NEG_INFINITY, f64::max);
+    let hi = values
+        .iter()
+        .map(|&v| f(v))
+        .fold(f64::NEG_INFINITY, f64::max);
     let width = (hi - lo) / BINS as f64;
     let bin = |v: f64| {
         if width > 0.0 {
@@ -451,7 +457,10 @@ pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
                         Layer::Cells {
                             xs: xs.clone(),
                             ys: ys.clone(),
-                            cells: per.into_iter().map(|((a, b), v)| (a, b, median(v))).collect(),
+                            cells: per
+                                .into_iter()
+                                .map(|((a, b), v)| (a, b, median(v)))
+                                .collect(),
                         }
                     } else {
                         Layer::Points(
@@ -484,10 +493,7 @@ pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
                 );
                 let span = (range.1 - range.0).max(1e-300);
                 let shade = |v: f64| sequential((v - range.0) / span);
-                let title = format!(
-                    "{}, {case}: RMS after t0, sqrt(e1² + e2²), {how}",
-                    m.name
-                );
+                let title = format!("{}, {case}: RMS after t0, sqrt(e1² + e2²), {how}", m.name);
                 let name = format!("rms_{axes_slug}_{}", slug(case));
                 png_and_svg!(
                     written,
