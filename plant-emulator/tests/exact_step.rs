@@ -385,3 +385,51 @@ fn a_saturated_command_is_one_held_input_and_keeps_the_exact_step() {
     let moved = fast[19].theta[0] - EmulatorConfig::default().initial_angles_rad[0];
     assert!((moved - expected).abs() < 1e-9, "{moved} vs {expected}");
 }
+
+#[test]
+fn in_real_time_spans_of_any_length_give_the_sub_stepped_states() {
+    // Frames at random node times: spans end off the 0.1 ms grid, partial sub-steps included.
+    let cfg = EmulatorConfig {
+        mode: plant_emulator::config::Mode::Realtime,
+        profile: "realistic".into(),
+        disturbances: vec![on_both(Disturbance::Impulse {
+            start_s: 0.31234,
+            end_s: 0.45678,
+            volts: 0.4,
+        })],
+        ..Default::default()
+    };
+    let drive = |exact_step: bool| {
+        let mut node = EmulatorNode::new(EmulatorConfig {
+            exact_step,
+            ..cfg.clone()
+        })
+        .unwrap();
+        let mut c = Ctl::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        node.startup();
+        node.on_frame(&c.enable(), 0);
+        let mut now = 0u64;
+        let mut states = vec![];
+        for _ in 0..2000 {
+            now += rng.random_range(50_000..1_500_000);
+            let v = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
+            node.on_frame(&c.command(v), now);
+            let a = node.axes();
+            states.push([a[0].theta, a[0].omega, a[1].theta, a[1].omega]);
+        }
+        (states, node.plant_steps())
+    };
+    let (fast, steps) = drive(true);
+    let (reference, _) = drive(false);
+    for (k, (a, b)) in fast.iter().zip(&reference).enumerate() {
+        for i in 0..4 {
+            assert!((a[i] - b[i]).abs() <= 1e-12, "frame {k}: {a:?} vs {b:?}");
+        }
+    }
+    // Both ways were taken.
+    assert!(
+        steps.exact_steps > 100 && steps.substeps > 1000,
+        "{steps:?}"
+    );
+}
