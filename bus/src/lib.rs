@@ -19,7 +19,9 @@
 //! [`busy_poll::BusyPollArg`]) stay here: the tool only drives buses, and every binary that
 //! needs the helpers already depends on this crate, which a crate of their own would not improve.
 
+pub mod affinity;
 pub mod busy_poll;
+pub mod can_error;
 pub mod clock;
 pub mod inproc;
 pub mod local;
@@ -83,7 +85,17 @@ pub struct ErrorEvent {
     pub timestamp_ns: u64,
     /// The error class bits of the error frame's ID (linux/can/error.h `CAN_ERR_*`).
     pub class: u32,
+    /// The error frame's data: the details of each class (controller state, protocol
+    /// violation, counters).
+    pub data: [u8; 8],
     pub description: String,
+}
+
+impl ErrorEvent {
+    /// What the frame says, decoded ([`can_error::classes`]).
+    pub fn classes(&self) -> Vec<can_error::ErrorClass> {
+        can_error::classes(self.class, &self.data)
+    }
 }
 
 #[derive(Debug, Error)]

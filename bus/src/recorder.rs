@@ -85,6 +85,8 @@ impl<B: CanBus> CanBus for RecordingBus<B> {
                     timestamp_ns: e.timestamp_ns,
                     class: e.class,
                     description: e.description.clone(),
+                    data: e.data.to_vec(),
+                    classes: e.classes().iter().map(|c| c.name().to_owned()).collect(),
                 };
                 let result =
                     self.log

@@ -99,6 +99,17 @@ impl SocketCanBus {
             .set_socket_option_int(libc::SOL_SOCKET, libc::SO_SNDBUF, bytes)
     }
 
+    /// Write an error frame (`CAN_ERR_FLAG` set) of these class bits and data, as a driver
+    /// reports a controller's errors: on vcan it reaches every reader, so tests and
+    /// `hil-can error` can raise the errors a real bus would.
+    pub fn send_error_frame(&self, class_bits: u32, data: &[u8; 8]) -> Result<(), BusError> {
+        let frame = socketcan::CanErrorFrame::new_error(class_bits, data)
+            .map_err(|e| self.io(std::io::Error::new(std::io::ErrorKind::InvalidInput, e)))?;
+        self.socket
+            .write_frame(&ScFrame::Error(frame))
+            .map_err(|e| self.io(e))
+    }
+
     fn io(&self, source: std::io::Error) -> BusError {
         BusError::Io {
             bus: format!("socketcan:{}", self.name),
@@ -170,10 +181,16 @@ impl CanBus for SocketCanBus {
                 ScFrame::Remote(_) => continue,
                 ScFrame::Error(e) => {
                     let class = e.error_bits();
+                    let mut data = [0u8; 8];
+                    let n = e.data().len().min(8);
+                    data[..n].copy_from_slice(&e.data()[..n]);
+                    let classes = crate::can_error::classes(class, &data);
+                    let names: Vec<&str> = classes.iter().map(|c| c.name()).collect();
                     return Ok(Some(BusEvent::Error(ErrorEvent {
                         timestamp_ns,
                         class,
-                        description: e.into_error().to_string(),
+                        data,
+                        description: format!("{} ({})", names.join(", "), e.into_error()),
                     })));
                 }
             }

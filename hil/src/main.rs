@@ -4,6 +4,7 @@
 mod bench;
 mod cmd;
 mod conformance;
+mod doctor;
 mod logs;
 mod metrics;
 mod plot;
@@ -13,6 +14,7 @@ mod runner;
 mod scenario;
 mod stats;
 mod table;
+mod wakeup;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
@@ -47,6 +49,10 @@ enum Cmd {
     /// Put a log's frames back on a bus with their original timing (an MCAP log of this
     /// harness, or a candump -L log).
     Play(cmd::play::Args),
+    /// Is this machine ready for a bench? Kernel CAN, the interface's state and settings,
+    /// real-time limits, preemption, isolated CPUs, the timer wake-up latency, and the
+    /// controller options that follow; exit 1 when a check fails.
+    Doctor(cmd::doctor::Args),
     /// The figures of BENCHMARKS.md: lock-step throughput, round trips, real-time timing,
     /// bus load, report speed.
     Bench(cmd::bench::Args),
@@ -93,6 +99,7 @@ fn main() {
         Cmd::Resim(a) => ("hil", cmd::resim::run(a)),
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
+        Cmd::Doctor(a) => ("hil doctor", cmd::doctor::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

@@ -35,6 +35,17 @@ impl Percentiles {
     }
 }
 
+/// Several quantiles at once (nearest rank, as [`Percentiles`]), from one sort: for the
+/// tails beyond p99. All zero for no values.
+pub fn quantiles(values: &[f64], ps: &[f64]) -> Vec<f64> {
+    if values.is_empty() {
+        return vec![0.0; ps.len()];
+    }
+    let mut v = values.to_vec();
+    v.sort_unstable_by(f64::total_cmp);
+    ps.iter().map(|&p| v[rank(v.len(), p)]).collect()
+}
+
 /// The median (nearest rank, as [`Percentiles::p50`]) of a few values, e.g. repeated timings.
 /// Panics on none.
 pub fn median(mut values: Vec<f64>) -> f64 {
@@ -59,6 +70,17 @@ mod tests {
         assert_eq!(Percentiles::of(&[]), Percentiles::default());
         let one = Percentiles::of(&[3.0]);
         assert_eq!((one.p50, one.p99, one.max), (3.0, 3.0, 3.0));
+    }
+
+    #[test]
+    fn quantiles_agree_with_percentiles() {
+        let v: Vec<f64> = (1..=1000).rev().map(f64::from).collect();
+        let q = quantiles(&v, &[0.5, 0.99, 0.999, 1.0]);
+        let p = Percentiles::of(&v);
+        assert_eq!((q[0], q[1], q[3]), (p.p50, p.p99, p.max));
+        // Rank round(999 · 0.999) = 998, from 0.
+        assert_eq!(q[2], 999.0);
+        assert_eq!(quantiles(&[], &[0.5]), vec![0.0]);
     }
 
     #[test]

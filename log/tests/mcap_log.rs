@@ -46,6 +46,9 @@ fn counts(n: u32) -> Vec<i32> {
 fn text(n: u32) -> String {
     format!("f{n}")
 }
+fn texts(n: u32) -> Vec<String> {
+    vec![text(n), format!("g{n}")]
+}
 const FLAGS: [bool; 2] = [true, false];
 
 /// The value the rule gives field `f`, as the Python reader below prints it.
@@ -59,6 +62,7 @@ fn expected_value(f: &prost_types::FieldDescriptorProto) -> Value {
         (Type::Bool, true) => json!(FLAGS),
         (Type::Sint32, true) => json!(counts(n)),
         (Type::String, false) => json!(text(n)),
+        (Type::String, true) => json!(texts(n)),
         (Type::Bytes, false) => json!([n, 0xff]),
         (t, repeated) => panic!(
             "no test value for {t:?} (repeated: {repeated}) of {}",
@@ -94,6 +98,8 @@ fn every_schema_is_decoded_from_its_stored_descriptor_by_the_python_reader() {
             timestamp_ns: long(1),
             class: int(2),
             description: text(3),
+            data: vec![4, 0xff],
+            classes: texts(5),
         },
     );
     put(

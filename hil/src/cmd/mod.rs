@@ -6,6 +6,7 @@ pub mod bench;
 pub mod busload;
 pub mod compare;
 pub mod conformance;
+pub mod doctor;
 pub mod export;
 pub mod play;
 pub mod plot;
