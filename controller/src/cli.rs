@@ -74,6 +74,10 @@ struct Cli {
     /// sleeping through them (less jitter, a busy core).
     #[arg(long)]
     rt_spin_us: Option<f64>,
+    /// Real-time mode: pin the control thread to this CPU (an isolated core: see the
+    /// README); it must be one this process may run on.
+    #[arg(long)]
+    cpu: Option<usize>,
     /// The DAQ's command watchdog to set at enable, ms.
     #[arg(long)]
     watchdog_ms: Option<u16>,
@@ -201,6 +205,12 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
     }
     if cli.rt_priority.is_some() {
         c.rt_priority = cli.rt_priority;
+    }
+    if cli.cpu.is_some() {
+        c.cpu = cli.cpu;
+    }
+    if let Some(cpu) = c.cpu {
+        bus::affinity::check_cpu(cpu)?;
     }
     if let Some(w) = cli.watchdog_ms {
         c.safety.daq_watchdog_ms = w;

@@ -101,6 +101,9 @@ pub struct ControllerConfig {
     /// Real-time mode: sleep until this long before each SYNC is due, then spin on the clock
     /// (0: sleep all the way). Trades a busy core for wake-up jitter, µs.
     pub rt_spin_us: f64,
+    /// Real-time mode: pin the control thread to this CPU (an isolated core, best); none:
+    /// wherever the scheduler puts it.
+    pub cpu: Option<usize>,
 }
 
 impl Default for ControllerConfig {
@@ -125,6 +128,7 @@ impl Default for ControllerConfig {
             safety: SafetyConfig::default(),
             rt_priority: None,
             rt_spin_us: 0.0,
+            cpu: None,
         }
     }
 }

@@ -14,6 +14,7 @@ use crate::core::{ControllerCore, CycleOutput, Stop};
 use crate::daq::{ControllerHealth, DaqInput, DaqProfile, NativeProfile};
 use crate::error::ConfigError;
 use crate::record::CycleRecord;
+use bus::can_error::ErrorClass;
 use protocol::{CanFrame, EStopReason};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -73,7 +74,13 @@ pub enum Outcome {
     NotEnabled,
     /// The run could not go on (the bus failed); 0 V and an e-stop were tried.
     Aborted { cycle: u64, detail: String },
+    /// The bus is lost to this controller (bus-off, or sending failed for longer than the
+    /// stale-feedback limit): 0 V and an e-stop were tried, but nothing may reach the DAQ.
+    BusLost { cycle: u64, detail: String },
 }
+
+/// What the error line of a lost bus says: no frame can leave, so the stop is the DAQ's.
+pub const BUS_LOST_CONSEQUENCE: &str = "the DAQ's watchdog is now what stops the motors";
 
 impl std::fmt::Display for Outcome {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -98,6 +105,10 @@ impl std::fmt::Display for Outcome {
             Outcome::Aborted { cycle, detail } => write!(
                 f,
                 "aborted at cycle {cycle}: {detail} (0 V and e-stop tried)"
+            ),
+            Outcome::BusLost { cycle, detail } => write!(
+                f,
+                "bus lost at cycle {cycle}: {detail}; {BUS_LOST_CONSEQUENCE} (0 V and e-stop tried)"
             ),
         }
     }
@@ -174,6 +185,10 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     saturating: bool,
     out: CycleOutput,
     summary: RunSummary,
+    /// Monotonic time of the first of the sends failing in a row.
+    send_failing_since_ns: Option<u64>,
+    /// The bus has said error-passive and not yet error-active again.
+    error_passive: bool,
 }
 
 impl ControllerNode<NativeProfile> {
@@ -212,6 +227,8 @@ impl<P: DaqProfile> ControllerNode<P> {
             saturating: false,
             out: CycleOutput::default(),
             summary: RunSummary::default(),
+            send_failing_since_ns: None,
+            error_passive: false,
         })
     }
 
@@ -396,6 +413,84 @@ impl<P: DaqProfile> ControllerNode<P> {
             let cycle = self.cycle;
             self.end(Outcome::Aborted { cycle, detail }, fx);
         }
+    }
+
+    /// A CAN error frame, decoded. A bus-off ends the run at once, not at the next cycle: no
+    /// frame leaves a bus-off controller, so waiting would only hide it. Error-passive (and
+    /// the return to error-active) is a warning in the log: frames still flow.
+    pub fn on_bus_error(&mut self, classes: &[ErrorClass], fx: &mut Effects) {
+        if classes.contains(&ErrorClass::BusOff) {
+            self.lose_bus("the CAN controller is bus-off".into(), fx);
+            return;
+        }
+        let t_s = self.t_s();
+        if classes.contains(&ErrorClass::ErrorPassive) && !self.error_passive {
+            self.error_passive = true;
+            fx.events.push(NodeEvent {
+                t_s,
+                kind: "bus_error_passive",
+                detail:
+                    "the CAN controller is error-passive: frames still flow, the bus is failing"
+                        .into(),
+            });
+        } else if self.error_passive
+            && (classes.contains(&ErrorClass::ErrorActive)
+                || classes.contains(&ErrorClass::Restarted))
+        {
+            self.error_passive = false;
+            fx.events.push(NodeEvent {
+                t_s,
+                kind: "bus_error_active",
+                detail: "the CAN controller is error-active again".into(),
+            });
+        }
+    }
+
+    /// A frame could not be sent at `now_ns` (the transmit queue stayed full; the transport
+    /// counts it as dropped). Tolerated for as long as the supervisor tolerates missing
+    /// feedback, then the bus counts as lost. True when the run ends here: the loop then
+    /// drops the rest of what it was sending for the stop's frames.
+    pub fn on_send_failed(&mut self, now_ns: u64, fx: &mut Effects) -> bool {
+        if self.phase == Phase::Done {
+            return false;
+        }
+        let since = *self.send_failing_since_ns.get_or_insert(now_ns);
+        if since == now_ns {
+            fx.events.push(NodeEvent {
+                t_s: self.t_s(),
+                kind: "send_failed",
+                detail: "a frame could not be sent (transmit queue full): dropped and counted"
+                    .into(),
+            });
+        }
+        let cfg = self.core.config();
+        let limit_ns = u64::from(cfg.safety.stale_cycles) * self.period_ns;
+        if now_ns - since <= limit_ns {
+            return false;
+        }
+        let detail = format!(
+            "sending has failed for {:.1} ms (transmit queue full), longer than the stale-feedback limit of {} cycles ({:.1} ms)",
+            (now_ns - since) as f64 / 1e6,
+            cfg.safety.stale_cycles,
+            limit_ns as f64 / 1e6
+        );
+        self.lose_bus(detail, fx);
+        true
+    }
+
+    /// A frame went out: sending works again.
+    pub fn on_send_ok(&mut self) {
+        self.send_failing_since_ns = None;
+    }
+
+    fn lose_bus(&mut self, detail: String, fx: &mut Effects) {
+        if self.phase == Phase::Done {
+            return;
+        }
+        fx.frames.clear();
+        self.emit(fx, |p, out| p.safe_stop(EStopReason::InternalFault, out));
+        let cycle = self.cycle;
+        self.end(Outcome::BusLost { cycle, detail }, fx);
     }
 
     /// The operator asks for a stop (a signal): 0 V and an e-stop at once.
@@ -687,6 +782,61 @@ mod tests {
             node.outcome(),
             Some(Outcome::SafetyStop { cycle: 0, stop }) if stop.detail.contains("no longer operational")
         ));
+    }
+
+    #[test]
+    fn a_bus_off_ends_the_run_at_once_and_says_the_daq_watchdog_stops_the_motors() {
+        let (mut node, mut fx) = started(realtime(1.0));
+        node.on_time(1_000_000, &mut fx);
+        fx.frames.clear();
+        node.on_bus_error(&[ErrorClass::BusOff], &mut fx);
+        assert_eq!(node.wake(), Wake::Done, "no waiting for the next cycle");
+        let outcome = node.outcome().unwrap().to_string();
+        assert!(outcome.contains("bus-off"), "{outcome}");
+        assert!(outcome.contains(BUS_LOST_CONSEQUENCE), "{outcome}");
+        // 0 V and the e-stop are still tried.
+        assert!(matches!(
+            messages(&mut fx)[..],
+            [Message::Command(c), Message::EStop(_)] if !c.enable
+        ));
+    }
+
+    #[test]
+    fn error_passive_is_a_warning_once_until_error_active_again() {
+        let (mut node, mut fx) = started(realtime(1.0));
+        fx.events.clear();
+        node.on_bus_error(
+            &[ErrorClass::ErrorWarning, ErrorClass::ErrorPassive],
+            &mut fx,
+        );
+        node.on_bus_error(&[ErrorClass::ErrorPassive], &mut fx);
+        node.on_bus_error(&[ErrorClass::NoAck], &mut fx);
+        node.on_bus_error(&[ErrorClass::ErrorActive], &mut fx);
+        let kinds: Vec<&str> = fx.events.iter().map(|e| e.kind).collect();
+        assert_eq!(kinds, ["bus_error_passive", "bus_error_active"]);
+        assert_eq!(node.outcome(), None, "the run goes on");
+    }
+
+    #[test]
+    fn sending_that_fails_beyond_the_stale_feedback_limit_loses_the_bus() {
+        let (mut node, mut fx) = started(realtime(1.0));
+        // The default limit: 5 cycles of 1 ms.
+        let limit_ns = 5 * 1_000_000;
+        let t0 = 10_000_000;
+        assert!(!node.on_send_failed(t0, &mut fx));
+        assert_eq!(fx.events.last().unwrap().kind, "send_failed");
+        assert!(!node.on_send_failed(t0 + limit_ns, &mut fx));
+        // A frame that goes out ends the streak.
+        node.on_send_ok();
+        assert!(!node.on_send_failed(t0 + limit_ns + 1, &mut fx));
+        assert!(!node.on_send_failed(t0 + 2 * limit_ns + 1, &mut fx));
+        assert!(node.on_send_failed(t0 + 2 * limit_ns + 2, &mut fx));
+        assert!(matches!(node.outcome(), Some(Outcome::BusLost { .. })));
+        assert!(node
+            .outcome()
+            .unwrap()
+            .to_string()
+            .contains("longer than the stale-feedback limit"));
     }
 
     #[test]

@@ -37,6 +37,11 @@ pub enum RunError {
     NoDaq { bus: String, ms: f64 },
     #[error("the DAQ did not become operational within 1 s of the enable request (0 V and a disable sent)")]
     NotEnabled,
+    #[error(
+        "bus lost at cycle {cycle}: {detail}; {} (0 V and e-stop tried)",
+        crate::node::BUS_LOST_CONSEQUENCE
+    )]
+    BusLost { cycle: u64, detail: String },
     #[error("bad configuration: {0}")]
     Config(#[from] ConfigError),
     #[error("trajectory rejected by the kinematic guard: {0}")]
@@ -169,7 +174,7 @@ pub fn run_profile<P: DaqProfile + Send>(
             // A dedicated thread for the timed loop.
             std::thread::scope(|s| {
                 s.spawn(|| {
-                    set_realtime(opts.config.rt_priority);
+                    set_realtime(opts.config.rt_priority, opts.config.cpu);
                     drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns)
                 })
                 .join()
@@ -193,11 +198,16 @@ pub fn run_profile<P: DaqProfile + Send>(
 
 /// The control thread's timing: a 1 ns timer slack always (the default 50 µs slack of an
 /// ordinary thread delays every absolute-deadline wake-up), and SCHED_FIFO with locked memory
-/// when asked for and permitted; a warning otherwise.
-fn set_realtime(priority: Option<i32>) {
+/// when asked for and permitted, pinned to one CPU when asked; a warning otherwise.
+fn set_realtime(priority: Option<i32>, cpu: Option<usize>) {
     // SAFETY: prctl(PR_SET_TIMERSLACK) on the calling thread with a valid value.
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+    }
+    if let Some(cpu) = cpu {
+        if let Err(e) = bus::affinity::pin_current_thread(cpu) {
+            tracing::warn!("{e}: running unpinned");
+        }
     }
     let Some(prio) = priority else { return };
     let param = libc::sched_param {
@@ -231,13 +241,14 @@ fn drive<P: DaqProfile>(
 ) -> (Result<(), RunError>, RunSummary) {
     let bus_name = bus.name().to_owned();
     let mut fx = Effects::default();
+    let mut sending = Vec::new();
     let result = (|| -> Result<(), RunError> {
         node.start(monotonic_ns(), &mut fx);
         loop {
-            flush(bus, &mut fx, log)?;
+            flush(bus, &mut node, &mut fx, &mut sending, log)?;
             if let Some(signal) = stop.requested() {
                 node.request_stop(signal, &mut fx);
-                flush(bus, &mut fx, log)?;
+                flush(bus, &mut node, &mut fx, &mut sending, log)?;
             }
             match node.wake() {
                 Wake::Done => return Ok(()),
@@ -257,13 +268,13 @@ fn drive<P: DaqProfile>(
                         Some(BusEvent::Frame(f)) => {
                             node.on_frame(monotonic_ns(), &f.frame, &mut fx)
                         }
-                        Some(BusEvent::Error(_)) => {}
+                        Some(BusEvent::Error(e)) => node.on_bus_error(&e.classes(), &mut fx),
                         None => node.on_time(monotonic_ns(), &mut fx),
                     }
                 }
             }
             if std::mem::take(&mut fx.cycle_done) {
-                send_all(bus, &mut fx)?;
+                send_all(bus, &mut node, &mut fx, &mut sending)?;
                 let record = node.cycle_sent(monotonic_ns(), &mut fx);
                 if let Some(l) = log {
                     l.cycle(record);
@@ -301,6 +312,10 @@ fn drive<P: DaqProfile>(
             ms: *waited_ms,
         }),
         Some(Outcome::NotEnabled) => Err(RunError::NotEnabled),
+        Some(Outcome::BusLost { cycle, detail }) => Err(RunError::BusLost {
+            cycle: *cycle,
+            detail: detail.clone(),
+        }),
         Some(Outcome::Aborted { .. }) => unreachable!("an abort comes with its error"),
         None => unreachable!("the loop returns only when the node is done"),
     });
@@ -311,16 +326,43 @@ fn drive<P: DaqProfile>(
     (result, summary)
 }
 
-fn send_all(bus: &mut dyn CanBus, fx: &mut Effects) -> Result<(), bus::BusError> {
-    for f in fx.frames.drain(..) {
-        bus.send(&f)?;
+/// Send what the node produced, in order. A frame the full transmit queue refused is the
+/// node's to judge (counted by the transport, never silent); any other failure ends the run.
+/// `sending` is a spare buffer, so the loop allocates nothing.
+fn send_all<P: DaqProfile>(
+    bus: &mut dyn CanBus,
+    node: &mut ControllerNode<P>,
+    fx: &mut Effects,
+    sending: &mut Vec<protocol::CanFrame>,
+) -> Result<(), bus::BusError> {
+    while !fx.frames.is_empty() {
+        std::mem::swap(&mut fx.frames, sending);
+        for f in sending.drain(..) {
+            match bus.send(&f) {
+                Ok(()) => node.on_send_ok(),
+                Err(bus::BusError::TxQueueFull { .. }) => {
+                    if node.on_send_failed(monotonic_ns(), fx) {
+                        // The stop's frames replace the rest.
+                        break;
+                    }
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        sending.clear();
     }
     Ok(())
 }
 
 /// Send what the node produced and log its events.
-fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&Log>) -> Result<(), bus::BusError> {
-    send_all(bus, fx)?;
+fn flush<P: DaqProfile>(
+    bus: &mut dyn CanBus,
+    node: &mut ControllerNode<P>,
+    fx: &mut Effects,
+    sending: &mut Vec<protocol::CanFrame>,
+    log: Option<&Log>,
+) -> Result<(), bus::BusError> {
+    send_all(bus, node, fx, sending)?;
     log_events(fx, log);
     Ok(())
 }

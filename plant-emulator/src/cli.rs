@@ -27,6 +27,8 @@ enum CliError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]
+    Cpu(#[from] bus::affinity::CpuError),
+    #[error(transparent)]
     Run(#[from] RunError),
 }
 
@@ -118,6 +120,10 @@ struct Cli {
     /// Stop after this many seconds of wall time (default: until SIGINT/SIGTERM).
     #[arg(long)]
     max_seconds: Option<f64>,
+    /// Pin the emulator's loop to this CPU (an isolated core, apart from the controller's);
+    /// it must be one this process may run on.
+    #[arg(long)]
+    cpu: Option<usize>,
     #[command(flatten)]
     busy_poll: bus::busy_poll::BusyPollArg,
 }
@@ -201,6 +207,9 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
         Some(s) => Some(Duration::from_secs_f64(s)),
         None => None,
     };
+    if let Some(cpu) = cli.cpu {
+        bus::affinity::check_cpu(cpu)?;
+    }
     bus::shutdown::install();
     // Opened before the log is created: a bus that cannot be opened leaves no log behind.
     let raw = cli.busy_poll.wrap(bus.open(&[])?);
@@ -210,6 +219,7 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
             config,
             max_wall,
             stop: None,
+            cpu: cli.cpu,
         },
         raw,
     );

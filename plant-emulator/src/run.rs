@@ -46,6 +46,8 @@ pub struct RunOptions {
     pub max_wall: Option<Duration>,
     /// A stop flag of the caller's, besides SIGINT/SIGTERM (tests, in-process runs).
     pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// Pin the serving loop to this CPU (none: wherever the scheduler puts it).
+    pub cpu: Option<usize>,
 }
 
 fn is_from_controller(frame_id: u16) -> bool {
@@ -146,6 +148,12 @@ pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunErro
 }
 
 fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> Result<(), RunError> {
+    // Here, not before the log: its flusher thread stays free to run on another CPU.
+    if let Some(cpu) = opts.cpu {
+        if let Err(e) = bus::affinity::pin_current_thread(cpu) {
+            tracing::warn!("{e}: running unpinned");
+        }
+    }
     let start = monotonic_ns();
     let heartbeat_ns = (opts.config.heartbeat_ms * 1e6) as u64;
     let silence_ns = (opts.config.peer_silence_ms * 1e6) as u64;
@@ -243,6 +251,7 @@ impl EmulatorThread {
             config,
             max_wall: None,
             stop: Some(stop.clone()),
+            cpu: None,
         };
         Self {
             stop,
