@@ -8,7 +8,7 @@ use bus::log::{read_log, CanFrameRecord, LogContents};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Once;
 
@@ -71,6 +71,26 @@ pub fn hil(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("run hil")
+}
+
+/// Start `hil ROLE ARGS...` (plant-emulator, controller) in the background, its stderr to a
+/// file.
+pub fn spawn_role(role: &str, args: &[&str], stderr: &Path) -> Child {
+    Command::new(binary("hil"))
+        .arg(role)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(stderr).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+/// Stop a child as Ctrl-C would (SIGTERM) and reap it.
+pub fn sigterm(child: &mut Child) {
+    // SAFETY: kill(2) on our own child, not yet reaped.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    child.wait().unwrap();
 }
 
 /// Write a scenario file into `dir` and run it with `hil run`; returns the run directory.

@@ -5,25 +5,8 @@ use bus::log::read_log;
 use controller::metrics::rms;
 use hil_tests::*;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn spawn_role(role: &str, args: &[&str], stderr: &Path) -> Child {
-    Command::new(binary("hil"))
-        .arg(role)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(stderr).unwrap())
-        .spawn()
-        .unwrap()
-}
-
-fn sigterm(child: &mut Child) {
-    // SAFETY: kill(2) on our own child, not yet reaped.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    child.wait().unwrap();
-}
 
 fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
     let end = Instant::now() + limit;

@@ -4,8 +4,8 @@
 use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
-    decode_into, scan_log, scan_log_with, CanFrameRecord, FrameHeader, LogError, LogSummary,
-    MessageRef,
+    decode_into, scan_log, scan_log_with, BusErrorRecord, CanFrameRecord, FrameHeader, LogError,
+    LogSummary, MessageRef,
 };
 use controller::config::ControllerConfig;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
@@ -138,6 +138,8 @@ enum Decoded {
     /// A control cycle (`None`: a record without both joints).
     Cycle(Option<CycleSample>),
     Frame(FrameHeader),
+    /// An error frame: its log time and classes.
+    BusError(u64, Vec<String>),
     Other,
 }
 
@@ -154,7 +156,10 @@ impl ReportDecoder {
         Ok(if topic == RECORD_TOPIC {
             decode_into(topic, m.data, &mut self.record)?;
             Decoded::Cycle(sample_of(&self.record))
-        } else if topic.starts_with("/can/") && !topic.ends_with("/errors") {
+        } else if topic.starts_with("/can/") && topic.ends_with("/errors") {
+            let e: BusErrorRecord = bus::log::decode_as(topic, m.data)?;
+            Decoded::BusError(m.log_time_ns, e.classes)
+        } else if topic.starts_with("/can/") {
             Decoded::Frame(
                 CanFrameRecord::peek(m.data)
                     .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?,
@@ -190,6 +195,7 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
                     samples.bits.0 += u64::from(frame_bits_unstuffed(len));
                     samples.bits.1 += u64::from(frame_bits_worst_case(len));
                 }
+                Decoded::BusError(t, classes) => samples.bus_errors.push((t, classes)),
                 Decoded::Other => {}
             }
             Ok(())
@@ -202,6 +208,7 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
         .and_then(|m| m.get("summary"))
         .and_then(|s| serde_json::from_str(s).ok());
     samples.complete = summary.complete;
+    samples.end_ns = summary.time_span_ns.map_or(0, |s| s.1);
     Ok((samples, cfg))
 }
 

@@ -73,6 +73,7 @@ pub struct RunMetrics {
     pub frames: BTreeMap<String, u64>,
     pub timing: TimingMetrics,
     pub bus_load: BusLoad,
+    pub bus_errors: BusErrors,
     /// The log had no footer (its writer was killed): figures cover what was recovered.
     pub recovered_from_truncated_log: bool,
 }
@@ -177,6 +178,50 @@ pub struct RunSamples {
     pub counters: Option<serde_json::Value>,
     /// The log had its footer.
     pub complete: bool,
+    /// The bus's error frames: log time, ns, and the classes each named.
+    pub bus_errors: Vec<(u64, Vec<String>)>,
+    /// Log time of the last message, ns.
+    pub end_ns: u64,
+}
+
+/// The bus's error frames over a run (SocketCAN only): how many of each class, and how long
+/// the controller was error-passive.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct BusErrors {
+    pub frames: u64,
+    pub by_class: BTreeMap<String, u64>,
+    /// From each error-passive to the next error-active or restart (or the end of the log), s.
+    pub error_passive_s: f64,
+}
+
+/// The history of `errors` (log time, classes), in any order, up to `end_ns`.
+pub fn bus_error_history(errors: &[(u64, Vec<String>)], end_ns: u64) -> BusErrors {
+    let mut sorted: Vec<&(u64, Vec<String>)> = errors.iter().collect();
+    sorted.sort_by_key(|e| e.0);
+    let mut h = BusErrors {
+        frames: errors.len() as u64,
+        ..Default::default()
+    };
+    let mut passive_since: Option<u64> = None;
+    let mut passive_ns = 0u64;
+    for (t, classes) in sorted {
+        for c in classes {
+            *h.by_class.entry(c.clone()).or_default() += 1;
+        }
+        let has = |name: &str| classes.iter().any(|c| c == name);
+        if has("error-active") || has("restarted") {
+            if let Some(s) = passive_since.take() {
+                passive_ns += t.saturating_sub(s);
+            }
+        } else if has("error-passive") && passive_since.is_none() {
+            passive_since = Some(*t);
+        }
+    }
+    if let Some(s) = passive_since {
+        passive_ns += end_ns.saturating_sub(s);
+    }
+    h.error_passive_s = passive_ns as f64 / 1e9;
+    h
 }
 
 /// One joint's figures from its columns, `dt` apart over `span` seconds.
@@ -296,6 +341,7 @@ pub fn run_metrics(
         frames: frame_counts(samples),
         timing,
         bus_load,
+        bus_errors: bus_error_history(&samples.bus_errors, samples.end_ns),
         recovered_from_truncated_log: !samples.complete,
     })
 }
@@ -303,6 +349,26 @@ pub fn run_metrics(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bus_errors_are_counted_by_class_and_passive_time_summed() {
+        let ms = 1_000_000;
+        let e = |t: u64, c: &[&str]| (t * ms, c.iter().map(|s| s.to_string()).collect());
+        // Passive from 100 to 250 ms, then again from 900 ms to the end at 1000 ms: 250 ms.
+        let errors = vec![
+            e(900, &["error-passive"]),
+            e(100, &["error-warning", "error-passive"]),
+            e(180, &["error-passive"]),
+            e(250, &["error-active"]),
+            e(400, &["no-ack"]),
+        ];
+        let h = bus_error_history(&errors, 1000 * ms);
+        assert_eq!(h.frames, 5);
+        assert_eq!(h.by_class["error-passive"], 3);
+        assert_eq!(h.by_class["no-ack"], 1);
+        assert!((h.error_passive_s - 0.250).abs() < 1e-12, "{h:?}");
+        assert_eq!(bus_error_history(&[], 0), BusErrors::default());
+    }
 
     #[test]
     fn high_pass_keeps_the_fast_part_only() {

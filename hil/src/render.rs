@@ -84,5 +84,18 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
         m.bus_load.unstuffed_percent,
         m.bus_load.worst_case_percent
     );
+    let b = &m.bus_errors;
+    if b.frames == 0 {
+        let _ = writeln!(o, "  bus errors: none");
+    } else {
+        let classes: Vec<String> = b.by_class.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        let _ = writeln!(
+            o,
+            "  bus errors: {} error frames ({}); error-passive for {:.3} s",
+            b.frames,
+            classes.join(", "),
+            b.error_passive_s
+        );
+    }
     o
 }

@@ -2,6 +2,7 @@
 //! and a minimal protocol responder for checking a bus end to end.
 
 use anyhow::{bail, Context, Result};
+use bus::can_error::ErrorClass;
 use bus::{BusEvent, BusSpec, CanBus};
 use clap::{Parser, Subcommand};
 use protocol::messages::{Feedback, FeedbackStatus, Heartbeat, NodeState, PROTOCOL_VERSION};
@@ -52,6 +53,16 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Write CAN error frames (CAN_ERR_FLAG set) of these classes, one frame each, as a
+    /// controller's driver reports them (SocketCAN only; on vcan every reader gets them):
+    /// error-warning, error-passive, error-active, bus-off, restarted, no-ack,
+    /// lost-arbitration, controller, protocol, tx-timeout, transceiver, bus-error.
+    Error {
+        #[arg(long)]
+        bus: BusSpec,
+        #[arg(required = true, value_parser = parse_class)]
+        classes: Vec<ErrorClass>,
+    },
     /// Answer every valid SYNC with a FEEDBACK frame whose counts are the SYNC cycle and its
     /// negation; announce itself with a DAQ heartbeat first. For bus checks, not a plant.
     Respond {
@@ -64,6 +75,28 @@ enum Cmd {
         #[arg(long, default_value_t = 10.0)]
         idle_timeout: f64,
     },
+}
+
+fn parse_class(name: &str) -> Result<ErrorClass, String> {
+    ErrorClass::from_name(name).ok_or_else(|| {
+        let all: Vec<&str> = ErrorClass::ALL.iter().map(|c| c.name()).collect();
+        format!(
+            "unknown error class '{name}': expected one of {}",
+            all.join(", ")
+        )
+    })
+}
+
+fn inject_errors(spec: &BusSpec, classes: &[ErrorClass]) -> Result<()> {
+    let BusSpec::SocketCan { interface } = spec else {
+        bail!("error frames exist only on SocketCAN, not on {spec}");
+    };
+    let b = bus::socketcan::SocketCanBus::open(interface, &[])?;
+    for c in classes {
+        let (bits, data) = c.frame();
+        b.send_error_frame(bits, &data)?;
+    }
+    Ok(())
 }
 
 fn parse_frame(text: &str) -> Result<CanFrame> {
@@ -120,6 +153,7 @@ fn run(cli: Cli) -> Result<()> {
                 b.send(f)?;
             }
         }
+        Cmd::Error { bus, classes } => inject_errors(&bus, &classes)?,
         Cmd::Respond {
             bus,
             count,
