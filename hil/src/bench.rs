@@ -2,9 +2,10 @@
 
 use crate::logs::analyse_controller_log;
 use crate::stats::{median, Percentiles};
+use crate::wakeup::{self, WakeupLatency, WakeupOptions, LATE_US};
 use anyhow::{Context, Result};
 use bus::busy_poll::with_busy_poll;
-use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::clock::monotonic_ns;
 use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
@@ -151,22 +152,47 @@ fn two_process_cycles_per_s(
     Ok(cycles.len() as f64 / span)
 }
 
-/// A sleep loop at 1 ms beside the measurement: how late the machine wakes a sleeper.
-fn stall_monitor(flag: Arc<AtomicBool>) -> std::thread::JoinHandle<Percentiles> {
-    std::thread::spawn(move || {
-        let mut late = vec![];
-        let mut next = monotonic_ns();
-        while !flag.load(Ordering::SeqCst) {
-            next += 1_000_000;
-            sleep_until_monotonic(next);
-            let now = monotonic_ns();
-            late.push(now.saturating_sub(next) as f64 / 1e3);
-            next = next.max(now);
-        }
-        Percentiles::of(&late)
-    })
+/// The floor measured beside a real-time run: the doctor's sleeper at the loop's period and
+/// priority, and cyclictest too when it is installed.
+struct Floor {
+    stop: Arc<AtomicBool>,
+    sleeper: std::thread::JoinHandle<wakeup::Measured>,
+    cyclictest: Option<std::process::Child>,
 }
 
+impl Floor {
+    fn start(interval_us: u64, priority: Option<i32>, seconds: f64) -> Self {
+        let opts = WakeupOptions {
+            interval_us,
+            priority,
+            cpu: None,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        Self {
+            sleeper: wakeup::spawn(opts, seconds, Some(stop.clone())),
+            cyclictest: wakeup::cyclictest_installed()
+                .then(|| wakeup::spawn_cyclictest(&opts, seconds).ok())
+                .flatten(),
+            stop,
+        }
+    }
+
+    fn finish(self) -> (wakeup::Measured, Option<Result<WakeupLatency>>) {
+        self.stop.store(true, Ordering::SeqCst);
+        let measured = self.sleeper.join().expect("the floor's sleeper panicked");
+        (measured, self.cyclictest.map(wakeup::finish_cyclictest))
+    }
+}
+
+/// Minor and major page faults of the children reaped so far.
+fn children_faults() -> (i64, i64) {
+    // SAFETY: getrusage writes into a valid, zeroed rusage.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) };
+    (u.ru_minflt, u.ru_majflt)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn realtime(
     exe: &Path,
     bus: &str,
@@ -175,6 +201,7 @@ fn realtime(
     dir: &Path,
     controller_options: &[&str],
     emulator_options: &[&str],
+    priority: Option<i32>,
 ) -> Result<String> {
     let period = 1000.0 / hz;
     let period_ms = period.to_string();
@@ -197,8 +224,8 @@ fn realtime(
         "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 1000\n",
     )?;
     let log = dir.join(format!("rt-{hz}.mcap"));
-    let flag = Arc::new(AtomicBool::new(false));
-    let monitor = stall_monitor(flag.clone());
+    let floor = Floor::start((period * 1e3).round() as u64, priority, seconds);
+    let faults_before = children_faults();
     let status = Command::new(exe)
         .args([
             "controller",
@@ -217,8 +244,8 @@ fn realtime(
         ])
         .args(controller_options)
         .output()?;
-    flag.store(true, Ordering::SeqCst);
-    let stalls = monitor.join().unwrap();
+    let faults_after = children_faults();
+    let (floor, cyclictest) = floor.finish();
     stop(plant);
     anyhow::ensure!(
         status.status.success(),
@@ -228,14 +255,89 @@ fn realtime(
     let m = analyse_controller_log(&log, 0.0, 1e6)?;
     let t = &m.timing;
     let missing = m.frames.get("feedback_missing").copied().unwrap_or(0);
+    let miss_percent = t.deadline_misses as f64 / m.cycles.max(1) as f64 * 100.0;
+    // The floor's analogue of a miss: a wake-up later than half the loop's period (at 1 kHz,
+    // the doctor's 500 us line), where the feedback wait is gone.
+    let floor_late_percent = floor.missed_share(period * 500.0) * 100.0;
+    let f = &floor.latency;
+    let own = loop_own_work(&log, period * 1e6)?;
+    let cyclic = match cyclictest {
+        Some(Ok(c)) => format!(
+            "; cyclictest beside it: p99 {:.0} / max {:.0} us, {:.2} % later than {LATE_US:.0} us (ratio to it {:.2})",
+            c.p99,
+            c.max,
+            c.late_share * 100.0,
+            t.period_jitter_us.p99 / c.p99.max(1.0)
+        ),
+        Some(Err(e)) => format!("; cyclictest failed: {e:#}"),
+        None => String::new(),
+    };
     Ok(format!(
-        "{hz:>5.0} Hz, {seconds} s: period jitter p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.0} us; deadline misses {} of {} ({:.3} %); feedback missing {missing}; a 1 ms sleeper beside it woke late p50 {:.0} / p99 {:.0} / max {:.0} us",
+        "{hz:>5.0} Hz, {seconds} s: period jitter p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.0} us; deadline misses {} of {} ({miss_percent:.3} %); feedback missing {missing}\n         floor beside it (a sleeper at the same period{}): {}\n         ratios: p99 jitter / floor p99 = {:.2} (goal <= 1.2); misses {miss_percent:.3} % against the floor's {floor_late_percent:.3} % deadlines missed by more than half a period{cyclic}\n         the loop's own share: its SYNCs woke p99 {:.0} us above their minimum (the floor's {:.0}); feedback-to-command (compute and the command's send) p50 {:.1} / p99 {:.1} us; controller page faults {} minor, {} major\n         catching up after stalls: {} cycles ({:.2} %) came less than half a period after the one before; without them p99 jitter {:.1} us, ratio {:.2}",
         t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
         t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
         t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
-        t.deadline_misses, m.cycles, t.deadline_misses as f64 / m.cycles.max(1) as f64 * 100.0,
-        stalls.p50, stalls.p99, stalls.max
+        t.deadline_misses, m.cycles,
+        floor.priority.map_or(String::new(), |p| format!(", SCHED_FIFO {p}")),
+        f.line(),
+        t.period_jitter_us.p99 / f.p99.max(1.0),
+        own.sync_late_p99, f.p99 - f.min,
+        own.to_command.p50, own.to_command.p99,
+        faults_after.0 - faults_before.0, faults_after.1 - faults_before.1,
+        own.catch_up_cycles, own.catch_up_cycles as f64 / m.cycles.max(1) as f64 * 100.0,
+        own.jitter_p99_without_catch_up, own.jitter_p99_without_catch_up / f.p99.max(1.0),
     ))
+}
+
+/// What the loop itself spends, from its log's cycle records, µs.
+struct OwnWork {
+    /// How late each SYNC went out on the loop's absolute grid, above the least of them: the
+    /// loop's own wake-up latency, to hold against the floor's.
+    sync_late_p99: f64,
+    /// From feedback to command: the compute and the command's send.
+    to_command: Percentiles,
+    /// Cycles whose SYNC came less than half a period after the one before: the loop
+    /// catching up on its absolute grid after a stall, each a period-jitter sample of about
+    /// a period (the floor's sleeper, like cyclictest, skips the deadlines it slept through).
+    catch_up_cycles: usize,
+    /// The p99 period jitter of the other cycles, µs.
+    jitter_p99_without_catch_up: f64,
+}
+
+fn loop_own_work(log: &Path, period_ns: f64) -> Result<OwnWork> {
+    let l = bus::log::read_log(log)?;
+    let cycles: Vec<(u64, controller::record::CycleRecord)> =
+        l.decode(controller::record::RECORD_TOPIC)?;
+    let mut to_command = vec![];
+    // The grid is absolute, so each SYNC's lateness is the previous one's plus this
+    // period's excess over the nominal one.
+    let mut late = vec![];
+    let mut lateness = 0.0;
+    let mut catch_up_cycles = 0;
+    let mut steady_jitter = vec![];
+    for (_, r) in &cycles {
+        if r.feedback_valid {
+            to_command
+                .push(r.sync_to_command_ns.saturating_sub(r.sync_to_feedback_ns) as f64 / 1e3);
+        }
+        if r.period_ns > 0 {
+            lateness += (r.period_ns as f64 - period_ns) / 1e3;
+            late.push(lateness);
+            if (r.period_ns as f64) < period_ns / 2.0 {
+                catch_up_cycles += 1;
+            } else {
+                steady_jitter.push((r.period_ns as f64 - period_ns).abs() / 1e3);
+            }
+        }
+    }
+    let least = late.iter().copied().fold(f64::INFINITY, f64::min);
+    let above: Vec<f64> = late.iter().map(|l| l - least).collect();
+    Ok(OwnWork {
+        sync_late_p99: Percentiles::of(&above).p99,
+        to_command: Percentiles::of(&to_command),
+        catch_up_cycles,
+        jitter_p99_without_catch_up: Percentiles::of(&steady_jitter).p99,
+    })
 }
 
 /// SYNC to FEEDBACK round trips against an emulator process (lock-step), µs.
@@ -405,6 +507,7 @@ fn realtime_section(
                 dir,
                 &[],
                 &[],
+                None,
             )?
         );
     }
@@ -419,6 +522,7 @@ fn realtime_section(
             dir,
             &["--rt-priority", "80"],
             &[],
+            Some(80),
         )?
     );
     println!("  the same at 1 kHz at the price of two busy cores: the controller spins the last 200 us before each SYNC and polls for feedback (--rt-spin-us 200 --busy-poll-us 500), the emulator polls for SYNC (--busy-poll-us 2000):");
@@ -432,6 +536,7 @@ fn realtime_section(
             dir,
             &["--rt-spin-us", "200", "--busy-poll-us", "500"],
             &["--busy-poll-us", "2000"],
+            None,
         )?
     );
     println!();

@@ -262,7 +262,7 @@ pub fn check_interface(iface: &str, report: &LinkReport, bitrate: u32) -> Vec<Ch
         ),
         other => Check::fail(
             name("controller state"),
-            format!("{other}"),
+            format!("{other}: not running"),
             up_command(iface, bitrate),
         ),
     });
@@ -424,14 +424,14 @@ pub fn check_preemption(p: &Preemption) -> Check {
         (None, None) => "none or voluntary".into(),
     };
     let kernel = if dynamic {
-        "PREEMPT_DYNAMIC"
+        " (a PREEMPT_DYNAMIC kernel)"
     } else {
-        "not PREEMPT_RT"
+        ""
     };
     let full = selected.as_deref() == Some("full") || on_cmdline == Some("full");
     Check::warn(
         name,
-        format!("{kernel}, model {model}: not PREEMPT_RT, so a kernel path can hold a wake-up back for milliseconds"),
+        format!("model {model}{kernel}: not PREEMPT_RT, so a kernel path can hold a wake-up back for milliseconds"),
         if full {
             "a PREEMPT_RT kernel (mainline since 6.12; Debian: linux-image-rt-amd64) bounds worst cases to tens of us on isolated cores".to_owned()
         } else {

@@ -79,16 +79,22 @@ pub struct Measured {
     pub priority: Option<i32>,
     /// Why what was asked for was not granted (priority, pinning), if it was not.
     pub refused: Vec<String>,
+    /// Deadlines passed over because a wake-up came after them (as cyclictest, the sleeper
+    /// then takes the next deadline still ahead).
+    pub skipped_deadlines: u64,
     /// Every wake-up's latency, µs, in order.
     #[serde(skip)]
     pub samples_us: Vec<f64>,
 }
 
 impl Measured {
-    /// The share of wake-ups later than `us`, 0-1.
-    pub fn share_later_than(&self, us: f64) -> f64 {
-        let n = self.samples_us.iter().filter(|&&l| l > us).count();
-        n as f64 / self.samples_us.len().max(1) as f64
+    /// The share of deadlines the sleeper missed by more than `us`: its wake-ups later than
+    /// that and the deadlines it passed over, of all the deadlines in its time. The analogue
+    /// of a loop's deadline misses, which a long stall costs one per period, not one.
+    pub fn missed_share(&self, us: f64) -> f64 {
+        let late = self.samples_us.iter().filter(|&&l| l > us).count() as u64;
+        let all = self.samples_us.len() as u64 + self.skipped_deadlines;
+        (late + self.skipped_deadlines) as f64 / all.max(1) as f64
     }
 }
 
@@ -127,6 +133,7 @@ pub fn spawn(
         let mut late = Vec::with_capacity(n_max.min(10_000_000));
         let end = monotonic_ns() + (seconds * 1e9) as u64;
         let mut next = monotonic_ns() + interval_ns;
+        let mut skipped = 0;
         loop {
             let done = match &stop {
                 Some(flag) => flag.load(Ordering::Relaxed),
@@ -142,12 +149,14 @@ pub fn spawn(
             next += interval_ns;
             while next <= now {
                 next += interval_ns;
+                skipped += 1;
             }
         }
         Measured {
             latency: WakeupLatency::of(&late),
             priority,
             refused,
+            skipped_deadlines: skipped,
             samples_us: late,
         }
     })
