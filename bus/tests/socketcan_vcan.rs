@@ -111,7 +111,24 @@ fn error_frames_arrive_as_typed_events() {
     match b.recv(Some(Duration::from_secs(1))).unwrap() {
         Some(BusEvent::Error(e)) => {
             assert_eq!(e.class & 0x040, 0x040, "bus-off class bit");
+            assert_eq!(e.classes(), [bus::can_error::ErrorClass::BusOff]);
             assert!(!e.description.is_empty());
+        }
+        other => panic!("expected an error event, got {other:?}"),
+    }
+    // error.h's layout through a real socket: controller error-passive on TX (data[1] 0x20)
+    // with the counters (TX 128, RX 5 in data[6], data[7]).
+    let mut data = [0u8; 8];
+    data[1] = 0x20;
+    data[6] = 128;
+    data[7] = 5;
+    let injector = open(&[]);
+    injector.send_error_frame(0x004 | 0x200, &data).unwrap();
+    match b.recv(Some(Duration::from_secs(1))).unwrap() {
+        Some(BusEvent::Error(e)) => {
+            assert_eq!(e.data, data);
+            assert_eq!(e.classes(), [bus::can_error::ErrorClass::ErrorPassive]);
+            assert_eq!(bus::can_error::counters(e.class, &e.data), Some((128, 5)));
         }
         other => panic!("expected an error event, got {other:?}"),
     }
