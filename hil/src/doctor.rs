@@ -424,14 +424,14 @@ pub fn check_preemption(p: &Preemption) -> Check {
         (None, None) => "none or voluntary".into(),
     };
     let kernel = if dynamic {
-        " (a PREEMPT_DYNAMIC kernel)"
+        "a PREEMPT_DYNAMIC kernel, "
     } else {
         ""
     };
     let full = selected.as_deref() == Some("full") || on_cmdline == Some("full");
     Check::warn(
         name,
-        format!("model {model}{kernel}: not PREEMPT_RT, so a kernel path can hold a wake-up back for milliseconds"),
+        format!("{kernel}model {model}: not PREEMPT_RT, so a kernel path can hold a wake-up back for milliseconds"),
         if full {
             "a PREEMPT_RT kernel (mainline since 6.12; Debian: linux-image-rt-amd64) bounds worst cases to tens of us on isolated cores".to_owned()
         } else {
