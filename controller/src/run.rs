@@ -275,6 +275,10 @@ fn drive<P: DaqProfile>(
             }
             if std::mem::take(&mut fx.cycle_done) {
                 send_all(bus, &mut node, &mut fx, &mut sending)?;
+                if node.outcome().is_some() {
+                    // The command could not go out and the bus is lost: no cycle to finish.
+                    continue;
+                }
                 let record = node.cycle_sent(monotonic_ns(), &mut fx);
                 if let Some(l) = log {
                     l.cycle(record);

@@ -292,3 +292,99 @@ fn the_controller_heartbeat_reports_what_it_rejected() {
         assert!(h.faults.crc_errors_seen, "{h:?}");
     }
 }
+
+/// A bus whose transmit queue fills for good after `ok_sends` frames: every later send is
+/// refused as a real full queue refuses one (ENOBUFS after the retries), and counted.
+struct QueueFullAfter {
+    inner: bus::inproc::InProcBus,
+    ok_sends: u64,
+    stats: bus::TxStats,
+}
+
+impl bus::CanBus for QueueFullAfter {
+    fn send(&mut self, frame: &protocol::CanFrame) -> Result<(), bus::BusError> {
+        if self.stats.sent >= self.ok_sends {
+            self.stats.dropped += 1;
+            return Err(bus::BusError::TxQueueFull {
+                bus: "test".into(),
+                attempts: bus::socketcan::TX_ATTEMPTS,
+            });
+        }
+        self.inner.send(frame)?;
+        self.stats.sent += 1;
+        Ok(())
+    }
+    fn recv(
+        &mut self,
+        timeout: Option<std::time::Duration>,
+    ) -> Result<Option<bus::BusEvent>, bus::BusError> {
+        self.inner.recv(timeout)
+    }
+    fn name(&self) -> &str {
+        "test"
+    }
+    fn tx_stats(&self) -> bus::TxStats {
+        self.stats
+    }
+}
+
+#[test]
+fn a_transmit_queue_that_stays_full_loses_the_bus_counted_not_silent() {
+    let hub = InProcHub::new();
+    let ctl = hub.endpoint("controller");
+    let daq = fake_daq(hub.endpoint("daq"), Script::default());
+    // Before the first SYNC: the controller's heartbeat and the enable; then a SYNC and a
+    // command per cycle (its next heartbeat only after cycle 99): 2 + 2 · 50 frames go out,
+    // and cycle 50's SYNC is the first the queue refuses.
+    let ok_sends = 2 + 2 * 50;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("ctl.mcap");
+    let result = run(
+        RunOptions {
+            config: short(),
+            log: Some(log.clone()),
+        },
+        Box::new(QueueFullAfter {
+            inner: ctl,
+            ok_sends,
+            stats: Default::default(),
+        }),
+    );
+    let heard = daq.join().unwrap();
+    assert_eq!(
+        heard.len() as u64,
+        ok_sends,
+        "nothing got out after the queue filled"
+    );
+    let e = result.unwrap_err();
+    match &e {
+        RunError::BusLost { cycle, detail } => {
+            assert_eq!(*cycle, 50);
+            assert!(
+                detail.contains("longer than the stale-feedback limit"),
+                "{detail}"
+            );
+        }
+        other => panic!("expected the bus lost, got {other:?}"),
+    }
+    assert!(e
+        .to_string()
+        .contains("the DAQ's watchdog is now what stops the motors"));
+    // Every refused frame is counted in the log's summary, and the first is an event.
+    let l = bus::log::read_log(&log).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&l.summary.metadata_named("controller-summary").unwrap()["summary"])
+            .unwrap();
+    // The cycle's SYNC and command, then the stop's command and e-stop: at least four.
+    assert!(
+        summary["transport"]["dropped"].as_u64().unwrap() >= 4,
+        "{summary}"
+    );
+    let events: Vec<String> = l
+        .decode::<bus::log::EventRecord>(bus::log::EVENTS_TOPIC)
+        .unwrap()
+        .into_iter()
+        .map(|(_, e)| e.kind)
+        .collect();
+    assert!(events.iter().any(|k| k == "send_failed"), "{events:?}");
+}
