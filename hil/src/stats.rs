@@ -51,17 +51,26 @@ impl Spread {
         if values.is_empty() {
             return Self::default();
         }
-        let mut v = values.to_vec();
-        v.sort_unstable_by(f64::total_cmp);
-        let at = |p: f64| v[rank(v.len(), p)];
+        let q = quantiles(values, &[0.05, 0.5, 0.95, 1.0]);
         Self {
-            n: v.len(),
-            p5: at(0.05),
-            p50: at(0.5),
-            p95: at(0.95),
-            max: v[v.len() - 1],
+            n: values.len(),
+            p5: q[0],
+            p50: q[1],
+            p95: q[2],
+            max: q[3],
         }
     }
+}
+
+/// Several quantiles at once (nearest rank, as [`Percentiles`]), from one sort: for the
+/// tails beyond p99. All zero for no values.
+pub fn quantiles(values: &[f64], ps: &[f64]) -> Vec<f64> {
+    if values.is_empty() {
+        return vec![0.0; ps.len()];
+    }
+    let mut v = values.to_vec();
+    v.sort_unstable_by(f64::total_cmp);
+    ps.iter().map(|&p| v[rank(v.len(), p)]).collect()
 }
 
 /// The median (nearest rank, as [`Percentiles::p50`]) of a few values, e.g. repeated timings.
@@ -101,6 +110,17 @@ mod tests {
         );
         assert_eq!(s.p50, Percentiles::of(&v).p50);
         assert_eq!(Spread::of(&[]), Spread::default());
+    }
+
+    #[test]
+    fn quantiles_agree_with_percentiles() {
+        let v: Vec<f64> = (1..=1000).rev().map(f64::from).collect();
+        let q = quantiles(&v, &[0.5, 0.99, 0.999, 1.0]);
+        let p = Percentiles::of(&v);
+        assert_eq!((q[0], q[1], q[3]), (p.p50, p.p99, p.max));
+        // Rank round(999 · 0.999) = 998, from 0.
+        assert_eq!(q[2], 999.0);
+        assert_eq!(quantiles(&[], &[0.5]), vec![0.0]);
     }
 
     #[test]
