@@ -3,6 +3,7 @@
 
 use crate::error::ConfigError;
 use crate::estimator::EstimatorConfig;
+use crate::excitation::{Excitation, JointModel};
 use crate::kinematics::{check_point, ik, Geometry, GuardError, GuardLimits, INCH};
 use crate::laws::{Gains, LawKind};
 use crate::trajectory::Trajectory;
@@ -101,6 +102,11 @@ pub struct ControllerConfig {
     /// Real-time mode: sleep until this long before each SYNC is due, then spin on the clock
     /// (0: sleep all the way). Trades a busy core for wake-up jitter, µs.
     pub rt_spin_us: f64,
+    /// Per joint, the plant (Km, Tm) its law's u_eq and its observer assume, e.g. a rig
+    /// measured by `hil identify`; none: the gains' km and tm for both.
+    pub model: Option<[JointModel; 2]>,
+    /// Open-loop excitation programs (identification); none by default.
+    pub excitation: Excitation,
 }
 
 impl Default for ControllerConfig {
@@ -125,6 +131,8 @@ impl Default for ControllerConfig {
             safety: SafetyConfig::default(),
             rt_priority: None,
             rt_spin_us: 0.0,
+            model: None,
+            excitation: Excitation::default(),
         }
     }
 }
@@ -144,6 +152,24 @@ impl ControllerConfig {
 
     pub fn period_s(&self) -> f64 {
         self.period_ms / 1e3
+    }
+
+    /// The gains of joint `j` (0 or 1), with its own model's Km and Tm when it has one.
+    pub fn joint_gains(&self, j: usize) -> Gains {
+        match self.model {
+            Some(m) => Gains {
+                km: m[j].km,
+                tm: m[j].tm,
+                ..self.gains
+            },
+            None => self.gains,
+        }
+    }
+
+    /// The model joint `j` assumes.
+    pub fn joint_model(&self, j: usize) -> JointModel {
+        let g = self.joint_gains(j);
+        JointModel { km: g.km, tm: g.tm }
     }
 
     /// Number of control cycles in the run.
@@ -219,6 +245,17 @@ impl ControllerConfig {
             return Err(ConfigError::SoftLimits { lo, hi });
         }
         self.start_angles()?;
+        if let Some(m) = &self.model {
+            m[0].validate(0)?;
+            m[1].validate(1)?;
+        }
+        self.excitation.check(
+            [self.joint_model(0), self.joint_model(1)],
+            self.period_s(),
+            self.max_voltage,
+            s.soft_limits_rad,
+            s.max_speed_rad_s,
+        )?;
         Ok(())
     }
 

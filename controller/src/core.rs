@@ -6,6 +6,7 @@ use crate::config::{ControllerConfig, ErrorAngle};
 use crate::daq::DaqStatus;
 use crate::error::ConfigError;
 use crate::estimator::Estimator;
+use crate::excitation::{Hold, OpenLoop};
 use crate::kinematics::fk;
 use crate::laws::{JointLaw, LawInput, LawOutput};
 use crate::record::CycleRecord;
@@ -50,14 +51,26 @@ impl ControllerCore {
         cfg.validate()?;
         let start = cfg.start_angles()?;
         let t = cfg.period_s();
-        let (km, tm) = (cfg.gains.km, cfg.gains.tm);
-        let est = |j: usize| Estimator::new(cfg.estimator, km, tm, t, start[j]);
-        let law = || JointLaw::new(cfg.law, cfg.gains, cfg.max_voltage);
+        let gains = [cfg.joint_gains(0), cfg.joint_gains(1)];
+        let est = |j: usize| Estimator::new(cfg.estimator, gains[j].km, gains[j].tm, t, start[j]);
+        // An excited joint runs its program; in an excitation run, the other one is held by
+        // the run's law or left at 0 V.
+        let ex = &cfg.excitation;
+        let law = |j: usize| match ex.program(j) {
+            Some(p) => JointLaw::with_law(
+                cfg.law,
+                Box::new(OpenLoop::new(Some(p.clone()), cfg.max_voltage)),
+            ),
+            None if ex.is_active() && ex.hold == Hold::ZeroVolts => {
+                JointLaw::with_law(cfg.law, Box::new(OpenLoop::new(None, cfg.max_voltage)))
+            }
+            None => JointLaw::new(cfg.law, gains[j], cfg.max_voltage),
+        };
         Ok(Self {
             start,
             rad_per_count: 2.0 * std::f64::consts::PI / f64::from(cfg.counts_per_rev),
             estimators: [est(0), est(1)],
-            laws: [law(), law()],
+            laws: [law(0), law(1)],
             u_prev: [0.0; 2],
             missing_in_a_row: 0,
             last_daq_heartbeat_s: 0.0,

@@ -40,6 +40,13 @@ pub enum ConfigError {
     },
     #[error("bad scenario {}: {reason}", path.display())]
     BadScenario { path: PathBuf, reason: String },
+    /// An excitation program that is invalid, or would leave the limits.
+    #[error("excitation on axis {axis} ({kind}): {detail}")]
+    Excitation {
+        axis: usize,
+        kind: &'static str,
+        detail: String,
+    },
     #[error("{}: {source}", path.display())]
     InFile {
         path: PathBuf,

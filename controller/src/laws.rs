@@ -686,6 +686,11 @@ impl JointLaw {
         }
     }
 
+    /// A joint running `law` in place of `kind`'s (an excitation program), reported as `kind`.
+    pub fn with_law(kind: LawKind, law: Box<dyn Law>) -> Self {
+        Self { kind, law }
+    }
+
     pub fn kind(&self) -> LawKind {
         self.kind
     }

@@ -6,6 +6,7 @@
 //! - [`estimator`]: speed from counts (filtered difference, model-based observer);
 //! - [`laws`]: the registry of control laws: SMC, HSF-SMC (product and additive), power-rate
 //!   SMC, PID;
+//! - [`excitation`]: open-loop voltage programs per axis for identifying the rig;
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
 //! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
@@ -19,6 +20,7 @@ pub mod core;
 pub mod daq;
 pub mod error;
 pub mod estimator;
+pub mod excitation;
 pub mod jet;
 pub mod kinematics;
 pub mod laws;

@@ -211,3 +211,48 @@ pub fn analyse_controller_log(path: &Path, t0: f64, bitrate: f64) -> Result<RunM
     run_metrics(&samples, &cfg, t0, bitrate)
         .ok_or_else(|| anyhow!("{}: no control cycles after t0 = {t0} s", path.display()))
 }
+
+/// What identification and the twin check read of a controller log, cycle by cycle: the
+/// command as sent and the encoder counts (none where the feedback was lost).
+#[derive(Debug, Clone, Default)]
+pub struct CycleSeries {
+    pub cycle: Vec<u64>,
+    pub t_s: Vec<f64>,
+    pub u: [Vec<f64>; 2],
+    pub counts: [Vec<Option<i32>>; 2],
+}
+
+/// The cycle series of a controller log, with its stored configuration.
+pub fn read_cycle_series(path: &Path) -> Result<(CycleSeries, ControllerConfig)> {
+    let (_, front) = check_front(path, &["controller"])?;
+    let cfg = stored_config(&front)?;
+    let mut scratch = controller::record::CycleRecord::default();
+    let mut series = CycleSeries::default();
+    let summary = scan_log_with(
+        path,
+        move |m| {
+            (m.channel.topic == RECORD_TOPIC).then(|| {
+                decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| {
+                    let r = &scratch;
+                    let counts = (r.feedback_valid && r.counts.len() == 2)
+                        .then(|| [r.counts[0], r.counts[1]]);
+                    (r.cycle, r.t_s, [r.u.first(), r.u.get(1)], counts)
+                })
+                .map(|(c, t, u, counts)| (c, t, u.map(|v| v.copied().unwrap_or(0.0)), counts))
+            })
+        },
+        |_, r| {
+            if let Some((cycle, t, u, counts)) = r.transpose()? {
+                series.cycle.push(cycle);
+                series.t_s.push(t);
+                for j in 0..2 {
+                    series.u[j].push(u[j]);
+                    series.counts[j].push(counts.map(|c| c[j]));
+                }
+            }
+            Ok::<(), anyhow::Error>(())
+        },
+    )?;
+    check_log(path, &summary, "controller")?;
+    Ok((series, cfg))
+}

@@ -4,6 +4,7 @@
 mod bench;
 mod cmd;
 mod conformance;
+mod identify;
 mod logs;
 mod metrics;
 mod plot;
@@ -50,6 +51,10 @@ enum Cmd {
     /// The figures of BENCHMARKS.md: lock-step throughput, round trips, real-time timing,
     /// bus load, report speed.
     Bench(cmd::bench::Args),
+    /// Km, Tm and the Coulomb band of each axis from excitation logs (`hil run ident-chirp`),
+    /// with confidence intervals and a verdict; plots; a plant profile for the emulator and
+    /// the controller. Exit 2 when an axis is not identifiable.
+    Identify(cmd::identify::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
@@ -93,6 +98,7 @@ fn main() {
         Cmd::Resim(a) => ("hil", cmd::resim::run(a)),
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
+        Cmd::Identify(a) => ("hil identify", cmd::identify::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

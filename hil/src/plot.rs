@@ -18,7 +18,7 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 ];
 
-fn register_font(explicit: Option<&Path>) -> Result<()> {
+pub(crate) fn register_font(explicit: Option<&Path>) -> Result<()> {
     let path = match explicit {
         Some(p) => p.to_owned(),
         None => FONT_PATHS
@@ -43,19 +43,19 @@ struct Run {
     records: Vec<CycleMetricsView>,
 }
 
-struct Series {
-    label: String,
-    color: RGBColor,
-    dashed: bool,
-    points: Vec<(f64, f64)>,
+pub(crate) struct Series {
+    pub label: String,
+    pub color: RGBColor,
+    pub dashed: bool,
+    pub points: Vec<(f64, f64)>,
 }
 
-struct Panel {
-    y_label: &'static str,
-    series: Vec<Series>,
+pub(crate) struct Panel {
+    pub y_label: &'static str,
+    pub series: Vec<Series>,
 }
 
-const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(0, 90, 181),
     RGBColor(220, 50, 32),
     RGBColor(0, 150, 60),
@@ -64,7 +64,7 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(60, 60, 60),
 ];
 
-fn draw<DB: DrawingBackend>(
+pub(crate) fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel],

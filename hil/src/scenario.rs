@@ -4,6 +4,7 @@
 use anyhow::{anyhow, bail, Result};
 use controller::config::{ControllerConfig, Mode};
 use controller::estimator::EstimatorConfig;
+use controller::excitation::{Excitation, JointModel, Program};
 use controller::laws::{Gains, LawKind};
 use controller::scenario::{builtin, MotionFile};
 use controller::trajectory::Trajectory;
@@ -25,6 +26,9 @@ pub struct CaseFile {
     /// Plant input disturbances of this case (case3 brings its pulse by itself).
     #[serde(default)]
     pub disturbances: Vec<ScheduledDisturbance>,
+    /// Open-loop excitation programs of this case (identification), [cases.excitation].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub excitation: Option<Excitation>,
 }
 
 /// A scenario file.
@@ -52,6 +56,10 @@ pub struct ScenarioFile {
     /// Plant emulator settings (profile, [plant.axis1], [plant.faults], ...).
     #[serde(default)]
     pub plant: EmulatorConfig,
+    /// The plant the controller's laws and observers assume, per joint (a measured rig, as
+    /// `hil identify --profile-out` writes it); none: the gains' km and tm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<[JointModel; 2]>,
 }
 
 fn default_laws() -> Vec<LawKind> {
@@ -147,17 +155,82 @@ pub const BUILTIN: &[Builtin] = &[
         params: "table2",
         note: " (its SMC K = 0.14 is kept as printed)",
     },
+    Builtin {
+        name: "ident-step",
+        what: "bump test of 0.6, 1.2 and 2.5 V on axis 1, then on axis 2, the other axis held",
+        cases: &["bumps-axis1", "bumps-axis2"],
+        laws: HOLD,
+        params: "table1",
+        note: "; for hil identify",
+    },
+    Builtin {
+        name: "ident-chirp",
+        what: "2 V log chirp 0.5-40 Hz over 10 s on axis 1, then on axis 2, the other axis held",
+        cases: &["chirp-axis1", "chirp-axis2"],
+        laws: HOLD,
+        params: "table1",
+        note: "; for hil identify",
+    },
 ];
+
+/// The law that holds the axis an identification case does not excite.
+const HOLD: &[LawKind] = &[LawKind::HSF_SMC];
+
+/// The excitation cases of the built-in identification scenarios: `KIND-axisN` runs KIND's
+/// program on axis N while the run's law holds the other at the start pose (a held path).
+fn excitation_case(name: &str) -> Option<CaseFile> {
+    let (kind, axis) = name.rsplit_once("-axis")?;
+    let program = match kind {
+        // Each hold lasts 5 time constants of a rig's Tm (0.048 s at most); 2.5 V for 0.25 s
+        // moves a nominal shaft 1.53·2.5·0.25 = 0.96 rad, inside the ±1.5 rad soft limits.
+        "bumps" => Program::Bumps {
+            levels_v: vec![0.6, 1.2, 2.5],
+            hold_s: 0.25,
+            rest_s: 0.25,
+        },
+        "chirp" => Program::Chirp {
+            amplitude_v: 2.0,
+            f0_hz: 0.5,
+            f1_hz: 40.0,
+            duration_s: 10.0,
+        },
+        _ => return None,
+    };
+    let mut excitation = Excitation::default();
+    match axis {
+        "1" => excitation.axis1 = Some(program),
+        "2" => excitation.axis2 = Some(program),
+        _ => return None,
+    }
+    let start = [5.0, 5.0];
+    Some(CaseFile {
+        name: name.into(),
+        trajectory: Some(Trajectory::Line {
+            from_in: start,
+            to_in: start,
+            duration_s: 1.0,
+        }),
+        waypoints_csv: None,
+        // Half a second at rest after the program: the shaft coasts to a stop.
+        duration_s: Some(excitation.end_s() + 0.5),
+        start_in: Some(start),
+        disturbances: vec![],
+        excitation: Some(excitation),
+    })
+}
 
 fn builtin_file(name: &str) -> Option<ScenarioFile> {
     let b = BUILTIN.iter().find(|b| b.name == name)?;
-    let case = |n: &&str| CaseFile {
-        name: (*n).into(),
-        trajectory: None,
-        waypoints_csv: None,
-        duration_s: None,
-        start_in: None,
-        disturbances: vec![],
+    let case = |n: &&str| {
+        excitation_case(n).unwrap_or_else(|| CaseFile {
+            name: (*n).into(),
+            trajectory: None,
+            waypoints_csv: None,
+            duration_s: None,
+            start_in: None,
+            disturbances: vec![],
+            excitation: None,
+        })
     };
     Some(ScenarioFile {
         name: Some(name.into()),
@@ -172,6 +245,7 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
         safety: None,
         cases: b.cases.iter().map(case).collect(),
         plant: EmulatorConfig::default(),
+        model: None,
     })
 }
 
@@ -181,6 +255,11 @@ pub struct Overrides {
     pub laws: Option<Vec<LawKind>>,
     pub duration_s: Option<f64>,
     pub mode: Option<Mode>,
+    /// A plant profile (`hil identify --profile-out`) whose [plant] replaces the scenario's
+    /// plant axes: the emulator becomes the measured rig's twin.
+    pub plant_profile: Option<PlantProfile>,
+    /// A plant profile whose `model` the controller is told.
+    pub model_profile: Option<PlantProfile>,
 }
 
 impl Overrides {
@@ -190,6 +269,58 @@ impl Overrides {
         }
         file.duration_s = self.duration_s.or(file.duration_s);
         file.mode = self.mode.or(file.mode);
+        if let Some(p) = &self.plant_profile {
+            file.plant.profile.clone_from(&p.plant.profile);
+            file.plant.axis1 = p.plant.axis1.clone();
+            file.plant.axis2 = p.plant.axis2.clone();
+        }
+        if let Some(p) = &self.model_profile {
+            file.model = p.model;
+        }
+    }
+}
+
+/// A measured plant as `hil identify --profile-out` writes it: the emulator's profile and axes
+/// ([plant], [plant.axis1], [plant.axis2], as in a scenario file) and the controller's model
+/// of each joint (`model`, as in a scenario file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantProfile {
+    pub model: Option<[JointModel; 2]>,
+    pub plant: ProfilePlant,
+}
+
+/// The [plant] table of a plant profile.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfilePlant {
+    pub profile: String,
+    pub axis1: plant_emulator::config::AxisOverrides,
+    pub axis2: plant_emulator::config::AxisOverrides,
+}
+
+impl PlantProfile {
+    /// Read a profile file; one line naming the file and what is wrong.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow!("cannot read plant profile {}: {e}", path.display()))?;
+        let p: PlantProfile = toml::from_str(&text)
+            .map_err(|e| anyhow!("bad plant profile {}: {}", path.display(), e.message()))?;
+        let cfg = EmulatorConfig {
+            profile: p.plant.profile.clone(),
+            axis1: p.plant.axis1.clone(),
+            axis2: p.plant.axis2.clone(),
+            ..EmulatorConfig::default()
+        };
+        cfg.validate()
+            .map_err(|e| anyhow!("bad plant profile {}: {e}", path.display()))?;
+        if let Some(m) = &p.model {
+            for (j, jm) in m.iter().enumerate() {
+                jm.validate(j)
+                    .map_err(|e| anyhow!("bad plant profile {}: {e}", path.display()))?;
+            }
+        }
+        Ok(p)
     }
 }
 
@@ -295,6 +426,10 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
             if let Some(s) = file.safety {
                 cc.safety = s;
             }
+            cc.model = file.model;
+            if let Some(e) = &c.excitation {
+                cc.excitation = e.clone();
+            }
             cc.validate()
                 .map_err(|e| anyhow!("case '{}', {}: {e}", c.name, law.label()))?;
             cc.check_motion().map_err(|e| {
@@ -383,6 +518,7 @@ mod tests {
             laws: Some(vec![LawKind::SMC]),
             duration_s: Some(0.5),
             mode: Some(Mode::Realtime),
+            ..Overrides::default()
         };
         let s = load(file, &o).unwrap();
         assert_eq!(s.name, "waypoints-with-faults");

@@ -7,6 +7,7 @@ pub mod busload;
 pub mod compare;
 pub mod conformance;
 pub mod export;
+pub mod identify;
 pub mod play;
 pub mod plot;
 pub mod report;

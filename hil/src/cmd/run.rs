@@ -38,6 +38,14 @@ pub struct Args {
     /// (0: never). Default: 100 on a machine with at least 4 cores, else 0.
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=100_000))]
     busy_poll_us: Option<u64>,
+    /// A plant profile (`hil identify --profile-out`): the emulator runs its [plant] axes, the
+    /// twin of the measured rig.
+    #[arg(long, value_name = "FILE.toml")]
+    plant: Option<PathBuf>,
+    /// A plant profile whose `model` (Km, Tm per joint) the controller's laws and observers
+    /// assume.
+    #[arg(long, value_name = "FILE.toml")]
+    model: Option<PathBuf>,
 }
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
@@ -59,6 +67,8 @@ pub fn run(args: Args) -> Result<i32> {
         duration,
         mode,
         busy_poll_us,
+        plant,
+        model,
     } = args;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
@@ -66,10 +76,13 @@ pub fn run(args: Args) -> Result<i32> {
     if uml {
         return uml_rerun();
     }
+    let read = |p: Option<PathBuf>| p.map(|p| scenario::PlantProfile::read(&p)).transpose();
     let overrides = Overrides {
         laws,
         duration_s: duration,
         mode,
+        plant_profile: read(plant)?,
+        model_profile: read(model)?,
     };
     let sc = scenario::load(&scenario, &overrides)?;
     let (spec, why) = match bus {

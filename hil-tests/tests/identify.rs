@@ -1,0 +1,295 @@
+//! Identifying the rig end to end: excitation runs of the controller on emulated rigs of known
+//! parameters, `hil identify` on their logs, the plant profile it writes loaded as the twin,
+//! and `hil compare` of the rig and its twin.
+
+use hil_tests::*;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// Both axes swept at once by a 2 V log chirp 0.5-40 Hz over 6 s (each servo is its own plant
+/// in the emulator), then half a second at rest.
+fn chirp_scenario(name: &str, plant: &str) -> String {
+    format!(
+        r#"name = "{name}"
+laws = ["hsf-smc"]
+[safety]
+lockstep_feedback_timeout_ms = 5.0
+[[cases]]
+name = "chirp"
+duration_s = 6.5
+[cases.trajectory]
+kind = "line"
+from_in = [5.0, 5.0]
+to_in = [5.0, 5.0]
+duration_s = 1.0
+[cases.excitation.axis1]
+kind = "chirp"
+amplitude_v = 2.0
+duration_s = 6.0
+[cases.excitation.axis2]
+kind = "chirp"
+amplitude_v = 2.0
+duration_s = 6.0
+{plant}
+"#
+    )
+}
+
+/// A run of `scenario` on the bus under test; its run directory.
+fn run(dir: &Path, name: &str, scenario: &str, extra: &[&str]) -> PathBuf {
+    let (run, out) = run_scenario_with(dir, name, scenario, &test_bus(name), extra);
+    assert!(
+        out.status.success(),
+        "{name}: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    run
+}
+
+/// `hil identify --json ARGS`: the parsed result.
+fn identify(args: &[&str]) -> Value {
+    let mut all = vec!["identify", "--json"];
+    all.extend(args);
+    let out = hil(&all);
+    assert!(
+        out.status.success(),
+        "hil identify {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The fit of axis `axis` (1 or 2).
+fn fit(result: &Value, axis: u64) -> &Value {
+    let a = result["axes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["axis"] == axis)
+        .unwrap();
+    &a["fit"]
+}
+
+/// Km and Tm within 1 %, u_c within 0.02 V of the rig's, the issue's tolerances.
+fn assert_recovered(what: &str, f: &Value, km: f64, tm: f64, uc: f64) {
+    let got = |k: &str| f[k]["value"].as_f64().unwrap();
+    let (gkm, gtm, guc) = (got("km"), got("tm"), got("coulomb_v"));
+    assert!(
+        (gkm / km - 1.0).abs() < 0.01 && (gtm / tm - 1.0).abs() < 0.01 && (guc - uc).abs() < 0.02,
+        "{what}: Km {gkm} (rig {km}), Tm {gtm} (rig {tm}), u_c {guc} (rig {uc}): {f}"
+    );
+    assert_eq!(f["fits"], true, "{what}: {}", f["verdict"]);
+}
+
+/// The profiles' values, as plant-emulator/src/config.rs defines them (and
+/// pantograph-model.md §1 states them: nominal Km 1.53, Tm 0.0254, no friction; a realistic
+/// unit Km 1.7-1.8, Tm 0.044-0.048, u_c ≈ 0.2 V).
+const NOMINAL: (f64, f64, f64) = (1.53, 0.0254, 0.0);
+const REALISTIC: (f64, f64, f64) = (1.75, 0.046, 0.2);
+/// The published measurement of a real SRV02 (the issue): on axis 1 only.
+const MEASURED_SRV02: (f64, f64) = (1.79, 0.048);
+
+/// Realistic friction, a measured SRV02 on axis 1, the realistic profile on axis 2.
+const RIG: &str = "[plant]\nprofile = \"realistic\"\n[plant.axis1]\nkm = 1.79\ntm = 0.048\n";
+
+#[test]
+fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let rigs = [
+        ("nominal", "[plant]\nprofile = \"nominal\"\n", [NOMINAL, NOMINAL]),
+        (
+            "realistic",
+            "[plant]\nprofile = \"realistic\"\n",
+            [REALISTIC, REALISTIC],
+        ),
+        (
+            "rig",
+            RIG,
+            [
+                (MEASURED_SRV02.0, MEASURED_SRV02.1, REALISTIC.2),
+                REALISTIC,
+            ],
+        ),
+    ];
+    let profile = d.join("twin.toml");
+    for (name, plant, truth) in rigs {
+        let run_dir = run(d, name, &chirp_scenario(name, plant), &[]);
+        let mut args = vec![run_dir.to_str().unwrap()];
+        if name == "rig" {
+            args.extend(["--profile-out", profile.to_str().unwrap()]);
+        }
+        let result = identify(&args);
+        for axis in [1, 2] {
+            let (km, tm, uc) = truth[axis as usize - 1];
+            assert_recovered(&format!("{name}, axis {axis}"), fit(&result, axis), km, tm, uc);
+        }
+    }
+
+    // The twin: the emulator loads the profile as it is (`--plant`), and runs case 2 as the
+    // rig does. Both runs have the same controller; what differs is the plant, by the
+    // identification's errors, bounded above: |δKm/Km|, |δTm/Tm| ≤ 1 %, |δu_c| ≤ 0.02 V.
+    //
+    // The bound on the RMS joint-angle difference, after the first second (the reaching phase,
+    // where the laws saturate, is not the linear regime below):
+    // - near the surface HSF-SMC is linear, Q(S) ≈ C1·K·S, so S obeys
+    //   Ṡ = −ρ·C1·K·S + Δ(t), ρ = g/g_model (g = Km/Tm; the controller assumes the nominal
+    //   60.2, the rig's axes 37.3 and 38.0: ρ ≥ 0.62), Δ the acceleration the model misses;
+    // - the rig and the twin differ in Δ by δΔ = ω·δ(1/Tm) + δg·u + g·δu_c with, in case 2,
+    //   |ω| ≤ 1.5 rad/s and |u| ≤ 1 V while tracking: δ(1/Tm) ≤ 1 % of 1/0.046 = 0.22 /s,
+    //   δg ≤ 2 % of 38.0 = 0.76, g·δu_c ≤ 38.0·0.02 = 0.76, so |δΔ| ≤ 0.33 + 0.76 + 0.76
+    //   = 1.85 rad/s²;
+    // - quasi-statically (case 2's π and π/2 rad/s are well below λ = 14 and C1·K·ρ = 56 /s)
+    //   δS = δΔ/(ρ·C1·K) ≤ 1.85/(0.62·91) = 0.033 rad/s and δe = δS/λ ≤ 2.3 mrad;
+    // - each angle is read from counts: within ±q/2 of the true angle, q = 2π/4096 = 1.53 mrad,
+    //   a difference of two of them at most q/√6 = 0.63 mrad RMS.
+    // So RMS |θ_rig − θ_twin| ≤ 2.3 + 0.63 ≈ 3.0 mrad per joint.
+    const BOUND_RAD: f64 = 3.0e-3;
+    let case2 = |name: &str, plant: &str, extra: &[&str]| {
+        let text = format!(
+            "name = \"{name}\"\nlaws = [\"hsf-smc\"]\nduration_s = 5.0\n[[cases]]\nname = \"case2\"\n{plant}"
+        );
+        run(d, name, &text, extra).join("case2-hsf-smc")
+    };
+    let rig = case2("rig-case2", RIG, &[]);
+    let twin = case2("twin-case2", "", &["--plant", profile.to_str().unwrap()]);
+    let out = hil(&[
+        "compare",
+        rig.to_str().unwrap(),
+        twin.to_str().unwrap(),
+        "--t0",
+        "1.0",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.contains("RMS joint 1 (A)"))
+        .unwrap_or_else(|| panic!("no joint-angle difference in:\n{text}"));
+    let number_after = |key: &str| -> f64 {
+        let rest = &line[line.find(key).unwrap() + key.len()..];
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let rms = [
+        number_after("RMS joint 1 (A) "),
+        number_after("joint 2 (B) "),
+    ];
+    println!("rig against its twin, case 2 after 1 s: RMS joint-angle difference {rms:?} rad (bound {BOUND_RAD})");
+    assert!(rms.iter().all(|&r| r < BOUND_RAD), "{line}");
+    // And the twin is not the nominal plant: case 2 on the nominal emulator is further away
+    // than the bound (the check can fail).
+    let nominal = case2("nominal-case2", "", &[]);
+    let out = hil(&[
+        "compare",
+        rig.to_str().unwrap(),
+        nominal.to_str().unwrap(),
+        "--t0",
+        "1.0",
+    ]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.lines()
+            .filter(|l| l.contains("RMS joint 1 (A)"))
+            .any(|l| {
+                let v: Vec<f64> = l
+                    .split_whitespace()
+                    .filter_map(|w| w.parse().ok())
+                    .collect();
+                v[1] > BOUND_RAD || v[3] > BOUND_RAD
+            }),
+        "the nominal plant should not pass for the rig's twin:\n{text}"
+    );
+}
+
+#[test]
+fn identification_with_five_percent_feedback_loss_says_how_many_samples_it_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let plant = "[plant]\nprofile = \"realistic\"\n[plant.faults]\nseed = 7\ndrop_probability = 0.05\n";
+    let run_dir = run(dir.path(), "lossy", &chirp_scenario("lossy", plant), &[]);
+    let log = log_of(&run_dir, "chirp-hsf-smc", "controller");
+    let records = cycles(&log);
+    let with_feedback = records.iter().filter(|r| r.feedback_valid).count();
+    let result = identify(&[run_dir.to_str().unwrap()]);
+    for axis in [1, 2] {
+        let f = fit(&result, axis);
+        let (km, tm, uc) = REALISTIC;
+        assert_recovered(&format!("axis {axis} with 5 % loss"), f, km, tm, uc);
+        assert_eq!(f["samples_used"].as_u64().unwrap() as usize, with_feedback);
+        assert_eq!(f["cycles"].as_u64().unwrap() as usize, records.len());
+    }
+    // About 5 % were lost (binomial: 6500 cycles, σ = 18).
+    let lost = records.len() - with_feedback;
+    assert!((200..=450).contains(&lost), "{lost} of {} lost", records.len());
+    // The text says it too.
+    let out = hil(&["identify", run_dir.to_str().unwrap()]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains(&format!("{with_feedback} samples used of {} cycles", records.len())),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_log_that_excites_nothing_is_not_identifiable_and_a_chirp_too_large_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 0.15 V, inside the realistic profile's 0.2 V Coulomb band: the shaft never moves.
+    let step = |name: &str, volts: f64, duration: f64| {
+        format!(
+            "name = \"{name}\"\nlaws = [\"hsf-smc\"]\n[[cases]]\nname = \"step\"\nduration_s = {duration}\n[cases.trajectory]\nkind = \"line\"\nfrom_in = [5.0, 5.0]\nto_in = [5.0, 5.0]\nduration_s = 1.0\n[cases.excitation.axis1]\nkind = \"step\"\nvolts = {volts}\nduration_s = {duration}\n[plant]\nprofile = \"realistic\"\n"
+        )
+    };
+    for (name, volts, duration, reason) in [
+        ("stuck", 0.15, 1.0, "not identifiable: the shaft moved only 0 counts"),
+        ("short", 1.0, 0.2, "not identifiable: too short: 200 samples"),
+    ] {
+        let run_dir = run(d, name, &step(name, volts, duration), &[]);
+        let out = hil(&["identify", run_dir.to_str().unwrap(), "--axis", "1"]);
+        assert_eq!(out.status.code(), Some(2), "{name}");
+        let err = last_line(&out.stderr);
+        assert!(err.starts_with("hil identify: axis 1: ") && err.contains(reason), "{name}: {err}");
+        // No number for that axis.
+        let json: Value = serde_json::from_slice(
+            &hil(&["identify", "--json", run_dir.to_str().unwrap(), "--axis", "1"]).stdout,
+        )
+        .unwrap();
+        assert!(json["axes"][0]["fit"].is_null(), "{json}");
+        assert!(json["axes"][0]["not_identifiable"].as_str().unwrap().contains(&reason[18..]));
+    }
+    // A 4 V chirp from 0.5 Hz would swing a nominal shaft 4·0.486 = 1.94 rad: refused before
+    // anything moves, with one line and exit 2.
+    let big = chirp_scenario("big", "").replace("amplitude_v = 2.0", "amplitude_v = 4.0");
+    let (_, out) = run_scenario(d, "big", &big, &test_bus("big"));
+    assert_eq!(out.status.code(), Some(2));
+    let err = last_line(&out.stderr);
+    assert!(
+        err.contains("excitation on axis 1 (chirp): predicted excursion"),
+        "{err}"
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
+}
+
+#[test]
+fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let bus = test_bus("ident-step");
+    let out_dir = dir.path().join("runs");
+    let out = hil(&[
+        "run",
+        "ident-step",
+        "--bus",
+        &bus,
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run_dir = run_dir(&out_dir, "ident-step", &out);
+    let result = identify(&[run_dir.to_str().unwrap()]);
+    for axis in [1u64, 2] {
+        let a = &result["axes"][axis as usize - 1];
+        assert_eq!(a["logs"], serde_json::json!([format!("bumps-axis{axis}-hsf-smc")]));
+        let (km, tm, uc) = NOMINAL;
+        assert_recovered(&format!("bumps, axis {axis}"), &a["fit"], km, tm, uc);
+    }
+}
