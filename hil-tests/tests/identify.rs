@@ -75,6 +75,13 @@ fn fit(result: &Value, axis: u64) -> &Value {
 fn assert_recovered(what: &str, f: &Value, km: f64, tm: f64, uc: f64) {
     let got = |k: &str| f[k]["value"].as_f64().unwrap();
     let (gkm, gtm, guc) = (got("km"), got("tm"), got("coulomb_v"));
+    println!(
+        "{what}: Km {gkm:.5} ({:+.3} %), Tm {gtm:.6} ({:+.3} %), u_c {guc:.4} V ({:+.4}), {} samples",
+        (gkm / km - 1.0) * 100.0,
+        (gtm / tm - 1.0) * 100.0,
+        guc - uc,
+        f["samples_used"]
+    );
     assert!(
         (gkm / km - 1.0).abs() < 0.01 && (gtm / tm - 1.0).abs() < 0.01 && (guc - uc).abs() < 0.02,
         "{what}: Km {gkm} (rig {km}), Tm {gtm} (rig {tm}), u_c {guc} (rig {uc}): {f}"
@@ -260,8 +267,20 @@ fn a_log_that_excites_nothing_is_not_identifiable_and_a_chirp_too_large_is_refus
     // A 4 V chirp from 0.5 Hz would swing a nominal shaft 4·0.486 = 1.94 rad: refused before
     // anything moves, with one line and exit 2.
     let big = chirp_scenario("big", "").replace("amplitude_v = 2.0", "amplitude_v = 4.0");
-    let (_, out) = run_scenario(d, "big", &big, &test_bus("big"));
+    let file = d.join("big.toml");
+    std::fs::write(&file, big).unwrap();
+    let out_dir = d.join("big-runs");
+    let bus = test_bus("big");
+    let out = hil(&[
+        "run",
+        file.to_str().unwrap(),
+        "--bus",
+        &bus,
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(2));
+    assert!(!out_dir.exists(), "nothing is created before the refusal");
     let err = last_line(&out.stderr);
     assert!(
         err.contains("excitation on axis 1 (chirp): predicted excursion"),

@@ -323,6 +323,43 @@ fn levenberg_marquardt(pb: &Problem, start: Params) -> (Params, Vec<f64>, Vec<Ve
     (Params::from_slice(&p), r, j)
 }
 
+/// A compass search from `start`: each parameter in turn tried a step up and down, the steps
+/// halved when nothing improves, down to 1e-4 of each (derivative-free, for where the model's
+/// stick-slip events make the cost too rough for a Jacobian to point the way).
+fn compass_search(pb: &Problem, start: Params) -> Params {
+    let mut p = start.to_vec(pb.offset);
+    let cost_of = |q: &[f64]| sum_sq(&pb.residuals(Params::from_slice(q).clamped()));
+    let mut cost = cost_of(&p);
+    let mut steps: Vec<f64> = p
+        .iter()
+        .enumerate()
+        .map(|(i, v)| match i {
+            2 => p[1] * 0.02,
+            3 => pb.data.rad_per_count,
+            _ => v.abs() * 0.01,
+        })
+        .collect();
+    let floor: Vec<f64> = steps.iter().map(|s| s * 0.01).collect();
+    while steps.iter().zip(&floor).any(|(s, f)| s > f) {
+        let mut improved = false;
+        for i in 0..p.len() {
+            for dir in [1.0, -1.0] {
+                let mut q = p.clone();
+                q[i] += dir * steps[i];
+                let c = cost_of(&q);
+                if c < cost {
+                    (p, cost, improved) = (q, c, true);
+                    break;
+                }
+            }
+        }
+        if !improved {
+            steps.iter_mut().for_each(|s| *s *= 0.5);
+        }
+    }
+    Params::from_slice(&p).clamped()
+}
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -399,6 +436,7 @@ pub fn fit_axis(data: &AxisData, opts: FitOptions) -> Result<AxisFit, NotIdentif
         for w in WINDOWS_S {
             start = levenberg_marquardt(&changes(w), start).0;
         }
+        start = compass_search(&changes(WINDOWS_S[1]), start);
         let angles = Problem {
             window: 0,
             offset: opts.offset,
