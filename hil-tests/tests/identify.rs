@@ -12,8 +12,6 @@ fn chirp_scenario(name: &str, plant: &str) -> String {
     format!(
         r#"name = "{name}"
 laws = ["hsf-smc"]
-[safety]
-lockstep_feedback_timeout_ms = 5.0
 [[cases]]
 name = "chirp"
 duration_s = 6.5
@@ -212,9 +210,17 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
 #[test]
 fn identification_with_five_percent_feedback_loss_says_how_many_samples_it_used() {
     let dir = tempfile::tempdir().unwrap();
-    let plant = "[plant]\nprofile = \"realistic\"\n[plant.faults]\nseed = 7\ndrop_probability = 0.05\n";
-    let run_dir = run(dir.path(), "lossy", &chirp_scenario("lossy", plant), &[]);
+    // A lost feedback frame costs the lock-step controller its wait for it: 10 ms of wall time.
+    let plant = "[safety]\nlockstep_feedback_timeout_ms = 10.0\n[plant]\nprofile = \"realistic\"\n[plant.faults]\nseed = 7\ndrop_probability = 0.05\n";
+    let scenario = chirp_scenario("lossy", "").replace("[[cases]]", &format!("{plant}[[cases]]"));
+    let run_dir = run(dir.path(), "lossy", &scenario, &[]);
     let log = log_of(&run_dir, "chirp-hsf-smc", "controller");
+    let injected = summary(
+        &log_of(&run_dir, "chirp-hsf-smc", "plant"),
+        "plant-emulator-summary",
+    )["injected"]["drop"]
+        .as_u64()
+        .unwrap() as usize;
     let records = cycles(&log);
     let with_feedback = records.iter().filter(|r| r.feedback_valid).count();
     let result = identify(&[run_dir.to_str().unwrap()]);
@@ -225,9 +231,10 @@ fn identification_with_five_percent_feedback_loss_says_how_many_samples_it_used(
         assert_eq!(f["samples_used"].as_u64().unwrap() as usize, with_feedback);
         assert_eq!(f["cycles"].as_u64().unwrap() as usize, records.len());
     }
-    // About 5 % were lost (binomial: 6500 cycles, σ = 18).
-    let lost = records.len() - with_feedback;
-    assert!((200..=450).contains(&lost), "{lost} of {} lost", records.len());
+    // About 5 % were dropped (binomial: 6500 cycles, mean 325, σ = 18), and each of them is a
+    // cycle without feedback (a stalled machine may add late ones).
+    assert!((250..=400).contains(&injected), "{injected} dropped");
+    assert!(records.len() - with_feedback >= injected);
     // The text says it too.
     let out = hil(&["identify", run_dir.to_str().unwrap()]);
     let text = String::from_utf8(out.stdout).unwrap();
@@ -241,12 +248,21 @@ fn identification_with_five_percent_feedback_loss_says_how_many_samples_it_used(
 fn a_log_that_excites_nothing_is_not_identifiable_and_a_chirp_too_large_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    // 0.15 V, inside the realistic profile's 0.2 V Coulomb band: the shaft never moves.
-    let step = |name: &str, volts: f64, duration: f64| {
+    // A program on axis 1 of a realistic rig (plus `axis1`, overrides of its axis 1).
+    let excite = |name: &str, program: &str, duration: f64, axis1: &str| {
         format!(
-            "name = \"{name}\"\nlaws = [\"hsf-smc\"]\n[[cases]]\nname = \"step\"\nduration_s = {duration}\n[cases.trajectory]\nkind = \"line\"\nfrom_in = [5.0, 5.0]\nto_in = [5.0, 5.0]\nduration_s = 1.0\n[cases.excitation.axis1]\nkind = \"step\"\nvolts = {volts}\nduration_s = {duration}\n[plant]\nprofile = \"realistic\"\n"
+            "name = \"{name}\"\nlaws = [\"hsf-smc\"]\n[[cases]]\nname = \"step\"\nduration_s = {duration}\n[cases.trajectory]\nkind = \"line\"\nfrom_in = [5.0, 5.0]\nto_in = [5.0, 5.0]\nduration_s = 1.0\n[cases.excitation.axis1]\n{program}\n[plant]\nprofile = \"realistic\"\n[plant.axis1]\n{axis1}\n"
         )
     };
+    let step = |name: &str, volts: f64, duration: f64| {
+        excite(
+            name,
+            &format!("kind = \"step\"\nvolts = {volts}\nduration_s = {duration}"),
+            duration,
+            "",
+        )
+    };
+    // 0.15 V, inside the realistic profile's 0.2 V Coulomb band: the shaft never moves.
     for (name, volts, duration, reason) in [
         ("stuck", 0.15, 1.0, "not identifiable: the shaft moved only 0 counts"),
         ("short", 1.0, 0.2, "not identifiable: too short: 200 samples"),
@@ -287,6 +303,23 @@ fn a_log_that_excites_nothing_is_not_identifiable_and_a_chirp_too_large_is_refus
         "{err}"
     );
     assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);
+
+    // A rig far above the model (Km 4 against the 1.53 the check predicts with): a 2.5 V bump
+    // of 0.25 s passes the check (1.53·2.5·0.25·1.25 = 1.20 rad) but moves this shaft
+    // 4·2.5·0.25 = 2.5 rad; the supervisor stops it at the soft limit, at 0 V.
+    let runaway = excite(
+        "runaway",
+        "kind = \"bumps\"\nlevels_v = [2.5]\nhold_s = 0.25\nrest_s = 0.25",
+        1.5,
+        "km = 4.0",
+    );
+    let (_, out) = run_scenario(d, "runaway", &runaway, &test_bus("runaway"));
+    assert_eq!(out.status.code(), Some(1));
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        report.contains("joint 1 at") && report.contains("outside the soft limits (-1.5, 1.5)"),
+        "{report}"
+    );
 }
 
 #[test]
