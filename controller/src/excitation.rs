@@ -345,7 +345,11 @@ impl Program {
                     ));
                 }
                 if !(5..=16).contains(order) {
-                    return Err(ConfigError::range("order", f64::from(*order), "within 5-16"));
+                    return Err(ConfigError::range(
+                        "order",
+                        f64::from(*order),
+                        "within 5-16",
+                    ));
                 }
                 Ok(())
             }
@@ -663,6 +667,9 @@ mod tests {
             ..Default::default()
         };
         let err = check(&step).unwrap_err().to_string();
-        assert!(err.contains("axis 2 (step)") && err.contains("simulated"), "{err}");
+        assert!(
+            err.contains("axis 2 (step)") && err.contains("simulated"),
+            "{err}"
+        );
     }
 }

@@ -103,7 +103,11 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let rigs = [
-        ("nominal", "[plant]\nprofile = \"nominal\"\n", [NOMINAL, NOMINAL]),
+        (
+            "nominal",
+            "[plant]\nprofile = \"nominal\"\n",
+            [NOMINAL, NOMINAL],
+        ),
         (
             "realistic",
             "[plant]\nprofile = \"realistic\"\n",
@@ -112,10 +116,7 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
         (
             "rig",
             RIG,
-            [
-                (MEASURED_SRV02.0, MEASURED_SRV02.1, REALISTIC.2),
-                REALISTIC,
-            ],
+            [(MEASURED_SRV02.0, MEASURED_SRV02.1, REALISTIC.2), REALISTIC],
         ),
     ];
     let profile = d.join("twin.toml");
@@ -128,7 +129,13 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
         let result = identify(&args);
         for axis in [1, 2] {
             let (km, tm, uc) = truth[axis as usize - 1];
-            assert_recovered(&format!("{name}, axis {axis}"), fit(&result, axis), km, tm, uc);
+            assert_recovered(
+                &format!("{name}, axis {axis}"),
+                fit(&result, axis),
+                km,
+                tm,
+                uc,
+            );
         }
     }
 
@@ -166,7 +173,11 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
         "--t0",
         "1.0",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     let line = text
         .lines()
@@ -239,7 +250,10 @@ fn identification_with_five_percent_feedback_loss_says_how_many_samples_it_used(
     let out = hil(&["identify", run_dir.to_str().unwrap()]);
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(
-        text.contains(&format!("{with_feedback} samples used of {} cycles", records.len())),
+        text.contains(&format!(
+            "{with_feedback} samples used of {} cycles",
+            records.len()
+        )),
         "{text}"
     );
 }
@@ -264,21 +278,44 @@ fn a_log_that_excites_nothing_is_not_identifiable_and_a_chirp_too_large_is_refus
     };
     // 0.15 V, inside the realistic profile's 0.2 V Coulomb band: the shaft never moves.
     for (name, volts, duration, reason) in [
-        ("stuck", 0.15, 1.0, "not identifiable: the shaft moved only 0 counts"),
-        ("short", 1.0, 0.2, "not identifiable: too short: 200 samples"),
+        (
+            "stuck",
+            0.15,
+            1.0,
+            "not identifiable: the shaft moved only 0 counts",
+        ),
+        (
+            "short",
+            1.0,
+            0.2,
+            "not identifiable: too short: 200 samples",
+        ),
     ] {
         let run_dir = run(d, name, &step(name, volts, duration), &[]);
         let out = hil(&["identify", run_dir.to_str().unwrap(), "--axis", "1"]);
         assert_eq!(out.status.code(), Some(2), "{name}");
         let err = last_line(&out.stderr);
-        assert!(err.starts_with("hil identify: axis 1: ") && err.contains(reason), "{name}: {err}");
+        assert!(
+            err.starts_with("hil identify: axis 1: ") && err.contains(reason),
+            "{name}: {err}"
+        );
         // No number for that axis.
         let json: Value = serde_json::from_slice(
-            &hil(&["identify", "--json", run_dir.to_str().unwrap(), "--axis", "1"]).stdout,
+            &hil(&[
+                "identify",
+                "--json",
+                run_dir.to_str().unwrap(),
+                "--axis",
+                "1",
+            ])
+            .stdout,
         )
         .unwrap();
         assert!(json["axes"][0]["fit"].is_null(), "{json}");
-        assert!(json["axes"][0]["not_identifiable"].as_str().unwrap().contains(&reason[18..]));
+        assert!(json["axes"][0]["not_identifiable"]
+            .as_str()
+            .unwrap()
+            .contains(&reason[18..]));
     }
     // A 4 V chirp from 0.5 Hz would swing a nominal shaft 4·0.486 = 1.94 rad: refused before
     // anything moves, with one line and exit 2.
@@ -335,12 +372,19 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let run_dir = run_dir(&out_dir, "ident-step", &out);
     let result = identify(&[run_dir.to_str().unwrap()]);
     for axis in [1u64, 2] {
         let a = &result["axes"][axis as usize - 1];
-        assert_eq!(a["logs"], serde_json::json!([format!("bumps-axis{axis}-hsf-smc")]));
+        assert_eq!(
+            a["logs"],
+            serde_json::json!([format!("bumps-axis{axis}-hsf-smc")])
+        );
         let (km, tm, uc) = NOMINAL;
         assert_recovered(&format!("bumps, axis {axis}"), &a["fit"], km, tm, uc);
     }

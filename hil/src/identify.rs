@@ -114,7 +114,11 @@ struct Params {
 
 impl Params {
     fn to_vec(self, offset: bool) -> Vec<f64> {
-        let mut v = vec![1.0 / self.tm, self.km / self.tm, self.km * self.uc / self.tm];
+        let mut v = vec![
+            1.0 / self.tm,
+            self.km / self.tm,
+            self.km * self.uc / self.tm,
+        ];
         if offset {
             v.push(self.offset);
         }
@@ -133,10 +137,11 @@ impl Params {
 
     /// Inside the physical range: positive gain and time constant, a non-negative band.
     fn clamped(mut self) -> Self {
-        if !(self.tm > 0.0) {
+        // NaN included: what is not positive is brought back.
+        if self.tm.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             self.tm = 1e-5;
         }
-        if !(self.km > 0.0) {
+        if self.km.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             self.km = 1e-6;
         }
         self.uc = self.uc.max(0.0);
@@ -249,17 +254,31 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
 fn inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     let n = a.len();
     let cols: Option<Vec<Vec<f64>>> = (0..n)
-        .map(|c| solve(a.to_vec(), (0..n).map(|r| f64::from(u8::from(r == c))).collect()))
+        .map(|c| {
+            solve(
+                a.to_vec(),
+                (0..n).map(|r| f64::from(u8::from(r == c))).collect(),
+            )
+        })
         .collect();
     let cols = cols?;
-    Some((0..n).map(|r| (0..n).map(|c| cols[c][r]).collect()).collect())
+    Some(
+        (0..n)
+            .map(|r| (0..n).map(|c| cols[c][r]).collect())
+            .collect(),
+    )
 }
 
 /// The Jacobian of the residuals by central differences, one column per parameter. The steps
 /// are wide (0.3 % of a and b, 10 mV of band): the model's stick-slip events make the
 /// residuals jump at small scales, and a wide difference sees the trend through them.
 fn jacobian(pb: &Problem, p: &[f64], _r0: &[f64]) -> Vec<Vec<f64>> {
-    let steps = [p[0] * 3e-3, p[1] * 3e-3, p[1] * 1e-2, pb.data.rad_per_count * 0.3];
+    let steps = [
+        p[0] * 3e-3,
+        p[1] * 3e-3,
+        p[1] * 1e-2,
+        pb.data.rad_per_count * 0.3,
+    ];
     (0..p.len())
         .map(|i| {
             let at = |s: f64| {
@@ -423,7 +442,9 @@ fn check_excitation(data: &AxisData) -> Result<usize, NotIdentifiable> {
 pub fn fit_axis(data: &AxisData, opts: FitOptions) -> Result<AxisFit, NotIdentifiable> {
     let samples = check_excitation(data)?;
     let delays = if opts.delay { 0..=MAX_DELAY } else { 0..=0 };
-    let mut best: Option<(f64, usize, Params, Vec<f64>, Vec<Vec<f64>>)> = None;
+    // (cost, delay, parameters, residuals, Jacobian) of the best delay so far.
+    type Candidate = (f64, usize, Params, Vec<f64>, Vec<Vec<f64>>);
+    let mut best: Option<Candidate> = None;
     for d in delays {
         let changes = |w: f64| Problem {
             data,
@@ -654,15 +675,17 @@ fn interpolate(x: &[Option<f64>]) -> Vec<f64> {
         while next < known.len() && known[next].0 < i {
             next += 1;
         }
-        out.push(match (next.checked_sub(1).map(|p| known[p]), known.get(next)) {
-            (_, Some(&(k, v))) if k == i => v,
-            (Some((i0, v0)), Some(&(i1, v1))) => {
-                v0 + (v1 - v0) * (i - i0) as f64 / (i1 - i0) as f64
-            }
-            (Some((_, v0)), None) => v0,
-            (None, Some(&(_, v1))) => v1,
-            (None, None) => 0.0,
-        });
+        out.push(
+            match (next.checked_sub(1).map(|p| known[p]), known.get(next)) {
+                (_, Some(&(k, v))) if k == i => v,
+                (Some((i0, v0)), Some(&(i1, v1))) => {
+                    v0 + (v1 - v0) * (i - i0) as f64 / (i1 - i0) as f64
+                }
+                (Some((_, v0)), None) => v0,
+                (None, Some(&(_, v1))) => v1,
+                (None, None) => 0.0,
+            },
+        );
     }
     out
 }
@@ -764,7 +787,8 @@ mod tests {
         let (km, tm) = (1.53, 0.0254);
         for f in [0.5, 2.0, 10.0] {
             let w = 2.0 * PI * f;
-            let cont = Complex64::new(km, 0.0) / (Complex64::new(0.0, w) * Complex64::new(1.0, w * tm));
+            let cont =
+                Complex64::new(km, 0.0) / (Complex64::new(0.0, w) * Complex64::new(1.0, w * tm));
             let d = model_response(km, tm, 0, 1e-3, f);
             // The zero-order hold adds half a period of delay: e^(−jωT/2).
             let hold = Complex64::from_polar(1.0, -w * 0.5e-3);

@@ -232,13 +232,14 @@ pub fn read_cycle_series(path: &Path) -> Result<(CycleSeries, ControllerConfig)>
         path,
         move |m| {
             (m.channel.topic == RECORD_TOPIC).then(|| {
-                decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| {
-                    let r = &scratch;
-                    let counts = (r.feedback_valid && r.counts.len() == 2)
-                        .then(|| [r.counts[0], r.counts[1]]);
-                    (r.cycle, r.t_s, [r.u.first(), r.u.get(1)], counts)
-                })
-                .map(|(c, t, u, counts)| (c, t, u.map(|v| v.copied().unwrap_or(0.0)), counts))
+                decode_into(&m.channel.topic, m.data, &mut scratch)
+                    .map(|()| {
+                        let r = &scratch;
+                        let counts = (r.feedback_valid && r.counts.len() == 2)
+                            .then(|| [r.counts[0], r.counts[1]]);
+                        (r.cycle, r.t_s, [r.u.first(), r.u.get(1)], counts)
+                    })
+                    .map(|(c, t, u, counts)| (c, t, u.map(|v| v.copied().unwrap_or(0.0)), counts))
             })
         },
         |_, r| {

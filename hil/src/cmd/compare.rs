@@ -40,7 +40,9 @@ pub struct JointDifference {
 
 /// The measured joint angles (of the counts) of `a` and `b` compared cycle by cycle from `t0`.
 pub fn joint_difference(a: &Path, b: &Path, t0: f64) -> Result<JointDifference> {
-    let angles = |p: &Path| -> Result<Vec<(u64, f64, [Option<f64>; 2])>> {
+    /// Cycle, time and both joints' angles (none without feedback).
+    type Angles = Vec<(u64, f64, [Option<f64>; 2])>;
+    let angles = |p: &Path| -> Result<Angles> {
         // Absolute angles: runs that start at different poses still compare.
         let (s, cfg) = read_cycle_series(p)?;
         let start = cfg.start_angles().map_err(anyhow::Error::from)?;
@@ -70,7 +72,13 @@ pub fn joint_difference(a: &Path, b: &Path, t0: f64) -> Result<JointDifference> 
             n += 1;
         }
     }
-    let rms = sum.map(|s| if n > 0 { (s / n as f64).sqrt() } else { f64::NAN });
+    let rms = sum.map(|s| {
+        if n > 0 {
+            (s / n as f64).sqrt()
+        } else {
+            f64::NAN
+        }
+    });
     Ok(JointDifference {
         rms_rad: rms,
         max_rad: max,

@@ -56,13 +56,19 @@ struct LogRun {
 impl LogRun {
     /// The run's name: its directory (`chirp-axis1-hsf-smc`) or its file.
     fn name(&self) -> String {
-        let p = if self.path.file_name().is_some_and(|f| f == "controller.mcap") {
+        let p = if self
+            .path
+            .file_name()
+            .is_some_and(|f| f == "controller.mcap")
+        {
             self.path.parent().unwrap_or(&self.path)
         } else {
             &self.path
         };
-        p.file_name()
-            .map_or_else(|| p.display().to_string(), |f| f.to_string_lossy().into_owned())
+        p.file_name().map_or_else(
+            || p.display().to_string(),
+            |f| f.to_string_lossy().into_owned(),
+        )
     }
 
     /// Joint `j`'s segment: the commands and the angles of the counts, relative to power-up.
@@ -144,13 +150,17 @@ pub fn run(args: Args) -> Result<i32> {
                 let logs: Vec<String> = r.logs.iter().map(|&i| runs[i].name()).collect();
                 match &r.fit {
                     Ok(f) => serde_json::json!({"axis": r.axis + 1, "logs": logs, "fit": f}),
-                    Err(e) => serde_json::json!({"axis": r.axis + 1, "logs": logs, "not_identifiable": e}),
+                    Err(e) => {
+                        serde_json::json!({"axis": r.axis + 1, "logs": logs, "not_identifiable": e})
+                    }
                 }
             })
             .collect();
         println!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({ "period_ms": period_ms, "axes": axes }))?
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "period_ms": period_ms, "axes": axes })
+            )?
         );
     } else {
         print!("{}", render(&results, &runs, opts));
@@ -325,7 +335,10 @@ fn plot_axis(
         f.coulomb_v.value
     );
     let name = format!("response_axis{}", j + 1);
-    let (png, svg) = (dir.join(format!("{name}.png")), dir.join(format!("{name}.svg")));
+    let (png, svg) = (
+        dir.join(format!("{name}.png")),
+        dir.join(format!("{name}.svg")),
+    );
     let height = 300 * panels.len() as u32 + 100;
     draw(
         BitMapBackend::new(&png, (1200, height)).into_drawing_area(),
@@ -463,7 +476,11 @@ where
         let pale = c0.mix(0.25);
         chart
             .draw_series(measured.iter().zip(points).map(|(&p, fp)| {
-                let style = if fp.coherence >= 0.8 { c0.filled() } else { pale.filled() };
+                let style = if fp.coherence >= 0.8 {
+                    c0.filled()
+                } else {
+                    pale.filled()
+                };
                 Circle::new(p, 3, style)
             }))
             .map_err(e)?
@@ -475,7 +492,9 @@ where
                 .draw_series(LineSeries::new(fitted, c1.stroke_width(2)))
                 .map_err(e)?
                 .label("fitted model")
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c1.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c1.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
