@@ -295,7 +295,9 @@ pub struct PlantProfile {
 #[serde(deny_unknown_fields)]
 pub struct ProfilePlant {
     pub profile: String,
+    #[serde(default)]
     pub axis1: plant_emulator::config::AxisOverrides,
+    #[serde(default)]
     pub axis2: plant_emulator::config::AxisOverrides,
 }
 
