@@ -629,6 +629,31 @@ mod tests {
         assert_eq!(f[0], 0.5);
         assert_eq!(*f.last().unwrap(), 40.0);
         assert!(f.windows(2).all(|w| w[1] > w[0]));
+        // Whole multiples of 1/period: the multisine repeats itself every period.
+        let ms = Program::Multisine {
+            amplitude_v: 0.5,
+            f0_hz: 0.5,
+            f1_hz: 40.0,
+            components: 10,
+            period_s: 4.0,
+            periods: 2,
+        };
+        for t in [0.0, 0.123, 1.7, 3.999] {
+            assert!((ms.volts(t) - ms.volts(t + 4.0)).abs() < 1e-9, "t = {t}");
+        }
+        assert_eq!(ms.volts(8.0), 0.0);
+        // A PRBS holds ±A for a bit each, over 2^order − 1 bits.
+        let prbs = Program::Prbs {
+            amplitude_v: 1.5,
+            bit_s: 0.01,
+            order: 6,
+        };
+        assert_eq!(prbs.end_s(), 0.63);
+        let bits = prbs_bits(6);
+        for (i, b) in bits.iter().enumerate() {
+            let t = (i as f64 + 0.5) * 0.01;
+            assert_eq!(prbs.volts(t), if *b { 1.5 } else { -1.5 }, "bit {i}");
+        }
     }
 
     #[test]

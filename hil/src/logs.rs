@@ -226,24 +226,28 @@ pub struct CycleSeries {
 pub fn read_cycle_series(path: &Path) -> Result<(CycleSeries, ControllerConfig)> {
     let (_, front) = check_front(path, &["controller"])?;
     let cfg = stored_config(&front)?;
+    /// One cycle as decoded on a worker: number, time, both commands, both counts if measured.
+    type Cycle = (u64, f64, [f64; 2], Option<[i32; 2]>);
     let mut scratch = controller::record::CycleRecord::default();
     let mut series = CycleSeries::default();
     let summary = scan_log_with(
         path,
-        move |m| {
-            (m.channel.topic == RECORD_TOPIC).then(|| {
-                decode_into(&m.channel.topic, m.data, &mut scratch)
-                    .map(|()| {
-                        let r = &scratch;
-                        let counts = (r.feedback_valid && r.counts.len() == 2)
-                            .then(|| [r.counts[0], r.counts[1]]);
-                        (r.cycle, r.t_s, [r.u.first(), r.u.get(1)], counts)
-                    })
-                    .map(|(c, t, u, counts)| (c, t, u.map(|v| v.copied().unwrap_or(0.0)), counts))
-            })
+        move |m| -> Option<Result<Cycle, LogError>> {
+            if m.channel.topic != RECORD_TOPIC {
+                return None;
+            }
+            Some(
+                decode_into(&m.channel.topic, m.data, &mut scratch).map(|()| {
+                    let r = &scratch;
+                    let u = [0, 1].map(|j| r.u.get(j).copied().unwrap_or(0.0));
+                    let counts = (r.feedback_valid && r.counts.len() == 2)
+                        .then(|| [r.counts[0], r.counts[1]]);
+                    (r.cycle, r.t_s, u, counts)
+                }),
+            )
         },
-        |_, r| {
-            if let Some((cycle, t, u, counts)) = r.transpose()? {
+        |_, decoded| {
+            if let Some((cycle, t, u, counts)) = decoded.transpose()? {
                 series.cycle.push(cycle);
                 series.t_s.push(t);
                 for j in 0..2 {
