@@ -3,15 +3,15 @@
 #   1. the whole workspace natively (user-space bus, in-process bus, MCAP, DBC, properties, ...);
 #   2. the SocketCAN tests on real vcan: natively when vcan0 is up, otherwise inside a throwaway
 #      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly.
-# Python's mcap, cantools and python-can serve as independent readers; they are installed
-# when missing.
+# Python's mcap, cantools and python-can serve as independent readers, and python-control as
+# an independent check of hil identify's model; they are installed when missing.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 
-if ! python3 -c 'import mcap, mcap_protobuf, cantools, can' 2>/dev/null; then
-    echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can)" >&2
-    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack \
-        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack
+if ! python3 -c 'import mcap, mcap_protobuf, cantools, can, control' 2>/dev/null; then
+    echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can, control)" >&2
+    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control \
+        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control
 fi
 
 # The plots need a TrueType font for their labels.

@@ -389,3 +389,80 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
         assert_recovered(&format!("bumps, axis {axis}"), &a["fit"], km, tm, uc);
     }
 }
+
+/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
+fn python_with(modules: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "python3 with {modules} is required in CI"
+        );
+        eprintln!("skipping the independent check: python3 with {modules} is not available");
+    }
+    ok
+}
+
+/// The fitted model checked by an independent implementation: Python's `control` discretises
+/// Km/(s·(Tm·s + 1)) with a zero-order hold and drives it with the logged commands; its angles
+/// miss the logged ones by the residual `hil identify` reports (the golden case 2 log, a
+/// nominal plant without friction, where the fitted model is linear).
+#[test]
+fn the_fitted_model_agrees_with_python_control() {
+    if !python_with("control, mcap, mcap_protobuf") {
+        return;
+    }
+    let log = workspace_dir().join("hil-tests/golden/case2-hsf-smc.mcap");
+    let result = identify(&[log.to_str().unwrap()]);
+    let script = r#"
+import sys, math
+import control
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+u, theta = [[], []], [[], []]
+with open(sys.argv[1], "rb") as f:
+    for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/controller/cycle"]):
+        for j in range(2):
+            u[j].append(m.u[j])
+            theta[j].append(m.counts[j] * 2 * math.pi / 4096 if m.feedback_valid else None)
+for j in range(2):
+    km, tm = float(sys.argv[2 + 2 * j]), float(sys.argv[3 + 2 * j])
+    g = control.c2d(control.tf([km], [tm, 1.0, 0.0]), 0.001, "zoh")
+    y = control.forced_response(g, U=u[j]).outputs
+    r = [t - yy for t, yy in zip(theta[j], y) if t is not None]
+    print(repr(math.sqrt(sum(v * v for v in r) / len(r))))
+"#;
+    let mut args = vec![log.to_str().unwrap().to_owned()];
+    for axis in [1u64, 2] {
+        let f = fit(&result, axis);
+        assert!(f["coulomb_v"]["value"].as_f64().unwrap() < 0.01, "{f}");
+        for k in ["km", "tm"] {
+            args.push(f[k]["value"].as_f64().unwrap().to_string());
+        }
+    }
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(&args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    for (axis, line) in (1u64..).zip(text.lines()) {
+        let rms: f64 = line.trim().parse().unwrap();
+        let ours = fit(&result, axis)["rms_residual_rad"].as_f64().unwrap();
+        println!("axis {axis}: residual {ours:.4e} rad here, {rms:.4e} rad with python-control");
+        assert!(
+            (rms / ours - 1.0).abs() < 0.02,
+            "axis {axis}: {rms} vs {ours}"
+        );
+    }
+    assert_eq!(text.lines().count(), 2);
+}
