@@ -50,6 +50,7 @@ fn benches(c: &mut Criterion) {
     let alive = DaqStatus {
         operational: true,
         latched_fault: None,
+        at_stop: [false; 2],
     };
     let profile = NativeProfile::new();
     let mut k = 0u64;

@@ -87,6 +87,14 @@ impl ControllerCore {
     /// operational (it reset, and does not follow commands), stops the next cycle.
     pub fn on_daq_status(&mut self, t_s: f64, status: &DaqStatus) {
         self.last_daq_heartbeat_s = t_s;
+        // A joint against a hard stop is past every soft limit it should have met first.
+        if let Some(j) = status.at_stop.iter().position(|&s| s) {
+            self.daq_stop.get_or_insert(Stop {
+                reason: EStopReason::LimitViolated,
+                detail: format!("the DAQ reports joint {} against its hard stop", j + 1),
+            });
+            return;
+        }
         let detail = match &status.latched_fault {
             Some(d) => d.clone(),
             None if !status.operational => "the DAQ is no longer operational".into(),

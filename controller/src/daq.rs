@@ -35,6 +35,8 @@ pub struct DaqStatus {
     pub operational: bool,
     /// A latched fault that keeps the outputs at 0 V, with its description.
     pub latched_fault: Option<String>,
+    /// The joints the DAQ reports resting against a hard stop.
+    pub at_stop: [bool; 2],
 }
 
 /// What a frame the controller sent was, for re-simulation.
@@ -216,6 +218,7 @@ impl DaqProfile for NativeProfile {
                             f.watchdog_tripped, f.estop_latched
                         )
                     }),
+                    at_stop: f.at_stop,
                 })
             }
             Ok(Message::EStop(e)) if e.source != NodeId::Controller as u8 => {

@@ -116,6 +116,23 @@ fn a_latched_daq_fault_stops_the_run() {
 }
 
 #[test]
+fn a_joint_at_its_hard_stop_stops_the_run() {
+    let (result, last) = run_against(
+        Script {
+            at_stop_from: Some(300),
+            ..Default::default()
+        },
+        short(),
+    );
+    // Heartbeats go out every 100 cycles, before that cycle's feedback: the one of cycle 300
+    // flags the stop, and cycle 300 sends 0 V.
+    let (cycle, reason, detail) = safety_stop(result);
+    assert_eq!((cycle, reason), (300, EStopReason::LimitViolated));
+    assert!(detail.contains("joint 2 against its hard stop"), "{detail}");
+    assert_safe_stop(&last, EStopReason::LimitViolated);
+}
+
+#[test]
 fn a_normal_end_disables_the_daq_without_an_estop() {
     let (result, last) = run_against(Script::default(), short());
     let s = result.unwrap();

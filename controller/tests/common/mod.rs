@@ -22,6 +22,8 @@ pub struct Script {
     pub counts: Option<fn(u16) -> [i16; 2]>,
     /// At this cycle, send a copy of the feedback with one bit flipped first (a bad CRC).
     pub corrupt_at: Option<u16>,
+    /// Report joint 2 against its hard stop in the heartbeat from this cycle on.
+    pub at_stop_from: Option<u16>,
 }
 
 pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<Vec<CanFrame>> {
@@ -29,19 +31,20 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
         let mut heard = vec![];
         let mut tx = protocol::Sender::new();
         let mut state = NodeState::Ready;
-        let hb = |state: NodeState, fault: bool| {
+        let hb = |state: NodeState, fault: bool, at_stop: bool| {
             Message::Heartbeat(Heartbeat {
                 node: NodeId::Daq,
                 state,
                 faults: FaultBits {
                     watchdog_tripped: fault,
+                    at_stop: [false, at_stop],
                     ..Default::default()
                 },
                 rejected_frames: 0,
                 protocol_version: PROTOCOL_VERSION,
             })
         };
-        let m = hb(state, false);
+        let m = hb(state, false, false);
         bus.send(&tx.encode(&m)).unwrap();
         // Ends when the controller has been quiet for a second.
         while let Ok(Some(BusEvent::Frame(f))) = bus.recv(Some(Duration::from_secs(1))) {
@@ -50,17 +53,21 @@ pub fn fake_daq(mut bus: InProcBus, script: Script) -> std::thread::JoinHandle<V
             match d.message {
                 Message::NodeControl(nc) if nc.request == ControlRequest::Enable => {
                     state = NodeState::Operational;
-                    let m = hb(state, false);
+                    let m = hb(state, false, false);
                     bus.send(&tx.encode(&m)).unwrap();
                 }
                 Message::Sync(s) => {
                     let k = s.cycle;
                     if script.no_heartbeat_from.is_none_or(|c| k < c) && k % 100 == 0 {
-                        let m = hb(state, script.fault_from.is_some_and(|c| k >= c));
+                        let m = hb(
+                            state,
+                            script.fault_from.is_some_and(|c| k >= c),
+                            script.at_stop_from.is_some_and(|c| k >= c),
+                        );
                         bus.send(&tx.encode(&m)).unwrap();
                     }
                     if script.fault_from.is_some_and(|c| k == c) {
-                        let m = hb(NodeState::Fault, true);
+                        let m = hb(NodeState::Fault, true, false);
                         bus.send(&tx.encode(&m)).unwrap();
                     }
                     if script.silent_from.is_none_or(|c| k < c) {
