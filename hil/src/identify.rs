@@ -9,6 +9,7 @@
 //! equation-error (ARX) fit. Confidence intervals come from the Jacobian and the residual
 //! variance; the frequency response of chirp and multisine logs from Welch's averaged spectra.
 
+use nalgebra::{DMatrix, DVector};
 use plant_emulator::servo::{Axis, AxisParams};
 use rustfft::num_complex::Complex64;
 use rustfft::FftPlanner;
@@ -224,47 +225,22 @@ fn sum_sq(r: &[f64]) -> f64 {
     r.iter().map(|x| x * x).sum()
 }
 
-/// Solve the small symmetric system A·x = b (Gaussian elimination, partial pivoting).
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+/// Solve the small system A·x = b (LU with partial pivoting); none when A is singular.
+fn solve(a: Vec<Vec<f64>>, b: Vec<f64>) -> Option<Vec<f64>> {
     let n = b.len();
-    for c in 0..n {
-        let piv = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
-        if a[piv][c].abs() < 1e-300 {
-            return None;
-        }
-        a.swap(c, piv);
-        b.swap(c, piv);
-        for r in c + 1..n {
-            let f = a[r][c] / a[c][c];
-            for k in c..n {
-                a[r][k] -= f * a[c][k];
-            }
-            b[r] -= f * b[c];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for c in (0..n).rev() {
-        let s: f64 = (c + 1..n).map(|k| a[c][k] * x[k]).sum();
-        x[c] = (b[c] - s) / a[c][c];
-    }
-    Some(x)
+    DMatrix::from_fn(n, n, |r, c| a[r][c])
+        .lu()
+        .solve(&DVector::from_vec(b))
+        .map(|x| x.as_slice().to_vec())
 }
 
-/// The inverse of a small matrix, column by column.
+/// The inverse of a small matrix; none when it is singular.
 fn inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     let n = a.len();
-    let cols: Option<Vec<Vec<f64>>> = (0..n)
-        .map(|c| {
-            solve(
-                a.to_vec(),
-                (0..n).map(|r| f64::from(u8::from(r == c))).collect(),
-            )
-        })
-        .collect();
-    let cols = cols?;
+    let inv = DMatrix::from_fn(n, n, |r, c| a[r][c]).try_inverse()?;
     Some(
         (0..n)
-            .map(|r| (0..n).map(|c| cols[c][r]).collect())
+            .map(|r| (0..n).map(|c| inv[(r, c)]).collect())
             .collect(),
     )
 }
