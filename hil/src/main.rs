@@ -8,6 +8,7 @@ mod campaign;
 mod cmd;
 mod conformance;
 mod doctor;
+mod identify;
 mod logs;
 mod metrics;
 mod plot;
@@ -63,6 +64,10 @@ enum Cmd {
     /// Optimise named gains within bounds for an objective over cases and plant variations;
     /// writes a scenario with the best gains.
     Tune(cmd::tune::Args),
+    /// Km, Tm and the Coulomb band of each axis from excitation logs (`hil run ident-chirp`),
+    /// with confidence intervals and a verdict; plots; a plant profile for the emulator and
+    /// the controller. Exit 2 when an axis is not identifiable.
+    Identify(cmd::identify::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
@@ -108,6 +113,7 @@ fn main() {
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
         Cmd::Tune(a) => ("hil tune", cmd::tune::run(a)),
         Cmd::Doctor(a) => ("hil doctor", cmd::doctor::run(a)),
+        Cmd::Identify(a) => ("hil identify", cmd::identify::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

@@ -43,16 +43,16 @@ struct Run {
     records: Vec<CycleMetricsView>,
 }
 
-struct Series {
-    label: String,
-    color: RGBColor,
-    dashed: bool,
-    points: Vec<(f64, f64)>,
+pub(crate) struct Series {
+    pub label: String,
+    pub color: RGBColor,
+    pub dashed: bool,
+    pub points: Vec<(f64, f64)>,
 }
 
-struct Panel {
-    y_label: &'static str,
-    series: Vec<Series>,
+pub(crate) struct Panel {
+    pub y_label: &'static str,
+    pub series: Vec<Series>,
 }
 
 pub(crate) const COLORS: [RGBColor; 6] = [
@@ -64,7 +64,7 @@ pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(60, 60, 60),
 ];
 
-fn draw<DB: DrawingBackend>(
+pub(crate) fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel],

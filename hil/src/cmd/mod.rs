@@ -8,6 +8,7 @@ pub mod compare;
 pub mod conformance;
 pub mod doctor;
 pub mod export;
+pub mod identify;
 pub mod play;
 pub mod plot;
 pub mod report;
