@@ -13,6 +13,7 @@ use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
+use std::path::Path;
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
 use protocol::EStopReason;
@@ -78,14 +79,40 @@ impl StopRequest for AtomicBool {
     }
 }
 
-struct Log {
+/// The controller's MCAP log: its configuration up front, cycle records and events as they
+/// come, the run's summary at the end. Frames go in through a [`RecordingBus`] over
+/// [`ControllerLog::shared`] (or are written there by a loop without a bus).
+#[derive(Debug)]
+pub struct ControllerLog {
     log: SharedLog,
     cycles: ChannelId,
     events: ChannelId,
 }
 
-impl Log {
-    fn event(&self, e: &NodeEvent) {
+impl ControllerLog {
+    /// A new log at `path` for a run of `config`.
+    pub fn create(path: &Path, config: &ControllerConfig) -> Result<Self, bus::log::LogError> {
+        let json = serde_json::to_string(config).expect("config serialises");
+        let log = LogWriter::create(path, "controller", &json)?.into_shared();
+        let (cycles, events) = {
+            let mut l = log.lock().expect("log lock");
+            (
+                l.channel::<CycleRecord>(RECORD_TOPIC)?,
+                l.channel::<EventRecord>(EVENTS_TOPIC)?,
+            )
+        };
+        Ok(Self {
+            log,
+            cycles,
+            events,
+        })
+    }
+
+    pub fn shared(&self) -> &SharedLog {
+        &self.log
+    }
+
+    pub fn event(&self, e: &NodeEvent) {
         let now = wall_ns();
         let rec = EventRecord {
             timestamp_ns: now,
@@ -103,7 +130,7 @@ impl Log {
         }
     }
 
-    fn cycle(&self, r: &CycleRecord) {
+    pub fn cycle(&self, r: &CycleRecord) {
         let now = wall_ns();
         if let Err(e) = self
             .log
@@ -113,6 +140,18 @@ impl Log {
         {
             tracing::error!("cannot log cycle {}: {e}", r.cycle);
         }
+    }
+
+    /// The run's counters as the log's last metadata, then the footer.
+    pub fn finish(&self, summary: &RunSummary) -> Result<(), bus::log::LogError> {
+        let mut w = self.log.lock().expect("log lock");
+        let mut meta = BTreeMap::new();
+        meta.insert(
+            "summary".to_owned(),
+            serde_json::to_string(summary).expect("summary serialises"),
+        );
+        w.metadata("controller-summary", meta)?;
+        w.finish()
     }
 }
 
@@ -141,24 +180,12 @@ pub fn run_profile<P: DaqProfile + Send>(
 ) -> Result<RunSummary, RunError> {
     let node = ControllerNode::new(opts.config.clone(), profile)?;
     opts.config.check_motion()?;
-    let (mut bus, log): (Box<dyn CanBus>, Option<Log>) = match &opts.log {
+    let (mut bus, log): (Box<dyn CanBus>, Option<ControllerLog>) = match &opts.log {
         Some(path) => {
-            let json = serde_json::to_string(&opts.config).expect("config serialises");
-            let log = LogWriter::create(path, "controller", &json)?.into_shared();
-            let (cycles, events) = {
-                let mut l = log.lock().expect("log lock");
-                (
-                    l.channel::<CycleRecord>(RECORD_TOPIC)?,
-                    l.channel::<EventRecord>(EVENTS_TOPIC)?,
-                )
-            };
+            let log = ControllerLog::create(path, &opts.config)?;
             (
-                Box::new(RecordingBus::new(bus, log.clone())?),
-                Some(Log {
-                    log,
-                    cycles,
-                    events,
-                }),
+                Box::new(RecordingBus::new(bus, log.shared().clone())?),
+                Some(log),
             )
         }
         None => (bus, None),
@@ -179,14 +206,7 @@ pub fn run_profile<P: DaqProfile + Send>(
         Mode::Lockstep => drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns),
     };
     if let Some(l) = &log {
-        let mut w = l.log.lock().expect("log lock");
-        let mut meta = BTreeMap::new();
-        meta.insert(
-            "summary".to_owned(),
-            serde_json::to_string(&summary).expect("summary serialises"),
-        );
-        w.metadata("controller-summary", meta)?;
-        w.finish()?;
+        l.finish(&summary)?;
     }
     result.map(|()| summary)
 }
@@ -225,7 +245,7 @@ fn set_realtime(priority: Option<i32>) {
 fn drive<P: DaqProfile>(
     mut node: ControllerNode<P>,
     bus: &mut dyn CanBus,
-    log: Option<&Log>,
+    log: Option<&ControllerLog>,
     stop: &dyn StopRequest,
     spin_ns: u64,
 ) -> (Result<(), RunError>, RunSummary) {
@@ -319,13 +339,13 @@ fn send_all(bus: &mut dyn CanBus, fx: &mut Effects) -> Result<(), bus::BusError>
 }
 
 /// Send what the node produced and log its events.
-fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&Log>) -> Result<(), bus::BusError> {
+fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&ControllerLog>) -> Result<(), bus::BusError> {
     send_all(bus, fx)?;
     log_events(fx, log);
     Ok(())
 }
 
-fn log_events(fx: &mut Effects, log: Option<&Log>) {
+fn log_events(fx: &mut Effects, log: Option<&ControllerLog>) {
     for e in fx.events.drain(..) {
         if let Some(l) = log {
             l.event(&e);

@@ -8,11 +8,9 @@ use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
-use controller::node::{Effects, Outcome, Wake};
-use controller::ControllerNode;
+use controller::node::Outcome;
 use plant_emulator::EmulatorConfig;
-use protocol::{encode, CanFrame, Message, Sync};
-use std::collections::VecDeque;
+use protocol::{encode, Message, Sync};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,48 +21,25 @@ use std::time::{Duration, Instant};
 /// scheduler tick.
 const BUSY_POLL_US: u64 = 100;
 
-/// The closed loop in one thread without any bus: the controller node and the emulator node
-/// hand each other their frames directly, in lock-step. The compute floor.
+/// The closed loop in one thread without any bus ([`crate::sim`]), samples for the metrics
+/// collected: the compute floor.
 fn pure_cycles_per_s(cycles: u64) -> f64 {
     let cfg = ControllerConfig {
         duration_s: cycles as f64 * 1e-3,
         ..Default::default()
     };
-    let mut ctl = ControllerNode::native(cfg).expect("the default configuration is valid");
-    let mut plant = plant_emulator::EmulatorNode::new(EmulatorConfig::default())
-        .expect("the default emulator configuration is valid");
-    let mut fx = Effects::default();
-    let mut inbox: VecDeque<CanFrame> = plant.startup().into();
     let start = Instant::now();
-    ctl.start(0, &mut fx);
-    let mut now = 0;
-    loop {
-        for f in fx.frames.drain(..) {
-            inbox.extend(plant.on_frame(&f, 0));
-        }
-        let _ = plant.drain_truth();
-        if std::mem::take(&mut fx.cycle_done) {
-            ctl.cycle_sent(now, &mut fx);
-        } else if let Some(f) = inbox.pop_front() {
-            ctl.on_frame(now, &f, &mut fx);
-        } else {
-            match ctl.wake() {
-                Wake::Done => break,
-                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                    now = now.max(until_ns);
-                    ctl.on_time(now, &mut fx);
-                }
-            }
-        }
-    }
+    let run = crate::sim::simulate(&cfg, &EmulatorConfig::default(), 0.0, None, &|| false)
+        .expect("the default configurations are valid")
+        .expect("never stopped");
     let elapsed = start.elapsed().as_secs_f64();
     assert_eq!(
-        ctl.outcome(),
-        Some(&Outcome::Finished),
+        run.outcome,
+        Outcome::Finished,
         "the pure loop stopped: {:?}",
-        ctl.summary().stop
+        run.summary.stop
     );
-    ctl.summary().cycles as f64 / elapsed
+    run.summary.cycles as f64 / elapsed
 }
 
 /// The real loops on two threads over the in-process bus, each polling for `busy_poll` before

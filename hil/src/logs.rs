@@ -1,7 +1,7 @@
 //! Finding, checking and reading the logs of this harness: the kind and front matter of a log,
 //! the controller logs of run directories, and the samples the metrics are computed from.
 
-use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
+use crate::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamples};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
     decode_into, scan_log, scan_log_with, CanFrameRecord, FrameHeader, LogError, LogSummary,
@@ -114,24 +114,6 @@ pub fn all_controller_logs(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// The sample of a record with both joints, if it has them.
-fn sample_of(r: &CycleMetricsView) -> Option<CycleSample> {
-    let pair = |v: &[f64]| -> Option<[f64; 2]> { v.get(..2)?.try_into().ok() };
-    let (d, m) = (pair(&r.xy_desired_m)?, pair(&r.xy_measured_m)?);
-    Some(CycleSample {
-        t: r.t_s,
-        e: pair(&r.e)?,
-        u: pair(&r.u)?,
-        s: pair(&r.s)?,
-        saturated: [0, 1].map(|j| r.saturated.get(j).copied().unwrap_or(false)),
-        task_err: ((d[0] - m[0]).powi(2) + (d[1] - m[1]).powi(2)).sqrt(),
-        period_ns: r.period_ns,
-        sync_to_command_ns: r.sync_to_command_ns,
-        sync_to_feedback_ns: r.feedback_valid.then_some(r.sync_to_feedback_ns),
-        deadline_missed: r.deadline_missed,
-    })
-}
-
 /// One message as the report's decoder leaves it.
 #[derive(Debug)]
 enum Decoded {
@@ -153,7 +135,7 @@ impl ReportDecoder {
         let topic = &m.channel.topic;
         Ok(if topic == RECORD_TOPIC {
             decode_into(topic, m.data, &mut self.record)?;
-            Decoded::Cycle(sample_of(&self.record))
+            Decoded::Cycle(cycle_sample!(&self.record))
         } else if topic.starts_with("/can/") && !topic.ends_with("/errors") {
             Decoded::Frame(
                 CanFrameRecord::peek(m.data)

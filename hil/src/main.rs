@@ -2,6 +2,7 @@
 //! (`cmd/`); an error becomes one line on stderr and the command's exit status.
 
 mod bench;
+mod campaign;
 mod cmd;
 mod conformance;
 mod logs;
@@ -11,6 +12,7 @@ mod render;
 mod replay;
 mod runner;
 mod scenario;
+mod sim;
 mod stats;
 mod table;
 
@@ -50,6 +52,9 @@ enum Cmd {
     /// The figures of BENCHMARKS.md: lock-step throughput, round trips, real-time timing,
     /// bus load, report speed.
     Bench(cmd::bench::Args),
+    /// A scenario over a grid or a Monte-Carlo draw of its configuration, on every core:
+    /// `hil campaign FILE.toml` (= `run FILE.toml`), `collect DIR`, `report DIR`.
+    Campaign(cmd::campaign::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
@@ -93,6 +98,7 @@ fn main() {
         Cmd::Resim(a) => ("hil", cmd::resim::run(a)),
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
+        Cmd::Campaign(a) => ("hil campaign", cmd::campaign::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

@@ -129,6 +129,31 @@ pub struct CycleSample {
     pub deadline_missed: bool,
 }
 
+/// The sample of a cycle record with both joints, if it has them: of the controller's
+/// `CycleRecord` in memory or of its `CycleMetricsView` read from a log (the same fields).
+macro_rules! cycle_sample {
+    ($r:expr) => {{
+        let r = $r;
+        let pair = |v: &[f64]| -> Option<[f64; 2]> { v.get(..2)?.try_into().ok() };
+        (|| {
+            let (d, m) = (pair(&r.xy_desired_m)?, pair(&r.xy_measured_m)?);
+            Some($crate::metrics::CycleSample {
+                t: r.t_s,
+                e: pair(&r.e)?,
+                u: pair(&r.u)?,
+                s: pair(&r.s)?,
+                saturated: [0, 1].map(|j| r.saturated.get(j).copied().unwrap_or(false)),
+                task_err: ((d[0] - m[0]).powi(2) + (d[1] - m[1]).powi(2)).sqrt(),
+                period_ns: r.period_ns,
+                sync_to_command_ns: r.sync_to_command_ns,
+                sync_to_feedback_ns: r.feedback_valid.then_some(r.sync_to_feedback_ns),
+                deadline_missed: r.deadline_missed,
+            })
+        })()
+    }};
+}
+pub(crate) use cycle_sample;
+
 /// The signals of the analysed cycles (t ≥ t0), one column per signal.
 #[derive(Debug, Default)]
 pub struct Columns {

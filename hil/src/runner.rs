@@ -233,15 +233,16 @@ fn plant_summary(path: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(m.get("summary")?).ok()
 }
 
-/// Run one plan in `dir`. Returns None when interrupted by Ctrl-C (both processes stopped,
-/// logs kept).
-async fn run_one(
+/// Run one plan in `dir`, saying how it goes on stderr unless `quiet`. The flag says it was
+/// interrupted by Ctrl-C (both processes stopped, logs kept).
+pub async fn run_one(
     exe: &Path,
     bus: &BusSpec,
     plan: &RunPlan,
     dir: &Path,
     label: &str,
     options: ProcessOptions,
+    quiet: bool,
 ) -> Result<(RunOutcome, bool)> {
     std::fs::create_dir_all(dir)?;
     let ctl_cfg = dir.join("controller.toml");
@@ -269,7 +270,7 @@ async fn run_one(
     )?;
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     // A live line only where someone watches; a log file gets the final line alone.
-    let show_progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let show_progress = !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut interrupted = false;
     // The plant emulator runs until stopped: an end of its own is its failure, kept for the
     // report (the controller sees its feedback stop and stops by itself).
@@ -298,7 +299,8 @@ async fn run_one(
     let controller = ProcessEnd::of(ctl_status, &dir.join("controller.stderr.txt"));
     let plant = ProcessEnd::of(plant_status, &dir.join("plant.stderr.txt"));
     let cr = if show_progress { "\r" } else { "" };
-    eprintln!(
+    if !quiet {
+        eprintln!(
         "{cr}  {label:<40} {} in {wall_s:.2} s",
         if controller.succeeded() && plant.succeeded() && !plant_hung {
             "done"
@@ -306,6 +308,7 @@ async fn run_one(
             "STOPPED"
         }
     );
+    }
     let (metrics, analysis_error) =
         match analyse_controller_log(&dir.join("controller.mcap"), 0.0, 1e6) {
             Ok(m) => (Some(m), None),
@@ -379,7 +382,7 @@ pub async fn run_scenario(
             plan.case,
             plan.law.label()
         );
-        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label, options).await?;
+        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label, options, false).await?;
         outcomes.push(o);
         if stop {
             interrupted = true;

@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod busload;
+pub mod campaign;
 pub mod compare;
 pub mod conformance;
 pub mod export;

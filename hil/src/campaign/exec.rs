@@ -1,0 +1,475 @@
+//! Running a campaign: the runs still missing from its directory, fanned out over worker
+//! threads, each run in-process ([`crate::sim`]) or as the two processes of `hil run`; rows
+//! streamed as they finish; a progress bar; Ctrl-C stops cleanly.
+
+use super::rows::{rewrite_rows, scan_rows, CsvLayout, Row, RowWriter, RunOutcome};
+use super::spec::{Campaign, KeepLogs, RunSpec};
+use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
+use crate::runner::{self, ProcessOptions};
+use crate::scenario::RunPlan;
+use anyhow::{anyhow, bail, Context, Result};
+use bus::BusSpec;
+use controller::config::ControllerConfig;
+use controller::node::Outcome;
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// Exit status of a campaign stopped by Ctrl-C.
+pub const INTERRUPTED: i32 = 130;
+
+/// Bit rate of the bus-load figures, as `hil report` by default.
+const BITRATE: f64 = 1e6;
+
+#[derive(Debug, Clone)]
+pub struct ExecOptions {
+    pub dir: PathBuf,
+    pub jobs: usize,
+    pub two_process: bool,
+    /// Run only the indices i with i % N == K: (K, N).
+    pub shard: Option<(u64, u64)>,
+    pub progress: bool,
+}
+
+/// The rows file of a shard, or of the whole campaign.
+pub fn rows_file(dir: &Path, shard: Option<(u64, u64)>) -> PathBuf {
+    match shard {
+        Some((k, n)) => dir.join(format!("rows-shard-{k}-of-{n}.jsonl")),
+        None => dir.join("rows.jsonl"),
+    }
+}
+
+/// The CSV layout of a campaign's rows: its axes by name, and every numeric field of the
+/// metrics (taken from the metrics of a one-cycle run, which has them all).
+pub fn csv_layout_of(params: Vec<String>) -> CsvLayout {
+    let mut one = RunSamples {
+        cycles: 1,
+        complete: true,
+        ..Default::default()
+    };
+    one.columns.push(&CycleSample {
+        t: 0.0,
+        e: [0.0; 2],
+        u: [0.0; 2],
+        s: [0.0; 2],
+        saturated: [false; 2],
+        task_err: 0.0,
+        period_ns: 0,
+        sync_to_command_ns: 0,
+        sync_to_feedback_ns: None,
+        deadline_missed: false,
+    });
+    let m = run_metrics(&one, &ControllerConfig::default(), 0.0, BITRATE)
+        .expect("one cycle has metrics");
+    CsvLayout::new(params, &serde_json::to_value(m).expect("metrics serialise"))
+}
+
+/// Make `dir` this campaign's: create it with its manifest, or check that the manifest
+/// there is this campaign's.
+pub fn claim_dir(c: &Campaign, dir: &Path) -> Result<()> {
+    let path = dir.join("campaign.json");
+    let manifest = c.manifest();
+    if path.exists() {
+        let there: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path)?)
+            .with_context(|| format!("{} is not a campaign manifest", path.display()))?;
+        if there != manifest {
+            bail!(
+                "{} holds another campaign ({}): give another --out, or remove it",
+                dir.display(),
+                there["name"].as_str().unwrap_or("unnamed")
+            );
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // Written whole and renamed, so that shards starting together never see half of it.
+    let tmp = dir.join(format!(".campaign.json.{}", std::process::id()));
+    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)? + "\n")?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(())
+}
+
+fn json<T: serde::Serialize>(m: Option<T>) -> Option<serde_json::Value> {
+    m.map(|m| serde_json::to_value(m).expect("metrics serialise"))
+}
+
+/// The row of a run whose configurations were built.
+fn row_of(
+    spec: &RunSpec,
+    ended: std::result::Result<(), (RunOutcome, String)>,
+    metrics: Option<RunMetrics>,
+    after_t0: Option<RunMetrics>,
+    wall_s: f64,
+) -> Row {
+    let (outcome, reason) = match ended {
+        Err((o, why)) => (o, Some(why)),
+        Ok(()) => {
+            let not: Vec<String> = metrics
+                .iter()
+                .flat_map(|m| m.joints.iter().enumerate())
+                .filter(|(_, j)| j.convergence_s.is_none())
+                .map(|(i, _)| format!("joint {}", i + 1))
+                .collect();
+            match (&metrics, not.as_slice()) {
+                (None, _) => (RunOutcome::Error, Some("no control cycles".into())),
+                (Some(_), []) => (RunOutcome::Converged, None),
+                (Some(_), n) => (
+                    RunOutcome::NotConverged,
+                    Some(format!("{} did not converge", n.join(" and "))),
+                ),
+            }
+        }
+    };
+    Row {
+        index: spec.index,
+        point: spec.point,
+        law: spec.law.label().to_owned(),
+        case: spec.case.clone(),
+        params: spec.params.iter().cloned().collect(),
+        outcome,
+        reason,
+        metrics: json(metrics),
+        metrics_after_t0: json(after_t0),
+        log: None,
+        wall_s,
+    }
+}
+
+fn error_row(spec: &RunSpec, why: String) -> Row {
+    row_of(spec, Err((RunOutcome::Error, why)), None, None, 0.0)
+}
+
+/// A run in this thread; None when abandoned for a stop.
+fn in_process(
+    c: &Campaign,
+    spec: &RunSpec,
+    log: Option<&Path>,
+    stop: &dyn Fn() -> bool,
+) -> Option<Row> {
+    let (cc, plant) = match &spec.plan {
+        Ok(p) => p,
+        Err(why) => return Some(error_row(spec, why.clone())),
+    };
+    let start = Instant::now();
+    let run = match crate::sim::simulate(cc, plant, c.t0_s, log, stop) {
+        Ok(Some(run)) => run,
+        Ok(None) => return None,
+        Err(e) => return Some(error_row(spec, e.to_string())),
+    };
+    let ended = match &run.outcome {
+        Outcome::Finished => Ok(()),
+        o @ Outcome::SafetyStop { .. } => Err((RunOutcome::SafetyStop, o.to_string())),
+        o => Err((RunOutcome::Error, o.to_string())),
+    };
+    let whole = run_metrics(&run.whole, cc, 0.0, BITRATE);
+    let after = run_metrics(&run.after_t0, cc, c.t0_s, BITRATE);
+    Some(row_of(spec, ended, whole, after, start.elapsed().as_secs_f64()))
+}
+
+/// A run as `hil run` does it, in `dir`, on a user-space bus of its own; None when
+/// interrupted.
+fn two_process(c: &Campaign, spec: &RunSpec, dir: &Path) -> Option<Row> {
+    let (cc, plant) = match &spec.plan {
+        Ok(p) => p,
+        Err(why) => return Some(error_row(spec, why.clone())),
+    };
+    let plan = RunPlan {
+        case: spec.case.clone(),
+        law: spec.law,
+        controller: cc.clone(),
+        plant: plant.clone(),
+    };
+    let go = || -> Result<Option<Row>> {
+        let exe = std::env::current_exe().context("cannot find this program's own path")?;
+        let bus = BusSpec::Local {
+            name: format!("campaign-{}-{}", std::process::id(), spec.index),
+        };
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        let label = format!("run {}", spec.index);
+        let (o, interrupted) = rt.block_on(runner::run_one(
+            &exe,
+            &bus,
+            &plan,
+            dir,
+            &label,
+            ProcessOptions::default(),
+            true,
+        ))?;
+        if interrupted || o.controller.signal.is_some() && bus::shutdown::requested() {
+            return Ok(None);
+        }
+        let log = dir.join("controller.mcap");
+        let after = crate::logs::analyse_controller_log(&log, c.t0_s, BITRATE).ok();
+        let failures = o.failures();
+        let ended = if failures.is_empty() {
+            Ok(())
+        } else {
+            match &o.controller.message {
+                Some(m) if m.contains("safety stop") => Err((RunOutcome::SafetyStop, m.clone())),
+                _ => Err((RunOutcome::Error, failures.join("; "))),
+            }
+        };
+        Ok(Some(row_of(spec, ended, o.metrics, after, o.wall_s)))
+    };
+    go().unwrap_or_else(|e| Some(error_row(spec, format!("{e:#}"))))
+}
+
+/// Where a kept log of run `index` goes, relative to the campaign directory.
+fn log_dir(index: u64) -> String {
+    format!("logs/run-{index}")
+}
+
+/// Run one index, keeping its log as the campaign asks; None when abandoned.
+fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<Row> {
+    let spec = c.run(index);
+    let rel = log_dir(index);
+    let dir = opts.dir.join(&rel);
+    let log_rel = format!("{rel}/controller.mcap");
+    let stop = || bus::shutdown::requested();
+    if opts.two_process {
+        let tmp = opts.dir.join(format!(".tmp/run-{index}"));
+        let run_dir = if keep { &dir } else { &tmp };
+        let mut row = two_process(c, &spec, run_dir)?;
+        let kept = keep
+            || c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged;
+        if kept && !keep {
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(dir.parent().expect("logs/ is under the campaign"))
+                .ok()?;
+            std::fs::rename(&tmp, &dir).ok()?;
+        }
+        let _ = std::fs::remove_dir_all(&tmp);
+        if kept && dir.join("controller.mcap").exists() {
+            row.log = Some(log_rel);
+        }
+        return Some(row);
+    }
+    let with_log = |row: Option<Row>| -> Option<Row> {
+        let mut row = row?;
+        if dir.join("controller.mcap").exists() {
+            row.log = Some(log_rel.clone());
+        }
+        Some(row)
+    };
+    if keep {
+        std::fs::create_dir_all(&dir).ok()?;
+        return with_log(in_process(c, &spec, Some(&dir.join("controller.mcap")), &stop));
+    }
+    let row = in_process(c, &spec, None, &stop)?;
+    if c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged {
+        // Runs are deterministic: the same run again, with its log this time.
+        std::fs::create_dir_all(&dir).ok()?;
+        let again = in_process(c, &spec, Some(&dir.join("controller.mcap")), &stop)?;
+        return with_log(Some(Row {
+            wall_s: row.wall_s,
+            ..again
+        }));
+    }
+    Some(row)
+}
+
+/// Progress: a bar on a terminal, else a plain line now and then.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    plain: bool,
+    total: u64,
+    done: AtomicU64,
+    failed: AtomicU64,
+    start: Instant,
+    last_line: Mutex<Instant>,
+}
+
+impl Progress {
+    fn new(total: u64, show: bool) -> Self {
+        let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        let bar = (show && terminal).then(|| {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} runs, {msg}, {per_sec}, ETA {eta}",
+                )
+                .expect("a valid template"),
+            );
+            b.set_message("0 failed");
+            b
+        });
+        Self {
+            bar,
+            plain: show && !terminal,
+            total,
+            done: AtomicU64::new(0),
+            failed: AtomicU64::new(0),
+            start: Instant::now(),
+            last_line: Mutex::new(Instant::now()),
+        }
+    }
+
+    fn ran(&self, outcome: RunOutcome) {
+        let done = self.done.fetch_add(1, Ordering::SeqCst) + 1;
+        let failed = self.failed.fetch_add(u64::from(outcome != RunOutcome::Converged), Ordering::SeqCst)
+            + u64::from(outcome != RunOutcome::Converged);
+        if let Some(b) = &self.bar {
+            b.set_message(format!("{failed} failed"));
+            b.inc(1);
+        } else if self.plain {
+            let mut last = self.last_line.lock().expect("progress lock");
+            if last.elapsed().as_secs_f64() >= 10.0 || done == self.total {
+                *last = Instant::now();
+                let rate = done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
+                eprintln!(
+                    "hil campaign: {done}/{} runs, {failed} failed, {rate:.1} runs/s, ETA {:.0} s",
+                    self.total,
+                    (self.total - done) as f64 / rate.max(1e-9)
+                );
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// Run what is missing of campaign `c` in `opts.dir`; the exit status.
+pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
+    claim_dir(c, &opts.dir)?;
+    let rows_path = rows_file(&opts.dir, opts.shard);
+    let total = c.total();
+    let mut done = vec![false; total as usize];
+    let mut already = 0u64;
+    scan_rows(&rows_path, |row, _| {
+        let slot = done
+            .get_mut(row.index as usize)
+            .ok_or_else(|| anyhow!("{}: run {} is beyond this campaign's {total}", rows_path.display(), row.index))?;
+        already += u64::from(!*slot);
+        *slot = true;
+        Ok(())
+    })?;
+    let pending: Vec<u64> = (0..total)
+        .filter(|&i| opts.shard.is_none_or(|(k, n)| i % n == k) && !done[i as usize])
+        .collect();
+    drop(done);
+    let csv = opts.dir.join("rows.csv");
+    let writer = Mutex::new(RowWriter::open(
+        &rows_path,
+        opts.shard.is_none().then(|| {
+            (csv.as_path(), csv_layout_of(c.axes.iter().map(|a| a.name.clone()).collect()))
+        }),
+    )?);
+    let mine = total / opts.shard.map_or(1, |s| s.1);
+    eprintln!(
+        "hil campaign: {} — {} of {} runs to go{}{}, {} in {}, on {} thread(s)",
+        c.name,
+        pending.len(),
+        if opts.shard.is_some() { mine.max(pending.len() as u64) } else { total },
+        opts.shard.map_or(String::new(), |(k, n)| format!(" in shard {k}/{n}")),
+        if already > 0 { format!(" ({already} done before)") } else { String::new() },
+        if opts.two_process { "two processes each" } else { "in-process" },
+        opts.dir.display(),
+        opts.jobs
+    );
+    bus::shutdown::install();
+    let progress = Progress::new(pending.len() as u64, opts.progress);
+    let next = AtomicUsize::new(0);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let failed = AtomicBool::new(false);
+    let finished = AtomicU64::new(0);
+    let keep_all = c.keep_logs == KeepLogs::All;
+    std::thread::scope(|s| {
+        for _ in 0..opts.jobs.max(1) {
+            s.spawn(|| loop {
+                if bus::shutdown::requested() || failed.load(Ordering::SeqCst) {
+                    return;
+                }
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(&index) = pending.get(i) else { return };
+                let Some(row) = execute(c, opts, index, keep_all) else {
+                    return;
+                };
+                let written = writer.lock().expect("rows lock").write(&row);
+                if let Err(e) = written {
+                    failure.lock().expect("failure lock").get_or_insert(e);
+                    failed.store(true, Ordering::SeqCst);
+                    return;
+                }
+                finished.fetch_add(1, Ordering::SeqCst);
+                progress.ran(row.outcome);
+            });
+        }
+    });
+    progress.finish();
+    if let Some(e) = failure.into_inner().expect("failure lock") {
+        return Err(crate::cmd::Failed(e.context(format!("cannot write {}", rows_path.display()))).into());
+    }
+    let _ = std::fs::remove_dir_all(opts.dir.join(".tmp"));
+    let left = pending.len() as u64 - finished.load(Ordering::SeqCst);
+    if left > 0 {
+        eprintln!(
+            "hil campaign: interrupted: {left} of {} runs left; the same command runs them",
+            pending.len()
+        );
+        return Ok(INTERRUPTED);
+    }
+    if c.keep_logs == KeepLogs::Worst {
+        keep_worst(c, opts, &rows_path)?;
+    }
+    let mut counts: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut n = 0;
+    scan_rows(&rows_path, |row, _| {
+        *counts.entry(row.outcome.label()).or_default() += 1;
+        n += 1;
+        Ok(())
+    })?;
+    let counts: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    let wall = progress.start.elapsed().as_secs_f64();
+    eprintln!(
+        "hil campaign: {n} runs in {} ({}); this session {} runs in {wall:.1} s ({:.1} runs/s)",
+        rows_path.display(),
+        counts.join(", "),
+        pending.len(),
+        pending.len() as f64 / wall.max(1e-9)
+    );
+    Ok(0)
+}
+
+/// Per law, the run with the largest RMS error after t0 run again with its log, and the rows
+/// pointing at the logs that are kept (a previous session's worst, no longer worst, loses its).
+fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> {
+    let mut worst: BTreeMap<String, (f64, u64)> = BTreeMap::new();
+    let mut had_log: Vec<u64> = vec![];
+    scan_rows(rows_path, |row, _| {
+        if row.log.is_some() {
+            had_log.push(row.index);
+        }
+        if let Some(r) = row.rms_after_t0() {
+            let w = worst.entry(row.law.clone()).or_insert((r, row.index));
+            if r > w.0 {
+                *w = (r, row.index);
+            }
+        }
+        Ok(())
+    })?;
+    let keep: HashSet<u64> = worst.values().map(|w| w.1).collect();
+    let mut logs: BTreeMap<u64, String> = BTreeMap::new();
+    for &index in &keep {
+        if had_log.contains(&index) {
+            logs.insert(index, format!("{}/controller.mcap", log_dir(index)));
+            continue;
+        }
+        if let Some(row) = execute(c, opts, index, true) {
+            if let Some(l) = row.log {
+                logs.insert(index, l);
+            }
+        }
+    }
+    for index in had_log.iter().filter(|i| !keep.contains(i)) {
+        let _ = std::fs::remove_dir_all(opts.dir.join(log_dir(*index)));
+    }
+    rewrite_rows(rows_path, |row| row.log = logs.get(&row.index).cloned())
+}

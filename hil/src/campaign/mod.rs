@@ -1,0 +1,11 @@
+//! Campaigns: one scenario run over a grid or a Monte-Carlo draw of its configuration, on
+//! every core (`hil campaign`).
+//!
+//! - [`spec`]: the campaign file, its axes, and run `index` rebuilt from the index alone;
+//! - [`exec`]: the runs still missing, in-process or as two processes each, streamed rows,
+//!   progress, Ctrl-C, shards;
+//! - [`rows`]: the rows (JSON lines and CSV), restarts, and merging shards.
+
+pub mod exec;
+pub mod rows;
+pub mod spec;

@@ -1,0 +1,672 @@
+//! A campaign file: a base scenario, axes over its configuration by dotted name, and what to
+//! keep. It resolves to a numbered list of runs without holding them: run `index` is
+//! `(point · n_cases + case) · n_laws + law`, and each is rebuilt from its index alone.
+//!
+//! A point is one value of every grid axis (the first axis varying slowest) and one sample of
+//! the random axes, which share their N samples and are zipped (varying fastest). Sample k of
+//! a random axis is drawn from an RNG seeded by (its seed, k, its name): every grid point sees
+//! the same N draws, and nothing depends on which runs ran before.
+
+use crate::scenario::{self, Overrides, RunPlan};
+use anyhow::{anyhow, bail, Result};
+use controller::config::ControllerConfig;
+use controller::laws::LawKind;
+use plant_emulator::EmulatorConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// Which runs keep their MCAP log (under `DIR/logs/`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeepLogs {
+    #[default]
+    None,
+    /// Runs that did not converge (not converged, safety stop, error).
+    Failed,
+    /// Per law, the run with the largest RMS error after t0.
+    Worst,
+    All,
+}
+
+/// A random draw's distribution; every one is bounded by `low` and `high`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Draw {
+    Uniform,
+    /// Normal with `mean` and `sd`, truncated to [low, high] (redrawn until inside).
+    Normal,
+    LogUniform,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CampaignFile {
+    name: Option<String>,
+    scenario: String,
+    laws: Option<Vec<LawKind>>,
+    cases: Option<Vec<String>>,
+    duration_s: Option<f64>,
+    #[serde(default)]
+    t0_s: f64,
+    #[serde(default)]
+    keep_logs: KeepLogs,
+    #[serde(default)]
+    axes: Vec<AxisFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AxisFile {
+    name: String,
+    /// More settings that take the same value (both servos' Km, say).
+    #[serde(default)]
+    also: Vec<String>,
+    // A grid: listed values, or `steps` evenly spaced values from `from` to `to`.
+    values: Option<Vec<toml::Value>>,
+    from: Option<f64>,
+    to: Option<f64>,
+    steps: Option<u64>,
+    // A random draw.
+    draw: Option<Draw>,
+    low: Option<f64>,
+    high: Option<f64>,
+    mean: Option<f64>,
+    sd: Option<f64>,
+    samples: Option<u64>,
+    seed: Option<u64>,
+}
+
+/// What an axis varies over.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum AxisKind {
+    Grid {
+        values: Vec<Value>,
+    },
+    Random {
+        draw: Draw,
+        low: f64,
+        high: f64,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        mean: Option<f64>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        sd: Option<f64>,
+        samples: u64,
+        seed: u64,
+    },
+}
+
+/// One axis: a configuration value by its dotted name, and what it takes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Axis {
+    pub name: String,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub also: Vec<String>,
+    #[serde(flatten)]
+    pub kind: AxisKind,
+}
+
+/// Settings a campaign may not vary because the run derives them from others.
+const DERIVED: &[(&str, &str)] = &[
+    ("plant.period_ms", "period_ms"),
+    ("plant.mode", "mode"),
+    ("plant.initial_angles_rad", "start_in"),
+    ("law", "the campaign's laws"),
+    ("mode", "nothing: campaigns run in lock-step"),
+];
+
+/// Settings that move the motion: varying one re-runs the kinematic guard over the path.
+const MOTION: &[&str] = &[
+    "trajectory",
+    "geometry",
+    "guard",
+    "start_in",
+    "duration_s",
+    "period_ms",
+];
+
+/// A resolved campaign.
+#[derive(Debug)]
+pub struct Campaign {
+    pub name: String,
+    /// The campaign file's text, kept in the manifest.
+    pub text: String,
+    pub t0_s: f64,
+    pub keep_logs: KeepLogs,
+    pub axes: Vec<Axis>,
+    pub laws: Vec<LawKind>,
+    pub cases: Vec<String>,
+    /// The scenario's runs, case by case and law by law within a case.
+    base: Vec<RunPlan>,
+    /// Grid sizes in axis order (random axes count 1), and the random samples per point.
+    grid_sizes: Vec<u64>,
+    samples: u64,
+}
+
+/// One run of a campaign, resolved.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    pub index: u64,
+    pub point: u64,
+    pub law: LawKind,
+    pub case: String,
+    /// The axes' values at this point, in axis order.
+    pub params: Vec<(String, Value)>,
+    /// The configurations, or why this point does not make a valid run.
+    pub plan: Result<(ControllerConfig, EmulatorConfig), String>,
+}
+
+impl AxisFile {
+    fn resolve(self) -> Result<Axis> {
+        let n = &self.name;
+        let grid = self.values.is_some() || self.from.is_some() || self.to.is_some();
+        let kind = match (grid, self.draw) {
+            (true, Some(_)) => bail!("axis '{n}': either a grid (values, or from/to/steps) or a draw, not both"),
+            (false, None) => bail!("axis '{n}': give values, from/to/steps or a draw"),
+            (true, None) => {
+                if self.low.is_some() || self.high.is_some() || self.mean.is_some() || self.sd.is_some() || self.samples.is_some() || self.seed.is_some() {
+                    bail!("axis '{n}': low, high, mean, sd, samples and seed belong to a draw, not a grid");
+                }
+                let values = match (self.values, self.from, self.to, self.steps) {
+                    (Some(v), None, None, None) => {
+                        if v.is_empty() {
+                            bail!("axis '{n}': values is empty");
+                        }
+                        v.into_iter()
+                            .map(|t| serde_json::to_value(t).map_err(|e| anyhow!("axis '{n}': {e}")))
+                            .collect::<Result<_>>()?
+                    }
+                    (None, Some(from), Some(to), Some(steps)) => {
+                        if steps == 0 {
+                            bail!("axis '{n}': steps must be at least 1, got 0");
+                        }
+                        if !(from.is_finite() && to.is_finite() && from <= to) {
+                            bail!("axis '{n}': from ({from}) must not be above to ({to})");
+                        }
+                        (0..steps)
+                            .map(|i| {
+                                let x = if steps == 1 {
+                                    from
+                                } else {
+                                    from + (to - from) * i as f64 / (steps - 1) as f64
+                                };
+                                Value::from(x)
+                            })
+                            .collect()
+                    }
+                    _ => bail!("axis '{n}': a grid is either values = [...] or all of from, to and steps"),
+                };
+                AxisKind::Grid { values }
+            }
+            (false, Some(draw)) => {
+                if self.steps.is_some() {
+                    bail!("axis '{n}': steps belongs to a grid; a draw has samples");
+                }
+                let (Some(low), Some(high)) = (self.low, self.high) else {
+                    bail!("axis '{n}': a {draw:?} draw needs both bounds, low and high");
+                };
+                if !(low.is_finite() && high.is_finite() && low < high) {
+                    bail!("axis '{n}': low ({low}) must be below high ({high})");
+                }
+                let samples = self
+                    .samples
+                    .ok_or_else(|| anyhow!("axis '{n}': a draw needs samples (its count)"))?;
+                if samples == 0 {
+                    bail!("axis '{n}': samples must be at least 1, got 0");
+                }
+                match draw {
+                    Draw::LogUniform if low <= 0.0 => {
+                        bail!("axis '{n}': a log-uniform draw needs low > 0, got {low}")
+                    }
+                    Draw::Normal => match (self.mean, self.sd) {
+                        (Some(m), Some(sd)) if m.is_finite() && sd.is_finite() && sd > 0.0 => {}
+                        (Some(_), Some(sd)) => {
+                            bail!("axis '{n}': sd must be positive, got {sd}")
+                        }
+                        _ => bail!("axis '{n}': a normal draw needs mean and sd"),
+                    },
+                    _ if self.mean.is_some() || self.sd.is_some() => {
+                        bail!("axis '{n}': mean and sd belong to a normal draw")
+                    }
+                    _ => {}
+                }
+                AxisKind::Random {
+                    draw,
+                    low,
+                    high,
+                    mean: self.mean,
+                    sd: self.sd,
+                    samples,
+                    seed: self.seed.unwrap_or(0),
+                }
+            }
+        };
+        Ok(Axis {
+            name: self.name,
+            also: self.also,
+            kind,
+        })
+    }
+}
+
+/// FNV-1a of a name: a stable number for it, whatever the axis order.
+fn name_hash(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// SplitMix64's finaliser: neighbouring seeds give unrelated streams.
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Axis {
+    /// Sample `k` of a random axis.
+    fn draw(&self, k: u64) -> f64 {
+        let AxisKind::Random {
+            draw,
+            low,
+            high,
+            mean,
+            sd,
+            seed,
+            ..
+        } = self.kind
+        else {
+            unreachable!("only random axes draw")
+        };
+        let s = mix(mix(mix(seed) ^ k) ^ name_hash(&self.name));
+        let mut rng = ChaCha8Rng::seed_from_u64(s);
+        match draw {
+            Draw::Uniform => low + (high - low) * rng.random::<f64>(),
+            Draw::LogUniform => (low.ln() + (high.ln() - low.ln()) * rng.random::<f64>()).exp(),
+            Draw::Normal => {
+                let normal = rand_distr::Normal::new(mean.unwrap_or(0.0), sd.unwrap_or(1.0))
+                    .expect("sd checked positive");
+                // Truncation by redrawing; a band far out in the tail ends at its nearer bound.
+                for _ in 0..10_000 {
+                    let x: f64 = rng.sample(normal);
+                    if (low..=high).contains(&x) {
+                        return x;
+                    }
+                }
+                mean.unwrap_or(0.0).clamp(low, high)
+            }
+        }
+    }
+}
+
+/// The value at a dotted path of a configuration tree (array elements by number).
+fn slot<'a>(tree: &'a mut Value, path: &str) -> Result<&'a mut Value, String> {
+    let mut at = tree;
+    let mut walked = String::new();
+    for seg in path.split('.') {
+        let here = if walked.is_empty() {
+            "the configuration".to_owned()
+        } else {
+            format!("'{walked}'")
+        };
+        at = match at {
+            Value::Object(map) => {
+                let known: Vec<String> = map.keys().cloned().collect();
+                map.get_mut(seg).ok_or_else(|| {
+                    format!("{here} has no '{seg}' (it has: {})", known.join(", "))
+                })?
+            }
+            Value::Array(items) => {
+                let len = items.len();
+                seg.parse::<usize>()
+                    .ok()
+                    .and_then(|i| items.get_mut(i))
+                    .ok_or_else(|| {
+                        format!("{here} is a list of {len}: '{seg}' is not an index into it")
+                    })?
+            }
+            _ => return Err(format!("{here} is a single value: it has no '{seg}'")),
+        };
+        if !walked.is_empty() {
+            walked.push('.');
+        }
+        walked.push_str(seg);
+    }
+    Ok(at)
+}
+
+/// A run's configurations as one tree: the controller's settings at the top, the plant's
+/// under `plant`. Every field is there, unset options as null.
+fn tree_of(plan: &RunPlan) -> Value {
+    let mut tree = serde_json::to_value(&plan.controller).expect("configurations serialise");
+    let plant = serde_json::to_value(&plan.plant).expect("configurations serialise");
+    tree.as_object_mut()
+        .expect("the controller configuration is a table")
+        .insert("plant".into(), plant);
+    tree
+}
+
+/// `plan` with `params` set, or why that is not a run. `Err(Ok(_))`: a value that does not
+/// fit its setting (the file is wrong); `Err(Err(_))`: a valid setting that makes no valid run.
+fn apply(
+    plan: &RunPlan,
+    axes: &[Axis],
+    params: &[(String, Value)],
+) -> Result<(ControllerConfig, EmulatorConfig), Result<String, String>> {
+    let mut tree = tree_of(plan);
+    for (axis, (_, value)) in axes.iter().zip(params) {
+        for name in std::iter::once(&axis.name).chain(&axis.also) {
+            *slot(&mut tree, name)
+                .map_err(|e| Ok(format!("axis '{name}' names no configuration value: {e}")))? =
+                value.clone();
+        }
+    }
+    let plant = tree
+        .as_object_mut()
+        .and_then(|t| t.remove("plant"))
+        .expect("the tree has its plant");
+    let names = || params.iter().map(|p| p.0.as_str()).collect::<Vec<_>>().join(", ");
+    let cc: ControllerConfig = serde_json::from_value(tree)
+        .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
+    let mut p: EmulatorConfig = serde_json::from_value(plant)
+        .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
+    cc.validate().map_err(|e| Err(e.to_string()))?;
+    if axes
+        .iter()
+        .flat_map(|a| std::iter::once(&a.name).chain(&a.also))
+        .any(|n| MOTION.iter().any(|m| n == m || n.starts_with(&format!("{m}."))))
+    {
+        cc.check_motion()
+            .map_err(|e| Err(format!("trajectory rejected by the kinematic guard: {e}")))?;
+    }
+    // What `hil run` derives, derived again from the values set.
+    p.mode = cc.mode;
+    p.period_ms = cc.period_ms;
+    p.initial_angles_rad = cc.start_angles().map_err(|e| Err(e.to_string()))?;
+    p.validate().map_err(|e| Err(format!("plant: {e}")))?;
+    Ok((cc, p))
+}
+
+/// Read and resolve a campaign file; every error is one line (bad input).
+pub fn load(path: &Path) -> Result<Campaign> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow!("cannot read campaign {}: {e}", path.display()))?;
+    let file: CampaignFile = toml::from_str(&text).map_err(|e| {
+        let line = e.span().map(|s| text[..s.start].lines().count().max(1));
+        anyhow!(
+            "bad campaign {}{}: {}",
+            path.display(),
+            line.map_or(String::new(), |l| format!(" line {l}")),
+            e.message()
+        )
+    })?;
+    let name = file
+        .name
+        .clone()
+        .or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .unwrap_or_else(|| "campaign".into());
+    if !(file.t0_s.is_finite() && file.t0_s >= 0.0) {
+        bail!("t0_s must be zero or positive, got {}", file.t0_s);
+    }
+    // A scenario file is relative to the campaign file; a built-in name is itself.
+    let scenario_arg = if scenario::BUILTIN.iter().any(|b| b.name == file.scenario) {
+        file.scenario.clone()
+    } else {
+        let p = PathBuf::from(&file.scenario);
+        let p = if p.is_absolute() {
+            p
+        } else {
+            path.parent().unwrap_or(Path::new(".")).join(p)
+        };
+        p.to_string_lossy().into_owned()
+    };
+    let overrides = Overrides {
+        laws: file.laws.clone(),
+        duration_s: file.duration_s,
+        mode: Some(controller::config::Mode::Lockstep),
+    };
+    let sc = scenario::load(&scenario_arg, &overrides)?;
+    let mut cases: Vec<String> = vec![];
+    for r in &sc.runs {
+        if !cases.contains(&r.case) {
+            cases.push(r.case.clone());
+        }
+    }
+    let laws = sc.source.laws.clone();
+    let mut base = sc.runs;
+    if let Some(wanted) = &file.cases {
+        if wanted.is_empty() {
+            bail!("cases is empty");
+        }
+        for c in wanted {
+            if !cases.contains(c) {
+                bail!(
+                    "case '{c}' is not in scenario {} (it has: {})",
+                    sc.name,
+                    cases.join(", ")
+                );
+            }
+        }
+        base.retain(|r| wanted.contains(&r.case));
+        base.sort_by_key(|r| wanted.iter().position(|c| *c == r.case));
+        cases = wanted.clone();
+    }
+    let mut axes: Vec<Axis> = vec![];
+    for a in file.axes {
+        let axis = a.resolve()?;
+        let names = |a: &Axis| -> Vec<String> {
+            std::iter::once(a.name.clone()).chain(a.also.iter().cloned()).collect()
+        };
+        for n in names(&axis) {
+            if axes.iter().any(|b| names(b).contains(&n)) {
+                bail!("axis '{n}' is given twice");
+            }
+            if let Some((_, instead)) = DERIVED
+                .iter()
+                .find(|(d, _)| n == *d || n.starts_with(&format!("{d}.")))
+            {
+                bail!("axis '{n}' cannot be varied: a run derives it from {instead}");
+            }
+        }
+        axes.push(axis);
+    }
+    let mut samples = None;
+    for a in &axes {
+        if let AxisKind::Random { samples: n, .. } = a.kind {
+            match samples {
+                None => samples = Some((n, a.name.clone())),
+                Some((m, ref first)) if m != n => bail!(
+                    "random axes share their samples: '{first}' has {m}, '{}' has {n}",
+                    a.name
+                ),
+                _ => {}
+            }
+        }
+    }
+    let grid_sizes = axes
+        .iter()
+        .map(|a| match &a.kind {
+            AxisKind::Grid { values } => values.len() as u64,
+            AxisKind::Random { .. } => 1,
+        })
+        .collect();
+    let campaign = Campaign {
+        name,
+        text,
+        t0_s: file.t0_s,
+        keep_logs: file.keep_logs,
+        axes,
+        laws,
+        cases,
+        base,
+        grid_sizes,
+        samples: samples.map_or(1, |s| s.0),
+    };
+    // Every axis must name a value of every run, and its values must fit it.
+    let params = campaign.params(0);
+    for plan in &campaign.base {
+        if let Err(Ok(e)) = apply(plan, &campaign.axes, &params) {
+            bail!("case '{}': {e}", plan.case);
+        }
+    }
+    Ok(campaign)
+}
+
+impl Campaign {
+    pub fn n_points(&self) -> u64 {
+        self.grid_sizes.iter().product::<u64>() * self.samples
+    }
+
+    /// Runs per point: cases × laws.
+    fn per_point(&self) -> u64 {
+        self.base.len() as u64
+    }
+
+    pub fn total(&self) -> u64 {
+        self.n_points() * self.per_point()
+    }
+
+    /// Every axis's value at `point`.
+    pub fn params(&self, point: u64) -> Vec<(String, Value)> {
+        let k = point % self.samples;
+        let mut rest = point / self.samples;
+        let mut idx = vec![0; self.axes.len()];
+        for i in (0..self.axes.len()).rev() {
+            idx[i] = rest % self.grid_sizes[i];
+            rest /= self.grid_sizes[i];
+        }
+        self.axes
+            .iter()
+            .zip(idx)
+            .map(|(a, i)| {
+                let v = match &a.kind {
+                    AxisKind::Grid { values } => values[i as usize].clone(),
+                    AxisKind::Random { .. } => Value::from(a.draw(k)),
+                };
+                (a.name.clone(), v)
+            })
+            .collect()
+    }
+
+    /// Run `index` (below [`Self::total`]), rebuilt from the index alone.
+    pub fn run(&self, index: u64) -> RunSpec {
+        let point = index / self.per_point();
+        let plan = &self.base[(index % self.per_point()) as usize];
+        let params = self.params(point);
+        RunSpec {
+            index,
+            point,
+            law: plan.law,
+            case: plan.case.clone(),
+            plan: apply(plan, &self.axes, &params).map_err(|e| e.unwrap_or_else(|e| e)),
+            params,
+        }
+    }
+
+    /// What the manifest records of the campaign.
+    pub fn manifest(&self) -> Value {
+        serde_json::json!({
+            "name": self.name,
+            "file": self.text,
+            "axes": self.axes,
+            "laws": self.laws.iter().map(|l| l.label()).collect::<Vec<_>>(),
+            "cases": self.cases,
+            "points": self.n_points(),
+            "total_runs": self.total(),
+            "t0_s": self.t0_s,
+            "keep_logs": self.keep_logs,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn campaign(text: &str) -> Result<Campaign> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, text).unwrap();
+        load(&p)
+    }
+
+    #[test]
+    fn runs_are_the_product_of_grids_and_zipped_draws_with_cases_and_laws() {
+        let c = campaign(
+            r#"
+scenario = "sim-4.1"
+laws = ["smc", "hsf-smc"]
+[[axes]]
+name = "plant.axis1.km"
+values = [1.2, 1.5, 1.8]
+[[axes]]
+name = "plant.axis2.tm"
+draw = "uniform"
+low = 0.02
+high = 0.03
+samples = 4
+seed = 7
+[[axes]]
+name = "gains.hsf.c1"
+draw = "normal"
+mean = 6.5
+sd = 1.0
+low = 5.0
+high = 8.0
+samples = 4
+"#,
+        )
+        .unwrap();
+        // 3 grid values × 4 zipped samples, × 2 cases × 2 laws.
+        assert_eq!(c.n_points(), 12);
+        assert_eq!(c.total(), 48);
+        let r = c.run((5 * 2 + 1) * 2 + 1);
+        assert_eq!((r.point, r.case.as_str(), r.law), (5, "case3", LawKind::HSF_SMC));
+        // Point 5 = grid value 1 (the slow axis), sample 1.
+        assert_eq!(r.params[0].1, Value::from(1.5));
+        let (cc, plant) = r.plan.unwrap();
+        assert_eq!(plant.axis1.km, Some(1.5));
+        assert_eq!(Some(cc.gains.hsf.c1), r.params[2].1.as_f64());
+        // Sample 1 again at another grid point: the same draws.
+        assert_eq!(c.params(9)[1..], c.params(5)[1..]);
+        assert_ne!(c.params(4)[1], c.params(5)[1]);
+        for p in 0..12 {
+            let tm = c.params(p)[1].1.as_f64().unwrap();
+            let c1 = c.params(p)[2].1.as_f64().unwrap();
+            assert!((0.02..0.03).contains(&tm) && (5.0..=8.0).contains(&c1));
+        }
+    }
+
+    #[test]
+    fn bad_files_say_what_is_wrong() {
+        let err = |t: &str| campaign(t).unwrap_err().to_string();
+        assert!(err("scenario = \"case3\"\nbogus = 1\n").contains("unknown field `bogus`"));
+        let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.axis1.km\"\ndraw = \"uniform\"\nlow = 2.0\nhigh = 1.0\nsamples = 3\n");
+        assert!(e.contains("low (2) must be below high (1)"), "{e}");
+        let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.axis1.km\"\ndraw = \"uniform\"\nlow = 1.0\nhigh = 2.0\nsamples = 0\n");
+        assert!(e.contains("samples must be at least 1, got 0"), "{e}");
+        let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.axis1.kmm\"\nvalues = [1.0]\n");
+        assert!(e.contains("axis 'plant.axis1.kmm' names no configuration value"), "{e}");
+        assert!(e.contains("'plant.axis1' has no 'kmm'"), "{e}");
+        let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.period_ms\"\nvalues = [2.0]\n");
+        assert!(e.contains("derives it from period_ms"), "{e}");
+    }
+
+    #[test]
+    fn the_case3_pulse_and_the_period_are_reachable() {
+        let c = campaign(
+            "scenario = \"case3\"\nlaws = [\"smc\"]\n[[axes]]\nname = \"plant.disturbances.0.volts\"\nvalues = [0.5]\n[[axes]]\nname = \"period_ms\"\nvalues = [2.0]\n",
+        )
+        .unwrap();
+        let (cc, plant) = c.run(0).plan.unwrap();
+        assert_eq!(cc.period_ms, 2.0);
+        assert_eq!(plant.period_ms, 2.0, "the plant follows the controller's period");
+        assert!(matches!(
+            plant.disturbances[0].disturbance,
+            plant_emulator::disturbance::Disturbance::Impulse { volts, .. } if volts == 0.5
+        ));
+    }
+}

@@ -1,0 +1,208 @@
+//! `hil campaign`: a scenario over a grid or a Monte-Carlo draw of its configuration, on every
+//! core; `collect` merges shards; `report` sums a campaign up.
+
+use super::Failed;
+use crate::campaign::exec::{self, ExecOptions};
+use crate::campaign::{rows, spec};
+use anyhow::{anyhow, bail, Context, Result};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Option<Sub>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(clap::Subcommand)]
+enum Sub {
+    /// Run a campaign file (the same as `hil campaign FILE`).
+    Run(RunArgs),
+    /// Merge the shard files of a campaign directory into rows.jsonl and rows.csv.
+    Collect { dir: PathBuf },
+    /// Tables and plots of a campaign directory.
+    Report {
+        dir: PathBuf,
+        /// Where the plots go.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The campaign file (TOML).
+    #[arg(required = true)]
+    file: Option<PathBuf>,
+    /// List the runs and their count; run nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// The campaign directory (default: campaigns/<campaign name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Runs at a time (default: one per core).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    jobs: Option<u64>,
+    /// Run each one as `hil run` does: the controller and the plant emulator as two processes.
+    #[arg(long)]
+    two_process: bool,
+    /// Only the runs i with i % N == K, as K/N; N alone takes K from SLURM_ARRAY_TASK_ID or
+    /// JOB_COMPLETION_INDEX.
+    #[arg(long)]
+    shard: Option<String>,
+    /// No progress bar or progress lines.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+pub fn run(args: Args) -> Result<i32> {
+    match args.command {
+        Some(Sub::Run(r)) => run_campaign(r),
+        Some(Sub::Collect { dir }) => collect(&dir),
+        Some(Sub::Report { dir, out }) => report(&dir, out.as_deref()),
+        None => run_campaign(args.run),
+    }
+}
+
+/// `K/N`, or `N` with K from the batch system's task index.
+fn parse_shard(text: &str) -> Result<(u64, u64)> {
+    let number = |s: &str, what: &str| -> Result<u64> {
+        s.trim()
+            .parse()
+            .map_err(|_| anyhow!("--shard {text}: {what} '{s}' is not a whole number"))
+    };
+    let (k, n) = match text.split_once('/') {
+        Some((k, n)) => (number(k, "K")?, number(n, "N")?),
+        None => {
+            let n = number(text, "N")?;
+            let (var, k) = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
+                .iter()
+                .find_map(|v| std::env::var(v).ok().map(|k| (*v, k)))
+                .ok_or_else(|| anyhow!("--shard {text}: no task index: give K/N, or set SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX"))?;
+            let k = k
+                .trim()
+                .parse()
+                .map_err(|_| anyhow!("--shard {text}: {var}='{k}' is not a whole number"))?;
+            (k, n)
+        }
+    };
+    if n == 0 || k >= n {
+        bail!("--shard {text}: K must be below N and N at least 1, got {k}/{n}");
+    }
+    Ok((k, n))
+}
+
+fn run_campaign(args: RunArgs) -> Result<i32> {
+    let file = args.file.expect("clap requires the file");
+    let c = spec::load(&file)?;
+    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
+    if args.dry_run {
+        dry_run(&c, shard);
+        return Ok(0);
+    }
+    let dir = args
+        .out
+        .unwrap_or_else(|| Path::new("campaigns").join(safe_name(&c.name)));
+    let jobs = args.jobs.map_or_else(
+        || std::thread::available_parallelism().map_or(1, |n| n.get()),
+        |j| j as usize,
+    );
+    exec::run(
+        &c,
+        &ExecOptions {
+            dir,
+            jobs,
+            two_process: args.two_process,
+            shard,
+            progress: !args.no_progress,
+        },
+    )
+}
+
+/// A name fit for a directory.
+fn safe_name(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '-' | '.' | '_') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>) {
+    let mut n = 0u64;
+    for index in (0..c.total()).filter(|i| shard.is_none_or(|(k, m)| i % m == k)) {
+        let r = c.run(index);
+        let params: Vec<String> = r.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        let bad = r.plan.err().map_or(String::new(), |e| format!("  (error: {e})"));
+        println!(
+            "{index:>7}  {:<10} {:<8} {}{bad}",
+            r.law.label(),
+            r.case,
+            params.join(" ")
+        );
+        n += 1;
+    }
+    println!(
+        "{n} run(s){}: {} point(s) x {} case(s) x {} law(s)",
+        shard.map_or(String::new(), |(k, m)| format!(" in shard {k}/{m} of {}", c.total())),
+        c.n_points(),
+        c.cases.len(),
+        c.laws.len()
+    );
+}
+
+/// `hil campaign collect DIR`.
+fn collect(dir: &Path) -> Result<i32> {
+    let manifest_path = dir.join("campaign.json");
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&manifest_path)
+            .with_context(|| format!("{} is not a campaign directory (no campaign.json)", dir.display()))?,
+    )
+    .with_context(|| format!("{} is not a campaign manifest", manifest_path.display()))?;
+    let total = manifest["total_runs"]
+        .as_u64()
+        .ok_or_else(|| anyhow!("{} has no total_runs", manifest_path.display()))?;
+    let params: Vec<String> = manifest["axes"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x["name"].as_str().map(str::to_owned)).collect())
+        .unwrap_or_default();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("rows-shard-") && n.ends_with(".jsonl"))
+        })
+        .collect();
+    files.sort();
+    let shards = files.len();
+    let whole = exec::rows_file(dir, None);
+    if whole.exists() {
+        files.push(whole.clone());
+    }
+    rows::merge(
+        &files,
+        total,
+        &whole,
+        &dir.join("rows.csv"),
+        &exec::csv_layout_of(params),
+    )
+    .map_err(|e| Failed(e.context(format!("cannot collect {}", dir.display()))))?;
+    eprintln!(
+        "hil campaign collect: {total} rows from {shards} shard file(s) into {} and rows.csv",
+        whole.display()
+    );
+    Ok(0)
+}
+
+/// `hil campaign report DIR`: not built yet.
+fn report(_dir: &Path, _out: Option<&Path>) -> Result<i32> {
+    eprintln!("campaign report: not built yet");
+    Ok(super::BAD_INPUT)
+}
