@@ -13,11 +13,11 @@ use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
-use std::path::Path;
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
 use protocol::EStopReason;
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -339,7 +339,11 @@ fn send_all(bus: &mut dyn CanBus, fx: &mut Effects) -> Result<(), bus::BusError>
 }
 
 /// Send what the node produced and log its events.
-fn flush(bus: &mut dyn CanBus, fx: &mut Effects, log: Option<&ControllerLog>) -> Result<(), bus::BusError> {
+fn flush(
+    bus: &mut dyn CanBus,
+    fx: &mut Effects,
+    log: Option<&ControllerLog>,
+) -> Result<(), bus::BusError> {
     send_all(bus, fx)?;
     log_events(fx, log);
     Ok(())

@@ -74,9 +74,9 @@ laws = ["smc", "hsf-smc"]
 name = "plant.axis1.km"
 values = [1.2, 1.53, 1.8]
 [[axes]]
-name = "plant.disturbances.0.volts"
-from = 0.0
-to = 0.4
+name = "plant.axis2.tm"
+from = 0.02
+to = 0.04
 steps = 5
 [[axes]]
 name = "plant.axis2.coulomb_v"
@@ -88,7 +88,11 @@ seed = 3
 "#,
     );
     let out = hil(&["campaign", "run", &file, "--dry-run"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     // 3 × 5 grid points, each with the 4 zipped samples; sim-4.1 has cases 2 and 3.
     let total = 3 * 5 * 4 * 2 * 2;
@@ -100,7 +104,9 @@ seed = 3
     // Index (point · 2 + case) · 2 + law: run 7 is point 1, case3, HSF-SMC.
     let seventh = text.lines().nth(7).unwrap();
     assert!(
-        seventh.trim_start().starts_with("7  HSF-SMC    case3    plant.axis1.km=1.2 plant.disturbances.0.volts=0.0"),
+        seventh.trim_start().starts_with(
+            "7  HSF-SMC    case3    plant.axis1.km=1.2 plant.axis2.tm=0.02 plant.axis2.coulomb_v="
+        ),
         "{seventh}"
     );
 }
@@ -117,17 +123,33 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
     );
     let out_dir = dir.path().join("c");
     let out = hil(&["campaign", &file, "--out", out_dir.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let row = &rows(&out_dir.join("rows.jsonl"))[0];
     let kept = out_dir.join(row["log"].as_str().expect("the log is kept"));
 
     let runs = dir.path().join("runs");
     let bus = test_bus("campaign-eq");
     let out = hil(&[
-        "run", "case3", "--laws", "smc", "--duration", "5", "--bus", &bus, "--out",
+        "run",
+        "case3",
+        "--laws",
+        "smc",
+        "--duration",
+        "5",
+        "--bus",
+        &bus,
+        "--out",
         runs.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let two = run_dir(&runs, "case3", &out).join("case3-smc/controller.mcap");
 
     let commands = |p: &Path| -> Vec<Vec<u8>> {
@@ -143,7 +165,11 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
 
     let report = |p: &Path, t0: &str| -> Value {
         let out = hil(&["report", "--json", "--t0", t0, p.to_str().unwrap()]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_slice(&out.stdout).unwrap()
     };
     // The kept log reads back to the row's figures exactly.
@@ -156,11 +182,15 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
         o.remove("timing");
         o.remove("bus_load");
         let frames = o["frames"].as_object_mut().unwrap();
-        frames.retain(|k, _| k != "received.HEARTBEAT" && !k.starts_with("transport."));
+        frames.retain(|k, _| k != "received.HEARTBEAT_DAQ" && !k.starts_with("transport."));
         m
     };
     for (t0, key) in [("0", "metrics"), ("3", "metrics_after_t0")] {
-        assert_eq!(control(report(&two, t0)), control(row[key].clone()), "{key}");
+        assert_eq!(
+            control(report(&two, t0)),
+            control(row[key].clone()),
+            "{key}"
+        );
     }
     assert_eq!(row["outcome"], "converged", "{row}");
 }
@@ -185,10 +215,21 @@ seed = 11
 const TOTAL: usize = 2 * 3 * 30;
 
 fn campaign(file: &str, dir: &Path, extra: &[&str]) {
-    let mut args = vec!["campaign", file, "--out", dir.to_str().unwrap(), "--jobs", "2"];
+    let mut args = vec![
+        "campaign",
+        file,
+        "--out",
+        dir.to_str().unwrap(),
+        "--jobs",
+        "2",
+    ];
     args.extend(extra);
     let out = hil(&args);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -199,17 +240,30 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
     campaign(&file, &whole, &[]);
     let reference = rows(&whole.join("rows.jsonl"));
     assert_eq!(reference.len(), TOTAL);
-    let indices: Vec<u64> = reference.iter().map(|r| r["index"].as_u64().unwrap()).collect();
+    let indices: Vec<u64> = reference
+        .iter()
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
     assert_eq!(indices, (0..TOTAL as u64).collect::<Vec<_>>());
     assert_eq!(
-        std::fs::read_to_string(whole.join("rows.csv")).unwrap().lines().count(),
+        std::fs::read_to_string(whole.join("rows.csv"))
+            .unwrap()
+            .lines()
+            .count(),
         TOTAL + 1
     );
 
     // Killed with SIGKILL once some rows are in, then run again.
     let killed = dir.path().join("killed");
     let mut child = Command::new(hil_tests::binary("hil"))
-        .args(["campaign", &file, "--out", killed.to_str().unwrap(), "--jobs", "2"])
+        .args([
+            "campaign",
+            &file,
+            "--out",
+            killed.to_str().unwrap(),
+            "--jobs",
+            "2",
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -220,15 +274,25 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
         if n >= 10 {
             break;
         }
-        assert!(child.try_wait().unwrap().is_none(), "the campaign ended before 10 rows");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the campaign ended before 10 rows"
+        );
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
     child.kill().unwrap();
     child.wait().unwrap();
     let before = std::fs::read_to_string(&rows_path).unwrap().lines().count();
-    assert!(before < TOTAL, "the kill came after the end: nothing was left to restart");
+    assert!(
+        before < TOTAL,
+        "the kill came after the end: nothing was left to restart"
+    );
     campaign(&file, &killed, &[]);
-    assert_eq!(rows(&rows_path), reference, "complete, unique and the same rows");
+    assert_eq!(
+        rows(&rows_path),
+        reference,
+        "complete, unique and the same rows"
+    );
 
     // The same campaign in two shards, collected.
     let sharded = dir.path().join("sharded");
@@ -236,26 +300,58 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
     let out = hil(&["campaign", "collect", sharded.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(1), "shard 1 is missing");
     let err = last_line(&out.stderr);
-    assert!(err.contains(&format!("{} of {TOTAL} runs missing: 1, 3, 5", TOTAL / 2)), "{err}");
+    assert!(
+        err.contains(&format!("{} of {TOTAL} runs missing: 1, 3, 5", TOTAL / 2)),
+        "{err}"
+    );
     let out = Command::new(hil_tests::binary("hil"))
-        .args(["campaign", &file, "--out", sharded.to_str().unwrap(), "--jobs", "2", "--shard", "2"])
+        .args([
+            "campaign",
+            &file,
+            "--out",
+            sharded.to_str().unwrap(),
+            "--jobs",
+            "2",
+            "--shard",
+            "2",
+        ])
         .env("SLURM_ARRAY_TASK_ID", "1")
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(sharded.join("rows-shard-1-of-2.jsonl").exists());
     let out = hil(&["campaign", "collect", sharded.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let collected = std::fs::read_to_string(sharded.join("rows.jsonl")).unwrap();
     let order: Vec<u64> = collected
         .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap()["index"].as_u64().unwrap())
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["index"]
+                .as_u64()
+                .unwrap()
+        })
         .collect();
-    assert_eq!(order, (0..TOTAL as u64).collect::<Vec<_>>(), "sorted by index");
+    assert_eq!(
+        order,
+        (0..TOTAL as u64).collect::<Vec<_>>(),
+        "sorted by index"
+    );
     assert_eq!(rows(&sharded.join("rows.jsonl")), reference);
 
     // Another campaign into the same directory is refused.
-    let other = write(dir.path(), "other.toml", &MONTE_CARLO.replace("seed = 11", "seed = 12"));
+    let other = write(
+        dir.path(),
+        "other.toml",
+        &MONTE_CARLO.replace("seed = 11", "seed = 12"),
+    );
     let out = hil(&["campaign", &other, "--out", whole.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(last_line(&out.stderr).contains("holds another campaign (restart)"));

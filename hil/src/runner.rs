@@ -301,13 +301,13 @@ pub async fn run_one(
     let cr = if show_progress { "\r" } else { "" };
     if !quiet {
         eprintln!(
-        "{cr}  {label:<40} {} in {wall_s:.2} s",
-        if controller.succeeded() && plant.succeeded() && !plant_hung {
-            "done"
-        } else {
-            "STOPPED"
-        }
-    );
+            "{cr}  {label:<40} {} in {wall_s:.2} s",
+            if controller.succeeded() && plant.succeeded() && !plant_hung {
+                "done"
+            } else {
+                "STOPPED"
+            }
+        );
     }
     let (metrics, analysis_error) =
         match analyse_controller_log(&dir.join("controller.mcap"), 0.0, 1e6) {

@@ -67,7 +67,12 @@ impl Traffic {
                 data: frame.data().to_vec(),
                 transmitted,
             };
-            if let Err(e) = log.shared().lock().expect("log lock").write(*channel, now, &rec) {
+            if let Err(e) = log
+                .shared()
+                .lock()
+                .expect("log lock")
+                .write(*channel, now, &rec)
+            {
                 tracing::error!("cannot log a frame: {e}");
             }
         }
@@ -150,7 +155,10 @@ pub fn simulate(
         }
     }
     let summary = ctl.summary();
-    let outcome = ctl.outcome().cloned().expect("the loop ends when the node is done");
+    let outcome = ctl
+        .outcome()
+        .cloned()
+        .expect("the loop ends when the node is done");
     if let Some((l, _)) = &traffic.log {
         fx.events.iter().for_each(|e| l.event(e));
         l.finish(&summary)?;

@@ -165,7 +165,13 @@ fn in_process(
     };
     let whole = run_metrics(&run.whole, cc, 0.0, BITRATE);
     let after = run_metrics(&run.after_t0, cc, c.t0_s, BITRATE);
-    Some(row_of(spec, ended, whole, after, start.elapsed().as_secs_f64()))
+    Some(row_of(
+        spec,
+        ended,
+        whole,
+        after,
+        start.elapsed().as_secs_f64(),
+    ))
 }
 
 /// A run as `hil run` does it, in `dir`, on a user-space bus of its own; None when
@@ -234,12 +240,10 @@ fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<R
         let tmp = opts.dir.join(format!(".tmp/run-{index}"));
         let run_dir = if keep { &dir } else { &tmp };
         let mut row = two_process(c, &spec, run_dir)?;
-        let kept = keep
-            || c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged;
+        let kept = keep || c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged;
         if kept && !keep {
             let _ = std::fs::remove_dir_all(&dir);
-            std::fs::create_dir_all(dir.parent().expect("logs/ is under the campaign"))
-                .ok()?;
+            std::fs::create_dir_all(dir.parent().expect("logs/ is under the campaign")).ok()?;
             std::fs::rename(&tmp, &dir).ok()?;
         }
         let _ = std::fs::remove_dir_all(&tmp);
@@ -257,7 +261,12 @@ fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<R
     };
     if keep {
         std::fs::create_dir_all(&dir).ok()?;
-        return with_log(in_process(c, &spec, Some(&dir.join("controller.mcap")), &stop));
+        return with_log(in_process(
+            c,
+            &spec,
+            Some(&dir.join("controller.mcap")),
+            &stop,
+        ));
     }
     let row = in_process(c, &spec, None, &stop)?;
     if c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged {
@@ -310,8 +319,10 @@ impl Progress {
 
     fn ran(&self, outcome: RunOutcome) {
         let done = self.done.fetch_add(1, Ordering::SeqCst) + 1;
-        let failed = self.failed.fetch_add(u64::from(outcome != RunOutcome::Converged), Ordering::SeqCst)
-            + u64::from(outcome != RunOutcome::Converged);
+        let failed = self.failed.fetch_add(
+            u64::from(outcome != RunOutcome::Converged),
+            Ordering::SeqCst,
+        ) + u64::from(outcome != RunOutcome::Converged);
         if let Some(b) = &self.bar {
             b.set_message(format!("{failed} failed"));
             b.inc(1);
@@ -344,9 +355,13 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     let mut done = vec![false; total as usize];
     let mut already = 0u64;
     scan_rows(&rows_path, |row, _| {
-        let slot = done
-            .get_mut(row.index as usize)
-            .ok_or_else(|| anyhow!("{}: run {} is beyond this campaign's {total}", rows_path.display(), row.index))?;
+        let slot = done.get_mut(row.index as usize).ok_or_else(|| {
+            anyhow!(
+                "{}: run {} is beyond this campaign's {total}",
+                rows_path.display(),
+                row.index
+            )
+        })?;
         already += u64::from(!*slot);
         *slot = true;
         Ok(())
@@ -359,7 +374,10 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     let writer = Mutex::new(RowWriter::open(
         &rows_path,
         opts.shard.is_none().then(|| {
-            (csv.as_path(), csv_layout_of(c.axes.iter().map(|a| a.name.clone()).collect()))
+            (
+                csv.as_path(),
+                csv_layout_of(c.axes.iter().map(|a| a.name.clone()).collect()),
+            )
         }),
     )?);
     let mine = total / opts.shard.map_or(1, |s| s.1);
@@ -367,10 +385,23 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
         "hil campaign: {} — {} of {} runs to go{}{}, {} in {}, on {} thread(s)",
         c.name,
         pending.len(),
-        if opts.shard.is_some() { mine.max(pending.len() as u64) } else { total },
-        opts.shard.map_or(String::new(), |(k, n)| format!(" in shard {k}/{n}")),
-        if already > 0 { format!(" ({already} done before)") } else { String::new() },
-        if opts.two_process { "two processes each" } else { "in-process" },
+        if opts.shard.is_some() {
+            mine.max(pending.len() as u64)
+        } else {
+            total
+        },
+        opts.shard
+            .map_or(String::new(), |(k, n)| format!(" in shard {k}/{n}")),
+        if already > 0 {
+            format!(" ({already} done before)")
+        } else {
+            String::new()
+        },
+        if opts.two_process {
+            "two processes each"
+        } else {
+            "in-process"
+        },
         opts.dir.display(),
         opts.jobs
     );
@@ -405,7 +436,9 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     });
     progress.finish();
     if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(crate::cmd::Failed(e.context(format!("cannot write {}", rows_path.display()))).into());
+        return Err(
+            crate::cmd::Failed(e.context(format!("cannot write {}", rows_path.display()))).into(),
+        );
     }
     let _ = std::fs::remove_dir_all(opts.dir.join(".tmp"));
     let left = pending.len() as u64 - finished.load(Ordering::SeqCst);

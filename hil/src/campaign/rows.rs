@@ -139,7 +139,11 @@ impl CsvLayout {
             .collect();
         cols.extend(self.params.iter().map(|p| csv_field(p)));
         for part in ["whole", "after_t0"] {
-            cols.extend(self.metrics.iter().map(|m| csv_field(&format!("{part}.{m}"))));
+            cols.extend(
+                self.metrics
+                    .iter()
+                    .map(|m| csv_field(&format!("{part}.{m}"))),
+            );
         }
         cols.push("wall_s".into());
         cols.join(",") + "\n"
@@ -193,9 +197,8 @@ pub fn scan_rows(path: &Path, mut visit: impl FnMut(Row, u64) -> Result<()>) -> 
             file.set_len(offset)?;
             break;
         }
-        let row: Row = serde_json::from_str(&line).map_err(|e| {
-            anyhow!("{} line {}: not a campaign row: {e}", path.display(), n + 1)
-        })?;
+        let row: Row = serde_json::from_str(&line)
+            .map_err(|e| anyhow!("{} line {}: not a campaign row: {e}", path.display(), n + 1))?;
         visit(row, offset)?;
         offset += read;
         n += 1;
@@ -217,10 +220,13 @@ impl RowWriter {
         let csv = match csv {
             Some((path, layout)) => {
                 let mut w = BufWriter::new(
-                    File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+                    File::create(path)
+                        .with_context(|| format!("cannot create {}", path.display()))?,
                 );
                 w.write_all(layout.header().as_bytes())?;
-                scan_rows(jsonl, |row, _| Ok(w.write_all(layout.line(&row).as_bytes())?))?;
+                scan_rows(jsonl, |row, _| {
+                    Ok(w.write_all(layout.line(&row).as_bytes())?)
+                })?;
                 let file = w.into_inner().map_err(|e| e.into_error())?;
                 Some((file, layout))
             }
@@ -296,9 +302,13 @@ pub fn merge(
     let mut at: Vec<Option<(usize, u64)>> = vec![None; total as usize];
     for (f, path) in files.iter().enumerate() {
         scan_rows(path, |row, offset| {
-            let slot = at
-                .get_mut(row.index as usize)
-                .ok_or_else(|| anyhow!("{}: run {} is beyond the campaign's {total} runs", path.display(), row.index))?;
+            let slot = at.get_mut(row.index as usize).ok_or_else(|| {
+                anyhow!(
+                    "{}: run {} is beyond the campaign's {total} runs",
+                    path.display(),
+                    row.index
+                )
+            })?;
             // A run done twice (a shard run again) gives the same row: the first is kept.
             slot.get_or_insert((f, offset));
             Ok(())
@@ -350,7 +360,9 @@ mod tests {
             params: serde_json::Map::from_iter([("plant.axis1.km".to_owned(), Value::from(1.5))]),
             outcome: RunOutcome::SafetyStop,
             reason: Some("speed, \"12 rad/s\"".into()),
-            metrics: Some(serde_json::json!({"cycles": 10, "joints": [{"rms_rad": 0.3}, {"rms_rad": 0.4}], "frames": {"sent.SYNC": 10}})),
+            metrics: Some(
+                serde_json::json!({"cycles": 10, "joints": [{"rms_rad": 0.3}, {"rms_rad": 0.4}], "frames": {"sent.SYNC": 10}}),
+            ),
             metrics_after_t0: None,
             log: None,
             wall_s: 0.5,

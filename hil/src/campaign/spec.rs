@@ -164,10 +164,18 @@ impl AxisFile {
         let n = &self.name;
         let grid = self.values.is_some() || self.from.is_some() || self.to.is_some();
         let kind = match (grid, self.draw) {
-            (true, Some(_)) => bail!("axis '{n}': either a grid (values, or from/to/steps) or a draw, not both"),
+            (true, Some(_)) => {
+                bail!("axis '{n}': either a grid (values, or from/to/steps) or a draw, not both")
+            }
             (false, None) => bail!("axis '{n}': give values, from/to/steps or a draw"),
             (true, None) => {
-                if self.low.is_some() || self.high.is_some() || self.mean.is_some() || self.sd.is_some() || self.samples.is_some() || self.seed.is_some() {
+                if self.low.is_some()
+                    || self.high.is_some()
+                    || self.mean.is_some()
+                    || self.sd.is_some()
+                    || self.samples.is_some()
+                    || self.seed.is_some()
+                {
                     bail!("axis '{n}': low, high, mean, sd, samples and seed belong to a draw, not a grid");
                 }
                 let values = match (self.values, self.from, self.to, self.steps) {
@@ -176,7 +184,9 @@ impl AxisFile {
                             bail!("axis '{n}': values is empty");
                         }
                         v.into_iter()
-                            .map(|t| serde_json::to_value(t).map_err(|e| anyhow!("axis '{n}': {e}")))
+                            .map(|t| {
+                                serde_json::to_value(t).map_err(|e| anyhow!("axis '{n}': {e}"))
+                            })
                             .collect::<Result<_>>()?
                     }
                     (None, Some(from), Some(to), Some(steps)) => {
@@ -197,7 +207,9 @@ impl AxisFile {
                             })
                             .collect()
                     }
-                    _ => bail!("axis '{n}': a grid is either values = [...] or all of from, to and steps"),
+                    _ => bail!(
+                        "axis '{n}': a grid is either values = [...] or all of from, to and steps"
+                    ),
                 };
                 AxisKind::Grid { values }
             }
@@ -368,7 +380,13 @@ fn apply(
         .as_object_mut()
         .and_then(|t| t.remove("plant"))
         .expect("the tree has its plant");
-    let names = || params.iter().map(|p| p.0.as_str()).collect::<Vec<_>>().join(", ");
+    let names = || {
+        params
+            .iter()
+            .map(|p| p.0.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     let cc: ControllerConfig = serde_json::from_value(tree)
         .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
     let mut p: EmulatorConfig = serde_json::from_value(plant)
@@ -377,7 +395,11 @@ fn apply(
     if axes
         .iter()
         .flat_map(|a| std::iter::once(&a.name).chain(&a.also))
-        .any(|n| MOTION.iter().any(|m| n == m || n.starts_with(&format!("{m}."))))
+        .any(|n| {
+            MOTION
+                .iter()
+                .any(|m| n == m || n.starts_with(&format!("{m}.")))
+        })
     {
         cc.check_motion()
             .map_err(|e| Err(format!("trajectory rejected by the kinematic guard: {e}")))?;
@@ -458,7 +480,9 @@ pub fn load(path: &Path) -> Result<Campaign> {
     for a in file.axes {
         let axis = a.resolve()?;
         let names = |a: &Axis| -> Vec<String> {
-            std::iter::once(a.name.clone()).chain(a.also.iter().cloned()).collect()
+            std::iter::once(a.name.clone())
+                .chain(a.also.iter().cloned())
+                .collect()
         };
         for n in names(&axis) {
             if axes.iter().any(|b| names(b).contains(&n)) {
@@ -624,7 +648,10 @@ samples = 4
         assert_eq!(c.n_points(), 12);
         assert_eq!(c.total(), 48);
         let r = c.run((5 * 2 + 1) * 2 + 1);
-        assert_eq!((r.point, r.case.as_str(), r.law), (5, "case3", LawKind::HSF_SMC));
+        assert_eq!(
+            (r.point, r.case.as_str(), r.law),
+            (5, "case3", LawKind::HSF_SMC)
+        );
         // Point 5 = grid value 1 (the slow axis), sample 1.
         assert_eq!(r.params[0].1, Value::from(1.5));
         let (cc, plant) = r.plan.unwrap();
@@ -649,7 +676,10 @@ samples = 4
         let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.axis1.km\"\ndraw = \"uniform\"\nlow = 1.0\nhigh = 2.0\nsamples = 0\n");
         assert!(e.contains("samples must be at least 1, got 0"), "{e}");
         let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.axis1.kmm\"\nvalues = [1.0]\n");
-        assert!(e.contains("axis 'plant.axis1.kmm' names no configuration value"), "{e}");
+        assert!(
+            e.contains("axis 'plant.axis1.kmm' names no configuration value"),
+            "{e}"
+        );
         assert!(e.contains("'plant.axis1' has no 'kmm'"), "{e}");
         let e = err("scenario = \"case3\"\n[[axes]]\nname = \"plant.period_ms\"\nvalues = [2.0]\n");
         assert!(e.contains("derives it from period_ms"), "{e}");
@@ -663,7 +693,10 @@ samples = 4
         .unwrap();
         let (cc, plant) = c.run(0).plan.unwrap();
         assert_eq!(cc.period_ms, 2.0);
-        assert_eq!(plant.period_ms, 2.0, "the plant follows the controller's period");
+        assert_eq!(
+            plant.period_ms, 2.0,
+            "the plant follows the controller's period"
+        );
         assert!(matches!(
             plant.disturbances[0].disturbance,
             plant_emulator::disturbance::Disturbance::Impulse { volts, .. } if volts == 0.5

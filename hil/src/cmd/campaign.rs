@@ -139,7 +139,10 @@ fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>) {
     for index in (0..c.total()).filter(|i| shard.is_none_or(|(k, m)| i % m == k)) {
         let r = c.run(index);
         let params: Vec<String> = r.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
-        let bad = r.plan.err().map_or(String::new(), |e| format!("  (error: {e})"));
+        let bad = r
+            .plan
+            .err()
+            .map_or(String::new(), |e| format!("  (error: {e})"));
         println!(
             "{index:>7}  {:<10} {:<8} {}{bad}",
             r.law.label(),
@@ -150,7 +153,10 @@ fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>) {
     }
     println!(
         "{n} run(s){}: {} point(s) x {} case(s) x {} law(s)",
-        shard.map_or(String::new(), |(k, m)| format!(" in shard {k}/{m} of {}", c.total())),
+        shard.map_or(String::new(), |(k, m)| format!(
+            " in shard {k}/{m} of {}",
+            c.total()
+        )),
         c.n_points(),
         c.cases.len(),
         c.laws.len()
@@ -160,17 +166,24 @@ fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>) {
 /// `hil campaign collect DIR`.
 fn collect(dir: &Path) -> Result<i32> {
     let manifest_path = dir.join("campaign.json");
-    let manifest: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&manifest_path)
-            .with_context(|| format!("{} is not a campaign directory (no campaign.json)", dir.display()))?,
-    )
-    .with_context(|| format!("{} is not a campaign manifest", manifest_path.display()))?;
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&manifest_path).with_context(|| {
+            format!(
+                "{} is not a campaign directory (no campaign.json)",
+                dir.display()
+            )
+        })?)
+        .with_context(|| format!("{} is not a campaign manifest", manifest_path.display()))?;
     let total = manifest["total_runs"]
         .as_u64()
         .ok_or_else(|| anyhow!("{} has no total_runs", manifest_path.display()))?;
     let params: Vec<String> = manifest["axes"]
         .as_array()
-        .map(|a| a.iter().filter_map(|x| x["name"].as_str().map(str::to_owned)).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x["name"].as_str().map(str::to_owned))
+                .collect()
+        })
         .unwrap_or_default();
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
