@@ -70,11 +70,13 @@ pub fn csv_layout_of(params: Vec<String>) -> CsvLayout {
 /// there is this campaign's.
 pub fn claim_dir(c: &Campaign, dir: &Path) -> Result<()> {
     let path = dir.join("campaign.json");
-    let manifest = c.manifest();
+    let text = serde_json::to_string_pretty(&c.manifest())? + "\n";
     if path.exists() {
         let there: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path)?)
             .with_context(|| format!("{} is not a campaign manifest", path.display()))?;
-        if there != manifest {
+        // Compared as read back, with the same float parsing on both sides.
+        let here: serde_json::Value = serde_json::from_str(&text)?;
+        if there != here {
             bail!(
                 "{} holds another campaign ({}): give another --out, or remove it",
                 dir.display(),
@@ -86,7 +88,7 @@ pub fn claim_dir(c: &Campaign, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     // Written whole and renamed, so that shards starting together never see half of it.
     let tmp = dir.join(format!(".campaign.json.{}", std::process::id()));
-    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)? + "\n")?;
+    std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, &path)?;
     Ok(())
 }

@@ -379,7 +379,11 @@ mod tests {
         let mut f = OpenOptions::new().append(true).open(&p).unwrap();
         f.write_all(b"{\"index\": 1, \"poi").unwrap();
         let mut seen = vec![];
-        assert_eq!(scan_rows(&p, |r, _| Ok(seen.push(r.index))).unwrap(), 1);
+        let n = scan_rows(&p, |r, _| {
+            seen.push(r.index);
+            Ok(())
+        });
+        assert_eq!((n.unwrap(), seen), (1, vec![0]));
         let mut w = RowWriter::open(&p, None).unwrap();
         w.write(&row(1)).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
