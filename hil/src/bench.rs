@@ -258,6 +258,8 @@ pub enum Section {
     BusLoad,
     /// `hil report` on a long controller log.
     Report,
+    /// A Monte-Carlo campaign of case 3 on every core.
+    Campaign,
 }
 
 #[derive(Debug)]
@@ -265,6 +267,8 @@ pub struct BenchOptions {
     pub bus: String,
     pub realtime_seconds: f64,
     pub report_minutes: f64,
+    /// Runs of the campaign section (the goal is stated for 10 000).
+    pub campaign_runs: u64,
     /// The sections to run; empty runs them all.
     pub only: Vec<Section>,
 }
@@ -304,6 +308,64 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     if want(Section::Report) && opts.report_minutes > 0.0 {
         report_section(opts.report_minutes, dir.path())?;
     }
+    if want(Section::Campaign) && opts.campaign_runs > 0 {
+        campaign_section(opts.campaign_runs, dir.path())?;
+    }
+    Ok(())
+}
+
+/// The campaign of the benchmark: case 3, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn.
+const MONTE_CARLO: &str = include_str!("../../campaigns/monte-carlo-case3.toml");
+/// Its runs as committed.
+const MONTE_CARLO_RUNS: u64 = 10_000;
+
+fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
+    use crate::campaign::{exec, rows, spec};
+    // Fewer runs: fewer samples of the same draws (two laws per sample).
+    let samples = runs.div_ceil(2);
+    let text = MONTE_CARLO.replace(
+        &format!("samples = {}", MONTE_CARLO_RUNS / 2),
+        &format!("samples = {samples}"),
+    );
+    let file = dir.join("monte-carlo-case3.toml");
+    std::fs::write(&file, text)?;
+    let c = spec::load(&file)?;
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let out = dir.join("campaign");
+    let start = Instant::now();
+    exec::run(
+        &c,
+        &exec::ExecOptions {
+            dir: out.clone(),
+            jobs,
+            two_process: false,
+            shard: None,
+            progress: false,
+        },
+    )?;
+    let wall = start.elapsed().as_secs_f64();
+    let mut cycles = 0u64;
+    let n = rows::scan_rows(&exec::rows_file(&out, None), |row, _| {
+        cycles += row
+            .metrics
+            .as_ref()
+            .and_then(|m| m["cycles"].as_u64())
+            .unwrap_or(0);
+        Ok(())
+    })?;
+    println!(
+        "campaign: {n} runs of case 3 (10 s each, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn), in-process on {jobs} thread(s), metrics and rows included: {wall:.1} s wall, {:.0} runs/s, {:.2} M simulated cycles/s{}",
+        n as f64 / wall,
+        cycles as f64 / wall / 1e6,
+        if n < MONTE_CARLO_RUNS {
+            format!(
+                "; {MONTE_CARLO_RUNS} runs at this rate: {:.0} s",
+                wall * MONTE_CARLO_RUNS as f64 / n as f64
+            )
+        } else {
+            String::new()
+        }
+    );
     Ok(())
 }
 

@@ -14,6 +14,9 @@ pub struct Args {
     /// Length of the log the report is timed on, minutes (0 skips it).
     #[arg(long, default_value_t = 10.0)]
     report_minutes: f64,
+    /// Runs of the Monte-Carlo campaign (10 000 is the benchmark; fewer extrapolate).
+    #[arg(long, default_value_t = 10_000)]
+    campaign_runs: u64,
     /// Run only these sections (comma-separated); all of them by default.
     #[arg(long, value_enum, value_delimiter = ',')]
     only: Vec<Section>,
@@ -24,12 +27,14 @@ pub fn run(args: Args) -> Result<i32> {
         bus,
         realtime_seconds,
         report_minutes,
+        campaign_runs,
         only,
     } = args;
     bench::run(&BenchOptions {
         bus,
         realtime_seconds,
         report_minutes,
+        campaign_runs,
         only,
     })?;
     Ok(0)
