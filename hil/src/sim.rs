@@ -112,7 +112,7 @@ pub fn simulate(
     let mut pass = 0u32;
     loop {
         pass = pass.wrapping_add(1);
-        if pass % 4096 == 0 && stop() {
+        if pass % 4096 == 1 && stop() {
             return Ok(None);
         }
         for f in fx.frames.drain(..) {
@@ -177,4 +177,35 @@ pub fn simulate(
         whole,
         after_t0,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lost_feedback_is_waited_for_in_simulated_time_and_every_cycle_is_sampled() {
+        let cc = ControllerConfig {
+            duration_s: 0.1,
+            ..Default::default()
+        };
+        let mut plant = EmulatorConfig::default();
+        plant.faults.drop_feedback_at_cycles = vec![10, 11];
+        // Each lost frame is waited for up to the lock-step timeout, of simulated time.
+        let run = simulate(&cc, &plant, 0.0505, None, &|| false)
+            .unwrap()
+            .unwrap();
+        assert_eq!(run.outcome, Outcome::Finished);
+        assert_eq!(run.summary.feedback_missing, 2);
+        // 100 cycles of 1 ms; from t0 = 50.5 ms, cycles 51 to 99.
+        assert_eq!((run.whole.cycles, run.whole.columns.t.len()), (100, 100));
+        assert_eq!(run.after_t0.columns.t.len(), 49);
+        let sent = |id: u16| run.whole.frames_by_id[&(true, u32::from(id))];
+        assert_eq!(sent(protocol::id::SYNC), 100);
+        // A command per cycle and the closing 0 V.
+        assert_eq!(sent(protocol::id::COMMAND), 101);
+        assert!(simulate(&cc, &plant, 0.0, None, &|| true)
+            .unwrap()
+            .is_none());
+    }
 }

@@ -207,7 +207,8 @@ fn two_process(c: &Campaign, spec: &RunSpec, dir: &Path) -> Option<Row> {
             ProcessOptions::default(),
             true,
         ))?;
-        if interrupted || o.controller.signal.is_some() && bus::shutdown::requested() {
+        // Ctrl-C reaches the processes of the run too: what they did then is no result.
+        if interrupted || bus::shutdown::requested() {
             return Ok(None);
         }
         let log = dir.join("controller.mcap");
@@ -231,8 +232,9 @@ fn log_dir(index: u64) -> String {
     format!("logs/run-{index}")
 }
 
-/// Run one index, keeping its log as the campaign asks; None when abandoned.
-fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<Row> {
+/// Run one index, keeping its log as the campaign asks; None when abandoned. An error is
+/// the campaign directory's (a run's own failure is its row).
+fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Result<Option<Row>> {
     let spec = c.run(index);
     let rel = log_dir(index);
     let dir = opts.dir.join(&rel);
@@ -241,18 +243,20 @@ fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<R
     if opts.two_process {
         let tmp = opts.dir.join(format!(".tmp/run-{index}"));
         let run_dir = if keep { &dir } else { &tmp };
-        let mut row = two_process(c, &spec, run_dir)?;
+        let Some(mut row) = two_process(c, &spec, run_dir) else {
+            return Ok(None);
+        };
         let kept = keep || c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged;
         if kept && !keep {
             let _ = std::fs::remove_dir_all(&dir);
-            std::fs::create_dir_all(dir.parent().expect("logs/ is under the campaign")).ok()?;
-            std::fs::rename(&tmp, &dir).ok()?;
+            std::fs::create_dir_all(dir.parent().expect("logs/ is under the campaign"))?;
+            std::fs::rename(&tmp, &dir)?;
         }
         let _ = std::fs::remove_dir_all(&tmp);
         if kept && dir.join("controller.mcap").exists() {
             row.log = Some(log_rel);
         }
-        return Some(row);
+        return Ok(Some(row));
     }
     let with_log = |row: Option<Row>| -> Option<Row> {
         let mut row = row?;
@@ -262,25 +266,27 @@ fn execute(c: &Campaign, opts: &ExecOptions, index: u64, keep: bool) -> Option<R
         Some(row)
     };
     if keep {
-        std::fs::create_dir_all(&dir).ok()?;
-        return with_log(in_process(
+        std::fs::create_dir_all(&dir)?;
+        return Ok(with_log(in_process(
             c,
             &spec,
             Some(&dir.join("controller.mcap")),
             &stop,
-        ));
+        )));
     }
-    let row = in_process(c, &spec, None, &stop)?;
+    let Some(row) = in_process(c, &spec, None, &stop) else {
+        return Ok(None);
+    };
     if c.keep_logs == KeepLogs::Failed && row.outcome != RunOutcome::Converged {
         // Runs are deterministic: the same run again, with its log this time.
-        std::fs::create_dir_all(&dir).ok()?;
-        let again = in_process(c, &spec, Some(&dir.join("controller.mcap")), &stop)?;
-        return with_log(Some(Row {
+        std::fs::create_dir_all(&dir)?;
+        let again = in_process(c, &spec, Some(&dir.join("controller.mcap")), &stop);
+        return Ok(with_log(again.map(|again| Row {
             wall_s: row.wall_s,
             ..again
-        }));
+        })));
     }
-    Some(row)
+    Ok(Some(row))
 }
 
 /// Progress: a bar on a terminal, else a plain line now and then.
@@ -422,15 +428,24 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
                 }
                 let i = next.fetch_add(1, Ordering::SeqCst);
                 let Some(&index) = pending.get(i) else { return };
-                let Some(row) = execute(c, opts, index, keep_all) else {
-                    return;
+                let ran = execute(c, opts, index, keep_all).and_then(|row| {
+                    let Some(row) = row else { return Ok(None) };
+                    writer
+                        .lock()
+                        .expect("rows lock")
+                        .write(&row)
+                        .with_context(|| format!("cannot write {}", rows_path.display()))?;
+                    Ok(Some(row))
+                });
+                let row = match ran {
+                    Ok(Some(row)) => row,
+                    Ok(None) => return,
+                    Err(e) => {
+                        failure.lock().expect("failure lock").get_or_insert(e);
+                        failed.store(true, Ordering::SeqCst);
+                        return;
+                    }
                 };
-                let written = writer.lock().expect("rows lock").write(&row);
-                if let Err(e) = written {
-                    failure.lock().expect("failure lock").get_or_insert(e);
-                    failed.store(true, Ordering::SeqCst);
-                    return;
-                }
                 finished.fetch_add(1, Ordering::SeqCst);
                 progress.ran(row.outcome);
             });
@@ -438,9 +453,7 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     });
     progress.finish();
     if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(
-            crate::cmd::Failed(e.context(format!("cannot write {}", rows_path.display()))).into(),
-        );
+        return Err(crate::cmd::Failed(e).into());
     }
     let _ = std::fs::remove_dir_all(opts.dir.join(".tmp"));
     let left = pending.len() as u64 - finished.load(Ordering::SeqCst);
@@ -497,7 +510,7 @@ fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> 
             logs.insert(index, format!("{}/controller.mcap", log_dir(index)));
             continue;
         }
-        if let Some(row) = execute(c, opts, index, true) {
+        if let Some(row) = execute(c, opts, index, true)? {
             if let Some(l) = row.log {
                 logs.insert(index, l);
             }
