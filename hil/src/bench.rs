@@ -332,7 +332,7 @@ fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
     let c = spec::load(&file)?;
     let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
     let out = dir.join("campaign");
-    let start = Instant::now();
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
     exec::run(
         &c,
         &exec::ExecOptions {
@@ -343,7 +343,7 @@ fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
             progress: false,
         },
     )?;
-    let wall = start.elapsed().as_secs_f64();
+    let (wall, cpu) = (start.elapsed().as_secs_f64(), cpu_seconds() - cpu_start);
     let mut cycles = 0u64;
     let n = rows::scan_rows(&exec::rows_file(&out, None), |row, _| {
         cycles += row
@@ -353,20 +353,25 @@ fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
             .unwrap_or(0);
         Ok(())
     })?;
+    // The machine is shared: the CPU time says what the cores this process had would do.
+    let per_cpu = cycles as f64 / cpu;
     println!(
-        "campaign: {n} runs of case 3 (10 s each, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn), in-process on {jobs} thread(s), metrics and rows included: {wall:.1} s wall, {:.0} runs/s, {:.2} M simulated cycles/s{}",
+        "campaign: {n} runs of case 3 (10 s each, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn), in-process on {jobs} thread(s), metrics and rows included: {wall:.1} s wall, {:.0} runs/s, {:.2} M simulated cycles/s; {cpu:.1} s of CPU ({:.2} M cycles per CPU-second, so {:.0} s wall for {MONTE_CARLO_RUNS} runs on {jobs} idle core(s))",
         n as f64 / wall,
         cycles as f64 / wall / 1e6,
-        if n < MONTE_CARLO_RUNS {
-            format!(
-                "; {MONTE_CARLO_RUNS} runs at this rate: {:.0} s",
-                wall * MONTE_CARLO_RUNS as f64 / n as f64
-            )
-        } else {
-            String::new()
-        }
+        per_cpu / 1e6,
+        cycles as f64 / n as f64 * MONTE_CARLO_RUNS as f64 / per_cpu / jobs as f64,
     );
     Ok(())
+}
+
+/// User and system CPU time of this process so far, s.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage(2) fills the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    s(u.ru_utime) + s(u.ru_stime)
 }
 
 fn throughput(

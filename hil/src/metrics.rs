@@ -171,6 +171,20 @@ pub struct Columns {
 }
 
 impl Columns {
+    /// Room for `n` cycles.
+    pub fn reserve(&mut self, n: usize) {
+        self.t.reserve(n);
+        for j in 0..2 {
+            self.e[j].reserve(n);
+            self.u[j].reserve(n);
+            self.s[j].reserve(n);
+        }
+        self.task_err.reserve(n);
+        self.period_ns.reserve(n);
+        self.sync_to_command_ns.reserve(n);
+        self.sync_to_feedback_ns.reserve(n);
+    }
+
     pub fn push(&mut self, c: &CycleSample) {
         self.t.push(c.t);
         for j in 0..2 {

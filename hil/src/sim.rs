@@ -94,6 +94,8 @@ pub fn simulate(
     let heard = profile.receive_ids();
     let mut ctl = ControllerNode::new(cc.clone(), profile)?;
     let mut emu = EmulatorNode::new(plant.clone())?;
+    // Nothing here reads the plant's truth.
+    emu.keep_truth(false);
     let mut traffic = Traffic::default();
     if let Some(path) = log {
         let l = ControllerLog::create(path, cc)?;
@@ -105,6 +107,11 @@ pub fn simulate(
         traffic.log = Some((l, ch));
     }
     let mut after_t0 = RunSamples::default();
+    let n = cc.cycles() as usize;
+    traffic.samples.columns.reserve(n);
+    after_t0
+        .columns
+        .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
     let mut fx = Effects::default();
     let mut inbox: VecDeque<CanFrame> = emu.startup().into();
     ctl.start(0, &mut fx);
@@ -121,7 +128,6 @@ pub fn simulate(
             // As the emulator's loop does after every frame: release what is due.
             inbox.extend(emu.on_tick(emu.now_ns()));
         }
-        let _ = emu.drain_truth();
         let _ = emu.drain_events();
         if let Some((l, _)) = &traffic.log {
             fx.events.iter().for_each(|e| l.event(e));

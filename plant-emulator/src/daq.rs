@@ -89,6 +89,9 @@ pub struct DaqNode<P, W> {
     delayed: Vec<(u64, CanFrame)>,
     out: Vec<CanFrame>,
     truth: Vec<TruthRecord>,
+    /// Whether truth records are kept for [`Self::drain_truth`] (a loop without a log
+    /// turns them off: they are most of the node's allocations).
+    keep_truth: bool,
     events: Vec<NodeEvent>,
     /// Rejections beyond the profile's (e.g. a second command within one cycle).
     extra_rejected: BTreeMap<String, u64>,
@@ -129,6 +132,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             delayed: vec![],
             out: vec![],
             truth: vec![],
+            keep_truth: true,
             events: vec![],
             extra_rejected: BTreeMap::new(),
             ignored: BTreeMap::new(),
@@ -226,6 +230,11 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     pub fn injected_faults(&self) -> &BTreeMap<String, u64> {
         &self.faults.counts
+    }
+
+    /// Keep truth records (the default) or not.
+    pub fn keep_truth(&mut self, keep: bool) {
+        self.keep_truth = keep;
     }
 
     pub fn drain_truth(&mut self) -> Vec<TruthRecord> {
@@ -527,6 +536,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
     }
 
     fn record_truth_with(&mut self, counts: [i16; 2]) {
+        if !self.keep_truth {
+            return;
+        }
         let enabled = self.output_enabled();
         let driven = self.outputs_driven();
         let plant = self.plant.truth();
