@@ -307,11 +307,11 @@ impl Progress {
             let b = indicatif::ProgressBar::new(total);
             b.set_style(
                 indicatif::ProgressStyle::with_template(
-                    "{bar:30} {pos}/{len} runs, {msg}, {per_sec}, ETA {eta}",
+                    "{bar:30} {pos}/{len} runs, {msg}, ETA {eta}",
                 )
                 .expect("a valid template"),
             );
-            b.set_message("0 failed");
+            b.set_message("0 failed, 0.0 runs/s");
             b
         });
         Self {
@@ -327,18 +327,16 @@ impl Progress {
 
     fn ran(&self, outcome: RunOutcome) {
         let done = self.done.fetch_add(1, Ordering::SeqCst) + 1;
-        let failed = self.failed.fetch_add(
-            u64::from(outcome != RunOutcome::Converged),
-            Ordering::SeqCst,
-        ) + u64::from(outcome != RunOutcome::Converged);
+        let one = u64::from(outcome != RunOutcome::Converged);
+        let failed = self.failed.fetch_add(one, Ordering::SeqCst) + one;
+        let rate = done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
         if let Some(b) = &self.bar {
-            b.set_message(format!("{failed} failed"));
+            b.set_message(format!("{failed} failed, {rate:.1} runs/s"));
             b.inc(1);
         } else if self.plain {
             let mut last = self.last_line.lock().expect("progress lock");
             if last.elapsed().as_secs_f64() >= 10.0 || done == self.total {
                 *last = Instant::now();
-                let rate = done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
                 eprintln!(
                     "hil campaign: {done}/{} runs, {failed} failed, {rate:.1} runs/s, ETA {:.0} s",
                     self.total,
