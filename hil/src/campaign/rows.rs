@@ -269,8 +269,9 @@ pub fn rewrite_rows(path: &Path, mut edit: impl FnMut(&mut Row)) -> Result<()> {
     Ok(())
 }
 
-/// Indices as ranges: `4, 7-9`.
+/// Indices as ranges: `4, 7-9`; after 20 ranges, how many more there are.
 pub fn ranges(indices: &[u64]) -> String {
+    const SHOWN: usize = 20;
     let mut parts = vec![];
     let mut i = 0;
     while i < indices.len() {
@@ -286,6 +287,11 @@ pub fn ranges(indices: &[u64]) -> String {
             format!("{start}-{end}")
         });
         i += 1;
+    }
+    if parts.len() > SHOWN {
+        let more = parts.len() - SHOWN;
+        parts.truncate(SHOWN);
+        parts.push(format!("and {more} more ranges"));
     }
     parts.join(", ")
 }
@@ -410,5 +416,7 @@ mod tests {
     #[test]
     fn ranges_are_compact() {
         assert_eq!(ranges(&[4, 7, 8, 9, 12]), "4, 7-9, 12");
+        let every_other: Vec<u64> = (0..50).map(|i| 2 * i).collect();
+        assert!(ranges(&every_other).ends_with("36, 38, and 30 more ranges"));
     }
 }
