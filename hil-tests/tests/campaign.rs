@@ -356,3 +356,46 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
     assert_eq!(out.status.code(), Some(2));
     assert!(last_line(&out.stderr).contains("holds another campaign (restart)"));
 }
+
+#[test]
+fn ctrl_c_stops_cleanly_with_status_130_and_the_rest_runs_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write(dir.path(), "mc.toml", MONTE_CARLO);
+    let out_dir = dir.path().join("c");
+    let child = Command::new(hil_tests::binary("hil"))
+        .args([
+            "campaign",
+            &file,
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--jobs",
+            "2",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let rows_path = out_dir.join("rows.jsonl");
+    while std::fs::read_to_string(&rows_path).map_or(0, |t| t.lines().count()) < 10 {
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    let text = std::fs::read_to_string(&rows_path).unwrap();
+    let done = text.lines().count();
+    assert!(done < TOTAL, "the interrupt came after the end");
+    assert_eq!(out.status.code(), Some(130));
+    assert_eq!(
+        last_line(&out.stderr),
+        format!(
+            "hil campaign: interrupted: {} of {TOTAL} runs left; the same command runs them",
+            TOTAL - done
+        )
+    );
+    assert!(text.ends_with('\n'), "no torn row after a clean stop");
+    campaign(&file, &out_dir, &[]);
+    let all = rows(&rows_path);
+    let indices: Vec<u64> = all.iter().map(|r| r["index"].as_u64().unwrap()).collect();
+    assert_eq!(indices, (0..TOTAL as u64).collect::<Vec<_>>());
+}
