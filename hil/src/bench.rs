@@ -9,12 +9,9 @@ use bus::clock::monotonic_ns;
 use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
-use controller::node::{Effects, Outcome, Wake};
-use controller::ControllerNode;
-use plant_emulator::truth::TruthRecord;
-use plant_emulator::{EmulatorConfig, EmulatorNode};
-use protocol::{encode, CanFrame, Message, Sync};
-use std::collections::VecDeque;
+use controller::node::Outcome;
+use plant_emulator::EmulatorConfig;
+use protocol::{encode, Message, Sync};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,65 +22,33 @@ use std::time::{Duration, Instant};
 /// scheduler tick.
 const BUSY_POLL_US: u64 = 100;
 
-/// The closed loop in one thread without any bus: the controller node and the emulator node
-/// hand each other their frames directly, in lock-step, until the controller is done. Each
-/// batch of the emulator's truth records goes to `truth`.
-pub fn pure_loop(
-    ctl: &mut ControllerNode,
-    plant: &mut EmulatorNode,
-    mut truth: impl FnMut(Vec<TruthRecord>),
-) {
-    let mut fx = Effects::default();
-    let mut inbox: VecDeque<CanFrame> = plant.startup().into();
-    ctl.start(0, &mut fx);
-    let mut now = 0;
-    loop {
-        for f in fx.frames.drain(..) {
-            inbox.extend(plant.on_frame(&f, 0));
-        }
-        truth(plant.drain_truth());
-        if std::mem::take(&mut fx.cycle_done) {
-            ctl.cycle_sent(now, &mut fx);
-        } else if let Some(f) = inbox.pop_front() {
-            ctl.on_frame(now, &f, &mut fx);
-        } else {
-            match ctl.wake() {
-                Wake::Done => break,
-                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                    now = now.max(until_ns);
-                    ctl.on_time(now, &mut fx);
-                }
-            }
-        }
-    }
-}
-
-/// The compute floor: [`pure_loop`] on the default scenario, in cycles/s, with the plant's
-/// exact step or always sub-stepped; and the share of periods in one exact step.
+/// The compute floor: the closed loop in one thread without any bus ([`crate::sim`], samples
+/// for the metrics collected) on the default scenario, in cycles/s, with the plant's exact
+/// step or always sub-stepped; and the share of periods in one exact step.
 fn pure_cycles_per_s(cycles: u64, exact_step: bool) -> (f64, f64) {
     let cfg = ControllerConfig {
         duration_s: cycles as f64 * 1e-3,
         ..Default::default()
     };
-    let mut ctl = ControllerNode::native(cfg).expect("the default configuration is valid");
-    let mut plant = EmulatorNode::new(EmulatorConfig {
+    let plant = EmulatorConfig {
         exact_step,
         ..Default::default()
-    })
-    .expect("the default emulator configuration is valid");
+    };
     let start = Instant::now();
-    pure_loop(&mut ctl, &mut plant, drop);
+    let run = crate::sim::simulate(&cfg, &plant, 0.0, None, &|| false)
+        .expect("the default configurations are valid")
+        .expect("never stopped");
     let elapsed = start.elapsed().as_secs_f64();
     assert_eq!(
-        ctl.outcome(),
-        Some(&Outcome::Finished),
+        run.outcome,
+        Outcome::Finished,
         "the pure loop stopped: {:?}",
-        ctl.summary().stop
+        run.summary.stop
     );
-    let steps = plant.plant_steps();
+    let steps = run.plant_steps;
     let exact_share =
         steps.exact_periods as f64 / (steps.exact_periods + steps.substepped_periods) as f64;
-    (ctl.summary().cycles as f64 / elapsed, exact_share)
+    (run.summary.cycles as f64 / elapsed, exact_share)
 }
 
 /// The real loops on two threads over the in-process bus, each polling for `busy_poll` before
@@ -406,6 +371,8 @@ pub enum Section {
     BusLoad,
     /// `hil report` on a long controller log.
     Report,
+    /// A Monte-Carlo campaign of case 3 on every core.
+    Campaign,
 }
 
 #[derive(Debug)]
@@ -413,6 +380,8 @@ pub struct BenchOptions {
     pub bus: String,
     pub realtime_seconds: f64,
     pub report_minutes: f64,
+    /// Runs of the campaign section (the goal is stated for 10 000).
+    pub campaign_runs: u64,
     /// The sections to run; empty runs them all.
     pub only: Vec<Section>,
 }
@@ -455,6 +424,9 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     if want(Section::Report) && opts.report_minutes > 0.0 {
         report_section(opts.report_minutes, dir.path())?;
     }
+    if want(Section::Campaign) && opts.campaign_runs > 0 {
+        campaign_section(opts.campaign_runs, dir.path())?;
+    }
     Ok(())
 }
 
@@ -491,6 +463,66 @@ fn floor_section() {
         "",
     );
     println!();
+}
+
+/// The campaign of the benchmark: case 3, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn.
+const MONTE_CARLO: &str = include_str!("../../campaigns/monte-carlo-case3.toml");
+/// Its runs as committed.
+const MONTE_CARLO_RUNS: u64 = 10_000;
+
+fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
+    use crate::campaign::{exec, rows, spec};
+    // Fewer runs: fewer samples of the same draws (two laws per sample).
+    let samples = runs.div_ceil(2);
+    let text = MONTE_CARLO.replace(
+        &format!("samples = {}", MONTE_CARLO_RUNS / 2),
+        &format!("samples = {samples}"),
+    );
+    let file = dir.join("monte-carlo-case3.toml");
+    std::fs::write(&file, text)?;
+    let c = spec::load(&file)?;
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let out = dir.join("campaign");
+    let (start, cpu_start) = (Instant::now(), cpu_seconds());
+    exec::run(
+        &c,
+        &exec::ExecOptions {
+            dir: out.clone(),
+            jobs,
+            two_process: false,
+            shard: None,
+            progress: false,
+        },
+    )?;
+    let (wall, cpu) = (start.elapsed().as_secs_f64(), cpu_seconds() - cpu_start);
+    let mut cycles = 0u64;
+    let n = rows::scan_rows(&exec::rows_file(&out, None), |row, _| {
+        cycles += row
+            .metrics
+            .as_ref()
+            .and_then(|m| m["cycles"].as_u64())
+            .unwrap_or(0);
+        Ok(())
+    })?;
+    // The machine is shared: the CPU time says what the cores this process had would do.
+    let per_cpu = cycles as f64 / cpu;
+    println!(
+        "campaign: {n} runs of case 3 (10 s each, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn), in-process on {jobs} thread(s), metrics and rows included: {wall:.1} s wall, {:.0} runs/s, {:.2} M simulated cycles/s; {cpu:.1} s of CPU ({:.2} M cycles per CPU-second, so {:.0} s wall for {MONTE_CARLO_RUNS} runs on {jobs} idle core(s))",
+        n as f64 / wall,
+        cycles as f64 / wall / 1e6,
+        per_cpu / 1e6,
+        cycles as f64 / n as f64 * MONTE_CARLO_RUNS as f64 / per_cpu / jobs as f64,
+    );
+    Ok(())
+}
+
+/// User and system CPU time of this process so far, s.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage(2) fills the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    s(u.ru_utime) + s(u.ru_stime)
 }
 
 fn throughput(
@@ -639,6 +671,7 @@ fn report_section(minutes: f64, dir: &Path) -> Result<()> {
 mod tests {
     use super::*;
     use crate::scenario::{load, Overrides};
+    use plant_emulator::truth::TruthRecord;
 
     /// The emulator's truth of one closed-loop run, and its plant's steps.
     fn truth_of(
@@ -646,17 +679,25 @@ mod tests {
         profile: &str,
         exact_step: bool,
     ) -> (Vec<TruthRecord>, plant_emulator::daq::PlantSteps) {
-        let mut ctl = ControllerNode::native(plan.controller.clone()).unwrap();
-        let mut plant = EmulatorNode::new(EmulatorConfig {
+        let plant = EmulatorConfig {
             profile: profile.into(),
             exact_step,
             ..plan.plant.clone()
-        })
-        .unwrap();
+        };
         let mut truth = vec![];
-        pure_loop(&mut ctl, &mut plant, |t| truth.extend(t));
-        assert_eq!(ctl.outcome(), Some(&Outcome::Finished), "{}", plan.case);
-        (truth, plant.plant_steps())
+        let mut keep = |t: Vec<TruthRecord>| truth.extend(t);
+        let run = crate::sim::simulate_observed(
+            &plan.controller,
+            &plant,
+            0.0,
+            None,
+            &|| false,
+            Some(&mut keep),
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(run.outcome, Outcome::Finished, "{}", plan.case);
+        (truth, run.plant_steps)
     }
 
     #[test]

@@ -2,8 +2,6 @@
 //! (`cmd/`); an error becomes one line on stderr and the command's exit status.
 
 mod bench;
-// `hil campaign report` is wired into the command line with the rest of `hil campaign`.
-#[allow(dead_code)]
 mod campaign;
 mod cmd;
 mod conformance;
@@ -16,6 +14,7 @@ mod render;
 mod replay;
 mod runner;
 mod scenario;
+mod sim;
 mod stats;
 mod table;
 mod tune;
@@ -68,6 +67,9 @@ enum Cmd {
     /// with confidence intervals and a verdict; plots; a plant profile for the emulator and
     /// the controller. Exit 2 when an axis is not identifiable.
     Identify(cmd::identify::Args),
+    /// A scenario over a grid or a Monte-Carlo draw of its configuration, on every core:
+    /// `hil campaign FILE.toml` (= `run FILE.toml`), `collect DIR`, `report DIR`.
+    Campaign(cmd::campaign::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
@@ -114,6 +116,7 @@ fn main() {
         Cmd::Tune(a) => ("hil tune", cmd::tune::run(a)),
         Cmd::Doctor(a) => ("hil doctor", cmd::doctor::run(a)),
         Cmd::Identify(a) => ("hil identify", cmd::identify::run(a)),
+        Cmd::Campaign(a) => ("hil campaign", cmd::campaign::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

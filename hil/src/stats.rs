@@ -47,11 +47,13 @@ pub struct Spread {
 }
 
 impl Spread {
+    /// Of the values that are numbers (NaN stands for a figure a run could not give).
     pub fn of(values: &[f64]) -> Self {
+        let values: Vec<f64> = values.iter().copied().filter(|v| !v.is_nan()).collect();
         if values.is_empty() {
             return Self::default();
         }
-        let q = quantiles(values, &[0.05, 0.5, 0.95, 1.0]);
+        let q = quantiles(&values, &[0.05, 0.5, 0.95, 1.0]);
         Self {
             n: values.len(),
             p5: q[0],
@@ -110,6 +112,7 @@ mod tests {
         );
         assert_eq!(s.p50, Percentiles::of(&v).p50);
         assert_eq!(Spread::of(&[]), Spread::default());
+        assert_eq!(Spread::of(&[f64::NAN, 2.0]).n, 1, "NaN is no figure");
     }
 
     #[test]

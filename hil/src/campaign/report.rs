@@ -30,9 +30,32 @@ pub enum AxisKind {
 
 /// An axis of the manifest, as far as the report needs it.
 #[derive(Debug, Clone, Deserialize)]
+#[serde(try_from = "ManifestAxis")]
 pub struct Axis {
     pub name: String,
     pub kind: AxisKind,
+}
+
+/// An axis as the campaign writes it (`spec::Axis`): a grid, or a random draw.
+#[derive(Debug, Deserialize)]
+struct ManifestAxis {
+    name: String,
+    kind: String,
+    draw: Option<String>,
+}
+
+impl TryFrom<ManifestAxis> for Axis {
+    type Error = String;
+    fn try_from(a: ManifestAxis) -> Result<Self, String> {
+        let kind = match (a.kind.as_str(), a.draw.as_deref()) {
+            ("grid", _) => AxisKind::Grid,
+            ("random", Some("uniform")) => AxisKind::Uniform,
+            ("random", Some("normal")) => AxisKind::Normal,
+            ("random", Some("log-uniform")) => AxisKind::LogUniform,
+            (k, d) => return Err(format!("axis {}: unknown kind {k} (draw {d:?})", a.name)),
+        };
+        Ok(Axis { name: a.name, kind })
+    }
 }
 
 /// `campaign.json`, as far as the report needs it.
@@ -42,6 +65,7 @@ pub struct Manifest {
     pub axes: Vec<Axis>,
     pub laws: Vec<String>,
     pub cases: Vec<String>,
+    #[serde(rename = "total_runs")]
     pub runs: u64,
     pub t0_s: f64,
 }
@@ -76,14 +100,24 @@ impl Outcome {
 /// The parts of a `hil report --json` object the report reads.
 #[derive(Debug, Deserialize)]
 struct JointIn {
+    #[serde(deserialize_with = "nan_for_null")]
     rms_rad: f64,
+    #[serde(deserialize_with = "nan_for_null")]
     max_rad: f64,
     convergence_s: Option<f64>,
+    #[serde(deserialize_with = "nan_for_null")]
     tv_u_per_s: f64,
+}
+
+/// JSON has no NaN: a figure that could not be computed (the task error of a run that left the
+/// workspace) is written as null, and read back as NaN, which the spreads leave out.
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 #[derive(Debug, Deserialize)]
 struct TaskIn {
+    #[serde(deserialize_with = "nan_for_null")]
     rms_mm: f64,
 }
 
@@ -534,7 +568,9 @@ pub fn report(dir: &Path, out: Option<&Path>, json: bool) -> Result<i32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{BusLoad, JointMetrics, RunMetrics, TaskMetrics, TimingMetrics};
+    use crate::metrics::{
+        BusErrors, BusLoad, JointMetrics, RunMetrics, TaskMetrics, TimingMetrics,
+    };
     use crate::stats::Percentiles;
     use serde_json::json;
 
@@ -578,6 +614,7 @@ mod tests {
                 unstuffed_percent: 0.0,
                 worst_case_percent: 0.0,
             },
+            bus_errors: BusErrors::default(),
             recovered_from_truncated_log: false,
         })
         .unwrap()
@@ -597,7 +634,7 @@ mod tests {
     fn write_campaign(dir: &Path, axes: serde_json::Value, runs: &[Run]) {
         let manifest = json!({
             "name": "synthetic", "source": "name = \"synthetic\"\n", "axes": axes,
-            "laws": ["HSF-SMC", "SMC"], "cases": ["case3"], "runs": runs.len(), "t0_s": 1.0,
+            "laws": ["HSF-SMC", "SMC"], "cases": ["case3"], "total_runs": runs.len(), "t0_s": 1.0,
         });
         std::fs::write(dir.join(MANIFEST), manifest.to_string()).unwrap();
         let mut rows = String::new();
@@ -822,8 +859,8 @@ mod tests {
             }
         }
         let axes = json!([
-            {"name": "plant.axis1.km", "kind": "uniform", "low": 1.2, "high": 1.9, "samples": 30, "seed": 1},
-            {"name": "plant.axis1.tm", "kind": "log_uniform", "low": 0.02, "high": 0.06, "samples": 30, "seed": 2},
+            {"name": "plant.axis1.km", "kind": "random", "draw": "uniform", "low": 1.2, "high": 1.9, "samples": 30, "seed": 1},
+            {"name": "plant.axis1.tm", "kind": "random", "draw": "log-uniform", "low": 0.02, "high": 0.06, "samples": 30, "seed": 2},
         ]);
         write_campaign(dir.path(), axes, &runs);
         let out = dir.path().join("elsewhere");
