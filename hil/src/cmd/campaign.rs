@@ -218,4 +218,3 @@ fn collect(dir: &Path) -> Result<i32> {
     );
     Ok(0)
 }
-

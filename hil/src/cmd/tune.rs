@@ -1,13 +1,13 @@
 //! `hil tune FILE.toml`: the best gains of each law for the file's objective, over its cases
 //! and plant variations; writes a scenario with them.
 
-use crate::logs::analyse_controller_log;
+use crate::metrics::run_metrics;
 use crate::scenario::RunPlan;
 use crate::tune::{Evaluator, LawResult, Point, RunEnd, Tuning};
 use anyhow::{anyhow, Context, Result};
-use bus::inproc::InProcHub;
+use controller::node::Outcome;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 #[derive(clap::Args)]
@@ -109,41 +109,26 @@ fn render(r: &LawResult) -> String {
     )
 }
 
-/// Each run in this process: the plant emulator on a thread of its own and the controller,
-/// over the in-process bus in lock-step, `jobs` runs at once.
+/// Each run in this process, the controller node and the emulator node in lock-step in one
+/// thread ([`crate::sim`], as campaigns run), `jobs` runs at once.
 struct InProcess {
     jobs: usize,
 }
 
 impl InProcess {
     fn one(plan: &RunPlan, t0: f64) -> RunEnd {
-        let go = || -> Result<RunEnd> {
-            let dir = tempfile::tempdir()?;
-            let log = dir.path().join("controller.mcap");
-            let hub = InProcHub::new();
-            let plant = plant_emulator::run::EmulatorThread::spawn(
-                plan.plant.clone(),
-                None,
-                Box::new(hub.endpoint("daq")),
-            );
-            let stop = AtomicBool::new(false);
-            let result = controller::run::run_with(
-                controller::run::RunOptions {
-                    config: plan.controller.clone(),
-                    log: Some(log.clone()),
-                },
-                Box::new(hub.endpoint("controller")),
-                &stop,
-            );
-            let _ = plant.stop();
-            match result {
-                Ok(_) => Ok(RunEnd::Finished(Box::new(analyse_controller_log(
-                    &log, t0, 1e6,
-                )?))),
-                Err(e) => Ok(RunEnd::Stopped(e.to_string())),
+        let cc = &plan.controller;
+        match crate::sim::simulate(cc, &plan.plant, t0, None, &|| false) {
+            Ok(Some(run)) if run.outcome == Outcome::Finished => {
+                match run_metrics(&run.after_t0, cc, t0, 1e6) {
+                    Some(m) => RunEnd::Finished(Box::new(m)),
+                    None => RunEnd::Stopped(format!("no cycle after t0 = {t0} s")),
+                }
             }
-        };
-        go().unwrap_or_else(|e| RunEnd::Stopped(format!("{e:#}")))
+            Ok(Some(run)) => RunEnd::Stopped(run.outcome.to_string()),
+            Ok(None) => RunEnd::Stopped("abandoned".into()),
+            Err(e) => RunEnd::Stopped(e.to_string()),
+        }
     }
 }
 
