@@ -2,7 +2,8 @@
 # The project's tests, as CI runs them:
 #   1. the whole workspace natively (user-space bus, in-process bus, MCAP, DBC, properties, ...);
 #   2. the SocketCAN tests on real vcan: natively when vcan0 is up, otherwise inside a throwaway
-#      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly.
+#      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly;
+#   3. as root, campaigns submitted to a real single-node Slurm (tools/slurm/).
 # Python's mcap, cantools and python-can serve as independent readers, and python-control as
 # an independent check of hil identify's model; they are installed when missing.
 set -euo pipefail
@@ -19,6 +20,20 @@ if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ "$(
     echo "run-tests: installing fonts-dejavu-core for the plots" >&2
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends fonts-dejavu-core >/dev/null \
         || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends fonts-dejavu-core >/dev/null; }
+fi
+
+# `hil campaign submit --slurm` is tested against a real single-node Slurm: started here when
+# this runs as root (tools/slurm/single-node.sh installs Debian's slurm-wlm and munge when they
+# are missing), and stopped at the end if this script started it. The test fails when Slurm
+# was asked for and cannot be had.
+if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
+    echo "== a single-node Slurm for the campaign tests"
+    if ! tools/slurm/single-node.sh --status 2>/dev/null | grep -q "^slurmctld running"; then
+        trap 'tools/slurm/single-node.sh --stop >/dev/null 2>&1 || true' EXIT
+    fi
+    slurm_env=$(tools/slurm/single-node.sh)   # fails the run when Slurm cannot be had
+    eval "$slurm_env"
+    export PANTOGRAPH_REQUIRE_SLURM=1
 fi
 
 echo "== workspace tests (native)"

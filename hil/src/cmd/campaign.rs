@@ -20,6 +20,9 @@ pub struct Args {
 enum Sub {
     /// Run a campaign file (the same as `hil campaign FILE`).
     Run(RunArgs),
+    /// Submit a campaign file to a batch system as an array of shards (`--slurm`), and a job
+    /// that collects them and writes the report once they all succeeded.
+    Submit(SubmitArgs),
     /// Merge the shard files of a campaign directory into rows.jsonl and rows.csv.
     Collect { dir: PathBuf },
     /// Tables and plots of a campaign directory.
@@ -32,6 +35,36 @@ enum Sub {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(clap::Args)]
+struct SubmitArgs {
+    /// The campaign file (TOML).
+    file: PathBuf,
+    /// Submit to Slurm (sbatch): the one batch system built in; under any other indexed one
+    /// run `hil campaign run FILE --shard N` as its tasks (see the README).
+    #[arg(long, required = true)]
+    slurm: bool,
+    /// The campaign directory, which every node must see (default: campaigns/<campaign name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    partition: Option<String>,
+    /// Array tasks, one shard each (default: one per 8 runs, at most 100).
+    #[arg(long)]
+    array_size: Option<u64>,
+    /// Each task's time limit, as sbatch takes it (`30`, `2:00:00`).
+    #[arg(long)]
+    time: Option<String>,
+    /// CPUs per task; each task runs that many runs at once.
+    #[arg(long, default_value_t = 1)]
+    cpus_per_task: u32,
+    /// Write the two sbatch scripts into DIR/slurm and submit nothing.
+    #[arg(long)]
+    no_submit: bool,
+    /// Wait until the collector has ended; fail unless it completed.
+    #[arg(long)]
+    wait: bool,
 }
 
 #[derive(clap::Args)]
@@ -63,6 +96,7 @@ struct RunArgs {
 pub fn run(args: Args) -> Result<i32> {
     match args.command {
         Some(Sub::Run(r)) => run_campaign(r),
+        Some(Sub::Submit(s)) => submit(s),
         Some(Sub::Collect { dir }) => collect(&dir),
         Some(Sub::Report { dir, out, json }) => {
             crate::campaign::report::report(&dir, out.as_deref(), json)
@@ -122,6 +156,27 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
             two_process: args.two_process,
             shard,
             progress: !args.no_progress,
+        },
+    )
+}
+
+fn submit(args: SubmitArgs) -> Result<i32> {
+    debug_assert!(args.slurm, "clap requires --slurm");
+    let c = spec::load(&args.file)?;
+    let dir = args
+        .out
+        .unwrap_or_else(|| Path::new("campaigns").join(safe_name(&c.name)));
+    crate::campaign::slurm::submit(
+        &c,
+        &args.file,
+        &dir,
+        &crate::campaign::slurm::SlurmOptions {
+            partition: args.partition,
+            array_size: args.array_size,
+            time: args.time,
+            cpus_per_task: args.cpus_per_task,
+            no_submit: args.no_submit,
+            wait: args.wait,
         },
     )
 }

@@ -1,0 +1,233 @@
+//! A campaign as a Slurm job array: task K of N runs `hil campaign run FILE --shard N` (K from
+//! SLURM_ARRAY_TASK_ID), and a job that waits for the whole array to succeed (`afterok`)
+//! collects the shards and writes the report. The nodes must see the same paths: the hil
+//! executable, the campaign file and the campaign directory (a shared filesystem).
+
+use crate::campaign::exec::claim_dir;
+use crate::campaign::spec::Campaign;
+use crate::cmd::Failed;
+use anyhow::{anyhow, bail, Context, Result};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// What `hil campaign submit --slurm` was asked.
+#[derive(Debug, Clone)]
+pub struct SlurmOptions {
+    pub partition: Option<String>,
+    /// Array tasks (default: one per 8 runs, at most 100, at least 1).
+    pub array_size: Option<u64>,
+    /// Each task's time limit, as sbatch takes it (`30`, `1:00:00`).
+    pub time: Option<String>,
+    /// CPUs per task: each task runs that many runs at once.
+    pub cpus_per_task: u32,
+    /// Write the scripts, submit nothing.
+    pub no_submit: bool,
+    /// Wait for the collector to end, and fail if it did not complete.
+    pub wait: bool,
+}
+
+/// The two scripts of a submission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scripts {
+    pub array: String,
+    pub collect: String,
+}
+
+/// Single-quoted for a POSIX shell.
+fn quoted(p: &Path) -> String {
+    format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
+}
+
+/// The sbatch scripts that run campaign `name` of `file` into `dir` as `tasks` shards.
+pub fn scripts(
+    hil: &Path,
+    file: &Path,
+    dir: &Path,
+    name: &str,
+    tasks: u64,
+    opts: &SlurmOptions,
+) -> Scripts {
+    let logs = dir.join("slurm");
+    let header = |job: &str, output: &str| {
+        let mut s = format!(
+            "#!/bin/sh\n#SBATCH --job-name={job}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
+            logs.join(output).display(),
+            opts.cpus_per_task
+        );
+        if let Some(p) = &opts.partition {
+            s += &format!("#SBATCH --partition={p}\n");
+        }
+        if let Some(t) = &opts.time {
+            s += &format!("#SBATCH --time={t}\n");
+        }
+        s
+    };
+    let (hil, file, dir) = (quoted(hil), quoted(file), quoted(dir));
+    let array = format!(
+        "{}#SBATCH --array=0-{}\n# Shard K of N: the runs i with i % N == K, K from SLURM_ARRAY_TASK_ID.\n\
+         exec {hil} campaign run {file} --out {dir} --shard {tasks} --jobs \"${{SLURM_CPUS_PER_TASK:-1}}\" --no-progress\n",
+        header(&format!("hil-{name}"), "task-%a.out"),
+        tasks - 1
+    );
+    let collect = format!(
+        "{}# Runs once every array task succeeded (--dependency=afterok).\nset -e\n\
+         {hil} campaign collect {dir}\n{hil} campaign report {dir}\n",
+        header(&format!("hil-{name}-collect"), "collect.out")
+    );
+    Scripts { array, collect }
+}
+
+/// Submit campaign `c` of `file` into `dir`; its exit status.
+pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Result<i32> {
+    let total = c.total();
+    let tasks = match opts.array_size {
+        Some(0) => bail!("--array-size must be at least 1, got 0"),
+        Some(n) => n.min(total),
+        None => total.div_ceil(8).clamp(1, 100),
+    };
+    if opts.cpus_per_task == 0 {
+        bail!("--cpus-per-task must be at least 1, got 0");
+    }
+    std::fs::create_dir_all(dir.join("slurm"))
+        .with_context(|| format!("cannot create {}", dir.display()))?;
+    // The tasks run elsewhere and later: every path they are given is absolute.
+    let abs = |p: &Path| {
+        p.canonicalize()
+            .with_context(|| format!("cannot resolve {}", p.display()))
+    };
+    let (file, dir) = (abs(file)?, abs(dir)?);
+    let hil = std::env::current_exe().context("cannot find the hil executable")?;
+    // The manifest is written before any task starts: a directory of another campaign is
+    // refused here, not in every task.
+    claim_dir(c, &dir)?;
+    let s = scripts(&hil, &file, &dir, &c.name, tasks, opts);
+    let (array_path, collect_path) = (dir.join("slurm/array.sbatch"), dir.join("slurm/collect.sbatch"));
+    std::fs::write(&array_path, &s.array)?;
+    std::fs::write(&collect_path, &s.collect)?;
+    if opts.no_submit {
+        println!(
+            "wrote {} and {} ({total} runs in {tasks} tasks): submit with\n  sbatch --parsable {}  # then: sbatch --dependency=afterok:<its id> {}",
+            array_path.display(),
+            collect_path.display(),
+            array_path.display(),
+            collect_path.display()
+        );
+        return Ok(0);
+    }
+    let array_id = sbatch(&[array_path.as_os_str().to_str().expect("a UTF-8 path")])?;
+    let dependency = format!("--dependency=afterok:{array_id}");
+    let collect_id = sbatch(&[&dependency, collect_path.to_str().expect("a UTF-8 path")])?;
+    println!(
+        "submitted {}: array job {array_id} ({total} runs in {tasks} tasks), collector job {collect_id}; results in {}\n  watch: squeue -j {array_id},{collect_id}",
+        c.name,
+        dir.display()
+    );
+    if !opts.wait {
+        return Ok(0);
+    }
+    wait_for(&[&array_id, &collect_id])?;
+    match job_state(&collect_id)?.as_str() {
+        "COMPLETED" => {
+            println!("done: {}", dir.join("rows.csv").display());
+            Ok(0)
+        }
+        state => Err(Failed(anyhow!(
+            "the collector job {collect_id} ended {state}: see the task logs in {}",
+            dir.join("slurm").display()
+        ))
+        .into()),
+    }
+}
+
+/// `sbatch --parsable ARGS`: the job id.
+fn sbatch(args: &[&str]) -> Result<String> {
+    let out = Command::new("sbatch")
+        .arg("--parsable")
+        .args(args)
+        .output()
+        .map_err(|e| anyhow!("cannot run sbatch (is Slurm installed here?): {e}"))?;
+    if !out.status.success() {
+        return Err(Failed(anyhow!(
+            "sbatch {} failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+        .into());
+    }
+    // `ID` or `ID;CLUSTER`.
+    let text = String::from_utf8_lossy(&out.stdout);
+    let id = text.trim().split(';').next().unwrap_or("").to_owned();
+    if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
+        bail!("sbatch gave no job id: '{}'", text.trim());
+    }
+    Ok(id)
+}
+
+/// Until squeue lists none of `jobs` (polled every 0.2 s: `sbatch --wait` polls every 2 s).
+fn wait_for(jobs: &[&str]) -> Result<()> {
+    let list = jobs.join(",");
+    let start = Instant::now();
+    let mut last_note = Instant::now();
+    loop {
+        let out = Command::new("squeue")
+            .args(["-h", "-o", "%i", "-j", &list])
+            .output()
+            .map_err(|e| anyhow!("cannot run squeue: {e}"))?;
+        // squeue fails for jobs it has forgotten: they are gone.
+        if !out.status.success() || String::from_utf8_lossy(&out.stdout).trim().is_empty() {
+            return Ok(());
+        }
+        if last_note.elapsed() > Duration::from_secs(30) {
+            eprintln!("waiting for jobs {list} ({:.0} s)", start.elapsed().as_secs_f64());
+            last_note = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// A finished job's state from `scontrol show job` (no accounting needed).
+fn job_state(id: &str) -> Result<String> {
+    let out = Command::new("scontrol")
+        .args(["show", "job", "-o", id])
+        .output()
+        .map_err(|e| anyhow!("cannot run scontrol: {e}"))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.split_whitespace()
+        .find_map(|w| w.strip_prefix("JobState="))
+        .map(str::to_owned)
+        .ok_or_else(|| anyhow!("scontrol knows no job {id}: {}", text.trim()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_array_script_runs_one_shard_per_task_and_quotes_its_paths() {
+        let opts = SlurmOptions {
+            partition: Some("batch".into()),
+            array_size: None,
+            time: Some("10:00".into()),
+            cpus_per_task: 2,
+            no_submit: true,
+            wait: false,
+        };
+        let s = scripts(
+            Path::new("/opt/hil"),
+            Path::new("/c/it's.toml"),
+            Path::new("/out/x"),
+            "x",
+            4,
+            &opts,
+        );
+        assert!(s.array.contains("#SBATCH --array=0-3\n"));
+        assert!(s.array.contains("#SBATCH --partition=batch\n"));
+        assert!(s.array.contains("#SBATCH --time=10:00\n"));
+        assert!(s.array.contains("--shard 4 "));
+        assert!(s.array.contains(r"'/c/it'\''s.toml'"), "{}", s.array);
+        assert!(s.collect.contains("campaign collect '/out/x'\n"));
+        assert!(!s.collect.contains("--array"));
+    }
+}
+

@@ -1,0 +1,103 @@
+//! `hil campaign submit --slurm` on a real single-node Slurm (`tools/slurm/single-node.sh`,
+//! which the test script starts when it runs as root): an array of shards and the collector
+//! that depends on it give the same rows as the campaign run here, row for row.
+
+use std::path::Path;
+use std::process::Command;
+
+fn hil(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hil"))
+        .args(args)
+        .output()
+        .expect("run hil")
+}
+
+/// Whether a Slurm controller answers here; a failure when the test script asked for Slurm.
+fn slurm_here() -> bool {
+    let up = Command::new("scontrol")
+        .arg("ping")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains("is UP"));
+    if !up && std::env::var("PANTOGRAPH_REQUIRE_SLURM").as_deref() == Ok("1") {
+        panic!("PANTOGRAPH_REQUIRE_SLURM=1 but no Slurm controller answers (tools/slurm/single-node.sh starts one)");
+    }
+    if !up {
+        eprintln!("no Slurm here: run tools/slurm/single-node.sh as root to test against one");
+    }
+    up
+}
+
+/// The rows of a campaign directory by index, without what differs from run to run.
+fn rows(dir: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("rows.jsonl"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let mut rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("wall_s");
+            v
+        })
+        .collect();
+    rows.sort_by_key(|r| r["index"].as_u64());
+    rows
+}
+
+#[test]
+fn a_campaign_submitted_as_a_slurm_array_gives_the_rows_of_a_local_run() {
+    if !slurm_here() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("km.toml");
+    std::fs::write(
+        &file,
+        r#"
+name = "km"
+scenario = "case2"
+laws = ["smc", "hsf-smc"]
+duration_s = 1.0
+[[axes]]
+name = "plant.axis1.km"
+values = [1.3, 1.53, 1.79]
+"#,
+    )
+    .unwrap();
+    let (local, cluster) = (tmp.path().join("local"), tmp.path().join("cluster"));
+    let out = hil(&[
+        "campaign",
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        local.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = hil(&[
+        "campaign",
+        "submit",
+        file.to_str().unwrap(),
+        "--slurm",
+        "--array-size",
+        "3",
+        "--out",
+        cluster.to_str().unwrap(),
+        "--wait",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Three tasks ran, one shard each, and the collector merged them and wrote the report.
+    for k in 0..3 {
+        assert!(cluster.join(format!("rows-shard-{k}-of-3.jsonl")).exists(), "shard {k}");
+        assert!(cluster.join(format!("slurm/task-{k}.out")).exists(), "task {k}");
+    }
+    let (a, b) = (rows(&local), rows(&cluster));
+    assert_eq!(a.len(), 6, "3 points × 1 case × 2 laws");
+    assert_eq!(a, b, "the cluster's rows differ from the local run's");
+    let report = std::fs::read_to_string(cluster.join("slurm/collect.out")).unwrap();
+    assert!(report.contains("SMC"), "the collector's report: {report}");
+}
