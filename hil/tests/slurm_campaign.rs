@@ -72,7 +72,11 @@ values = [1.3, 1.53, 1.79]
         local.to_str().unwrap(),
         "--no-progress",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = hil(&[
         "campaign",
         "submit",
@@ -92,8 +96,14 @@ values = [1.3, 1.53, 1.79]
     );
     // Three tasks ran, one shard each, and the collector merged them and wrote the report.
     for k in 0..3 {
-        assert!(cluster.join(format!("rows-shard-{k}-of-3.jsonl")).exists(), "shard {k}");
-        assert!(cluster.join(format!("slurm/task-{k}.out")).exists(), "task {k}");
+        assert!(
+            cluster.join(format!("rows-shard-{k}-of-3.jsonl")).exists(),
+            "shard {k}"
+        );
+        assert!(
+            cluster.join(format!("slurm/task-{k}.out")).exists(),
+            "task {k}"
+        );
     }
     let (a, b) = (rows(&local), rows(&cluster));
     assert_eq!(a.len(), 6, "3 points × 1 case × 2 laws");

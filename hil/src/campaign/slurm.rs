@@ -102,7 +102,10 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
     // refused here, not in every task.
     claim_dir(c, &dir)?;
     let s = scripts(&hil, &file, &dir, &c.name, tasks, opts);
-    let (array_path, collect_path) = (dir.join("slurm/array.sbatch"), dir.join("slurm/collect.sbatch"));
+    let (array_path, collect_path) = (
+        dir.join("slurm/array.sbatch"),
+        dir.join("slurm/collect.sbatch"),
+    );
     std::fs::write(&array_path, &s.array)?;
     std::fs::write(&collect_path, &s.collect)?;
     if opts.no_submit {
@@ -179,7 +182,10 @@ fn wait_for(jobs: &[&str]) -> Result<()> {
             return Ok(());
         }
         if last_note.elapsed() > Duration::from_secs(30) {
-            eprintln!("waiting for jobs {list} ({:.0} s)", start.elapsed().as_secs_f64());
+            eprintln!(
+                "waiting for jobs {list} ({:.0} s)",
+                start.elapsed().as_secs_f64()
+            );
             last_note = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(200));
@@ -230,4 +236,3 @@ mod tests {
         assert!(!s.collect.contains("--array"));
     }
 }
-
