@@ -93,6 +93,21 @@ impl ErrorClass {
         }
     }
 
+    /// Whether the controller is error-passive after an error frame of `classes`, from
+    /// `passive` before it: it becomes passive on error-passive, and stops being so on
+    /// error-active, a restart, or a warning without passive (its counters came back below
+    /// 128).
+    pub fn passive_after(passive: bool, classes: &[ErrorClass]) -> bool {
+        let has = |c| classes.contains(&c);
+        if has(Self::ErrorPassive) {
+            true
+        } else if has(Self::ErrorActive) || has(Self::Restarted) || has(Self::ErrorWarning) {
+            false
+        } else {
+            passive
+        }
+    }
+
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|c| c.name() == name)
     }

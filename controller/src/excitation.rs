@@ -157,22 +157,35 @@ impl Program {
         bins.into_iter().map(|b| b as f64 * df).collect()
     }
 
-    /// The PRBS's bits, one period (empty for the other kinds): computed once, for
-    /// [`Self::volts_with`].
-    pub fn prbs(&self) -> Vec<bool> {
+    /// What the program's voltage needs that is worth computing once rather than every
+    /// cycle (a real-time loop allocates nothing per cycle): for [`Self::volts_with`].
+    pub fn tables(&self) -> Tables {
         match self {
-            Program::Prbs { order, .. } if (5..=16).contains(order) => prbs_bits(*order),
-            _ => vec![],
+            Program::Prbs { order, .. } if (5..=16).contains(order) => Tables {
+                prbs: prbs_bits(*order),
+                ..Tables::default()
+            },
+            Program::Multisine {
+                f0_hz,
+                f1_hz,
+                components,
+                period_s,
+                ..
+            } => Tables {
+                multisine_hz: Self::multisine_frequencies(*f0_hz, *f1_hz, *components, *period_s),
+                ..Tables::default()
+            },
+            _ => Tables::default(),
         }
     }
 
-    /// The voltage at time `t` since the run's start (the PRBS's bits computed for the call).
+    /// The voltage at time `t` since the run's start (its tables computed for the call).
     pub fn volts(&self, t: f64) -> f64 {
-        self.volts_with(t, &self.prbs())
+        self.volts_with(t, &self.tables())
     }
 
-    /// The voltage at time `t`, with the PRBS's bits from [`Self::prbs`].
-    pub fn volts_with(&self, t: f64, prbs: &[bool]) -> f64 {
+    /// The voltage at time `t`, with the tables of [`Self::tables`].
+    pub fn volts_with(&self, t: f64, tables: &Tables) -> f64 {
         if t < 0.0 || t >= self.end_s() {
             return 0.0;
         }
@@ -215,15 +228,8 @@ impl Program {
                 let phase = 2.0 * PI * f0_hz * duration_s / k * ((k * t / duration_s).exp() - 1.0);
                 amplitude_v * phase.cos()
             }
-            Program::Multisine {
-                amplitude_v,
-                f0_hz,
-                f1_hz,
-                components,
-                period_s,
-                ..
-            } => {
-                let f = Self::multisine_frequencies(*f0_hz, *f1_hz, *components, *period_s);
+            Program::Multisine { amplitude_v, .. } => {
+                let f = &tables.multisine_hz;
                 let n = f.len() as f64;
                 f.iter()
                     .enumerate()
@@ -238,7 +244,7 @@ impl Program {
             Program::Prbs {
                 amplitude_v, bit_s, ..
             } => {
-                let i = (t / bit_s) as usize;
+                let (prbs, i) = (&tables.prbs, (t / bit_s) as usize);
                 if prbs.get(i.min(prbs.len().saturating_sub(1))) == Some(&true) {
                     *amplitude_v
                 } else {
@@ -433,12 +439,12 @@ impl JointModel {
         ];
         let (mut th, mut om, mut peak_th, mut peak_om) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         let cycles = (program.end_s() / period_s).ceil() as u64;
-        let prbs = program.prbs();
+        let tables = program.tables();
         // A few time constants after the end: the shaft coasts on.
         let coast = (5.0 * self.tm / period_s).ceil() as u64;
         for k in 0..cycles + coast {
             let u = program
-                .volts_with(k as f64 * period_s, &prbs)
+                .volts_with(k as f64 * period_s, &tables)
                 .clamp(-max_v, max_v);
             (th, om) = (th + phi12 * om + gamma[0] * u, a * om + gamma[1] * u);
             peak_th = peak_th.max(th.abs());
@@ -539,12 +545,19 @@ impl Excitation {
     }
 }
 
+/// A program's precomputed tables: the PRBS's bits (one period), the multisine's frequencies.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tables {
+    pub prbs: Vec<bool>,
+    pub multisine_hz: Vec<f64>,
+}
+
 /// An excitation law: ignores the error and outputs its program (0 V without one), one control
 /// period per step from the run's first cycle.
 #[derive(Debug, Clone)]
 pub struct OpenLoop {
     program: Option<Program>,
-    prbs: Vec<bool>,
+    tables: Tables,
     max_voltage: f64,
     steps: u64,
 }
@@ -552,7 +565,9 @@ pub struct OpenLoop {
 impl OpenLoop {
     pub fn new(program: Option<Program>, max_voltage: f64) -> Self {
         Self {
-            prbs: program.as_ref().map_or(vec![], Program::prbs),
+            tables: program
+                .as_ref()
+                .map_or_else(Tables::default, Program::tables),
             program,
             max_voltage,
             steps: 0,
@@ -567,7 +582,7 @@ impl Law for OpenLoop {
         let u = self
             .program
             .as_ref()
-            .map_or(0.0, |p| p.volts_with(t, &self.prbs));
+            .map_or(0.0, |p| p.volts_with(t, &self.tables));
         // No surface: S is reported as 0, the whole output as the "switching" part.
         LawOutput::limited(0.0, 0.0, u, u, self.max_voltage)
     }

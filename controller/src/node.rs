@@ -424,8 +424,8 @@ impl<P: DaqProfile> ControllerNode<P> {
             return;
         }
         let t_s = self.t_s();
-        if classes.contains(&ErrorClass::ErrorPassive) && !self.error_passive {
-            self.error_passive = true;
+        let passive = ErrorClass::passive_after(self.error_passive, classes);
+        if passive && !self.error_passive {
             fx.events.push(NodeEvent {
                 t_s,
                 kind: "bus_error_passive",
@@ -433,17 +433,14 @@ impl<P: DaqProfile> ControllerNode<P> {
                     "the CAN controller is error-passive: frames still flow, the bus is failing"
                         .into(),
             });
-        } else if self.error_passive
-            && (classes.contains(&ErrorClass::ErrorActive)
-                || classes.contains(&ErrorClass::Restarted))
-        {
-            self.error_passive = false;
+        } else if !passive && self.error_passive {
             fx.events.push(NodeEvent {
                 t_s,
                 kind: "bus_error_active",
-                detail: "the CAN controller is error-active again".into(),
+                detail: "the CAN controller is no longer error-passive".into(),
             });
         }
+        self.error_passive = passive;
     }
 
     /// A frame could not be sent at `now_ns` (the transmit queue stayed full; the transport

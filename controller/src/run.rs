@@ -49,6 +49,8 @@ pub enum RunError {
     Rejected(#[from] GuardError),
     #[error(transparent)]
     Bus(#[from] bus::BusError),
+    #[error("{detail}; {unsent} frame(s) of the stop (0 V, e-stop) could not be sent: the DAQ's watchdog is now what stops the motors")]
+    StopUnsent { detail: String, unsent: usize },
     #[error(transparent)]
     Log(#[from] bus::log::LogError),
 }
@@ -306,12 +308,18 @@ fn drive<P: DaqProfile>(
             }
         }
     })();
-    let result = result.inspect_err(|e| {
+    let result = result.map_err(|e| {
         // A failing bus must not leave the DAQ driving: 0 V and an e-stop, each frame tried
         // on its own, whatever was left unsent.
         node.abort(e.to_string(), &mut fx);
-        for f in fx.frames.drain(..) {
-            let _ = bus.send(&f);
+        let unsent = fx.frames.drain(..).filter(|f| bus.send(f).is_err()).count();
+        if unsent > 0 {
+            RunError::StopUnsent {
+                detail: e.to_string(),
+                unsent,
+            }
+        } else {
+            e
         }
     });
     let mut summary = node.summary();
@@ -364,7 +372,12 @@ fn send_all<P: DaqProfile>(
         for f in sending.drain(..) {
             match bus.send(&f) {
                 Ok(()) => node.on_send_ok(),
-                Err(bus::BusError::TxQueueFull { .. }) => {
+                Err(e @ bus::BusError::TxQueueFull { .. }) => {
+                    // The frames of a stop or a finish (0 V, the e-stop, the disable) are not
+                    // to be dropped: the loop's error path sends them again one by one.
+                    if node.outcome().is_some() {
+                        return Err(e);
+                    }
                     if node.on_send_failed(monotonic_ns(), fx) {
                         // The stop's frames replace the rest.
                         break;

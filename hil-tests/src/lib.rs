@@ -275,3 +275,19 @@ pub fn assert_same_frames<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b
     }
     assert_eq!(a.len(), b.len(), "{what}: frame counts differ");
 }
+
+/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
+pub fn python_with(modules: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "python3 with {modules} is required in CI"
+        );
+        eprintln!("skipping the independent check: python3 with {modules} is not available");
+    }
+    ok
+}

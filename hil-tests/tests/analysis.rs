@@ -24,22 +24,6 @@ fn stdout(args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
-fn python_with(modules: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(
-            std::env::var("CI").map_or(true, |v| v != "true"),
-            "python3 with {modules} is required in CI"
-        );
-        eprintln!("skipping the independent check: python3 with {modules} is not available");
-    }
-    ok
-}
-
 fn python(script: &str, args: &[&str]) -> String {
     let out = std::process::Command::new("python3")
         .arg("-c")

@@ -50,6 +50,15 @@ fn bad_campaign_files_get_one_line_and_status_2() {
             axis("name = \"gains.hsf.c9\"\nfrom = 1.0\nto = 2.0\nsteps = 3"),
             "'gains.hsf' has no 'c9'",
         ),
+        (
+            // The first value fits; the second, a string for a number, does not.
+            axis("name = \"plant.axis1.km\"\nvalues = [1.2, \"fast\"]"),
+            "a value does not fit",
+        ),
+        (
+            "scenario = \"case3\"\nduration_s = 2.0\nt0_s = 2.0\n".to_owned(),
+            "t0_s = 2 s is not before the end of case 'case3' (2 s)",
+        ),
     ];
     for (i, (text, want)) in cases.iter().enumerate() {
         let file = write(dir.path(), &format!("bad{i}.toml"), text);

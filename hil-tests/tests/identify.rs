@@ -390,22 +390,6 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
     }
 }
 
-/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
-fn python_with(modules: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(
-            std::env::var("CI").map_or(true, |v| v != "true"),
-            "python3 with {modules} is required in CI"
-        );
-        eprintln!("skipping the independent check: python3 with {modules} is not available");
-    }
-    ok
-}
-
 /// The fitted model checked by an independent implementation: Python's `control` discretises
 /// Km/(s·(Tm·s + 1)) with a zero-order hold and drives it with the logged commands; its angles
 /// miss the logged ones by the residual `hil identify` reports (the golden case 2 log, a

@@ -105,6 +105,11 @@ not_converged = {nc_w}
         "--out",
         runs.to_str().unwrap(),
     ]);
+    assert!(
+        out.status.success(),
+        "hil run of the tuned scenario: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let run = run_dir(&runs, "tuned", &out);
     let logs: Vec<_> = walk(&run)
         .into_iter()
@@ -157,6 +162,10 @@ fn bad_tuning_files_get_one_line_and_exit_2() {
         (
             "scenario = \"case2\"\nlaws = [\"smc\"]\nvariations = [{\"plant.axis1.kmm\" = 1.0}]\n[gains.\"smc.k\"]\nlow = 1\nhigh = 5\n",
             "unknown field `kmm`",
+        ),
+        (
+            "scenario = \"case2\"\nlaws = [\"smc\"]\nduration_s = 1.0\nt0_s = 1.5\n[gains.\"smc.k\"]\nlow = 1\nhigh = 5\n",
+            "t0_s = 1.5 s is not before the end of case 'case2' (1 s)",
         ),
     ] {
         std::fs::write(&file, text).unwrap();

@@ -2,6 +2,7 @@
 //! controller log (`logs::read_controller_log` gathers them).
 
 use crate::stats::Percentiles;
+use bus::can_error::ErrorClass;
 use controller::config::ControllerConfig;
 use controller::metrics::{
     convergence_time, joint_convergence_time, max_abs, rms, total_variation_per_s,
@@ -76,6 +77,12 @@ pub struct RunMetrics {
     pub bus_errors: BusErrors,
     /// The log had no footer (its writer was killed): figures cover what was recovered.
     pub recovered_from_truncated_log: bool,
+}
+
+/// Both joints' RMS errors as one figure, √(e1² + e2²), rad: what campaigns rank and compare
+/// runs by and what `hil tune` weighs.
+pub fn combined_rms(joint_rms: impl IntoIterator<Item = f64>) -> f64 {
+    joint_rms.into_iter().map(|r| r * r).sum::<f64>().sqrt()
 }
 
 /// High-pass part of x above `cutoff_hz`: x minus its zero-phase (forward-backward) second-
@@ -247,13 +254,20 @@ pub fn bus_error_history(errors: &[(u64, Vec<String>)], end_ns: u64) -> BusError
         for c in classes {
             *h.by_class.entry(c.clone()).or_default() += 1;
         }
-        let has = |name: &str| classes.iter().any(|c| c == name);
-        if has("error-active") || has("restarted") {
-            if let Some(s) = passive_since.take() {
+        let known: Vec<ErrorClass> = classes
+            .iter()
+            .filter_map(|c| ErrorClass::from_name(c))
+            .collect();
+        match (
+            passive_since,
+            ErrorClass::passive_after(passive_since.is_some(), &known),
+        ) {
+            (Some(s), false) => {
                 passive_ns += t.saturating_sub(s);
+                passive_since = None;
             }
-        } else if has("error-passive") && passive_since.is_none() {
-            passive_since = Some(*t);
+            (None, true) => passive_since = Some(*t),
+            _ => {}
         }
     }
     if let Some(s) = passive_since {

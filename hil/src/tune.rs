@@ -94,8 +94,10 @@ impl Default for Objective {
 #[derive(Debug, Clone)]
 pub enum RunEnd {
     Finished(Box<RunMetrics>),
-    /// A safety stop or an error, with its reason.
+    /// A safety stop, with its reason.
     Stopped(String),
+    /// The run could not be made (a configuration the gains made invalid): the tuning stops.
+    Failed(String),
 }
 
 /// One run's share of the objective.
@@ -110,17 +112,12 @@ pub struct Terms {
 impl Objective {
     pub fn terms(end: &RunEnd) -> Terms {
         match end {
-            RunEnd::Stopped(_) => Terms {
+            RunEnd::Stopped(_) | RunEnd::Failed(_) => Terms {
                 stopped: 1,
                 ..Terms::default()
             },
             RunEnd::Finished(m) => Terms {
-                rms_rad: m
-                    .joints
-                    .iter()
-                    .map(|j| j.rms_rad.powi(2))
-                    .sum::<f64>()
-                    .sqrt(),
+                rms_rad: crate::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
                 tv_u_per_s: m.joints.iter().map(|j| j.tv_u_per_s).sum(),
                 not_converged: u32::from(m.joints.iter().any(|j| j.convergence_s.is_none())),
                 stopped: 0,
@@ -159,6 +156,14 @@ impl Objective {
 pub trait Evaluator: Sync {
     /// Every plan's end, in order, t0 seconds left out of the metrics.
     fn run_all(&self, plans: &[RunPlan], t0: f64) -> Vec<RunEnd>;
+}
+
+fn gains_text(gains: &BTreeMap<String, f64>) -> String {
+    gains
+        .iter()
+        .map(|(k, v)| format!("{k} = {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// One gain's place in the unit box the simplex moves in.
@@ -298,9 +303,19 @@ impl Tuning {
                 );
             }
         }
-        // Every variation and the starting point must resolve before anything runs.
+        // Every variation and the starting point must resolve before anything runs, and the
+        // objective needs cycles after t0.
         for law in &self.base.laws {
-            self.plans(*law, &BTreeMap::new())?;
+            for p in self.plans(*law, &BTreeMap::new())? {
+                if f.t0_s >= p.controller.duration_s {
+                    bail!(
+                        "t0_s = {} s is not before the end of case '{}' ({} s): nothing would be measured after it",
+                        f.t0_s,
+                        p.case,
+                        p.controller.duration_s
+                    );
+                }
+            }
         }
         Ok(())
     }
@@ -375,6 +390,13 @@ impl Tuning {
     ) -> Result<Point> {
         let plans = self.plans(law, gains)?;
         let ends = runner.run_all(&plans, self.file.t0_s);
+        if let Some((i, RunEnd::Failed(why))) = ends
+            .iter()
+            .enumerate()
+            .find(|(_, e)| matches!(e, RunEnd::Failed(_)))
+        {
+            bail!("{}, case {}: {why}", gains_text(gains), plans[i].case);
+        }
         let obj = &self.file.objective;
         let mut p = Point {
             gains: gains.clone(),

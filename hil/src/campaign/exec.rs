@@ -212,8 +212,18 @@ fn two_process(c: &Campaign, spec: &RunSpec, dir: &Path) -> Option<Row> {
             return Ok(None);
         }
         let log = dir.join("controller.mcap");
-        let after = crate::logs::analyse_controller_log(&log, c.t0_s, BITRATE).ok();
         let failures = o.failures();
+        // A failed run may leave a log too short to analyse; a finished one may not.
+        let after = match crate::logs::analyse_controller_log(&log, c.t0_s, BITRATE) {
+            Ok(m) => Some(m),
+            Err(e) if failures.is_empty() => {
+                return Ok(Some(error_row(
+                    spec,
+                    format!("cannot analyse the controller log: {e:#}"),
+                )))
+            }
+            Err(_) => None,
+        };
         let ended = if failures.is_empty() {
             Ok(())
         } else {

@@ -162,7 +162,7 @@ fn metric_columns(whole: Option<&MetricsIn>, after: Option<&MetricsIn>) -> [f64;
     let mut m = [f64::NAN; METRICS.len()];
     if let Some(a) = after.filter(|a| a.joints.len() == 2) {
         let (e1, e2) = (a.joints[0].rms_rad, a.joints[1].rms_rad);
-        m[0] = e1.hypot(e2);
+        m[0] = crate::metrics::combined_rms([e1, e2]);
         m[1] = e1;
         m[2] = e2;
         m[3] = a.joints[0].max_rad.max(a.joints[1].max_rad);

@@ -57,12 +57,9 @@ impl Row {
     /// Combined RMS error of both joints after t0, rad: what "worst" ranks runs by.
     pub fn rms_after_t0(&self) -> Option<f64> {
         let joints = self.metrics_after_t0.as_ref()?.get("joints")?.as_array()?;
-        let squares: Option<Vec<f64>> = joints
-            .iter()
-            .map(|j| j.get("rms_rad")?.as_f64().map(|r| r * r))
-            .collect();
-        let squares = squares?;
-        (!squares.is_empty()).then(|| (squares.iter().sum::<f64>() / squares.len() as f64).sqrt())
+        let rms: Option<Vec<f64>> = joints.iter().map(|j| j.get("rms_rad")?.as_f64()).collect();
+        let rms = rms?;
+        (!rms.is_empty()).then(|| crate::metrics::combined_rms(rms))
     }
 }
 

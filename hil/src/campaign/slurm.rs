@@ -129,7 +129,7 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
     if !opts.wait {
         return Ok(0);
     }
-    wait_for(&[&array_id, &collect_id])?;
+    wait_for(&array_id, &collect_id, &dir)?;
     match job_state(&collect_id)?.as_str() {
         "COMPLETED" => {
             println!("done: {}", dir.join("rows.csv").display());
@@ -167,12 +167,23 @@ fn sbatch(args: &[&str]) -> Result<String> {
     Ok(id)
 }
 
-/// Until squeue lists none of `jobs` (polled every 0.2 s: `sbatch --wait` polls every 2 s).
-fn wait_for(jobs: &[&str]) -> Result<()> {
-    let list = jobs.join(",");
+/// Until squeue lists neither the array nor the collector (polled every 0.2 s: `sbatch
+/// --wait` polls every 2 s). A failed task fails the wait at once, its collector cancelled:
+/// without `kill_invalid_depend` a collector whose dependency can never be met would wait
+/// forever.
+fn wait_for(array_id: &str, collect_id: &str, dir: &Path) -> Result<()> {
+    let list = format!("{array_id},{collect_id}");
     let start = Instant::now();
     let mut last_note = Instant::now();
     loop {
+        if let Some((task, state)) = failed_task(array_id) {
+            let _ = Command::new("scancel").arg(collect_id).status();
+            return Err(Failed(anyhow!(
+                "array task {task} of job {array_id} ended {state}: see {}",
+                dir.join(format!("slurm/task-{task}.out")).display()
+            ))
+            .into());
+        }
         let out = Command::new("squeue")
             .args(["-h", "-o", "%i", "-j", &list])
             .output()
@@ -190,6 +201,35 @@ fn wait_for(jobs: &[&str]) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// A task of the array that ended without completing: its index and state.
+fn failed_task(array_id: &str) -> Option<(String, String)> {
+    let out = Command::new("scontrol")
+        .args(["show", "job", "-o", array_id])
+        .output()
+        .ok()?;
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .find_map(|line| {
+            let field = |k: &str| {
+                line.split_whitespace()
+                    .find_map(|w| w.strip_prefix(k))
+                    .map(str::to_owned)
+            };
+            let state = field("JobState=")?;
+            let ended_badly = matches!(
+                state.as_str(),
+                "FAILED"
+                    | "CANCELLED"
+                    | "TIMEOUT"
+                    | "NODE_FAIL"
+                    | "OUT_OF_MEMORY"
+                    | "BOOT_FAIL"
+                    | "DEADLINE"
+            );
+            ended_badly.then(|| (field("ArrayTaskId=").unwrap_or_default(), state))
+        })
 }
 
 /// A finished job's state from `scontrol show job` (no accounting needed).

@@ -530,12 +530,38 @@ pub fn load(path: &Path) -> Result<Campaign> {
         grid_sizes,
         samples: samples.map_or(1, |s| s.0),
     };
-    // Every axis must name a value of every run, and its values must fit it.
-    let params = campaign.params(0);
-    for plan in &campaign.base {
-        if let Err(Ok(e)) = apply(plan, &campaign.axes, &params) {
-            bail!("case '{}': {e}", plan.case);
+    // Every axis must name a value of every run, and each of a grid's values must fit it
+    // (the first point, with one grid value changed at a time).
+    let first = campaign.params(0);
+    let mut checks = vec![first.clone()];
+    for (i, axis) in campaign.axes.iter().enumerate() {
+        if let AxisKind::Grid { values } = &axis.kind {
+            for v in values.iter().skip(1) {
+                let mut p = first.clone();
+                p[i].1 = v.clone();
+                checks.push(p);
+            }
         }
+    }
+    for params in &checks {
+        for plan in &campaign.base {
+            if let Err(Ok(e)) = apply(plan, &campaign.axes, params) {
+                bail!("case '{}': {e}", plan.case);
+            }
+        }
+    }
+    // The metrics after t0 need cycles after it.
+    if let Some(plan) = campaign
+        .base
+        .iter()
+        .find(|p| campaign.t0_s >= p.controller.duration_s)
+    {
+        bail!(
+            "t0_s = {} s is not before the end of case '{}' ({} s): nothing would be measured after it",
+            campaign.t0_s,
+            plan.case,
+            plan.controller.duration_s
+        );
     }
     Ok(campaign)
 }

@@ -12,7 +12,7 @@ use std::sync::Mutex;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The tuning file (see scenarios/tune-paper.toml).
+    /// The tuning file (see tuning/tune-paper.toml).
     file: PathBuf,
     /// Where the scenario with the tuned gains goes (default: <name>-tuned.toml beside the file).
     #[arg(long)]
@@ -126,8 +126,8 @@ impl InProcess {
                 }
             }
             Ok(Some(run)) => RunEnd::Stopped(run.outcome.to_string()),
-            Ok(None) => RunEnd::Stopped("abandoned".into()),
-            Err(e) => RunEnd::Stopped(e.to_string()),
+            Ok(None) => RunEnd::Failed("abandoned".into()),
+            Err(e) => RunEnd::Failed(e.to_string()),
         }
     }
 }
