@@ -374,9 +374,13 @@ fn send_all<P: DaqProfile>(
                 Ok(()) => node.on_send_ok(),
                 Err(e @ bus::BusError::TxQueueFull { .. }) => {
                     // The frames of a stop or a finish (0 V, the e-stop, the disable) are not
-                    // to be dropped: the loop's error path sends them again one by one.
-                    if node.outcome().is_some() {
-                        return Err(e);
+                    // to be dropped: the loop's error path sends them again one by one. Once
+                    // the bus is lost they are tried and counted, and the error says the DAQ's
+                    // watchdog stops the motors.
+                    match node.outcome() {
+                        Some(Outcome::BusLost { .. }) => continue,
+                        Some(_) => return Err(e),
+                        None => {}
                     }
                     if node.on_send_failed(monotonic_ns(), fx) {
                         // The stop's frames replace the rest.

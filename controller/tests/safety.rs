@@ -405,3 +405,37 @@ fn a_transmit_queue_that_stays_full_loses_the_bus_counted_not_silent() {
         .collect();
     assert!(events.iter().any(|k| k == "send_failed"), "{events:?}");
 }
+
+#[test]
+fn a_finish_whose_frames_the_full_queue_refuses_says_the_watchdog_stops_the_motors() {
+    let hub = InProcHub::new();
+    let ctl = hub.endpoint("controller");
+    let daq = fake_daq(hub.endpoint("daq"), Script::default());
+    // 2 s at 1 kHz: the heartbeat and the enable, a SYNC and a command for each of the 2000
+    // cycles, and a heartbeat after every 100th; then the finish's frames (0 V, the disable)
+    // are the first the queue refuses.
+    let cycles = 2000;
+    let ok_sends = 2 + 2 * cycles + cycles / 100;
+    let result = run(
+        RunOptions {
+            config: short(),
+            log: None,
+        },
+        Box::new(QueueFullAfter {
+            inner: ctl,
+            ok_sends,
+            stats: Default::default(),
+        }),
+    );
+    assert_eq!(daq.join().unwrap().len() as u64, ok_sends);
+    let e = result.unwrap_err();
+    assert!(
+        matches!(e, RunError::StopUnsent { unsent, .. } if unsent > 0),
+        "expected the stop unsent, got {e:?}"
+    );
+    assert!(
+        e.to_string()
+            .contains("the DAQ's watchdog is now what stops the motors"),
+        "{e}"
+    );
+}
