@@ -63,6 +63,9 @@ enum Cmd {
     /// Optimise named gains within bounds for an objective over cases and plant variations;
     /// writes a scenario with the best gains.
     Tune(cmd::tune::Args),
+    /// One shard of a `hil tune --slurm` evaluation (run by the array's tasks).
+    #[command(name = "tune-worker", hide = true)]
+    TuneWorker(cmd::tune::WorkerArgs),
     /// Km, Tm and the Coulomb band of each axis from excitation logs (`hil run ident-chirp`),
     /// with confidence intervals and a verdict; plots; a plant profile for the emulator and
     /// the controller. Exit 2 when an axis is not identifiable.
@@ -114,6 +117,7 @@ fn main() {
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),
         Cmd::Tune(a) => ("hil tune", cmd::tune::run(a)),
+        Cmd::TuneWorker(a) => ("hil tune-worker", cmd::tune::worker(a)),
         Cmd::Doctor(a) => ("hil doctor", cmd::doctor::run(a)),
         Cmd::Identify(a) => ("hil identify", cmd::identify::run(a)),
         Cmd::Campaign(a) => ("hil campaign", cmd::campaign::run(a)),

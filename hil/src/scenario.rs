@@ -67,7 +67,7 @@ fn default_laws() -> Vec<LawKind> {
 }
 
 /// One process pair to start: a case with a law.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunPlan {
     pub case: String,
     pub law: LawKind,

@@ -90,10 +90,10 @@ impl Default for Objective {
     }
 }
 
-/// How one run ended, as far as the objective is concerned.
-#[derive(Debug, Clone)]
+/// How one run ended, as far as the objective is concerned (what a batch task reports back).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub enum RunEnd {
-    Finished(Box<RunMetrics>),
+    Finished(Terms),
     /// A safety stop, with its reason.
     Stopped(String),
     /// The run could not be made (a configuration the gains made invalid): the tuning stops.
@@ -101,12 +101,24 @@ pub enum RunEnd {
 }
 
 /// One run's share of the objective.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct Terms {
     pub rms_rad: f64,
     pub tv_u_per_s: f64,
     pub not_converged: u32,
     pub stopped: u32,
+}
+
+impl Terms {
+    /// What the objective takes of a finished run's metrics after t0.
+    pub fn of(m: &RunMetrics) -> Self {
+        Terms {
+            rms_rad: crate::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
+            tv_u_per_s: m.joints.iter().map(|j| j.tv_u_per_s).sum(),
+            not_converged: u32::from(m.joints.iter().any(|j| j.convergence_s.is_none())),
+            stopped: 0,
+        }
+    }
 }
 
 impl Objective {
@@ -116,12 +128,7 @@ impl Objective {
                 stopped: 1,
                 ..Terms::default()
             },
-            RunEnd::Finished(m) => Terms {
-                rms_rad: crate::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
-                tv_u_per_s: m.joints.iter().map(|j| j.tv_u_per_s).sum(),
-                not_converged: u32::from(m.joints.iter().any(|j| j.convergence_s.is_none())),
-                stopped: 0,
-            },
+            RunEnd::Finished(t) => *t,
         }
     }
 

@@ -111,3 +111,70 @@ values = [1.3, 1.53, 1.79]
     let report = std::fs::read_to_string(cluster.join("slurm/collect.out")).unwrap();
     assert!(report.contains("SMC"), "the collector's report: {report}");
 }
+
+#[test]
+fn a_tuning_whose_evaluations_run_as_slurm_arrays_ends_where_the_local_one_does() {
+    if !slurm_here() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("t.toml");
+    std::fs::write(
+        &file,
+        r#"
+scenario = "case2"
+laws = ["smc"]
+duration_s = 1.0
+t0_s = 0.5
+max_evaluations = 4
+variations = [{}, { "plant.axis1.km" = 1.79 }]
+[gains."smc.k"]
+low = 1
+high = 40
+log = true
+"#,
+    )
+    .unwrap();
+    let tune = |extra: &[&str], out: &str| {
+        let out_file = tmp.path().join(out);
+        let mut args = vec![
+            "tune",
+            file.to_str().unwrap(),
+            "--json",
+            "--out",
+            out_file.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        let out = hil(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let local = tune(&[], "local.toml");
+    let work = tmp.path().join("work");
+    let cluster = tune(
+        &[
+            "--slurm",
+            "--array-size",
+            "2",
+            "--work-dir",
+            work.to_str().unwrap(),
+        ],
+        "cluster.toml",
+    );
+    assert_eq!(
+        local, cluster,
+        "the cluster's tuning differs from the local one"
+    );
+    // Every evaluation after the start went to the cluster (the start is one of them too).
+    let evaluations = local[0]["evaluations"].as_u64().unwrap();
+    let dirs = std::fs::read_dir(&work).unwrap().count() as u64;
+    assert_eq!(dirs, evaluations, "one array per evaluation");
+    assert!(
+        work.join("eval-0/ends-1.json").exists(),
+        "two tasks an evaluation"
+    );
+}

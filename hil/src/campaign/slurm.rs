@@ -35,7 +35,7 @@ pub struct Scripts {
 }
 
 /// Single-quoted for a POSIX shell.
-fn quoted(p: &Path) -> String {
+pub(crate) fn quoted(p: &Path) -> String {
     format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
 }
 
@@ -129,7 +129,7 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
     if !opts.wait {
         return Ok(0);
     }
-    wait_for(&array_id, &collect_id, &dir)?;
+    wait_for(&array_id, &[&collect_id], &dir)?;
     match job_state(&collect_id)?.as_str() {
         "COMPLETED" => {
             println!("done: {}", dir.join("rows.csv").display());
@@ -144,7 +144,7 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
 }
 
 /// `sbatch --parsable ARGS`: the job id.
-fn sbatch(args: &[&str]) -> Result<String> {
+pub(crate) fn sbatch(args: &[&str]) -> Result<String> {
     let out = Command::new("sbatch")
         .arg("--parsable")
         .args(args)
@@ -154,7 +154,11 @@ fn sbatch(args: &[&str]) -> Result<String> {
         return Err(Failed(anyhow!(
             "sbatch {} failed: {}",
             args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
+            String::from_utf8_lossy(&out.stderr)
+                .trim()
+                .lines()
+                .collect::<Vec<_>>()
+                .join("; ")
         ))
         .into());
     }
@@ -167,17 +171,22 @@ fn sbatch(args: &[&str]) -> Result<String> {
     Ok(id)
 }
 
-/// Until squeue lists neither the array nor the collector (polled every 0.2 s: `sbatch
-/// --wait` polls every 2 s). A failed task fails the wait at once, its collector cancelled:
-/// without `kill_invalid_depend` a collector whose dependency can never be met would wait
-/// forever.
-fn wait_for(array_id: &str, collect_id: &str, dir: &Path) -> Result<()> {
-    let list = format!("{array_id},{collect_id}");
+/// Until squeue lists neither the array nor the jobs that depend on it (polled every 0.2 s:
+/// `sbatch --wait` polls every 2 s). A failed task fails the wait at once, the dependent jobs
+/// cancelled: without `kill_invalid_depend` a job whose dependency can never be met would
+/// wait forever. Task K's output is `dir/slurm/task-K.out`.
+pub(crate) fn wait_for(array_id: &str, dependents: &[&str], dir: &Path) -> Result<()> {
+    let list = std::iter::once(array_id)
+        .chain(dependents.iter().copied())
+        .collect::<Vec<_>>()
+        .join(",");
     let start = Instant::now();
     let mut last_note = Instant::now();
     loop {
         if let Some((task, state)) = failed_task(array_id) {
-            let _ = Command::new("scancel").arg(collect_id).status();
+            if !dependents.is_empty() {
+                let _ = Command::new("scancel").args(dependents).status();
+            }
             return Err(Failed(anyhow!(
                 "array task {task} of job {array_id} ended {state}: see {}",
                 dir.join(format!("slurm/task-{task}.out")).display()

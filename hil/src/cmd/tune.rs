@@ -3,7 +3,7 @@
 
 use crate::metrics::run_metrics;
 use crate::scenario::RunPlan;
-use crate::tune::{Evaluator, LawResult, Point, RunEnd, Tuning};
+use crate::tune::{Evaluator, LawResult, Point, RunEnd, Terms, Tuning};
 use anyhow::{anyhow, Context, Result};
 use controller::node::Outcome;
 use std::path::PathBuf;
@@ -23,6 +23,33 @@ pub struct Args {
     /// The results as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Each evaluation's runs as a Slurm job array (sbatch) instead of on this machine's
+    /// cores; the nodes must see the work directory and the hil executable.
+    #[arg(long)]
+    slurm: bool,
+    /// Array tasks per evaluation (default: one per run).
+    #[arg(long, requires = "slurm")]
+    array_size: Option<u64>,
+    #[arg(long, requires = "slurm")]
+    partition: Option<String>,
+    /// Each task's time limit, as sbatch takes it.
+    #[arg(long, requires = "slurm")]
+    time: Option<String>,
+    /// Where the evaluations' plans and results go (default: <name>-tune beside the file).
+    #[arg(long, requires = "slurm")]
+    work_dir: Option<PathBuf>,
+}
+
+/// `hil tune-worker`: shard K of an evaluation's runs, on a batch node.
+#[derive(clap::Args)]
+pub struct WorkerArgs {
+    /// The evaluation's directory: plans.json in, ends-K.json out.
+    dir: PathBuf,
+    /// N; K comes from SLURM_ARRAY_TASK_ID.
+    #[arg(long)]
+    shard: u64,
+    #[arg(long)]
+    t0: f64,
 }
 
 pub fn run(args: Args) -> Result<i32> {
@@ -33,7 +60,29 @@ pub fn run(args: Args) -> Result<i32> {
     if jobs == 0 {
         anyhow::bail!("--jobs must be at least 1, got 0");
     }
-    let runner = InProcess { jobs };
+    let local = InProcess { jobs };
+    let cluster;
+    let runner: &dyn Evaluator = if args.slurm {
+        let dir = args
+            .work_dir
+            .clone()
+            .unwrap_or_else(|| args.file.with_file_name(format!("{}-tune", tuning.name)));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        cluster = OnSlurm {
+            dir: dir
+                .canonicalize()
+                .with_context(|| format!("cannot resolve {}", dir.display()))?,
+            hil: std::env::current_exe().context("cannot find the hil executable")?,
+            array_size: args.array_size,
+            partition: args.partition.clone(),
+            time: args.time.clone(),
+            evaluations: AtomicUsize::new(0),
+        };
+        &cluster
+    } else {
+        &local
+    };
     let mut results = vec![];
     for &law in tuning.laws() {
         eprintln!(
@@ -50,7 +99,7 @@ pub fn run(args: Args) -> Result<i32> {
             );
         };
         let r = tuning
-            .tune(law, &runner, &progress)
+            .tune(law, runner, &progress)
             .map_err(crate::cmd::Failed)?;
         results.push((law, r));
     }
@@ -121,7 +170,7 @@ impl InProcess {
         match crate::sim::simulate(cc, &plan.plant, t0, None, &|| false) {
             Ok(Some(run)) if run.outcome == Outcome::Finished => {
                 match run_metrics(&run.after_t0, cc, t0, 1e6) {
-                    Some(m) => RunEnd::Finished(Box::new(m)),
+                    Some(m) => RunEnd::Finished(Terms::of(&m)),
                     None => RunEnd::Stopped(format!("no cycle after t0 = {t0} s")),
                 }
             }
@@ -155,4 +204,105 @@ impl Evaluator for InProcess {
             })
             .collect()
     }
+}
+
+/// Each evaluation's runs as a Slurm array: its plans written to `dir/eval-N/plans.json`, task K
+/// running the runs i with i % tasks == K (`hil tune-worker`), their ends read back.
+struct OnSlurm {
+    dir: PathBuf,
+    hil: PathBuf,
+    array_size: Option<u64>,
+    partition: Option<String>,
+    time: Option<String>,
+    evaluations: AtomicUsize,
+}
+
+impl OnSlurm {
+    fn evaluate(&self, plans: &[RunPlan], t0: f64) -> Result<Vec<RunEnd>> {
+        use crate::campaign::slurm::{quoted, sbatch, wait_for};
+        let n = self.evaluations.fetch_add(1, Ordering::Relaxed);
+        let dir = self.dir.join(format!("eval-{n}"));
+        std::fs::create_dir_all(dir.join("slurm"))?;
+        std::fs::write(dir.join("plans.json"), serde_json::to_vec(plans)?)?;
+        let tasks = self
+            .array_size
+            .unwrap_or(plans.len() as u64)
+            .clamp(1, plans.len() as u64);
+        let mut script = format!(
+            "#!/bin/sh\n#SBATCH --job-name=hil-tune\n#SBATCH --output={}/slurm/task-%a.out\n#SBATCH --array=0-{}\n",
+            dir.display(),
+            tasks - 1
+        );
+        if let Some(p) = &self.partition {
+            script += &format!("#SBATCH --partition={p}\n");
+        }
+        if let Some(t) = &self.time {
+            script += &format!("#SBATCH --time={t}\n");
+        }
+        script += &format!(
+            "exec {} tune-worker {} --shard {tasks} --t0 {t0}\n",
+            quoted(&self.hil),
+            quoted(&dir)
+        );
+        let path = dir.join("slurm/array.sbatch");
+        std::fs::write(&path, script)?;
+        let id = sbatch(&[path.to_str().context("a UTF-8 path")?])?;
+        wait_for(&id, &[], &dir)?;
+        let mut ends: Vec<Option<RunEnd>> = vec![None; plans.len()];
+        for k in 0..tasks {
+            let file = dir.join(format!("ends-{k}.json"));
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("task {k} wrote no {}", file.display()))?;
+            let part: Vec<(usize, RunEnd)> = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not a task's results", file.display()))?;
+            for (i, e) in part {
+                if let Some(slot) = ends.get_mut(i) {
+                    *slot = Some(e);
+                }
+            }
+        }
+        ends.into_iter()
+            .enumerate()
+            .map(|(i, e)| e.ok_or_else(|| anyhow!("no task reported run {i} of {}", dir.display())))
+            .collect()
+    }
+}
+
+impl Evaluator for OnSlurm {
+    fn run_all(&self, plans: &[RunPlan], t0: f64) -> Vec<RunEnd> {
+        match self.evaluate(plans, t0) {
+            Ok(ends) => ends,
+            // The tuning stops on a failed evaluation, with its reason.
+            Err(e) => vec![RunEnd::Failed(format!("{e:#}")); plans.len()],
+        }
+    }
+}
+
+/// `hil tune-worker DIR --shard N --t0 T`: the runs i with i % N == K of DIR/plans.json, K from
+/// SLURM_ARRAY_TASK_ID; their ends to DIR/ends-K.json.
+pub fn worker(args: WorkerArgs) -> Result<i32> {
+    let k: u64 = std::env::var("SLURM_ARRAY_TASK_ID")
+        .context("tune-worker runs as a Slurm array task: SLURM_ARRAY_TASK_ID is not set")?
+        .trim()
+        .parse()
+        .context("SLURM_ARRAY_TASK_ID is not a whole number")?;
+    if args.shard == 0 || k >= args.shard {
+        anyhow::bail!("--shard {} with task {k}: K must be below N", args.shard);
+    }
+    let file = args.dir.join("plans.json");
+    let plans: Vec<RunPlan> = serde_json::from_slice(
+        &std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?,
+    )
+    .with_context(|| format!("{} holds no plans", file.display()))?;
+    let ends: Vec<(usize, RunEnd)> = plans
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i as u64 % args.shard == k)
+        .map(|(i, p)| (i, InProcess::one(p, args.t0)))
+        .collect();
+    let out = args.dir.join(format!("ends-{k}.json"));
+    let tmp = args.dir.join(format!(".ends-{k}.json.tmp"));
+    std::fs::write(&tmp, serde_json::to_vec(&ends)?)?;
+    std::fs::rename(&tmp, &out)?;
+    Ok(0)
 }
