@@ -135,7 +135,7 @@ fn config(cli: &Cli) -> Result<EmulatorConfig, CliError> {
                 path: path.clone(),
                 source,
             })?;
-            EmulatorConfig::from_toml(&text).map_err(|problem| CliError::BadConfig {
+            EmulatorConfig::from_file_text(&text).map_err(|problem| CliError::BadConfig {
                 path: path.clone(),
                 problem,
             })?

@@ -323,6 +323,21 @@ impl EmulatorConfig {
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::from_toml(&e))
     }
+
+    /// The emulator's own file, or one that keeps its settings under `[plant]` beside others:
+    /// a plant profile written by `hil identify --profile-out` (with the controller's `model`),
+    /// loaded as it is.
+    pub fn from_file_text(text: &str) -> Result<Self, ConfigError> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e))?;
+        match table.get("plant") {
+            Some(toml::Value::Table(plant)) if !table.contains_key("profile") => {
+                toml::Value::Table(plant.clone())
+                    .try_into()
+                    .map_err(|e| ConfigError::from_toml(&e))
+            }
+            _ => Self::from_toml(text),
+        }
+    }
 }
 
 impl ConfigError {
@@ -459,5 +474,23 @@ volts = -0.1
         );
         let back: EmulatorConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn a_plant_profile_loads_as_it_is_and_the_emulators_own_file_too() {
+        // As `hil identify --profile-out` writes it: the plant under [plant], the controller's
+        // model beside it.
+        let profile = "[plant.axis1]\nkm = 1.79\ntm = 0.048\n[plant.axis2]\ncoulomb_v = 0.3\n\n[model]\nkm = [1.79, 1.53]\n";
+        let c = EmulatorConfig::from_file_text(profile).unwrap();
+        assert_eq!((c.axis1.km, c.axis1.tm), (Some(1.79), Some(0.048)));
+        assert_eq!(c.axis2.coulomb_v, Some(0.3));
+        let own =
+            EmulatorConfig::from_file_text("profile = \"realistic\"\n[axis1]\nkm = 1.6\n").unwrap();
+        assert_eq!(
+            (own.profile.as_str(), own.axis1.km),
+            ("realistic", Some(1.6))
+        );
+        let bad = EmulatorConfig::from_file_text("[plant.axis1]\nkmm = 1.0\n").unwrap_err();
+        assert!(bad.to_string().contains("kmm"), "{bad}");
     }
 }
