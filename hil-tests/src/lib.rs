@@ -93,6 +93,17 @@ pub fn sigterm(child: &mut Child) {
     child.wait().unwrap();
 }
 
+/// Run `hil ARGS...`, which must succeed (its stderr in the failure).
+pub fn hil_ok(args: &[&str]) -> Output {
+    let out = hil(args);
+    assert!(
+        out.status.success(),
+        "hil {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// Write a scenario file into `dir` and run it with `hil run`; returns the run directory.
 pub fn run_scenario(dir: &Path, name: &str, toml_text: &str, bus: &str) -> (PathBuf, Output) {
     run_scenario_with(dir, name, toml_text, bus, &[])
@@ -276,18 +287,7 @@ pub fn assert_same_frames<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b
     assert_eq!(a.len(), b.len(), "{what}: frame counts differ");
 }
 
-/// python3 with `modules`; in CI (`CI=true`) their absence fails the test.
-pub fn python_with(modules: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(
-            std::env::var("CI").map_or(true, |v| v != "true"),
-            "python3 with {modules} is required in CI"
-        );
-        eprintln!("skipping the independent check: python3 with {modules} is not available");
-    }
-    ok
-}
+// The Python reference readers' helpers, shared with the log's and the recorder's tests.
+#[path = "../../log/tests/support/mod.rs"]
+mod python_support;
+pub use python_support::{python, python_with};

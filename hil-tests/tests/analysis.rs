@@ -15,28 +15,7 @@ fn golden(name: &str) -> PathBuf {
 }
 
 fn stdout(args: &[&str]) -> String {
-    let out = hil(args);
-    assert!(
-        out.status.success(),
-        "hil {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
-fn python(script: &str, args: &[&str]) -> String {
-    let out = std::process::Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
+    String::from_utf8(hil_ok(args).stdout).unwrap()
 }
 
 #[test]
@@ -67,7 +46,7 @@ fn report_json_has_the_documented_fields_and_agrees_with_the_official_reader() {
         }
     }
     assert_eq!(json["frames"]["sent.SYNC"], 500);
-    if python_with("mcap, mcap_protobuf") {
+    if python_with(&["mcap", "mcap_protobuf"]) {
         // RMS and max of e per joint, straight from the log with the official MCAP reader.
         let script = r#"
 import sys, math
@@ -208,7 +187,7 @@ fn candump_export_reimports_the_same_frames() {
     // candump -L: one line per frame.
     let text = std::fs::read_to_string(&dump).unwrap();
     assert_eq!(text.lines().count(), expected.len());
-    if python_with("can") {
+    if python_with(&["can"]) {
         // python-can's reader of candump -L logs.
         let script = r#"
 import sys, can

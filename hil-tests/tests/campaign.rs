@@ -2,7 +2,7 @@
 //! a killed and restarted campaign, and shards collected.
 
 use bus::log::read_log;
-use hil_tests::{frames, hil, last_line, run_dir, test_bus};
+use hil_tests::{frames, hil, hil_ok, last_line, run_dir, test_bus};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -96,12 +96,7 @@ samples = 4
 seed = 3
 "#,
     );
-    let out = hil(&["campaign", "run", &file, "--dry-run"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = hil_ok(&["campaign", "run", &file, "--dry-run"]);
     let text = String::from_utf8_lossy(&out.stdout);
     // 3 × 5 grid points, each with the 4 zipped samples; sim-4.1 has cases 2 and 3.
     let total = 3 * 5 * 4 * 2 * 2;
@@ -131,18 +126,13 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
         "scenario = \"case3\"\nlaws = [\"smc\"]\nduration_s = 5.0\nt0_s = 3.0\nkeep_logs = \"all\"\n",
     );
     let out_dir = dir.path().join("c");
-    let out = hil(&["campaign", &file, "--out", out_dir.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    hil_ok(&["campaign", &file, "--out", out_dir.to_str().unwrap()]);
     let row = &rows(&out_dir.join("rows.jsonl"))[0];
     let kept = out_dir.join(row["log"].as_str().expect("the log is kept"));
 
     let runs = dir.path().join("runs");
     let bus = test_bus("campaign-eq");
-    let out = hil(&[
+    let out = hil_ok(&[
         "run",
         "case3",
         "--laws",
@@ -154,11 +144,6 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
         "--out",
         runs.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let two = run_dir(&runs, "case3", &out).join("case3-smc/controller.mcap");
 
     let commands = |p: &Path| -> Vec<Vec<u8>> {
@@ -173,12 +158,7 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
     assert!(a == b, "the command frames differ");
 
     let report = |p: &Path, t0: &str| -> Value {
-        let out = hil(&["report", "--json", "--t0", t0, p.to_str().unwrap()]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out = hil_ok(&["report", "--json", "--t0", t0, p.to_str().unwrap()]);
         serde_json::from_slice(&out.stdout).unwrap()
     };
     // The kept log reads back to the row's figures exactly.
@@ -233,12 +213,7 @@ fn campaign(file: &str, dir: &Path, extra: &[&str]) {
         "2",
     ];
     args.extend(extra);
-    let out = hil(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    hil_ok(&args);
 }
 
 #[test]
@@ -333,12 +308,7 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(sharded.join("rows-shard-1-of-2.jsonl").exists());
-    let out = hil(&["campaign", "collect", sharded.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    hil_ok(&["campaign", "collect", sharded.to_str().unwrap()]);
     let collected = std::fs::read_to_string(sharded.join("rows.jsonl")).unwrap();
     let order: Vec<u64> = collected
         .lines()

@@ -166,18 +166,13 @@ fn identify_recovers_known_plants_and_the_twin_reproduces_the_rig() {
     };
     let rig = case2("rig-case2", RIG, &[]);
     let twin = case2("twin-case2", "", &["--plant", profile.to_str().unwrap()]);
-    let out = hil(&[
+    let out = hil_ok(&[
         "compare",
         rig.to_str().unwrap(),
         twin.to_str().unwrap(),
         "--t0",
         "1.0",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let text = String::from_utf8(out.stdout).unwrap();
     let line = text
         .lines()
@@ -364,7 +359,7 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
     let dir = tempfile::tempdir().unwrap();
     let bus = test_bus("ident-step");
     let out_dir = dir.path().join("runs");
-    let out = hil(&[
+    let out = hil_ok(&[
         "run",
         "ident-step",
         "--bus",
@@ -372,11 +367,6 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
         "--out",
         out_dir.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let run_dir = run_dir(&out_dir, "ident-step", &out);
     let result = identify(&[run_dir.to_str().unwrap()]);
     for axis in [1u64, 2] {
@@ -396,7 +386,7 @@ fn the_built_in_bump_test_runs_and_identifies_each_axis_from_its_own_log() {
 /// nominal plant without friction, where the fitted model is linear).
 #[test]
 fn the_fitted_model_agrees_with_python_control() {
-    if !python_with("control, mcap, mcap_protobuf") {
+    if !python_with(&["control", "mcap", "mcap_protobuf"]) {
         return;
     }
     let log = workspace_dir().join("hil-tests/golden/case2-hsf-smc.mcap");

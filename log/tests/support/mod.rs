@@ -1,4 +1,5 @@
-//! What the log's tests share with the recorder's (bus/tests/recorder.rs includes this file).
+//! What the log's tests share with the recorder's and the end-to-end tests' (bus/tests/recorder.rs
+//! and hil-tests/src/lib.rs include this file).
 
 /// Whether python3 with `modules` can run; in CI (CI set) their absence is a failure.
 pub fn python_with(modules: &[&str]) -> bool {
@@ -11,9 +12,9 @@ pub fn python_with(modules: &[&str]) -> bool {
     if !ok {
         assert!(
             std::env::var_os("CI").is_none(),
-            "python3 with {modules:?} is required in CI (pip install mcap mcap-protobuf-support)"
+            "python3 with {modules:?} is required in CI (run-tests.sh installs the reference packages)"
         );
-        eprintln!("skipping the independent check: python3 with {modules:?} not available (pip install mcap mcap-protobuf-support)");
+        eprintln!("skipping the independent check: python3 with {modules:?} not available (run-tests.sh installs it)");
     }
     ok
 }
