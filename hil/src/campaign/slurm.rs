@@ -39,6 +39,22 @@ pub(crate) fn quoted(p: &Path) -> String {
     format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
 }
 
+/// A script's first lines: its job name, where its output goes, and the options asked for.
+pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> String {
+    let mut s = format!(
+        "#!/bin/sh\n#SBATCH --job-name={job}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
+        output.display(),
+        opts.cpus_per_task
+    );
+    if let Some(p) = &opts.partition {
+        s += &format!("#SBATCH --partition={p}\n");
+    }
+    if let Some(t) = &opts.time {
+        s += &format!("#SBATCH --time={t}\n");
+    }
+    s
+}
+
 /// The sbatch scripts that run campaign `name` of `file` into `dir` as `tasks` shards.
 pub fn scripts(
     hil: &Path,
@@ -49,20 +65,7 @@ pub fn scripts(
     opts: &SlurmOptions,
 ) -> Scripts {
     let logs = dir.join("slurm");
-    let header = |job: &str, output: &str| {
-        let mut s = format!(
-            "#!/bin/sh\n#SBATCH --job-name={job}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
-            logs.join(output).display(),
-            opts.cpus_per_task
-        );
-        if let Some(p) = &opts.partition {
-            s += &format!("#SBATCH --partition={p}\n");
-        }
-        if let Some(t) = &opts.time {
-            s += &format!("#SBATCH --time={t}\n");
-        }
-        s
-    };
+    let header = |job: &str, output: &str| sbatch_header(job, &logs.join(output), opts);
     let (hil, file, dir) = (quoted(hil), quoted(file), quoted(dir));
     let array = format!(
         "{}#SBATCH --array=0-{}\n# Shard K of N: the runs i with i % N == K, K from SLURM_ARRAY_TASK_ID.\n\

@@ -75,8 +75,14 @@ pub fn run(args: Args) -> Result<i32> {
                 .with_context(|| format!("cannot resolve {}", dir.display()))?,
             hil: std::env::current_exe().context("cannot find the hil executable")?,
             array_size: args.array_size,
-            partition: args.partition.clone(),
-            time: args.time.clone(),
+            options: crate::campaign::slurm::SlurmOptions {
+                partition: args.partition.clone(),
+                array_size: None,
+                time: args.time.clone(),
+                cpus_per_task: 1,
+                no_submit: false,
+                wait: true,
+            },
             evaluations: AtomicUsize::new(0),
         };
         &cluster
@@ -212,14 +218,14 @@ struct OnSlurm {
     dir: PathBuf,
     hil: PathBuf,
     array_size: Option<u64>,
-    partition: Option<String>,
-    time: Option<String>,
+    /// Partition and time limit; one CPU per task.
+    options: crate::campaign::slurm::SlurmOptions,
     evaluations: AtomicUsize,
 }
 
 impl OnSlurm {
     fn evaluate(&self, plans: &[RunPlan], t0: f64) -> Result<Vec<RunEnd>> {
-        use crate::campaign::slurm::{quoted, sbatch, wait_for};
+        use crate::campaign::slurm::{quoted, sbatch, sbatch_header, wait_for};
         let n = self.evaluations.fetch_add(1, Ordering::Relaxed);
         let dir = self.dir.join(format!("eval-{n}"));
         std::fs::create_dir_all(dir.join("slurm"))?;
@@ -228,17 +234,8 @@ impl OnSlurm {
             .array_size
             .unwrap_or(plans.len() as u64)
             .clamp(1, plans.len() as u64);
-        let mut script = format!(
-            "#!/bin/sh\n#SBATCH --job-name=hil-tune\n#SBATCH --output={}/slurm/task-%a.out\n#SBATCH --array=0-{}\n",
-            dir.display(),
-            tasks - 1
-        );
-        if let Some(p) = &self.partition {
-            script += &format!("#SBATCH --partition={p}\n");
-        }
-        if let Some(t) = &self.time {
-            script += &format!("#SBATCH --time={t}\n");
-        }
+        let mut script = sbatch_header("hil-tune", &dir.join("slurm/task-%a.out"), &self.options);
+        script += &format!("#SBATCH --array=0-{}\n", tasks - 1);
         script += &format!(
             "exec {} tune-worker {} --shard {tasks} --t0 {t0}\n",
             quoted(&self.hil),
