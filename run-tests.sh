@@ -11,8 +11,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")"
 
 if ! python3 -c 'import mcap, mcap_protobuf, cantools, can, control' 2>/dev/null; then
     echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can, control)" >&2
-    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control \
-        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control
+    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control canopen websockets \
+        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control canopen websockets
 fi
 
 # The plots need a TrueType font for their labels.
