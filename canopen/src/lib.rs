@@ -3,14 +3,23 @@
 //!
 //! - [`frame`]: the CiA 301 messages (NMT, SYNC, EMCY, heartbeat, PDO, SDO) and their COB-IDs;
 //! - [`sdo`]: the SDO command layer (expedited and segmented transfers, abort codes);
+//! - [`od`], [`server`], [`nmt`], [`device`]: the device side: an object dictionary, the SDO
+//!   server over it, the NMT slave with its heartbeats, and the device that ties them to PDOs
+//!   and EMCY;
+//! - [`eds`]: an EDS file written from an object dictionary;
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
 //!   source for the controller, the emulator and the tools.
 
+pub mod device;
+pub mod eds;
 pub mod frame;
 pub mod map;
+pub mod nmt;
 pub mod objects;
+pub mod od;
 pub mod sdo;
+pub mod server;
 
 pub use frame::{CanopenMessage, FrameError, NmtCommand, NmtState, NodeId};
 pub use map::{DeviceMap, MapError};
