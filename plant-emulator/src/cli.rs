@@ -2,7 +2,7 @@
 
 use crate::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
 use crate::disturbance::Disturbance;
-use crate::run::{run, RunError, RunOptions};
+use crate::run::{run, Daq, RunError, RunOptions};
 use bus::{BusError, BusSpec};
 use clap::Parser;
 use std::path::PathBuf;
@@ -22,6 +22,19 @@ enum CliError {
     BadConfig { path: PathBuf, problem: ConfigError },
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error("--daq {0}: expected native, canopen or canopen:MAP.toml")]
+    DaqName(String),
+    #[error("--daq: cannot read device map {}", path.display())]
+    ReadMap {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("--daq: {}: {problem}", path.display())]
+    BadMap {
+        path: PathBuf,
+        problem: canopen::MapError,
+    },
     #[error("--max-seconds must be positive, got {0}")]
     MaxSeconds(f64),
     #[error(transparent)]
@@ -53,6 +66,10 @@ struct Cli {
     /// Bus to serve: socketcan:IFACE (e.g. socketcan:vcan0) or local[:NAME].
     #[arg(long)]
     bus: String,
+    /// The DAQ on the bus: native (the pantograph protocol), or canopen[:MAP.toml] (a CiA 401
+    /// I/O module and two CiA 406 encoders; the device map's defaults without a file).
+    #[arg(long, default_value = "native")]
+    daq: String,
     /// TOML configuration file (same fields as the options, plus per-axis overrides in
     /// [axis1]/[axis2], [[disturbances]] and [faults]).
     #[arg(long)]
@@ -199,8 +216,28 @@ where
     }
 }
 
+/// The DAQ of `--daq`.
+fn daq(spec: &str) -> Result<Daq, CliError> {
+    match spec.split_once(':') {
+        None if spec == "native" => Ok(Daq::Native),
+        None if spec == "canopen" => Ok(Daq::Canopen(canopen::DeviceMap::default())),
+        Some(("canopen", path)) => {
+            let path = PathBuf::from(path);
+            let text = std::fs::read_to_string(&path).map_err(|source| CliError::ReadMap {
+                path: path.clone(),
+                source,
+            })?;
+            let map = canopen::DeviceMap::from_toml(&text)
+                .map_err(|problem| CliError::BadMap { path, problem })?;
+            Ok(Daq::Canopen(map))
+        }
+        _ => Err(CliError::DaqName(spec.into())),
+    }
+}
+
 fn real_main(cli: Cli) -> Result<(), CliError> {
     let config = config(&cli)?;
+    let daq = daq(&cli.daq)?;
     let bus = BusSpec::parse(&cli.bus)?;
     let max_wall = match cli.max_seconds {
         Some(s) if !(s.is_finite() && s > 0.0) => return Err(CliError::MaxSeconds(s)),
@@ -220,6 +257,7 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
             max_wall,
             stop: None,
             cpu: cli.cpu,
+            daq,
         },
         raw,
     );

@@ -24,10 +24,10 @@
 use crate::config::{EmulatorConfig, Mode};
 use crate::faults::{FaultConfig, FaultInjector, Outgoing};
 use crate::plant::{Advanced, Plant};
-use crate::profile::{DaqInput, FeedbackReport, StatusReport, WireProfile};
+use crate::profile::{DaqInput, Drive, FeedbackReport, StatusReport, WireProfile};
 use crate::truth::TruthRecord;
 use protocol::messages::ControlRequest;
-use protocol::{CanFrame, Command, NodeState};
+use protocol::{CanFrame, NodeState};
 use std::collections::BTreeMap;
 
 const MS: f64 = 1e6;
@@ -90,7 +90,10 @@ pub struct DaqNode<P, W> {
     state: NodeState,
     watchdog_tripped: bool,
     estop_latched: bool,
-    command: Command,
+    command: Drive,
+    /// What the outputs hold while not driven: 0 V, or the error values of a profile's
+    /// communication error ([`DaqInput::ErrorOutputs`]).
+    error_volts: [f64; 2],
     last_command_ns: u64,
     cycle_base: Option<u64>,
     last_cycle: Option<u64>,
@@ -103,6 +106,8 @@ pub struct DaqNode<P, W> {
     /// Frames held back by the delay fault, with the node time they are due.
     delayed: Vec<(u64, CanFrame)>,
     out: Vec<CanFrame>,
+    /// The profile's frames, before they go through the outgoing-frame faults.
+    scratch: Vec<CanFrame>,
     truth: Vec<TruthRecord>,
     /// Whether truth records are kept for [`Self::drain_truth`] (a loop without a log
     /// turns them off: they are most of the node's allocations).
@@ -135,7 +140,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             state: NodeState::Ready,
             watchdog_tripped: false,
             estop_latched: false,
-            command: Command::zero(),
+            command: Drive::zero(),
+            error_volts: [0.0; 2],
             last_command_ns: 0,
             cycle_base: None,
             last_cycle: None,
@@ -147,6 +153,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             steps: PlantSteps::default(),
             delayed: vec![],
             out: vec![],
+            scratch: vec![],
             truth: vec![],
             keep_truth: true,
             events: vec![],
@@ -157,6 +164,10 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     pub fn plant(&self) -> &P {
         &self.plant
+    }
+
+    pub fn wire(&self) -> &W {
+        &self.wire
     }
 
     pub fn timing(&self) -> &DaqTiming {
@@ -189,7 +200,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     /// Power down: outputs at 0 V, recorded in the truth log.
     pub fn shutdown(&mut self) {
-        self.command = Command::zero();
+        self.command = Drive::zero();
+        self.error_volts = [0.0; 2];
         if self.state == NodeState::Operational {
             self.state = NodeState::Ready;
         }
@@ -219,9 +231,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
     /// The voltages at the outputs now.
     fn output_volts(&self) -> [f64; 2] {
         if self.outputs_driven() {
-            self.command.volts()
+            self.command.volts
         } else {
-            [0.0, 0.0]
+            self.error_volts
         }
     }
 
@@ -280,18 +292,25 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         self.event("power_up", detail);
         self.push_heartbeat();
         self.next_heartbeat_ns = self.now_ns + self.timing.heartbeat_ns;
+        self.emit_replies();
         std::mem::take(&mut self.out)
     }
 
     /// A heartbeat now (the I/O loop sends these on the wall clock before the first SYNC of a
     /// lock-step run, while simulated time stands still).
     pub fn heartbeat_now(&mut self) -> Vec<CanFrame> {
-        self.push_heartbeat();
+        let status = self.status();
+        let mut frames = std::mem::take(&mut self.scratch);
+        self.wire.heartbeats_now(&status, &mut frames);
+        for f in frames.drain(..) {
+            self.emit(f, None);
+        }
+        self.scratch = frames;
         std::mem::take(&mut self.out)
     }
 
-    fn push_heartbeat(&mut self) {
-        let status = StatusReport {
+    fn status(&self) -> StatusReport {
+        StatusReport {
             state: self.state,
             watchdog_tripped: self.watchdog_tripped,
             estop_latched: self.estop_latched,
@@ -299,10 +318,25 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             at_stop: self.plant.at_stop(),
             encoder_range: self.encoder_range,
             rejected_frames: self.rejected_total(),
-        };
+        }
+    }
+
+    /// The frames the profile sent by itself, through the outgoing-frame faults.
+    fn emit_replies(&mut self) {
+        let mut frames = std::mem::take(&mut self.scratch);
+        self.wire.take_replies(&mut frames);
+        for f in frames.drain(..) {
+            self.emit(f, None);
+        }
+        self.scratch = frames;
+    }
+
+    fn push_heartbeat(&mut self) {
+        let status = self.status();
         self.saturated_since_heartbeat = false;
-        let frame = self.wire.heartbeat(&status);
-        self.emit(frame, None);
+        if let Some(frame) = self.wire.heartbeat(&status) {
+            self.emit(frame, None);
+        }
     }
 
     /// Send `frame` through the outgoing-frame faults; `feedback_cycle` is the SYNC cycle a
@@ -334,7 +368,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
     /// deliberately wrong `flag_but_keep_driving`).
     fn drop_command(&mut self) {
         if !self.faults.config().flag_but_keep_driving {
-            self.command = Command::zero();
+            self.command = Drive::zero();
         }
     }
 
@@ -386,6 +420,21 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             self.push_heartbeat();
             self.next_heartbeat_ns += self.timing.heartbeat_ns;
         }
+        self.profile_timers();
+    }
+
+    /// The profile's own timers at the present node time.
+    fn profile_timers(&mut self) {
+        if self
+            .wire
+            .next_due_ns()
+            .is_some_and(|due| due <= self.now_ns)
+        {
+            if let Some(input) = self.wire.on_time(self.now_ns) {
+                self.handle(input);
+            }
+            self.emit_replies();
+        }
     }
 
     /// The first sub-step end, at most `target_ns`, at which the heartbeat or the watchdog
@@ -399,6 +448,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             end = end.min(first_end_at_or_after(
                 self.last_command_ns + self.timing.watchdog_ns,
             ));
+        }
+        if let Some(due) = self.wire.next_due_ns() {
+            end = end.min(first_end_at_or_after(due));
         }
         end
     }
@@ -460,6 +512,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         for (t, _) in &self.delayed {
             next = next.min(*t);
         }
+        if let Some(due) = self.wire.next_due_ns() {
+            next = next.min(due);
+        }
         next.max(self.now_ns)
     }
 
@@ -469,9 +524,11 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         if self.timing.mode == Mode::Realtime {
             self.advance_to(now_ns);
         }
-        if let Some(input) = self.wire.receive(frame) {
+        let now = self.now_ns;
+        if let Some(input) = self.wire.receive(frame, now) {
             self.handle(input);
         }
+        self.emit_replies();
         std::mem::take(&mut self.out)
     }
 
@@ -506,13 +563,22 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
                 }
             }
             DaqInput::Foreign { reason } => self.ignore(reason),
+            DaqInput::ErrorOutputs {
+                kind,
+                detail,
+                volts,
+            } => {
+                let held = self.output_volts();
+                self.error_volts = [0, 1].map(|i| volts[i].unwrap_or(held[i]));
+                self.trip(kind, detail);
+            }
         }
     }
 
-    fn on_command(&mut self, c: Command) {
+    fn on_command(&mut self, c: Drive) {
         if self.state != NodeState::Operational {
             self.ignore("command_while_not_operational");
-        } else if self.command_seen_this_cycle && (c.enable || c.millivolts != [0, 0]) {
+        } else if self.command_seen_this_cycle && (c.enable || c.volts != [0.0, 0.0]) {
             // One driving command per SYNC: a second one is a replay or a foreign sender. A
             // stop (disabled, 0 V) is always obeyed.
             *self
@@ -536,7 +602,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
                 self.watchdog_tripped = false;
                 self.estop_latched = false;
                 self.state = NodeState::Operational;
-                self.command = Command::zero();
+                self.command = Drive::zero();
+                self.error_volts = [0.0; 2];
                 self.last_command_ns = self.now_ns;
                 self.event(
                     "enabled",
@@ -550,7 +617,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
                 if self.state == NodeState::Operational {
                     self.state = NodeState::Ready;
                 }
-                self.command = Command::zero();
+                self.command = Drive::zero();
+                self.error_volts = [0.0; 2];
                 self.event("disabled", "outputs disabled".into());
             }
             ControlRequest::None => {}
@@ -579,16 +647,20 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         let cycle = (ext - base) as u32;
         let readings = self.plant.encoder_counts();
         let mut counts = [0i16; 2];
+        let mut positions = [0i32; 2];
         for (i, c) in counts.iter_mut().enumerate() {
             let raw = i32::from(readings[i].counts);
             let faulted = self.faults.encoder(i, cycle, raw, &mut self.frozen);
             let wire = faulted.clamp(i32::from(i16::MIN), i32::from(i16::MAX));
             self.encoder_range |= readings[i].clamped || wire != faulted;
             *c = wire as i16;
+            positions[i] = faulted;
         }
         let report = FeedbackReport {
             sync_cycle: cycle16,
             counts,
+            positions,
+            encoder_fault: [0, 1].map(|i| self.faults.encoder_fault_active(i, cycle)),
             at_stop: self.plant.at_stop(),
             saturating: self.saturated_since_sync,
             output_disabled: !self.output_enabled(),
@@ -596,8 +668,12 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         self.record_truth_with(counts);
         self.saturated_since_sync = false;
         self.command_seen_this_cycle = false;
-        let frame = self.wire.feedback(&report);
-        self.emit(frame, Some(cycle));
+        let mut frames = std::mem::take(&mut self.scratch);
+        self.wire.feedback(&report, &mut frames);
+        for f in frames.drain(..) {
+            self.emit(f, Some(cycle));
+        }
+        self.scratch = frames;
     }
 
     fn record_truth(&mut self) {
@@ -612,7 +688,9 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         let enabled = self.output_enabled();
         let driven = self.outputs_driven();
         let plant = self.plant.truth();
-        let when_driven = |v: [f64; 2]| if driven { v.to_vec() } else { vec![0.0, 0.0] };
+        // Not driven, the outputs hold their error values (0 V but after a profile's error).
+        let held = driven || self.error_volts != [0.0; 2];
+        let when_driven = |v: [f64; 2]| if held { v.to_vec() } else { vec![0.0, 0.0] };
         let rec = TruthRecord {
             time_s: self.now_ns as f64 / 1e9,
             cycle: self
@@ -700,7 +778,10 @@ mod tests {
         n.on_frame(&encode(&Message::Sync(Sync { cycle: 0 }), 0), 0);
         n.on_frame(&encode(&enable, 0), 0);
         n.on_frame(
-            &encode(&Message::Command(Command::from_volts(true, [1.5, -2.0])), 0),
+            &encode(
+                &Message::Command(protocol::Command::from_volts(true, [1.5, -2.0])),
+                0,
+            ),
             0,
         );
         // Silence from here: the command holds for the 5 ms watchdog, then 0 V.

@@ -212,6 +212,19 @@ impl FaultInjector {
         out
     }
 
+    /// Whether an encoder fault acts on `axis` at `cycle`.
+    pub fn encoder_fault_active(&self, axis: usize, cycle: u32) -> bool {
+        let stuck = self
+            .config
+            .stuck_encoder
+            .is_some_and(|(a, from)| a == axis && cycle >= from);
+        let jump = self
+            .config
+            .jump_encoder
+            .is_some_and(|(a, at, _)| a == axis && cycle >= at);
+        stuck || jump
+    }
+
     pub fn injected(&self, kind: &str) -> u64 {
         self.counts.get(kind).copied().unwrap_or(0)
     }

@@ -10,10 +10,13 @@
 //! - [`daq`]: the DAQ's state machine (enable, watchdog, e-stop latch, heartbeat, feedback on
 //!   SYNC), sans-IO and generic over the plant and the wire profile;
 //! - [`profile`]: the wire profiles: the native protocol's frame codec;
+//! - [`canopen`]: the CANopen profile: the emulator as a CiA 401 I/O module and two CiA 406
+//!   encoders, with their object dictionaries and EDS files;
 //! - [`node`]: the emulator as a sans-IO protocol node (frames and time in, frames out): the
 //!   DAQ over the servos, speaking the native protocol;
 //! - [`run`]: the I/O loop over a bus, with the MCAP truth log.
 
+pub mod canopen;
 pub mod cli;
 pub mod config;
 pub mod daq;

@@ -6,27 +6,54 @@
 //! frame and asks for a frame per [`StatusReport`] (heartbeat) or [`FeedbackReport`] (the
 //! answer to a SYNC). A [`WireProfile`] does the rest: decoding with its own integrity checks
 //! (CRC, alive counters, lengths) and their rejection counts, encoding with its own
-//! counters. Another profile (CANopen: NMT for enable, RPDO/TPDO, EMCY) implements the same
-//! trait and reuses the state machine unchanged.
+//! counters. A profile that is more than a codec (CANopen: devices with their own object
+//! dictionaries, SDO answers, boot-up messages and heartbeat timers) also answers frames
+//! itself ([`WireProfile::take_replies`]) and keeps timers of its own ([`WireProfile::on_time`]).
 //!
-//! [`NativeProfile`] is the pantograph protocol of the `protocol` crate.
+//! [`NativeProfile`] is the pantograph protocol of the `protocol` crate; the CANopen profile
+//! is [`crate::canopen::CanopenProfile`].
 
 use crate::faults::FaultConfig;
 use protocol::messages::{ControlRequest, FeedbackStatus, PROTOCOL_VERSION};
 use protocol::{
-    CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat, Message, NodeId,
-    NodeState, Receiver, RxError, SkipPolicy,
+    id, CanFrame, Command, DecodeError, EStopReason, FaultBits, Feedback, Heartbeat, Message,
+    NodeId, NodeState, Receiver, RxError, SkipPolicy,
 };
 use std::collections::BTreeMap;
 
-/// One received frame as the DAQ state machine sees it, decoded and checked.
+/// What drives the outputs: enabled or not, and the volts the amplifiers see.
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Drive {
+    pub enable: bool,
+    pub volts: [f64; 2],
+}
+
+impl Drive {
+    pub fn zero() -> Self {
+        Self {
+            enable: false,
+            volts: [0.0; 2],
+        }
+    }
+}
+
+impl From<Command> for Drive {
+    fn from(c: Command) -> Self {
+        Self {
+            enable: c.enable,
+            volts: c.volts(),
+        }
+    }
+}
+
+/// One received frame as the DAQ state machine sees it, decoded and checked.
+#[derive(Debug, Clone, PartialEq)]
 pub enum DaqInput {
     /// The controller's SYNC, numbered by a 16-bit wrapping cycle.
     Sync {
         cycle: u16,
     },
-    Command(Command),
+    Command(Drive),
     /// Enable or disable the outputs (or neither); `watchdog_ms` sets the command watchdog.
     Control {
         request: ControlRequest,
@@ -39,6 +66,13 @@ pub enum DaqInput {
     /// A valid frame no DAQ acts on, e.g. another DAQ's feedback: counted as ignored.
     Foreign {
         reason: &'static str,
+    },
+    /// A communication error (a lost master heartbeat, an NMT stop): outputs to their error
+    /// values (`None`: keep the present value), `Fault` until the next enable.
+    ErrorOutputs {
+        kind: &'static str,
+        detail: String,
+        volts: [Option<f64>; 2],
     },
 }
 
@@ -62,7 +96,12 @@ pub struct StatusReport {
 pub struct FeedbackReport {
     /// The SYNC answered.
     pub sync_cycle: u16,
+    /// Within the native wire's 16-bit range.
     pub counts: [i16; 2],
+    /// As the encoders read, faults included, unclamped.
+    pub positions: [i32; 2],
+    /// An encoder fault is being injected on each axis.
+    pub encoder_fault: [bool; 2],
     pub at_stop: [bool; 2],
     /// An amplifier saturated since the last SYNC.
     pub saturating: bool,
@@ -71,13 +110,29 @@ pub struct FeedbackReport {
 
 /// A DAQ's frame codec.
 pub trait WireProfile {
-    /// Decode and check one received frame; `None` when it is rejected (and counted) or is
-    /// nothing for the DAQ (e.g. the controller's heartbeat).
-    fn receive(&mut self, frame: &CanFrame) -> Option<DaqInput>;
-    /// The heartbeat frame of `status`.
-    fn heartbeat(&mut self, status: &StatusReport) -> CanFrame;
-    /// The feedback frame of `report`.
-    fn feedback(&mut self, report: &FeedbackReport) -> CanFrame;
+    /// Decode and check one received frame at node time `now_ns`; `None` when it is rejected
+    /// (and counted) or is nothing for the DAQ (e.g. the controller's heartbeat).
+    fn receive(&mut self, frame: &CanFrame, now_ns: u64) -> Option<DaqInput>;
+    /// The heartbeat frame of `status`, if the profile's heartbeat follows the DAQ's schedule.
+    fn heartbeat(&mut self, status: &StatusReport) -> Option<CanFrame>;
+    /// Heartbeats to send now, outside every schedule (lock-step, before the first SYNC).
+    fn heartbeats_now(&mut self, status: &StatusReport, out: &mut Vec<CanFrame>) {
+        out.extend(self.heartbeat(status));
+    }
+    /// The frames answering one SYNC (`report`).
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>);
+    /// Frames the profile sent by itself (answers, boot-up messages, its own heartbeats).
+    fn take_replies(&mut self, _out: &mut Vec<CanFrame>) {}
+    /// Node time has reached `now_ns`: the profile's own timers.
+    fn on_time(&mut self, _now_ns: u64) -> Option<DaqInput> {
+        None
+    }
+    /// When [`Self::on_time`] next has work.
+    fn next_due_ns(&self) -> Option<u64> {
+        None
+    }
+    /// Whether a frame of this CAN ID comes from the controller (its silence is watched).
+    fn from_controller(&self, id: u16) -> bool;
     /// Frames rejected on reception, by reason.
     fn rejected(&self) -> &BTreeMap<String, u64>;
     /// Frames lost on the way in, by CAN ID, as far as the profile can tell.
@@ -108,7 +163,7 @@ impl NativeProfile {
 }
 
 impl WireProfile for NativeProfile {
-    fn receive(&mut self, frame: &CanFrame) -> Option<DaqInput> {
+    fn receive(&mut self, frame: &CanFrame, _now_ns: u64) -> Option<DaqInput> {
         let message = match self.rx.accept(frame) {
             Ok(a) => a.message,
             Err(RxError::Decode(DecodeError::BadCrc { .. })) if self.accept_bad_crc => {
@@ -124,7 +179,7 @@ impl WireProfile for NativeProfile {
         };
         Some(match message {
             Message::Sync(s) => DaqInput::Sync { cycle: s.cycle },
-            Message::Command(c) => DaqInput::Command(c),
+            Message::Command(c) => DaqInput::Command(c.into()),
             Message::NodeControl(nc) => DaqInput::Control {
                 request: nc.request,
                 watchdog_ms: (nc.watchdog_ms != 0).then_some(nc.watchdog_ms),
@@ -143,7 +198,7 @@ impl WireProfile for NativeProfile {
         })
     }
 
-    fn heartbeat(&mut self, status: &StatusReport) -> CanFrame {
+    fn heartbeat(&mut self, status: &StatusReport) -> Option<CanFrame> {
         let stats = self.rx.stats();
         let faults = FaultBits {
             watchdog_tripped: status.watchdog_tripped,
@@ -162,10 +217,10 @@ impl WireProfile for NativeProfile {
             rejected_frames: status.rejected_frames.min(255) as u8,
             protocol_version: PROTOCOL_VERSION,
         };
-        self.send(&Message::Heartbeat(hb))
+        Some(self.send(&Message::Heartbeat(hb)))
     }
 
-    fn feedback(&mut self, report: &FeedbackReport) -> CanFrame {
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
         let fb = Feedback {
             // The low byte of the cycle: enough to match an answer to one of the last SYNCs.
             sync_echo: report.sync_cycle as u8,
@@ -176,7 +231,14 @@ impl WireProfile for NativeProfile {
                 output_disabled: report.output_disabled,
             },
         };
-        self.send(&Message::Feedback(fb))
+        out.push(self.send(&Message::Feedback(fb)));
+    }
+
+    fn from_controller(&self, frame_id: u16) -> bool {
+        matches!(
+            frame_id,
+            id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP
+        )
     }
 
     fn rejected(&self) -> &BTreeMap<String, u64> {

@@ -1,13 +1,17 @@
 //! The emulator's I/O loop: one bus, the clock, the MCAP log around the sans-IO node.
 
+use crate::canopen::canopen_node;
 use crate::config::{ConfigError, EmulatorConfig, Mode};
+use crate::daq::DaqNode;
 use crate::node::EmulatorNode;
+use crate::plant::ServoPlant;
+use crate::profile::WireProfile;
 use crate::truth::{TruthRecord, TRUTH_TOPIC};
 use bus::clock::{monotonic_ns, wall_ns};
 use bus::log::{EventRecord, LogError, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusError, BusEvent, CanBus};
-use protocol::{id, CanFrame};
+use protocol::CanFrame;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -48,13 +52,18 @@ pub struct RunOptions {
     pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// Pin the serving loop to this CPU (none: wherever the scheduler puts it).
     pub cpu: Option<usize>,
+    /// The DAQ's wire profile.
+    pub daq: Daq,
 }
 
-fn is_from_controller(frame_id: u16) -> bool {
-    matches!(
-        frame_id,
-        id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP
-    )
+/// Which DAQ the emulator is on the bus.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum Daq {
+    /// The pantograph protocol.
+    #[default]
+    Native,
+    /// The CANopen plant of a device map: a CiA 401 I/O module and two CiA 406 encoders.
+    Canopen(canopen::DeviceMap),
 }
 
 struct Io {
@@ -72,7 +81,10 @@ impl Io {
         Ok(())
     }
 
-    fn log_node(&mut self, node: &mut EmulatorNode) -> Result<(), RunError> {
+    fn log_node<W: WireProfile>(
+        &mut self,
+        node: &mut DaqNode<ServoPlant, W>,
+    ) -> Result<(), RunError> {
         let truth = node.drain_truth();
         let events = node.drain_events();
         if let Some((log, truth_ch, events_ch)) = &self.log {
@@ -98,7 +110,23 @@ impl Io {
 /// Run the emulator until a stop is requested ([`bus::shutdown`]) or `max_wall` passes.
 /// The bus should be opened without a receive filter, so foreign frames are counted too.
 pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunError> {
-    let mut node = EmulatorNode::new(opts.config.clone())?;
+    match &opts.daq {
+        Daq::Native => {
+            let node = EmulatorNode::new(opts.config.clone())?;
+            run_node(node, &opts, raw)
+        }
+        Daq::Canopen(map) => {
+            let node = canopen_node(&opts.config, map)?;
+            run_node(node, &opts, raw)
+        }
+    }
+}
+
+fn run_node<W: WireProfile>(
+    mut node: DaqNode<ServoPlant, W>,
+    opts: &RunOptions,
+    raw: Box<dyn CanBus>,
+) -> Result<RunSummary, RunError> {
     let mut io = match &opts.log {
         Some(path) => {
             let config_json = serde_json::to_string(&opts.config)?;
@@ -124,7 +152,7 @@ pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunErro
         },
     };
     tracing::info!(bus = io.bus.name(), mode = ?opts.config.mode, "plant emulator up");
-    let result = serve(&mut node, &mut io, &opts);
+    let result = serve(&mut node, &mut io, opts);
     node.shutdown();
     let logged = io.log_node(&mut node);
     // Whatever happened: outputs off in the truth log, counters written, log finished.
@@ -147,7 +175,11 @@ pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunErro
     result.and(logged).map(|()| summary)
 }
 
-fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> Result<(), RunError> {
+fn serve<W: WireProfile>(
+    node: &mut DaqNode<ServoPlant, W>,
+    io: &mut Io,
+    opts: &RunOptions,
+) -> Result<(), RunError> {
     // Here, not before the log: its flusher thread stays free to run on another CPU.
     if let Some(cpu) = opts.cpu {
         if let Err(e) = bus::affinity::pin_current_thread(cpu) {
@@ -183,7 +215,7 @@ fn serve(node: &mut EmulatorNode, io: &mut Io, opts: &RunOptions) -> Result<(), 
         };
         match io.bus.recv(Some(timeout))? {
             Some(BusEvent::Frame(rx)) => {
-                if is_from_controller(rx.frame.id()) {
+                if node.wire().from_controller(rx.frame.id()) {
                     last_controller_frame = monotonic_ns();
                 }
                 let t = match node.mode() {
@@ -245,6 +277,16 @@ pub struct EmulatorThread {
 impl EmulatorThread {
     /// Serve `bus` with `config`, logging to `log` when given.
     pub fn spawn(config: EmulatorConfig, log: Option<PathBuf>, bus: Box<dyn CanBus>) -> Self {
+        Self::spawn_daq(config, Daq::Native, log, bus)
+    }
+
+    /// As [`Self::spawn`], as the DAQ `daq`.
+    pub fn spawn_daq(
+        config: EmulatorConfig,
+        daq: Daq,
+        log: Option<PathBuf>,
+        bus: Box<dyn CanBus>,
+    ) -> Self {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let opts = RunOptions {
             log,
@@ -252,6 +294,7 @@ impl EmulatorThread {
             max_wall: None,
             stop: Some(stop.clone()),
             cpu: None,
+            daq,
         };
         Self {
             stop,

@@ -51,6 +51,7 @@ fn a_lock_step_emulator_whose_controller_falls_silent_on_the_wall_clock_trips_to
                     max_wall: Some(Duration::from_secs(60)),
                     stop: Some(stop),
                     cpu: None,
+                    daq: Default::default(),
                 },
                 daq,
             )
