@@ -1,0 +1,94 @@
+//! The emulated CANopen plant against an independent CiA 301 implementation: Python's
+//! `canopen` package as the NMT master and SYNC producer (canopen_master.py) over real
+//! SocketCAN: NMT and boot-up, every object of the committed EDS files read by SDO against its
+//! type and default, the abort codes of bad writes, the PDO mappings written by the package's
+//! own sequence, and SYNC-driven TPDOs following the spec's servo model under an RPDO's
+//! voltage. Real vcan only (inside the UML guest in CI); elsewhere the test skips.
+
+use bus::socketcan::SocketCanBus;
+use bus::{BusEvent, CanBus};
+use hil_tests::*;
+use std::time::Duration;
+
+const MASTER: &str = include_str!("canopen_master.py");
+
+/// The control period of the lock-step emulator: one SYNC advances the plant this far.
+const PERIOD_S: f64 = 0.01;
+
+#[test]
+fn pythons_canopen_masters_the_emulated_io_module_and_encoders() {
+    let bus = test_bus("canopen-devices");
+    let Some(iface) = bus.strip_prefix("socketcan:") else {
+        assert!(
+            std::env::var_os("PANTOGRAPH_REQUIRE_VCAN").is_none(),
+            "PANTOGRAPH_REQUIRE_VCAN set but the bus under test is {bus}"
+        );
+        eprintln!("skipping: Python's canopen needs SocketCAN (run-tests.sh runs this on vcan0 in the UML guest)");
+        return;
+    };
+    if !python_with(&["canopen", "can"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("plant.mcap");
+    // Opened before the emulator starts, so its power-up boot-up message is seen.
+    let mut boot = SocketCanBus::open(iface, &[0x710]).unwrap();
+    let period_ms = (PERIOD_S * 1e3).to_string();
+    let mut plant = spawn_role(
+        "plant-emulator",
+        &[
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--period-ms",
+            &period_ms,
+            "--log",
+            log.to_str().unwrap(),
+        ],
+        &dir.path().join("plant.err"),
+    );
+    loop {
+        match boot.recv(Some(Duration::from_secs(30))).unwrap() {
+            Some(BusEvent::Frame(f)) if f.frame.data() == [0x00] => break,
+            Some(_) => continue,
+            None => panic!("no boot-up from the emulated I/O module within 30 s"),
+        }
+    }
+    let eds = workspace_dir().join("canopen/eds");
+    let out = python(
+        MASTER,
+        &[iface, eds.to_str().unwrap(), &PERIOD_S.to_string()],
+    );
+    sigterm(&mut plant);
+    let m: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    // Every sub-index of the I/O module's and the two encoders' objects (the script checked
+    // each against the EDS).
+    let map = canopen::DeviceMap::default();
+    let entries = |od: &canopen::od::ObjectDictionary| -> u64 {
+        od.objects().map(|(_, o)| o.entries.len() as u64).sum()
+    };
+    let expected = entries(&plant_emulator::canopen::io_module_od(&map))
+        + 2 * entries(&plant_emulator::canopen::encoder_od(&map, 0));
+    assert_eq!(m["objects_checked"].as_u64(), Some(expected), "{m}");
+    // +1 V is 3277 counts of +-10 V over +-32767; the SRV02 at Km = 1.53 rad/(V s) turns at
+    // Km u, 4096 counts a revolution: about 997 counts/s, up on encoder 1, down on encoder 2.
+    let volts = 3277.0 * 10.0 / 32767.0;
+    let model_rate = 1.53 * volts / (2.0 * std::f64::consts::PI / 4096.0);
+    let rate = m["rate_counts_per_s"].as_f64().unwrap();
+    // Over the last 10 SYNCs (0.1 s, t = 0.4..0.5 s, past 15 time constants): a count of
+    // quantisation at each end is 20 counts/s; the exponential's rest is below 1e-6.
+    assert!(
+        (rate - model_rate).abs() <= 20.0,
+        "rate {rate} against {model_rate}"
+    );
+    assert!(m["worst_counts_from_model"].as_f64().unwrap() <= 1.0, "{m}");
+    let finals = &m["final_counts"];
+    assert!(finals[0].as_i64().unwrap() > 400 && finals[1].as_i64().unwrap() < -400);
+    assert!(m["heartbeats"].as_u64().unwrap() >= 3, "{m}");
+    // The amplifiers saw the output counts' volts exactly: the outputs' quantisation.
+    let truth = truth(&bus::log::read_log(&log).unwrap());
+    let driven: Vec<_> = truth.iter().filter(|t| t.output_enabled).collect();
+    assert!(driven.len() >= 40, "{} driven truth records", driven.len());
+    assert!(driven.iter().all(|t| t.command_v == [volts, -volts]));
+}
