@@ -24,6 +24,9 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
     let log = dir.path().join("p.mcap");
     let bad_config = dir.path().join("bad.toml");
     std::fs::write(&bad_config, "profile = \"nominal\"\n[axis1]\ntm = -0.02\n").unwrap();
+    let bad_map = dir.path().join("map.toml");
+    std::fs::write(&bad_map, "[io_module]\nnode = 0x11\n").unwrap();
+    let bad_map_daq = format!("canopen:{}", bad_map.display());
     let bus = test_bus("bad");
     for (args, expect) in [
         (vec!["--profile", "bogus"], "unknown profile 'bogus'"),
@@ -38,6 +41,18 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
         (
             vec!["--drop-probability", "1.5"],
             "drop_probability must be within [0, 1], got 1.5",
+        ),
+        (
+            vec!["--daq", &bad_map_daq],
+            "node 0x11 is both io_module.node and encoders[0].node",
+        ),
+        (
+            vec!["--daq", "canopen:/nonexistent/map.toml"],
+            "cannot read device map /nonexistent/map.toml",
+        ),
+        (
+            vec!["--daq", "j1939"],
+            "--daq j1939: expected native, canopen or canopen:MAP.toml",
         ),
     ] {
         let mut a = vec![

@@ -570,7 +570,13 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             } => {
                 let held = self.output_volts();
                 self.error_volts = [0, 1].map(|i| volts[i].unwrap_or(held[i]));
-                self.trip(kind, detail);
+                if self.watchdog_tripped {
+                    // Already off by the watchdog: the error is logged all the same.
+                    self.event(kind, detail);
+                    self.record_truth();
+                } else {
+                    self.trip(kind, detail);
+                }
             }
         }
     }

@@ -307,6 +307,63 @@ fn a_silent_master_puts_the_outputs_to_their_error_value_with_an_emcy() {
 }
 
 #[test]
+fn an_injected_encoder_fault_sends_one_emcy_from_that_encoder() {
+    let mut cfg = EmulatorConfig::default();
+    // Encoder 2 stuck from SYNC cycle 5 (cycles count from 0 at the first SYNC).
+    cfg.faults.stuck_encoder = Some((1, 5));
+    let mut n = canopen_node(&cfg, &DeviceMap::default()).unwrap();
+    n.startup();
+    nmt(&mut n, 0x01, 0);
+    let mut emcys = vec![];
+    for k in 1..=20 {
+        emcys.extend(
+            sync(&mut n)
+                .into_iter()
+                .filter(|f| f.id() & !0x7F == 0x080)
+                .map(|f| (k, f)),
+        );
+    }
+    // EMCY 0x7300 (sensor), error register generic (0x01), from node 0x12, at the sixth SYNC.
+    assert_eq!(
+        emcys,
+        vec![(6, frame(0x092, &[0x00, 0x73, 0x01, 0, 0, 0, 0, 0]))]
+    );
+}
+
+#[test]
+fn in_real_time_the_heartbeats_and_the_consumer_follow_node_time() {
+    let cfg = EmulatorConfig {
+        mode: plant_emulator::Mode::Realtime,
+        ..Default::default()
+    };
+    let mut n = canopen_node(&cfg, &DeviceMap::default()).unwrap();
+    n.startup();
+    let ms = 1_000_000u64;
+    let at = |n: &mut CanopenNode, t: u64, id: u16, d: &[u8]| n.on_frame(&frame(id, d), t);
+    // 0x1017 = 100 ms on the encoder 0x11, 0x1016:1 = node 1, 50 ms on the I/O module.
+    at(&mut n, 0, 0x611, &[0x2B, 0x17, 0x10, 0, 100, 0, 0, 0]);
+    at(&mut n, 0, 0x610, &[0x23, 0x16, 0x10, 1, 0x32, 0, 0x01, 0]);
+    at(&mut n, 0, 0x000, &[0x01, 0x00]);
+    at(&mut n, 10 * ms, 0x701, &[0x05]);
+    let out = n.on_tick(350 * ms);
+    let heartbeats = out.iter().filter(|f| f.id() == 0x711).count();
+    assert_eq!(heartbeats, 3, "at 100, 200 and 300 ms: {out:?}");
+    // The master's one heartbeat at 10 ms: silent past 60 ms, EMCY 0x8130 from the module.
+    let emcy: Vec<_> = out.iter().filter(|f| f.id() == 0x090).collect();
+    assert_eq!(emcy.len(), 1, "{out:?}");
+    assert_eq!(emcy[0].data()[..2], [0x30, 0x81]);
+    let events = n.drain_events();
+    let timeout = events
+        .iter()
+        .find(|e| e.kind == "heartbeat_consumer_timeout")
+        .expect("the timeout event");
+    assert!(
+        (60 * ms..=61 * ms).contains(&timeout.time_ns),
+        "{timeout:?}"
+    );
+}
+
+#[test]
 fn the_committed_eds_files_are_the_emulators_object_dictionaries() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../canopen/eds");
     let map = DeviceMap::default();
