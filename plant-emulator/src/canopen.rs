@@ -480,7 +480,7 @@ impl WireProfile for CanopenProfile {
         self.io.next_due_ns().into_iter().chain(encoders).min()
     }
 
-    fn from_controller(&self, id: u16) -> bool {
+    fn is_from_controller(&self, id: u16) -> bool {
         let io = u16::from(self.map.io_module.node);
         let ours = |n: u16| n == io || self.map.encoders.iter().any(|e| u16::from(e.node) == n);
         id == cob::NMT

@@ -132,7 +132,7 @@ pub trait WireProfile {
         None
     }
     /// Whether a frame of this CAN ID comes from the controller (its silence is watched).
-    fn from_controller(&self, id: u16) -> bool;
+    fn is_from_controller(&self, id: u16) -> bool;
     /// Frames rejected on reception, by reason.
     fn rejected(&self) -> &BTreeMap<String, u64>;
     /// Frames lost on the way in, by CAN ID, as far as the profile can tell.
@@ -234,7 +234,7 @@ impl WireProfile for NativeProfile {
         out.push(self.send(&Message::Feedback(fb)));
     }
 
-    fn from_controller(&self, frame_id: u16) -> bool {
+    fn is_from_controller(&self, frame_id: u16) -> bool {
         matches!(
             frame_id,
             id::SYNC | id::COMMAND | id::NODE_CONTROL | id::HEARTBEAT_CONTROLLER | id::ESTOP

@@ -215,7 +215,7 @@ fn serve<W: WireProfile>(
         };
         match io.bus.recv(Some(timeout))? {
             Some(BusEvent::Frame(rx)) => {
-                if node.wire().from_controller(rx.frame.id()) {
+                if node.wire().is_from_controller(rx.frame.id()) {
                     last_controller_frame = monotonic_ns();
                 }
                 let t = match node.mode() {
