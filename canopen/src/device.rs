@@ -19,7 +19,7 @@ const PDO_MAX_BITS: u32 = 64;
 /// Something the device's owner acts on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeviceEvent {
-    /// An NMT command (or the device's own error behaviour) changed the state.
+    /// An NMT command addressed to this device (its state may be unchanged).
     Nmt(Transition),
     /// RPDO `number` (1..=4) was received in operational and its mapped objects written.
     RpdoApplied { number: u8 },
@@ -235,12 +235,12 @@ impl Device {
                     self.reload_consumers();
                     self.boot(now_ns, out);
                 }
-                if t.from != self.state() || t.reset.is_some() {
-                    events.push(DeviceEvent::Nmt(Transition {
-                        to: self.state(),
-                        ..t
-                    }));
-                }
+                // Every command, a repeated one too: a master's second start may mean
+                // something to the owner (outputs enabled again after a fault).
+                events.push(DeviceEvent::Nmt(Transition {
+                    to: self.state(),
+                    ..t
+                }));
             }
             CanopenMessage::SdoRequest { node, data } if node == self.node() => {
                 if self.state() == SlaveState::Stopped {

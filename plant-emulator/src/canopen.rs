@@ -4,7 +4,7 @@
 //!
 //! How CANopen maps onto the DAQ's lifecycle:
 //! - NMT start of the I/O module enables the outputs (the command watchdog then runs as in the
-//!   native protocol); a reset disables them;
+//!   native protocol; a start clears a watchdog trip as an enable does); a reset disables them;
 //! - RPDO1 of the I/O module writes 0x6411 and is the command: the amplifiers see the output
 //!   counts as volts ([`DeviceMap::counts_to_volts`], the outputs' quantisation);
 //! - NMT stop, leaving operational, or the heartbeat consumer's (0x1016) timeout put the

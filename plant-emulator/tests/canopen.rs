@@ -247,6 +247,16 @@ fn tpdos_only_when_operational_and_the_rpdo_drives_the_quantised_outputs() {
     assert!(positions
         .windows(2)
         .all(|w| w[1][0] >= w[0][0] && w[1][1] <= w[0][1]));
+    // Silent for longer than the 20 ms command watchdog: 0 V; a second NMT start enables the
+    // outputs again, as the native enable does.
+    for _ in 0..25 {
+        sync(&mut n);
+    }
+    assert!(!last_truth(&mut n).output_enabled);
+    nmt(&mut n, 0x01, 0x10);
+    rpdo(&mut n, [3277, -6554]);
+    sync(&mut n);
+    assert!(last_truth(&mut n).output_enabled);
     // NMT stop: no more TPDOs from that node, and the I/O module's outputs to their error
     // value (0 V by default).
     nmt(&mut n, 0x02, 0x12);
@@ -301,6 +311,17 @@ fn a_silent_master_puts_the_outputs_to_their_error_value_with_an_emcy() {
         vec![1000.0 * 10.0 / 32767.0, -500.0 * 10.0 / 32767.0]
     );
     assert!(!t.output_enabled);
+    // An RPDO does not drive them again (the module is pre-operational); an NMT start and an
+    // RPDO do.
+    rpdo(&mut n, [2000, 2000]);
+    sync(&mut n);
+    assert!(!last_truth(&mut n).output_enabled);
+    nmt(&mut n, 0x01, 0x10);
+    rpdo(&mut n, [2000, 2000]);
+    sync(&mut n);
+    let t = last_truth(&mut n);
+    assert!(t.output_enabled);
+    assert_eq!(t.command_v, vec![2000.0 * 10.0 / 32767.0; 2]);
     // The module left operational (pre-operational, 0x7F) and its heartbeat every 100 ms
     // says so.
     assert_eq!(heartbeats, vec![(101, 0x7F)]);
