@@ -300,12 +300,8 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
     /// lock-step run, while simulated time stands still).
     pub fn heartbeat_now(&mut self) -> Vec<CanFrame> {
         let status = self.status();
-        let mut frames = std::mem::take(&mut self.scratch);
-        self.wire.heartbeats_now(&status, &mut frames);
-        for f in frames.drain(..) {
-            self.emit(f, None);
-        }
-        self.scratch = frames;
+        self.saturated_since_heartbeat = false;
+        self.emit_profile_frames(None, |w, out| w.heartbeats_now(&status, out));
         std::mem::take(&mut self.out)
     }
 
@@ -323,10 +319,19 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 
     /// The frames the profile sent by itself, through the outgoing-frame faults.
     fn emit_replies(&mut self) {
+        self.emit_profile_frames(None, |w, out| w.take_replies(out));
+    }
+
+    /// Emit the frames `fill` has the profile write ([`Self::emit`]).
+    fn emit_profile_frames(
+        &mut self,
+        feedback_cycle: Option<u32>,
+        fill: impl FnOnce(&mut W, &mut Vec<CanFrame>),
+    ) {
         let mut frames = std::mem::take(&mut self.scratch);
-        self.wire.take_replies(&mut frames);
+        fill(&mut self.wire, &mut frames);
         for f in frames.drain(..) {
-            self.emit(f, None);
+            self.emit(f, feedback_cycle);
         }
         self.scratch = frames;
     }
@@ -674,12 +679,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         self.record_truth_with(counts);
         self.saturated_since_sync = false;
         self.command_seen_this_cycle = false;
-        let mut frames = std::mem::take(&mut self.scratch);
-        self.wire.feedback(&report, &mut frames);
-        for f in frames.drain(..) {
-            self.emit(f, Some(cycle));
-        }
-        self.scratch = frames;
+        self.emit_profile_frames(Some(cycle), |w, out| w.feedback(&report, out));
     }
 
     fn record_truth(&mut self) {
