@@ -6,10 +6,14 @@
 //! Foxglove read the logs: every channel is `protobuf`, its schema the `FileDescriptorSet` of
 //! `proto/pantograph.proto`, compiled at build time (see [`schema`]).
 //! A log explains itself: a `pantograph` metadata record names the writer (`kind`) and holds its
-//! configuration, and the DBC is attached.
+//! configuration, and the DBC is attached. The topics are fixed (`/can`, `/can/errors`,
+//! `/controller/cycle`, `/plant/truth`, `/events`): [`topics`] lists them with their schemas
+//! and fields, and how logs of the older format, with CAN topics named after the interface,
+//! are still read.
 
 pub mod reader;
 pub mod schema;
+pub mod topics;
 pub mod writer;
 
 pub use reader::{
@@ -20,28 +24,13 @@ pub use schema::{
     BusErrorRecord, CanFrameRecord, CycleMetricsView, CycleRecord, EventRecord, FrameHeader,
     LogSchema, TruthRecord, FILE_DESCRIPTOR_SET,
 };
+pub use topics::{
+    Topic, CYCLE_TOPIC, ERRORS_TOPIC, EVENTS_TOPIC, FRAMES_TOPIC, INTERFACE_KEY, TOPIC_SCHEMAS,
+    TRUTH_TOPIC,
+};
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
 
 use thiserror::Error;
-
-/// Topic of the raw frames of interface `iface`.
-pub fn frames_topic(iface: &str) -> String {
-    format!("/can/{}", iface.replace(':', "-"))
-}
-
-/// Topic of the error frames of interface `iface`.
-pub fn errors_topic(iface: &str) -> String {
-    format!("{}/errors", frames_topic(iface))
-}
-
-/// Topic of safety and lifecycle events (watchdog, e-stop, faults, start and stop).
-pub const EVENTS_TOPIC: &str = "/events";
-
-/// Topic of the controller's internals, a [`CycleRecord`] per control cycle.
-pub const CYCLE_TOPIC: &str = "/controller/cycle";
-
-/// Topic of the plant emulator's truth, [`TruthRecord`]s.
-pub const TRUTH_TOPIC: &str = "/plant/truth";
 
 /// Name of the metadata record that says what wrote a log.
 pub const METADATA_NAME: &str = "pantograph";

@@ -12,6 +12,7 @@
 //! used), and [`LogSummary::complete`] says whether the footer was there.
 
 use crate::schema::LogSchema;
+use crate::topics::{legacy_interface, Topic, INTERFACE_KEY};
 use crate::{LogError, METADATA_NAME};
 use mcap::records::{op, Record};
 use std::collections::{BTreeMap, HashMap};
@@ -43,6 +44,27 @@ pub struct ChannelInfo {
     pub topic: String,
     pub schema_name: String,
     pub message_encoding: String,
+    /// The channel's metadata (a CAN channel's `interface`).
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl ChannelInfo {
+    /// What the channel carries, from its topic (this format's or an older one's).
+    pub fn kind(&self) -> Topic {
+        Topic::of(&self.topic)
+    }
+
+    /// The bus interface of a CAN frames or errors channel: its `interface` metadata, or the
+    /// topic's suffix in a log of the older format (`/can/vcan0` → `vcan0`).
+    pub fn interface(&self) -> Option<&str> {
+        if !matches!(self.kind(), Topic::Frames | Topic::BusErrors) {
+            return None;
+        }
+        self.metadata
+            .get(INTERFACE_KEY)
+            .map(String::as_str)
+            .or_else(|| legacy_interface(&self.topic))
+    }
 }
 
 /// Everything in a log but its messages.
@@ -96,6 +118,14 @@ impl LogSummary {
         t
     }
 
+    /// The topics that carry `kind`, sorted: `/can` in a log of this format, `/can/<iface>`
+    /// (one per interface) in an older one.
+    pub fn topics_of(&self, kind: Topic) -> Vec<String> {
+        let mut t = self.topics();
+        t.retain(|t| Topic::of(t) == kind);
+        t
+    }
+
     /// Seconds between the first and the last message read.
     pub fn span_s(&self) -> f64 {
         self.time_span_ns
@@ -119,6 +149,11 @@ impl LogContents {
     /// Topics in the log, sorted.
     pub fn topics(&self) -> Vec<String> {
         self.summary.topics()
+    }
+
+    /// The topics that carry `kind` (see [`LogSummary::topics_of`]).
+    pub fn topics_of(&self, kind: Topic) -> Vec<String> {
+        self.summary.topics_of(kind)
     }
 
     /// Every message on `topic`, decoded as `M`, with its log time, in file order.
@@ -181,6 +216,7 @@ enum Item {
         schema_id: u16,
         topic: String,
         encoding: String,
+        metadata: BTreeMap<String, String>,
     },
     Message {
         channel: u16,
@@ -219,6 +255,7 @@ impl Known {
                 schema_id,
                 topic,
                 encoding,
+                metadata,
             } => {
                 let at = usize::from(*id);
                 if self.channels.len() <= at {
@@ -232,6 +269,7 @@ impl Known {
                         .cloned()
                         .unwrap_or_default(),
                     message_encoding: encoding.clone(),
+                    metadata: metadata.clone(),
                 });
             }
             _ => {}
@@ -417,6 +455,7 @@ fn item_of(opcode: u8, body: &[u8], offset: usize) -> Result<Option<Item>, Strin
             schema_id: c.schema_id,
             topic: c.topic,
             encoding: c.message_encoding,
+            metadata: c.metadata,
         },
         Record::Metadata(m) => Item::Metadata(m.name, m.metadata),
         Record::Attachment { header, data, .. } => Item::Attachment(header.name, data.into_owned()),

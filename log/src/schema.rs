@@ -213,6 +213,9 @@ mod tests {
             compute_ns: 789,
             sync_to_command_ns: 1011,
             deadline_missed: true,
+            frames_sent: 12,
+            frames_received: 13,
+            feedback_missing: 14,
         };
         let view = CycleMetricsView::decode(full.encode_to_vec().as_slice()).unwrap();
         let expected = CycleMetricsView {

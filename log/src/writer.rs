@@ -1,6 +1,7 @@
 //! The MCAP writer of every node.
 
-use crate::schema::{LogSchema, FILE_DESCRIPTOR_SET};
+use crate::schema::{BusErrorRecord, CanFrameRecord, LogSchema, FILE_DESCRIPTOR_SET};
+use crate::topics::{can_channel_metadata, ERRORS_TOPIC, FRAMES_TOPIC};
 use crate::{LogError, METADATA_NAME};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::{BTreeMap, HashMap};
@@ -79,7 +80,9 @@ pub struct LogWriter {
     flusher: Option<JoinHandle<()>>,
     path: PathBuf,
     schemas: HashMap<&'static str, u16>,
-    channels: HashMap<String, ChannelId>,
+    /// By topic and channel metadata: two interfaces recorded into one log are two channels
+    /// on `/can`.
+    channels: HashMap<(String, BTreeMap<String, String>), ChannelId>,
     sequence: u32,
     /// The buffers [`Inner::drain`] swaps with the queue when called from this side.
     spare: Pending,
@@ -176,7 +179,27 @@ impl LogWriter {
 
     /// The channel on `topic` carrying `M`, added on first use.
     pub fn channel<M: LogSchema>(&mut self, topic: &str) -> Result<ChannelId, LogError> {
-        if let Some(id) = self.channels.get(topic) {
+        self.channel_with::<M>(topic, BTreeMap::new())
+    }
+
+    /// The `/can` channel of the frames of interface `iface`.
+    pub fn frames_channel(&mut self, iface: &str) -> Result<ChannelId, LogError> {
+        self.channel_with::<CanFrameRecord>(FRAMES_TOPIC, can_channel_metadata(iface))
+    }
+
+    /// The `/can/errors` channel of the error frames of interface `iface`.
+    pub fn errors_channel(&mut self, iface: &str) -> Result<ChannelId, LogError> {
+        self.channel_with::<BusErrorRecord>(ERRORS_TOPIC, can_channel_metadata(iface))
+    }
+
+    /// The channel on `topic` carrying `M` with channel metadata `metadata`, added on first use.
+    pub fn channel_with<M: LogSchema>(
+        &mut self,
+        topic: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<ChannelId, LogError> {
+        let key = (topic.to_owned(), metadata);
+        if let Some(id) = self.channels.get(&key) {
             return Ok(*id);
         }
         let mut mcap = self.inner.mcap.lock().expect("mcap lock");
@@ -188,8 +211,8 @@ impl LogWriter {
                 id
             }
         };
-        let id = ChannelId(mcap.add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?);
-        self.channels.insert(topic.to_owned(), id);
+        let id = ChannelId(mcap.add_channel(schema_id, topic, "protobuf", &key.1)?);
+        self.channels.insert(key, id);
         Ok(id)
     }
 

@@ -136,6 +136,9 @@ fn every_schema_is_decoded_from_its_stored_descriptor_by_the_python_reader() {
             compute_ns: long(20),
             sync_to_command_ns: long(21),
             deadline_missed: true,
+            frames_sent: long(23),
+            frames_received: long(24),
+            feedback_missing: long(25),
         },
     );
     put(
