@@ -5,8 +5,10 @@
 //! - [`sdo`]: the SDO command layer (expedited and segmented transfers, abort codes);
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
-//!   source for the controller, the emulator and the tools.
+//!   source for the controller, the emulator and the tools;
+//! - [`busload`]: the frames a loop puts on the bus every second, for `hil busload`.
 
+pub mod busload;
 pub mod frame;
 pub mod map;
 pub mod objects;
