@@ -1,8 +1,6 @@
 //! A bus wrapper that logs every frame sent and received, and every error frame, to MCAP.
 
-use crate::log::{
-    errors_topic, frames_topic, BusErrorRecord, CanFrameRecord, ChannelId, SharedLog,
-};
+use crate::log::{BusErrorRecord, CanFrameRecord, ChannelId, SharedLog};
 use crate::{clock::wall_ns, BusError, BusEvent, CanBus, TxStats};
 use protocol::CanFrame;
 use std::time::Duration;
@@ -21,8 +19,8 @@ impl<B: CanBus> RecordingBus<B> {
         let (frames, errors) = {
             let mut l = log.lock().expect("log lock");
             (
-                l.channel::<CanFrameRecord>(&frames_topic(inner.name()))?,
-                l.channel::<BusErrorRecord>(&errors_topic(inner.name()))?,
+                l.frames_channel(inner.name())?,
+                l.errors_channel(inner.name())?,
             )
         };
         Ok(Self {

@@ -2,7 +2,7 @@
 //! the official Python MCAP library. (The log itself is tested in the `hil-log` crate.)
 
 use bus::inproc::InProcHub;
-use bus::log::{frames_topic, read_log, CanFrameRecord, LogWriter};
+use bus::log::{read_log, CanFrameRecord, ChannelInfo, LogWriter, ERRORS_TOPIC, FRAMES_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
 use protocol::{encode, Message, Sync};
@@ -54,13 +54,18 @@ fn every_frame_sent_and_received_is_in_the_log() {
             .attachments
             .iter()
             .any(|(n, d)| n == "pantograph.dbc" && d == protocol::DBC.as_bytes()));
-        let frames = log
-            .decode::<CanFrameRecord>(&frames_topic(if transmitted {
-                "inproc:a"
-            } else {
-                "inproc:b"
-            }))
-            .unwrap();
+        // One frames channel, on the fixed topic, saying which bus it recorded.
+        let channels: Vec<&ChannelInfo> = log.summary.channels.values().collect();
+        let frames_channel = channels
+            .iter()
+            .find(|c| c.topic == FRAMES_TOPIC)
+            .expect("a /can channel");
+        assert_eq!(
+            frames_channel.interface(),
+            Some(if transmitted { "inproc:a" } else { "inproc:b" })
+        );
+        assert!(channels.iter().any(|c| c.topic == ERRORS_TOPIC));
+        let frames = log.decode::<CanFrameRecord>(FRAMES_TOPIC).unwrap();
         assert_eq!(frames.len(), usize::from(N));
         for (k, (log_time, rec)) in frames.iter().enumerate() {
             assert_eq!(rec.transmitted, transmitted);
@@ -78,8 +83,9 @@ from mcap_protobuf.decoder import DecoderFactory
 with open(sys.argv[1], "rb") as f:
     r = make_reader(f, decoder_factories=[DecoderFactory()])
     n = 0
-    for schema, channel, message, proto in r.iter_decoded_messages(topics=["/can/inproc-a"]):
+    for schema, channel, message, proto in r.iter_decoded_messages(topics=["/can"]):
         assert schema.name == "pantograph.CanFrame", schema.name
+        assert channel.metadata == {"interface": "inproc:a"}, channel.metadata
         assert proto.id == 0x80 and proto.transmitted
         assert proto.data[2] == n % 256 and proto.data[3] == n // 256, (n, proto.data)
         assert proto.timestamp_ns == message.log_time

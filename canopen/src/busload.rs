@@ -49,9 +49,21 @@ pub fn frame_plan(map: &DeviceMap, loop_hz: f64) -> Vec<PlannedFrame> {
     ];
     let heartbeats = [
         ("HEARTBEAT master", map.master_node, map.master_heartbeat_ms),
-        ("HEARTBEAT I/O module", map.io_module.node, map.io_module.heartbeat_ms),
-        ("HEARTBEAT encoder 1", map.encoders[0].node, map.encoders[0].heartbeat_ms),
-        ("HEARTBEAT encoder 2", map.encoders[1].node, map.encoders[1].heartbeat_ms),
+        (
+            "HEARTBEAT I/O module",
+            map.io_module.node,
+            map.io_module.heartbeat_ms,
+        ),
+        (
+            "HEARTBEAT encoder 1",
+            map.encoders[0].node,
+            map.encoders[0].heartbeat_ms,
+        ),
+        (
+            "HEARTBEAT encoder 2",
+            map.encoders[1].node,
+            map.encoders[1].heartbeat_ms,
+        ),
     ];
     plan.extend(
         heartbeats
@@ -76,7 +88,10 @@ mod tests {
     fn the_default_plant_loads_a_megabit_bus_as_the_frame_lengths_say() {
         let plan = frame_plan(&DeviceMap::default(), 1000.0);
         let ids: Vec<u16> = plan.iter().map(|f| f.id).collect();
-        assert_eq!(ids, [0x080, 0x210, 0x191, 0x192, 0x701, 0x710, 0x711, 0x712]);
+        assert_eq!(
+            ids,
+            [0x080, 0x210, 0x191, 0x192, 0x701, 0x710, 0x711, 0x712]
+        );
         // A classic frame with an 11-bit ID is 47 + 8·n bits unstuffed (SOF 1, ID 11, RTR,
         // IDE, r0, DLC 4, CRC 15 + delimiter, ACK 2, EOF 7, intermission 3), and stuffing
         // adds at most (34 + 8·n − 1) / 4 bits. Per SYNC at 1 kHz: a SYNC (n = 0: 47 to 55

@@ -185,6 +185,8 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     saturating: bool,
     out: CycleOutput,
     summary: RunSummary,
+    /// Frames received since the control cycles started (the record's frame counter).
+    frames_received: u64,
     /// Monotonic time of the first of the sends failing in a row.
     send_failing_since_ns: Option<u64>,
     /// The bus has said error-passive and not yet error-active again.
@@ -227,6 +229,7 @@ impl<P: DaqProfile> ControllerNode<P> {
             saturating: false,
             out: CycleOutput::default(),
             summary: RunSummary::default(),
+            frames_received: 0,
             send_failing_since_ns: None,
             error_passive: false,
         })
@@ -313,6 +316,9 @@ impl<P: DaqProfile> ControllerNode<P> {
         let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
         let running = waiting || matches!(self.phase, Phase::BetweenCycles { .. });
         let cycle = waiting.then_some(self.cycle);
+        // Counted from the first cycle on: what came before follows the wall clock (heartbeats
+        // while the processes start), and lock-step records stay deterministic.
+        self.frames_received += u64::from(running);
         let input = self.emit(fx, |p, out| p.receive(now_ns, frame, cycle, out));
         match (self.phase, input) {
             (Phase::AwaitDaq { .. }, DaqInput::Status(_)) => {
@@ -530,6 +536,9 @@ impl<P: DaqProfile> ControllerNode<P> {
         r.compute_ns = now_ns.saturating_sub(self.compute_ns);
         r.sync_to_command_ns = now_ns.saturating_sub(self.sync_ns);
         r.deadline_missed = self.realtime && now_ns > self.start_ns + (k + 1) * self.period_ns;
+        r.frames_sent = self.summary.frames_sent;
+        r.frames_received = self.frames_received;
+        r.feedback_missing = self.summary.feedback_missing;
         if r.deadline_missed {
             self.summary.deadline_misses += 1;
         }

@@ -56,11 +56,10 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
         .unwrap();
     let mut sim = controller::resim::Resimulator::native(cfg).unwrap();
     let mut frames = vec![];
-    for topic in log.topics() {
-        if topic.starts_with("/can/") && !topic.ends_with("/errors") {
-            frames.extend(log.decode::<bus::log::CanFrameRecord>(&topic).unwrap());
-        }
-    }
+    frames.extend(
+        log.decode::<bus::log::CanFrameRecord>(bus::log::FRAMES_TOPIC)
+            .unwrap(),
+    );
     frames.sort_by_key(|(t, _)| *t);
     for (_, f) in &frames {
         sim.frame(

@@ -4,7 +4,7 @@
 //! The bus is the user-space bus unless `PANTOGRAPH_TEST_BUS` names another (the test script
 //! sets `socketcan:vcan0` inside the UML guest), so the same tests run on both.
 
-use bus::log::{read_log, CanFrameRecord, LogContents};
+use bus::log::{read_log, CanFrameRecord, LogContents, Topic};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
 use std::path::{Path, PathBuf};
@@ -207,11 +207,8 @@ pub fn truth(log: &LogContents) -> Vec<TruthRecord> {
 /// Every raw frame in a log: (sent by this node, ID, data), in order.
 pub fn frames(log: &LogContents) -> Vec<(bool, u32, Vec<u8>)> {
     let mut out = vec![];
-    for t in log
-        .topics()
-        .into_iter()
-        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
-    {
+    // Every frames topic: `/can`, or an older log's `/can/<iface>`.
+    for t in log.topics_of(Topic::Frames) {
         out.extend(
             log.decode::<CanFrameRecord>(&t)
                 .unwrap()

@@ -1,7 +1,7 @@
 //! The log tools on the committed golden logs (regenerate with golden/regenerate.sh): report,
 //! compare, export, resim and play, checked against independent readers where there are some.
 
-use bus::log::{read_log, CanFrameRecord, EventRecord, LogWriter};
+use bus::log::{read_log, CanFrameRecord, EventRecord, LogWriter, Topic};
 use bus::{BusEvent, BusSpec};
 use controller::record::CycleRecord;
 use hil_tests::*;
@@ -160,7 +160,7 @@ fn csv_export_has_the_documented_columns_one_row_per_cycle() {
 fn log_frames(path: &Path) -> Vec<(u32, Vec<u8>)> {
     let log = read_log(path).unwrap();
     let mut all: Vec<(u64, u32, Vec<u8>)> = vec![];
-    for t in log.topics().into_iter().filter(|t| t.starts_with("/can/")) {
+    for t in log.topics_of(Topic::Frames) {
         all.extend(
             log.decode::<CanFrameRecord>(&t)
                 .unwrap()
@@ -281,7 +281,9 @@ fn play_puts_the_same_frames_back_in_the_same_order() {
 }
 
 /// A copy of a controller log with the command of `cycle` changed to `mv` on both axes (none
-/// when `cycle` is past the end), its chunks closed every `flush_every` messages.
+/// when `cycle` is past the end), its chunks closed every `flush_every` messages, written with
+/// this harness's writer: the CAN channels of an older log land on today's `/can` (the
+/// interface in the channel's metadata).
 fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize) {
     let log = read_log(src).unwrap();
     let mut w = LogWriter::create_manual(dst, "controller", log.info("config").unwrap()).unwrap();
@@ -293,9 +295,10 @@ fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize)
         if i % flush_every == flush_every - 1 {
             w.flush().unwrap();
         }
-        let topic = log.summary.channels[&m.channel].topic.clone();
+        let channel = &log.summary.channels[&m.channel];
+        let topic = channel.topic.clone();
         use prost::Message as _;
-        if topic.starts_with("/can/") {
+        if channel.kind() == Topic::Frames {
             let mut f = CanFrameRecord::decode(m.data.as_slice()).unwrap();
             if f.transmitted && f.id == 0x80 {
                 syncs += 1;
@@ -312,7 +315,7 @@ fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize)
                     .to_vec();
                 done = true;
             }
-            let ch = w.channel::<CanFrameRecord>(&topic).unwrap();
+            let ch = w.frames_channel(channel.interface().unwrap()).unwrap();
             w.write(ch, m.log_time_ns, &f).unwrap();
         } else if topic == controller::record::RECORD_TOPIC {
             let ch = w.channel::<CycleRecord>(&topic).unwrap();
@@ -350,6 +353,50 @@ fn resim_reproduces_a_lockstep_log_and_names_an_altered_cycle() {
         text.contains("diverge first at cycle 321") && text.contains("logged [1234, 1234]"),
         "{text}"
     );
+}
+
+#[test]
+fn a_log_with_the_older_topic_names_reads_as_its_copy_on_the_fixed_topics() {
+    let old = golden("case2-hsf-smc");
+    let old_log = read_log(&old).unwrap();
+    // The golden logs predate the fixed topics (CAN topics named after the bus instance) and
+    // stay so: every test above reads the older format.
+    let old_frames = old_log.topics_of(Topic::Frames);
+    assert_eq!(old_frames.len(), 1);
+    let iface = old_frames[0].strip_prefix("/can/").unwrap();
+    assert!(iface.starts_with("local-golden-"), "{iface}");
+    let dir = tempfile::tempdir().unwrap();
+    let new = dir.path().join("fixed-topics.mcap");
+    altered_copy(&old, &new, u64::MAX, 0, usize::MAX);
+    let new_log = read_log(&new).unwrap();
+    assert_eq!(new_log.topics(), ["/can", "/controller/cycle", "/events"]);
+    let can = new_log
+        .summary
+        .channels
+        .values()
+        .find(|c| c.topic == "/can")
+        .unwrap();
+    assert_eq!(can.interface(), Some(iface), "the bus instance is kept");
+    // Every tool gives the same answer on both.
+    let out = |log: &Path, tool: &[&str]| {
+        let name = log.to_str().unwrap();
+        let mut args = vec![tool[0], name];
+        args.extend(&tool[1..]);
+        stdout(&args).replace(name, "LOG")
+    };
+    for tool in [vec!["report", "--json"], vec!["report"], vec!["resim"]] {
+        assert_eq!(out(&old, &tool), out(&new, &tool), "hil {tool:?}");
+    }
+    for export in ["--csv", "--candump"] {
+        let file = |log: &Path| {
+            let to = dir.path().join("export");
+            out(log, &["export", export, to.to_str().unwrap()]);
+            std::fs::read_to_string(&to).unwrap()
+        };
+        let (a, b) = (file(&old), file(&new));
+        assert!(a.lines().count() >= 500, "{export}");
+        assert_eq!(a, b, "hil export {export}");
+    }
 }
 
 #[test]

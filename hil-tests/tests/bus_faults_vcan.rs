@@ -3,7 +3,7 @@
 //! warns on error-passive and stops on bus-off; `hil report` shows the history. Real vcan
 //! only (inside the UML guest in CI); elsewhere the tests skip.
 
-use bus::log::{read_log, BusErrorRecord, EventRecord, EVENTS_TOPIC};
+use bus::log::{read_log, BusErrorRecord, EventRecord, ERRORS_TOPIC, EVENTS_TOPIC};
 use bus::socketcan::SocketCanBus;
 use bus::{BusEvent, CanBus};
 use hil_tests::*;
@@ -68,7 +68,16 @@ fn inject(iface: &str, classes: &[&str]) {
 }
 
 fn logged_errors(log: &bus::log::LogContents, iface: &str) -> Vec<Vec<String>> {
-    log.decode::<BusErrorRecord>(&format!("/can/{iface}/errors"))
+    // The errors topic is the same for every bus; the channel says which bus it recorded.
+    let recorded: Vec<Option<&str>> = log
+        .summary
+        .channels
+        .values()
+        .filter(|c| c.topic == ERRORS_TOPIC)
+        .map(|c| c.interface())
+        .collect();
+    assert_eq!(recorded, [Some(iface)]);
+    log.decode::<BusErrorRecord>(ERRORS_TOPIC)
         .unwrap()
         .into_iter()
         .map(|(_, e)| e.classes)

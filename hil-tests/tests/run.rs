@@ -1,7 +1,7 @@
 //! `hil run` itself: every scenario file runs, each option has its effect, and a failed
 //! process or analysis fails the run with one line. Short lock-step runs on the bus under test.
 
-use bus::log::read_log;
+use bus::log::{read_log, TOPIC_SCHEMAS};
 use hil_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -112,7 +112,31 @@ fn every_scenario_file_runs_every_case_and_law_for_the_given_duration() {
                 file.display()
             );
         }
+        assert_fixed_topics(&dir, &want[0]);
         println!("{}: {} runs of {SHORT_S} s", file.display(), want.len());
+    }
+}
+
+/// A run's two logs have the fixed topics (one layout fits every run), each with its schema,
+/// and their CAN channels name the bus they recorded.
+fn assert_fixed_topics(dir: &Path, run: &str) {
+    for (which, topics) in [
+        (
+            "controller",
+            ["/can", "/can/errors", "/controller/cycle", "/events"],
+        ),
+        ("plant", ["/can", "/can/errors", "/events", "/plant/truth"]),
+    ] {
+        let log = log_of(dir, run, which);
+        assert_eq!(log.topics(), topics, "{run}/{which}");
+        for c in log.summary.channels.values() {
+            let (_, schema) = TOPIC_SCHEMAS.iter().find(|(t, _)| *t == c.topic).unwrap();
+            assert_eq!(c.schema_name, *schema, "{run}/{which}: {}", c.topic);
+            if c.topic.starts_with("/can") {
+                let bus = c.interface().unwrap_or_default();
+                assert!(!bus.is_empty(), "{run}/{which}: {} names no bus", c.topic);
+            }
+        }
     }
 }
 

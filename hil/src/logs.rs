@@ -5,7 +5,7 @@ use crate::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamp
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
     decode_into, scan_log, scan_log_with, BusErrorRecord, CanFrameRecord, FrameHeader, LogError,
-    LogSummary, MessageRef,
+    LogSummary, MessageRef, Topic,
 };
 use controller::config::ControllerConfig;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
@@ -135,19 +135,20 @@ struct ReportDecoder {
 impl ReportDecoder {
     fn decode(&mut self, m: MessageRef<'_>) -> Result<Decoded> {
         let topic = &m.channel.topic;
-        Ok(if topic == RECORD_TOPIC {
-            decode_into(topic, m.data, &mut self.record)?;
-            Decoded::Cycle(cycle_sample!(&self.record))
-        } else if topic.starts_with("/can/") && topic.ends_with("/errors") {
-            let e: BusErrorRecord = bus::log::decode_as(topic, m.data)?;
-            Decoded::BusError(m.log_time_ns, e.classes)
-        } else if topic.starts_with("/can/") {
-            Decoded::Frame(
+        Ok(match m.channel.kind() {
+            Topic::Cycle => {
+                decode_into(topic, m.data, &mut self.record)?;
+                Decoded::Cycle(cycle_sample!(&self.record))
+            }
+            Topic::BusErrors => {
+                let e: BusErrorRecord = bus::log::decode_as(topic, m.data)?;
+                Decoded::BusError(m.log_time_ns, e.classes)
+            }
+            Topic::Frames => Decoded::Frame(
                 CanFrameRecord::peek(m.data)
                     .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?,
-            )
-        } else {
-            Decoded::Other
+            ),
+            _ => Decoded::Other,
         })
     }
 }

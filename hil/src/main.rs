@@ -75,7 +75,8 @@ enum Cmd {
     Campaign(cmd::campaign::Args),
     /// List the built-in scenarios.
     Scenarios,
-    /// Bus load of the protocol's frame plan, without stuffing and with worst-case stuffing.
+    /// Bus load of a DAQ profile's frame plan (native or CANopen), without stuffing and with
+    /// worst-case stuffing.
     Busload(cmd::busload::Args),
     /// The controller process (as the `controller` binary; `hil controller --help`).
     #[command(disable_help_flag = true)]

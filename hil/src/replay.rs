@@ -6,7 +6,8 @@ use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::{
-    decode_as, decode_into, scan_log_with, CanFrameRecord, LogError, LogSummary, MessageRef,
+    decode_as, decode_into, scan_log_with, CanFrameRecord, ChannelInfo, LogError, LogSummary,
+    MessageRef, Topic,
 };
 use bus::CanBus;
 use controller::record::{CycleRecord, RECORD_TOPIC};
@@ -15,27 +16,36 @@ use protocol::CanFrame;
 use std::io::Write;
 use std::path::Path;
 
-/// The interface of a raw-frames topic (`/can/vcan0` → `vcan0`); none for other topics.
-fn frames_iface(topic: &str) -> Option<&str> {
-    topic
-        .strip_prefix("/can/")
-        .filter(|_| !topic.ends_with("/errors"))
+/// The interface of a raw-frames channel (`/can` and its `interface` metadata, or an older
+/// log's `/can/vcan0`), as candump names it; none for other channels.
+fn frames_iface(channel: &ChannelInfo) -> Option<String> {
+    (channel.kind() == Topic::Frames).then(|| {
+        // candump's interface field is one word: a bus name like `local:x` is written as the
+        // older logs' topics wrote it, `local-x`.
+        channel
+            .interface()
+            .unwrap_or(UNKNOWN_IFACE)
+            .replace([':', ' '], "-")
+    })
 }
 
-/// Every raw frame of the log at `path`, in file order, with its interface; frames are decoded
-/// on the reader's worker threads.
+/// The interface named in candump lines of frames whose channel does not say it.
+const UNKNOWN_IFACE: &str = "can";
+
+/// Every raw frame of the log at `path`, in file order; frames are decoded on the reader's
+/// worker threads.
 pub fn scan_frames(
     path: &Path,
-    mut visit: impl FnMut(&str, CanFrameRecord) -> Result<()>,
+    mut visit: impl FnMut(CanFrameRecord) -> Result<()>,
 ) -> Result<LogSummary> {
     scan_log_with(
         path,
         |m| {
-            frames_iface(&m.channel.topic)
-                .map(|_| decode_as::<CanFrameRecord>(&m.channel.topic, m.data))
+            (m.channel.kind() == Topic::Frames)
+                .then(|| decode_as::<CanFrameRecord>(&m.channel.topic, m.data))
         },
-        |m, frame| match frame {
-            Some(f) => visit(frames_iface(&m.channel.topic).unwrap_or_default(), f?),
+        |_, frame| match frame {
+            Some(f) => visit(f?),
             None => Ok(()),
         },
     )
@@ -135,8 +145,10 @@ pub fn export_csv(path: &Path, out: &Path) -> Result<usize> {
 /// ID#DATA`, in file order; the number of frames.
 pub fn export_candump(path: &Path, out: &Path) -> Result<usize> {
     export_lines(path, out, None, |m| {
-        let iface = frames_iface(&m.channel.topic)?;
-        Some(decode_as::<CanFrameRecord>(&m.channel.topic, m.data).map(|f| candump_line(iface, &f)))
+        let iface = frames_iface(m.channel)?;
+        Some(
+            decode_as::<CanFrameRecord>(&m.channel.topic, m.data).map(|f| candump_line(&iface, &f)),
+        )
     })
 }
 
@@ -222,7 +234,7 @@ pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
     let mut sim =
         Resimulator::native(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
-    let summary = scan_frames(path, |_, f| {
+    let summary = scan_frames(path, |f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             sim.frame(f.timestamp_ns, f.transmitted, &frame);
         }
@@ -268,7 +280,7 @@ pub fn playable_frames(path: &Path) -> Result<Vec<(u64, CanFrame)>> {
     if n == 8 && head == *mcap::MAGIC {
         check_front(path, &["controller", "plant-emulator"])?;
         let mut frames = vec![];
-        let summary = scan_frames(path, |_, f| {
+        let summary = scan_frames(path, |f| {
             frames.extend(CanFrame::new(f.id as u16, &f.data).map(|c| (f.timestamp_ns, c)));
             Ok(())
         })?;

@@ -5,7 +5,7 @@
 
 use crate::metrics::{cycle_sample, RunSamples};
 use bus::clock::wall_ns;
-use bus::log::{frames_topic, CanFrameRecord, ChannelId};
+use bus::log::{CanFrameRecord, ChannelId};
 use controller::config::ControllerConfig;
 use controller::daq::{DaqProfile, NativeProfile};
 use controller::node::{Effects, Outcome, RunSummary, Wake};
@@ -115,11 +115,7 @@ pub fn simulate_observed(
     let mut traffic = Traffic::default();
     if let Some(path) = log {
         let l = ControllerLog::create(path, cc)?;
-        let ch = l
-            .shared()
-            .lock()
-            .expect("log lock")
-            .channel::<CanFrameRecord>(&frames_topic(IFACE))?;
+        let ch = l.shared().lock().expect("log lock").frames_channel(IFACE)?;
         traffic.log = Some((l, ch));
     }
     let mut after_t0 = RunSamples::default();

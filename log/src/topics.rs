@@ -13,7 +13,9 @@
 //! named the CAN channels after the interface, `/can/<iface>` and `/can/<iface>/errors`;
 //! [`Topic::of`] recognises both, so every tool reads old logs as well as new ones.
 
-use crate::schema::{BusErrorRecord, CanFrameRecord, CycleRecord, EventRecord, LogSchema, TruthRecord};
+use crate::schema::{
+    BusErrorRecord, CanFrameRecord, CycleRecord, EventRecord, LogSchema, TruthRecord,
+};
 
 /// Topic of the raw CAN frames, `pantograph.CanFrame`.
 pub const FRAMES_TOPIC: &str = "/can";
@@ -108,7 +110,11 @@ mod tests {
             ("/can", Topic::Frames, None),
             ("/can/errors", Topic::BusErrors, None),
             ("/can/vcan0", Topic::Frames, Some("vcan0")),
-            ("/can/local-golden-6470-1", Topic::Frames, Some("local-golden-6470-1")),
+            (
+                "/can/local-golden-6470-1",
+                Topic::Frames,
+                Some("local-golden-6470-1"),
+            ),
             ("/can/vcan0/errors", Topic::BusErrors, Some("vcan0")),
             ("/controller/cycle", Topic::Cycle, None),
             ("/plant/truth", Topic::Truth, None),

@@ -2,7 +2,7 @@
 //! every message path in it names a topic the logs have and a field of that topic's schema,
 //! so renaming a field or a topic breaks this test, not the layout a user opens.
 
-use hil_log::{TOPIC_SCHEMAS, FILE_DESCRIPTOR_SET};
+use hil_log::{FILE_DESCRIPTOR_SET, TOPIC_SCHEMAS};
 use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FileDescriptorSet};
@@ -20,7 +20,9 @@ fn message(full_name: &str) -> DescriptorProto {
     set.file
         .into_iter()
         .find_map(|f| {
-            let name = full_name.strip_prefix(&format!("{}.", f.package()))?.to_owned();
+            let name = full_name
+                .strip_prefix(&format!("{}.", f.package()))?
+                .to_owned();
             f.message_type.into_iter().find(|m| m.name() == name)
         })
         .unwrap_or_else(|| panic!("{full_name} is not in the stored descriptor set"))
@@ -49,7 +51,10 @@ fn parse(path: &str) -> MessagePath {
                 }
             };
             assert!(
-                field.0.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+                field
+                    .0
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_'),
                 "{path}: one field deep at most"
             );
             (topic, Some(field))
@@ -81,7 +86,10 @@ fn panels(node: &Value, out: &mut Vec<String>) {
     match node {
         Value::String(id) => out.push(id.clone()),
         Value::Object(split) => {
-            assert!(matches!(split["direction"].as_str(), Some("row" | "column")));
+            assert!(matches!(
+                split["direction"].as_str(),
+                Some("row" | "column")
+            ));
             panels(&split["first"], out);
             panels(&split["second"], out);
         }
@@ -98,7 +106,10 @@ fn every_message_path_of_the_layout_names_a_logged_field() {
     shown.sort();
     let mut configured: Vec<String> = configs.keys().cloned().collect();
     configured.sort();
-    assert_eq!(shown, configured, "every panel laid out has a configuration, and back");
+    assert_eq!(
+        shown, configured,
+        "every panel laid out has a configuration, and back"
+    );
 
     let mut paths = vec![];
     for (id, config) in configs {

@@ -1,8 +1,11 @@
-//! `hil busload`: the bus load of the protocol's frame plan, without stuffing and with
-//! worst-case stuffing.
+//! `hil busload`: the bus load of a DAQ profile's frame plan (the native protocol's, or a
+//! CANopen plant's), without stuffing and with worst-case stuffing.
 
-use anyhow::{bail, Result};
-use protocol::busload::{bus_load, frame_bits_unstuffed, frame_bits_worst_case, frame_plan};
+use anyhow::{bail, Context, Result};
+use protocol::busload::{
+    bus_load, frame_bits_unstuffed, frame_bits_worst_case, frame_plan, PlannedFrame,
+};
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -12,10 +15,58 @@ pub struct Args {
     /// Bit rates in bit/s.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1_000_000.0, 500_000.0])]
     bitrate: Vec<f64>,
+    /// The DAQ profile whose frames are counted: native, or canopen[:MAP.toml] (the plant of
+    /// a device map; without one, the stock plant).
+    #[arg(long, default_value = "native")]
+    daq: String,
+}
+
+/// Whose frame plan.
+#[derive(Debug, Clone, PartialEq)]
+enum Plan {
+    Native,
+    Canopen(Box<canopen::DeviceMap>),
+}
+
+impl Plan {
+    /// `native`, `canopen` or `canopen:MAP.toml` (the map read and checked).
+    fn parse(daq: &str) -> Result<Self> {
+        match daq.split_once(':') {
+            None if daq == "native" => Ok(Self::Native),
+            None if daq == "canopen" => Ok(Self::Canopen(Box::default())),
+            Some(("canopen", path)) => {
+                let path = PathBuf::from(path);
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("cannot read device map {}", path.display()))?;
+                let map = canopen::DeviceMap::from_toml(&text)
+                    .with_context(|| path.display().to_string())?;
+                Ok(Self::Canopen(Box::new(map)))
+            }
+            _ => bail!("unknown DAQ profile '{daq}': expected native or canopen[:MAP.toml]"),
+        }
+    }
+
+    fn frames(&self, loop_hz: f64) -> Vec<PlannedFrame> {
+        match self {
+            Self::Native => frame_plan(loop_hz),
+            Self::Canopen(map) => canopen::busload::frame_plan(map, loop_hz),
+        }
+    }
+
+    fn title(&self) -> &'static str {
+        match self {
+            Self::Native => "Frame plan",
+            Self::Canopen(_) => "CANopen frame plan",
+        }
+    }
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    let Args { loop_hz, bitrate } = args;
+    let Args {
+        loop_hz,
+        bitrate,
+        daq,
+    } = args;
     if let Some(bad) = loop_hz
         .iter()
         .chain(&bitrate)
@@ -23,12 +74,16 @@ pub fn run(args: Args) -> Result<i32> {
     {
         bail!("rates must be positive numbers, got {bad}");
     }
-    println!("Frame plan (classic CAN, 11-bit IDs; bits per frame without stuffing / worst case):");
+    let plan = Plan::parse(&daq)?;
+    println!(
+        "{} (classic CAN, 11-bit IDs; bits per frame without stuffing / worst case):",
+        plan.title()
+    );
     println!(
         "  {:<22} {:>5} {:>5} {:>8} {:>12}",
         "frame", "ID", "bytes", "bits", "rate"
     );
-    for f in frame_plan(1.0) {
+    for f in plan.frames(1.0) {
         let rate = if f.per_second == 1.0 {
             "1 per cycle".to_owned()
         } else {
@@ -51,7 +106,7 @@ pub fn run(args: Args) -> Result<i32> {
     );
     for &hz in &loop_hz {
         for &br in &bitrate {
-            let (lo, hi) = bus_load(&frame_plan(hz), br);
+            let (lo, hi) = bus_load(&plan.frames(hz), br);
             println!(
                 "  {:>6} Hz {:>6} kbit/s {:>14.1} % {:>9.1} %{}",
                 hz,
@@ -63,4 +118,32 @@ pub fn run(args: Args) -> Result<i32> {
         }
     }
     Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_daq_argument_names_a_profile_and_an_optional_map() {
+        assert_eq!(Plan::parse("native").unwrap(), Plan::Native);
+        assert_eq!(
+            Plan::parse("canopen").unwrap(),
+            Plan::Canopen(Box::default())
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let map = dir.path().join("map.toml");
+        std::fs::write(&map, "[io_module]\nnode = 0x20\n").unwrap();
+        let Plan::Canopen(m) = Plan::parse(&format!("canopen:{}", map.display())).unwrap() else {
+            panic!("not a CANopen plan");
+        };
+        assert_eq!(m.io_module.node, 0x20);
+        let err = |daq: &str| format!("{:#}", Plan::parse(daq).unwrap_err());
+        assert!(err("j1939").contains("unknown DAQ profile 'j1939'"));
+        let missing = dir.path().join("missing.toml");
+        assert!(err(&format!("canopen:{}", missing.display())).contains("cannot read device map"));
+        std::fs::write(&map, "[io_module]\nnode = 0x11\n").unwrap();
+        assert!(err(&format!("canopen:{}", map.display()))
+            .contains("node 0x11 is both io_module.node and encoders[0].node"));
+    }
 }
