@@ -335,6 +335,12 @@ fn altered_copy(src: &Path, dst: &Path, cycle: u64, mv: i16, flush_every: usize)
             .unwrap();
         }
     }
+    // The records written after the messages (the run's summary), as they were.
+    for (name, entries) in &log.summary.metadata {
+        if name != "pantograph" {
+            w.metadata(name, entries.clone()).unwrap();
+        }
+    }
     w.finish().unwrap();
     assert_eq!(done, cycle < syncs);
 }
