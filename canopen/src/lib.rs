@@ -9,8 +9,10 @@
 //! - [`eds`]: an EDS file written from an object dictionary;
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
-//!   source for the controller, the emulator and the tools.
+//!   source for the controller, the emulator and the tools;
+//! - [`busload`]: the frames a loop puts on the bus every second, for `hil busload`.
 
+pub mod busload;
 pub mod device;
 pub mod eds;
 pub mod frame;
