@@ -1,14 +1,16 @@
 //! The `controller` command line: drives the pantograph over CAN, against the plant emulator
 //! or a real DAQ.
 
+use crate::canopen::CanopenProfile;
 use crate::config::{ControllerConfig, ErrorAngle, Mode};
 use crate::daq::{DaqProfile, NativeProfile};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind, LAWS};
-use crate::run::{run, RunError, RunOptions};
+use crate::run::{run_profile, ProcessSignals, RunError, RunOptions, RunSummary};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
+use canopen::select::DaqSelection;
 use clap::Parser;
 use std::path::PathBuf;
 
@@ -78,6 +80,10 @@ struct Cli {
     /// README); it must be one this process may run on.
     #[arg(long)]
     cpu: Option<usize>,
+    /// The DAQ's wire protocol: native (this project's), canopen (a CiA 401 I/O module and
+    /// two CiA 406 encoders, the stock device map) or canopen:MAP.toml.
+    #[arg(long, default_value = "native", value_name = "PROFILE")]
+    daq: String,
     /// The DAQ's command watchdog to set at enable, ms.
     #[arg(long)]
     watchdog_ms: Option<u16>,
@@ -232,7 +238,11 @@ where
     };
     bus::init_tracing();
     // Bad input: exit 2 before anything is sent or logged.
-    let (cfg, spec) = match config(&cli).and_then(|c| Ok((c, BusSpec::parse(&cli.bus)?))) {
+    let parsed = config(&cli).and_then(|c| {
+        let daq = DaqSelection::parse(&cli.daq)?;
+        Ok((c, BusSpec::parse(&cli.bus)?, daq))
+    });
+    let (cfg, spec, daq) = match parsed {
         Ok(x) => x,
         Err(e) => {
             eprintln!("controller: {e:#}");
@@ -243,22 +253,25 @@ where
         print!("{}", toml::to_string(&cfg).expect("config serialises"));
         return 0;
     }
-    // The kernel filters the rest on SocketCAN.
-    let bus = match spec.open(&NativeProfile::new().receive_ids()) {
-        Ok(b) => cli.busy_poll.wrap(b),
+    let opts = RunOptions {
+        config: cfg,
+        log: cli.log.clone(),
+    };
+    let result = match daq {
+        DaqSelection::Native => open_and_run(&cli, &spec, opts, NativeProfile::new()),
+        DaqSelection::Canopen { map, .. } => {
+            let period_ns = (opts.config.period_ms * 1e6).round() as u64;
+            open_and_run(&cli, &spec, opts, CanopenProfile::new(map, period_ns))
+        }
+    };
+    let result = match result {
+        Ok(r) => r,
         Err(e) => {
-            eprintln!("controller: {:#}", anyhow!(e));
+            eprintln!("controller: {e:#}");
             return 2;
         }
     };
-    bus::shutdown::install();
-    match run(
-        RunOptions {
-            config: cfg,
-            log: cli.log.clone(),
-        },
-        bus,
-    ) {
+    match result {
         Ok(s) => {
             eprintln!(
                 "controller: {} cycles, {} feedback frames missing, {} rejected; transport: {} send retries, {} dropped",
@@ -274,9 +287,21 @@ where
             eprintln!("controller: {e}");
             match e {
                 RunError::Interrupted { .. } => 130,
-                RunError::Config(_) | RunError::Rejected(_) => 2,
+                RunError::Config(_) | RunError::Rejected(_) | RunError::DaqRefused { .. } => 2,
                 _ => 1,
             }
         }
     }
+}
+
+/// Open the bus with the profile's filter (the kernel filters the rest on SocketCAN) and run.
+fn open_and_run<P: DaqProfile + Send>(
+    cli: &Cli,
+    spec: &BusSpec,
+    opts: RunOptions,
+    profile: P,
+) -> Result<std::result::Result<RunSummary, RunError>> {
+    let bus = cli.busy_poll.wrap(spec.open(&profile.receive_ids())?);
+    bus::shutdown::install();
+    Ok(run_profile(opts, profile, bus, &ProcessSignals))
 }

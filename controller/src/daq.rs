@@ -24,6 +24,9 @@ pub enum DaqInput {
     Status(DaqStatus),
     /// The DAQ itself stops the run (an e-stop from it, an emergency message).
     Fault(String),
+    /// The DAQ cannot be used as configured (a node missing, of the wrong type, refusing its
+    /// configuration): the run ends before any cycle, with this line.
+    Refused(String),
     /// Nothing to act on: rejected (counted by the profile), foreign or irrelevant frames.
     Nothing,
 }
@@ -85,8 +88,8 @@ pub trait DaqProfile {
     fn name(&self) -> &'static str;
     /// The CAN IDs the controller must hear (a SocketCAN filter).
     fn receive_ids(&self) -> Vec<u16>;
-    /// The first frames of start-up, before anything is heard from the DAQ.
-    fn hello(&mut self, out: &mut Vec<CanFrame>);
+    /// The first frames of start-up at `now_ns`, before anything is heard from the DAQ.
+    fn hello(&mut self, now_ns: u64, out: &mut Vec<CanFrame>);
     /// Bring the DAQ's outputs up, with a command watchdog of `watchdog_ms`.
     fn enable(&mut self, watchdog_ms: u16, out: &mut Vec<CanFrame>);
     /// Decode a frame received at `now_ns` while cycle `cycle` waits for its measurement
@@ -99,6 +102,26 @@ pub trait DaqProfile {
         cycle: Option<u64>,
         out: &mut Vec<CanFrame>,
     ) -> DaqInput;
+    /// The time is `now_ns` (the profile's own time-outs and periodic frames, such as a
+    /// start-up conversation's); nothing by default.
+    fn poll(&mut self, _now_ns: u64, _out: &mut Vec<CanFrame>) -> DaqInput {
+        DaqInput::Nothing
+    }
+    /// When the profile next needs a [`DaqProfile::poll`] before the cycles run.
+    fn next_deadline_ns(&self) -> Option<u64> {
+        None
+    }
+    /// How long the DAQ may take from the enable to operational.
+    fn enable_timeout_ns(&self) -> u64 {
+        1_000_000_000
+    }
+    /// Lifecycle notes for the log's events (kind, detail), taken once.
+    fn take_notes(&mut self, _out: &mut Vec<(&'static str, String)>) {}
+    /// A metadata record (name, text) for the controller's log, naming what a re-simulation
+    /// needs to rebuild the profile; none for the native protocol.
+    fn log_metadata(&self) -> Option<(String, String)> {
+        None
+    }
     /// The start of control cycle `cycle`: the DAQ samples its encoders.
     fn sync(&mut self, cycle: u64, out: &mut Vec<CanFrame>);
     /// The volts the DAQ would apply for `volts`: the wire's quantisation (the observer must see
@@ -173,7 +196,7 @@ impl DaqProfile for NativeProfile {
         vec![id::ESTOP, id::FEEDBACK, id::HEARTBEAT_DAQ]
     }
 
-    fn hello(&mut self, out: &mut Vec<CanFrame>) {
+    fn hello(&mut self, _now_ns: u64, out: &mut Vec<CanFrame>) {
         let hb = self.own_heartbeat(NodeState::Ready, ControllerHealth::default());
         self.push(hb, out);
     }

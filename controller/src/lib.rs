@@ -9,11 +9,13 @@
 //! - [`excitation`]: open-loop voltage programs per axis for identifying the rig;
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
 //! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
+//! - [`canopen`]: the CANopen DAQ profile (CiA 401 outputs, CiA 406 encoders);
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
 //!   the outcome out), driven by every loop;
 //! - [`resim`]: a logged run through a fresh node, command for command;
 //! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
 
+pub mod canopen;
 pub mod cli;
 pub mod config;
 pub mod core;

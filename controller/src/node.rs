@@ -69,9 +69,12 @@ pub enum Outcome {
     Interrupted { cycle: u64, signal: i32 },
     /// The DAQ was never heard within the start-up time.
     NoDaq { waited_ms: f64 },
-    /// The DAQ did not become operational within 1 s of the enable; outputs off and a
+    /// The DAQ did not become operational within `waited_s` of the enable; outputs off and a
     /// disable were sent.
-    NotEnabled,
+    NotEnabled { waited_s: f64 },
+    /// The DAQ cannot be used as configured (its profile says why); outputs off and the DAQ
+    /// stopped.
+    Refused { detail: String },
     /// The run could not go on (the bus failed); 0 V and an e-stop were tried.
     Aborted { cycle: u64, detail: String },
     /// The bus is lost to this controller (bus-off, or sending failed for longer than the
@@ -98,10 +101,11 @@ impl std::fmt::Display for Outcome {
             Outcome::NoDaq { waited_ms } => {
                 write!(f, "no heartbeat from the DAQ within {waited_ms} ms")
             }
-            Outcome::NotEnabled => write!(
+            Outcome::NotEnabled { waited_s } => write!(
                 f,
-                "the DAQ did not become operational within 1 s of the enable request"
+                "the DAQ did not become operational within {waited_s} s of the enable request"
             ),
+            Outcome::Refused { detail } => write!(f, "{detail} (0 V and stop sent)"),
             Outcome::Aborted { cycle, detail } => write!(
                 f,
                 "aborted at cycle {cycle}: {detail} (0 V and e-stop tried)"
@@ -189,6 +193,8 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     send_failing_since_ns: Option<u64>,
     /// The bus has said error-passive and not yet error-active again.
     error_passive: bool,
+    /// The profile's notes, on their way to the events.
+    notes: Vec<(&'static str, String)>,
 }
 
 impl ControllerNode<NativeProfile> {
@@ -229,6 +235,7 @@ impl<P: DaqProfile> ControllerNode<P> {
             summary: RunSummary::default(),
             send_failing_since_ns: None,
             error_passive: false,
+            notes: Vec::new(),
         })
     }
 
@@ -261,11 +268,20 @@ impl<P: DaqProfile> ControllerNode<P> {
         self.cycle as f64 * self.core.config().period_s()
     }
 
-    /// Let the profile write frames, counted as sent.
+    /// Let the profile write frames, counted as sent; its notes become events.
     fn emit<R>(&mut self, fx: &mut Effects, f: impl FnOnce(&mut P, &mut Vec<CanFrame>) -> R) -> R {
         let before = fx.frames.len();
         let r = f(&mut self.profile, &mut fx.frames);
         self.summary.frames_sent += (fx.frames.len() - before) as u64;
+        self.notes.clear();
+        self.profile.take_notes(&mut self.notes);
+        let t_s = self.t_s();
+        fx.events
+            .extend(
+                self.notes
+                    .drain(..)
+                    .map(|(kind, detail)| NodeEvent { t_s, kind, detail }),
+            );
         r
     }
 
@@ -286,7 +302,7 @@ impl<P: DaqProfile> ControllerNode<P> {
     /// Start-up at `now_ns`: the first frames go out, then the DAQ must be heard.
     pub fn start(&mut self, now_ns: u64, fx: &mut Effects) {
         debug_assert_eq!(self.phase, Phase::Idle, "start once");
-        self.emit(fx, |p, out| p.hello(out));
+        self.emit(fx, |p, out| p.hello(now_ns, out));
         let ms = self.core.config().safety.startup_timeout_ms;
         self.phase = Phase::AwaitDaq {
             until_ns: now_ns + (ms * 1e6) as u64,
@@ -297,9 +313,12 @@ impl<P: DaqProfile> ControllerNode<P> {
     pub fn wake(&self) -> Wake {
         match self.phase {
             Phase::Idle | Phase::Sending => Wake::Listen { until_ns: 0 },
-            Phase::AwaitDaq { until_ns } | Phase::Enabling { until_ns } => {
-                Wake::Listen { until_ns }
-            }
+            Phase::AwaitDaq { until_ns } | Phase::Enabling { until_ns } => Wake::Listen {
+                until_ns: self
+                    .profile
+                    .next_deadline_ns()
+                    .map_or(until_ns, |t| t.min(until_ns)),
+            },
             Phase::AwaitMeasurement { deadline_ns } => Wake::Listen {
                 until_ns: deadline_ns,
             },
@@ -311,15 +330,25 @@ impl<P: DaqProfile> ControllerNode<P> {
     /// A frame received at `now_ns`.
     pub fn on_frame(&mut self, now_ns: u64, frame: &CanFrame, fx: &mut Effects) {
         let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
-        let running = waiting || matches!(self.phase, Phase::BetweenCycles { .. });
         let cycle = waiting.then_some(self.cycle);
         let input = self.emit(fx, |p, out| p.receive(now_ns, frame, cycle, out));
+        self.act(now_ns, input, fx);
+    }
+
+    /// What the DAQ said, acted on.
+    fn act(&mut self, now_ns: u64, input: DaqInput, fx: &mut Effects) {
+        let waiting = matches!(self.phase, Phase::AwaitMeasurement { .. });
+        let running = waiting || matches!(self.phase, Phase::BetweenCycles { .. });
         match (self.phase, input) {
+            (Phase::AwaitDaq { .. } | Phase::Enabling { .. }, DaqInput::Refused(detail)) => {
+                self.emit(fx, |p, out| p.finish(out));
+                self.end(Outcome::Refused { detail }, fx);
+            }
             (Phase::AwaitDaq { .. }, DaqInput::Status(_)) => {
                 let wd = self.core.config().safety.daq_watchdog_ms;
                 self.emit(fx, |p, out| p.enable(wd, out));
                 self.phase = Phase::Enabling {
-                    until_ns: now_ns + 1_000_000_000,
+                    until_ns: now_ns + self.profile.enable_timeout_ns(),
                 };
             }
             (Phase::Enabling { .. }, DaqInput::Status(s)) if s.operational => {
@@ -358,13 +387,19 @@ impl<P: DaqProfile> ControllerNode<P> {
                 let t = self.t_s();
                 self.core.on_daq_status(t, &s);
             }
-            (_, DaqInput::Fault(detail)) if running => self.core.on_daq_fault(detail),
+            (_, DaqInput::Fault(detail) | DaqInput::Refused(detail)) if running => {
+                self.core.on_daq_fault(detail)
+            }
             _ => {}
         }
     }
 
     /// The time is `now_ns`: whatever was due happens (a time-out, the next SYNC).
     pub fn on_time(&mut self, now_ns: u64, fx: &mut Effects) {
+        if !matches!(self.phase, Phase::Idle | Phase::Done) {
+            let input = self.emit(fx, |p, out| p.poll(now_ns, out));
+            self.act(now_ns, input, fx);
+        }
         match self.phase {
             Phase::AwaitDaq { until_ns } if now_ns >= until_ns => {
                 let waited_ms = self.core.config().safety.startup_timeout_ms;
@@ -373,7 +408,8 @@ impl<P: DaqProfile> ControllerNode<P> {
             Phase::Enabling { until_ns } if now_ns >= until_ns => {
                 // The enable may still take effect: outputs off and disabled, to be sure.
                 self.emit(fx, |p, out| p.finish(out));
-                self.end(Outcome::NotEnabled, fx);
+                let waited_s = self.profile.enable_timeout_ns() as f64 / 1e9;
+                self.end(Outcome::NotEnabled { waited_s }, fx);
             }
             Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
                 let k = self.cycle;
@@ -758,7 +794,7 @@ mod tests {
         node.on_time(999_999_999, &mut fx);
         assert_eq!(node.outcome(), None);
         node.on_time(1_000_000_000, &mut fx);
-        assert_eq!(node.outcome(), Some(&Outcome::NotEnabled));
+        assert_eq!(node.outcome(), Some(&Outcome::NotEnabled { waited_s: 1.0 }));
         assert!(matches!(
             messages(&mut fx)[..],
             [Message::Command(c), Message::NodeControl(nc)]

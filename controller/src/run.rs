@@ -36,8 +36,11 @@ pub enum RunError {
     Interrupted { cycle: u64, signal: i32 },
     #[error("no heartbeat from the DAQ on {bus} within {ms} ms: is the plant emulator (or the DAQ) running on that bus?")]
     NoDaq { bus: String, ms: f64 },
-    #[error("the DAQ did not become operational within 1 s of the enable request (0 V and a disable sent)")]
-    NotEnabled,
+    #[error("the DAQ did not become operational within {waited_s} s of the enable request (0 V and a disable sent)")]
+    NotEnabled { waited_s: f64 },
+    /// The DAQ cannot be used as configured: bad input, like a bad configuration.
+    #[error("{detail} (0 V and stop sent)")]
+    DaqRefused { detail: String },
     #[error(
         "bus lost at cycle {cycle}: {detail}; {} (0 V and e-stop tried)",
         crate::node::BUS_LOST_CONSEQUENCE
@@ -115,6 +118,12 @@ impl ControllerLog {
         })
     }
 
+    /// A metadata record `name` holding `text` (under the key `text`).
+    pub fn metadata(&self, name: &str, text: String) -> Result<(), bus::log::LogError> {
+        let meta = BTreeMap::from([("text".to_owned(), text)]);
+        self.log.lock().expect("log lock").metadata(name, meta)
+    }
+
     pub fn shared(&self) -> &SharedLog {
         &self.log
     }
@@ -190,6 +199,9 @@ pub fn run_profile<P: DaqProfile + Send>(
     let (mut bus, log): (Box<dyn CanBus>, Option<ControllerLog>) = match &opts.log {
         Some(path) => {
             let log = ControllerLog::create(path, &opts.config)?;
+            if let Some((name, text)) = node.profile().log_metadata() {
+                log.metadata(&name, text)?;
+            }
             (
                 Box::new(RecordingBus::new(bus, log.shared().clone())?),
                 Some(log),
@@ -343,7 +355,12 @@ fn drive<P: DaqProfile>(
             bus: bus_name.clone(),
             ms: *waited_ms,
         }),
-        Some(Outcome::NotEnabled) => Err(RunError::NotEnabled),
+        Some(Outcome::NotEnabled { waited_s }) => Err(RunError::NotEnabled {
+            waited_s: *waited_s,
+        }),
+        Some(Outcome::Refused { detail }) => Err(RunError::DaqRefused {
+            detail: detail.clone(),
+        }),
         Some(Outcome::BusLost { cycle, detail }) => Err(RunError::BusLost {
             cycle: *cycle,
             detail: detail.clone(),

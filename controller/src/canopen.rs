@@ -1,0 +1,759 @@
+//! The CANopen DAQ profile: the controller as NMT master and SYNC producer of a CiA 401 I/O
+//! module (the amplifiers' analogue outputs) and two CiA 406 encoders, as the device map
+//! describes them.
+//!
+//! - start-up: NMT reset communication, the boot-ups, then (at enable) the configuration by
+//!   SDO of [`canopen::configure`] and the NMT start; the DAQ is operational once every node's
+//!   heartbeat says so;
+//! - each cycle: SYNC (0x080, no data), both encoders' TPDO1 back (the measurement, once both
+//!   of the cycle are in), RPDO1 with both outputs;
+//! - the controller's heartbeat (0x700 + master, operational) every `master_heartbeat_ms`,
+//!   also during the configuration, since the I/O module watches it;
+//! - each node's heartbeat consumed with a consumer time of twice its producer time, in the
+//!   run's nominal time once the cycles run (the time the core judges the DAQ by); an EMCY
+//!   with a non-zero code, a lost heartbeat or a node leaving operational stops the run;
+//! - stop and finish: both outputs to 0 V (RPDO1 of zeros), then NMT stop of every node.
+
+use crate::daq::{ControllerHealth, DaqInput, DaqProfile, DaqStatus, LinkStats, SentKind};
+use canopen::configure::{Configurator, ConfigureError, Progress, Role};
+use canopen::frame::cob;
+use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
+use protocol::{CanFrame, EStopReason};
+use std::collections::BTreeMap;
+
+/// The metadata record of the controller's log that holds the device map (TOML).
+pub const MAP_METADATA: &str = "canopen-device-map";
+/// How long a node may take to answer one SDO request.
+pub const SDO_TIMEOUT_NS: u64 = 200_000_000;
+/// How long after the NMT reset communication every node must have booted.
+pub const BOOT_TIMEOUT_NS: u64 = 2_000_000_000;
+/// From the enable to every node's heartbeat saying operational: some fifty SDO transfers
+/// (a silent node fails on its own SDO time-out), then a heartbeat of each node.
+pub const ENABLE_TIMEOUT_NS: u64 = 3_000_000_000;
+/// A node's heartbeat is lost after this many of its producer times.
+pub const CONSUMER_FACTOR: u64 = 2;
+
+/// One node's heartbeat as the controller consumes it.
+#[derive(Debug, Clone)]
+struct Watched {
+    node: NodeId,
+    role: Role,
+    consumer_ns: u64,
+    state: Option<NmtState>,
+    /// When its last heartbeat came, in the profile's clock.
+    last_ns: u64,
+}
+
+/// The CANopen plant of a [`DeviceMap`].
+#[derive(Debug)]
+pub struct CanopenProfile {
+    map: DeviceMap,
+    configurator: Configurator,
+    watched: Vec<Watched>,
+    period_ns: u64,
+    encoders: [NodeId; 2],
+    io: NodeId,
+    /// This cycle's positions, as they come.
+    positions: [Option<i32>; 2],
+    /// The cycle of the last SYNC, and whether a late TPDO of it was counted.
+    sync_cycle: Option<u64>,
+    late_counted: bool,
+    /// The cycles run: the heartbeats are then judged in nominal time.
+    running: bool,
+    /// Every node was seen operational after the NMT start.
+    operational: bool,
+    /// The time of the last frame or poll.
+    now_ns: u64,
+    /// When the controller's next heartbeat is due while no cycles run.
+    next_heartbeat_ns: Option<u64>,
+    failed: bool,
+    rejected: BTreeMap<String, u64>,
+    notes: Vec<(&'static str, String)>,
+}
+
+impl CanopenProfile {
+    /// The plant of `map` (validated), run at a period of `period_ns`.
+    pub fn new(map: DeviceMap, period_ns: u64) -> Self {
+        let configurator = Configurator::new(&map, SDO_TIMEOUT_NS, BOOT_TIMEOUT_NS);
+        let ms = |n: u16| u64::from(n) * 1_000_000;
+        let watched = configurator
+            .nodes()
+            .iter()
+            .map(|&(node, role)| Watched {
+                node,
+                role,
+                consumer_ns: CONSUMER_FACTOR
+                    * ms(match role {
+                        Role::IoModule => map.io_module.heartbeat_ms,
+                        Role::Encoder(j) => map.encoders[usize::from(j) - 1].heartbeat_ms,
+                    }),
+                state: None,
+                last_ns: 0,
+            })
+            .collect();
+        Self {
+            encoders: map.encoder_nodes(),
+            io: map.io_node(),
+            map,
+            configurator,
+            watched,
+            period_ns,
+            positions: [None; 2],
+            sync_cycle: None,
+            late_counted: false,
+            running: false,
+            operational: false,
+            now_ns: 0,
+            next_heartbeat_ns: None,
+            failed: false,
+            rejected: BTreeMap::new(),
+            notes: Vec::new(),
+        }
+    }
+
+    pub fn map(&self) -> &DeviceMap {
+        &self.map
+    }
+
+    fn reject(&mut self, reason: &str) {
+        *self.rejected.entry(reason.to_owned()).or_default() += 1;
+    }
+
+    fn own_heartbeat(&self) -> CanFrame {
+        CanopenMessage::Heartbeat {
+            node: self.map.master(),
+            state: NmtState::Operational,
+        }
+        .encode()
+    }
+
+    fn rpdo1(&self, counts: [i16; 2]) -> CanFrame {
+        let mut data = [0u8; 8];
+        data[..2].copy_from_slice(&counts[0].to_le_bytes());
+        data[2..4].copy_from_slice(&counts[1].to_le_bytes());
+        CanopenMessage::Rpdo {
+            node: self.io,
+            number: 1,
+            data,
+            len: 4,
+        }
+        .encode()
+    }
+
+    fn zero_and_stop(&mut self, out: &mut Vec<CanFrame>) {
+        out.push(self.rpdo1([0, 0]));
+        for &(node, _) in self.configurator.nodes() {
+            out.push(
+                CanopenMessage::Nmt {
+                    command: NmtCommand::Stop,
+                    node: Some(node),
+                }
+                .encode(),
+            );
+        }
+    }
+
+    /// The profile's clock: nominal time once the cycles run, `now_ns` before.
+    fn clock(&self, now_ns: u64) -> u64 {
+        match (self.running, self.sync_cycle) {
+            (true, Some(k)) => k * self.period_ns,
+            _ => now_ns,
+        }
+    }
+
+    fn refused(&mut self, e: ConfigureError) -> DaqInput {
+        self.failed = true;
+        DaqInput::Refused(e.to_string())
+    }
+
+    /// Time-driven duties: the configuration's time-outs, the controller's heartbeat before
+    /// the cycles, the nodes' heartbeats.
+    fn duties(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) -> DaqInput {
+        if self.failed {
+            return DaqInput::Nothing;
+        }
+        if let Err(e) = self.configurator.poll(now_ns, out) {
+            return self.refused(e);
+        }
+        if let Some(due) = self.next_heartbeat_ns.filter(|&t| now_ns >= t) {
+            out.push(self.own_heartbeat());
+            // On the schedule, but never a burst to catch up.
+            let period = self.heartbeat_period_ns();
+            self.next_heartbeat_ns = Some((due + period).max(now_ns + period / 2));
+        }
+        if !self.operational {
+            return DaqInput::Nothing;
+        }
+        let t = self.clock(now_ns);
+        if let Some(w) = self
+            .watched
+            .iter()
+            .find(|w| t.saturating_sub(w.last_ns) > w.consumer_ns)
+        {
+            self.failed = true;
+            return DaqInput::Fault(format!(
+                "node {} ({}): no heartbeat for {} ms, its consumer time",
+                w.node,
+                w.role,
+                w.consumer_ns / 1_000_000
+            ));
+        }
+        DaqInput::Nothing
+    }
+
+    fn heartbeat_in(&mut self, now_ns: u64, node: NodeId, state: NmtState) -> DaqInput {
+        let t = self.clock(now_ns);
+        let Some(w) = self.watched.iter_mut().find(|w| w.node == node) else {
+            return DaqInput::Nothing;
+        };
+        w.state = Some(state);
+        w.last_ns = t;
+        if !self.configurator.started() {
+            return DaqInput::Nothing;
+        }
+        let all_operational = self
+            .watched
+            .iter()
+            .all(|w| w.state == Some(NmtState::Operational));
+        if !self.operational {
+            if !all_operational {
+                return DaqInput::Nothing;
+            }
+            self.operational = true;
+        }
+        let role = w_role(&self.watched, node);
+        DaqInput::Status(DaqStatus {
+            operational: all_operational,
+            latched_fault: (state != NmtState::Operational).then(|| {
+                format!("node {node} ({role}) reports NMT state {state:?}: no longer operational")
+            }),
+            at_stop: [false; 2],
+        })
+    }
+
+    /// What one frame means, the configuration's conversation included.
+    fn message_in(
+        &mut self,
+        now_ns: u64,
+        frame: &CanFrame,
+        cycle: Option<u64>,
+        out: &mut Vec<CanFrame>,
+    ) -> DaqInput {
+        let message = match CanopenMessage::decode(frame) {
+            Ok(m) => m,
+            Err(_) => {
+                self.reject("malformed");
+                return DaqInput::Nothing;
+            }
+        };
+        if self.failed {
+            return DaqInput::Nothing;
+        }
+        match self.configurator.on_message(now_ns, &message, out) {
+            Err(e) => return self.refused(e),
+            Ok(Some(Progress::AllBooted)) => {
+                return DaqInput::Status(DaqStatus {
+                    operational: false,
+                    latched_fault: None,
+                    at_stop: [false; 2],
+                })
+            }
+            Ok(Some(Progress::Identified {
+                node,
+                role,
+                device_type,
+                identity,
+            })) => self.notes.push((
+                "canopen_identity",
+                format!("node {node} ({role}): device type 0x{device_type:08X}, {identity}"),
+            )),
+            Ok(Some(Progress::Started)) => self.notes.push((
+                "canopen_started",
+                "every node configured; NMT start sent".into(),
+            )),
+            Ok(None) => {}
+        }
+        match message {
+            CanopenMessage::Heartbeat { node, state } => self.heartbeat_in(now_ns, node, state),
+            CanopenMessage::Tpdo {
+                node,
+                number: 1,
+                data,
+                len,
+            } => self.tpdo_in(node, &data[..usize::from(len)], cycle),
+            CanopenMessage::Emcy {
+                node,
+                error_code,
+                error_register,
+                ..
+            } if error_code != 0 && self.watched.iter().any(|w| w.node == node) => {
+                let role = w_role(&self.watched, node);
+                let detail = format!(
+                    "node {node} ({role}) sent EMCY 0x{error_code:04X} (error register 0x{error_register:02X})"
+                );
+                if self.configurator.started() {
+                    DaqInput::Fault(detail)
+                } else {
+                    self.failed = true;
+                    DaqInput::Refused(detail)
+                }
+            }
+            _ => DaqInput::Nothing,
+        }
+    }
+
+    fn tpdo_in(&mut self, node: NodeId, data: &[u8], cycle: Option<u64>) -> DaqInput {
+        let Some(j) = self.encoders.iter().position(|&e| e == node) else {
+            return DaqInput::Nothing;
+        };
+        let Ok(bytes) = <[u8; 4]>::try_from(data.get(..4).unwrap_or_default()) else {
+            self.reject("bad_length");
+            return DaqInput::Nothing;
+        };
+        if cycle.is_none() || cycle != self.sync_cycle {
+            // After the cycle's deadline: too late for it, counted once per cycle.
+            if self.sync_cycle.is_some() && !std::mem::replace(&mut self.late_counted, true) {
+                self.reject("stale");
+                return DaqInput::StaleMeasurement;
+            }
+            return DaqInput::Nothing;
+        }
+        if self.positions[j].is_some() {
+            self.reject("repeated_tpdo");
+            return DaqInput::Nothing;
+        }
+        // The position value is UNSIGNED32; the counts are its two's complement.
+        self.positions[j] = Some(u32::from_le_bytes(bytes) as i32);
+        match self.positions {
+            [Some(a), Some(b)] => DaqInput::Measurement([a, b]),
+            _ => DaqInput::Nothing,
+        }
+    }
+}
+
+fn w_role(watched: &[Watched], node: NodeId) -> Role {
+    watched
+        .iter()
+        .find(|w| w.node == node)
+        .expect("a watched node")
+        .role
+}
+
+impl DaqProfile for CanopenProfile {
+    fn name(&self) -> &'static str {
+        "canopen"
+    }
+
+    fn receive_ids(&self) -> Vec<u16> {
+        let mut ids = vec![];
+        for &(node, _) in self.configurator.nodes() {
+            let n = u16::from(node.get());
+            ids.extend([cob::EMCY + n, cob::SDO_TX + n, cob::HEARTBEAT + n]);
+        }
+        ids.extend(self.encoders.map(|e| cob::TPDO[0] + u16::from(e.get())));
+        ids.sort_unstable();
+        ids
+    }
+
+    fn hello(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) {
+        self.now_ns = now_ns;
+        self.configurator.start(now_ns, out);
+        out.push(self.own_heartbeat());
+        self.next_heartbeat_ns = Some(now_ns + self.heartbeat_period_ns());
+    }
+
+    fn enable(&mut self, _watchdog_ms: u16, out: &mut Vec<CanFrame>) {
+        // The I/O module's watchdog is its heartbeat consumer (0x1016), from the map.
+        self.configurator.configure(self.now_ns, out);
+    }
+
+    fn receive(
+        &mut self,
+        now_ns: u64,
+        frame: &CanFrame,
+        cycle: Option<u64>,
+        out: &mut Vec<CanFrame>,
+    ) -> DaqInput {
+        self.now_ns = now_ns;
+        // The frame first; the time's duties when it says nothing (else at the next call).
+        match self.message_in(now_ns, frame, cycle, out) {
+            DaqInput::Nothing => self.duties(now_ns, out),
+            input => input,
+        }
+    }
+
+    fn poll(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) -> DaqInput {
+        self.now_ns = now_ns;
+        self.duties(now_ns, out)
+    }
+
+    fn next_deadline_ns(&self) -> Option<u64> {
+        [self.configurator.next_deadline_ns(), self.next_heartbeat_ns]
+            .into_iter()
+            .flatten()
+            .min()
+    }
+
+    fn enable_timeout_ns(&self) -> u64 {
+        ENABLE_TIMEOUT_NS
+    }
+
+    fn take_notes(&mut self, out: &mut Vec<(&'static str, String)>) {
+        out.append(&mut self.notes);
+    }
+
+    fn sync(&mut self, cycle: u64, out: &mut Vec<CanFrame>) {
+        if !self.running {
+            // The cycles' own heartbeats take over; the nodes' clocks restart at cycle 0.
+            self.running = true;
+            self.next_heartbeat_ns = None;
+            for w in &mut self.watched {
+                w.last_ns = cycle * self.period_ns;
+            }
+        }
+        self.sync_cycle = Some(cycle);
+        self.late_counted = false;
+        self.positions = [None; 2];
+        out.push(CanopenMessage::Sync { counter: None }.encode());
+    }
+
+    fn quantise(&self, volts: [f64; 2]) -> [f64; 2] {
+        volts.map(|v| self.map.quantise(v))
+    }
+
+    fn command(&mut self, enable: bool, volts: [f64; 2], out: &mut Vec<CanFrame>) {
+        let counts = if enable {
+            volts.map(|v| self.map.volts_to_counts(v))
+        } else {
+            [0, 0]
+        };
+        out.push(self.rpdo1(counts));
+    }
+
+    fn heartbeat(&mut self, _health: ControllerHealth, out: &mut Vec<CanFrame>) {
+        out.push(self.own_heartbeat());
+    }
+
+    fn safe_stop(&mut self, _reason: EStopReason, out: &mut Vec<CanFrame>) {
+        self.zero_and_stop(out);
+    }
+
+    fn finish(&mut self, out: &mut Vec<CanFrame>) {
+        self.zero_and_stop(out);
+    }
+
+    fn stats(&self) -> LinkStats {
+        LinkStats {
+            rejected: self.rejected.clone(),
+            lost_by_id: BTreeMap::new(),
+        }
+    }
+
+    fn heartbeat_period_ns(&self) -> u64 {
+        u64::from(self.map.master_heartbeat_ms) * 1_000_000
+    }
+
+    fn sent_kind(&self, frame: &CanFrame) -> SentKind {
+        match CanopenMessage::decode(frame) {
+            Ok(CanopenMessage::Sync { .. }) => SentKind::Sync,
+            Ok(CanopenMessage::Rpdo {
+                node, number: 1, ..
+            }) if node == self.io => SentKind::Command,
+            _ => SentKind::Other,
+        }
+    }
+
+    fn log_metadata(&self) -> Option<(String, String)> {
+        Some((
+            MAP_METADATA.into(),
+            toml::to_string(&self.map).expect("the map serialises"),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ControllerConfig, Mode};
+    use crate::node::{ControllerNode, Effects, Outcome};
+    use canopen::sdo::{Direction, Initiate, SdoCommand};
+
+    const MS: u64 = 1_000_000;
+
+    fn node_id(n: u8) -> NodeId {
+        NodeId::new(n).unwrap()
+    }
+
+    /// Expedited SDO servers that accept every write and answer reads of 0x1000, 0x1018 and
+    /// 0x6001 as the stock plant would; `io_type` is the I/O module's device type.
+    fn answer(frame: &CanFrame, io_type: u32) -> Option<CanFrame> {
+        let Ok(CanopenMessage::SdoRequest { node, data }) = CanopenMessage::decode(frame) else {
+            return None;
+        };
+        let n = node.get();
+        let reply = match SdoCommand::decode(Direction::ClientToServer, &data).unwrap() {
+            SdoCommand::InitiateUpload { index, sub } => {
+                let v: u32 = match (index, n) {
+                    (0x1000, 0x10) => io_type,
+                    (0x1000, _) => 0x0002_0196,
+                    (0x6001, _) => 4096,
+                    _ => u32::from(n),
+                };
+                SdoCommand::InitiateUploadResponse {
+                    index,
+                    sub,
+                    initiate: Initiate::expedited(&v.to_le_bytes()).unwrap(),
+                }
+            }
+            SdoCommand::InitiateDownload { index, sub, .. } => {
+                SdoCommand::InitiateDownloadResponse { index, sub }
+            }
+            other => panic!("unexpected {other:?}"),
+        };
+        Some(
+            CanopenMessage::SdoResponse {
+                node,
+                data: reply.encode(),
+            }
+            .encode(),
+        )
+    }
+
+    fn heartbeat(n: u8, state: NmtState) -> CanFrame {
+        CanopenMessage::Heartbeat {
+            node: node_id(n),
+            state,
+        }
+        .encode()
+    }
+
+    fn tpdo(n: u8, position: u32) -> CanFrame {
+        let mut data = [0u8; 8];
+        data[..4].copy_from_slice(&position.to_le_bytes());
+        CanopenMessage::Tpdo {
+            node: node_id(n),
+            number: 1,
+            data,
+            len: 4,
+        }
+        .encode()
+    }
+
+    fn realtime() -> ControllerConfig {
+        ControllerConfig {
+            mode: Mode::Realtime,
+            duration_s: 1.0,
+            ..Default::default()
+        }
+    }
+
+    /// A node on the stock map through boot-up and configuration at time 0; the frames it
+    /// sent that were not SDO requests.
+    fn configured(io_type: u32) -> (ControllerNode<CanopenProfile>, Effects, Vec<CanFrame>) {
+        let mut node =
+            ControllerNode::new(realtime(), CanopenProfile::new(DeviceMap::default(), MS)).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        for n in [0x10, 0x11, 0x12] {
+            node.on_frame(10, &heartbeat(n, NmtState::BootUp), &mut fx);
+        }
+        let mut other = vec![];
+        while let Some(f) = (!fx.frames.is_empty()).then(|| fx.frames.remove(0)) {
+            match answer(&f, io_type) {
+                Some(reply) => node.on_frame(20, &reply, &mut fx),
+                None => other.push(f),
+            }
+        }
+        (node, fx, other)
+    }
+
+    fn operational(node: &mut ControllerNode<CanopenProfile>, fx: &mut Effects, t: u64) {
+        for n in [0x10, 0x11, 0x12] {
+            node.on_frame(t, &heartbeat(n, NmtState::Operational), fx);
+        }
+    }
+
+    #[test]
+    fn start_up_is_reset_configure_start_then_operational_heartbeats() {
+        let (mut node, mut fx, sent) = configured(0x0008_0191);
+        let ids: Vec<(u16, Vec<u8>)> = sent.iter().map(|f| (f.id(), f.data().to_vec())).collect();
+        assert_eq!(
+            ids[0],
+            (0x000, vec![0x82, 0x00]),
+            "reset communication first"
+        );
+        assert_eq!(
+            ids[1],
+            (0x701, vec![0x05]),
+            "the master's heartbeat from the start"
+        );
+        assert_eq!(
+            ids[2..],
+            [
+                (0x000, vec![0x01, 0x10]),
+                (0x000, vec![0x01, 0x11]),
+                (0x000, vec![0x01, 0x12])
+            ]
+        );
+        let kinds: Vec<&str> = fx.events.iter().map(|e| e.kind).collect();
+        assert_eq!(
+            kinds,
+            [
+                "canopen_identity",
+                "canopen_identity",
+                "canopen_identity",
+                "canopen_started"
+            ]
+        );
+        assert!(fx.events[1]
+            .detail
+            .contains("node 0x11 (the encoder of joint 1): device type 0x00020196"));
+        fx.events.clear();
+        // Two operational heartbeats are not yet the plant.
+        node.on_frame(30, &heartbeat(0x10, NmtState::Operational), &mut fx);
+        node.on_frame(30, &heartbeat(0x11, NmtState::Operational), &mut fx);
+        assert!(fx.events.is_empty());
+        node.on_frame(30, &heartbeat(0x12, NmtState::Operational), &mut fx);
+        assert_eq!(fx.events[0].kind, "started");
+        assert!(fx.events[0].detail.contains("canopen DAQ profile"));
+    }
+
+    #[test]
+    fn a_cycle_is_sync_both_tpdos_then_rpdo1_in_output_counts() {
+        let (mut node, mut fx, _) = configured(0x0008_0191);
+        operational(&mut node, &mut fx, 30);
+        fx.frames.clear();
+        let sync_at = 30 + MS;
+        node.on_time(sync_at, &mut fx);
+        assert_eq!(fx.frames, [CanFrame::new(0x080, &[]).unwrap()]);
+        fx.frames.clear();
+        node.on_frame(sync_at + 100, &tpdo(0x11, 7), &mut fx);
+        assert!(!fx.cycle_done, "one encoder is half the measurement");
+        // -3 as UNSIGNED32 is 0xFFFFFFFD.
+        node.on_frame(sync_at + 200, &tpdo(0x12, (-3i32) as u32), &mut fx);
+        assert!(fx.cycle_done);
+        let r = node.cycle_sent(sync_at + 300, &mut fx).clone();
+        assert_eq!(r.counts, [7, -3]);
+        // RPDO1 to 0x210: both outputs INTEGER16, ±10 V over ±32767.
+        let rpdo = fx.frames.iter().find(|f| f.id() == 0x210).unwrap();
+        let counts =
+            [0, 1].map(|j| i16::from_le_bytes([rpdo.data()[2 * j], rpdo.data()[2 * j + 1]]));
+        for j in 0..2 {
+            assert_eq!(
+                f64::from(counts[j]),
+                (r.u[j] * 32767.0 / 10.0).round(),
+                "output {j}"
+            );
+        }
+        assert_eq!(rpdo.data().len(), 4);
+    }
+
+    #[test]
+    fn a_wrong_device_type_refuses_the_plant_with_one_line_and_zero_volts() {
+        let (node, _, sent) = configured(0x0002_0191);
+        let line = node.outcome().unwrap().to_string();
+        assert!(
+            line.starts_with(
+                "node 0x10 (the I/O module), object 0x1000 sub 0: device type 0x00020191"
+            ),
+            "{line}"
+        );
+        // No NMT start; 0 V and an NMT stop of every node.
+        assert!(!sent.iter().any(|f| f.id() == 0 && f.data()[0] == 0x01));
+        assert!(sent.contains(&CanFrame::new(0x210, &[0, 0, 0, 0]).unwrap()));
+        assert!(sent.contains(&CanFrame::new(0x000, &[0x02, 0x12]).unwrap()));
+        assert!(matches!(node.outcome(), Some(Outcome::Refused { .. })));
+    }
+
+    #[test]
+    fn an_emcy_stops_the_run_at_zero_volts_and_nmt_stop() {
+        let (mut node, mut fx, _) = configured(0x0008_0191);
+        operational(&mut node, &mut fx, 30);
+        node.on_time(30 + MS, &mut fx);
+        fx.frames.clear();
+        let emcy = CanopenMessage::Emcy {
+            node: node_id(0x11),
+            error_code: 0x7305,
+            error_register: 0x01,
+            vendor: [0; 5],
+        };
+        node.on_frame(30 + MS + 10, &emcy.encode(), &mut fx);
+        node.on_frame(30 + MS + 20, &tpdo(0x11, 0), &mut fx);
+        node.on_frame(30 + MS + 30, &tpdo(0x12, 0), &mut fx);
+        node.cycle_sent(30 + MS + 40, &mut fx);
+        let line = node.outcome().unwrap().to_string();
+        assert!(
+            line.contains("node 0x11 (the encoder of joint 1) sent EMCY 0x7305"),
+            "{line}"
+        );
+        let tail: Vec<(u16, Vec<u8>)> = fx
+            .frames
+            .iter()
+            .map(|f| (f.id(), f.data().to_vec()))
+            .collect();
+        assert_eq!(
+            tail[tail.len() - 4..],
+            [
+                (0x210, vec![0, 0, 0, 0]),
+                (0x000, vec![0x02, 0x10]),
+                (0x000, vec![0x02, 0x11]),
+                (0x000, vec![0x02, 0x12])
+            ]
+        );
+    }
+
+    #[test]
+    fn a_node_whose_heartbeat_stops_past_its_consumer_time_stops_the_run() {
+        let (mut node, mut fx, _) = configured(0x0008_0191);
+        operational(&mut node, &mut fx, 30);
+        // The encoders keep answering; the I/O module's heartbeat (100 ms, consumed for
+        // 200 ms) stops. Cycle k's SYNC is at nominal k ms.
+        let mut k = 0u64;
+        while node.outcome().is_none() && k < 400 {
+            let t = 30 + (k + 1) * MS;
+            node.on_time(t, &mut fx);
+            if k % 100 == 0 {
+                node.on_frame(t, &heartbeat(0x11, NmtState::Operational), &mut fx);
+                node.on_frame(t, &heartbeat(0x12, NmtState::Operational), &mut fx);
+            }
+            node.on_frame(t + 10, &tpdo(0x11, 0), &mut fx);
+            node.on_frame(t + 20, &tpdo(0x12, 0), &mut fx);
+            if fx.cycle_done {
+                fx.cycle_done = false;
+                node.cycle_sent(t + 30, &mut fx);
+            }
+            k += 1;
+        }
+        let line = node.outcome().unwrap().to_string();
+        assert!(
+            line.contains("node 0x10 (the I/O module): no heartbeat for 200 ms"),
+            "{line}"
+        );
+        // Found at the first frame or SYNC past 200 ms of nominal time, stopped in that cycle
+        // or the next.
+        assert!((200..=203).contains(&k), "stopped after {k} cycles");
+    }
+
+    #[test]
+    fn the_master_heartbeat_runs_during_the_configuration() {
+        let mut node =
+            ControllerNode::new(realtime(), CanopenProfile::new(DeviceMap::default(), MS)).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        fx.frames.clear();
+        // Every 10 ms (master_heartbeat_ms), the loop woken for it, before any cycle.
+        node.on_time(1, &mut fx);
+        assert!(fx.frames.is_empty());
+        for k in 1..=3 {
+            assert_eq!(
+                node.wake(),
+                crate::node::Wake::Listen {
+                    until_ns: k * 10 * MS
+                }
+            );
+            node.on_time(k * 10 * MS, &mut fx);
+            assert_eq!(fx.frames, [CanFrame::new(0x701, &[0x05]).unwrap()]);
+            fx.frames.clear();
+        }
+    }
+}
