@@ -220,8 +220,28 @@ fn describe(frame: &CanFrame) -> String {
 /// command it sends with the logged ones, bit for bit.
 pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
-    let mut sim =
-        Resimulator::native(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
+    // A CANopen run's log holds its device map; the native protocol's holds nothing more.
+    match front.metadata_named(CANOPEN_MAP_METADATA) {
+        Some(m) => {
+            let text = m.get("text").map_or("", String::as_str);
+            let map = canopen::DeviceMap::from_toml(text)
+                .map_err(|e| anyhow::anyhow!("the log's device map: {e}"))?;
+            let period_ns = (cfg.period_ms * 1e6).round() as u64;
+            let profile = controller::canopen::CanopenProfile::new(map, period_ns);
+            resim_with(path, Resimulator::new(cfg, profile))
+        }
+        None => resim_with(path, Resimulator::native(cfg)),
+    }
+}
+
+/// The name of the metadata record of a CANopen run's device map.
+pub const CANOPEN_MAP_METADATA: &str = controller::canopen::MAP_METADATA;
+
+fn resim_with<P: controller::daq::DaqProfile>(
+    path: &Path,
+    sim: Result<Resimulator<P>, controller::error::ConfigError>,
+) -> Result<Resim> {
+    let mut sim = sim.map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
     let summary = scan_frames(path, |_, f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             sim.frame(f.timestamp_ns, f.transmitted, &frame);

@@ -166,10 +166,12 @@ fn bus_for(spec: &BusSpec, index: usize) -> BusSpec {
 }
 
 /// How both processes of every run are started, beyond their configuration files.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct ProcessOptions {
     /// Each process polls the bus this long before blocking (`--busy-poll-us`); 0: never.
     pub busy_poll_us: u64,
+    /// The `--daq` both processes get (checked); none: their default, the native protocol.
+    pub daq: Option<String>,
 }
 
 fn spawn(
@@ -179,12 +181,17 @@ fn spawn(
     config: &Path,
     log: &Path,
     stderr: &Path,
-    options: ProcessOptions,
+    options: &ProcessOptions,
 ) -> Result<Child> {
     let err = std::fs::File::create(stderr)
         .with_context(|| format!("cannot create {}", stderr.display()))?;
-    Command::new(exe)
-        .arg(role)
+    let mut command = Command::new(exe);
+    if let Some(daq) = &options.daq {
+        command.arg(role).arg("--daq").arg(daq);
+    } else {
+        command.arg(role);
+    }
+    command
         .arg("--bus")
         .arg(bus.to_string())
         .arg("--config")
@@ -257,7 +264,7 @@ pub async fn run_one(
         &plant_cfg,
         &dir.join("plant.mcap"),
         &dir.join("plant.stderr.txt"),
-        options,
+        &options,
     )?;
     let mut ctl = spawn(
         exe,
@@ -266,7 +273,7 @@ pub async fn run_one(
         &ctl_cfg,
         &dir.join("controller.mcap"),
         &dir.join("controller.stderr.txt"),
-        options,
+        &options,
     )?;
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     // A live line only where someone watches; a log file gets the final line alone.
@@ -382,7 +389,16 @@ pub async fn run_scenario(
             plan.case,
             plan.law.label()
         );
-        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label, options, false).await?;
+        let (o, stop) = run_one(
+            &exe,
+            &bus_for(bus, i),
+            plan,
+            &dir,
+            &label,
+            options.clone(),
+            false,
+        )
+        .await?;
         outcomes.push(o);
         if stop {
             interrupted = true;

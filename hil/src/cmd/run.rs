@@ -46,6 +46,10 @@ pub struct Args {
     /// assume.
     #[arg(long, value_name = "FILE.toml")]
     model: Option<PathBuf>,
+    /// The DAQ's wire protocol, for both processes: native (default), canopen (the stock
+    /// CANopen plant) or canopen:MAP.toml (its device map).
+    #[arg(long, value_name = "PROFILE")]
+    daq: Option<String>,
 }
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
@@ -69,10 +73,15 @@ pub fn run(args: Args) -> Result<i32> {
         busy_poll_us,
         plant,
         model,
+        daq,
     } = args;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
-    let options = ProcessOptions { busy_poll_us };
+    // Checked here, so that a bad map is one line before anything starts.
+    if let Some(d) = &daq {
+        canopen::select::DaqSelection::parse(d)?;
+    }
+    let options = ProcessOptions { busy_poll_us, daq };
     if uml {
         return uml_rerun();
     }
