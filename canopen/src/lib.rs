@@ -6,6 +6,10 @@
 //! - [`client`]: the SDO client (one transfer at a time, with its timeout);
 //! - [`configure`]: the NMT master's start-up of the plant (reset, checks, PDO mapping,
 //!   heartbeats, error values, start);
+//! - [`od`], [`server`], [`nmt`], [`device`]: the device side: an object dictionary, the SDO
+//!   server over it, the NMT slave with its heartbeats, and the device that ties them to PDOs
+//!   and EMCY;
+//! - [`eds`]: an EDS file written from an object dictionary;
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
 //! - [`select`]: the `--daq` argument (native, canopen, canopen:MAP.toml);
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
@@ -13,11 +17,16 @@
 
 pub mod client;
 pub mod configure;
+pub mod device;
+pub mod eds;
 pub mod frame;
 pub mod map;
+pub mod nmt;
 pub mod objects;
+pub mod od;
 pub mod sdo;
 pub mod select;
+pub mod server;
 
 pub use frame::{CanopenMessage, FrameError, NmtCommand, NmtState, NodeId};
 pub use map::{DeviceMap, MapError};
