@@ -3,8 +3,9 @@
 //! describes them.
 //!
 //! - start-up: NMT reset communication, the boot-ups, then (at enable) the configuration by
-//!   SDO of [`canopen::configure`] and the NMT start; the DAQ is operational once every node's
-//!   heartbeat says so;
+//!   SDO of [`canopen::configure`], the NMT start and RPDO1 of 0 V; the cycles may run at
+//!   once (each node takes the NMT start before the SYNC that follows it), and each node must
+//!   report operational within its consumer time;
 //! - each cycle: SYNC (0x080, no data), both encoders' TPDO1 back (the measurement, once both
 //!   of the cycle are in), RPDO1 with both outputs;
 //! - the controller's heartbeat (0x700 + master, operational) every `master_heartbeat_ms`,
@@ -40,8 +41,10 @@ struct Watched {
     role: Role,
     consumer_ns: u64,
     state: Option<NmtState>,
-    /// When its last heartbeat came, in the profile's clock.
+    /// When its last operational heartbeat came (or the NMT start), in the profile's clock.
     last_ns: u64,
+    /// An operational heartbeat came since the NMT start.
+    confirmed: bool,
 }
 
 /// The CANopen plant of a [`DeviceMap`].
@@ -60,7 +63,7 @@ pub struct CanopenProfile {
     late_counted: bool,
     /// The cycles run: the heartbeats are then judged in nominal time.
     running: bool,
-    /// Every node was seen operational after the NMT start.
+    /// The NMT start was sent: the nodes are to be operational.
     operational: bool,
     /// The time of the last frame or poll.
     now_ns: u64,
@@ -89,6 +92,7 @@ impl CanopenProfile {
                     }),
                 state: None,
                 last_ns: 0,
+                confirmed: false,
             })
             .collect();
         Self {
@@ -192,7 +196,7 @@ impl CanopenProfile {
         {
             self.failed = true;
             return DaqInput::Fault(format!(
-                "node {} ({}): no heartbeat for {} ms, its consumer time",
+                "node {} ({}): no operational heartbeat for {} ms, its consumer time",
                 w.node,
                 w.role,
                 w.consumer_ns / 1_000_000
@@ -201,29 +205,26 @@ impl CanopenProfile {
         DaqInput::Nothing
     }
 
+    /// A node's heartbeat. After the NMT start, a node counts as alive from its first
+    /// operational heartbeat on; what it sent before it took the start is no news.
     fn heartbeat_in(&mut self, now_ns: u64, node: NodeId, state: NmtState) -> DaqInput {
         let t = self.clock(now_ns);
         let Some(w) = self.watched.iter_mut().find(|w| w.node == node) else {
             return DaqInput::Nothing;
         };
         w.state = Some(state);
-        w.last_ns = t;
-        if !self.configurator.started() {
+        if !self.operational {
             return DaqInput::Nothing;
         }
-        let all_operational = self
-            .watched
-            .iter()
-            .all(|w| w.state == Some(NmtState::Operational));
-        if !self.operational {
-            if !all_operational {
-                return DaqInput::Nothing;
-            }
-            self.operational = true;
+        let role = w.role;
+        if state == NmtState::Operational {
+            w.confirmed = true;
+            w.last_ns = t;
+        } else if !w.confirmed {
+            return DaqInput::Nothing;
         }
-        let role = w_role(&self.watched, node);
         DaqInput::Status(DaqStatus {
-            operational: all_operational,
+            operational: state == NmtState::Operational,
             latched_fault: (state != NmtState::Operational).then(|| {
                 format!("node {node} ({role}) reports NMT state {state:?}: no longer operational")
             }),
@@ -267,10 +268,26 @@ impl CanopenProfile {
                 "canopen_identity",
                 format!("node {node} ({role}): device type 0x{device_type:08X}, {identity}"),
             )),
-            Ok(Some(Progress::Started)) => self.notes.push((
-                "canopen_started",
-                "every node configured; NMT start sent".into(),
-            )),
+            Ok(Some(Progress::Started)) => {
+                // The outputs at 0 V until the first cycle drives them; the nodes' heartbeats
+                // watched from now on, the cycles free to run: the nodes take the NMT start
+                // before any SYNC that follows it.
+                out.push(self.rpdo1([0, 0]));
+                self.notes.push((
+                    "canopen_started",
+                    "every node configured; NMT start sent".into(),
+                ));
+                self.operational = true;
+                for w in &mut self.watched {
+                    w.last_ns = now_ns;
+                    w.confirmed = false;
+                }
+                return DaqInput::Status(DaqStatus {
+                    operational: true,
+                    latched_fault: None,
+                    at_stop: [false; 2],
+                });
+            }
             Ok(None) => {}
         }
         match message {
@@ -456,9 +473,10 @@ impl DaqProfile for CanopenProfile {
     fn sent_kind(&self, frame: &CanFrame) -> SentKind {
         match CanopenMessage::decode(frame) {
             Ok(CanopenMessage::Sync { .. }) => SentKind::Sync,
+            // The 0 V of the NMT start is not a cycle's command.
             Ok(CanopenMessage::Rpdo {
                 node, number: 1, ..
-            }) if node == self.io => SentKind::Command,
+            }) if node == self.io && self.running => SentKind::Command,
             _ => SentKind::Other,
         }
     }
@@ -592,7 +610,8 @@ mod tests {
             [
                 (0x000, vec![0x01, 0x10]),
                 (0x000, vec![0x01, 0x11]),
-                (0x000, vec![0x01, 0x12])
+                (0x000, vec![0x01, 0x12]),
+                (0x210, vec![0, 0, 0, 0])
             ]
         );
         let kinds: Vec<&str> = fx.events.iter().map(|e| e.kind).collect();
@@ -602,20 +621,28 @@ mod tests {
                 "canopen_identity",
                 "canopen_identity",
                 "canopen_identity",
-                "canopen_started"
+                "canopen_started",
+                "started"
             ]
         );
         assert!(fx.events[1]
             .detail
             .contains("node 0x11 (the encoder of joint 1): device type 0x00020196"));
-        fx.events.clear();
-        // Two operational heartbeats are not yet the plant.
-        node.on_frame(30, &heartbeat(0x10, NmtState::Operational), &mut fx);
-        node.on_frame(30, &heartbeat(0x11, NmtState::Operational), &mut fx);
-        assert!(fx.events.is_empty());
-        node.on_frame(30, &heartbeat(0x12, NmtState::Operational), &mut fx);
-        assert_eq!(fx.events[0].kind, "started");
-        assert!(fx.events[0].detail.contains("canopen DAQ profile"));
+        assert!(fx.events[4].detail.contains("canopen DAQ profile"));
+        // A pre-operational heartbeat sent before a node took the start is no news; once it
+        // said operational, leaving it stops the run.
+        node.on_frame(30, &heartbeat(0x11, NmtState::PreOperational), &mut fx);
+        node.on_time(30 + MS, &mut fx);
+        node.on_frame(30 + MS, &heartbeat(0x11, NmtState::Operational), &mut fx);
+        node.on_frame(30 + MS, &heartbeat(0x11, NmtState::Stopped), &mut fx);
+        node.on_frame(30 + MS + 10, &tpdo(0x11, 0), &mut fx);
+        node.on_frame(30 + MS + 20, &tpdo(0x12, 0), &mut fx);
+        node.cycle_sent(30 + MS + 30, &mut fx);
+        let line = node.outcome().unwrap().to_string();
+        assert!(
+            line.contains("node 0x11 (the encoder of joint 1) reports NMT state Stopped"),
+            "{line}"
+        );
     }
 
     #[test]
@@ -726,7 +753,7 @@ mod tests {
         }
         let line = node.outcome().unwrap().to_string();
         assert!(
-            line.contains("node 0x10 (the I/O module): no heartbeat for 200 ms"),
+            line.contains("node 0x10 (the I/O module): no operational heartbeat for 200 ms"),
             "{line}"
         );
         // Found at the first frame or SYNC past 200 ms of nominal time, stopped in that cycle

@@ -44,6 +44,9 @@ pub struct Resimulator<P: DaqProfile = NativeProfile> {
     mismatch: Option<Verdict>,
     /// The logged run was stopped by its operator: nothing after is compared.
     interrupted: bool,
+    /// The node was started, at the first logged frame's time (a profile's start-up time-outs
+    /// count from there).
+    started: bool,
     verdict: Option<Verdict>,
 }
 
@@ -56,21 +59,17 @@ impl Resimulator<NativeProfile> {
 
 impl<P: DaqProfile> Resimulator<P> {
     pub fn new(cfg: ControllerConfig, profile: P) -> Result<Self, ConfigError> {
-        let mut node = ControllerNode::new(cfg, profile)?;
-        let mut fx = Effects::default();
-        node.start(0, &mut fx);
-        let mut r = Self {
-            node,
-            fx,
+        Ok(Self {
+            node: ControllerNode::new(cfg, profile)?,
+            fx: Effects::default(),
             sent: VecDeque::new(),
             commands: 0,
             now_ns: 0,
             mismatch: None,
             interrupted: false,
+            started: false,
             verdict: None,
-        };
-        r.collect();
-        Ok(r)
+        })
     }
 
     /// Whether the comparison is over (a divergence was found, or the logged run was
@@ -86,6 +85,10 @@ impl<P: DaqProfile> Resimulator<P> {
             return;
         }
         self.now_ns = self.now_ns.max(timestamp_ns);
+        if !std::mem::replace(&mut self.started, true) {
+            self.node.start(self.now_ns, &mut self.fx);
+            self.collect();
+        }
         if !transmitted {
             self.settle();
             self.node.on_frame(self.now_ns, frame, &mut self.fx);

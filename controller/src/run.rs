@@ -102,10 +102,23 @@ pub struct ControllerLog {
 impl ControllerLog {
     /// A new log at `path` for a run of `config`.
     pub fn create(path: &Path, config: &ControllerConfig) -> Result<Self, bus::log::LogError> {
+        Self::create_with(path, config, None)
+    }
+
+    /// A new log with a metadata record (name, text) of the DAQ profile's up front, where a
+    /// reader of the front matter finds it.
+    pub fn create_with(
+        path: &Path,
+        config: &ControllerConfig,
+        profile: Option<(String, String)>,
+    ) -> Result<Self, bus::log::LogError> {
         let json = serde_json::to_string(config).expect("config serialises");
         let log = LogWriter::create(path, "controller", &json)?.into_shared();
         let (cycles, events) = {
             let mut l = log.lock().expect("log lock");
+            if let Some((name, text)) = profile {
+                l.metadata(&name, BTreeMap::from([("text".to_owned(), text)]))?;
+            }
             (
                 l.channel::<CycleRecord>(RECORD_TOPIC)?,
                 l.channel::<EventRecord>(EVENTS_TOPIC)?,
@@ -116,12 +129,6 @@ impl ControllerLog {
             cycles,
             events,
         })
-    }
-
-    /// A metadata record `name` holding `text` (under the key `text`).
-    pub fn metadata(&self, name: &str, text: String) -> Result<(), bus::log::LogError> {
-        let meta = BTreeMap::from([("text".to_owned(), text)]);
-        self.log.lock().expect("log lock").metadata(name, meta)
     }
 
     pub fn shared(&self) -> &SharedLog {
@@ -198,10 +205,8 @@ pub fn run_profile<P: DaqProfile + Send>(
     opts.config.check_motion()?;
     let (mut bus, log): (Box<dyn CanBus>, Option<ControllerLog>) = match &opts.log {
         Some(path) => {
-            let log = ControllerLog::create(path, &opts.config)?;
-            if let Some((name, text)) = node.profile().log_metadata() {
-                log.metadata(&name, text)?;
-            }
+            let log =
+                ControllerLog::create_with(path, &opts.config, node.profile().log_metadata())?;
             (
                 Box::new(RecordingBus::new(bus, log.shared().clone())?),
                 Some(log),

@@ -1,0 +1,196 @@
+//! The whole loop over CANopen: the controller as NMT master of the emulated CiA 401 I/O
+//! module and CiA 406 encoders, on the bus under test. A case-2 run gives the native
+//! protocol's metrics within what the outputs' resolution explains, its log re-simulates
+//! command for command and reports like any other; a controller killed mid-run leaves the
+//! I/O module to drop its outputs to 0 V on its heartbeat consumer time.
+
+use bus::log::{read_log, CanFrameRecord, EventRecord, EVENTS_TOPIC};
+use bus::{BusEvent, BusSpec};
+use hil_tests::*;
+use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
+use std::path::Path;
+use std::time::Duration;
+
+/// Simulated seconds of the case-2 runs.
+const CASE2_S: f64 = 3.0;
+
+fn case2(out: &Path, daq: &[&str]) -> serde_json::Value {
+    let bus = test_bus("canopen-case2");
+    let duration = CASE2_S.to_string();
+    let mut args = vec![
+        "run",
+        "case2",
+        "--laws",
+        "smc",
+        "--duration",
+        &duration,
+        "--bus",
+        &bus,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(daq);
+    let o = hil_ok(&args);
+    let dir = run_dir(out, "case2", &o);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    summary[0].clone()
+}
+
+#[test]
+fn a_case2_run_over_canopen_has_the_native_metrics_within_the_output_resolution() {
+    let tmp = tempfile::tempdir().unwrap();
+    let native = case2(&tmp.path().join("native"), &[]);
+    let canopen = case2(&tmp.path().join("canopen"), &["--daq", "canopen"]);
+    // The bound. The two runs differ only in how the commanded volts are quantised: the
+    // native command to 1 mV, the CANopen output to 10/32767 V (±10 V over ±32767 counts).
+    // Rounded to the nearest, each is off by at most half its quantum, so the plant's input
+    // differs by at most q = 0.5 mV + 0.5 · 10/32767 V each cycle. The servo integrates its
+    // input with gain Km = 1.75 rad/s/V (the emulator's default SRV02): over T seconds the
+    // angles part by at most Km · q · T (open loop; the closed loop only pulls them back),
+    // and the encoders may then read one count (2π/4096 rad) apart. The RMS and the maximum
+    // of the tracking error, the same reference less each run's angle, differ by no more.
+    let q = 0.5e-3 + 0.5 * 10.0 / 32767.0;
+    let bound = 1.75 * q * CASE2_S + 2.0 * std::f64::consts::PI / 4096.0;
+    for j in 0..2 {
+        for metric in ["rms_rad", "max_rad"] {
+            let a = native["metrics"]["joints"][j][metric].as_f64().unwrap();
+            let b = canopen["metrics"]["joints"][j][metric].as_f64().unwrap();
+            assert!(
+                (a - b).abs() <= bound,
+                "joint {}: {metric} native {a} vs canopen {b}, bound {bound}",
+                j + 1
+            );
+        }
+    }
+    // The CANopen run's log works with the tools: re-simulated command for command, and
+    // reported.
+    let log = Path::new(canopen["dir"].as_str().unwrap()).join("controller.mcap");
+    let resim = hil_ok(&["resim", log.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&resim.stdout);
+    assert!(text.contains("every command identical"), "{text}");
+    hil_ok(&["report", log.to_str().unwrap()]);
+}
+
+/// The I/O module's consumer time for the master's heartbeat (0x1016), the map's default.
+const MASTER_TIMEOUT_MS: f64 = 50.0;
+/// How much later than its consumer time a trip may be seen in the log: the emulator's
+/// timer wakes on a busy machine, in a debug build.
+const SCHEDULING_ALLOWANCE_MS: f64 = 250.0;
+
+#[test]
+fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bus = test_bus("canopen-kill");
+    let plant_log = tmp.path().join("plant.mcap");
+    let mut sync = BusSpec::parse(&bus).unwrap().open(&[0x080]).unwrap();
+    let mut plant = spawn_role(
+        "plant-emulator",
+        &[
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--mode",
+            "realtime",
+            "--log",
+            plant_log.to_str().unwrap(),
+        ],
+        &tmp.path().join("plant.err"),
+    );
+    let mut ctl = spawn_role(
+        "controller",
+        &[
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--scenario",
+            "case2",
+            "--mode",
+            "realtime",
+            "--duration",
+            "20",
+        ],
+        &tmp.path().join("ctl.err"),
+    );
+    loop {
+        match sync.recv(Some(Duration::from_secs(20))).unwrap() {
+            Some(BusEvent::Frame(_)) => break,
+            Some(BusEvent::Error(_)) => continue,
+            None => panic!(
+                "no SYNC within 20 s: {}",
+                std::fs::read_to_string(tmp.path().join("ctl.err")).unwrap()
+            ),
+        }
+    }
+    // Half a second of cycles, then the controller dies without a word.
+    std::thread::sleep(Duration::from_millis(500));
+    ctl.kill().unwrap();
+    ctl.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    sigterm(&mut plant);
+
+    let log = read_log(&plant_log).unwrap();
+    let frames: Vec<(u64, CanFrameRecord)> = log
+        .topics()
+        .iter()
+        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
+        .flat_map(|t| log.decode::<CanFrameRecord>(t).unwrap())
+        .collect();
+    // What the master sends: SYNC, RPDO1 to 0x10, its heartbeat (0x701), NMT.
+    let from_master =
+        |f: &CanFrameRecord| !f.transmitted && [0x080, 0x210, 0x701, 0x000].contains(&f.id);
+    let last_frame_ns = frames
+        .iter()
+        .filter(|(_, f)| from_master(f))
+        .map(|(t, _)| *t)
+        .max();
+    let last_heartbeat_ns = frames
+        .iter()
+        .filter(|(_, f)| !f.transmitted && f.id == 0x701)
+        .map(|(t, _)| *t)
+        .max()
+        .expect("the master's heartbeats reached the emulator");
+    let last_frame_ns = last_frame_ns.unwrap();
+    // The outputs' fall: the I/O module's heartbeat consumer, or the emulator's command
+    // watchdog when it is the shorter (it also watches the RPDOs).
+    let (trip_ns, trip) = log
+        .decode::<EventRecord>(EVENTS_TOPIC)
+        .unwrap()
+        .into_iter()
+        .find(|(_, e)| {
+            ["heartbeat_consumer_timeout", "watchdog_tripped"].contains(&e.kind.as_str())
+        })
+        .expect("the outputs were dropped");
+    assert!(
+        trip_ns > last_frame_ns,
+        "tripped while the master lived: {}",
+        trip.detail
+    );
+    let after_ms = (trip_ns - last_heartbeat_ns) as f64 / 1e6;
+    eprintln!(
+        "outputs to 0 V {after_ms:.1} ms after the master's last heartbeat ({}: {})",
+        trip.kind, trip.detail
+    );
+    assert!(
+        after_ms <= MASTER_TIMEOUT_MS + SCHEDULING_ALLOWANCE_MS,
+        "tripped {after_ms} ms after the last heartbeat"
+    );
+    // The truth: the outputs drove the amplifiers while the loop ran, and are 0 V from the
+    // trip on.
+    let truth: Vec<(u64, TruthRecord)> = log.decode::<TruthRecord>(TRUTH_TOPIC).unwrap();
+    assert!(truth
+        .iter()
+        .any(|(t, r)| *t < last_frame_ns && r.command_v.iter().any(|&v| v != 0.0)));
+    let after: Vec<&TruthRecord> = truth
+        .iter()
+        .filter(|(t, _)| *t >= trip_ns)
+        .map(|(_, r)| r)
+        .collect();
+    assert!(!after.is_empty(), "a truth record at the trip");
+    for r in after {
+        assert_eq!(r.command_v, [0.0, 0.0], "at {} s", r.time_s);
+        assert_eq!(r.applied_v, [0.0, 0.0], "at {} s", r.time_s);
+    }
+}
