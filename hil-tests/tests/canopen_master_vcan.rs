@@ -137,8 +137,7 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
             (0x02, 0x12)
         ]
     );
-    // Driven: the RPDOs are the logged cycles' outputs in counts of ±10 V over ±32767, then
-    // the 0 V of the finish.
+    // Driven: the RPDOs are the logged cycles' outputs in counts of ±10 V over ±32767.
     let log = read_log(&log).unwrap();
     let records = cycles(&log);
     assert_eq!(records.len(), 50, "0.5 s at 10 ms");
@@ -148,10 +147,11 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
         .iter()
         .map(|r| [r[0].as_i64().unwrap(), r[1].as_i64().unwrap()])
         .collect();
-    assert_eq!(rpdo.len(), records.len() + 1);
-    assert_eq!(rpdo.last(), Some(&[0, 0]));
+    // 0 V at the NMT start, one per cycle, 0 V at the finish.
+    assert_eq!(rpdo.len(), records.len() + 2);
+    assert_eq!((rpdo[0], rpdo[rpdo.len() - 1]), ([0, 0], [0, 0]));
     let volts_per_count = 10.0 / 32767.0;
-    for (r, sent) in records.iter().zip(&rpdo) {
+    for (r, sent) in records.iter().zip(&rpdo[1..]) {
         for j in 0..2 {
             assert_eq!(
                 (r.u[j] / volts_per_count).round() as i64,
