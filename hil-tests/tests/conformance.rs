@@ -70,3 +70,62 @@ fn each_wrong_behaviour_fails_its_rule() {
         }
     }
 }
+
+/// `hil conformance --daq canopen` against the emulator as the CANopen plant, with `faults`.
+fn check_canopen(faults: &[&str]) -> (bool, String) {
+    let bus = test_bus("conf-canopen");
+    let mut plant = Command::new(binary("hil"))
+        .args([
+            "plant-emulator",
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--mode",
+            "realtime",
+        ])
+        .args(faults)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let bound = if on_socketcan() { "20000" } else { "1000" };
+    let out = Command::new(binary("hil"))
+        .args([
+            "conformance",
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--latency-bound-us",
+            bound,
+        ])
+        .output()
+        .unwrap();
+    plant.kill().unwrap();
+    plant.wait().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!("canopen {faults:?}:\n{text}");
+    (out.status.success(), text)
+}
+
+#[test]
+fn the_emulated_canopen_plant_passes_and_one_that_keeps_driving_fails_the_error_value_rule() {
+    let (ok, text) = check_canopen(&[]);
+    assert!(ok, "{text}");
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("PASS")).count(),
+        4,
+        "{text}"
+    );
+    // Its consumer trips (EMCY and all) but the outputs keep their volts: only the motion
+    // tells.
+    let (ok, text) = check_canopen(&["--flag-but-keep-driving"]);
+    assert!(!ok, "{text}");
+    let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+    assert_eq!(failed.len(), 1, "{text}");
+    assert!(
+        failed[0].contains("outputs to the error value when the master's heartbeat stops"),
+        "{text}"
+    );
+}

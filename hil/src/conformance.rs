@@ -191,16 +191,16 @@ fn zero() -> Command {
 
 /// The slowest mechanical time constant of the plants checked: SRV02 units measure Tm up to
 /// 0.048 s with the pantograph's links on (pantograph-model.md §1).
-const SLOWEST_TM_S: f64 = 0.05;
+pub(crate) const SLOWEST_TM_S: f64 = 0.05;
 
 /// Once the outputs are off, the shafts coast down as e^(−t/Tm): from 5 Tm on, a shaft that was
 /// turning at ω0 = Km·0.5 V ≈ 0.77 rad/s covers at most ω0·Tm·e^−5 ≈ 0.0003 rad, under a
 /// count (4096 per revolution), in all the time after. Still driven at 0.5 V it covers
 /// ω0·0.1 s ≈ 0.077 rad ≈ 50 counts in the window.
-const SETTLE_AFTER_TM: f64 = 5.0;
-const SETTLE_WINDOW_MS: f64 = 100.0;
+pub(crate) const SETTLE_AFTER_TM: f64 = 5.0;
+pub(crate) const SETTLE_WINDOW_MS: f64 = 100.0;
 /// A shaft at rest may still sit on a count boundary.
-const SETTLED_COUNTS: i32 = 1;
+pub(crate) const SETTLED_COUNTS: i32 = 1;
 
 /// 0.5 V on both axes, `sign` the way.
 fn drive(sign: f64) -> Command {

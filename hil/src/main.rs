@@ -5,6 +5,7 @@ mod bench;
 mod campaign;
 mod cmd;
 mod conformance;
+mod conformance_canopen;
 mod doctor;
 mod identify;
 mod logs;

@@ -5,6 +5,7 @@ use super::Failed;
 use crate::conformance::{check, Options};
 use anyhow::{bail, Result};
 use bus::BusSpec;
+use canopen::select::DaqSelection;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -17,9 +18,13 @@ pub struct Args {
     /// Feedback must answer SYNC within this many µs (p99).
     #[arg(long, default_value_t = 200.0)]
     latency_bound_us: f64,
-    /// Watchdog time to configure and check, ms.
+    /// Watchdog time to configure and check, ms (native protocol).
     #[arg(long, default_value_t = 20)]
     watchdog_ms: u16,
+    /// The DAQ's wire protocol: native, canopen or canopen:MAP.toml (the plant of the
+    /// device map: identity and device types, TPDOs, heartbeats, the outputs' error value).
+    #[arg(long, default_value = "native", value_name = "PROFILE")]
+    daq: String,
 }
 
 /// 1 when any rule fails.
@@ -29,20 +34,29 @@ pub fn run(args: Args) -> Result<i32> {
         period_ms,
         latency_bound_us,
         watchdog_ms,
+        daq,
     } = args;
+    let daq = DaqSelection::parse(&daq)?;
     let valid = (0.5..=10.0).contains(&period_ms)
         && (1.0..=1e6).contains(&latency_bound_us)
         && watchdog_ms > 0;
     if !valid {
         bail!("period must be 0.5-10 ms and the bounds positive, got {period_ms} ms, {latency_bound_us} us, {watchdog_ms} ms");
     }
-    let mut b = BusSpec::parse(&bus)?.open(&[])?;
+    let spec = BusSpec::parse(&bus)?;
     let opts = Options {
         period_ms,
         latency_bound_us,
         watchdog_ms,
     };
-    let verdicts = check(b.as_mut(), &opts).map_err(Failed)?;
+    let verdicts = match daq {
+        DaqSelection::Native => check(spec.open(&[])?.as_mut(), &opts),
+        DaqSelection::Canopen { map, .. } => {
+            let ids = crate::conformance_canopen::receive_ids(&map);
+            crate::conformance_canopen::check(spec.open(&ids)?.as_mut(), map, &opts)
+        }
+    }
+    .map_err(Failed)?;
     for v in &verdicts {
         println!(
             "{} {:<44} {}",

@@ -1,0 +1,328 @@
+//! `hil conformance --daq canopen`: a CANopen plant (the device map's I/O module and encoders)
+//! checked before a lab trusts it, one pass/fail line per rule with its figure: identity and
+//! device types (the controller's own start-up sequence, so what passes here is what the
+//! controller accepts), TPDOs answering each SYNC in time, heartbeats at their producer
+//! times, and the outputs going to their error value when the master's heartbeat stops, seen
+//! as the encoder counts settling. Only ±0.5 V is ever commanded; everything ends with 0 V and
+//! NMT stop.
+
+use crate::conformance::{
+    Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM, SETTLE_WINDOW_MS, SLOWEST_TM_S,
+};
+use crate::stats::Percentiles;
+use anyhow::Result;
+use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use bus::{BusEvent, CanBus};
+use canopen::configure::{Configurator, Progress};
+use canopen::frame::cob;
+use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
+use controller::canopen::{BOOT_TIMEOUT_NS, SDO_TIMEOUT_NS};
+use protocol::CanFrame;
+use std::time::Duration;
+
+struct Tester<'a> {
+    bus: &'a mut dyn CanBus,
+    map: DeviceMap,
+    period_ns: u64,
+    next_sync: u64,
+    /// Send the master's heartbeat (the last rule stops it).
+    heartbeat: bool,
+    next_heartbeat: u64,
+    /// Heartbeats heard: (time, node, state).
+    heartbeats: Vec<(u64, NodeId, NmtState)>,
+    emcy: Vec<(NodeId, u16)>,
+}
+
+/// What one SYNC brought back: both positions and the latency of the later one.
+struct Answer {
+    positions: Option<[i32; 2]>,
+    latency_ns: u64,
+}
+
+impl Tester<'_> {
+    fn send(&mut self, m: CanopenMessage) -> Result<()> {
+        self.bus.send(&m.encode())?;
+        Ok(())
+    }
+
+    /// Heartbeats and EMCY noted; the message decoded.
+    fn note(&mut self, f: &CanFrame, at: u64) -> Option<CanopenMessage> {
+        let m = CanopenMessage::decode(f).ok()?;
+        match m {
+            CanopenMessage::Heartbeat { node, state } => self.heartbeats.push((at, node, state)),
+            CanopenMessage::Emcy {
+                node, error_code, ..
+            } if error_code != 0 => self.emcy.push((node, error_code)),
+            _ => {}
+        }
+        Some(m)
+    }
+
+    fn master_heartbeat(&mut self) -> Result<()> {
+        let now = monotonic_ns();
+        if self.heartbeat && now >= self.next_heartbeat {
+            self.next_heartbeat = now + u64::from(self.map.master_heartbeat_ms) * 1_000_000;
+            self.send(CanopenMessage::Heartbeat {
+                node: self.map.master(),
+                state: NmtState::Operational,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The master's start-up sequence: the identities, or the line that refused the plant.
+    fn configure(&mut self) -> Result<std::result::Result<Vec<String>, String>> {
+        let mut c = Configurator::new(&self.map, SDO_TIMEOUT_NS, BOOT_TIMEOUT_NS);
+        let mut out = vec![];
+        c.start(monotonic_ns(), &mut out);
+        let mut identities = vec![];
+        loop {
+            for f in out.drain(..) {
+                self.bus.send(&f)?;
+            }
+            self.master_heartbeat()?;
+            if c.started() {
+                return Ok(Ok(identities));
+            }
+            let now = monotonic_ns();
+            if let Err(e) = c.poll(now, &mut out) {
+                return Ok(Err(e.to_string()));
+            }
+            let Some(BusEvent::Frame(f)) = self.bus.recv(Some(Duration::from_millis(5)))? else {
+                continue;
+            };
+            let at = monotonic_ns();
+            let Some(m) = self.note(&f.frame, at) else {
+                continue;
+            };
+            match c.on_message(at, &m, &mut out) {
+                Err(e) => return Ok(Err(e.to_string())),
+                Ok(Some(Progress::AllBooted)) => {
+                    c.configure(at, &mut out);
+                }
+                Ok(Some(Progress::Identified {
+                    node,
+                    role,
+                    device_type,
+                    identity,
+                })) => identities.push(format!(
+                    "{node} ({role}): 0x{device_type:08X}, vendor {}",
+                    identity.vendor.map_or("-".into(), |v| format!("0x{v:08X}"))
+                )),
+                Ok(_) => {}
+            }
+        }
+    }
+
+    fn rpdo(&mut self, volts: f64) -> Result<()> {
+        let c = self.map.volts_to_counts(volts).to_le_bytes();
+        let mut data = [0u8; 8];
+        data[..4].copy_from_slice(&[c[0], c[1], c[0], c[1]]);
+        self.send(CanopenMessage::Rpdo {
+            node: self.map.io_node(),
+            number: 1,
+            data,
+            len: 4,
+        })
+    }
+
+    /// One period: SYNC on its deadline, both TPDOs until 0.8 period, then RPDO1 of `volts`
+    /// on both outputs.
+    fn cycle(&mut self, volts: f64) -> Result<Answer> {
+        sleep_until_monotonic(self.next_sync);
+        self.next_sync = self.next_sync.max(monotonic_ns()) + self.period_ns;
+        self.master_heartbeat()?;
+        let t0 = monotonic_ns();
+        self.send(CanopenMessage::Sync { counter: None })?;
+        let encoders = self.map.encoder_nodes();
+        let mut got: [Option<i32>; 2] = [None; 2];
+        let mut latency_ns = 0;
+        let deadline = t0 + self.period_ns * 8 / 10;
+        while got.iter().any(Option::is_none) {
+            let left = deadline.saturating_sub(monotonic_ns());
+            if left == 0 {
+                break;
+            }
+            let Some(BusEvent::Frame(f)) = self.bus.recv(Some(Duration::from_nanos(left)))? else {
+                break;
+            };
+            let at = monotonic_ns();
+            if let Some(CanopenMessage::Tpdo {
+                node,
+                number: 1,
+                data,
+                len: 4..,
+            }) = self.note(&f.frame, at)
+            {
+                if let Some(j) = encoders.iter().position(|&e| e == node) {
+                    got[j] = Some(u32::from_le_bytes([data[0], data[1], data[2], data[3]]) as i32);
+                    latency_ns = at - t0;
+                }
+            }
+        }
+        self.rpdo(volts)?;
+        Ok(Answer {
+            positions: match got {
+                [Some(a), Some(b)] => Some([a, b]),
+                _ => None,
+            },
+            latency_ns,
+        })
+    }
+
+    /// The largest change of either encoder's counts over `cycles` periods at `volts`.
+    fn motion(&mut self, cycles: usize, volts: f64) -> Result<Option<i32>> {
+        let mut answered = vec![];
+        for _ in 0..cycles {
+            answered.extend(self.cycle(volts)?.positions);
+        }
+        Ok(match (answered.first(), answered.last()) {
+            (Some(a), Some(b)) if answered.len() >= 2 => {
+                (0..2).map(|i| (b[i].wrapping_sub(a[i])).abs()).max()
+            }
+            _ => None,
+        })
+    }
+
+    fn stop(&mut self) -> Result<()> {
+        self.rpdo(0.0)?;
+        for (n, _) in Configurator::new(&self.map, 0, 0).nodes().to_vec() {
+            self.send(CanopenMessage::Nmt {
+                command: NmtCommand::Stop,
+                node: Some(n),
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Run every check against the CANopen plant of `map` on `bus`.
+pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec<Verdict>> {
+    let period_ns = (opts.period_ms * 1e6) as u64;
+    let mut t = Tester {
+        bus,
+        map,
+        period_ns,
+        next_sync: 0,
+        heartbeat: true,
+        next_heartbeat: 0,
+        heartbeats: vec![],
+        emcy: vec![],
+    };
+    let mut out = vec![];
+    let mut verdict = |rule, pass, figure: String| out.push(Verdict { rule, pass, figure });
+
+    // 1. Boot-ups, device types, identities, and the configuration the controller writes.
+    let configured = t.configure()?;
+    let started_at = monotonic_ns();
+    match &configured {
+        Ok(ids) => verdict("identity and device types", true, ids.join("; ")),
+        Err(line) => verdict("identity and device types", false, line.clone()),
+    }
+    if configured.is_err() {
+        t.stop()?;
+        return Ok(out);
+    }
+
+    // 2. Both TPDOs answer each SYNC, at 0 V.
+    t.next_sync = monotonic_ns();
+    let mut lat_us = vec![];
+    let mut missing = 0;
+    for _ in 0..1000 {
+        let a = t.cycle(0.0)?;
+        match a.positions {
+            Some(_) => lat_us.push(a.latency_ns as f64 / 1e3),
+            None => missing += 1,
+        }
+    }
+    let p = Percentiles::of(&lat_us);
+    verdict(
+        "TPDOs answer each SYNC in time",
+        missing <= 10 && p.p99 <= opts.latency_bound_us,
+        format!(
+            "1000 SYNCs: {missing} without both TPDOs within 0.8 period, latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {} us)",
+            p.p50, p.p99, p.max, opts.latency_bound_us
+        ),
+    );
+
+    // 3. Every node's heartbeat, operational, at its producer time.
+    let nodes = Configurator::new(&t.map, 0, 0).nodes().to_vec();
+    let mut worst = String::new();
+    let mut heartbeats_ok = true;
+    for (node, role) in &nodes {
+        let producer_ms = match role {
+            canopen::configure::Role::IoModule => t.map.io_module.heartbeat_ms,
+            canopen::configure::Role::Encoder(j) => {
+                t.map.encoders[usize::from(*j) - 1].heartbeat_ms
+            }
+        };
+        let times: Vec<u64> = t
+            .heartbeats
+            .iter()
+            .filter(|(at, n, s)| n == node && *at >= started_at && *s == NmtState::Operational)
+            .map(|(at, _, _)| *at)
+            .collect();
+        let gaps: Vec<f64> = times
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as f64 / 1e6)
+            .collect();
+        let mean = gaps.iter().sum::<f64>() / gaps.len().max(1) as f64;
+        let ok = gaps.len() >= 3
+            && (mean - f64::from(producer_ms)).abs() <= 0.2 * f64::from(producer_ms);
+        heartbeats_ok &= ok;
+        worst += &format!(
+            "{node}: {} operational, mean {mean:.1} ms (0x1017 = {producer_ms}); ",
+            times.len()
+        );
+    }
+    verdict(
+        "heartbeats at their producer time",
+        heartbeats_ok,
+        worst.trim_end_matches("; ").into(),
+    );
+
+    // 4. The master falls silent while driving 0.5 V: the outputs go to their error value
+    // (0 V), so the shafts, turning before, stand still a few time constants later.
+    let driven = t.motion(50, 0.5)?;
+    t.heartbeat = false;
+    let silent_at = monotonic_ns();
+    let consumer_ns = u64::from(t.map.io_module.master_timeout_ms) * 1_000_000;
+    let from = silent_at + consumer_ns + (SETTLE_AFTER_TM * SLOWEST_TM_S * 1e9) as u64;
+    while monotonic_ns() < from {
+        t.cycle(0.5)?;
+    }
+    let settled = t.motion((SETTLE_WINDOW_MS * 1e6 / period_ns as f64) as usize, 0.5)?;
+    let emcy = t
+        .emcy
+        .iter()
+        .find(|(n, _)| *n == t.map.io_node())
+        .map(|(_, c)| *c);
+    verdict(
+        "outputs to the error value when the master's heartbeat stops",
+        driven.is_some_and(|m| m > SETTLED_COUNTS) && settled.is_some_and(|m| m <= SETTLED_COUNTS),
+        format!(
+            "driven at 0.5 V: {}, {} ms after the master's silence: {} (EMCY of the I/O module: {})",
+            driven.map_or("not measured".into(), |m| format!("{m} counts")),
+            (from - silent_at) / 1_000_000,
+            settled.map_or("not measured".into(), |m| format!("{m} counts")),
+            emcy.map_or("none".into(), |c| format!("0x{c:04X}"))
+        ),
+    );
+    t.stop()?;
+    Ok(out)
+}
+
+/// The CAN IDs the checks listen to.
+pub fn receive_ids(map: &DeviceMap) -> Vec<u16> {
+    let mut ids = vec![];
+    for (node, _) in Configurator::new(map, 0, 0).nodes() {
+        let n = u16::from(node.get());
+        ids.extend([
+            cob::EMCY + n,
+            cob::SDO_TX + n,
+            cob::HEARTBEAT + n,
+            cob::TPDO[0] + n,
+        ]);
+    }
+    ids
+}
