@@ -89,17 +89,15 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let bound = if on_socketcan() { "20000" } else { "1000" };
+    // Under UML's 10 ms tick two TPDOs within 0.8 ms are too often late: 5 ms periods there.
+    let (bound, period) = if on_socketcan() {
+        ("20000", "5")
+    } else {
+        ("1000", "1")
+    };
     let out = Command::new(binary("hil"))
-        .args([
-            "conformance",
-            "--bus",
-            &bus,
-            "--daq",
-            "canopen",
-            "--latency-bound-us",
-            bound,
-        ])
+        .args(["conformance", "--bus", &bus, "--daq", "canopen"])
+        .args(["--latency-bound-us", bound, "--period-ms", period])
         .output()
         .unwrap();
     plant.kill().unwrap();

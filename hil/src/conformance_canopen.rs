@@ -283,7 +283,13 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
 
     // 4. The master falls silent while driving 0.5 V: the outputs go to their error value
     // (0 V), so the shafts, turning before, stand still a few time constants later.
-    let driven = t.motion(50, 0.5)?;
+    // Started again first: a stall of the machine during the rules before may have tripped
+    // a device's own output watchdog, which must not decide this rule.
+    t.send(CanopenMessage::Nmt {
+        command: NmtCommand::Start,
+        node: Some(t.map.io_node()),
+    })?;
+    let driven = t.motion((50_000_000 / period_ns).max(10) as usize, 0.5)?;
     t.heartbeat = false;
     let silent_at = monotonic_ns();
     let consumer_ns = u64::from(t.map.io_module.master_timeout_ms) * 1_000_000;
