@@ -1,0 +1,64 @@
+//! `hil conformance --daq canopen` against the emulator as the CANopen plant: it passes; one
+//! whose outputs keep driving after the master falls silent fails the error-value rule. A test
+//! binary of its own, so that its real-time runs do not share the machine with those of the
+//! native protocol's conformance tests.
+
+use hil_tests::*;
+use std::process::{Command, Stdio};
+
+/// `hil conformance --daq canopen` against the emulator as the CANopen plant, with `faults`.
+fn check_canopen(faults: &[&str]) -> (bool, String) {
+    let bus = test_bus("conf-canopen");
+    let mut plant = Command::new(binary("hil"))
+        .args([
+            "plant-emulator",
+            "--bus",
+            &bus,
+            "--daq",
+            "canopen",
+            "--mode",
+            "realtime",
+        ])
+        .args(faults)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Under UML's 10 ms tick two TPDOs within 0.8 ms are too often late: 5 ms periods there.
+    let (bound, period) = if on_socketcan() {
+        ("20000", "5")
+    } else {
+        ("1000", "1")
+    };
+    let out = Command::new(binary("hil"))
+        .args(["conformance", "--bus", &bus, "--daq", "canopen"])
+        .args(["--latency-bound-us", bound, "--period-ms", period])
+        .output()
+        .unwrap();
+    plant.kill().unwrap();
+    plant.wait().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!("canopen {faults:?}:\n{text}");
+    (out.status.success(), text)
+}
+
+#[test]
+fn the_emulated_canopen_plant_passes_and_one_that_keeps_driving_fails_the_error_value_rule() {
+    let (ok, text) = check_canopen(&[]);
+    assert!(ok, "{text}");
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("PASS")).count(),
+        4,
+        "{text}"
+    );
+    // Its consumer trips (EMCY and all) but the outputs keep their volts: only the motion
+    // tells.
+    let (ok, text) = check_canopen(&["--flag-but-keep-driving"]);
+    assert!(!ok, "{text}");
+    let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+    assert_eq!(failed.len(), 1, "{text}");
+    assert!(
+        failed[0].contains("outputs to the error value when the master's heartbeat stops"),
+        "{text}"
+    );
+}
