@@ -3,16 +3,22 @@
 //!
 //! - [`frame`]: the CiA 301 messages (NMT, SYNC, EMCY, heartbeat, PDO, SDO) and their COB-IDs;
 //! - [`sdo`]: the SDO command layer (expedited and segmented transfers, abort codes);
+//! - [`client`]: the SDO client (one transfer at a time, with its timeout);
+//! - [`configure`]: the NMT master's start-up of the plant (reset, checks, PDO mapping,
+//!   heartbeats, error values, start);
 //! - [`od`], [`server`], [`nmt`], [`device`]: the device side: an object dictionary, the SDO
 //!   server over it, the NMT slave with its heartbeats, and the device that ties them to PDOs
 //!   and EMCY;
 //! - [`eds`]: an EDS file written from an object dictionary;
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
+//! - [`select`]: the `--daq` argument (native, canopen, canopen:MAP.toml);
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
 //!   source for the controller, the emulator and the tools;
 //! - [`busload`]: the frames a loop puts on the bus every second, for `hil busload`.
 
 pub mod busload;
+pub mod client;
+pub mod configure;
 pub mod device;
 pub mod eds;
 pub mod frame;
@@ -21,6 +27,7 @@ pub mod nmt;
 pub mod objects;
 pub mod od;
 pub mod sdo;
+pub mod select;
 pub mod server;
 
 pub use frame::{CanopenMessage, FrameError, NmtCommand, NmtState, NodeId};

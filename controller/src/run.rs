@@ -36,8 +36,11 @@ pub enum RunError {
     Interrupted { cycle: u64, signal: i32 },
     #[error("no heartbeat from the DAQ on {bus} within {ms} ms: is the plant emulator (or the DAQ) running on that bus?")]
     NoDaq { bus: String, ms: f64 },
-    #[error("the DAQ did not become operational within 1 s of the enable request (0 V and a disable sent)")]
-    NotEnabled,
+    #[error("the DAQ did not become operational within {waited_s} s of the enable request (0 V and a disable sent)")]
+    NotEnabled { waited_s: f64 },
+    /// The DAQ cannot be used as configured: bad input, like a bad configuration.
+    #[error("{detail} (0 V and stop sent)")]
+    DaqRefused { detail: String },
     #[error(
         "bus lost at cycle {cycle}: {detail}; {} (0 V and e-stop tried)",
         crate::node::BUS_LOST_CONSEQUENCE
@@ -99,10 +102,23 @@ pub struct ControllerLog {
 impl ControllerLog {
     /// A new log at `path` for a run of `config`.
     pub fn create(path: &Path, config: &ControllerConfig) -> Result<Self, bus::log::LogError> {
+        Self::create_with(path, config, None)
+    }
+
+    /// A new log with a metadata record (name, text) of the DAQ profile's up front, where a
+    /// reader of the front matter finds it.
+    pub fn create_with(
+        path: &Path,
+        config: &ControllerConfig,
+        profile: Option<(String, String)>,
+    ) -> Result<Self, bus::log::LogError> {
         let json = serde_json::to_string(config).expect("config serialises");
         let log = LogWriter::create(path, "controller", &json)?.into_shared();
         let (cycles, events) = {
             let mut l = log.lock().expect("log lock");
+            if let Some((name, text)) = profile {
+                l.metadata(&name, BTreeMap::from([("text".to_owned(), text)]))?;
+            }
             (
                 l.channel::<CycleRecord>(RECORD_TOPIC)?,
                 l.channel::<EventRecord>(EVENTS_TOPIC)?,
@@ -189,7 +205,8 @@ pub fn run_profile<P: DaqProfile + Send>(
     opts.config.check_motion()?;
     let (mut bus, log): (Box<dyn CanBus>, Option<ControllerLog>) = match &opts.log {
         Some(path) => {
-            let log = ControllerLog::create(path, &opts.config)?;
+            let log =
+                ControllerLog::create_with(path, &opts.config, node.profile().log_metadata())?;
             (
                 Box::new(RecordingBus::new(bus, log.shared().clone())?),
                 Some(log),
@@ -343,7 +360,12 @@ fn drive<P: DaqProfile>(
             bus: bus_name.clone(),
             ms: *waited_ms,
         }),
-        Some(Outcome::NotEnabled) => Err(RunError::NotEnabled),
+        Some(Outcome::NotEnabled { waited_s }) => Err(RunError::NotEnabled {
+            waited_s: *waited_s,
+        }),
+        Some(Outcome::Refused { detail }) => Err(RunError::DaqRefused {
+            detail: detail.clone(),
+        }),
         Some(Outcome::BusLost { cycle, detail }) => Err(RunError::BusLost {
             cycle: *cycle,
             detail: detail.clone(),
