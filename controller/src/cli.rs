@@ -6,7 +6,8 @@ use crate::daq::{DaqProfile, NativeProfile};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind, LAWS};
-use crate::run::{run, RunError, RunOptions};
+use crate::live::LiveServer;
+use crate::run::{run_live, ProcessSignals, RunError, RunOptions};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use clap::Parser;
@@ -83,9 +84,53 @@ struct Cli {
     watchdog_ms: Option<u16>,
     #[command(flatten)]
     busy_poll: bus::busy_poll::BusyPollArg,
+    #[command(flatten)]
+    live: LiveArgs,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
+}
+
+/// The live view's options, shared by `controller` and `hil run`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct LiveArgs {
+    /// Serve a Foxglove live view (WebSocket) on HOST:PORT while the run goes (default
+    /// 127.0.0.1:8765). Whoever reaches the port can change gains: bind elsewhere than
+    /// loopback only on a trusted network, or add --live-read-only.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
+    /// Messages per second per live channel; `full` or 0: every cycle.
+    #[arg(long, value_name = "HZ", default_value = "100", requires = "live")]
+    pub live_rate: String,
+    /// Refuse gain changes from the live view.
+    #[arg(long, requires = "live")]
+    pub live_read_only: bool,
+}
+
+impl LiveArgs {
+    /// The server's options, when one is asked for.
+    pub fn options(&self) -> Result<Option<crate::live::LiveOptions>> {
+        self.live
+            .as_deref()
+            .map(|addr| crate::live::LiveOptions::parse(addr, &self.live_rate, self.live_read_only))
+            .transpose()
+            .map_err(|e| anyhow!(e))
+    }
+
+    /// The same options as command-line arguments, for a process to pass on.
+    pub fn to_args(&self) -> Vec<String> {
+        let Some(addr) = &self.live else {
+            return vec![];
+        };
+        let mut args = vec![
+            format!("--live={addr}"),
+            format!("--live-rate={}", self.live_rate),
+        ];
+        if self.live_read_only {
+            args.push("--live-read-only".into());
+        }
+        args
+    }
 }
 
 /// A law by its name (the registry's error when there is none); `--help` lists every law with
@@ -232,7 +277,8 @@ where
     };
     bus::init_tracing();
     // Bad input: exit 2 before anything is sent or logged.
-    let (cfg, spec) = match config(&cli).and_then(|c| Ok((c, BusSpec::parse(&cli.bus)?))) {
+    let parsed = config(&cli).and_then(|c| Ok((c, BusSpec::parse(&cli.bus)?, cli.live.options()?)));
+    let (cfg, spec, live) = match parsed {
         Ok(x) => x,
         Err(e) => {
             eprintln!("controller: {e:#}");
@@ -243,6 +289,17 @@ where
         print!("{}", toml::to_string(&cfg).expect("config serialises"));
         return 0;
     }
+    // Listen before the bus opens: a taken port is bad input, and nothing has moved.
+    let live = match live.map(|o| LiveServer::start(&o, &cfg)).transpose() {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("controller: {e}");
+            return 2;
+        }
+    };
+    if let Some(l) = &live {
+        eprintln!("controller: live view on ws://{}", l.addr());
+    }
     // The kernel filters the rest on SocketCAN.
     let bus = match spec.open(&NativeProfile::new().receive_ids()) {
         Ok(b) => cli.busy_poll.wrap(b),
@@ -252,13 +309,20 @@ where
         }
     };
     bus::shutdown::install();
-    match run(
+    let result = run_live(
         RunOptions {
             config: cfg,
             log: cli.log.clone(),
         },
+        NativeProfile::new(),
         bus,
-    ) {
+        &ProcessSignals,
+        live.as_ref().map(LiveServer::tap),
+    );
+    if let Some(l) = live {
+        l.finish();
+    }
+    match result {
         Ok(s) => {
             eprintln!(
                 "controller: {} cycles, {} feedback frames missing, {} rejected; transport: {} send retries, {} dropped",

@@ -8,7 +8,7 @@ use crate::error::ConfigError;
 use crate::estimator::Estimator;
 use crate::excitation::{Hold, OpenLoop};
 use crate::kinematics::fk;
-use crate::laws::{JointLaw, LawInput, LawOutput};
+use crate::laws::{Gains, JointLaw, LawInput, LawOutput};
 use crate::record::CycleRecord;
 use crate::trajectory::joint_reference;
 use protocol::EStopReason;
@@ -81,6 +81,27 @@ impl ControllerCore {
 
     pub fn config(&self) -> &ControllerConfig {
         &self.cfg
+    }
+
+    /// Whether the laws run on gains (an excitation run drives voltage programs instead).
+    pub fn has_live_gains(&self) -> bool {
+        !self.cfg.excitation.is_active()
+    }
+
+    /// The gains with one changed, checked against the config's bounds.
+    pub fn gains_with(&self, name: &str, value: f64) -> Result<Gains, ConfigError> {
+        let mut gains = self.cfg.gains;
+        gains.set(name, value)?;
+        Ok(gains)
+    }
+
+    /// Run the laws on `gains` from the next cycle on; their state (the PID integral) stays.
+    pub fn retune(&mut self, gains: Gains) {
+        self.cfg.gains = gains;
+        for j in 0..2 {
+            let g = self.cfg.joint_gains(j);
+            self.laws[j].retune(&g);
+        }
     }
 
     /// The DAQ's status at node time `t_s`: a latched fault there, or a DAQ that left

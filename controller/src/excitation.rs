@@ -8,7 +8,7 @@
 //! controller's model of that joint and refuses one that would leave the limits.
 
 use crate::error::ConfigError;
-use crate::laws::{Law, LawInput, LawOutput};
+use crate::laws::{Gains, Law, LawInput, LawOutput};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -586,6 +586,9 @@ impl Law for OpenLoop {
         // No surface: S is reported as 0, the whole output as the "switching" part.
         LawOutput::limited(0.0, 0.0, u, u, self.max_voltage)
     }
+
+    /// A voltage program has no gains (a live change is refused for excitation runs).
+    fn retune(&mut self, _gains: &Gains) {}
 }
 
 #[cfg(test)]

@@ -523,6 +523,8 @@ impl LawOutput {
 /// One joint's law, with its state (the PID integral) inside; built by its [`LawSpec`].
 pub trait Law: LawClone + fmt::Debug + Send + Sync {
     fn step(&mut self, input: &LawInput) -> LawOutput;
+    /// Take new gains from the next step on, keeping the law's state (a live gain change).
+    fn retune(&mut self, gains: &Gains);
 }
 
 /// Cloning a boxed law (a controller is cloned with its laws' state); every `Law + Clone` has it.
@@ -546,6 +548,8 @@ impl Clone for Box<dyn Law> {
 pub trait Reaching: fmt::Debug + Clone + Send + Sync + 'static {
     fn lambda(&self) -> f64;
     fn q(&self, s: f64) -> f64;
+    /// Take this law's section of `gains`.
+    fn retune(&mut self, gains: &Gains);
 }
 
 /// A sliding-mode law: u = u_eq + (Tm/Km)·Q(S), S = ė + λ·e.
@@ -577,6 +581,12 @@ impl<R: Reaching> Law for SlidingMode<R> {
         let u_sw = b * self.reaching.q(s);
         LawOutput::limited(s, u_eq, u_sw, u_eq + u_sw, self.max_voltage)
     }
+
+    fn retune(&mut self, gains: &Gains) {
+        self.reaching.retune(gains);
+        self.km = gains.km;
+        self.tm = gains.tm;
+    }
 }
 
 /// Classic SMC: Q(S) = K·sgn(S).
@@ -589,6 +599,9 @@ impl Reaching for Smc {
     }
     fn q(&self, s: f64) -> f64 {
         self.0.k * sgn(s)
+    }
+    fn retune(&mut self, g: &Gains) {
+        self.0 = g.smc;
     }
 }
 
@@ -603,6 +616,9 @@ impl Reaching for HsfSmc {
     fn q(&self, s: f64) -> f64 {
         self.0.c1 * self.0.k * hsf(s)
     }
+    fn retune(&mut self, g: &Gains) {
+        self.0 = g.hsf;
+    }
 }
 
 /// HSF-SMC, additive variant: Q(S) = K·sgn(S) + C1·|S|^sech(|S|)·sgn(S).
@@ -615,6 +631,9 @@ impl Reaching for HsfSmcAdditive {
     }
     fn q(&self, s: f64) -> f64 {
         self.0.k * sgn(s) + self.0.c1 * hsf(s)
+    }
+    fn retune(&mut self, g: &Gains) {
+        self.0 = g.hsf;
     }
 }
 
@@ -630,6 +649,9 @@ impl Reaching for PowerRate {
     fn q(&self, s: f64) -> f64 {
         let g = self.0;
         g.k * s.abs().powf(g.alpha) * sgn(s) + g.n * s
+    }
+    fn retune(&mut self, g: &Gains) {
+        self.0 = g.power_rate;
     }
 }
 
@@ -669,6 +691,11 @@ impl Law for Pid {
         let s = i.e_dot + self.report_lambda * i.e;
         LawOutput::limited(s, p, pid.ki * self.integral, u_raw, self.max_voltage)
     }
+
+    fn retune(&mut self, gains: &Gains) {
+        self.gains = gains.pid;
+        self.report_lambda = gains.smc.lambda;
+    }
 }
 
 /// One joint's controller: the law of `kind`, with its state.
@@ -697,6 +724,10 @@ impl JointLaw {
 
     pub fn step(&mut self, input: &LawInput) -> LawOutput {
         self.law.step(input)
+    }
+
+    pub fn retune(&mut self, gains: &Gains) {
+        self.law.retune(gains)
     }
 }
 

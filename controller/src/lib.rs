@@ -11,7 +11,9 @@
 //! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
 //!   the outcome out), driven by every loop;
+//! - [`gain_change`]: gains changed while a run goes, applied at a cycle boundary;
 //! - [`resim`]: a logged run through a fresh node, command for command;
+//! - [`live`]: the Foxglove live view beside the loop (an I/O edge, like the log);
 //! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
 
 pub mod cli;
@@ -21,9 +23,11 @@ pub mod daq;
 pub mod error;
 pub mod estimator;
 pub mod excitation;
+pub mod gain_change;
 pub mod jet;
 pub mod kinematics;
 pub mod laws;
+pub mod live;
 pub mod metrics;
 pub mod node;
 pub mod record;

@@ -13,6 +13,7 @@ use crate::config::{ControllerConfig, Mode};
 use crate::core::{ControllerCore, CycleOutput, Stop};
 use crate::daq::{ControllerHealth, DaqInput, DaqProfile, NativeProfile};
 use crate::error::ConfigError;
+use crate::gain_change::{self, GainChange, GainRefused, GAIN_CHANGED};
 use crate::record::CycleRecord;
 use bus::can_error::ErrorClass;
 use protocol::{CanFrame, EStopReason};
@@ -189,6 +190,8 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     send_failing_since_ns: Option<u64>,
     /// The bus has said error-passive and not yet error-active again.
     error_passive: bool,
+    /// Gain changes asked for, applied at the next SYNC.
+    pending_gains: Vec<(String, f64)>,
 }
 
 impl ControllerNode<NativeProfile> {
@@ -229,6 +232,7 @@ impl<P: DaqProfile> ControllerNode<P> {
             summary: RunSummary::default(),
             send_failing_since_ns: None,
             error_passive: false,
+            pending_gains: Vec::new(),
         })
     }
 
@@ -376,6 +380,7 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.end(Outcome::NotEnabled, fx);
             }
             Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
+                self.apply_gains(fx);
                 let k = self.cycle;
                 self.emit(fx, |p, out| p.sync(k, out));
                 self.sync_ns = now_ns;
@@ -389,6 +394,38 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.compute(now_ns, fx);
             }
             _ => {}
+        }
+    }
+
+    /// Change one gain of the running law (its dotted name, as in the config) from the next
+    /// cycle boundary on: it applies from the next SYNC's cycle, reported then as a
+    /// `gain_changed` event with that cycle and the exact value. Checked now against the
+    /// config's bounds.
+    pub fn set_gain(&mut self, name: &str, value: f64) -> Result<(), GainRefused> {
+        if self.phase == Phase::Done {
+            return Err(GainRefused::RunOver);
+        }
+        gain_change::check(self.core.config(), name, value)?;
+        self.pending_gains.push((name.to_owned(), value));
+        Ok(())
+    }
+
+    fn apply_gains(&mut self, fx: &mut Effects) {
+        for (name, value) in std::mem::take(&mut self.pending_gains) {
+            let cfg = self.core.config();
+            let was = cfg.gains.get(&name).expect("checked when asked");
+            let gains = gain_change::check(cfg, &name, value).expect("checked when asked");
+            self.core.retune(gains);
+            let change = GainChange {
+                cycle: self.cycle,
+                name,
+                value,
+            };
+            fx.events.push(NodeEvent {
+                t_s: self.t_s(),
+                kind: GAIN_CHANGED,
+                detail: change.detail(was),
+            });
         }
     }
 

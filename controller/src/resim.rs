@@ -8,11 +8,14 @@
 //! is logged after the command sent without it), so the clock passed to the node is the log's
 //! order: a logged SYNC means the node's next SYNC is due, a logged command before the node
 //! computed means the measurement's wait ran out. The e-stops are compared too; an operator's
-//! (a signal) ends the comparison, since nothing in the frames foretells it.
+//! (a signal) ends the comparison, since nothing in the frames foretells it. Gains changed
+//! while the run went (its `gain_changed` events) are handed to the node before the SYNC of
+//! the cycle they applied from, as the running node had them.
 
 use crate::config::ControllerConfig;
 use crate::daq::{DaqProfile, NativeProfile, SentKind};
 use crate::error::ConfigError;
+use crate::gain_change::GainChange;
 use crate::node::{ControllerNode, Effects, Wake};
 use protocol::CanFrame;
 use std::collections::VecDeque;
@@ -45,6 +48,8 @@ pub struct Resimulator<P: DaqProfile = NativeProfile> {
     /// The logged run was stopped by its operator: nothing after is compared.
     interrupted: bool,
     verdict: Option<Verdict>,
+    /// The logged gain changes not yet applied, in cycle order.
+    gain_changes: VecDeque<GainChange>,
 }
 
 impl Resimulator<NativeProfile> {
@@ -68,9 +73,33 @@ impl<P: DaqProfile> Resimulator<P> {
             mismatch: None,
             interrupted: false,
             verdict: None,
+            gain_changes: VecDeque::new(),
         };
         r.collect();
         Ok(r)
+    }
+
+    /// The gain changes the logged run applied (its `gain_changed` events), to apply at the
+    /// same cycles.
+    pub fn with_gain_changes(mut self, mut changes: Vec<GainChange>) -> Self {
+        changes.sort_by_key(|c| c.cycle);
+        self.gain_changes = changes.into();
+        self
+    }
+
+    /// Hand the node the changes that applied from its next cycle. One the node refuses is
+    /// left out: the commands then show it.
+    fn apply_gain_changes(&mut self) {
+        let cycle = self.node.cycle();
+        while let Some(c) = self.gain_changes.front() {
+            if c.cycle > cycle {
+                break;
+            }
+            let c = self.gain_changes.pop_front().expect("a front");
+            if c.cycle == cycle {
+                let _ = self.node.set_gain(&c.name, c.value);
+            }
+        }
     }
 
     /// Whether the comparison is over (a divergence was found, or the logged run was
@@ -105,6 +134,7 @@ impl<P: DaqProfile> Resimulator<P> {
             SentKind::Sync => {
                 // The logged controller sent its next SYNC: it is due for the node too.
                 if let Wake::Sleep { until_ns } = self.node.wake() {
+                    self.apply_gain_changes();
                     self.now_ns = self.now_ns.max(until_ns);
                     self.node.on_time(self.now_ns, &mut self.fx);
                     self.collect();

@@ -9,6 +9,7 @@ use crate::config::{ControllerConfig, Mode};
 use crate::daq::{DaqProfile, NativeProfile};
 use crate::error::ConfigError;
 use crate::kinematics::GuardError;
+use crate::live::{LiveBus, LiveTap};
 use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
@@ -185,6 +186,18 @@ pub fn run_profile<P: DaqProfile + Send>(
     bus: Box<dyn CanBus>,
     stop: &dyn StopRequest,
 ) -> Result<RunSummary, RunError> {
+    run_live(opts, profile, bus, stop, None)
+}
+
+/// [`run_profile`], watched live: cycles, frames and events go to `live` too, and the gain
+/// changes its clients ask for are handed to the node.
+pub fn run_live<P: DaqProfile + Send>(
+    opts: RunOptions,
+    profile: P,
+    bus: Box<dyn CanBus>,
+    stop: &dyn StopRequest,
+    live: Option<&LiveTap>,
+) -> Result<RunSummary, RunError> {
     let node = ControllerNode::new(opts.config.clone(), profile)?;
     opts.config.check_motion()?;
     let (mut bus, log): (Box<dyn CanBus>, Option<ControllerLog>) = match &opts.log {
@@ -204,13 +217,13 @@ pub fn run_profile<P: DaqProfile + Send>(
             std::thread::scope(|s| {
                 s.spawn(|| {
                     set_realtime(opts.config.rt_priority, opts.config.cpu);
-                    drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns)
+                    drive(node, bus.as_mut(), log.as_ref(), live, stop, spin_ns)
                 })
                 .join()
                 .expect("control thread panicked")
             })
         }
-        Mode::Lockstep => drive(node, bus.as_mut(), log.as_ref(), stop, spin_ns),
+        Mode::Lockstep => drive(node, bus.as_mut(), log.as_ref(), live, stop, spin_ns),
     };
     if let Some(l) = &log {
         l.finish(&summary)?;
@@ -255,12 +268,35 @@ fn set_realtime(priority: Option<i32>, cpu: Option<usize>) {
 /// The one loop of the controller: it asks the node what to do next, does the I/O and the
 /// waiting, and hands the node frames and the time.
 fn drive<P: DaqProfile>(
-    mut node: ControllerNode<P>,
+    node: ControllerNode<P>,
     bus: &mut dyn CanBus,
     log: Option<&ControllerLog>,
+    live: Option<&LiveTap>,
     stop: &dyn StopRequest,
     spin_ns: u64,
 ) -> (Result<(), RunError>, RunSummary) {
+    match live {
+        Some(tap) => drive_on(
+            node,
+            &mut LiveBus { inner: bus, tap },
+            log,
+            live,
+            stop,
+            spin_ns,
+        ),
+        None => drive_on(node, bus, log, None, stop, spin_ns),
+    }
+}
+
+fn drive_on<P: DaqProfile>(
+    mut node: ControllerNode<P>,
+    bus: &mut dyn CanBus,
+    log: Option<&ControllerLog>,
+    live: Option<&LiveTap>,
+    stop: &dyn StopRequest,
+    spin_ns: u64,
+) -> (Result<(), RunError>, RunSummary) {
+    let log = Sinks { log, live };
     let bus_name = bus.name().to_owned();
     let mut fx = Effects::default();
     let mut sending = Vec::new();
@@ -271,6 +307,13 @@ fn drive<P: DaqProfile>(
             if let Some(signal) = stop.requested() {
                 node.request_stop(signal, &mut fx);
                 flush(bus, &mut node, &mut fx, &mut sending, log)?;
+            }
+            if let Some(tap) = live {
+                while let Some(g) = tap.next_gain() {
+                    if let Err(e) = node.set_gain(&g.name, g.value) {
+                        tracing::warn!("live gain change {} = {} refused: {e}", g.name, g.value);
+                    }
+                }
             }
             match node.wake() {
                 Wake::Done => return Ok(()),
@@ -302,9 +345,7 @@ fn drive<P: DaqProfile>(
                     continue;
                 }
                 let record = node.cycle_sent(monotonic_ns(), &mut fx);
-                if let Some(l) = log {
-                    l.cycle(record);
-                }
+                log.cycle(record);
             }
         }
     })();
@@ -395,22 +436,43 @@ fn send_all<P: DaqProfile>(
     Ok(())
 }
 
+/// Where the loop's records and events go: the log, the live view, both or neither.
+#[derive(Clone, Copy)]
+struct Sinks<'a> {
+    log: Option<&'a ControllerLog>,
+    live: Option<&'a LiveTap>,
+}
+
+impl Sinks<'_> {
+    fn cycle(&self, r: &CycleRecord) {
+        if let Some(l) = self.log {
+            l.cycle(r);
+        }
+        if let Some(l) = self.live {
+            l.cycle(r);
+        }
+    }
+}
+
 /// Send what the node produced and log its events.
 fn flush<P: DaqProfile>(
     bus: &mut dyn CanBus,
     node: &mut ControllerNode<P>,
     fx: &mut Effects,
     sending: &mut Vec<protocol::CanFrame>,
-    log: Option<&ControllerLog>,
+    log: Sinks<'_>,
 ) -> Result<(), bus::BusError> {
     send_all(bus, node, fx, sending)?;
     log_events(fx, log);
     Ok(())
 }
 
-fn log_events(fx: &mut Effects, log: Option<&ControllerLog>) {
+fn log_events(fx: &mut Effects, sinks: Sinks<'_>) {
     for e in fx.events.drain(..) {
-        if let Some(l) = log {
+        if let Some(l) = sinks.log {
+            l.event(&e);
+        }
+        if let Some(l) = sinks.live {
             l.event(&e);
         }
     }

@@ -6,9 +6,11 @@ use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::{
-    decode_as, decode_into, scan_log_with, CanFrameRecord, LogError, LogSummary, MessageRef,
+    decode_as, decode_into, scan_log_with, CanFrameRecord, EventRecord, LogError, LogSummary,
+    MessageRef, EVENTS_TOPIC,
 };
 use bus::CanBus;
+use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::resim::{Resimulator, Verdict};
 use protocol::CanFrame;
@@ -220,8 +222,9 @@ fn describe(frame: &CanFrame) -> String {
 /// command it sends with the logged ones, bit for bit.
 pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
-    let mut sim =
-        Resimulator::native(cfg).map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
+    let mut sim = Resimulator::native(cfg)
+        .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?
+        .with_gain_changes(gain_changes(path)?);
     let summary = scan_frames(path, |_, f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             sim.frame(f.timestamp_ns, f.transmitted, &frame);
@@ -244,6 +247,27 @@ pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
             resimulated: resimulated.as_ref().map(describe),
         },
     })
+}
+
+/// The gain changes of a log (its `gain_changed` events), in file order.
+pub fn gain_changes(path: &Path) -> Result<Vec<GainChange>> {
+    let mut changes = vec![];
+    scan_log_with(
+        path,
+        |m| {
+            (m.channel.topic == EVENTS_TOPIC)
+                .then(|| decode_as::<EventRecord>(&m.channel.topic, m.data))
+        },
+        |_, event| -> Result<()> {
+            if let Some(e) = event.transpose()? {
+                if e.kind == GAIN_CHANGED {
+                    changes.push(GainChange::parse(&e.detail)?);
+                }
+            }
+            Ok(())
+        },
+    )?;
+    Ok(changes)
 }
 
 /// How long before each deadline `play` stops sleeping and waits awake.

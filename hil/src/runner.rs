@@ -166,10 +166,12 @@ fn bus_for(spec: &BusSpec, index: usize) -> BusSpec {
 }
 
 /// How both processes of every run are started, beyond their configuration files.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct ProcessOptions {
     /// Each process polls the bus this long before blocking (`--busy-poll-us`); 0: never.
     pub busy_poll_us: u64,
+    /// More arguments for the controller process (the live view's).
+    pub controller_args: Vec<String>,
 }
 
 fn spawn(
@@ -179,7 +181,7 @@ fn spawn(
     config: &Path,
     log: &Path,
     stderr: &Path,
-    options: ProcessOptions,
+    options: &ProcessOptions,
 ) -> Result<Child> {
     let err = std::fs::File::create(stderr)
         .with_context(|| format!("cannot create {}", stderr.display()))?;
@@ -193,6 +195,11 @@ fn spawn(
         .arg(log)
         .arg("--busy-poll-us")
         .arg(options.busy_poll_us.to_string())
+        .args(if role == "controller" {
+            &options.controller_args[..]
+        } else {
+            &[]
+        })
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err)
@@ -241,7 +248,7 @@ pub async fn run_one(
     plan: &RunPlan,
     dir: &Path,
     label: &str,
-    options: ProcessOptions,
+    options: &ProcessOptions,
     quiet: bool,
 ) -> Result<(RunOutcome, bool)> {
     std::fs::create_dir_all(dir)?;
@@ -334,7 +341,7 @@ pub async fn run_scenario(
     scenario: &Scenario,
     bus: &BusSpec,
     out: &Path,
-    options: ProcessOptions,
+    options: &ProcessOptions,
 ) -> Result<(PathBuf, Vec<RunOutcome>, bool)> {
     let exe = std::env::current_exe().context("cannot find this program's own path")?;
     let stamp = {

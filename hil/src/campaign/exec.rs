@@ -204,7 +204,7 @@ fn two_process(c: &Campaign, spec: &RunSpec, dir: &Path) -> Option<Row> {
             &plan,
             dir,
             &label,
-            ProcessOptions::default(),
+            &ProcessOptions::default(),
             true,
         ))?;
         // Ctrl-C reaches the processes of the run too: what they did then is no result.

@@ -46,6 +46,9 @@ pub struct Args {
     /// assume.
     #[arg(long, value_name = "FILE.toml")]
     model: Option<PathBuf>,
+    /// The controller serves a Foxglove live view of each run (see `controller --help`).
+    #[command(flatten)]
+    live: controller::cli::LiveArgs,
 }
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
@@ -69,10 +72,18 @@ pub fn run(args: Args) -> Result<i32> {
         busy_poll_us,
         plant,
         model,
+        live,
     } = args;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
-    let options = ProcessOptions { busy_poll_us };
+    // A bad address, or a port that is taken, before anything starts.
+    if let Some(o) = live.options()? {
+        controller::live::check_free(&o)?;
+    }
+    let options = ProcessOptions {
+        busy_poll_us,
+        controller_args: live.to_args(),
+    };
     if uml {
         return uml_rerun();
     }
@@ -105,7 +116,7 @@ pub fn run(args: Args) -> Result<i32> {
         .build()
         .expect("tokio runtime");
     let (dir, outcomes, interrupted) =
-        rt.block_on(runner::run_scenario(&sc, &spec, &out, options))?;
+        rt.block_on(runner::run_scenario(&sc, &spec, &out, &options))?;
     let metrics: Vec<_> = outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
     let mut report = format!(
         "Scenario {} on {spec}; logs in {}\n\n",
