@@ -432,6 +432,8 @@ pub struct LiveServer {
     server: Option<Arc<WebSocketServerHandle>>,
     publisher: Option<std::thread::JoinHandle<()>>,
     stop: Arc<AtomicBool>,
+    /// The SDK context of the server and the channels: they close when it is dropped.
+    _context: Arc<Context>,
     host: String,
     port: u16,
 }
@@ -506,6 +508,7 @@ impl LiveServer {
             server: Some(server),
             publisher: Some(publisher),
             stop,
+            _context: ctx,
             host: opts.host.clone(),
             port,
         })

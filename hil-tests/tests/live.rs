@@ -9,7 +9,9 @@
 use bus::log::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC};
 use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::laws::{hsf, Gains};
-use hil_tests::{binary, cycles, log_of, on_socketcan, python_with, run_dir, test_bus};
+use hil_tests::{
+    binary, cycles, log_of, on_socketcan, python_with, run_dir, stored_config, test_bus,
+};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
@@ -32,24 +34,23 @@ fn skip() -> bool {
     !python_with(&["websockets", "google.protobuf"])
 }
 
-/// `hil run ARGS` and the client with `client_args` at the same time; both outputs.
+/// `hil run` of the scenario `toml_text` (named `live`) with `run_args`, and the client with
+/// `client_args` at the same time; both outputs.
 fn run_watched(
-    out_dir: &Path,
-    port: u16,
+    dir: &Path,
+    toml_text: &str,
     run_args: &[&str],
     client_args: &[&str],
 ) -> (Output, serde_json::Value) {
+    let scenario = dir.join("live.toml");
+    std::fs::write(&scenario, toml_text).unwrap();
+    let port = free_port();
     let live = format!("--live=127.0.0.1:{port}");
     let bus = test_bus("live");
+    let out_dir = dir.join("runs");
     let run = Command::new(binary("hil"))
-        .args([
-            "run",
-            "--bus",
-            &bus,
-            "--out",
-            out_dir.to_str().unwrap(),
-            &live,
-        ])
+        .args(["run", scenario.to_str().unwrap(), "--bus", &bus])
+        .args(["--out", out_dir.to_str().unwrap(), &live])
         .args(run_args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -87,20 +88,14 @@ fn a_live_real_time_run_streams_what_it_logs_and_takes_a_gain_change_at_a_cycle(
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let out_dir = tmp.path().join("runs");
-    let port = free_port();
+    // Timing is not under test: a loaded machine must not stop the run for late feedback.
+    let scenario = "name = \"live\"\nlaws = [\"hsf-smc\"]\nmode = \"realtime\"\nduration_s = 3.0\n\
+        [safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 1000\n\
+        [[cases]]\nname = \"case2\"\n";
     let (run, seen) = run_watched(
-        &out_dir,
-        port,
-        &[
-            "case2",
-            "--laws",
-            "hsf-smc",
-            "--mode",
-            "realtime",
-            "--duration",
-            "3",
-        ],
+        tmp.path(),
+        scenario,
+        &[],
         &[
             "watch",
             CYCLE_TOPIC,
@@ -110,9 +105,11 @@ fn a_live_real_time_run_streams_what_it_logs_and_takes_a_gain_change_at_a_cycle(
         ],
     );
     assert_ok(&run);
-    let dir = run_dir(&out_dir, "case2", &run);
+    let dir = run_dir(&tmp.path().join("runs"), "live", &run);
     let log = log_of(&dir, "case2-hsf-smc", "controller");
     let records = cycles(&log);
+    let period_ms = stored_config(&log)["period_ms"].as_f64().unwrap();
+    let gap = (10.0 / period_ms).round() as u64;
 
     // The channels: the log's records, the joints, every DBC message.
     let topics: Vec<&str> = seen["topics"]
@@ -165,9 +162,10 @@ fn a_live_real_time_run_streams_what_it_logs_and_takes_a_gain_change_at_a_cycle(
                 "joint 1 at cycle {k}"
             );
         }
-        // 100 Hz of a 2 ms loop: every 5th cycle at most (drops only widen the gaps).
+        // 100 Hz (the default rate): every (10 ms / T)th cycle at most; drops only widen
+        // the gaps.
         if let Some(prev) = last {
-            assert!(k >= prev + 5, "cycles {prev} and {k} both streamed");
+            assert!(k >= prev + gap, "cycles {prev} and {k} both streamed");
         }
         last = Some(k);
     }
@@ -242,26 +240,18 @@ fn a_stalled_client_neither_stops_nor_slows_a_lock_step_run_which_refuses_gain_c
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let out_dir = tmp.path().join("runs");
-    let (run, seen) = run_watched(
-        &out_dir,
-        free_port(),
-        &[
-            "case2",
-            "--laws",
-            "smc",
-            "--duration",
-            "4",
-            "--live-rate",
-            "full",
-        ],
-        &["stall"],
-    );
+    // Long enough in simulated time to last some seconds of wall time (lock-step runs
+    // several times faster than real time).
+    let scenario =
+        "name = \"live\"\nlaws = [\"smc\"]\nduration_s = 40.0\n[[cases]]\nname = \"case2\"\n";
+    let (run, seen) = run_watched(tmp.path(), scenario, &["--live-rate", "full"], &["stall"]);
     assert_ok(&run);
-    let dir = run_dir(&out_dir, "case2", &run);
-    let records = cycles(&log_of(&dir, "case2-smc", "controller"));
-    // 4 s of a 2 ms loop, every cycle logged in order.
-    assert_eq!(records.len(), 2000);
+    let dir = run_dir(&tmp.path().join("runs"), "live", &run);
+    let log = log_of(&dir, "case2-smc", "controller");
+    let records = cycles(&log);
+    // 40 s of the loop, every cycle logged in order.
+    let period_ms = stored_config(&log)["period_ms"].as_f64().unwrap();
+    assert_eq!(records.len() as f64, (40e3 / period_ms).round());
     assert!(records.iter().enumerate().all(|(k, r)| r.cycle == k as u64));
     // Lock-step: the simulated clock is broadcast, and gains are read-only.
     assert!(seen["capabilities"].to_string().contains("time"), "{seen}");

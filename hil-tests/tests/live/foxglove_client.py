@@ -50,7 +50,10 @@ async def handshake(ws, deadline):
     """serverInfo and the advertised channels."""
     info, channels = None, {}
     while info is None or not channels:
-        msg = json.loads(await asyncio.wait_for(ws.recv(), deadline - time.monotonic()))
+        raw = await asyncio.wait_for(ws.recv(), deadline - time.monotonic())
+        if not isinstance(raw, str):
+            continue  # a time message before the channels
+        msg = json.loads(raw)
         if msg["op"] == "serverInfo":
             info = msg
         elif msg["op"] == "advertise":
@@ -66,8 +69,16 @@ async def subscribe(ws, channels):
 
 
 async def watch(url, cycle_topic, events_topic, changes):
-    deadline = time.monotonic() + 60
     out = {"cycles": [], "joints": {}, "events": [], "can": {}, "errors": [], "replies": {}}
+    try:
+        await watch_into(out, url, cycle_topic, events_topic, changes)
+    except ConnectionClosed:
+        pass  # the server stopped without a close frame: the run is over
+    print(json.dumps(out))
+
+
+async def watch_into(out, url, cycle_topic, events_topic, changes):
+    deadline = time.monotonic() + 60
     async with await open_connection(url, deadline) as ws:
         info, channels = await handshake(ws, deadline)
         out["capabilities"] = info["capabilities"]
@@ -111,15 +122,22 @@ async def watch(url, cycle_topic, events_topic, changes):
                 elif topic.startswith("/live/can/"):
                     out["can"].setdefault(topic, m)
         except ConnectionClosed:
-            pass
-    print(json.dumps(out))
+            pass  # the run is over: the server stopped
 
 
 async def stall(url):
     """A client that subscribes to everything and then never reads, and one that asks for a
     gain change in a lock-step run and gets the refusal, and sees the simulated clock."""
-    deadline = time.monotonic() + 60
     out = {"errors": [], "time_messages": 0}
+    try:
+        await stall_into(out, url)
+    except ConnectionClosed:
+        pass  # the server stopped without a close frame: the run is over
+    print(json.dumps(out))
+
+
+async def stall_into(out, url):
+    deadline = time.monotonic() + 60
     # max_queue=1: once one message waits unread, the library stops reading the socket.
     stalled = await open_connection(url, deadline, max_queue=1)
     _, channels = await handshake(stalled, deadline)
@@ -142,9 +160,8 @@ async def stall(url):
                 elif raw[0] == 2:
                     out["time_messages"] += 1
         except ConnectionClosed:
-            pass
-    # Whether the stalled one was dropped by the server or is still there, it never read.
-    print(json.dumps(out))
+            pass  # the run is over: the server stopped
+    # Whether the server dropped the stalled one or not, it never read.
 
 
 if __name__ == "__main__":
