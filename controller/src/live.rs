@@ -228,6 +228,8 @@ impl CycleSample {
 struct Queue {
     items: Mutex<VecDeque<Item>>,
     /// Boxes of cycle samples the publisher is done with.
+    // The boxes are what is pooled: each goes through the queue and back without allocating.
+    #[allow(clippy::vec_box)]
     spare: Mutex<Vec<Box<CycleSample>>>,
     dropped: AtomicU64,
 }
@@ -543,7 +545,7 @@ impl LiveServer {
             tracing::info!("live view: {dropped} item(s) dropped from the full queue");
         }
         // The publisher, joined, held the only other reference.
-        if let Some(s) = self.server.take().and_then(|s| Arc::into_inner(s)) {
+        if let Some(s) = self.server.take().and_then(Arc::into_inner) {
             drop(s.stop());
         }
     }

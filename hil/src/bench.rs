@@ -367,6 +367,8 @@ pub enum Section {
     RoundTrip,
     /// Real-time runs at 1, 2 and 5 kHz, and 1 kHz under SCHED_FIFO.
     Realtime,
+    /// Real time at 1 kHz without and with a live view and a client on every channel.
+    Live,
     /// Bus load of the frame plan.
     BusLoad,
     /// `hil report` on a long controller log.
@@ -417,6 +419,9 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     }
     if want(Section::Realtime) {
         realtime_section(opts, &exe, &bus_for, on_local, dir.path())?;
+    }
+    if want(Section::Live) {
+        live_section(opts, &exe, &bus_for, dir.path())?;
     }
     if want(Section::BusLoad) {
         bus_load_section();
@@ -622,6 +627,78 @@ fn realtime_section(
             None,
         )?
     );
+    println!();
+    Ok(())
+}
+
+/// The 1 kHz real-time figures without a live view, and with one and a client subscribed to
+/// every channel (at the default 100 Hz per channel, and at full rate), side by side.
+fn live_section(
+    opts: &BenchOptions,
+    exe: &Path,
+    bus_for: &dyn Fn(&str) -> String,
+    dir: &Path,
+) -> Result<()> {
+    println!("real time at 1 kHz without and with a live view (a WebSocket client subscribed to every channel):");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut rows = vec![];
+    for (label, rate) in [
+        ("no live view", None),
+        ("live view, 100 Hz per channel", Some("100")),
+        ("live view, every cycle", Some("full")),
+    ] {
+        let live_args: Vec<String> = match rate {
+            None => vec![],
+            Some(r) => vec![
+                "--live".into(),
+                addr.clone(),
+                "--live-rate".into(),
+                r.into(),
+            ],
+        };
+        let args: Vec<&str> = live_args.iter().map(String::as_str).collect();
+        let watcher = rate
+            .map(|_| crate::watch::Watcher::start(format!("ws://{addr}"), Duration::from_secs(10)));
+        let line = realtime(
+            exe,
+            &bus_for("rtlive"),
+            1000.0,
+            opts.realtime_seconds,
+            dir,
+            &args,
+            &[],
+            None,
+        )?;
+        let received = watcher.map(crate::watch::Watcher::finish).transpose()?;
+        let m = analyse_controller_log(&dir.join("rt-1000.mcap"), 0.0, 1e6)?;
+        println!(
+            "  {label}{}:\n  {line}",
+            received.map_or(String::new(), |n| format!(
+                " (the client received {n} messages)"
+            ))
+        );
+        rows.push((label, m.timing));
+    }
+    let base = &rows[0].1;
+    println!("  side by side (us; ratio to no live view in brackets):");
+    for (label, t) in &rows {
+        let r = |a: f64, b: f64| a / b.max(1e-9);
+        println!(
+            "    {label:<32} period jitter p50 {:.1} ({:.2}) / p99 {:.1} ({:.2}); SYNC-to-command p50 {:.1} ({:.2}) / p99 {:.1} ({:.2}); deadline misses {}",
+            t.period_jitter_us.p50,
+            r(t.period_jitter_us.p50, base.period_jitter_us.p50),
+            t.period_jitter_us.p99,
+            r(t.period_jitter_us.p99, base.period_jitter_us.p99),
+            t.latency_us.p50,
+            r(t.latency_us.p50, base.latency_us.p50),
+            t.latency_us.p99,
+            r(t.latency_us.p99, base.latency_us.p99),
+            t.deadline_misses
+        );
+    }
     println!();
     Ok(())
 }

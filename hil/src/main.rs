@@ -19,6 +19,7 @@ mod stats;
 mod table;
 mod tune;
 mod wakeup;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
