@@ -546,7 +546,14 @@ impl LiveServer {
         }
         // The publisher, joined, held the only other reference.
         if let Some(s) = self.server.take().and_then(Arc::into_inner) {
-            drop(s.stop());
+            // Clients get their close frames; one that does not read is not waited for long.
+            let shutdown = s.stop();
+            let (done, wait) = std::sync::mpsc::channel();
+            std::thread::spawn(move || {
+                shutdown.wait_blocking();
+                let _ = done.send(());
+            });
+            let _ = wait.recv_timeout(Duration::from_secs(1));
         }
     }
 }
