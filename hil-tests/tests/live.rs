@@ -284,4 +284,19 @@ fn a_taken_port_is_one_line_and_exit_2_before_anything_starts() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains(&addr), "{err}");
     assert!(!out_dir.exists(), "nothing is started: no run directory");
+
+    // The controller on its own listens before it opens the bus: nothing is sent.
+    let out = hil_tests::hil(&[
+        "controller",
+        "--bus",
+        &test_bus("live-taken"),
+        "--duration",
+        "1",
+        "--live",
+        &addr,
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains(&addr) && err.contains("live view"), "{err}");
 }
