@@ -282,6 +282,7 @@ impl LiveTap {
     /// A cycle is complete.
     pub fn cycle(&self, r: &CycleRecord) {
         let now = wall_ns();
+        self.cycle.store(r.cycle + 1, Ordering::Relaxed);
         let spare = self.queue.spare.lock().expect("live pool lock").pop();
         // With no box to spare the publisher is far behind: this cycle is dropped.
         let Some(mut b) = spare else {
@@ -289,7 +290,6 @@ impl LiveTap {
             return;
         };
         b.fill(r, now);
-        self.cycle.store(r.cycle + 1, Ordering::Relaxed);
         self.queue.push(Item::Cycle(b));
     }
 
