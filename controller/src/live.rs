@@ -869,6 +869,24 @@ mod tests {
     }
 
     #[test]
+    fn a_full_queue_drops_the_oldest_and_counts_it() {
+        let q = Queue::new();
+        let frame = CanFrame::new(0x80, &[]).unwrap();
+        for cycle in 0..QUEUE_LEN as u64 + 10 {
+            q.push(Item::Frame {
+                cycle,
+                transmitted: true,
+                frame,
+                wall_ns: 0,
+            });
+        }
+        let items = q.items.lock().unwrap();
+        assert_eq!(items.len(), QUEUE_LEN);
+        assert!(matches!(items.front(), Some(Item::Frame { cycle: 10, .. })));
+        assert_eq!(q.dropped.load(Ordering::Relaxed), 10);
+    }
+
+    #[test]
     fn channels_are_decimated_by_run_time_per_channel() {
         // 100 Hz of a 1 kHz loop: cycles 0, 10, 20, ...; each channel on its own.
         let mut d = Decimator::new(Some(100.0), 1e-3);
