@@ -7,7 +7,8 @@ use crate::daq::{DaqProfile, NativeProfile};
 use crate::estimator::EstimatorConfig;
 use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind, LAWS};
-use crate::run::{run_profile, ProcessSignals, RunError, RunOptions, RunSummary};
+use crate::live::LiveServer;
+use crate::run::{run_live, ProcessSignals, RunError, RunOptions, RunSummary};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use canopen::select::DaqSelection;
@@ -89,9 +90,53 @@ struct Cli {
     watchdog_ms: Option<u16>,
     #[command(flatten)]
     busy_poll: bus::busy_poll::BusyPollArg,
+    #[command(flatten)]
+    live: LiveArgs,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
+}
+
+/// The live view's options, shared by `controller` and `hil run`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct LiveArgs {
+    /// Serve a Foxglove live view (WebSocket) on HOST:PORT while the run goes (default
+    /// 127.0.0.1:8765). Whoever reaches the port can change gains: bind elsewhere than
+    /// loopback only on a trusted network, or add --live-read-only.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
+    /// Messages per second per live channel; `full` or 0: every cycle.
+    #[arg(long, value_name = "HZ", default_value = "100", requires = "live")]
+    pub live_rate: String,
+    /// Refuse gain changes from the live view.
+    #[arg(long, requires = "live")]
+    pub live_read_only: bool,
+}
+
+impl LiveArgs {
+    /// The server's options, when one is asked for.
+    pub fn options(&self) -> Result<Option<crate::live::LiveOptions>> {
+        self.live
+            .as_deref()
+            .map(|addr| crate::live::LiveOptions::parse(addr, &self.live_rate, self.live_read_only))
+            .transpose()
+            .map_err(|e| anyhow!(e))
+    }
+
+    /// The same options as command-line arguments, for a process to pass on.
+    pub fn to_args(&self) -> Vec<String> {
+        let Some(addr) = &self.live else {
+            return vec![];
+        };
+        let mut args = vec![
+            format!("--live={addr}"),
+            format!("--live-rate={}", self.live_rate),
+        ];
+        if self.live_read_only {
+            args.push("--live-read-only".into());
+        }
+        args
+    }
 }
 
 /// A law by its name (the registry's error when there is none); `--help` lists every law with
@@ -240,9 +285,9 @@ where
     // Bad input: exit 2 before anything is sent or logged.
     let parsed = config(&cli).and_then(|c| {
         let daq = DaqSelection::parse(&cli.daq)?;
-        Ok((c, BusSpec::parse(&cli.bus)?, daq))
+        Ok((c, BusSpec::parse(&cli.bus)?, daq, cli.live.options()?))
     });
-    let (cfg, spec, daq) = match parsed {
+    let (cfg, spec, daq, live) = match parsed {
         Ok(x) => x,
         Err(e) => {
             eprintln!("controller: {e:#}");
@@ -253,17 +298,32 @@ where
         print!("{}", toml::to_string(&cfg).expect("config serialises"));
         return 0;
     }
+    // Listen before the bus opens: a taken port is bad input, and nothing has moved.
+    let live = match live.map(|o| LiveServer::start(&o, &cfg)).transpose() {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("controller: {e}");
+            return 2;
+        }
+    };
+    if let Some(l) = &live {
+        eprintln!("controller: live view on ws://{}", l.addr());
+    }
     let opts = RunOptions {
         config: cfg,
         log: cli.log.clone(),
     };
+    let tap = live.as_ref().map(LiveServer::tap);
     let result = match daq {
-        DaqSelection::Native => open_and_run(&cli, &spec, opts, NativeProfile::new()),
+        DaqSelection::Native => open_and_run(&cli, &spec, opts, NativeProfile::new(), tap),
         DaqSelection::Canopen { map, .. } => {
             let period_ns = (opts.config.period_ms * 1e6).round() as u64;
-            open_and_run(&cli, &spec, opts, CanopenProfile::new(map, period_ns))
+            open_and_run(&cli, &spec, opts, CanopenProfile::new(map, period_ns), tap)
         }
     };
+    if let Some(l) = live {
+        l.finish();
+    }
     let result = match result {
         Ok(r) => r,
         Err(e) => {
@@ -300,8 +360,10 @@ fn open_and_run<P: DaqProfile + Send>(
     spec: &BusSpec,
     opts: RunOptions,
     profile: P,
+    live: Option<&crate::live::LiveTap>,
 ) -> Result<std::result::Result<RunSummary, RunError>> {
+    // The kernel filters the rest on SocketCAN.
     let bus = cli.busy_poll.wrap(spec.open(&profile.receive_ids())?);
     bus::shutdown::install();
-    Ok(run_profile(opts, profile, bus, &ProcessSignals))
+    Ok(run_live(opts, profile, bus, &ProcessSignals, live))
 }

@@ -12,7 +12,9 @@
 //! - [`canopen`]: the CANopen DAQ profile (CiA 401 outputs, CiA 406 encoders);
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
 //!   the outcome out), driven by every loop;
+//! - [`gain_change`]: gains changed while a run goes, applied at a cycle boundary;
 //! - [`resim`]: a logged run through a fresh node, command for command;
+//! - [`live`]: the Foxglove live view beside the loop (an I/O edge, like the log);
 //! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
 
 pub mod canopen;
@@ -23,9 +25,11 @@ pub mod daq;
 pub mod error;
 pub mod estimator;
 pub mod excitation;
+pub mod gain_change;
 pub mod jet;
 pub mod kinematics;
 pub mod laws;
+pub mod live;
 pub mod metrics;
 pub mod node;
 pub mod record;

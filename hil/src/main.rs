@@ -20,6 +20,7 @@ mod stats;
 mod table;
 mod tune;
 mod wakeup;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;

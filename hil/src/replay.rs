@@ -6,10 +6,11 @@ use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::{
-    decode_as, decode_into, scan_log_with, CanFrameRecord, ChannelInfo, LogError, LogSummary,
-    MessageRef, Topic,
+    decode_as, decode_into, scan_log_with, CanFrameRecord, ChannelInfo, EventRecord, LogError,
+    LogSummary, MessageRef, Topic, EVENTS_TOPIC,
 };
 use bus::CanBus;
+use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::resim::{Resimulator, Verdict};
 use protocol::CanFrame;
@@ -253,7 +254,9 @@ fn resim_with<P: controller::daq::DaqProfile>(
     path: &Path,
     sim: Result<Resimulator<P>, controller::error::ConfigError>,
 ) -> Result<Resim> {
-    let mut sim = sim.map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?;
+    let mut sim = sim
+        .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?
+        .with_gain_changes(gain_changes(path)?);
     let summary = scan_frames(path, |f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             sim.frame(f.timestamp_ns, f.transmitted, &frame);
@@ -276,6 +279,27 @@ fn resim_with<P: controller::daq::DaqProfile>(
             resimulated: resimulated.as_ref().map(describe),
         },
     })
+}
+
+/// The gain changes of a log (its `gain_changed` events), in file order.
+pub fn gain_changes(path: &Path) -> Result<Vec<GainChange>> {
+    let mut changes = vec![];
+    scan_log_with(
+        path,
+        |m| {
+            (m.channel.topic == EVENTS_TOPIC)
+                .then(|| decode_as::<EventRecord>(&m.channel.topic, m.data))
+        },
+        |_, event| -> Result<()> {
+            if let Some(e) = event.transpose()? {
+                if e.kind == GAIN_CHANGED {
+                    changes.push(GainChange::parse(&e.detail)?);
+                }
+            }
+            Ok(())
+        },
+    )?;
+    Ok(changes)
 }
 
 /// How long before each deadline `play` stops sleeping and waits awake.

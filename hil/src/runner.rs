@@ -172,6 +172,8 @@ pub struct ProcessOptions {
     pub busy_poll_us: u64,
     /// The `--daq` both processes get (checked); none: their default, the native protocol.
     pub daq: Option<String>,
+    /// More arguments for the controller process (the live view's).
+    pub controller_args: Vec<String>,
 }
 
 fn spawn(
@@ -200,6 +202,11 @@ fn spawn(
         .arg(log)
         .arg("--busy-poll-us")
         .arg(options.busy_poll_us.to_string())
+        .args(if role == "controller" {
+            &options.controller_args[..]
+        } else {
+            &[]
+        })
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err)
@@ -248,7 +255,7 @@ pub async fn run_one(
     plan: &RunPlan,
     dir: &Path,
     label: &str,
-    options: ProcessOptions,
+    options: &ProcessOptions,
     quiet: bool,
 ) -> Result<(RunOutcome, bool)> {
     std::fs::create_dir_all(dir)?;
@@ -341,7 +348,7 @@ pub async fn run_scenario(
     scenario: &Scenario,
     bus: &BusSpec,
     out: &Path,
-    options: ProcessOptions,
+    options: &ProcessOptions,
 ) -> Result<(PathBuf, Vec<RunOutcome>, bool)> {
     let exe = std::env::current_exe().context("cannot find this program's own path")?;
     let stamp = {
@@ -395,7 +402,7 @@ pub async fn run_scenario(
             plan,
             &dir,
             &label,
-            options.clone(),
+            options,
             false,
         )
         .await?;

@@ -50,6 +50,9 @@ pub struct Args {
     /// CANopen plant) or canopen:MAP.toml (its device map).
     #[arg(long, value_name = "PROFILE")]
     daq: Option<String>,
+    /// The controller serves a Foxglove live view of each run (see `controller --help`).
+    #[command(flatten)]
+    live: controller::cli::LiveArgs,
 }
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
@@ -74,6 +77,7 @@ pub fn run(args: Args) -> Result<i32> {
         plant,
         model,
         daq,
+        live,
     } = args;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
@@ -81,7 +85,15 @@ pub fn run(args: Args) -> Result<i32> {
     if let Some(d) = &daq {
         canopen::select::DaqSelection::parse(d)?;
     }
-    let options = ProcessOptions { busy_poll_us, daq };
+    // A bad address, or a port that is taken, before anything starts.
+    if let Some(o) = live.options()? {
+        controller::live::check_free(&o)?;
+    }
+    let options = ProcessOptions {
+        busy_poll_us,
+        daq,
+        controller_args: live.to_args(),
+    };
     if uml {
         return uml_rerun();
     }
@@ -114,7 +126,7 @@ pub fn run(args: Args) -> Result<i32> {
         .build()
         .expect("tokio runtime");
     let (dir, outcomes, interrupted) =
-        rt.block_on(runner::run_scenario(&sc, &spec, &out, options))?;
+        rt.block_on(runner::run_scenario(&sc, &spec, &out, &options))?;
     let metrics: Vec<_> = outcomes.iter().filter_map(|o| o.metrics.as_ref()).collect();
     let mut report = format!(
         "Scenario {} on {spec}; logs in {}\n\n",
