@@ -739,7 +739,7 @@ mod tests {
         while node.outcome().is_none() && k < 400 {
             let t = 30 + (k + 1) * MS;
             node.on_time(t, &mut fx);
-            if k % 100 == 0 {
+            if k.is_multiple_of(100) {
                 node.on_frame(t, &heartbeat(0x11, NmtState::Operational), &mut fx);
                 node.on_frame(t, &heartbeat(0x12, NmtState::Operational), &mut fx);
             }

@@ -621,7 +621,7 @@ impl<P: DaqProfile> ControllerNode<P> {
             self.emit(fx, |p, out| p.safe_stop(stop.reason, out));
             self.end(Outcome::SafetyStop { cycle: k, stop }, fx);
         } else {
-            if (k + 1) % self.heartbeat_every == 0 {
+            if (k + 1).is_multiple_of(self.heartbeat_every) {
                 let health = ControllerHealth {
                     saturating: std::mem::take(&mut self.saturating),
                     stopping: false,

@@ -48,7 +48,7 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
         ),
         (
             vec!["--daq", "canopen:/nonexistent/map.toml"],
-            "cannot read device map /nonexistent/map.toml",
+            "--daq canopen:/nonexistent/map.toml: cannot read the device map",
         ),
         (
             vec!["--daq", "j1939"],

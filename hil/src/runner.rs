@@ -271,7 +271,7 @@ pub async fn run_one(
         &plant_cfg,
         &dir.join("plant.mcap"),
         &dir.join("plant.stderr.txt"),
-        &options,
+        options,
     )?;
     let mut ctl = spawn(
         exe,
@@ -280,7 +280,7 @@ pub async fn run_one(
         &ctl_cfg,
         &dir.join("controller.mcap"),
         &dir.join("controller.stderr.txt"),
-        &options,
+        options,
     )?;
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     // A live line only where someone watches; a log file gets the final line alone.
@@ -396,16 +396,7 @@ pub async fn run_scenario(
             plan.case,
             plan.law.label()
         );
-        let (o, stop) = run_one(
-            &exe,
-            &bus_for(bus, i),
-            plan,
-            &dir,
-            &label,
-            options,
-            false,
-        )
-        .await?;
+        let (o, stop) = run_one(&exe, &bus_for(bus, i), plan, &dir, &label, options, false).await?;
         outcomes.push(o);
         if stop {
             interrupted = true;

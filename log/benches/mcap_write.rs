@@ -36,7 +36,7 @@ fn benches(c: &mut Criterion) {
             b.iter(|| {
                 t += 1000;
                 log.write(ch, t, black_box(&record(t))).unwrap();
-                if t % 1_000_000 == 0 {
+                if t.is_multiple_of(1_000_000) {
                     log.flush().unwrap();
                 }
             })

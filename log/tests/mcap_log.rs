@@ -347,7 +347,7 @@ fn many_chunk_log(
                 timestamp_ns: k * 7,
                 id: (k % 0x7ff) as u32,
                 data: vec![k as u8; (k % 9) as usize],
-                transmitted: k % 3 == 0,
+                transmitted: k.is_multiple_of(3),
             };
             log.write(ch, k, &rec).unwrap();
             written.push((topic.to_owned(), k));

@@ -4,6 +4,7 @@ use crate::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
 use crate::disturbance::Disturbance;
 use crate::run::{run, Daq, RunError, RunOptions};
 use bus::{BusError, BusSpec};
+use canopen::select::{DaqSelection, SelectionError};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,19 +23,8 @@ enum CliError {
     BadConfig { path: PathBuf, problem: ConfigError },
     #[error(transparent)]
     Config(#[from] ConfigError),
-    #[error("--daq {0}: expected native, canopen or canopen:MAP.toml")]
-    DaqName(String),
-    #[error("--daq: cannot read device map {}", path.display())]
-    ReadMap {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("--daq: {}: {problem}", path.display())]
-    BadMap {
-        path: PathBuf,
-        problem: canopen::MapError,
-    },
+    #[error(transparent)]
+    Daq(#[from] SelectionError),
     #[error("--max-seconds must be positive, got {0}")]
     MaxSeconds(f64),
     #[error(transparent)]
@@ -218,21 +208,10 @@ where
 
 /// The DAQ of `--daq`.
 fn daq(spec: &str) -> Result<Daq, CliError> {
-    match spec.split_once(':') {
-        None if spec == "native" => Ok(Daq::Native),
-        None if spec == "canopen" => Ok(Daq::Canopen(canopen::DeviceMap::default())),
-        Some(("canopen", path)) => {
-            let path = PathBuf::from(path);
-            let text = std::fs::read_to_string(&path).map_err(|source| CliError::ReadMap {
-                path: path.clone(),
-                source,
-            })?;
-            let map = canopen::DeviceMap::from_toml(&text)
-                .map_err(|problem| CliError::BadMap { path, problem })?;
-            Ok(Daq::Canopen(map))
-        }
-        _ => Err(CliError::DaqName(spec.into())),
-    }
+    Ok(match DaqSelection::parse(spec)? {
+        DaqSelection::Native => Daq::Native,
+        DaqSelection::Canopen { map, .. } => Daq::Canopen(map),
+    })
 }
 
 fn real_main(cli: Cli) -> Result<(), CliError> {

@@ -348,7 +348,7 @@ fn a_timer_within_a_period_splits_it_into_exact_steps_at_the_sub_step_it_fires()
     let mut split = vec![0usize; periods];
     let mut mark = |at_ns: u64| {
         // A timer on a period's end does not split it.
-        if at_ns % 1_000_000 != 0 && ((at_ns / 1_000_000) as usize) < periods {
+        if !at_ns.is_multiple_of(1_000_000) && ((at_ns / 1_000_000) as usize) < periods {
             split[(at_ns / 1_000_000) as usize] += 1;
         }
     };

@@ -1,11 +1,11 @@
 //! `hil busload`: the bus load of a DAQ profile's frame plan (the native protocol's, or a
 //! CANopen plant's), without stuffing and with worst-case stuffing.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
+use canopen::select::DaqSelection;
 use protocol::busload::{
     bus_load, frame_bits_unstuffed, frame_bits_worst_case, frame_plan, PlannedFrame,
 };
-use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -31,19 +31,10 @@ enum Plan {
 impl Plan {
     /// `native`, `canopen` or `canopen:MAP.toml` (the map read and checked).
     fn parse(daq: &str) -> Result<Self> {
-        match daq.split_once(':') {
-            None if daq == "native" => Ok(Self::Native),
-            None if daq == "canopen" => Ok(Self::Canopen(Box::default())),
-            Some(("canopen", path)) => {
-                let path = PathBuf::from(path);
-                let text = std::fs::read_to_string(&path)
-                    .with_context(|| format!("cannot read device map {}", path.display()))?;
-                let map = canopen::DeviceMap::from_toml(&text)
-                    .with_context(|| path.display().to_string())?;
-                Ok(Self::Canopen(Box::new(map)))
-            }
-            _ => bail!("unknown DAQ profile '{daq}': expected native or canopen[:MAP.toml]"),
-        }
+        Ok(match DaqSelection::parse(daq)? {
+            DaqSelection::Native => Self::Native,
+            DaqSelection::Canopen { map, .. } => Self::Canopen(Box::new(map)),
+        })
     }
 
     fn frames(&self, loop_hz: f64) -> Vec<PlannedFrame> {
@@ -139,9 +130,11 @@ mod tests {
         };
         assert_eq!(m.io_module.node, 0x20);
         let err = |daq: &str| format!("{:#}", Plan::parse(daq).unwrap_err());
-        assert!(err("j1939").contains("unknown DAQ profile 'j1939'"));
+        assert!(err("j1939").contains("--daq j1939: expected native, canopen or canopen:MAP.toml"));
         let missing = dir.path().join("missing.toml");
-        assert!(err(&format!("canopen:{}", missing.display())).contains("cannot read device map"));
+        assert!(
+            err(&format!("canopen:{}", missing.display())).contains("cannot read the device map")
+        );
         std::fs::write(&map, "[io_module]\nnode = 0x11\n").unwrap();
         assert!(err(&format!("canopen:{}", map.display()))
             .contains("node 0x11 is both io_module.node and encoders[0].node"));
