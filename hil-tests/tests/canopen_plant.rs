@@ -4,7 +4,7 @@
 //! command for command and reports like any other; a controller killed mid-run leaves the
 //! I/O module to drop its outputs to 0 V on its heartbeat consumer time.
 
-use bus::log::{read_log, CanFrameRecord, EventRecord, EVENTS_TOPIC};
+use bus::log::{read_log, CanFrameRecord, EventRecord, Topic, EVENTS_TOPIC};
 use bus::{BusEvent, BusSpec};
 use hil_tests::*;
 use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
@@ -133,9 +133,8 @@ fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer
 
     let log = read_log(&plant_log).unwrap();
     let frames: Vec<(u64, CanFrameRecord)> = log
-        .topics()
+        .topics_of(Topic::Frames)
         .iter()
-        .filter(|t| t.starts_with("/can/") && !t.ends_with("/errors"))
         .flat_map(|t| log.decode::<CanFrameRecord>(t).unwrap())
         .collect();
     // What the master sends: SYNC, RPDO1 to 0x10, its heartbeat (0x701), NMT.
