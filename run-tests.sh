@@ -46,17 +46,22 @@ echo "== SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests
 # run again with the bus under test set to vcan0.
 list_tests() {
-    cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null | python3 -c '
+    # Built first and checked: a build that fails must fail the run, not shorten the list.
+    local json
+    json=$(cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null) \
+        || { echo "run-tests: building the tests failed" >&2; return 1; }
+    python3 -c '
 import json, sys
 for line in sys.stdin:
     m = json.loads(line)
     if m.get("reason") == "compiler-artifact" and m.get("executable"):
         name, pkg = m["target"]["name"], m["package_id"]
         if "vcan" in name or ("hil-tests" in pkg and m["target"]["kind"] == ["test"]):
-            print(m["executable"])'
+            print(m["executable"])' <<<"$json"
 }
-mapfile -t vcan_tests < <(list_tests "$@")
-[ ${#vcan_tests[@]} -gt 0 ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
+vcan_list=$(list_tests "$@")
+mapfile -t vcan_tests <<<"$vcan_list"
+[ -n "$vcan_list" ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
 run_vcan_tests() {
     local failed=0
     for t in "${vcan_tests[@]}"; do

@@ -112,7 +112,7 @@ mod tests {
     #[test]
     fn the_plan_follows_the_map() {
         let map = DeviceMap::from_toml(
-            "master_node = 5\n[io_module]\nnode = 0x20\nheartbeat_ms = 0\n[[encoders]]\nnode = 0x21\nheartbeat_ms = 50\n[[encoders]]\nnode = 0x22\n",
+            "master_node = 5\n[io_module]\nnode = 0x20\nheartbeat_ms = 200\n[[encoders]]\nnode = 0x21\nheartbeat_ms = 50\n[[encoders]]\nnode = 0x22\n",
         )
         .unwrap();
         let plan = frame_plan(&map, 2000.0);
@@ -125,7 +125,7 @@ mod tests {
                 (0x1A1, 2000.0),
                 (0x1A2, 2000.0),
                 (0x705, 100.0),
-                // The I/O module's heartbeat is off.
+                (0x720, 5.0),
                 (0x721, 20.0),
                 (0x722, 10.0),
             ]

@@ -215,7 +215,22 @@ impl DeviceMap {
                 "must be longer than master_heartbeat_ms, or the outputs drop while the master lives",
             );
         }
+        // The controller consumes every node's heartbeat: a node must send one.
+        if io.heartbeat_ms == 0 {
+            return value(
+                "io_module.heartbeat_ms",
+                "0".into(),
+                "the controller watches every node's heartbeat: it must be sent",
+            );
+        }
         for (i, e) in self.encoders.iter().enumerate() {
+            if e.heartbeat_ms == 0 {
+                return value(
+                    &format!("encoders[{i}].heartbeat_ms"),
+                    "0".into(),
+                    "the controller watches every node's heartbeat: it must be sent",
+                );
+            }
             if e.units_per_revolution == 0 {
                 return value(
                     &format!("encoders[{i}].units_per_revolution"),
@@ -295,5 +310,10 @@ mod tests {
         assert!(err("[io_module]\nmaster_timeout_ms = 5\n").contains("master_timeout_ms = 5"));
         assert!(err("[io_module]\noutputs = [1, 1]\n").contains("[1, 1]"));
         assert!(err("nodes = 3\n").contains("unknown field"));
+        assert!(err("[io_module]\nheartbeat_ms = 0\n").contains("io_module.heartbeat_ms = 0"));
+        assert!(
+            err("[[encoders]]\nnode = 0x11\n[[encoders]]\nnode = 0x12\nheartbeat_ms = 0\n")
+                .contains("encoders[1].heartbeat_ms = 0")
+        );
     }
 }

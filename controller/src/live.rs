@@ -241,6 +241,8 @@ struct Queue {
     #[allow(clippy::vec_box)]
     spare: Mutex<Vec<Box<CycleSample>>>,
     dropped: AtomicU64,
+    /// Boxes the control thread let go of (the pool's lock was taken), to allocate again.
+    lost_boxes: AtomicU64,
 }
 
 impl Queue {
@@ -249,22 +251,48 @@ impl Queue {
             items: Mutex::new(VecDeque::with_capacity(QUEUE_LEN)),
             spare: Mutex::new((0..QUEUE_LEN / 2).map(|_| Box::default()).collect()),
             dropped: AtomicU64::new(0),
+            lost_boxes: AtomicU64::new(0),
         }
     }
 
+    /// From the control thread, never waiting: the publisher holds the lock only to swap the
+    /// queue out, but a publisher preempted while holding it must not hold up a cycle (a
+    /// real-time thread would wait on a lower-priority one); the item is dropped instead.
     fn push(&self, item: Item) {
-        let mut q = self.items.lock().expect("live queue lock");
+        let Ok(mut q) = self.items.try_lock() else {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            if let Item::Cycle(b) = item {
+                self.try_give_back(b);
+            }
+            return;
+        };
         if q.len() == QUEUE_LEN {
             if let Some(Item::Cycle(b)) = q.pop_front() {
-                self.give_back(b);
+                self.try_give_back(b);
             }
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
         q.push_back(item);
     }
 
+    /// A box back to the pool from the control thread; with the pool's lock taken it is let
+    /// go, and the publisher allocates its replacement.
+    fn try_give_back(&self, b: Box<CycleSample>) {
+        match self.spare.try_lock() {
+            Ok(mut spare) if spare.len() < QUEUE_LEN / 2 => spare.push(b),
+            Ok(_) => {}
+            Err(_) => {
+                self.lost_boxes.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// A box back to the pool from the publisher, with the replacements of boxes let go.
     fn give_back(&self, b: Box<CycleSample>) {
         let mut spare = self.spare.lock().expect("live pool lock");
+        for _ in 0..self.lost_boxes.swap(0, Ordering::Relaxed) {
+            spare.push(Box::default());
+        }
         if spare.len() < QUEUE_LEN / 2 {
             spare.push(b);
         }
@@ -292,7 +320,8 @@ impl LiveTap {
     pub fn cycle(&self, r: &CycleRecord) {
         let now = wall_ns();
         self.cycle.store(r.cycle + 1, Ordering::Relaxed);
-        let spare = self.queue.spare.lock().expect("live pool lock").pop();
+        // Never waits (see `Queue::push`): with the pool's lock taken, no box this cycle.
+        let spare = self.queue.spare.try_lock().ok().and_then(|mut s| s.pop());
         // With no box to spare the publisher is far behind: this cycle is dropped.
         let Some(mut b) = spare else {
             self.queue.dropped.fetch_add(1, Ordering::Relaxed);

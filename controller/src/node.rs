@@ -413,6 +413,9 @@ impl<P: DaqProfile> ControllerNode<P> {
         }
         match self.phase {
             Phase::AwaitDaq { until_ns } if now_ns >= until_ns => {
+                // A profile may have half started the DAQ (a CANopen reset, some SDO writes):
+                // outputs off and stopped, to be sure.
+                self.emit(fx, |p, out| p.finish(out));
                 let waited_ms = self.core.config().safety.startup_timeout_ms;
                 self.end(Outcome::NoDaq { waited_ms }, fx);
             }

@@ -1,87 +1,43 @@
 """The plant's three CANopen devices as Python canopen LocalNodes, for the controller to
 configure, start and drive: a CiA 401 I/O module (0x10) and two CiA 406 encoders (0x11, 0x12),
-built from minimal object dictionaries. A LocalNode answers SDO and NMT but sends neither a
-boot-up on a reset nor PDOs, so this script does: a boot-up for each node on NMT reset
-communication, and on each SYNC while operational both encoders' TPDO1. At the end (NMT stop of every node, or the time limit) it prints
-one JSON line: what the master wrote, the NMT commands, the TPDOs sent and the RPDOs received.
+their object dictionaries imported from the committed EDS files (canopen/eds/). A LocalNode
+answers SDO and NMT but sends neither a boot-up on a reset nor PDOs, so this script does: a
+boot-up for each node on NMT reset communication, and on each SYNC while operational both
+encoders' TPDO1. At the end (NMT stop of every node, or the time limit) it prints one JSON
+line: what the master wrote, the NMT commands, the TPDOs sent and the RPDOs received.
 
 argv: interface, fault ("none", "wrong-type" = encoder 0x12 of profile 0x0192,
-"read-only-error-mode" = 0x6443 read-only, "missing-encoder" = no node 0x11), time limit (s).
+"read-only-error-mode" = 0x6443 read-only, "missing-encoder" = no node 0x11), time limit (s),
+the directory of the EDS files.
 """
 import json
+import os
 import struct
 import sys
 import threading
 import time
 
 import canopen
-from canopen.objectdictionary import ODArray, ODRecord, ODVariable, ObjectDictionary
-from canopen.objectdictionary import datatypes as dt
 
-iface, fault, limit_s = sys.argv[1], sys.argv[2], float(sys.argv[3])
+iface, fault, limit_s, eds_dir = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
 
 
-def var(name, index, sub, data_type, access="rw", default=None):
-    v = ODVariable(name, index, sub)
-    v.data_type = data_type
-    v.access_type = access
-    v.default = default
-    return v
+def dictionary(node_id, eds):
+    return canopen.import_od(os.path.join(eds_dir, eds), node_id)
 
 
-def group(kind, name, index, members):
-    g = kind(name, index)
-    g.add_member(var("Highest sub-index supported", index, 0, dt.UNSIGNED8, "ro", len(members)))
-    for m in members:
-        g.add_member(m)
-    return g
-
-
-def dictionary(node_id, device_type):
-    od = ObjectDictionary()
-    od.add_object(var("Device type", 0x1000, 0, dt.UNSIGNED32, "ro", device_type))
-    od.add_object(var("Producer heartbeat time", 0x1017, 0, dt.UNSIGNED16, "rw", 0))
-    od.add_object(group(ODRecord, "Identity", 0x1018, [
-        var("Vendor-ID", 0x1018, 1, dt.UNSIGNED32, "ro", 0x00ABCDEF),
-        var("Product code", 0x1018, 2, dt.UNSIGNED32, "ro", node_id),
-        var("Revision number", 0x1018, 3, dt.UNSIGNED32, "ro", 0x00010000),
-        var("Serial number", 0x1018, 4, dt.UNSIGNED32, "ro", 1000 + node_id),
-    ]))
-    return od
-
-
-def pdo_objects(od, comm, mapping, entries):
-    od.add_object(group(ODRecord, "PDO communication", comm, [
-        var("COB-ID", comm, 1, dt.UNSIGNED32, "rw", 0x80000000),
-        var("Transmission type", comm, 2, dt.UNSIGNED8, "rw", 0xFF),
-    ]))
-    m = ODRecord("PDO mapping", mapping)
-    m.add_member(var("Number of mapped objects", mapping, 0, dt.UNSIGNED8, "rw", 0))
-    for s in range(1, entries + 1):
-        m.add_member(var(f"Mapped object {s}", mapping, s, dt.UNSIGNED32, "rw", 0))
-    od.add_object(m)
-
-
-io_od = dictionary(0x10, 0x00080191)
-pdo_objects(io_od, 0x1400, 0x1600, 2)
-io_od.add_object(group(ODArray, "Consumer heartbeat time", 0x1016, [
-    var("Consumer 1", 0x1016, 1, dt.UNSIGNED32, "rw", 0)]))
-io_od.add_object(group(ODArray, "Write analogue output 16-bit", 0x6411, [
-    var(f"Output {s}", 0x6411, s, dt.INTEGER16, "rw", 0) for s in (1, 2)]))
-error_mode_access = "ro" if fault == "read-only-error-mode" else "rw"
-io_od.add_object(group(ODArray, "Analogue output error mode", 0x6443, [
-    var(f"Output {s}", 0x6443, s, dt.UNSIGNED8, error_mode_access, 0) for s in (1, 2)]))
-io_od.add_object(group(ODArray, "Analogue output error value", 0x6444, [
-    var(f"Output {s}", 0x6444, s, dt.INTEGER32, "rw", 0) for s in (1, 2)]))
+io_od = dictionary(0x10, "io-module.eds")
+if fault == "read-only-error-mode":
+    for s in (1, 2):
+        io_od[0x6443][s].access_type = "ro"
 
 devices = {0x10: io_od}
 for n in (0x11, 0x12):
     if n == 0x11 and fault == "missing-encoder":
         continue
-    od = dictionary(n, 0x00000192 if (n == 0x12 and fault == "wrong-type") else 0x00020196)
-    pdo_objects(od, 0x1800, 0x1A00, 1)
-    od.add_object(var("Measuring units per revolution", 0x6001, 0, dt.UNSIGNED32, "rw", 4096))
-    od.add_object(var("Position value", 0x6004, 0, dt.UNSIGNED32, "ro", 0))
+    od = dictionary(n, "encoder.eds")
+    if n == 0x12 and fault == "wrong-type":
+        od[0x1000].default = 0x00000192
     devices[n] = od
 
 network = canopen.Network()

@@ -13,11 +13,17 @@ use std::path::Path;
 use std::process::{Child, ChildStdout, Command, Output, Stdio};
 
 const DEVICES: &str = include_str!("canopen_devices.py");
+/// The committed EDS files the devices' object dictionaries are imported from.
+const EDS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../canopen/eds");
 
 /// The interface, when the bus under test is SocketCAN and Python has canopen.
 fn setup() -> Option<String> {
     let bus = test_bus("canopen");
     let Some(iface) = bus.strip_prefix("socketcan:") else {
+        assert!(
+            std::env::var_os("PANTOGRAPH_REQUIRE_VCAN").is_none(),
+            "PANTOGRAPH_REQUIRE_VCAN set but the bus under test is {bus}"
+        );
         eprintln!("skipping: LocalNodes need SocketCAN (run-tests.sh runs this on vcan0 in the UML guest)");
         return None;
     };
@@ -27,7 +33,7 @@ fn setup() -> Option<String> {
 /// The devices, once they listen.
 fn devices(iface: &str, fault: &str, limit_s: f64) -> (Child, BufReader<ChildStdout>) {
     let mut child = Command::new("python3")
-        .args(["-c", DEVICES, iface, fault, &limit_s.to_string()])
+        .args(["-c", DEVICES, iface, fault, &limit_s.to_string(), EDS_DIR])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .spawn()
@@ -222,6 +228,18 @@ fn refused(fault: &str, expected: &[&str]) {
         "{fault}: no NMT start: {nmt:?}"
     );
     assert!(seen["rpdo"].as_array().unwrap().is_empty());
+    // And every device that answered was told to stop.
+    let present: &[u64] = match fault {
+        "missing-encoder" => &[0x10, 0x12],
+        _ => &[0x10, 0x11, 0x12],
+    };
+    for n in present {
+        assert!(
+            nmt.iter()
+                .any(|c| c[0] == 0x02 && (c[1] == *n || c[1] == 0)),
+            "{fault}: no NMT stop for node 0x{n:02X}: {nmt:?}"
+        );
+    }
 }
 
 #[test]

@@ -198,7 +198,7 @@ impl Tester<'_> {
 
 /// Run every check against the CANopen plant of `map` on `bus`.
 pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec<Verdict>> {
-    let period_ns = (opts.period_ms * 1e6) as u64;
+    let period_ns = (opts.period_ms * 1e6).round() as u64;
     let mut t = Tester {
         bus,
         map,
@@ -210,6 +210,16 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
         emcy: vec![],
     };
     let mut out = vec![];
+    // Whatever ends the rules (a bus error among them), 0 V and NMT stop are tried.
+    let ran = rules(&mut t, opts, &mut out);
+    let stopped = t.stop();
+    ran?;
+    stopped?;
+    Ok(out)
+}
+
+/// The rules, in order, each verdict into `out`.
+fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     let mut verdict = |rule, pass, figure: String| out.push(Verdict { rule, pass, figure });
 
     // 1. Boot-ups, device types, identities, and the configuration the controller writes.
@@ -220,8 +230,7 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
         Err(line) => verdict("identity and device types", false, line.clone()),
     }
     if configured.is_err() {
-        t.stop()?;
-        return Ok(out);
+        return Ok(());
     }
 
     // 2. Both TPDOs answer each SYNC, at 0 V.
@@ -289,7 +298,7 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
         command: NmtCommand::Start,
         node: Some(t.map.io_node()),
     })?;
-    let driven = t.motion((50_000_000 / period_ns).max(10) as usize, 0.5)?;
+    let driven = t.motion((50_000_000 / t.period_ns).max(10) as usize, 0.5)?;
     t.heartbeat = false;
     let silent_at = monotonic_ns();
     let consumer_ns = u64::from(t.map.io_module.master_timeout_ms) * 1_000_000;
@@ -297,7 +306,7 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
     while monotonic_ns() < from {
         t.cycle(0.5)?;
     }
-    let settled = t.motion((SETTLE_WINDOW_MS * 1e6 / period_ns as f64) as usize, 0.5)?;
+    let settled = t.motion((SETTLE_WINDOW_MS * 1e6 / t.period_ns as f64) as usize, 0.5)?;
     let emcy = t
         .emcy
         .iter()
@@ -314,8 +323,7 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
             emcy.map_or("none".into(), |c| format!("0x{c:04X}"))
         ),
     );
-    t.stop()?;
-    Ok(out)
+    Ok(())
 }
 
 /// The CAN IDs the checks listen to.
