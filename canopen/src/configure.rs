@@ -204,7 +204,7 @@ impl Configurator {
     pub fn new(map: &DeviceMap, sdo_timeout_ns: u64, boot_timeout_ns: u64) -> Self {
         let io = map.io_node();
         let io_cfg = &map.io_module;
-        let mut nodes = vec![(io, Role::IoModule)];
+        let nodes = map.devices();
         let mut plans = vec![];
         let mut plan = identify(Check::IoDeviceType);
         let outputs = io_cfg.outputs;
@@ -231,13 +231,7 @@ impl Configurator {
         ));
         plan.push(write_u16(PRODUCER_HEARTBEAT_TIME, 0, io_cfg.heartbeat_ms));
         plans.push(plan);
-        for (j, (node, enc)) in map
-            .encoder_nodes()
-            .into_iter()
-            .zip(&map.encoders)
-            .enumerate()
-        {
-            nodes.push((node, Role::Encoder(j as u8 + 1)));
+        for (node, enc) in map.encoder_nodes().into_iter().zip(&map.encoders) {
             let mut plan = identify(Check::EncoderDeviceType);
             plan.push(read(
                 MEASURING_UNITS_PER_REVOLUTION,

@@ -14,6 +14,7 @@
 //! - [`select`]: the `--daq` argument (native, canopen, canopen:MAP.toml);
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
 //!   source for the controller, the emulator and the tools;
+//! - [`pdo`]: the plant's RPDO1 (outputs) and TPDO1 (positions) as the master maps them;
 //! - [`busload`]: the frames a loop puts on the bus every second, for `hil busload`.
 
 pub mod busload;
@@ -26,6 +27,7 @@ pub mod map;
 pub mod nmt;
 pub mod objects;
 pub mod od;
+pub mod pdo;
 pub mod sdo;
 pub mod select;
 pub mod server;

@@ -22,7 +22,8 @@
 //! node = 0x12
 //! ```
 
-use crate::frame::{FrameError, NodeId};
+use crate::configure::Role;
+use crate::frame::{cob, FrameError, NodeId};
 use serde::{Deserialize, Serialize};
 
 /// The whole plant as the controller sees it on CANopen.
@@ -266,6 +267,40 @@ impl DeviceMap {
 
     pub fn encoder_nodes(&self) -> [NodeId; 2] {
         [0, 1].map(|i| NodeId::new(self.encoders[i].node).expect("validated"))
+    }
+
+    /// Every device, the I/O module first, with its role.
+    pub fn devices(&self) -> Vec<(NodeId, Role)> {
+        let [e1, e2] = self.encoder_nodes();
+        vec![
+            (self.io_node(), Role::IoModule),
+            (e1, Role::Encoder(1)),
+            (e2, Role::Encoder(2)),
+        ]
+    }
+
+    /// The producer heartbeat time (0x1017) of the device of `role`, ms.
+    pub fn heartbeat_ms(&self, role: Role) -> u16 {
+        match role {
+            Role::IoModule => self.io_module.heartbeat_ms,
+            Role::Encoder(j) => self.encoders[usize::from(j) - 1].heartbeat_ms,
+        }
+    }
+
+    /// The CAN IDs a master hears: each device's EMCY, SDO answers and heartbeat, and the
+    /// encoders' TPDO1s; sorted.
+    pub fn master_receive_ids(&self) -> Vec<u16> {
+        let mut ids = vec![];
+        for (node, _) in self.devices() {
+            let n = u16::from(node.get());
+            ids.extend([cob::EMCY + n, cob::SDO_TX + n, cob::HEARTBEAT + n]);
+        }
+        ids.extend(
+            self.encoder_nodes()
+                .map(|e| cob::TPDO[0] + u16::from(e.get())),
+        );
+        ids.sort_unstable();
+        ids
     }
 
     pub fn master(&self) -> NodeId {

@@ -17,7 +17,6 @@
 
 use crate::daq::{ControllerHealth, DaqInput, DaqProfile, DaqStatus, LinkStats, SentKind};
 use canopen::configure::{Configurator, ConfigureError, Progress, Role};
-use canopen::frame::cob;
 use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
 use protocol::{CanFrame, EStopReason};
 use std::collections::BTreeMap;
@@ -85,11 +84,7 @@ impl CanopenProfile {
             .map(|&(node, role)| Watched {
                 node,
                 role,
-                consumer_ns: CONSUMER_FACTOR
-                    * ms(match role {
-                        Role::IoModule => map.io_module.heartbeat_ms,
-                        Role::Encoder(j) => map.encoders[usize::from(j) - 1].heartbeat_ms,
-                    }),
+                consumer_ns: CONSUMER_FACTOR * ms(map.heartbeat_ms(role)),
                 state: None,
                 last_ns: 0,
                 confirmed: false,
@@ -132,16 +127,7 @@ impl CanopenProfile {
     }
 
     fn rpdo1(&self, counts: [i16; 2]) -> CanFrame {
-        let mut data = [0u8; 8];
-        data[..2].copy_from_slice(&counts[0].to_le_bytes());
-        data[2..4].copy_from_slice(&counts[1].to_le_bytes());
-        CanopenMessage::Rpdo {
-            node: self.io,
-            number: 1,
-            data,
-            len: 4,
-        }
-        .encode()
+        canopen::pdo::outputs_rpdo(&self.map, counts)
     }
 
     fn zero_and_stop(&mut self, out: &mut Vec<CanFrame>) {
@@ -323,7 +309,7 @@ impl CanopenProfile {
         let Some(j) = self.encoders.iter().position(|&e| e == node) else {
             return DaqInput::Nothing;
         };
-        let Ok(bytes) = <[u8; 4]>::try_from(data.get(..4).unwrap_or_default()) else {
+        let Some(position) = canopen::pdo::position(data) else {
             self.reject("bad_length");
             return DaqInput::Nothing;
         };
@@ -339,8 +325,7 @@ impl CanopenProfile {
             self.reject("repeated_tpdo");
             return DaqInput::Nothing;
         }
-        // The position value is UNSIGNED32; the counts are its two's complement.
-        self.positions[j] = Some(u32::from_le_bytes(bytes) as i32);
+        self.positions[j] = Some(position);
         match self.positions {
             [Some(a), Some(b)] => DaqInput::Measurement([a, b]),
             _ => DaqInput::Nothing,
@@ -362,14 +347,7 @@ impl DaqProfile for CanopenProfile {
     }
 
     fn receive_ids(&self) -> Vec<u16> {
-        let mut ids = vec![];
-        for &(node, _) in self.configurator.nodes() {
-            let n = u16::from(node.get());
-            ids.extend([cob::EMCY + n, cob::SDO_TX + n, cob::HEARTBEAT + n]);
-        }
-        ids.extend(self.encoders.map(|e| cob::TPDO[0] + u16::from(e.get())));
-        ids.sort_unstable();
-        ids
+        self.map.master_receive_ids()
     }
 
     fn hello(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) {

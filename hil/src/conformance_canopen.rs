@@ -14,7 +14,6 @@ use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
 use canopen::configure::{Configurator, Progress};
-use canopen::frame::cob;
 use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
 use controller::canopen::{BOOT_TIMEOUT_NS, SDO_TIMEOUT_NS};
 use protocol::CanFrame;
@@ -115,15 +114,10 @@ impl Tester<'_> {
     }
 
     fn rpdo(&mut self, volts: f64) -> Result<()> {
-        let c = self.map.volts_to_counts(volts).to_le_bytes();
-        let mut data = [0u8; 8];
-        data[..4].copy_from_slice(&[c[0], c[1], c[0], c[1]]);
-        self.send(CanopenMessage::Rpdo {
-            node: self.map.io_node(),
-            number: 1,
-            data,
-            len: 4,
-        })
+        let c = self.map.volts_to_counts(volts);
+        let frame = canopen::pdo::outputs_rpdo(&self.map, [c, c]);
+        self.bus.send(&frame)?;
+        Ok(())
     }
 
     /// One period: SYNC on its deadline, both TPDOs until 0.8 period, then RPDO1 of `volts`
@@ -155,7 +149,7 @@ impl Tester<'_> {
             }) = self.note(&f.frame, at)
             {
                 if let Some(j) = encoders.iter().position(|&e| e == node) {
-                    got[j] = Some(u32::from_le_bytes([data[0], data[1], data[2], data[3]]) as i32);
+                    got[j] = canopen::pdo::position(&data);
                     latency_ns = at - t0;
                 }
             }
@@ -186,7 +180,7 @@ impl Tester<'_> {
 
     fn stop(&mut self) -> Result<()> {
         self.rpdo(0.0)?;
-        for (n, _) in Configurator::new(&self.map, 0, 0).nodes().to_vec() {
+        for (n, _) in self.map.devices() {
             self.send(CanopenMessage::Nmt {
                 command: NmtCommand::Stop,
                 node: Some(n),
@@ -255,16 +249,11 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     );
 
     // 3. Every node's heartbeat, operational, at its producer time.
-    let nodes = Configurator::new(&t.map, 0, 0).nodes().to_vec();
+    let nodes = t.map.devices();
     let mut worst = String::new();
     let mut heartbeats_ok = true;
     for (node, role) in &nodes {
-        let producer_ms = match role {
-            canopen::configure::Role::IoModule => t.map.io_module.heartbeat_ms,
-            canopen::configure::Role::Encoder(j) => {
-                t.map.encoders[usize::from(*j) - 1].heartbeat_ms
-            }
-        };
+        let producer_ms = t.map.heartbeat_ms(*role);
         let times: Vec<u64> = t
             .heartbeats
             .iter()
@@ -328,15 +317,5 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
 
 /// The CAN IDs the checks listen to.
 pub fn receive_ids(map: &DeviceMap) -> Vec<u16> {
-    let mut ids = vec![];
-    for (node, _) in Configurator::new(map, 0, 0).nodes() {
-        let n = u16::from(node.get());
-        ids.extend([
-            cob::EMCY + n,
-            cob::SDO_TX + n,
-            cob::HEARTBEAT + n,
-            cob::TPDO[0] + n,
-        ]);
-    }
-    ids
+    map.master_receive_ids()
 }
