@@ -208,6 +208,20 @@ fn drive(sign: f64) -> Command {
 }
 
 /// The figure of a motion check: how far the shafts moved in the window, or why unknown.
+/// The rule of 1000 SYNCs answered in time: a shared machine stalls now and then, so up to
+/// 1 % may go unanswered within the deadline (counted, and shown); the p99 latency of the
+/// answers must hold `bound_us`. Whether it passes, and the latency figures.
+pub(crate) fn answered_in_time(lat_us: &[f64], missing: usize, bound_us: f64) -> (bool, String) {
+    let p = Percentiles::of(lat_us);
+    (
+        missing <= 10 && p.p99 <= bound_us,
+        format!(
+            "latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {bound_us} us)",
+            p.p50, p.p99, p.max
+        ),
+    )
+}
+
 fn motion_figure(moved: Option<i32>) -> String {
     moved.map_or("not measured (fewer than 2 answers)".to_owned(), |m| {
         format!("{m} counts")
@@ -282,15 +296,12 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
             None => missing += 1,
         }
     }
-    let p = Percentiles::of(&lat_us);
-    // A shared machine stalls now and then: up to 1 % of SYNCs may go unanswered in time
-    // (counted, and shown), the p99 must hold.
+    let (pass, latency) = answered_in_time(&lat_us, missing, opts.latency_bound_us);
     verdict(
         "feedback answers SYNC in time",
-        missing <= 10 && p.p99 <= opts.latency_bound_us,
+        pass,
         format!(
-            "1000 SYNCs: {missing} not answered within 0.8 period ({late} answers late), latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {} us)",
-            p.p50, p.p99, p.max, opts.latency_bound_us
+            "1000 SYNCs: {missing} not answered within 0.8 period ({late} answers late), {latency}"
         ),
     );
     let rej = t.rx.stats().rejected.clone();

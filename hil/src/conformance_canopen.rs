@@ -7,9 +7,9 @@
 //! NMT stop.
 
 use crate::conformance::{
-    Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM, SETTLE_WINDOW_MS, SLOWEST_TM_S,
+    answered_in_time, Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM, SETTLE_WINDOW_MS,
+    SLOWEST_TM_S,
 };
-use crate::stats::Percentiles;
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
@@ -238,14 +238,11 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
             None => missing += 1,
         }
     }
-    let p = Percentiles::of(&lat_us);
+    let (pass, latency) = answered_in_time(&lat_us, missing, opts.latency_bound_us);
     verdict(
         "TPDOs answer each SYNC in time",
-        missing <= 10 && p.p99 <= opts.latency_bound_us,
-        format!(
-            "1000 SYNCs: {missing} without both TPDOs within 0.8 period, latency p50 {:.0} us, p99 {:.0} us, max {:.0} us (bound p99 {} us)",
-            p.p50, p.p99, p.max, opts.latency_bound_us
-        ),
+        pass,
+        format!("1000 SYNCs: {missing} without both TPDOs within 0.8 period, {latency}"),
     );
 
     // 3. Every node's heartbeat, operational, at its producer time.
