@@ -87,6 +87,7 @@ impl Tester<'_> {
     fn listen(&mut self, ms: f64) -> Result<()> {
         let end = monotonic_ns() + (ms * 1e6) as u64;
         while monotonic_ns() < end {
+            interrupted()?;
             let left = Duration::from_nanos(end.saturating_sub(monotonic_ns()));
             if let Some(BusEvent::Frame(f)) = self.bus.recv(Some(left))? {
                 self.note(&f.frame, monotonic_ns());
@@ -97,6 +98,7 @@ impl Tester<'_> {
 
     /// One period: SYNC on its deadline, the feedback, then `command` if any.
     fn cycle(&mut self, command: Option<Command>) -> Result<Answer> {
+        interrupted()?;
         sleep_until_monotonic(self.next_sync);
         self.next_sync = self.next_sync.max(monotonic_ns()) + self.period_ns;
         let k = self.cycle;
@@ -145,6 +147,7 @@ impl Tester<'_> {
         let before = self.heartbeats.len();
         let end = monotonic_ns() + 200_000_000;
         while monotonic_ns() < end {
+            interrupted()?;
             if let Some(BusEvent::Frame(f)) = self.bus.recv(Some(Duration::from_millis(10)))? {
                 self.note(&f.frame, monotonic_ns());
             }
@@ -156,6 +159,23 @@ impl Tester<'_> {
             }
         }
         Ok(self.heartbeats.last().map(|(_, h)| h.state))
+    }
+
+    /// 0 V, a disable and an e-stop, each tried even when one before it failed (a bus error
+    /// may be passing); the first error is returned.
+    fn leave_safe(&mut self) -> Result<()> {
+        let sent = [
+            self.send(Message::Command(Command::zero())),
+            self.send(Message::NodeControl(NodeControl {
+                request: ControlRequest::Disable,
+                watchdog_ms: 0,
+            })),
+            self.send(Message::EStop(EStop {
+                source: NodeId::Controller as u8,
+                reason: EStopReason::Shutdown,
+            })),
+        ];
+        sent.into_iter().collect()
     }
 
     fn latest_heartbeat(&self) -> Option<&Heartbeat> {
@@ -182,6 +202,35 @@ impl Tester<'_> {
                 .max(),
             _ => None,
         })
+    }
+}
+
+/// The rules were stopped by SIGINT or SIGTERM (`bus::shutdown`), carrying the signal.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped by signal {0} (the DAQ was left at 0 V, disabled and e-stopped)")]
+pub struct Interrupted(pub i32);
+
+/// An error once SIGINT or SIGTERM asked for a stop, so the rules end at once.
+pub(crate) fn interrupted() -> Result<()> {
+    if bus::shutdown::requested() {
+        return Err(Interrupted(bus::shutdown::signal()).into());
+    }
+    Ok(())
+}
+
+/// Run `rules` on `tester`, then `leave_safe` however they ended: an error (a bus error among
+/// them), an interruption or a panic, which goes on unwinding once the DAQ was told to stop.
+/// The rules' error comes first; else the safe exit's.
+pub(crate) fn then_leave_safe<T>(
+    tester: &mut T,
+    rules: impl FnOnce(&mut T) -> Result<()>,
+    leave_safe: impl FnOnce(&mut T) -> Result<()>,
+) -> Result<()> {
+    let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| rules(tester)));
+    let left = leave_safe(tester);
+    match ran {
+        Ok(ran) => ran.and(left),
+        Err(panic) => std::panic::resume_unwind(panic),
     }
 }
 
@@ -228,7 +277,8 @@ fn motion_figure(moved: Option<i32>) -> String {
     })
 }
 
-/// Run every check against the DAQ on `bus`.
+/// Run every check against the DAQ on `bus`. However the rules end (a verdict, a bus error, a
+/// panic, SIGINT or SIGTERM), the DAQ is left safe: 0 V, disabled, e-stopped.
 pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
     let period_ns = (opts.period_ms * 1e6) as u64;
     let mut t = Tester {
@@ -242,6 +292,12 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
         bad_frames: 0,
     };
     let mut out = vec![];
+    then_leave_safe(&mut t, |t| rules(t, opts, &mut out), Tester::leave_safe)?;
+    Ok(out)
+}
+
+/// The rules, in order, each verdict into `out`.
+fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     let mut verdict = |rule, pass, figure: String| out.push(Verdict { rule, pass, figure });
 
     // 1. Heartbeat: present, at its rate, right version.
@@ -271,7 +327,7 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
             false,
             "no heartbeat from node 2: nothing to check".into(),
         );
-        return Ok(out);
+        return Ok(());
     }
 
     // 2. Enable.
@@ -482,16 +538,143 @@ pub fn check(bus: &mut dyn CanBus, opts: &Options) -> Result<Vec<Verdict>> {
             motion_figure(moved)
         ),
     );
+    Ok(())
+}
 
-    // Leave it safe: 0 V, disabled, e-stop.
-    t.send(Message::Command(Command::zero()))?;
-    t.send(Message::NodeControl(NodeControl {
-        request: ControlRequest::Disable,
-        watchdog_ms: 0,
-    }))?;
-    t.send(Message::EStop(EStop {
-        source: NodeId::Controller as u8,
-        reason: EStopReason::Shutdown,
-    }))?;
-    Ok(out)
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::inproc::InProcHub;
+    use bus::log::{read_log, EventRecord, EVENTS_TOPIC};
+    use bus::{BusError, TxStats};
+
+    /// How the bus between the checks and the DAQ misbehaves, once.
+    #[derive(Clone, Copy)]
+    enum Breaks {
+        /// The send fails (a full transmit queue, as a loaded bus gives).
+        Error,
+        /// The send panics (a bug in a rule).
+        Panic,
+    }
+
+    /// A bus that misbehaves once while the DAQ is driving: at the send after the
+    /// `after`-th command of a nonzero voltage, which only the ±0.5 V rules send.
+    struct Breaking {
+        inner: Box<dyn CanBus>,
+        driving: u32,
+        after: u32,
+        how: Breaks,
+        broken: bool,
+    }
+
+    impl CanBus for Breaking {
+        fn send(&mut self, frame: &protocol::CanFrame) -> Result<(), BusError> {
+            if !self.broken {
+                if let Ok(Message::Command(c)) = protocol::decode(frame).map(|d| d.message) {
+                    self.driving += u32::from(c.millivolts != [0, 0]);
+                }
+                if self.driving > self.after {
+                    self.broken = true;
+                    match self.how {
+                        Breaks::Error => {
+                            return Err(BusError::TxQueueFull {
+                                bus: "test".into(),
+                                attempts: 3,
+                            })
+                        }
+                        Breaks::Panic => panic!("a rule panicked while the DAQ was driving"),
+                    }
+                }
+            }
+            self.inner.send(frame)
+        }
+        fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
+            self.inner.recv(timeout)
+        }
+        fn name(&self) -> &str {
+            "breaking"
+        }
+        fn tx_stats(&self) -> TxStats {
+            self.inner.tx_stats()
+        }
+    }
+
+    /// The checks against the emulator in real time, over a bus that breaks mid-rule while
+    /// the outputs are at ±0.5 V; how `check` ended ("ok", "error" or "panic"), whether the
+    /// bus broke, and the DAQ's events from its log.
+    fn broken_mid_rule(how: Breaks) -> (&'static str, bool, Vec<EventRecord>) {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("plant.mcap");
+        let hub = InProcHub::new();
+        let config = plant_emulator::EmulatorConfig {
+            mode: plant_emulator::Mode::Realtime,
+            ..Default::default()
+        };
+        let plant = plant_emulator::run::EmulatorThread::spawn(
+            config,
+            Some(log.clone()),
+            Box::new(hub.endpoint("daq")),
+        );
+        let mut bus = Breaking {
+            inner: Box::new(hub.endpoint("tester")),
+            driving: 0,
+            after: 5,
+            how,
+            broken: false,
+        };
+        let opts = Options {
+            period_ms: 1.0,
+            latency_bound_us: 1e6,
+            watchdog_ms: 20,
+        };
+        let returned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            check(&mut bus, &opts).is_ok()
+        }));
+        plant.stop().unwrap();
+        let events = read_log(&log)
+            .unwrap()
+            .decode::<EventRecord>(EVENTS_TOPIC)
+            .unwrap()
+            .into_iter()
+            .map(|(_, e)| e)
+            .collect();
+        let ended = match returned {
+            Ok(true) => "ok",
+            Ok(false) => "error",
+            Err(_) => "panic",
+        };
+        (ended, bus.broken, events)
+    }
+
+    /// After the last enable, the DAQ was disabled and e-stopped by the tester's shutdown.
+    fn left_safe(events: &[EventRecord]) -> bool {
+        let last_enable = events.iter().rposition(|e| e.kind == "enabled");
+        let after = &events[last_enable.map_or(0, |i| i + 1)..];
+        after.iter().any(|e| e.kind == "disabled")
+            && after
+                .iter()
+                .any(|e| e.kind == "estop_latched" && e.detail.contains("Shutdown"))
+    }
+
+    #[test]
+    fn a_bus_error_mid_rule_still_leaves_the_daq_at_0_v_disabled_and_e_stopped() {
+        let (ended, broke, events) = broken_mid_rule(Breaks::Error);
+        assert!(broke, "the bus never broke: no rule drove the DAQ");
+        assert_eq!(
+            ended, "error",
+            "the bus error ends the checks with an error"
+        );
+        assert!(left_safe(&events), "events after the break: {events:?}");
+    }
+
+    #[test]
+    fn a_panic_mid_rule_still_leaves_the_daq_at_0_v_disabled_and_e_stopped() {
+        let (ended, broke, events) = broken_mid_rule(Breaks::Panic);
+        assert!(broke, "the bus never broke: no rule drove the DAQ");
+        assert_eq!(
+            ended, "panic",
+            "the panic goes on unwinding once the DAQ is safe"
+        );
+        assert!(left_safe(&events), "events after the break: {events:?}");
+    }
 }

@@ -76,6 +76,7 @@ impl Tester<'_> {
         c.start(monotonic_ns(), &mut out);
         let mut identities = vec![];
         loop {
+            crate::conformance::interrupted()?;
             for f in out.drain(..) {
                 self.bus.send(&f)?;
             }
@@ -123,6 +124,7 @@ impl Tester<'_> {
     /// One period: SYNC on its deadline, both TPDOs until 0.8 period, then RPDO1 of `volts`
     /// on both outputs.
     fn cycle(&mut self, volts: f64) -> Result<Answer> {
+        crate::conformance::interrupted()?;
         sleep_until_monotonic(self.next_sync);
         self.next_sync = self.next_sync.max(monotonic_ns()) + self.period_ns;
         self.master_heartbeat()?;
@@ -178,15 +180,17 @@ impl Tester<'_> {
         })
     }
 
+    /// 0 V, then NMT stop of every node, each tried even when one before it failed; the first
+    /// error is returned.
     fn stop(&mut self) -> Result<()> {
-        self.rpdo(0.0)?;
+        let mut sent = vec![self.rpdo(0.0)];
         for (n, _) in self.map.devices() {
-            self.send(CanopenMessage::Nmt {
+            sent.push(self.send(CanopenMessage::Nmt {
                 command: NmtCommand::Stop,
                 node: Some(n),
-            })?;
+            }));
         }
-        Ok(())
+        sent.into_iter().collect()
     }
 }
 
@@ -204,11 +208,9 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
         emcy: vec![],
     };
     let mut out = vec![];
-    // Whatever ends the rules (a bus error among them), 0 V and NMT stop are tried.
-    let ran = rules(&mut t, opts, &mut out);
-    let stopped = t.stop();
-    ran?;
-    stopped?;
+    // Whatever ends the rules (a bus error, a panic, SIGINT or SIGTERM among them), 0 V and
+    // NMT stop are tried.
+    crate::conformance::then_leave_safe(&mut t, |t| rules(t, opts, &mut out), Tester::stop)?;
     Ok(out)
 }
 

@@ -1,8 +1,8 @@
 //! `hil conformance`: whatever answers on the bus checked against the protocol, one pass/fail
 //! line per rule.
 
-use super::Failed;
-use crate::conformance::{check, Options};
+use super::{Failed, INTERRUPTED};
+use crate::conformance::{check, Interrupted, Options};
 use anyhow::{bail, Result};
 use bus::BusSpec;
 use canopen::select::DaqSelection;
@@ -27,7 +27,7 @@ pub struct Args {
     daq: String,
 }
 
-/// 1 when any rule fails.
+/// 1 when any rule fails, 130 when SIGINT or SIGTERM stopped the rules.
 pub fn run(args: Args) -> Result<i32> {
     let Args {
         bus,
@@ -49,14 +49,23 @@ pub fn run(args: Args) -> Result<i32> {
         latency_bound_us,
         watchdog_ms,
     };
+    // Ctrl-C and SIGTERM end the rules at their next step, which then leave the DAQ safe.
+    bus::shutdown::install();
     let verdicts = match daq {
         DaqSelection::Native => check(spec.open(&[])?.as_mut(), &opts),
         DaqSelection::Canopen { map, .. } => {
             let ids = crate::conformance_canopen::receive_ids(&map);
             crate::conformance_canopen::check(spec.open(&ids)?.as_mut(), map, &opts)
         }
-    }
-    .map_err(Failed)?;
+    };
+    let verdicts = match verdicts {
+        Ok(v) => v,
+        Err(e) if e.is::<Interrupted>() => {
+            eprintln!("hil conformance: {e}");
+            return Ok(INTERRUPTED);
+        }
+        Err(e) => return Err(Failed(e).into()),
+    };
     for v in &verdicts {
         println!(
             "{} {:<44} {}",

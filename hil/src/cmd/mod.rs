@@ -22,6 +22,8 @@ pub mod tune;
 pub const BAD_INPUT: i32 = 2;
 /// Exit status of work that failed.
 pub const FAILED: i32 = 1;
+/// Exit status of work stopped by SIGINT or SIGTERM (as a shell reports Ctrl-C).
+pub const INTERRUPTED: i32 = 130;
 
 /// An error of work that was started and failed, rather than of bad input.
 #[derive(Debug)]
