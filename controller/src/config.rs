@@ -4,6 +4,7 @@
 use crate::error::ConfigError;
 use crate::estimator::EstimatorConfig;
 use crate::excitation::{Excitation, JointModel};
+use crate::gain_change::LiveLimits;
 use crate::kinematics::{check_point, ik, Geometry, GuardError, GuardLimits, INCH};
 use crate::laws::{Gains, LawKind};
 use crate::trajectory::Trajectory;
@@ -110,6 +111,8 @@ pub struct ControllerConfig {
     pub model: Option<[JointModel; 2]>,
     /// Open-loop excitation programs (identification); none by default.
     pub excitation: Excitation,
+    /// What a live gain change may do (ranges, the largest step).
+    pub live: LiveLimits,
 }
 
 impl Default for ControllerConfig {
@@ -137,6 +140,7 @@ impl Default for ControllerConfig {
             cpu: None,
             model: None,
             excitation: Excitation::default(),
+            live: LiveLimits::default(),
         }
     }
 }
@@ -193,6 +197,7 @@ impl ControllerConfig {
     /// Everything but the motion guard.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.gains.validate()?;
+        self.live.validate()?;
         self.geometry.validate()?;
         self.trajectory.validate()?;
         // 0.5-10 ms is the range for a real bus (below 0.5 ms the frame plan does not fit

@@ -136,7 +136,7 @@ const fn const_str_eq(a: &str, b: &str) -> bool {
 }
 
 /// "a, b or c".
-fn one_of<'a>(names: impl IntoIterator<Item = &'a str>) -> String {
+pub(crate) fn one_of<'a>(names: impl IntoIterator<Item = &'a str>) -> String {
     let names: Vec<&str> = names.into_iter().collect();
     match names.split_last() {
         None => String::new(),
@@ -222,6 +222,21 @@ pub struct GainSpec {
     pub range: GainRange,
     get: fn(&Gains) -> f64,
     slot: fn(&mut Gains) -> &mut f64,
+}
+
+impl GainSpec {
+    /// This gain's value in Table 1, the paper's tuning.
+    pub fn table1(&self) -> f64 {
+        (self.get)(&Gains::TABLE1)
+    }
+
+    /// The range a live change of this gain must stay within unless the configuration says
+    /// otherwise: a decade either side of its Table 1 value. The law's tuning is only known to
+    /// behave near the paper's values; further away a rig is in untested territory.
+    pub fn default_live_range(&self) -> [f64; 2] {
+        let v = self.table1();
+        [v / 10.0, v * 10.0]
+    }
 }
 
 impl fmt::Debug for GainSpec {
