@@ -22,59 +22,98 @@ if ! ls /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf >/dev/null 2>&1 && [ "$(
         || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends fonts-dejavu-core >/dev/null; }
 fi
 
+# A test whose dependency is missing fails; PANTOGRAPH_ALLOW_SKIP=1, set by hand, lets it skip,
+# and every skip is counted at the end (testkit::require writes them to this file).
+skip_log=$(mktemp "${TMPDIR:-/tmp}/pantograph-skips.XXXXXX")
+export PANTOGRAPH_SKIP_LOG="$skip_log"
+report_skips() {
+    local n
+    n=$(wc -l <"$skip_log")
+    if [ "$n" -gt 0 ]; then
+        echo "run-tests: $n test(s) SKIPPED because PANTOGRAPH_ALLOW_SKIP=1 (they tested nothing):" >&2
+        sed 's/^/  /' "$skip_log" >&2
+    fi
+    rm -f "$skip_log"
+}
+trap 'report_skips; [ -z "${slurm_started:-}" ] || tools/slurm/single-node.sh --stop >/dev/null 2>&1 || true' EXIT
+
 # `hil campaign submit --slurm` is tested against a real single-node Slurm: started here when
 # this runs as root (tools/slurm/single-node.sh installs Debian's slurm-wlm and munge when they
-# are missing), and stopped at the end if this script started it. The test fails when Slurm
-# was asked for and cannot be had.
+# are missing), and stopped at the end if this script started it. Without it (not root, or
+# PANTOGRAPH_SLURM=0) the Slurm tests fail, unless skips are allowed.
 if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
     echo "== a single-node Slurm for the campaign tests"
     if ! tools/slurm/single-node.sh --status 2>/dev/null | grep -q "^slurmctld running"; then
-        trap 'tools/slurm/single-node.sh --stop >/dev/null 2>&1 || true' EXIT
+        slurm_started=1
     fi
     slurm_env=$(tools/slurm/single-node.sh)   # fails the run when Slurm cannot be had
     eval "$slurm_env"
-    export PANTOGRAPH_REQUIRE_SLURM=1
 fi
 
 echo "== workspace tests (native)"
 # The binaries the end-to-end tests start (hil, hil-can, ...), built once here so the tests
-# need not build them themselves.
+# need not build them themselves. The tests that need real vcan are #[ignore]d here and run in
+# the next step.
 cargo build --workspace --bins "$@"
 PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets "$@"
 
 echo "== SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests
-# run again with the bus under test set to vcan0.
+# run again with the bus under test set to SocketCAN.
 list_tests() {
     # Built first and checked: a build that fails must fail the run, not shorten the list.
     local json
     json=$(cargo test --workspace --no-run --message-format=json "$@" 2>/dev/null) \
         || { echo "run-tests: building the tests failed" >&2; return 1; }
     python3 -c '
-import json, sys
+import json, os, random, sys
+# The live view and tuning run in-process whatever the bus: nothing of SocketCAN to test there.
+BUS_INDEPENDENT = {"live", "tune"}
+found = []
 for line in sys.stdin:
     m = json.loads(line)
     if m.get("reason") == "compiler-artifact" and m.get("executable"):
         name, pkg = m["target"]["name"], m["package_id"]
-        if "vcan" in name or ("hil-tests" in pkg and m["target"]["kind"] == ["test"]):
-            print(m["executable"])' <<<"$json"
+        if "vcan" in name or ("hil-tests" in pkg and m["target"]["kind"] == ["test"] and name not in BUS_INDEPENDENT):
+            found.append((name, m["executable"]))
+# A fixed order (by name), whatever order cargo built them in; PANTOGRAPH_VCAN_ORDER=reverse
+# or shuffle[:SEED] shows that no test depends on another having run before it.
+found.sort()
+order = os.environ.get("PANTOGRAPH_VCAN_ORDER", "name")
+if order == "reverse":
+    found.reverse()
+elif order.startswith("shuffle"):
+    seed = order.partition(":")[2] or str(random.randrange(1 << 32))
+    print(f"run-tests: vcan tests shuffled with seed {seed} (PANTOGRAPH_VCAN_ORDER=shuffle:{seed} repeats it)", file=sys.stderr)
+    random.Random(int(seed)).shuffle(found)
+elif order != "name":
+    sys.exit(f"run-tests: PANTOGRAPH_VCAN_ORDER must be name, reverse or shuffle[:SEED], got {order!r}")
+for _, exe in found:
+    print(exe)' <<<"$json"
 }
 vcan_list=$(list_tests "$@")
 mapfile -t vcan_tests <<<"$vcan_list"
 [ -n "$vcan_list" ] || { echo "run-tests: no SocketCAN test binaries found" >&2; exit 1; }
 run_vcan_tests() {
-    local failed=0
+    local failed=0 i=0 iface
     for t in "${vcan_tests[@]}"; do
-        # One at a time: the tests share vcan0.
-        PANTOGRAPH_REQUIRE_VCAN=1 PANTOGRAPH_TEST_BUS=socketcan:vcan0 PANTOGRAPH_SKIP_BUILD=1 \
-            "$t" --test-threads=1 --color never || failed=1
+        # Each test binary on an interface of its own: nothing a test left behind can answer
+        # the next one's frames. Its tests run one at a time, each killing what it started.
+        i=$((i + 1))
+        iface="vcant$i"
+        ip link add dev "$iface" type vcan && ip link set "$iface" up \
+            || { echo "run-tests: cannot create $iface" >&2; return 1; }
+        echo "-- $(basename "$t") on $iface"
+        PANTOGRAPH_TEST_BUS="socketcan:$iface" PANTOGRAPH_SKIP_BUILD=1 \
+            "$t" --include-ignored --test-threads=1 --color never || failed=1
+        ip link del "$iface" || true
     done
     return $failed
 }
-if ./vcan-setup.sh --check vcan0; then
+if [ "$(id -u)" -eq 0 ] && ./vcan-setup.sh --check vcan0 >/dev/null 2>&1; then
     run_vcan_tests
 else
-    echo "(no vcan0 on this kernel: running them inside a User-Mode Linux guest)"
-    ./vcan-setup.sh --uml --timeout 900 -- env PANTOGRAPH_REQUIRE_VCAN=1 bash -c "$(declare -p vcan_tests); $(declare -f run_vcan_tests); run_vcan_tests"
+    echo "(no vcan on this kernel: running them inside a User-Mode Linux guest)"
+    ./vcan-setup.sh --uml --timeout 1200 -- bash -c "$(declare -p vcan_tests); $(declare -f run_vcan_tests); run_vcan_tests"
 fi
 echo "== all tests passed"

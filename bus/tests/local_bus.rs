@@ -52,7 +52,7 @@ fn a_dead_node_is_dropped_and_a_rejoining_node_is_heard() {
             "1000000",
         ])
         .stdout(std::process::Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let dir = bus_dir(&name);
     let deadline = std::time::Instant::now() + Duration::from_secs(10);

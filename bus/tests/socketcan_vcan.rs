@@ -1,34 +1,18 @@
-//! SocketCAN on real vcan. Run inside the UML guest where the kernel has no CAN:
-//! `./vcan-setup.sh --uml -- cargo test -p bus --test socketcan_vcan`.
-//! With PANTOGRAPH_REQUIRE_VCAN=1 (as in CI) a missing vcan0 fails every test instead of
-//! skipping it.
+//! SocketCAN on real vcan: ignored by a plain `cargo test`; `run-tests.sh` runs them on an
+//! interface of their own (inside the UML guest where the kernel has no CAN), named by
+//! PANTOGRAPH_TEST_BUS=socketcan:IFACE. By hand:
+//! `./vcan-setup.sh --uml -- env PANTOGRAPH_TEST_BUS=socketcan:vcan0 cargo test -p bus --test socketcan_vcan -- --include-ignored`.
 
 mod common;
 
-use bus::socketcan::{kernel_has_can, SocketCanBus};
+use bus::socketcan::SocketCanBus;
 use bus::{BusError, BusEvent, CanBus};
 use common::*;
 use protocol::CanFrame;
 use std::time::Duration;
 
-const IFACE: &str = "vcan0";
-
-fn have_vcan() -> bool {
-    let up = kernel_has_can() && std::path::Path::new("/sys/class/net").join(IFACE).exists();
-    if !up {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_VCAN").is_none(),
-            "{IFACE} is required (PANTOGRAPH_REQUIRE_VCAN is set) but this kernel has none"
-        );
-        eprintln!(
-            "skipping: no {IFACE} here; run ./vcan-setup.sh --uml -- cargo test -p bus --test socketcan_vcan"
-        );
-    }
-    up
-}
-
-fn open(ids: &[u16]) -> SocketCanBus {
-    SocketCanBus::open(IFACE, ids).unwrap()
+fn open(iface: &str, ids: &[u16]) -> SocketCanBus {
+    SocketCanBus::open(iface, ids).unwrap()
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -40,23 +24,25 @@ fn poll(bus: &mut SocketCanBus) -> Option<CanFrame> {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn two_processes_exchange_protocol_frames_over_vcan() {
-    if !have_vcan() {
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
-    }
-    let mut bus = open(&protocol::id::ALL);
-    let mut child = spawn_responder(&format!("socketcan:{IFACE}"), 300);
+    };
+    let mut bus = open(&iface, &protocol::id::ALL);
+    let mut child = spawn_responder(&format!("socketcan:{iface}"), 300);
     assert_eq!(exchange_with_responder(&mut bus, 300), 300);
     assert!(child.wait().unwrap().success());
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn loopback_on_own_messages_off_by_default() {
-    if !have_vcan() {
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
-    }
-    let mut a = open(&[0x111]);
-    let mut b = open(&[0x111]);
+    };
+    let mut a = open(&iface, &[0x111]);
+    let mut b = open(&iface, &[0x111]);
     a.send(&frame(0x111, &[1])).unwrap();
     assert_eq!(
         poll(&mut b),
@@ -82,12 +68,13 @@ fn loopback_on_own_messages_off_by_default() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn filters_keep_foreign_ids_out() {
-    if !have_vcan() {
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
-    }
-    let mut a = open(&[]);
-    let mut b = open(&[0x090, 0x190]);
+    };
+    let mut a = open(&iface, &[]);
+    let mut b = open(&iface, &[0x090, 0x190]);
     for id in [0x123, 0x090, 0x091, 0x7FF, 0x190] {
         a.send(&frame(id, &[0xAA])).unwrap();
     }
@@ -97,15 +84,16 @@ fn filters_keep_foreign_ids_out() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn error_frames_arrive_as_typed_events() {
-    if !have_vcan() {
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
-    }
+    };
     use socketcan::{CanErrorFrame, Socket};
-    let mut b = open(&[0x0F0]);
+    let mut b = open(&iface, &[0x0F0]);
     // vcan has no controller to raise errors: inject one the way a driver reports it
     // (CAN_ERR_FLAG | CAN_ERR_BUSOFF).
-    let raw = socketcan::CanSocket::open(IFACE).unwrap();
+    let raw = socketcan::CanSocket::open(&iface).unwrap();
     let err = CanErrorFrame::new_error(0x040, &[0; 8]).unwrap();
     raw.write_frame(&socketcan::CanFrame::Error(err)).unwrap();
     match b.recv(Some(Duration::from_secs(1))).unwrap() {
@@ -122,7 +110,7 @@ fn error_frames_arrive_as_typed_events() {
     data[1] = 0x20;
     data[6] = 128;
     data[7] = 5;
-    let injector = open(&[]);
+    let injector = open(&iface, &[]);
     injector.send_error_frame(0x004 | 0x200, &data).unwrap();
     match b.recv(Some(Duration::from_secs(1))).unwrap() {
         Some(BusEvent::Error(e)) => {
@@ -135,12 +123,13 @@ fn error_frames_arrive_as_typed_events() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn kernel_timestamps_are_monotonic_and_bracketed() {
-    if !have_vcan() {
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
-    }
-    let mut a = open(&[]);
-    let mut b = open(&[0x222]);
+    };
+    let mut a = open(&iface, &[]);
+    let mut b = open(&iface, &[0x222]);
     assert!(b.kernel_timestamps());
     let before = bus::clock::wall_ns();
     let mut last = 0;
@@ -160,8 +149,9 @@ fn kernel_timestamps_are_monotonic_and_bracketed() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn a_full_transmit_queue_is_retried_and_counted_never_silent() {
-    if !have_vcan() {
+    if testkit::vcan_under_test().is_none() {
         return;
     }
     // A private interface behind a tiny token-bucket queue, so the queue really fills.

@@ -8,9 +8,10 @@ use bus::log::{read_log, CanFrameRecord, LogContents, Topic};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Once;
+pub use testkit::{SpawnOwned, Spawned};
 
 static BUILD: Once = Once::new();
 static SERIAL: AtomicU32 = AtomicU32::new(0);
@@ -75,22 +76,20 @@ pub fn hil(args: &[&str]) -> Output {
 
 /// Start `hil ROLE ARGS...` (plant-emulator, controller) in the background, its stderr to a
 /// file.
-pub fn spawn_role(role: &str, args: &[&str], stderr: &Path) -> Child {
+pub fn spawn_role(role: &str, args: &[&str], stderr: &Path) -> Spawned {
     Command::new(binary("hil"))
         .arg(role)
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(stderr).unwrap())
-        .spawn()
+        .spawn_owned()
         .unwrap()
 }
 
 /// Stop a child as Ctrl-C would (SIGTERM) and reap it.
-pub fn sigterm(child: &mut Child) {
-    // SAFETY: kill(2) on our own child, not yet reaped.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    child.wait().unwrap();
+pub fn sigterm(child: &mut Spawned) {
+    child.terminate().unwrap();
 }
 
 /// Run `hil ARGS...`, which must succeed (its stderr in the failure).

@@ -229,7 +229,7 @@ fn play_and_record(file: &Path, extra: &[&str]) -> (Vec<(u32, Vec<u8>)>, String)
     let child = std::process::Command::new(binary("hil"))
         .args(&args)
         .stdout(std::process::Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let mut got = vec![];
     let mut started = false;

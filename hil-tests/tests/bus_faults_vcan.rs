@@ -1,31 +1,24 @@
 //! A real bus's faults on SocketCAN: CAN error frames written to vcan0 (as a controller's
 //! driver reports them, with `hil-can error`) reach the controller, which logs each by class,
 //! warns on error-passive and stops on bus-off; `hil report` shows the history. Real vcan
-//! only (inside the UML guest in CI); elsewhere the tests skip.
+//! only: ignored by a plain `cargo test`, run by `run-tests.sh` on an interface of their own.
 
 use bus::log::{read_log, BusErrorRecord, EventRecord, ERRORS_TOPIC, EVENTS_TOPIC};
 use bus::socketcan::SocketCanBus;
 use bus::{BusEvent, CanBus};
 use hil_tests::*;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::Duration;
 
 /// The SocketCAN interface under test, if the bus under test is one.
 fn vcan() -> Option<String> {
-    let bus = test_bus("bus-errors");
-    match bus.strip_prefix("socketcan:") {
-        Some(iface) => Some(iface.to_owned()),
-        None => {
-            eprintln!("skipping: error frames need SocketCAN (run-tests.sh runs this on vcan0 in the UML guest)");
-            None
-        }
-    }
+    testkit::vcan_under_test()
 }
 
 /// The emulator and a lock-step controller (case 2 for `seconds` of simulated time, logged),
 /// once the first SYNC is on the bus.
-fn start(dir: &Path, iface: &str, seconds: &str) -> (Child, Child, PathBuf) {
+fn start(dir: &Path, iface: &str, seconds: &str) -> (Spawned, Spawned, PathBuf) {
     let bus = format!("socketcan:{iface}");
     let mut sync = SocketCanBus::open(iface, &[protocol::id::SYNC]).unwrap();
     let plant = spawn_role("plant-emulator", &["--bus", &bus], &dir.join("plant.err"));
@@ -93,6 +86,7 @@ fn events(log: &bus::log::LogContents) -> Vec<EventRecord> {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn each_error_class_is_logged_and_reported_and_error_passive_is_a_warning() {
     let Some(iface) = vcan() else { return };
     let dir = tempfile::tempdir().unwrap();
@@ -152,6 +146,7 @@ fn each_error_class_is_logged_and_reported_and_error_passive_is_a_warning() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn a_bus_off_stops_the_run_and_says_the_daq_watchdog_stops_the_motors() {
     let Some(iface) = vcan() else { return };
     let dir = tempfile::tempdir().unwrap();
@@ -179,6 +174,7 @@ fn a_bus_off_stops_the_run_and_says_the_daq_watchdog_stops_the_motors() {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn error_frames_are_refused_on_a_bus_without_them() {
     // Natively too: the user-space bus has no error frames, and says so.
     let out = Command::new(binary("hil-can"))

@@ -2,7 +2,7 @@
 //! a killed and restarted campaign, and shards collected.
 
 use bus::log::read_log;
-use hil_tests::{frames, hil, hil_ok, last_line, run_dir, test_bus};
+use hil_tests::{frames, hil, hil_ok, last_line, run_dir, test_bus, SpawnOwned};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -250,7 +250,7 @@ fn a_killed_campaign_restarts_where_it_stopped_and_shards_collect_to_the_same_ro
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let rows_path = killed.join("rows.jsonl");
     loop {
@@ -352,7 +352,7 @@ fn ctrl_c_stops_cleanly_with_status_130_and_the_rest_runs_later() {
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let rows_path = out_dir.join("rows.jsonl");
     while std::fs::read_to_string(&rows_path).map_or(0, |t| t.lines().count()) < 10 {

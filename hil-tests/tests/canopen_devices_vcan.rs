@@ -3,7 +3,7 @@
 //! SocketCAN: NMT and boot-up, every object of the committed EDS files read by SDO against its
 //! type and default, the abort codes of bad writes, the PDO mappings written by the package's
 //! own sequence, and SYNC-driven TPDOs following the spec's servo model under an RPDO's
-//! voltage. Real vcan only (inside the UML guest in CI); elsewhere the test skips.
+//! voltage. Real vcan only: ignored by a plain `cargo test`; `run-tests.sh` runs it on an interface of its own.
 
 use bus::socketcan::SocketCanBus;
 use bus::{BusEvent, CanBus};
@@ -16,16 +16,13 @@ const MASTER: &str = include_str!("canopen_master.py");
 const PERIOD_S: f64 = 0.01;
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn pythons_canopen_masters_the_emulated_io_module_and_encoders() {
-    let bus = test_bus("canopen-devices");
-    let Some(iface) = bus.strip_prefix("socketcan:") else {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_VCAN").is_none(),
-            "PANTOGRAPH_REQUIRE_VCAN set but the bus under test is {bus}"
-        );
-        eprintln!("skipping: Python's canopen needs SocketCAN (run-tests.sh runs this on vcan0 in the UML guest)");
+    let Some(iface) = testkit::vcan_under_test() else {
         return;
     };
+    let bus = format!("socketcan:{iface}");
+    let iface = iface.as_str();
     if !python_with(&["canopen", "can"]) {
         return;
     }

@@ -4,13 +4,13 @@
 //! object dictionaries), start them by NMT, drive them (each RPDO1 the outputs of the logged
 //! cycle, each logged measurement the TPDOs of its SYNC), and stop them. Bad plants (a device
 //! of the wrong profile, an SDO abort, a missing node) end before any cycle with one line and
-//! exit 2. Real vcan only (inside the UML guest in CI); elsewhere the tests skip.
+//! exit 2. Real vcan only (ignored by a plain `cargo test`; `run-tests.sh` runs them on an interface of their own).
 
 use bus::log::read_log;
 use hil_tests::*;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, ChildStdout, Command, Output, Stdio};
+use std::process::{ChildStdout, Command, Output, Stdio};
 
 const DEVICES: &str = include_str!("canopen_devices.py");
 /// The committed EDS files the devices' object dictionaries are imported from.
@@ -18,27 +18,19 @@ const EDS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../canopen/eds");
 
 /// The interface, when the bus under test is SocketCAN and Python has canopen.
 fn setup() -> Option<String> {
-    let bus = test_bus("canopen");
-    let Some(iface) = bus.strip_prefix("socketcan:") else {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_VCAN").is_none(),
-            "PANTOGRAPH_REQUIRE_VCAN set but the bus under test is {bus}"
-        );
-        eprintln!("skipping: LocalNodes need SocketCAN (run-tests.sh runs this on vcan0 in the UML guest)");
-        return None;
-    };
-    python_with(&["canopen", "can"]).then(|| iface.to_owned())
+    let iface = testkit::vcan_under_test()?;
+    python_with(&["canopen", "can"]).then_some(iface)
 }
 
 /// The devices, once they listen.
-fn devices(iface: &str, fault: &str, limit_s: f64) -> (Child, BufReader<ChildStdout>) {
+fn devices(iface: &str, fault: &str, limit_s: f64) -> (Spawned, BufReader<ChildStdout>) {
     let mut child = Command::new("python3")
         .args(["-c", DEVICES, iface, fault, &limit_s.to_string(), EDS_DIR])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut out = BufReader::new(child.child_mut().stdout.take().unwrap());
     let mut line = String::new();
     out.read_line(&mut line).unwrap();
     assert_eq!(line.trim(), "ready", "the devices did not start");
@@ -46,7 +38,7 @@ fn devices(iface: &str, fault: &str, limit_s: f64) -> (Child, BufReader<ChildStd
 }
 
 /// What the devices saw, once they are done.
-fn report(mut child: Child, mut out: BufReader<ChildStdout>) -> serde_json::Value {
+fn report(mut child: Spawned, mut out: BufReader<ChildStdout>) -> serde_json::Value {
     let mut line = String::new();
     out.read_line(&mut line).unwrap();
     assert!(child.wait().unwrap().success());
@@ -86,6 +78,7 @@ fn hex(b: &[u8]) -> String {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
     let Some(iface) = setup() else { return };
     let dir = tempfile::tempdir().unwrap();
@@ -243,6 +236,7 @@ fn refused(fault: &str, expected: &[&str]) {
 }
 
 #[test]
+#[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn a_device_of_another_profile_an_sdo_abort_and_a_missing_node_are_refused() {
     refused(
         "wrong-type",

@@ -11,7 +11,7 @@ fn check(faults: &[&str]) -> (bool, String) {
         .args(faults)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     // Timing is not what these tests check (a shared machine stalls now and then; benchmarks
     // measure latency): the bound is loose, 1 ms natively and 20 ms under UML's 10 ms tick.

@@ -22,7 +22,7 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
         .args(faults)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     // Under UML's 10 ms tick two TPDOs within 0.8 ms are too often late: 5 ms periods there.
     let (bound, period) = if on_socketcan() {

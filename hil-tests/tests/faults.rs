@@ -299,7 +299,7 @@ fn foreign_traffic_is_ignored_and_counted() {
             "11",
         ])
         .stderr(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let (noisy, out) = run_scenario(
         dir.path(),
@@ -405,7 +405,7 @@ fn ctrl_c_during_hil_run_stops_both_processes_safely_and_keeps_the_logs() {
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let log_path = || {
         std::fs::read_dir(&out_dir)

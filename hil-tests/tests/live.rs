@@ -10,7 +10,7 @@ use bus::log::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC};
 use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::laws::{hsf, Gains};
 use hil_tests::{
-    binary, cycles, log_of, on_socketcan, python_with, run_dir, stored_config, test_bus,
+    binary, cycles, log_of, python_with, run_dir, stored_config, test_bus, SpawnOwned,
 };
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
@@ -27,10 +27,6 @@ fn free_port() -> u16 {
 }
 
 fn skip() -> bool {
-    if on_socketcan() {
-        eprintln!("the live view does not depend on the bus: skipped on SocketCAN");
-        return true;
-    }
     !python_with(&["websockets", "google.protobuf"])
 }
 
@@ -55,7 +51,7 @@ fn run_watched(
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     let url = format!("ws://127.0.0.1:{port}");
     let client = Command::new("python3")
@@ -262,9 +258,6 @@ fn a_stalled_client_neither_stops_nor_slows_a_lock_step_run_which_refuses_gain_c
 
 #[test]
 fn a_taken_port_is_one_line_and_exit_2_before_anything_starts() {
-    if on_socketcan() {
-        return;
-    }
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
     let tmp = tempfile::tempdir().unwrap();

@@ -252,7 +252,7 @@ fn a_killed_plant_emulator_fails_the_run_with_one_line_naming_the_signal() {
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
     // The emulator `hil run` started for this run: its configuration is under our directory.
     let out_arg = out_dir.to_str().unwrap();

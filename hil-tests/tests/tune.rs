@@ -4,15 +4,6 @@
 use hil_tests::*;
 use std::path::Path;
 
-/// The tuning runs in-process; inside the vcan guest it would only repeat the native run.
-fn native_only() -> bool {
-    if on_socketcan() {
-        eprintln!("tune runs in-process: nothing of the bus under test to check here");
-        return false;
-    }
-    true
-}
-
 fn tune(dir: &Path, text: &str) -> (serde_json::Value, std::path::PathBuf) {
     let file = dir.join("t.toml");
     std::fs::write(&file, text).unwrap();
@@ -34,9 +25,6 @@ fn tune(dir: &Path, text: &str) -> (serde_json::Value, std::path::PathBuf) {
 
 #[test]
 fn table2_smc_gain_that_cannot_converge_is_tuned_into_one_that_does() {
-    if !native_only() {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     // pantograph-model.md §3: with K = 0.14, S moves at only 0.14 rad/s², so neither joint
     // converges in a short run; Table 1's K = 14 converges in well under a second.
@@ -65,14 +53,16 @@ log = true
     assert_eq!(r["start"]["not_converged"].as_u64(), Some(runs));
     assert_eq!(r["best"]["not_converged"].as_u64(), Some(0));
     assert!(r["best"]["gains"]["smc.k"].as_f64().unwrap() > 1.0);
-    assert!(r["best"]["objective"].as_f64() < r["start"]["objective"].as_f64());
+    let objective = |k: &str| {
+        r[k]["objective"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {k} objective: {r}"))
+    };
+    assert!(objective("best") < objective("start"));
 }
 
 #[test]
 fn the_tuned_scenario_run_as_two_processes_reproduces_the_best_objective() {
-    if !native_only() {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     let (rms_w, tv_w, nc_w) = (1.0, 2e-4, 0.5);
     let (results, tuned) = tune(
@@ -141,9 +131,6 @@ not_converged = {nc_w}
 
 #[test]
 fn bad_tuning_files_get_one_line_and_exit_2() {
-    if !native_only() {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("bad.toml");
     for (text, expect) in [

@@ -12,19 +12,18 @@ fn hil(args: &[&str]) -> std::process::Output {
         .expect("run hil")
 }
 
-/// Whether a Slurm controller answers here; a failure when the test script asked for Slurm.
+/// Whether a Slurm controller answers here; its absence fails the test unless skips were
+/// allowed by hand.
 fn slurm_here() -> bool {
     let up = Command::new("scontrol")
         .arg("ping")
         .output()
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains("is UP"));
-    if !up && std::env::var("PANTOGRAPH_REQUIRE_SLURM").as_deref() == Ok("1") {
-        panic!("PANTOGRAPH_REQUIRE_SLURM=1 but no Slurm controller answers (tools/slurm/single-node.sh starts one)");
-    }
-    if !up {
-        eprintln!("no Slurm here: run tools/slurm/single-node.sh as root to test against one");
-    }
-    up
+    testkit::require(
+        up,
+        "a Slurm controller that answers `scontrol ping`",
+        "run-tests.sh starts a single-node Slurm when it runs as root: tools/slurm/single-node.sh",
+    )
 }
 
 /// The rows of a campaign directory by index, without what differs from run to run.

@@ -2,15 +2,16 @@
 
 use bus::{BusEvent, CanBus};
 use protocol::{encode, Message, Receiver, SkipPolicy, Sync};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+pub use testkit::{SpawnOwned, Spawned};
 
 /// Start `hil-can respond` on `bus` as a separate process.
-pub fn spawn_responder(bus: &str, count: u64) -> Child {
+pub fn spawn_responder(bus: &str, count: u64) -> Spawned {
     Command::new(env!("CARGO_BIN_EXE_hil-can"))
         .args(["respond", "--bus", bus, "--count", &count.to_string()])
         .stdout(Stdio::null())
-        .spawn()
+        .spawn_owned()
         .expect("start hil-can respond")
 }
 
