@@ -100,13 +100,14 @@ seed = 3
     let text = String::from_utf8_lossy(&out.stdout);
     // 3 × 5 grid points, each with the 4 zipped samples; sim-4.1 has cases 2 and 3.
     let total = 3 * 5 * 4 * 2 * 2;
-    assert_eq!(text.lines().count(), total + 1);
+    // The directory line, a line per run, the count.
+    assert_eq!(text.lines().count(), 1 + total + 1);
     assert_eq!(
         last_line(&out.stdout),
         format!("{total} run(s): 60 point(s) x 2 case(s) x 2 law(s)")
     );
     // Index (point · 2 + case) · 2 + law: run 7 is point 1, case3, HSF-SMC.
-    let seventh = text.lines().nth(7).unwrap();
+    let seventh = text.lines().nth(1 + 7).unwrap();
     assert!(
         seventh.trim_start().starts_with(
             "7  HSF-SMC    case3    plant.axis1.km=1.2 plant.axis2.tm=0.02 plant.axis2.coulomb_v="

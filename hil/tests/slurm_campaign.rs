@@ -49,7 +49,8 @@ fn a_campaign_submitted_as_a_slurm_array_gives_the_rows_of_a_local_run() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let file = tmp.path().join("km.toml");
+    // A space and a quote in the campaign file's path: the scripts' commands quote it.
+    let file = tmp.path().join("it's km.toml");
     std::fs::write(
         &file,
         r#"
@@ -177,4 +178,88 @@ log = true
         work.join("eval-0/ends-1.json").exists(),
         "two tasks an evaluation"
     );
+}
+
+/// One line on stderr, status 2, and nothing written.
+fn refused(args: &[&str], dir: &Path) -> String {
+    let out = hil(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+    assert!(!dir.exists(), "{} was created", dir.display());
+    err
+}
+
+/// What sbatch reads itself (`#SBATCH` lines) takes no quoting in every Slurm version: a job
+/// name, partition or time with anything but safe characters, or a campaign directory with a
+/// space or a newline, is refused before anything is written (no Slurm needed).
+#[test]
+fn names_and_paths_that_would_break_an_sbatch_line_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let campaign = |name: &str| {
+        let file = tmp.path().join(format!("c{}.toml", name.len()));
+        std::fs::write(
+            &file,
+            format!("name = {name:?}\nscenario = \"case2\"\nlaws = [\"smc\"]\nduration_s = 1.0\n"),
+        )
+        .unwrap();
+        file.to_str().unwrap().to_owned()
+    };
+    let good = campaign("km");
+    let out = tmp.path().join("out");
+    let o = out.to_str().unwrap();
+    let submit = |file: &str, out: &str, extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "campaign",
+            "submit",
+            file,
+            "--slurm",
+            "--no-submit",
+            "--out",
+            out,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let run = |args: Vec<String>, dir: &Path| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        refused(&a, dir)
+    };
+    let e = run(
+        submit(&good, o, &["--partition", "batch\n#SBATCH --wrap=id"]),
+        &out,
+    );
+    assert!(
+        e.contains("--partition \"batch\\n#SBATCH --wrap=id\" cannot go into an #SBATCH line"),
+        "{e}"
+    );
+    let e = run(submit(&good, o, &["--time", "10 --wrap=id"]), &out);
+    assert!(e.contains("--time \"10 --wrap=id\""), "{e}");
+    let injected = campaign("km\n#SBATCH --wrap=id");
+    let e = run(submit(&injected, o, &[]), &out);
+    assert!(
+        e.contains("campaign name \"km\\n#SBATCH --wrap=id\""),
+        "{e}"
+    );
+    let spaced = tmp.path().join("my runs");
+    let e = run(submit(&good, spaced.to_str().unwrap(), &[]), &spaced);
+    assert!(e.contains("my runs") && e.contains("' '"), "{e}");
+    let newline = tmp.path().join("x\n#SBATCH --wrap=id");
+    let e = run(submit(&good, newline.to_str().unwrap(), &[]), &newline);
+    assert!(e.contains("'\\n'"), "{e}");
+    // The same campaign into a plain directory is written.
+    let ok = hil(&submit(&good, o, &[])
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let script = std::fs::read_to_string(out.join("slurm/array.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --job-name=hil-km\n"), "{script}");
 }

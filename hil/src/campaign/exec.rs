@@ -2,8 +2,8 @@
 //! threads, each run in-process ([`crate::sim`]) or as the two processes of `hil run`; rows
 //! streamed as they finish; a progress bar; Ctrl-C stops cleanly.
 
-use super::rows::{rewrite_rows, scan_rows, CsvLayout, Row, RowWriter, RunOutcome};
-use super::spec::{Campaign, KeepLogs, RunSpec};
+use super::rows::{rewrite_rows, scan_rows, tally, CsvLayout, Row, RowWriter, RunOutcome};
+use super::spec::{self, Campaign, KeepLogs, RunSpec};
 use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
 use crate::runner::{self, ProcessOptions};
 use crate::scenario::RunPlan;
@@ -66,22 +66,160 @@ pub fn csv_layout_of(params: Vec<String>) -> CsvLayout {
     CsvLayout::new(params, &serde_json::to_value(m).expect("metrics serialise"))
 }
 
+/// How the runs of a campaign run: recorded in its manifest, and the same for every row of a
+/// directory (in-process and two-process runs differ in their timing figures).
+pub fn execution(two_process: bool) -> serde_json::Value {
+    if two_process {
+        serde_json::json!({
+            "runs": "two-process",
+            "daq": "native",
+            "bus": "local: a user-space bus of its own per run",
+        })
+    } else {
+        serde_json::json!({
+            "runs": "in-process",
+            "daq": "native",
+            "bus": "none: the nodes hand each other frames in one thread",
+        })
+    }
+}
+
+/// The manifest of campaign `c` run as `two_process` says.
+pub fn manifest_of(c: &Campaign, two_process: bool) -> serde_json::Value {
+    let mut m = c.manifest();
+    m["execution"] = execution(two_process);
+    m
+}
+
+/// What changed in the base configurations between two manifests (matched by case and law),
+/// each difference once.
+fn base_changes(there: &serde_json::Value, here: &serde_json::Value) -> Vec<String> {
+    let empty = vec![];
+    let (old, new) = (
+        there.as_array().unwrap_or(&empty),
+        here.as_array().unwrap_or(&empty),
+    );
+    let mut out: Vec<String> = vec![];
+    for h in new {
+        let label = format!("{} {}", h["case"], h["law"]);
+        let diffs = match old
+            .iter()
+            .find(|o| o["case"] == h["case"] && o["law"] == h["law"])
+        {
+            Some(o) => spec::differences(&o["config"], &h["config"], 5),
+            None => vec![format!("{label}: (none) -> a run")],
+        };
+        for d in diffs {
+            if !out.contains(&d) {
+                out.push(d);
+            }
+        }
+    }
+    for o in old {
+        if !new
+            .iter()
+            .any(|h| o["case"] == h["case"] && o["law"] == h["law"])
+        {
+            out.push(format!("{} {}: a run -> (none)", o["case"], o["law"]));
+        }
+    }
+    out
+}
+
+/// Why `there` (a manifest on disk, or a shard's record) does not hold the runs `here` would
+/// write, or None when it does: the campaign itself, its base configuration, how it runs.
+pub fn mismatch(there: &serde_json::Value, here: &serde_json::Value) -> Option<String> {
+    let name = here["name"].as_str().unwrap_or("unnamed");
+    let start_over = "use a new name (or --out) or --force to start over";
+    if there.get("base").is_none() {
+        return Some(format!(
+            "campaign {name}: the rows there were written without their resolved configuration (by an older hil), so they cannot be checked; {start_over}"
+        ));
+    }
+    let changes = base_changes(&there["base"], &here["base"]);
+    if !changes.is_empty() {
+        return Some(format!(
+            "campaign {name}: the base scenario changed since the rows were written: {}; {start_over}",
+            changes.join(", ")
+        ));
+    }
+    let how = spec::differences(&there["execution"], &here["execution"], 5);
+    if !how.is_empty() {
+        return Some(format!(
+            "campaign {name}: how the runs run changed since the rows were written: {}; {start_over}",
+            how.join(", ")
+        ));
+    }
+    None
+}
+
+/// Remove what a campaign wrote into `dir` (rows, logs, report), keeping the directory. A
+/// directory without a campaign manifest is left alone: its `logs/` are not a campaign's.
+pub fn start_over(dir: &Path) -> Result<()> {
+    let manifest = dir.join("campaign.json");
+    let is_campaign = std::fs::read_to_string(&manifest)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|m| m.get("total_runs").is_some());
+    if !is_campaign {
+        if manifest.exists() {
+            bail!(
+                "{} is not a campaign manifest: --force removes nothing there",
+                manifest.display()
+            );
+        }
+        return Ok(());
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let path = e.path();
+        let ours = name == "campaign.json"
+            || name == "rows.csv"
+            || (name.starts_with("rows") && (name.ends_with(".jsonl") || name.ends_with(".json")))
+            || matches!(name.as_str(), "logs" | ".tmp" | "report");
+        if !ours {
+            continue;
+        }
+        let gone = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else {
+            std::fs::remove_file(&path)
+        };
+        gone.with_context(|| format!("cannot remove {}", path.display()))?;
+    }
+    Ok(())
+}
+
 /// Make `dir` this campaign's: create it with its manifest, or check that the manifest
-/// there is this campaign's.
-pub fn claim_dir(c: &Campaign, dir: &Path) -> Result<()> {
+/// there is this campaign's, with the same base configuration, run the same way.
+pub fn claim_dir(c: &Campaign, dir: &Path, two_process: bool) -> Result<()> {
     let path = dir.join("campaign.json");
-    let text = serde_json::to_string_pretty(&c.manifest())? + "\n";
+    let text = serde_json::to_string_pretty(&manifest_of(c, two_process))? + "\n";
     if path.exists() {
         let there: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path)?)
             .with_context(|| format!("{} is not a campaign manifest", path.display()))?;
         // Compared as read back, with the same float parsing on both sides.
         let here: serde_json::Value = serde_json::from_str(&text)?;
-        if there != here {
+        let definition = |m: &serde_json::Value| {
+            let mut m = m.clone();
+            if let Some(o) = m.as_object_mut() {
+                o.remove("base");
+                o.remove("execution");
+            }
+            m
+        };
+        if definition(&there) != definition(&here) {
             bail!(
-                "{} holds another campaign ({}): give another --out, or remove it",
+                "{} holds another campaign ({}): give another --out, remove it, or --force to start over",
                 dir.display(),
                 there["name"].as_str().unwrap_or("unnamed")
             );
+        }
+        if let Some(why) = mismatch(&there, &here) {
+            bail!("{why}");
         }
         return Ok(());
     }
@@ -91,6 +229,12 @@ pub fn claim_dir(c: &Campaign, dir: &Path) -> Result<()> {
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, &path)?;
     Ok(())
+}
+
+/// The record a shard keeps beside its rows (`rows-shard-K-of-N.json`): the base configuration
+/// and how it ran, for `collect` to check against the manifest.
+pub fn shard_record_file(dir: &Path, (k, n): (u64, u64)) -> PathBuf {
+    dir.join(format!("rows-shard-{k}-of-{n}.json"))
 }
 
 fn json<T: serde::Serialize>(m: Option<T>) -> Option<serde_json::Value> {
@@ -136,6 +280,11 @@ fn row_of(
         metrics_after_t0: json(after_t0),
         log: None,
         wall_s,
+        config_hash: spec
+            .plan
+            .as_ref()
+            .ok()
+            .map(|(cc, p)| spec::config_hash(cc, p)),
     }
 }
 
@@ -305,7 +454,8 @@ struct Progress {
     plain: bool,
     total: u64,
     done: AtomicU64,
-    failed: AtomicU64,
+    /// Per outcome, in [`RunOutcome::ALL`]'s order.
+    outcomes: [AtomicU64; 4],
     start: Instant,
     last_line: Mutex<Instant>,
 }
@@ -321,7 +471,7 @@ impl Progress {
                 )
                 .expect("a valid template"),
             );
-            b.set_message("0 failed, 0.0 runs/s");
+            b.set_message(format!("{}, 0.0 runs/s", tally([0; 4])));
             b
         });
         Self {
@@ -329,7 +479,7 @@ impl Progress {
             plain: show && !terminal,
             total,
             done: AtomicU64::new(0),
-            failed: AtomicU64::new(0),
+            outcomes: Default::default(),
             start: Instant::now(),
             last_line: Mutex::new(Instant::now()),
         }
@@ -337,18 +487,19 @@ impl Progress {
 
     fn ran(&self, outcome: RunOutcome) {
         let done = self.done.fetch_add(1, Ordering::SeqCst) + 1;
-        let one = u64::from(outcome != RunOutcome::Converged);
-        let failed = self.failed.fetch_add(one, Ordering::SeqCst) + one;
+        let slot = RunOutcome::ALL.iter().position(|o| *o == outcome);
+        self.outcomes[slot.expect("every outcome is listed")].fetch_add(1, Ordering::SeqCst);
+        let counts = tally(self.outcomes.each_ref().map(|n| n.load(Ordering::SeqCst)));
         let rate = done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
         if let Some(b) = &self.bar {
-            b.set_message(format!("{failed} failed, {rate:.1} runs/s"));
+            b.set_message(format!("{counts}, {rate:.1} runs/s"));
             b.inc(1);
         } else if self.plain {
             let mut last = self.last_line.lock().expect("progress lock");
             if last.elapsed().as_secs_f64() >= 10.0 || done == self.total {
                 *last = Instant::now();
                 eprintln!(
-                    "hil campaign: {done}/{} runs, {failed} failed, {rate:.1} runs/s, ETA {:.0} s",
+                    "hil campaign: {done}/{} runs, {counts}, {rate:.1} runs/s, ETA {:.0} s",
                     self.total,
                     (self.total - done) as f64 / rate.max(1e-9)
                 );
@@ -365,7 +516,18 @@ impl Progress {
 
 /// Run what is missing of campaign `c` in `opts.dir`; the exit status.
 pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
-    claim_dir(c, &opts.dir)?;
+    claim_dir(c, &opts.dir, opts.two_process)?;
+    if let Some(shard) = opts.shard {
+        let m = manifest_of(c, opts.two_process);
+        let record = serde_json::json!({
+            "name": m["name"], "base": m["base"], "execution": m["execution"],
+            "shard": [shard.0, shard.1],
+        });
+        std::fs::write(
+            shard_record_file(&opts.dir, shard),
+            serde_json::to_string_pretty(&record)? + "\n",
+        )?;
+    }
     let rows_path = rows_file(&opts.dir, opts.shard);
     let total = c.total();
     let mut done = vec![false; total as usize];
@@ -378,6 +540,23 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
                 row.index
             )
         })?;
+        // The manifest matched; each row's own configuration must too (a manifest edited by
+        // hand, rows copied in from elsewhere).
+        let now = c
+            .run(row.index)
+            .plan
+            .ok()
+            .map(|(cc, p)| spec::config_hash(&cc, &p));
+        if row.config_hash != now {
+            bail!(
+                "campaign {}: run {} in {} was written with another configuration ({}) than it resolves to now ({}); use a new name (or --out) or --force to start over",
+                c.name,
+                row.index,
+                rows_path.display(),
+                row.config_hash.as_deref().unwrap_or("none recorded"),
+                now.as_deref().unwrap_or("none: not a valid run")
+            );
+        }
         already += u64::from(!*slot);
         *slot = true;
         Ok(())
@@ -475,28 +654,32 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     if c.keep_logs == KeepLogs::Worst {
         keep_worst(c, opts, &rows_path)?;
     }
-    let mut counts: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut counts = [0u64; 4];
     let mut n = 0;
     scan_rows(&rows_path, |row, _| {
-        *counts.entry(row.outcome.label()).or_default() += 1;
+        let slot = RunOutcome::ALL.iter().position(|o| *o == row.outcome);
+        counts[slot.expect("every outcome is listed")] += 1;
         n += 1;
         Ok(())
     })?;
-    let counts: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
     let wall = progress.start.elapsed().as_secs_f64();
     eprintln!(
         "hil campaign: {n} runs in {} ({}); this session {} runs in {wall:.1} s ({:.1} runs/s)",
         rows_path.display(),
-        counts.join(", "),
+        tally(counts),
         pending.len(),
         pending.len() as f64 / wall.max(1e-9)
     );
     Ok(0)
 }
 
-/// Per law, the run with the largest RMS error after t0 run again with its log, and the rows
-/// pointing at the logs that are kept (a previous session's worst, no longer worst, loses its).
-fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> {
+/// Per law label, the worst run's RMS after t0 and its index.
+type WorstPerLaw = BTreeMap<String, (f64, u64)>;
+
+/// Per law, the run that ranks worst: the largest RMS error of both joints after t0, the
+/// lower index on a tie (so that any order of the rows, any split into shards, agrees).
+/// Also every run that has a log.
+fn worst_per_law(rows_path: &Path) -> Result<(WorstPerLaw, Vec<u64>)> {
     let mut worst: BTreeMap<String, (f64, u64)> = BTreeMap::new();
     let mut had_log: Vec<u64> = vec![];
     scan_rows(rows_path, |row, _| {
@@ -505,12 +688,19 @@ fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> 
         }
         if let Some(r) = row.rms_after_t0() {
             let w = worst.entry(row.law.clone()).or_insert((r, row.index));
-            if r > w.0 {
+            if r > w.0 || (r == w.0 && row.index < w.1) {
                 *w = (r, row.index);
             }
         }
         Ok(())
     })?;
+    Ok((worst, had_log))
+}
+
+/// Per law, the run with the largest RMS error after t0 run again with its log, and the rows
+/// pointing at the logs that are kept (a previous session's worst, no longer worst, loses its).
+fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> {
+    let (worst, had_log) = worst_per_law(rows_path)?;
     let keep: HashSet<u64> = worst.values().map(|w| w.1).collect();
     let mut logs: BTreeMap<u64, String> = BTreeMap::new();
     for &index in &keep {
@@ -528,4 +718,27 @@ fn keep_worst(c: &Campaign, opts: &ExecOptions, rows_path: &Path) -> Result<()> 
         let _ = std::fs::remove_dir_all(opts.dir.join(log_dir(*index)));
     }
     rewrite_rows(rows_path, |row| row.log = logs.get(&row.index).cloned())
+}
+
+/// After shards are merged into `rows_path`: each shard kept its own worst run per law; only
+/// the overall worst of each law keeps its log, the others' are deleted. The overall worst was
+/// the worst of its shard, so its log is there (a law whose worst has none is named).
+pub fn rerank_worst(dir: &Path, rows_path: &Path) -> Result<Vec<String>> {
+    let (worst, had_log) = worst_per_law(rows_path)?;
+    let keep: HashSet<u64> = worst.values().map(|w| w.1).collect();
+    let mut notes = vec![];
+    for (law, (_, index)) in &worst {
+        if !had_log.contains(index) {
+            notes.push(format!("the worst {law} run, {index}, has no kept log"));
+        }
+    }
+    for index in had_log.iter().filter(|i| !keep.contains(i)) {
+        let _ = std::fs::remove_dir_all(dir.join(log_dir(*index)));
+    }
+    rewrite_rows(rows_path, |row| {
+        if !keep.contains(&row.index) {
+            row.log = None;
+        }
+    })?;
+    Ok(notes)
 }

@@ -88,11 +88,21 @@ impl Outcome {
     ];
 
     fn label(self) -> &'static str {
+        self.row().label()
+    }
+
+    /// The words of the progress line and of `hil campaign run`'s summary.
+    fn words(self) -> &'static str {
+        self.row().words()
+    }
+
+    fn row(self) -> super::rows::RunOutcome {
+        use super::rows::RunOutcome as R;
         match self {
-            Outcome::Converged => "converged",
-            Outcome::NotConverged => "not_converged",
-            Outcome::SafetyStop => "safety_stop",
-            Outcome::Error => "error",
+            Outcome::Converged => R::Converged,
+            Outcome::NotConverged => R::NotConverged,
+            Outcome::SafetyStop => R::SafetyStop,
+            Outcome::Error => R::Error,
         }
     }
 }
@@ -156,6 +166,9 @@ pub const METRICS: [(&str, &str); 7] = [
 ];
 /// The column the worst run and law against law are judged on.
 pub const RMS: usize = 0;
+/// The task-space column, and the convergence column (of the whole run).
+const TASK: usize = 5;
+const CONVERGENCE: usize = 6;
 
 /// The main metrics of a row (NaN where it has none: no metrics, or never converged).
 fn metric_columns(whole: Option<&MetricsIn>, after: Option<&MetricsIn>) -> [f64; METRICS.len()] {
@@ -188,6 +201,8 @@ pub struct Runs {
     pub params: Vec<Vec<f64>>,
     pub outcome: Vec<Outcome>,
     pub metrics: Vec<[f64; METRICS.len()]>,
+    /// Whether the row has metrics of the whole run, and after t0 (why a figure is missing).
+    pub has_metrics: Vec<[bool; 2]>,
     /// The log of the worst run so far of each (law, case), by RMS after t0.
     worst: HashMap<(usize, usize), (f64, usize, Option<String>)>,
 }
@@ -254,6 +269,8 @@ pub fn load(dir: &Path) -> Result<Campaign> {
         runs.params.push(params);
         runs.outcome.push(row.outcome);
         runs.metrics.push(metrics);
+        runs.has_metrics
+            .push([row.metrics.is_some(), row.metrics_after_t0.is_some()]);
     }
     if runs.index.is_empty() {
         bail!("{}: no runs", rows_path.display());
@@ -289,6 +306,8 @@ pub struct Group {
     pub success_rate: f64,
     /// Per metric key: its spread over the runs that have it.
     pub metrics: BTreeMap<&'static str, Spread>,
+    /// Per metric key, the runs without it, by why (only the metrics some runs lack).
+    pub missing: BTreeMap<&'static str, BTreeMap<&'static str, usize>>,
     pub worst: Worst,
 }
 
@@ -306,6 +325,9 @@ pub struct Versus {
     pub ties: usize,
     /// Points left out: one of the two has no RMS after t0 there (an error, a stop before t0).
     pub left_out: usize,
+    /// Of the points compared, those where one of the two runs (or both) did not converge:
+    /// they are compared too, on their RMS, while the success rate counts them as failures.
+    pub not_converged_points: usize,
 }
 
 impl Versus {
@@ -369,6 +391,18 @@ pub fn summarise(c: &Campaign) -> Summary {
                     (*key, Spread::of(&v))
                 })
                 .collect();
+            let missing = METRICS
+                .iter()
+                .enumerate()
+                .filter_map(|(i, (key, _))| {
+                    let mut why: BTreeMap<&'static str, usize> = BTreeMap::new();
+                    for &k in rows.iter().filter(|&&k| r.metrics[k][i].is_nan()) {
+                        *why.entry(missing_reason(i, r.has_metrics[k], r.outcome[k]))
+                            .or_default() += 1;
+                    }
+                    (!why.is_empty()).then_some((*key, why))
+                })
+                .collect();
             let (rms, k, log) = r.worst[&(law, case)].clone();
             let worst = Worst {
                 index: r.index[k],
@@ -390,6 +424,7 @@ pub fn summarise(c: &Campaign) -> Summary {
                 success_rate: outcomes["converged"] as f64 / rows.len() as f64,
                 outcomes,
                 metrics,
+                missing,
                 worst,
             });
         }
@@ -397,6 +432,10 @@ pub fn summarise(c: &Campaign) -> Summary {
     let mut law_vs_law = vec![];
     for case in 0..m.cases.len() {
         let by_point = rms_by_point(c, case);
+        let unconverged: HashSet<(u64, usize)> = (0..r.index.len())
+            .filter(|&k| r.case[k] == case && r.outcome[k] != Outcome::Converged)
+            .map(|k| (r.point[k], r.law[k]))
+            .collect();
         if by_point.is_empty() {
             continue;
         }
@@ -412,14 +451,18 @@ pub fn summarise(c: &Campaign) -> Summary {
                     b_better: 0,
                     ties: 0,
                     left_out: 0,
+                    not_converged_points: 0,
                 };
-                for laws in by_point.values() {
+                for (point, laws) in &by_point {
                     let (x, y) = (laws[a], laws[b]);
                     if x.is_nan() || y.is_nan() {
                         v.left_out += 1;
                         continue;
                     }
                     v.points += 1;
+                    if unconverged.contains(&(*point, a)) || unconverged.contains(&(*point, b)) {
+                        v.not_converged_points += 1;
+                    }
                     match x.total_cmp(&y) {
                         std::cmp::Ordering::Less => v.a_better += 1,
                         std::cmp::Ordering::Greater => v.b_better += 1,
@@ -441,6 +484,22 @@ pub fn summarise(c: &Campaign) -> Summary {
     }
 }
 
+/// Why run metric `i` is missing from a row: the run has no metrics at all (it ended before
+/// t0, or in an error), or that one figure could not be computed.
+fn missing_reason(i: usize, [whole, after]: [bool; 2], outcome: Outcome) -> &'static str {
+    let has = if i == CONVERGENCE { whole } else { after };
+    match (has, i) {
+        (false, CONVERGENCE) => "no metrics (an error)",
+        (false, _) if outcome == Outcome::Error => "no metrics after t0 (an error)",
+        (false, _) => "no metrics after t0 (the run stopped before t0)",
+        (true, CONVERGENCE) => "a joint never converged",
+        (true, TASK) => {
+            "no task-space figure (the pose left the linkage's workspace, where the forward kinematics have no solution)"
+        }
+        (true, _) => "not computable",
+    }
+}
+
 fn fmt(x: f64) -> String {
     if x == 0.0 || (1e-3..1e4).contains(&x.abs()) {
         format!("{x:.4}")
@@ -459,11 +518,11 @@ pub fn render(s: &Summary) -> String {
     for g in &s.groups {
         let counts: Vec<String> = Outcome::ALL
             .iter()
-            .map(|o| format!("{} {}", o.label(), g.outcomes[o.label()]))
+            .map(|o| format!("{} {}", g.outcomes[o.label()], o.words()))
             .collect();
         let _ = writeln!(
             out,
-            "\n{} on {}: {} runs, success rate {:.1} % ({})",
+            "\n{} on {}: {} runs, success rate {:.1} % converged ({})",
             g.law,
             g.case,
             g.runs,
@@ -491,8 +550,24 @@ pub fn render(s: &Summary) -> String {
                 fmt(sp.max)
             );
         }
+        for (key, label) in METRICS {
+            if let Some(why) = g.missing.get(key) {
+                let parts: Vec<String> = why.iter().map(|(w, n)| format!("{n} {w}")).collect();
+                let _ = writeln!(
+                    out,
+                    "  {label}: {} of {} runs without it: {}",
+                    why.values().sum::<usize>(),
+                    g.runs,
+                    parts.join(", ")
+                );
+            }
+        }
         let w = &g.worst;
-        let params: Vec<String> = w.params.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let params: Vec<String> = w
+            .params
+            .iter()
+            .map(|(k, v)| format!("{k} = {}", super::spec::show(*v)))
+            .collect();
         let _ = writeln!(
             out,
             "  worst run (by RMS after t0): #{} (point {}), {}, RMS {}{}{}",
@@ -514,12 +589,12 @@ pub fn render(s: &Summary) -> String {
     if !s.law_vs_law.is_empty() {
         let _ = writeln!(
             out,
-            "\nlaw against law, per point, on RMS after t0 with both joints combined as sqrt(e1² + e2²):"
+            "\nlaw against law, per point: better = the lower RMS after t0 with both joints combined as sqrt(e1² + e2²), at the same point; every run with that figure is compared, converged or not (the success rate above counts only converged runs):"
         );
         for v in &s.law_vs_law {
             let _ = writeln!(
                 out,
-                "  {}: {} better than {} in {:.0} % of {} points, {} better in {:.0} %{}{}",
+                "  {}: {} better than {} in {:.0} % of {} points, {} better in {:.0} %{}{}{}",
                 v.case,
                 v.a,
                 v.b,
@@ -529,6 +604,14 @@ pub fn render(s: &Summary) -> String {
                 v.b_share() * 100.0,
                 if v.ties > 0 {
                     format!(", {} ties", v.ties)
+                } else {
+                    String::new()
+                },
+                if v.not_converged_points > 0 {
+                    format!(
+                        "; at {} of these points one of the two did not converge",
+                        v.not_converged_points
+                    )
                 } else {
                     String::new()
                 },
@@ -822,6 +905,48 @@ mod tests {
         );
         assert!(text.contains(&line), "{text}");
         assert!(text.contains("sqrt(e1² + e2²)"));
+        // What "better" compares, and how the runs that did not converge count in it.
+        assert!(
+            text.contains("better = the lower RMS after t0")
+                && text.contains(
+                    "converged or not (the success rate above counts only converged runs)"
+                ),
+            "{text}"
+        );
+        let unconverged_compared = (0..12)
+            .filter(|&p| {
+                let smc = runs
+                    .iter()
+                    .find(|r| r.point == p && r.law == "SMC")
+                    .unwrap();
+                smc.outcome == "not_converged" && smc.rms.is_some()
+            })
+            .count();
+        assert_eq!(v.not_converged_points, unconverged_compared);
+        assert!(
+            text.contains(&format!(
+                "; at {unconverged_compared} of these points one of the two did not converge"
+            )),
+            "{text}"
+        );
+        // The same words for the outcomes as the progress line, and why figures are missing.
+        assert!(
+            text.contains("SMC on case3: 12 runs, success rate 58.3 % converged (7 converged, 4 not converged, 0 safety stop, 1 failed (a process, log or configuration error))"),
+            "{text}"
+        );
+        let smc = s.groups.iter().find(|g| g.law == "SMC").unwrap();
+        assert_eq!(
+            smc.missing["rms_after_t0_rad"],
+            BTreeMap::from([("no metrics after t0 (an error)", 1)])
+        );
+        assert_eq!(
+            smc.missing["convergence_s"],
+            BTreeMap::from([("a joint never converged", 4), ("no metrics (an error)", 1)])
+        );
+        assert!(
+            text.contains("  convergence, slower joint, whole run [s]: 5 of 12 runs without it: 4 a joint never converged, 1 no metrics (an error)"),
+            "{text}"
+        );
         // The plots, into DIR/report/ by default.
         assert_eq!(report(dir.path(), None, false).unwrap(), 0);
         let plots = dir.path().join("report");

@@ -198,7 +198,7 @@ fn grid_label(values: &[f64], x: f64) -> String {
     if (x - i).abs() > 1e-6 || i < 0.0 || i as usize >= values.len() {
         return String::new();
     }
-    format!("{}", values[i as usize])
+    super::spec::show(values[i as usize])
 }
 
 /// Maps side by side, one per (title, layer), coloured by `color` of the value over

@@ -32,6 +32,36 @@ impl RunOutcome {
     }
 }
 
+impl RunOutcome {
+    pub const ALL: [RunOutcome; 4] = [
+        RunOutcome::Converged,
+        RunOutcome::NotConverged,
+        RunOutcome::SafetyStop,
+        RunOutcome::Error,
+    ];
+
+    /// Its words for people: the progress line, the summary and the report use these.
+    pub fn words(self) -> &'static str {
+        match self {
+            RunOutcome::Converged => "converged",
+            RunOutcome::NotConverged => "not converged",
+            RunOutcome::SafetyStop => "safety stop",
+            RunOutcome::Error => "failed (a process, log or configuration error)",
+        }
+    }
+}
+
+/// Counts of the outcomes in [`RunOutcome::ALL`]'s order, as people read them:
+/// `7 converged, 2 not converged, 0 safety stop, 1 failed (...)`.
+pub fn tally(counts: [u64; 4]) -> String {
+    RunOutcome::ALL
+        .iter()
+        .zip(counts)
+        .map(|(o, n)| format!("{n} {}", o.words()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// One run's result. The keys are a schema: `hil campaign report` reads them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
@@ -51,6 +81,10 @@ pub struct Row {
     /// The run's kept log, relative to the campaign directory.
     pub log: Option<String>,
     pub wall_s: f64,
+    /// [`super::spec::config_hash`] of the run's resolved configuration (none: the point
+    /// made no valid run).
+    #[serde(default)]
+    pub config_hash: Option<String>,
 }
 
 impl Row {
@@ -302,6 +336,10 @@ pub fn merge(
     out_csv: &Path,
     layout: &CsvLayout,
 ) -> Result<()> {
+    let max = super::spec::MAX_RUNS;
+    if total > max {
+        bail!("a campaign of {total} runs is above the limit of {max}");
+    }
     let mut at: Vec<Option<(usize, u64)>> = vec![None; total as usize];
     for (f, path) in files.iter().enumerate() {
         scan_rows(path, |row, offset| {
@@ -369,6 +407,7 @@ mod tests {
             metrics_after_t0: None,
             log: None,
             wall_s: 0.5,
+            config_hash: Some("fnv1a64:0123456789abcdef".into()),
         }
     }
 

@@ -39,8 +39,68 @@ pub(crate) fn quoted(p: &Path) -> String {
     format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
 }
 
-/// A script's first lines: its job name, where its output goes, and the options asked for.
-pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> String {
+/// A word of an `#SBATCH` line (a job name, a partition, a time limit): sbatch reads those
+/// lines itself, so only characters that need no quoting in any version are let through.
+fn check_word(key: &str, value: &str, also: &[char]) -> Result<()> {
+    let fine = |c: char| c.is_ascii_alphanumeric() || also.contains(&c);
+    if value.is_empty() || !value.chars().all(fine) {
+        let allowed: String = also.iter().map(|c| format!(" '{c}'")).collect();
+        bail!(
+            "{key} {value:?} cannot go into an #SBATCH line: use letters, digits and{allowed} only"
+        );
+    }
+    Ok(())
+}
+
+/// A path of an `#SBATCH` line: no quoting works for it in every Slurm version, so a space, a
+/// quote, a backslash, a control character (a newline would start a shell line) or `%` (a
+/// Slurm file-name pattern) is refused.
+pub(crate) fn check_sbatch_path(key: &str, path: &Path) -> Result<()> {
+    let text = path.to_str().ok_or_else(|| {
+        anyhow!(
+            "{key} {} is not UTF-8: it cannot go into an #SBATCH line",
+            path.display()
+        )
+    })?;
+    if let Some(c) = text
+        .chars()
+        .find(|&c| c.is_whitespace() || c.is_control() || matches!(c, '"' | '\'' | '\\' | '%'))
+    {
+        bail!(
+            "{key} {text:?} cannot go into an #SBATCH line: it holds {c:?} (no space, quote, backslash, control character or '%'); choose a directory without it"
+        );
+    }
+    Ok(())
+}
+
+impl SlurmOptions {
+    /// The partition and time limit, refused unless they fit an `#SBATCH` line as they are.
+    pub fn check(&self) -> Result<()> {
+        if let Some(p) = &self.partition {
+            check_word("--partition", p, &['-', '_', '.', ','])?;
+        }
+        if let Some(t) = &self.time {
+            check_word("--time", t, &[':', '-'])?;
+        }
+        Ok(())
+    }
+}
+
+/// A script's first lines: its job name, where its output goes, and the options asked for,
+/// each checked to fit an `#SBATCH` line unquoted.
+pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<String> {
+    check_word("the job name", job, &['-', '_', '.'])?;
+    // The file name may hold Slurm's patterns (`%a`: the task); the directory may not.
+    let (Some(parent), Some(name)) = (output.parent(), output.file_name()) else {
+        bail!("the output path {} names no file", output.display());
+    };
+    check_sbatch_path("the output directory", parent)?;
+    check_word(
+        "the output file",
+        &name.to_string_lossy(),
+        &['-', '_', '.', '%'],
+    )?;
+    opts.check()?;
     let mut s = format!(
         "#!/bin/sh\n#SBATCH --job-name={job}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
         output.display(),
@@ -52,7 +112,7 @@ pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> St
     if let Some(t) = &opts.time {
         s += &format!("#SBATCH --time={t}\n");
     }
-    s
+    Ok(s)
 }
 
 /// The sbatch scripts that run campaign `name` of `file` into `dir` as `tasks` shards.
@@ -63,26 +123,32 @@ pub fn scripts(
     name: &str,
     tasks: u64,
     opts: &SlurmOptions,
-) -> Scripts {
+) -> Result<Scripts> {
     let logs = dir.join("slurm");
     let header = |job: &str, output: &str| sbatch_header(job, &logs.join(output), opts);
     let (hil, file, dir) = (quoted(hil), quoted(file), quoted(dir));
     let array = format!(
         "{}#SBATCH --array=0-{}\n# Shard K of N: the runs i with i % N == K, K from SLURM_ARRAY_TASK_ID.\n\
          exec {hil} campaign run {file} --out {dir} --shard {tasks} --jobs \"${{SLURM_CPUS_PER_TASK:-1}}\" --no-progress\n",
-        header(&format!("hil-{name}"), "task-%a.out"),
+        header(&format!("hil-{name}"), "task-%a.out")?,
         tasks - 1
     );
     let collect = format!(
         "{}# Runs once every array task succeeded (--dependency=afterok).\nset -e\n\
          {hil} campaign collect {dir}\n{hil} campaign report {dir}\n",
-        header(&format!("hil-{name}-collect"), "collect.out")
+        header(&format!("hil-{name}-collect"), "collect.out")?
     );
-    Scripts { array, collect }
+    Ok(Scripts { array, collect })
 }
 
 /// Submit campaign `c` of `file` into `dir`; its exit status.
-pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Result<i32> {
+pub fn submit(
+    c: &Campaign,
+    file: &Path,
+    dir: &Path,
+    opts: &SlurmOptions,
+    force: bool,
+) -> Result<i32> {
     let total = c.total();
     let tasks = match opts.array_size {
         Some(0) => bail!("--array-size must be at least 1, got 0"),
@@ -91,6 +157,16 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
     };
     if opts.cpus_per_task == 0 {
         bail!("--cpus-per-task must be at least 1, got 0");
+    }
+    // Everything that goes into an #SBATCH line is checked before anything is written.
+    opts.check()?;
+    check_word("campaign name", &c.name, &['-', '_', '.'])?;
+    let planned = std::path::absolute(dir)
+        .with_context(|| format!("cannot resolve {}", dir.display()))?
+        .join("slurm");
+    check_sbatch_path("--out", &planned)?;
+    if force {
+        crate::campaign::exec::start_over(dir)?;
     }
     std::fs::create_dir_all(dir.join("slurm"))
         .with_context(|| format!("cannot create {}", dir.display()))?;
@@ -103,8 +179,8 @@ pub fn submit(c: &Campaign, file: &Path, dir: &Path, opts: &SlurmOptions) -> Res
     let hil = std::env::current_exe().context("cannot find the hil executable")?;
     // The manifest is written before any task starts: a directory of another campaign is
     // refused here, not in every task.
-    claim_dir(c, &dir)?;
-    let s = scripts(&hil, &file, &dir, &c.name, tasks, opts);
+    claim_dir(c, &dir, false)?;
+    let s = scripts(&hil, &file, &dir, &c.name, tasks, opts)?;
     let (array_path, collect_path) = (
         dir.join("slurm/array.sbatch"),
         dir.join("slurm/collect.sbatch"),
@@ -278,7 +354,8 @@ mod tests {
             "x",
             4,
             &opts,
-        );
+        )
+        .unwrap();
         assert!(s.array.contains("#SBATCH --array=0-3\n"));
         assert!(s.array.contains("#SBATCH --partition=batch\n"));
         assert!(s.array.contains("#SBATCH --time=10:00\n"));
@@ -286,5 +363,45 @@ mod tests {
         assert!(s.array.contains(r"'/c/it'\''s.toml'"), "{}", s.array);
         assert!(s.collect.contains("campaign collect '/out/x'\n"));
         assert!(!s.collect.contains("--array"));
+    }
+
+    #[test]
+    fn what_goes_into_an_sbatch_line_is_refused_unless_it_needs_no_quoting() {
+        let opts = |partition: &str, time: &str| SlurmOptions {
+            partition: Some(partition.into()),
+            array_size: None,
+            time: Some(time.into()),
+            cpus_per_task: 1,
+            no_submit: true,
+            wait: false,
+        };
+        let good = opts("batch,gpu", "1-02:00:00");
+        let out = Path::new("/out/x/slurm/task-%a.out");
+        assert!(sbatch_header("hil-x_1.2", out, &good).is_ok());
+        let err = |job: &str, out: &str, o: &SlurmOptions| {
+            sbatch_header(job, Path::new(out), o)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("hil-x\n#SBATCH --wrap=id", "/out/x/a.out", &good);
+        assert!(
+            e.starts_with(
+                "the job name \"hil-x\\n#SBATCH --wrap=id\" cannot go into an #SBATCH line"
+            ),
+            "{e}"
+        );
+        let e = err("hil-x", "/out/my runs/slurm/task-%a.out", &good);
+        assert!(
+            e.contains("\"/out/my runs/slurm\"") && e.contains("' '"),
+            "{e}"
+        );
+        let e = err("hil-x", "/out/x\n#SBATCH --wrap=id/a.out", &good);
+        assert!(e.contains("'\\n'"), "{e}");
+        let e = err("hil-x", "/out/50%/a.out", &good);
+        assert!(e.contains("'%'"), "{e}");
+        let e = err("hil-x", "/out/x/a.out", &opts("batch --x", "10"));
+        assert!(e.starts_with("--partition \"batch --x\""), "{e}");
+        let e = err("hil-x", "/out/x/a.out", &opts("batch", "10; rm"));
+        assert!(e.starts_with("--time \"10; rm\""), "{e}");
     }
 }

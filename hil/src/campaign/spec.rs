@@ -18,6 +18,11 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
+/// The most runs a campaign may have. Its bookkeeping holds a few bytes per run in memory
+/// (the runs still to do, the offsets of the rows when shards are merged): at this cap, about
+/// 250 MB; a count beyond it in a file is refused before anything is sized by it.
+pub const MAX_RUNS: u64 = 10_000_000;
+
 /// Which runs keep their MCAP log (under `DIR/logs/`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -271,6 +276,108 @@ fn name_hash(name: &str) -> u64 {
     })
 }
 
+/// A value for people: rounded to 12 significant digits, so that a grid step computed as
+/// 0.765 + 2.295 · 4/6 shows as 2.6775, not 2.6774999999999998 (the run uses the exact value).
+pub fn show(x: f64) -> String {
+    if !x.is_finite() || x == 0.0 {
+        return format!("{x}");
+    }
+    let rounded: f64 = format!("{x:.11e}").parse().unwrap_or(x);
+    format!("{rounded}")
+}
+
+/// An axis value for people: a float as [`show`] gives it, anything else as JSON.
+pub fn show_value(v: &Value) -> String {
+    match v {
+        Value::Number(n) if n.is_f64() => n.as_f64().map_or_else(|| n.to_string(), show),
+        other => other.to_string(),
+    }
+}
+
+/// A run's configurations as canonical JSON (object keys sorted at every level, numbers as
+/// serde_json writes them: the shortest form that reads back to the same value).
+fn canonical(v: &Value, out: &mut String) {
+    match v {
+        Value::Object(map) => {
+            let mut keys: Vec<&String> = map.keys().collect();
+            keys.sort();
+            out.push('{');
+            for (i, k) in keys.into_iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                out.push_str(&Value::from(k.as_str()).to_string());
+                out.push(':');
+                canonical(&map[k], out);
+            }
+            out.push('}');
+        }
+        Value::Array(items) => {
+            out.push('[');
+            for (i, x) in items.iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                canonical(x, out);
+            }
+            out.push(']');
+        }
+        other => out.push_str(&other.to_string()),
+    }
+}
+
+/// The hash of a run's full configuration, controller and plant, as resolved after the axes:
+/// FNV-1a (64 bits) of its canonical JSON. Two rows with the same hash ran the same settings.
+pub fn config_hash(controller: &ControllerConfig, plant: &EmulatorConfig) -> String {
+    let tree = serde_json::json!({ "controller": controller, "plant": plant });
+    let mut text = String::new();
+    canonical(&tree, &mut text);
+    format!("fnv1a64:{:016x}", name_hash(&text))
+}
+
+/// What differs between two configuration trees, as `dotted.name old -> new` (at most `limit`
+/// entries; a key only on one side shows as `(none)` on the other).
+pub fn differences(old: &Value, new: &Value, limit: usize) -> Vec<String> {
+    fn walk(old: Option<&Value>, new: Option<&Value>, at: &str, out: &mut Vec<String>) {
+        let join = |k: &str| {
+            if at.is_empty() {
+                k.to_owned()
+            } else {
+                format!("{at}.{k}")
+            }
+        };
+        match (old, new) {
+            (Some(Value::Object(a)), Some(Value::Object(b))) => {
+                let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    walk(a.get(k), b.get(k), &join(k), out);
+                }
+            }
+            (Some(Value::Array(a)), Some(Value::Array(b))) if a.len() == b.len() => {
+                for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                    walk(Some(x), Some(y), &join(&i.to_string()), out);
+                }
+            }
+            (a, b) if a != b => {
+                let show = |v: Option<&Value>| v.map_or("(none)".to_owned(), Value::to_string);
+                out.push(format!("{at} {} -> {}", show(a), show(b)));
+            }
+            _ => {}
+        }
+    }
+    let mut out = vec![];
+    walk(Some(old), Some(new), "", &mut out);
+    out.dedup();
+    let more = out.len().saturating_sub(limit);
+    out.truncate(limit);
+    if more > 0 {
+        out.push(format!("and {more} more"));
+    }
+    out
+}
+
 /// SplitMix64's finaliser: neighbouring seeds give unrelated streams.
 fn mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -412,6 +519,44 @@ fn apply(
     Ok((cc, p))
 }
 
+/// Refuse a campaign of more than [`MAX_RUNS`] runs (or one whose count overflows) before any
+/// axis is expanded, naming the factors: everything after is sized from these counts.
+fn check_size(axes: &[AxisFile], cases: usize, laws: usize, per_point: usize) -> Result<()> {
+    let mut counts: Vec<u64> = vec![];
+    let mut factors: Vec<String> = vec![];
+    let mut samples = None;
+    for a in axes {
+        let (n, key) = match (&a.values, a.steps, a.samples) {
+            (Some(v), _, _) => (v.len() as u64, "values"),
+            (None, Some(n), _) => (n, "steps"),
+            (None, None, Some(n)) if a.draw.is_some() => {
+                // The random axes share their samples: they count once.
+                if samples.replace(n).is_some() {
+                    continue;
+                }
+                (n, "samples")
+            }
+            _ => continue,
+        };
+        counts.push(n);
+        factors.push(format!("{key} = {n} of axis '{}'", a.name));
+    }
+    counts.push(per_point as u64);
+    factors.push(format!("{cases} case(s) x {laws} law(s)"));
+    let total = counts.iter().try_fold(1u64, |t, &n| t.checked_mul(n));
+    match total {
+        Some(t) if t <= MAX_RUNS => Ok(()),
+        Some(t) => bail!(
+            "the campaign has {t} runs ({}), above the limit of {MAX_RUNS}",
+            factors.join(" x ")
+        ),
+        None => bail!(
+            "the campaign has more than 2^64 runs ({}), above the limit of {MAX_RUNS}",
+            factors.join(" x ")
+        ),
+    }
+}
+
 /// Read and resolve a campaign file; every error is one line (bad input).
 pub fn load(path: &Path) -> Result<Campaign> {
     let text = std::fs::read_to_string(path)
@@ -477,6 +622,7 @@ pub fn load(path: &Path) -> Result<Campaign> {
         base.sort_by_key(|r| wanted.iter().position(|c| *c == r.case));
         cases = wanted.clone();
     }
+    check_size(&file.axes, cases.len(), laws.len(), base.len())?;
     let mut axes: Vec<Axis> = vec![];
     for a in file.axes {
         let axis = a.resolve()?;
@@ -511,13 +657,14 @@ pub fn load(path: &Path) -> Result<Campaign> {
             }
         }
     }
-    let grid_sizes = axes
+    let grid_sizes: Vec<u64> = axes
         .iter()
         .map(|a| match &a.kind {
             AxisKind::Grid { values } => values.len() as u64,
             AxisKind::Random { .. } => 1,
         })
         .collect();
+    let samples_n = samples.as_ref().map_or(1, |s| s.0);
     let campaign = Campaign {
         name,
         text,
@@ -528,7 +675,7 @@ pub fn load(path: &Path) -> Result<Campaign> {
         cases,
         base,
         grid_sizes,
-        samples: samples.map_or(1, |s| s.0),
+        samples: samples_n,
     };
     // Every axis must name a value of every run, and each of a grid's values must fit it
     // (the first point, with one grid value changed at a time).
@@ -629,7 +776,19 @@ impl Campaign {
             "total_runs": self.total(),
             "t0_s": self.t0_s,
             "keep_logs": self.keep_logs,
+            "base": self.base_record(),
         })
+    }
+
+    /// The base configuration of every case and law, as resolved before the axes: what a
+    /// changed scenario file, device map or plant profile shows up in.
+    pub fn base_record(&self) -> Value {
+        Value::Array(
+            self.base
+                .iter()
+                .map(|p| serde_json::json!({ "case": p.case, "law": p.law.label(), "config": tree_of(p) }))
+                .collect(),
+        )
     }
 }
 
@@ -728,5 +887,75 @@ samples = 4
             plant.disturbances[0].disturbance,
             plant_emulator::disturbance::Disturbance::Impulse { volts, .. } if volts == 0.5
         ));
+    }
+
+    #[test]
+    fn values_show_at_twelve_significant_digits_and_runs_keep_the_exact_value() {
+        // The 6th of 7 steps from 0.765 to 3.06: 0.765 + 5 × 0.3825 = 2.6775 in decimals.
+        let x = 0.765 + (3.06 - 0.765) * 5.0 / 6.0;
+        assert_ne!(format!("{x}"), "2.6775", "the float is not 2.6775 exactly");
+        assert_eq!(show(x), "2.6775");
+        assert_eq!(show(1.0 / 3.0), "0.333333333333");
+        assert_eq!(show_value(&Value::from(x)), "2.6775");
+        assert_eq!(show_value(&Value::from(3)), "3");
+        let c = campaign(
+            "scenario = \"case3\"\nlaws = [\"smc\"]\n[[axes]]\nname = \"plant.axis1.km\"\nfrom = 0.765\nto = 3.06\nsteps = 7\n",
+        )
+        .unwrap();
+        assert_eq!(
+            c.params(5)[0].1.as_f64(),
+            Some(x),
+            "the run uses the value computed"
+        );
+    }
+
+    #[test]
+    fn counts_beyond_the_limit_name_their_key_and_value() {
+        let err = |t: &str| campaign(t).unwrap_err().to_string();
+        let e = err("scenario = \"case3\"\nlaws = [\"smc\"]\n[[axes]]\nname = \"plant.axis1.km\"\nfrom = 1.0\nto = 2.0\nsteps = 10000001\n");
+        assert_eq!(
+            e,
+            "the campaign has 10000001 runs (steps = 10000001 of axis 'plant.axis1.km' x 1 case(s) x 1 law(s)), above the limit of 10000000"
+        );
+        // Exactly at the limit is fine: 10^7 draws of one case and law (not resolved here:
+        // the count alone is checked).
+        assert!(check_size(&[], 1, 1, MAX_RUNS as usize).is_ok());
+        assert!(check_size(&[], 1, 1, MAX_RUNS as usize + 1).is_err());
+    }
+
+    #[test]
+    fn the_configuration_hash_is_fnv1a_of_canonical_json_and_follows_every_setting() {
+        // FNV-1a's published 64-bit test vector.
+        assert_eq!(name_hash("a"), 0xaf63_dc4c_8601_ec8c);
+        let mut text = String::new();
+        canonical(
+            &serde_json::json!({"b": [1, {"d": 2.5, "c": null}], "a": "x"}),
+            &mut text,
+        );
+        assert_eq!(text, r#"{"a":"x","b":[1,{"c":null,"d":2.5}]}"#);
+        let c = campaign("scenario = \"case3\"\nlaws = [\"smc\"]\n").unwrap();
+        let (cc, plant) = c.run(0).plan.unwrap();
+        let h = config_hash(&cc, &plant);
+        assert!(h.starts_with("fnv1a64:") && h.len() == 8 + 16, "{h}");
+        assert_eq!(config_hash(&cc.clone(), &plant.clone()), h);
+        let mut other = plant.clone();
+        other.axis1.tm = Some(0.03);
+        assert_ne!(config_hash(&cc, &other), h);
+    }
+
+    #[test]
+    fn differences_name_the_dotted_setting_and_both_values() {
+        let a = serde_json::json!({"plant": {"axis1": {"tm": 0.0254, "km": 1.5}}, "period_ms": 1.0, "l": [1, 2]});
+        let b = serde_json::json!({"plant": {"axis1": {"tm": 0.03, "km": 1.5}}, "period_ms": 1.0, "l": [1, 3], "new": true});
+        assert_eq!(
+            differences(&a, &b, 5),
+            vec![
+                "l.1 2 -> 3",
+                "new (none) -> true",
+                "plant.axis1.tm 0.0254 -> 0.03"
+            ]
+        );
+        assert_eq!(differences(&a, &b, 1), vec!["l.1 2 -> 3", "and 2 more"]);
+        assert!(differences(&a, &a, 5).is_empty());
     }
 }

@@ -65,6 +65,9 @@ struct SubmitArgs {
     /// Wait until the collector has ended; fail unless it completed.
     #[arg(long)]
     wait: bool,
+    /// Start over: remove the rows, logs and report of the campaign directory first.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(clap::Args)]
@@ -91,6 +94,10 @@ struct RunArgs {
     /// No progress bar or progress lines.
     #[arg(long)]
     no_progress: bool,
+    /// Start over: remove the rows, logs and report of the campaign directory first (for a
+    /// campaign whose file, scenario or way of running changed since they were written).
+    #[arg(long)]
+    force: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
@@ -137,13 +144,17 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
     let file = args.file.expect("clap requires the file");
     let c = spec::load(&file)?;
     let shard = args.shard.as_deref().map(parse_shard).transpose()?;
-    if args.dry_run {
-        dry_run(&c, shard);
-        return Ok(0);
-    }
+    let default_dir = args.out.is_none();
     let dir = args
         .out
         .unwrap_or_else(|| Path::new("campaigns").join(safe_name(&c.name)));
+    if args.dry_run {
+        dry_run(&c, shard, &dir, default_dir);
+        return Ok(0);
+    }
+    if args.force {
+        exec::start_over(&dir)?;
+    }
     let jobs = args.jobs.map_or_else(
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |j| j as usize,
@@ -178,6 +189,7 @@ fn submit(args: SubmitArgs) -> Result<i32> {
             no_submit: args.no_submit,
             wait: args.wait,
         },
+        args.force,
     )
 }
 
@@ -194,11 +206,28 @@ fn safe_name(name: &str) -> String {
         .collect()
 }
 
-fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>) {
+fn dry_run(c: &spec::Campaign, shard: Option<(u64, u64)>, dir: &Path, default_dir: bool) {
+    println!(
+        "campaign {}: rows into {}{}",
+        c.name,
+        dir.display(),
+        if default_dir {
+            " (campaigns/<name> under the current directory, not beside the campaign file; --out DIR elsewhere)"
+        } else {
+            ""
+        }
+    );
+    for a in c.axes.iter().filter(|a| !a.also.is_empty()) {
+        println!("axis {} also sets {}", a.name, a.also.join(", "));
+    }
     let mut n = 0u64;
     for index in (0..c.total()).filter(|i| shard.is_none_or(|(k, m)| i % m == k)) {
         let r = c.run(index);
-        let params: Vec<String> = r.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        let params: Vec<String> = r
+            .params
+            .iter()
+            .map(|(k, v)| format!("{k}={}", spec::show_value(v)))
+            .collect();
         let bad = r
             .plan
             .err()
@@ -237,6 +266,13 @@ fn collect(dir: &Path) -> Result<i32> {
     let total = manifest["total_runs"]
         .as_u64()
         .ok_or_else(|| anyhow!("{} has no total_runs", manifest_path.display()))?;
+    if total > spec::MAX_RUNS {
+        bail!(
+            "{}: total_runs = {total} is above the limit of {} runs a campaign may have",
+            manifest_path.display(),
+            spec::MAX_RUNS
+        );
+    }
     let params: Vec<String> = manifest["axes"]
         .as_array()
         .map(|a| {
@@ -254,6 +290,24 @@ fn collect(dir: &Path) -> Result<i32> {
         })
         .collect();
     files.sort();
+    // Every shard ran the configuration the manifest records, the same way.
+    for f in &files {
+        let record_path = f.with_extension("json");
+        let record: serde_json::Value = std::fs::read_to_string(&record_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .ok_or_else(|| {
+                anyhow!(
+                    "cannot collect {}: {} has no record of how its runs ran ({} is missing or unreadable); run that shard again with this hil",
+                    dir.display(),
+                    f.display(),
+                    record_path.display()
+                )
+            })?;
+        if let Some(why) = exec::mismatch(&record, &manifest) {
+            bail!("cannot collect {}: {}: {why}", dir.display(), f.display());
+        }
+    }
     let shards = files.len();
     let whole = exec::rows_file(dir, None);
     if whole.exists() {
@@ -267,6 +321,11 @@ fn collect(dir: &Path) -> Result<i32> {
         &exec::csv_layout_of(params),
     )
     .map_err(|e| Failed(e.context(format!("cannot collect {}", dir.display()))))?;
+    if manifest["keep_logs"] == "worst" {
+        for note in exec::rerank_worst(dir, &whole)? {
+            eprintln!("hil campaign collect: {note}");
+        }
+    }
     eprintln!(
         "hil campaign collect: {total} rows from {shards} shard file(s) into {} and rows.csv",
         whole.display()

@@ -67,6 +67,21 @@ pub fn run(args: Args) -> Result<i32> {
             .work_dir
             .clone()
             .unwrap_or_else(|| args.file.with_file_name(format!("{}-tune", tuning.name)));
+        let options = crate::campaign::slurm::SlurmOptions {
+            partition: args.partition.clone(),
+            array_size: None,
+            time: args.time.clone(),
+            cpus_per_task: 1,
+            no_submit: false,
+            wait: true,
+        };
+        // What goes into the #SBATCH lines, refused before anything is written.
+        options.check()?;
+        crate::campaign::slurm::check_sbatch_path(
+            "--work-dir",
+            &std::path::absolute(&dir)
+                .with_context(|| format!("cannot resolve {}", dir.display()))?,
+        )?;
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
         cluster = OnSlurm {
@@ -75,14 +90,7 @@ pub fn run(args: Args) -> Result<i32> {
                 .with_context(|| format!("cannot resolve {}", dir.display()))?,
             hil: std::env::current_exe().context("cannot find the hil executable")?,
             array_size: args.array_size,
-            options: crate::campaign::slurm::SlurmOptions {
-                partition: args.partition.clone(),
-                array_size: None,
-                time: args.time.clone(),
-                cpus_per_task: 1,
-                no_submit: false,
-                wait: true,
-            },
+            options,
             evaluations: AtomicUsize::new(0),
         };
         &cluster
@@ -234,7 +242,7 @@ impl OnSlurm {
             .array_size
             .unwrap_or(plans.len() as u64)
             .clamp(1, plans.len() as u64);
-        let mut script = sbatch_header("hil-tune", &dir.join("slurm/task-%a.out"), &self.options);
+        let mut script = sbatch_header("hil-tune", &dir.join("slurm/task-%a.out"), &self.options)?;
         script += &format!("#SBATCH --array=0-{}\n", tasks - 1);
         script += &format!(
             "exec {} tune-worker {} --shard {tasks} --t0 {t0}\n",
