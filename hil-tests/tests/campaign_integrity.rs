@@ -362,6 +362,7 @@ values = [0.9, 1.53, 2.6]
             .unwrap();
         want[slot] += 1;
     }
+    assert!(want[0] > 0 && want[1] > 0, "both outcomes: {want:?}");
     assert_eq!(counts_in(progress), want, "{progress}");
     assert_eq!(counts_in(&summary), want, "{summary}");
 }

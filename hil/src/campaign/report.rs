@@ -573,7 +573,7 @@ pub fn render(s: &Summary) -> String {
             "  worst run (by RMS after t0): #{} (point {}), {}, RMS {}{}{}",
             w.index,
             w.point,
-            w.outcome.label(),
+            w.outcome.words(),
             w.rms_after_t0_rad.map_or("none".into(), fmt),
             if params.is_empty() {
                 String::new()
