@@ -68,7 +68,7 @@ list_tests() {
     python3 -c '
 import json, os, random, sys
 # The live view and tuning run in-process whatever the bus: nothing of SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune"}
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)

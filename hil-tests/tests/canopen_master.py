@@ -148,6 +148,16 @@ network.sync.transmit()
 time.sleep(0.3)
 check(all(q.empty() for q in tpdos), "no TPDO before NMT start")
 
+# Pre-operational heartbeats so far: from the write of 0x1017 until the first SYNC the
+# lock-step emulator keeps its nodes alive on the wall clock (plant time stands still), so how
+# many come depends on how fast this machine ran the SDO transfers above: none, one or more,
+# every one of them the pre-operational state 0x7F (CiA 301: a producer reports its state in
+# every state it is in).
+pre_states = []
+while not heartbeats[ENCODERS[0]].empty():
+    pre_states.append(heartbeats[ENCODERS[0]].get())
+check(all(s == b"\x7f" for s in pre_states), f"pre-operational heartbeats {pre_states}")
+
 network.nmt.state = "OPERATIONAL"
 counts = round(1.0 / FULL_SCALE_V * FULL_SCALE_COUNTS)
 volts = counts * FULL_SCALE_V / FULL_SCALE_COUNTS
@@ -174,7 +184,7 @@ for k, (p1, p2) in enumerate(positions, start=1):
 check(worst <= 1.0, f"positions {worst:.2f} counts from the model")
 rate = (positions[-1][0] - positions[-11][0]) / (10 * PERIOD_S)
 
-# Heartbeats while operational: 0x05, from the encoders' 100 ms producer time.
+# Heartbeats since NMT start: 0x05 only, from the encoders' 100 ms producer time in plant time.
 states = []
 while not heartbeats[ENCODERS[0]].empty():
     states.append(heartbeats[ENCODERS[0]].get())
