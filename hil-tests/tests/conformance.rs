@@ -70,3 +70,77 @@ fn each_wrong_behaviour_fails_its_rule() {
         }
     }
 }
+
+/// Ctrl-C while a rule drives the DAQ at ±0.5 V: `hil conformance` stops at once (exit 130,
+/// one line) and leaves the DAQ at 0 V, disabled and e-stopped, as the emulator's own log
+/// shows; a process without a handler would die leaving that to the DAQ's watchdog.
+#[test]
+fn sigint_mid_rule_leaves_the_daq_at_0_v_disabled_and_e_stopped() {
+    use bus::log::{read_log, EventRecord, EVENTS_TOPIC};
+    use bus::{BusEvent, BusSpec};
+    let bus = test_bus("conf-sigint");
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("plant.mcap");
+    let mut plant = Command::new(binary("hil"))
+        .args(["plant-emulator", "--bus", &bus, "--mode", "realtime"])
+        .args(["--log", log.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn_owned()
+        .unwrap();
+    let mut watch = BusSpec::parse(&bus)
+        .unwrap()
+        .open(&[protocol::id::COMMAND])
+        .unwrap();
+    let bound = if on_socketcan() { "20000" } else { "1000" };
+    let conformance = Command::new(binary("hil"))
+        .args(["conformance", "--bus", &bus, "--latency-bound-us", bound])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn_owned()
+        .unwrap();
+    // The first command of a nonzero voltage: a ±0.5 V rule is driving.
+    let start = std::time::Instant::now();
+    loop {
+        assert!(
+            start.elapsed().as_secs() < 60,
+            "no driving command within 60 s"
+        );
+        if let Some(BusEvent::Frame(f)) = watch
+            .recv(Some(std::time::Duration::from_millis(100)))
+            .unwrap()
+        {
+            if let Ok(protocol::Message::Command(c)) = protocol::decode(&f.frame).map(|d| d.message)
+            {
+                if c.millivolts != [0, 0] {
+                    break;
+                }
+            }
+        }
+    }
+    conformance.signal(libc::SIGINT);
+    let out = conformance.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped by signal"), "{stderr}");
+    plant.terminate().unwrap();
+    let events: Vec<EventRecord> = read_log(&log)
+        .unwrap()
+        .decode::<EventRecord>(EVENTS_TOPIC)
+        .unwrap()
+        .into_iter()
+        .map(|(_, e)| e)
+        .collect();
+    let last_enable = events
+        .iter()
+        .rposition(|e| e.kind == "enabled")
+        .expect("the rules enabled the DAQ");
+    let after = &events[last_enable + 1..];
+    assert!(
+        after.iter().any(|e| e.kind == "disabled")
+            && after
+                .iter()
+                .any(|e| e.kind == "estop_latched" && e.detail.contains("Shutdown")),
+        "the DAQ's events after the last enable: {after:?}"
+    );
+}

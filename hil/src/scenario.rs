@@ -52,6 +52,8 @@ pub struct ScenarioFile {
     pub max_voltage: Option<f64>,
     /// The controller's supervisor limits ([safety] table).
     pub safety: Option<controller::config::SafetyConfig>,
+    /// What a live gain change may do ([live] table: max_step_factor, [live.bounds]).
+    pub live: Option<controller::gain_change::LiveLimits>,
     pub cases: Vec<CaseFile>,
     /// Plant emulator settings (profile, [plant.axis1], [plant.faults], ...).
     #[serde(default)]
@@ -243,6 +245,7 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
         estimator: None,
         max_voltage: None,
         safety: None,
+        live: None,
         cases: b.cases.iter().map(case).collect(),
         plant: EmulatorConfig::default(),
         model: None,
@@ -467,6 +470,9 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
             }
             if let Some(s) = file.safety {
                 cc.safety = s;
+            }
+            if let Some(l) = &file.live {
+                cc.live = l.clone();
             }
             cc.model = file.model;
             if let Some(e) = &c.excitation {
