@@ -64,8 +64,22 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
 pub fn note_recovery(path: &Path, log: &LogSummary) {
     if !log.complete {
         eprintln!(
-            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of log time, up to the last whole chunk",
+            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of wall-clock log time, up to the last whole chunk",
             path.display(),
+            log.message_count,
+            log.span_s()
+        );
+    }
+}
+
+/// [`note_recovery`] for a controller log, in the run time its recovered cycles cover (a
+/// lock-step run's wall-clock span is far shorter than the run time it logged).
+pub fn note_recovered_cycles(path: &Path, log: &LogSummary, cycles: u64, period_s: f64) {
+    if !log.complete {
+        eprintln!(
+            "note: {} has no footer (its writer was killed?): recovered {cycles} control cycles, {:.3} s of run time ({} messages, {:.2} s of wall-clock log time), up to the last whole chunk",
+            path.display(),
+            cycles as f64 * period_s,
             log.message_count,
             log.span_s()
         );
@@ -102,6 +116,30 @@ pub fn controller_logs(arg: &Path) -> Result<Vec<PathBuf>> {
         Ok(vec![arg.to_owned()])
     } else {
         bail!("{} does not exist", arg.display())
+    }
+}
+
+/// A log given as itself, or the one controller log of a run directory; a directory holding
+/// several is one line naming them, to choose from.
+pub fn one_controller_log(arg: &Path) -> Result<PathBuf> {
+    if !arg.is_dir() {
+        return Ok(arg.to_owned());
+    }
+    match controller_logs(arg)?.as_slice() {
+        [one] => Ok(one.clone()),
+        many => {
+            let names: Vec<String> = many
+                .iter()
+                .map(|p| p.strip_prefix(arg).unwrap_or(p).display().to_string())
+                .collect();
+            bail!(
+                "{} holds {} controller logs ({}): which one? Give its path, e.g. {}",
+                arg.display(),
+                many.len(),
+                names.join(", "),
+                many[0].display()
+            )
+        }
     }
 }
 
@@ -184,8 +222,9 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
             Ok(())
         },
     )?;
-    check_log(path, &summary, "controller")?;
+    check_kind(path, &summary, &["controller"])?;
     let cfg = stored_config(&summary)?;
+    note_recovered_cycles(path, &summary, samples.cycles, cfg.period_s());
     samples.counters = summary
         .metadata_named("controller-summary")
         .and_then(|m| m.get("summary"))

@@ -1,7 +1,7 @@
 //! `hil plot`: the paper's figures from logs: x and y tracking against the desired path, joint
 //! errors, control inputs and sliding surfaces, several runs overlaid, as PNG and SVG.
 
-use crate::logs::{check_front, note_recovery, stored_config};
+use crate::logs::{check_front, note_recovered_cycles, stored_config};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{decode_into, scan_log_with};
 use controller::kinematics::INCH;
@@ -64,12 +64,39 @@ pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(60, 60, 60),
 ];
 
-pub(crate) fn draw<DB: DrawingBackend>(
+/// How a backend strokes a path wider than a pixel.
+pub(crate) trait Stroke {
+    /// plotters' bitmap backend fills a thick path as one polygon whose inner corners are not
+    /// capped: at a dense series' sharp reversals (a chattering u) they reach tens of pixels
+    /// beyond the data. Such a backend gets every segment drawn on its own, without joins.
+    const JOINS_OVERSHOOT: bool;
+}
+
+impl Stroke for BitMapBackend<'_> {
+    const JOINS_OVERSHOOT: bool = true;
+}
+
+impl Stroke for SVGBackend<'_> {
+    const JOINS_OVERSHOOT: bool = false;
+}
+
+/// Where a panel went in the picture: the pixel columns the window's start and end map to,
+/// the pixel rows of the top and the bottom of its value range, and those values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PanelFrame {
+    pub x_px: (i32, i32),
+    pub y_px: (i32, i32),
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+}
+
+/// Draw `panels` one above the other over the time `window`; where each panel went.
+pub(crate) fn draw<DB: DrawingBackend + Stroke>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel],
     window: (f64, f64),
-) -> Result<()>
+) -> Result<Vec<PanelFrame>>
 where
     DB::ErrorType: 'static,
 {
@@ -78,6 +105,7 @@ where
         .titled(title, ("sans-serif", 26))
         .map_err(|e| anyhow!("{e}"))?;
     let areas = root.split_evenly((panels.len(), 1));
+    let mut frames = vec![];
     for (area, panel) in areas.iter().zip(panels) {
         let in_window = |p: &&(f64, f64)| p.0 >= window.0 && p.0 <= window.1;
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -91,12 +119,21 @@ where
             (lo, hi) = (-1.0, 1.0);
         }
         let pad = ((hi - lo) * 0.08).max(1e-6);
+        let y_range = (lo - pad, hi + pad);
         let mut chart = ChartBuilder::on(area)
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(80)
-            .build_cartesian_2d(window.0..window.1, (lo - pad)..(hi + pad))
+            .build_cartesian_2d(window.0..window.1, y_range.0..y_range.1)
             .map_err(|e| anyhow!("{e}"))?;
+        // plotters maps the ranges onto the plotting area's first to last pixel.
+        let (xp, yp) = chart.plotting_area().get_pixel_range();
+        frames.push(PanelFrame {
+            x_px: (xp.start, xp.end - 1),
+            y_px: (yp.start, yp.end - 1),
+            x: window,
+            y: y_range,
+        });
         chart
             .configure_mesh()
             .x_desc("t [s]")
@@ -114,33 +151,37 @@ where
                 stroke_width: if s.dashed { 1 } else { 2 },
             };
             let pts: Vec<(f64, f64)> = s.points.iter().filter(in_window).copied().collect();
-            if s.dashed {
-                chart
-                    .draw_series(DashedLineSeries::new(pts, 6, 4, style))
-                    .map_err(|e| anyhow!("{e}"))?
-                    .label(s.label.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            let drawn = (if s.dashed {
+                chart.draw_series(DashedLineSeries::new(pts, 6, 4, style))
+            } else if DB::JOINS_OVERSHOOT {
+                chart.draw_series(
+                    pts.windows(2)
+                        .map(|w| PathElement::new(vec![w[0], w[1]], style)),
+                )
             } else {
-                chart
-                    .draw_series(LineSeries::new(pts, style))
-                    .map_err(|e| anyhow!("{e}"))?
-                    .label(s.label.clone())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                    });
+                chart.draw_series(LineSeries::new(pts, style))
+            })
+            .map_err(|e| anyhow!("{e}"))?;
+            if !s.label.is_empty() {
+                let width = style.stroke_width;
+                drawn.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(width))
+                });
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
+        if panel.series.iter().any(|s| !s.label.is_empty()) {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 15))
+                .draw()
+                .map_err(|e| anyhow!("{e}"))?;
+        }
     }
     root.present().map_err(|e| anyhow!("{e}"))?;
-    Ok(())
+    Ok(frames)
 }
 
 fn joint_panel(
@@ -204,7 +245,7 @@ pub fn plot(
                 Ok::<(), anyhow::Error>(())
             },
         )?;
-        note_recovery(p, &summary);
+        note_recovered_cycles(p, &summary, records.len() as u64, cfg.period_s());
         if records.is_empty() {
             bail!("{}: no control cycles to plot", p.display());
         }
@@ -308,4 +349,133 @@ pub fn plot(
         written.push(svg);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A case-2-like SMC command: a slow part under a switching term that flips sign every
+    /// sample (chattering at the sampling rate), 10 s at 1 kHz: about 12 samples per pixel
+    /// column of a 1200-pixel-wide figure.
+    fn chattering(n: usize) -> Vec<(f64, f64)> {
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * 1e-3;
+                let slow = 0.5 * (2.0 * std::f64::consts::PI * 0.4 * t).sin();
+                let sw = if k % 2 == 0 { 0.23 } else { -0.23 };
+                // An amplitude that varies, so that reversals are sharp at every angle.
+                (t, slow + sw * (1.0 + 0.5 * (7.0 * t).sin()))
+            })
+            .collect()
+    }
+
+    /// How far a pixel of a 2-pixel line may lie from the line itself: its half width, and
+    /// the rounding of the corners of each segment's polygon to whole pixels.
+    const LINE_REACH_PX: f64 = 2.0;
+
+    /// Pixel x (column) and y (row) of a value in a panel, as the chart maps it: linear, y up.
+    fn to_px(f: &PanelFrame, (x, y): (f64, f64)) -> (f64, f64) {
+        let (w, h) = (
+            f64::from(f.x_px.1 - f.x_px.0),
+            f64::from(f.y_px.1 - f.y_px.0),
+        );
+        (
+            f64::from(f.x_px.0) + (x - f.x.0) / (f.x.1 - f.x.0) * w,
+            f64::from(f.y_px.1) - (y - f.y.0) / (f.y.1 - f.y.0) * h,
+        )
+    }
+
+    /// Rows the polyline through `px` (pixel points, x increasing) covers within columns
+    /// [c - reach, c + reach]: the data's own extent there, interpolated between samples.
+    fn data_rows(px: &[(f64, f64)], c: f64) -> Option<(f64, f64)> {
+        let (lo_x, hi_x) = (c - LINE_REACH_PX, c + LINE_REACH_PX);
+        let mut rows: Option<(f64, f64)> = None;
+        for w in px.windows(2) {
+            let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+            let (a, b) = (x0.max(lo_x), x1.min(hi_x));
+            if a > b {
+                continue;
+            }
+            let at = |x: f64| {
+                if x1 > x0 {
+                    y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+                } else {
+                    y0
+                }
+            };
+            for y in [at(a), at(b)] {
+                rows = Some(rows.map_or((y, y), |(l, h)| (l.min(y), h.max(y))));
+            }
+        }
+        rows
+    }
+
+    #[test]
+    fn a_dense_trace_in_the_png_stays_within_the_data_at_every_column() {
+        register_font(None).expect("a TrueType font for the labels, as hil plot needs");
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("u.png");
+        // A colour per panel, so that each panel's trace is told apart in the picture.
+        let colors = [COLORS[1], COLORS[2]];
+        let series = |points, color| Panel {
+            y_label: "u [V]",
+            series: vec![Series {
+                // No label: no legend box over the trace for this check.
+                label: String::new(),
+                color,
+                dashed: false,
+                points,
+            }],
+        };
+        let u1 = chattering(10_000);
+        // The second joint's command: the same chattering mirrored, reaching the panel's foot.
+        let u2: Vec<(f64, f64)> = u1.iter().map(|&(t, u)| (t, -u)).collect();
+        let panels = [series(u1.clone(), colors[0]), series(u2.clone(), colors[1])];
+        let frames = draw(
+            BitMapBackend::new(&png, (1200, 900)).into_drawing_area(),
+            "test",
+            &panels,
+            (0.0, 10.0),
+        )
+        .unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        let (width, height) = (info.width as i32, info.height as i32);
+        let is_trace = |x: i32, y: i32, c: RGBColor| {
+            let i = ((y * width + x) * 3) as usize;
+            buf[i..i + 3] == [c.0, c.1, c.2]
+        };
+        let tolerance = LINE_REACH_PX;
+        for ((frame, data), color) in frames.iter().zip([&u1, &u2]).zip(colors) {
+            let px: Vec<(f64, f64)> = data.iter().map(|&p| to_px(frame, p)).collect();
+            let (mut columns, mut strays) = (0, vec![]);
+            for x in frame.x_px.0..=frame.x_px.1 {
+                let Some((top, bottom)) = data_rows(&px, f64::from(x)) else {
+                    continue;
+                };
+                columns += 1;
+                for y in 0..height {
+                    if is_trace(x, y, color) {
+                        let off = (top - f64::from(y)).max(f64::from(y) - bottom);
+                        if off > tolerance {
+                            strays.push((x, y, off));
+                        }
+                    }
+                }
+            }
+            assert!(columns > 1000, "{columns} columns checked of {frame:?}");
+            assert!(
+                strays.is_empty(),
+                "{} trace pixels beyond the data (column, row, pixels off), first {:?}, worst {:?}",
+                strays.len(),
+                strays.first(),
+                strays.iter().map(|s| s.2).fold(0.0, f64::max)
+            );
+        }
+    }
 }
