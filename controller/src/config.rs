@@ -110,6 +110,10 @@ pub struct ControllerConfig {
     pub model: Option<[JointModel; 2]>,
     /// Open-loop excitation programs (identification); none by default.
     pub excitation: Excitation,
+    /// When the plant's scheduled input disturbances start, per joint, s (the scenario's, so
+    /// that reports time convergence before them and recovery after them); the control does
+    /// not use it.
+    pub disturbance_starts_s: [Vec<f64>; 2],
 }
 
 impl Default for ControllerConfig {
@@ -137,6 +141,7 @@ impl Default for ControllerConfig {
             cpu: None,
             model: None,
             excitation: Excitation::default(),
+            disturbance_starts_s: [vec![], vec![]],
         }
     }
 }

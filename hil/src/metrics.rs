@@ -5,8 +5,7 @@ use crate::stats::Percentiles;
 use bus::can_error::ErrorClass;
 use controller::config::ControllerConfig;
 use controller::metrics::{
-    convergence_time, joint_convergence_time, max_abs, rms, total_variation_per_s,
-    zero_crossings_per_s,
+    convergence_time, max_abs, rms, total_variation_per_s, zero_crossings_per_s,
 };
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -18,11 +17,27 @@ pub const S_REACHED: f64 = 0.05;
 /// Chattering is the part of u above this frequency, Hz.
 pub const HF_CUTOFF_HZ: f64 = 20.0;
 
+/// The convergence band of pantograph-model.md §5: max(0.01 rad, 2 % of the initial error).
+pub const CONVERGENCE_FLOOR_RAD: f64 = 0.01;
+pub const CONVERGENCE_SHARE: f64 = 0.02;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct JointMetrics {
     pub rms_rad: f64,
     pub max_rad: f64,
+    /// Log time from which |e| stays within the band (max(0.01 rad, 2 % of |e| at the first
+    /// analysed cycle)) up to this joint's first disturbance, or to the end without one. When
+    /// |e| was within it from t0 > 0 on, this is t0 and `converged_before_t0` says so.
     pub convergence_s: Option<f64>,
+    /// |e| was within the band from the first analysed cycle, t0 > 0, on: the joint converged
+    /// before t0, at a time the analysis does not see.
+    pub converged_before_t0: bool,
+    /// Log time at which the first scheduled disturbance on this joint starts, within the
+    /// analysed window (the scenario's, as stored in the log's configuration).
+    pub disturbance_s: Option<f64>,
+    /// Seconds from `disturbance_s` until |e| is back within the same band for good (0 when
+    /// it never left it); none without a disturbance, or when it never came back.
+    pub recovery_s: Option<f64>,
     /// First t after which |S| ≤ 0.05 rad/s for good.
     pub reaching_s: Option<f64>,
     pub tv_u_per_s: f64,
@@ -277,14 +292,34 @@ pub fn bus_error_history(errors: &[(u64, Vec<String>)], end_ns: u64) -> BusError
     h
 }
 
-/// One joint's figures from its columns, `dt` apart over `span` seconds.
-fn joint_metrics(cols: &Columns, j: usize, dt: f64, span: f64) -> JointMetrics {
+/// One joint's figures from its columns, `dt` apart over `span` seconds; `disturbances`: when
+/// the scenario's disturbances on this joint start; `after_t0`: the columns start at t0 > 0.
+fn joint_metrics(
+    cols: &Columns,
+    j: usize,
+    dt: f64,
+    span: f64,
+    disturbances: &[f64],
+    after_t0: bool,
+) -> JointMetrics {
     let (e, u, s) = (&cols.e[j], &cols.u[j], &cols.s[j]);
     let hf = high_pass(u, HF_CUTOFF_HZ, dt);
+    // The first disturbance inside the analysed window: one before it is part of the past.
+    let (first, last) = (cols.t.first().copied(), cols.t.last().copied());
+    let onset = disturbances
+        .iter()
+        .copied()
+        .filter(|&d| first.is_some_and(|f| d > f) && last.is_some_and(|l| d <= l))
+        .min_by(f64::total_cmp);
+    let (convergence_s, converged_before_t0, recovery_s) =
+        convergence_and_recovery(&cols.t, e, onset, after_t0);
     JointMetrics {
         rms_rad: rms(e),
         max_rad: max_abs(e),
-        convergence_s: joint_convergence_time(&cols.t, e),
+        convergence_s,
+        converged_before_t0,
+        disturbance_s: onset,
+        recovery_s,
         reaching_s: convergence_time(&cols.t, s, S_REACHED, 0.0),
         tv_u_per_s: total_variation_per_s(u, span),
         hf_u_rms_v: rms(&hf),
@@ -292,6 +327,42 @@ fn joint_metrics(cols: &Columns, j: usize, dt: f64, span: f64) -> JointMetrics {
         s_zero_crossings_per_s: zero_crossings_per_s(s, S_BAND, span),
         saturation_duty: cols.saturated[j] as f64 / cols.t.len() as f64,
     }
+}
+
+impl JointMetrics {
+    /// Converged before any disturbance and, after one, recovered: what a run must do to
+    /// count as converged.
+    pub fn settled(&self) -> bool {
+        self.convergence_s.is_some() && (self.disturbance_s.is_none() || self.recovery_s.is_some())
+    }
+}
+
+/// Convergence before the first disturbance at `onset` (the whole series without one) and
+/// recovery after it, over samples (t, e) starting at `t[0]`; `after_t0`: the series starts
+/// at a t0 > 0, not at the run's start. Returns (convergence_s, converged_before_t0,
+/// recovery_s).
+pub fn convergence_and_recovery(
+    t: &[f64],
+    e: &[f64],
+    onset: Option<f64>,
+    after_t0: bool,
+) -> (Option<f64>, bool, Option<f64>) {
+    let Some(&e0) = e.first() else {
+        return (None, false, None);
+    };
+    let band = CONVERGENCE_FLOOR_RAD.max(CONVERGENCE_SHARE * e0.abs());
+    let split = onset.map_or(t.len(), |d| t.partition_point(|&x| x < d));
+    let (before, after) = ((&t[..split], &e[..split]), (&t[split..], &e[split..]));
+    let convergence = convergence_time(before.0, before.1, band, 0.0);
+    let converged_before_t0 =
+        after_t0 && !before.1.is_empty() && before.1.iter().all(|v| v.abs() <= band);
+    let recovery = onset.and_then(|d| {
+        if after.1.is_empty() {
+            return None;
+        }
+        convergence_time(after.0, after.1, band, 0.0).map(|at| (at - d).max(0.0))
+    });
+    (convergence, converged_before_t0, recovery)
 }
 
 /// Frames by direction and kind, and the controller's own counters.
@@ -347,10 +418,12 @@ pub fn run_metrics(
     let dt = cfg.period_s();
     let span = cols.t.len() as f64 * dt;
     // The two joints' figures are independent: one on another core.
+    let after_t0 = t0 > 0.0;
+    let d = &cfg.disturbance_starts_s;
     let joints: Vec<JointMetrics> = std::thread::scope(|scope| {
-        let second = scope.spawn(|| joint_metrics(cols, 1, dt, span));
+        let second = scope.spawn(|| joint_metrics(cols, 1, dt, span, &d[1], after_t0));
         vec![
-            joint_metrics(cols, 0, dt, span),
+            joint_metrics(cols, 0, dt, span, &d[0], after_t0),
             second.join().expect("no panic in the metrics"),
         ]
     });
@@ -497,6 +570,66 @@ mod tests {
         assert_eq!(m.frames["sent.SYNC"], 1000);
         assert_eq!(m.frames["received.foreign"], 3);
         assert!(!m.recovered_from_truncated_log);
+    }
+
+    /// A joint error that decays as e0·exp(−t/τ), is kicked back to `kick` at the onset and
+    /// decays again, 1 ms apart over 10 s.
+    fn decay_kick_decay(e0: f64, tau: f64, onset: f64, kick: f64) -> (Vec<f64>, Vec<f64>) {
+        let t: Vec<f64> = (0..10_000).map(|k| k as f64 * 1e-3).collect();
+        let e = t
+            .iter()
+            .map(|&t| {
+                if t < onset {
+                    e0 * (-t / tau).exp()
+                } else {
+                    kick * (-(t - onset) / tau).exp()
+                }
+            })
+            .collect();
+        (t, e)
+    }
+
+    #[test]
+    fn convergence_stops_at_the_disturbance_and_recovery_is_timed_from_it() {
+        // 0.5 rad with τ = 0.1 s: the band is max(0.01, 2 % of 0.5) = 0.01 rad, entered at
+        // τ·ln(0.5/0.01); after the kick to 0.05 rad at 4 s, re-entered τ·ln(0.05/0.01) later.
+        let (tau, onset) = (0.1, 4.0);
+        let (t, e) = decay_kick_decay(0.5, tau, onset, 0.05);
+        let (conv, before_t0, rec) = convergence_and_recovery(&t, &e, Some(onset), false);
+        assert!(
+            (conv.unwrap() - tau * 50f64.ln()).abs() < 1.5e-3,
+            "{conv:?}"
+        );
+        assert!(!before_t0);
+        assert!((rec.unwrap() - tau * 5f64.ln()).abs() < 1.5e-3, "{rec:?}");
+        // Without the onset the kick restarts the clock: the old, misleading figure.
+        let (whole, _, none) = convergence_and_recovery(&t, &e, None, false);
+        assert!((whole.unwrap() - (onset + tau * 5f64.ln())).abs() < 1.5e-3);
+        assert_eq!(none, None);
+        // A kick it never recovers from: converged before, no recovery.
+        let e_stuck: Vec<f64> = t
+            .iter()
+            .zip(&e)
+            .map(|(&t, &v)| if t >= onset { 0.05 } else { v })
+            .collect();
+        let (conv2, _, rec2) = convergence_and_recovery(&t, &e_stuck, Some(onset), false);
+        assert_eq!(conv2, conv);
+        assert_eq!(rec2, None);
+    }
+
+    #[test]
+    fn an_error_already_in_the_band_at_t0_is_converged_before_t0_not_at_it() {
+        let (t, e) = decay_kick_decay(0.5, 0.1, 4.0, 0.05);
+        // From t0 = 1 s the error (0.5·e^−10 rad) is inside the band from the first sample.
+        let from = t.partition_point(|&x| x < 1.0);
+        let (conv, before_t0, _) =
+            convergence_and_recovery(&t[from..], &e[from..], Some(4.0), true);
+        assert!(before_t0);
+        assert_eq!(conv, Some(1.0), "the analysed window's start, flagged");
+        // At t0 = 0 the same start is a real convergence at 0 s, not "before t0".
+        let zero = vec![0.0; 100];
+        let (c0, b0, _) = convergence_and_recovery(&t[..100], &zero, None, false);
+        assert_eq!((c0, b0), (Some(0.0), false));
     }
 
     #[test]

@@ -1,7 +1,17 @@
 //! The text output of the report: one run's metrics as the human reads them.
 
 use crate::metrics::{JointMetrics, RunMetrics};
+use crate::table::{convergence_cell, num, recovery_cell, TASK_NA};
 use std::path::Path;
+
+/// A time cell with its unit ("0.270 s"); words ("never", "before t0") as they are.
+fn seconds(cell: String) -> String {
+    if cell.starts_with(|c: char| c.is_ascii_digit()) {
+        format!("{cell} s")
+    } else {
+        cell
+    }
+}
 
 /// The human report of one run.
 pub fn render_report(path: &Path, m: &RunMetrics) -> String {
@@ -19,38 +29,75 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
         m.t0_s
     );
     if m.recovered_from_truncated_log {
-        let _ = writeln!(o, "  (recovered from a log without footer)");
+        let _ = writeln!(
+            o,
+            "  (recovered from a log without footer: the figures cover the {} cycles it kept)",
+            m.cycles
+        );
     }
     let _ = writeln!(
         o,
         "  {:<36} {:>14} {:>14}",
         "", "joint 1 (A)", "joint 2 (B)"
     );
-    type Row = (&'static str, fn(&JointMetrics) -> String);
-    let rows: [Row; 9] = [
-        ("RMS error [rad]", |j| format!("{:.5}", j.rms_rad)),
-        ("max |error| [rad]", |j| format!("{:.5}", j.max_rad)),
-        ("convergence", |j| {
-            j.convergence_s
-                .map_or("never".into(), |v| format!("{v:.3} s"))
+    type Row = (String, fn(&JointMetrics) -> String);
+    let onset = m
+        .joints
+        .iter()
+        .filter_map(|j| j.disturbance_s)
+        .min_by(f64::total_cmp);
+    let head: [Row; 2] = [
+        ("RMS error [rad]".into(), |j: &JointMetrics| {
+            num(j.rms_rad, 5)
         }),
-        ("reaching of S (|S| <= 0.05)", |j| {
-            j.reaching_s.map_or("never".into(), |v| format!("{v:.3} s"))
-        }),
-        ("total variation of u [V/s]", |j| {
-            format!("{:.1}", j.tv_u_per_s)
-        }),
-        ("u above 20 Hz, RMS [V]", |j| format!("{:.4}", j.hf_u_rms_v)),
-        ("u above 20 Hz, energy [V^2 s]", |j| {
-            format!("{:.3e}", j.hf_u_energy_v2s)
-        }),
-        ("S zero crossings [1/s]", |j| {
-            format!("{:.1}", j.s_zero_crossings_per_s)
-        }),
-        ("saturation duty", |j| {
-            format!("{:.2} %", j.saturation_duty * 100.0)
+        ("max |error| [rad]".into(), |j: &JointMetrics| {
+            num(j.max_rad, 5)
         }),
     ];
+    let mut rows = Vec::from(head);
+    match onset {
+        Some(d) => {
+            rows.push((
+                "convergence before the disturbance".into(),
+                |j: &JointMetrics| seconds(convergence_cell(j)),
+            ));
+            rows.push((
+                format!("recovery after it (at {d} s)"),
+                |j: &JointMetrics| seconds(recovery_cell(j)),
+            ));
+        }
+        None => rows.push(("convergence".into(), |j: &JointMetrics| {
+            seconds(convergence_cell(j))
+        })),
+    }
+    let tail: [Row; 6] = [
+        ("reaching of S (|S| <= 0.05)".into(), |j: &JointMetrics| {
+            j.reaching_s.map_or("never".into(), |v| format!("{v:.3} s"))
+        }),
+        ("total variation of u [V/s]".into(), |j: &JointMetrics| {
+            num(j.tv_u_per_s, 1)
+        }),
+        ("u above 20 Hz, RMS [V]".into(), |j: &JointMetrics| {
+            num(j.hf_u_rms_v, 4)
+        }),
+        (
+            "u above 20 Hz, energy [V^2 s]".into(),
+            |j: &JointMetrics| {
+                if j.hf_u_energy_v2s.is_finite() {
+                    format!("{:.3e}", j.hf_u_energy_v2s)
+                } else {
+                    crate::table::NA.into()
+                }
+            },
+        ),
+        ("S zero crossings [1/s]".into(), |j: &JointMetrics| {
+            num(j.s_zero_crossings_per_s, 1)
+        }),
+        ("saturation duty".into(), |j: &JointMetrics| {
+            format!("{} %", num(j.saturation_duty * 100.0, 2))
+        }),
+    ];
+    rows.extend(tail);
     for (name, f) in rows.iter() {
         let _ = writeln!(
             o,
@@ -59,11 +106,15 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
             f(&m.joints[1])
         );
     }
-    let _ = writeln!(
-        o,
-        "  task-space error: RMS {:.3} mm ({:.4} in), max {:.3} mm ({:.4} in)",
-        m.task.rms_mm, m.task.rms_in, m.task.max_mm, m.task.max_in
-    );
+    if m.task.rms_mm.is_finite() {
+        let _ = writeln!(
+            o,
+            "  task-space error: RMS {:.3} mm ({:.4} in), max {:.3} mm ({:.4} in)",
+            m.task.rms_mm, m.task.rms_in, m.task.max_mm, m.task.max_in
+        );
+    } else {
+        let _ = writeln!(o, "  task-space error: {TASK_NA}");
+    }
     let frames: Vec<String> = m.frames.iter().map(|(k, v)| format!("{k} {v}")).collect();
     let _ = writeln!(o, "  frames: {}", frames.join(", "));
     let t = &m.timing;

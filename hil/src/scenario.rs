@@ -2,7 +2,7 @@
 //! TOML file (see `scenarios/` for examples).
 
 use anyhow::{anyhow, bail, Result};
-use controller::config::{ControllerConfig, Mode};
+use controller::config::{ControllerConfig, ErrorAngle, Mode};
 use controller::estimator::EstimatorConfig;
 use controller::excitation::{Excitation, JointModel, Program};
 use controller::laws::{Gains, LawKind};
@@ -49,6 +49,10 @@ pub struct ScenarioFile {
     /// Overrides every case's duration.
     pub duration_s: Option<f64>,
     pub estimator: Option<EstimatorConfig>,
+    /// The angle the tracking error is taken from: "measured" (the encoder counts, the
+    /// default) or "estimated" (the speed estimator's filtered angle).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_angle: Option<ErrorAngle>,
     pub max_voltage: Option<f64>,
     /// The controller's supervisor limits ([safety] table).
     pub safety: Option<controller::config::SafetyConfig>,
@@ -241,6 +245,7 @@ fn builtin_file(name: &str) -> Option<ScenarioFile> {
         period_ms: None,
         duration_s: None,
         estimator: None,
+        error_angle: None,
         max_voltage: None,
         safety: None,
         cases: b.cases.iter().map(case).collect(),
@@ -255,6 +260,7 @@ pub struct Overrides {
     pub laws: Option<Vec<LawKind>>,
     pub duration_s: Option<f64>,
     pub mode: Option<Mode>,
+    pub error_angle: Option<ErrorAngle>,
     /// A plant profile (`hil identify --profile-out`) whose [plant] replaces the scenario's
     /// plant axes: the emulator becomes the measured rig's twin.
     pub plant_profile: Option<PlantProfile>,
@@ -269,6 +275,7 @@ impl Overrides {
         }
         file.duration_s = self.duration_s.or(file.duration_s);
         file.mode = self.mode.or(file.mode);
+        file.error_angle = self.error_angle.or(file.error_angle);
         if let Some(p) = &self.plant_profile {
             file.plant.profile.clone_from(&p.plant.profile);
             file.plant.axis1 = p.plant.axis1.clone();
@@ -372,9 +379,44 @@ pub fn with_value(file: &ScenarioFile, name: &str, value: toml::Value) -> Result
     ScenarioFile::deserialize(root).map_err(|e| anyhow!("cannot set {name}: {}", e.message()))
 }
 
+/// A name that can only be meant as a file: a path with a directory, or a `.toml` name.
+fn looks_like_a_file(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "toml") || path.components().count() > 1
+}
+
+/// The 1-based line of byte `offset` in `text`, for a TOML error's span; an unknown field is
+/// looked for from there, as the span of a table read through a tagged enum or a flattened
+/// struct is the whole table (its header), not the key.
+pub fn toml_error_line(text: &str, offset: usize, message: &str) -> usize {
+    let offset = offset.min(text.len());
+    let line_of = |at: usize| text[..at].matches('\n').count() + 1;
+    let key = message
+        .strip_prefix("unknown field `")
+        .and_then(|rest| rest.split_once('`'))
+        .map(|(k, _)| k);
+    if let Some(key) = key {
+        let mut at = offset;
+        for line in text[offset..].split_inclusive('\n') {
+            let t = line.trim_start().trim_start_matches('"');
+            if t.strip_prefix(key).is_some_and(|r| {
+                r.trim_start_matches('"')
+                    .trim_start()
+                    .starts_with(['=', '.'])
+            }) {
+                return line_of(at);
+            }
+            at += line.len();
+        }
+    }
+    line_of(offset)
+}
+
 /// A scenario file, named after itself when it has no name.
 fn read_file(path: &Path) -> Result<ScenarioFile> {
     if !path.exists() {
+        if looks_like_a_file(path) {
+            bail!("no such scenario file: {}", path.display());
+        }
         let names: Vec<&str> = BUILTIN.iter().map(|b| b.name).collect();
         bail!(
             "unknown scenario '{}': expected {} or a TOML file",
@@ -385,7 +427,9 @@ fn read_file(path: &Path) -> Result<ScenarioFile> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read scenario {}: {e}", path.display()))?;
     let mut file: ScenarioFile = toml::from_str(&text).map_err(|e| {
-        let line = e.span().map(|s| text[..s.start].lines().count().max(1));
+        let line = e
+            .span()
+            .map(|s| toml_error_line(&text, s.start, e.message()));
         anyhow!(
             "bad scenario {}{}: {}",
             path.display(),
@@ -402,6 +446,24 @@ fn read_file(path: &Path) -> Result<ScenarioFile> {
 /// A scenario file resolved into its runs; `path` is what its relative paths are relative to.
 pub fn resolve_file(file: ScenarioFile, path: &Path) -> Result<Scenario> {
     resolve(file, path)
+}
+
+/// When each joint's disturbances start (axis 1 is joint 1; no axis: both).
+pub fn disturbance_starts(disturbances: &[ScheduledDisturbance]) -> [Vec<f64>; 2] {
+    let mut starts = [vec![], vec![]];
+    for d in disturbances {
+        let t = match d.disturbance {
+            Disturbance::Impulse { start_s, .. }
+            | Disturbance::Step { start_s, .. }
+            | Disturbance::Sine { start_s, .. } => start_s,
+        };
+        for (j, s) in starts.iter_mut().enumerate() {
+            if d.axis.is_none_or(|a| usize::from(a) == j + 1) {
+                s.push(t);
+            }
+        }
+    }
+    starts
 }
 
 fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
@@ -469,6 +531,10 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
                 cc.safety = s;
             }
             cc.model = file.model;
+            if let Some(a) = file.error_angle {
+                cc.error_angle = a;
+            }
+            cc.disturbance_starts_s = disturbance_starts(&plant.disturbances);
             if let Some(e) = &c.excitation {
                 cc.excitation = e.clone();
             }

@@ -115,7 +115,7 @@ impl Terms {
         Terms {
             rms_rad: crate::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
             tv_u_per_s: m.joints.iter().map(|j| j.tv_u_per_s).sum(),
-            not_converged: u32::from(m.joints.iter().any(|j| j.convergence_s.is_none())),
+            not_converged: u32::from(m.joints.iter().any(|j| !j.settled())),
             stopped: 0,
         }
     }

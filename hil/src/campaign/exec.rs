@@ -111,7 +111,7 @@ fn row_of(
             let not: Vec<String> = metrics
                 .iter()
                 .flat_map(|m| m.joints.iter().enumerate())
-                .filter(|(_, j)| j.convergence_s.is_none())
+                .filter(|(_, j)| !j.settled())
                 .map(|(i, _)| format!("joint {}", i + 1))
                 .collect();
             match (&metrics, not.as_slice()) {

@@ -387,10 +387,12 @@ fn apply(
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let cc: ControllerConfig = serde_json::from_value(tree)
+    let mut cc: ControllerConfig = serde_json::from_value(tree)
         .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
     let mut p: EmulatorConfig = serde_json::from_value(plant)
         .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
+    // The report times recovery from the disturbances as this point moved them.
+    cc.disturbance_starts_s = crate::scenario::disturbance_starts(&p.disturbances);
     cc.validate().map_err(|e| Err(e.to_string()))?;
     if axes
         .iter()
@@ -417,7 +419,9 @@ pub fn load(path: &Path) -> Result<Campaign> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read campaign {}: {e}", path.display()))?;
     let file: CampaignFile = toml::from_str(&text).map_err(|e| {
-        let line = e.span().map(|s| text[..s.start].lines().count().max(1));
+        let line = e
+            .span()
+            .map(|s| crate::scenario::toml_error_line(&text, s.start, e.message()));
         anyhow!(
             "bad campaign {}{}: {}",
             path.display(),

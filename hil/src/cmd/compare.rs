@@ -8,13 +8,19 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// Controller logs, or run directories holding them; with several, each is compared
+    /// with the first.
     #[arg(required = true)]
     logs: Vec<PathBuf>,
-    #[arg(long, default_value_t = 0.0)]
+    /// Leave out t < T0 seconds (the start transient).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     t0: f64,
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    if !(args.t0.is_finite() && args.t0 >= 0.0) {
+        anyhow::bail!("--t0 must be zero or positive, got {}", args.t0);
+    }
     let paths = all_controller_logs(&args.logs)?;
     let metrics = paths
         .iter()

@@ -7,13 +7,14 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// Controller logs, or run directories holding them (`hil run`'s, or one run's).
     #[arg(required = true)]
     logs: Vec<PathBuf>,
     /// Leave out t < T0 seconds (the start transient).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     t0: f64,
     /// Bit rate for the bus-load figure, bit/s.
-    #[arg(long, default_value_t = 1_000_000.0)]
+    #[arg(long, default_value_t = 1_000_000.0, allow_negative_numbers = true)]
     bitrate: f64,
     /// One JSON object per run instead of text (a list when several).
     #[arg(long)]
