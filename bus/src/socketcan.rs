@@ -44,6 +44,20 @@ pub fn kernel_has_can() -> bool {
     }
 }
 
+/// An interface that is not there (no vcan module, or vcan0 not created) is the first thing a
+/// new machine meets: say how to get one, or how to do without.
+fn explain_missing(interface: &str, e: std::io::Error) -> std::io::Error {
+    match e.raw_os_error() {
+        Some(libc::ENODEV) | Some(libc::EAFNOSUPPORT) => std::io::Error::new(
+            e.kind(),
+            format!(
+                "{e}: no CAN interface {interface} here; create it with `sudo ./vcan-setup.sh {interface}`, or run on real vcan in a User-Mode Linux guest with `hil run --uml` (`./vcan-setup.sh --uml -- CMD`)"
+            ),
+        ),
+        _ => e,
+    }
+}
+
 impl SocketCanBus {
     /// Open `interface`, receiving only `ids` (everything when empty) plus error frames.
     pub fn open(interface: &str, ids: &[u16]) -> Result<Self, BusError> {
@@ -52,7 +66,8 @@ impl SocketCanBus {
             bus: format!("socketcan:{name}"),
             source,
         };
-        let socket = CanSocket::open(interface).map_err(open_err)?;
+        let socket =
+            CanSocket::open(interface).map_err(|e| open_err(explain_missing(interface, e)))?;
         if !ids.is_empty() {
             let filters: Vec<CanFilter> = ids
                 .iter()

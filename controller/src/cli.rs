@@ -22,9 +22,10 @@ use std::path::PathBuf;
 #[derive(Parser, Debug)]
 #[command(version)]
 struct Cli {
-    /// Bus: socketcan:IFACE (e.g. socketcan:can0) or local[:NAME].
-    #[arg(long)]
-    bus: String,
+    /// Bus: socketcan:IFACE (e.g. socketcan:can0) or local[:NAME]; not needed with
+    /// --print-config.
+    #[arg(long, required_unless_present = "print_config")]
+    bus: Option<String>,
     /// TOML file with any ControllerConfig fields (see `--print-config`).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -40,19 +41,19 @@ struct Cli {
     #[arg(long)]
     scenario: Option<String>,
     /// Run length, s (default: the scenario's).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// lockstep (next SYNC as soon as a cycle is done) or realtime.
     #[arg(long)]
     mode: Option<Mode>,
     /// Control period, ms (0.5-10).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     period_ms: Option<f64>,
     /// MCAP log of the bus traffic and every cycle's internals.
     #[arg(long)]
     log: Option<PathBuf>,
     /// Commands are limited to ±this many volts.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     max_voltage: Option<f64>,
     /// Speed estimator: observer or filtered-difference.
     #[arg(long)]
@@ -285,7 +286,12 @@ where
     // Bad input: exit 2 before anything is sent or logged.
     let parsed = config(&cli).and_then(|c| {
         let daq = DaqSelection::parse(&cli.daq)?;
-        Ok((c, BusSpec::parse(&cli.bus)?, daq, cli.live.options()?))
+        // Only --print-config goes without a bus, and it stops before one is opened.
+        let bus = match &cli.bus {
+            Some(b) => Some(BusSpec::parse(b)?),
+            None => None,
+        };
+        Ok((c, bus, daq, cli.live.options()?))
     });
     let (cfg, spec, daq, live) = match parsed {
         Ok(x) => x,
@@ -298,6 +304,10 @@ where
         print!("{}", toml::to_string(&cfg).expect("config serialises"));
         return 0;
     }
+    let Some(spec) = spec else {
+        eprintln!("controller: --bus is required");
+        return 2;
+    };
     // Listen before the bus opens: a taken port is bad input, and nothing has moved.
     let live = match live.map(|o| LiveServer::start(&o, &cfg)).transpose() {
         Ok(l) => l,

@@ -93,6 +93,14 @@ pub fn load(name_or_file: &str) -> Result<Motion, ConfigError> {
         return Ok(m);
     }
     let path = Path::new(name_or_file);
+    let a_file = path.extension().is_some_and(|e| e == "toml") || path.components().count() > 1;
+    if !path.exists() && a_file {
+        return Err(ConfigError::Read {
+            what: "scenario",
+            path: path.to_owned(),
+            reason: "no such file".into(),
+        });
+    }
     if !path.exists() {
         return Err(ConfigError::Unknown {
             what: "scenario",

@@ -16,8 +16,9 @@ pub struct Args {
     /// The bit rate the bus must run at, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     bitrate: u32,
-    /// Length of the timer wake-up measurement (and of cyclictest's, when installed), s.
-    #[arg(long, default_value_t = 10.0)]
+    /// Length of the timer wake-up measurement, s; cyclictest, when installed, runs as long
+    /// again after it.
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     seconds: f64,
     /// The SCHED_FIFO priority the controller would ask for (--rt-priority).
     #[arg(long, default_value_t = 80)]
@@ -63,7 +64,15 @@ pub fn run(args: Args) -> Result<i32> {
         checks.push(c);
     };
     if !json {
-        println!("hil doctor: {spec}, timer wake-ups at 1 kHz for {seconds} s");
+        let total = if wakeup::cyclictest_installed() {
+            format!(
+                ", then cyclictest for {seconds} s more ({} s in all)",
+                2.0 * seconds
+            )
+        } else {
+            String::new()
+        };
+        println!("hil doctor: {spec}, timer wake-ups at 1 kHz for {seconds} s{total}");
     }
     match &spec {
         BusSpec::SocketCan { interface } => {

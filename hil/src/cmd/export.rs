@@ -1,16 +1,19 @@
 //! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L log (any
 //! log).
 
-use crate::logs::check_front;
+use crate::logs::{check_front, one_controller_log};
 use crate::replay;
 use anyhow::{bail, Result};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// A log (controller or plant emulator), or a run directory holding one controller log.
     log: PathBuf,
+    /// Write the controller's cycles as CSV, one row per cycle.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Write the frames as a candump -L log.
     #[arg(long)]
     candump: Option<PathBuf>,
 }
@@ -20,6 +23,7 @@ pub fn run(args: Args) -> Result<i32> {
     if csv.is_none() && candump.is_none() {
         bail!("nothing to export: give --csv FILE and/or --candump FILE");
     }
+    let log = one_controller_log(&log)?;
     let (kind, _) = check_front(&log, &["controller", "plant-emulator"])?;
     if let Some(c) = &csv {
         if kind != "controller" {

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// An MCAP log of this harness, or a candump -L log.
     log: PathBuf,
+    /// The bus to play onto: socketcan:IFACE or local[:NAME].
     #[arg(long)]
     bus: String,
     /// Playback speed (2 = twice as fast).

@@ -6,13 +6,14 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// Controller logs, or run directories holding them; overlaid in one figure each.
     #[arg(required = true)]
     logs: Vec<PathBuf>,
     /// Output directory.
     #[arg(short, long)]
     out: PathBuf,
     /// Only this time window, T0:T1 seconds.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     zoom: Option<String>,
     /// TrueType font for the labels (default: DejaVu Sans from the system).
     #[arg(long)]

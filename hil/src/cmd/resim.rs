@@ -1,19 +1,21 @@
 //! `hil resim`: a fresh controller re-run on a log's feedback, its commands checked bit for
 //! bit against the logged ones.
 
-use crate::logs::check_front;
+use crate::logs::{check_front, one_controller_log};
 use crate::replay::{self, Resim};
 use anyhow::Result;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// A controller log, or a run directory holding one.
     log: PathBuf,
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    let (_, front) = check_front(&args.log, &["controller"])?;
-    match replay::resim(&args.log, &front)? {
+    let log = one_controller_log(&args.log)?;
+    let (_, front) = check_front(&log, &["controller"])?;
+    match replay::resim(&log, &front)? {
         Resim::Identical { cycles } => {
             println!("resim: {cycles} cycles, every command identical to the log, bit for bit");
             Ok(0)

@@ -11,7 +11,8 @@ use std::path::PathBuf;
 /// The options of `hil run`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// case1, case2 (default), case3, sim-4.1, sim-4.2, or a scenario TOML file.
+    /// case1, case2 (default), case3, sim-4.1, sim-4.2, ident-step, ident-chirp (`hil
+    /// scenarios` says what each runs), or a scenario TOML file.
     #[arg(default_value = "case2")]
     scenario: String,
     /// socketcan:IFACE or local[:NAME]; default: vcan0 when it works here, else the
@@ -28,11 +29,16 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', value_parser = controller::cli::LawParser)]
     laws: Option<Vec<controller::laws::LawKind>>,
     /// Override every case's duration, s.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// lockstep or realtime, overriding the scenario's.
     #[arg(long)]
     mode: Option<controller::config::Mode>,
+    /// The angle the tracking error is taken from, overriding the scenario's: measured (the
+    /// encoder counts, as the paper; the default) or estimated (the speed estimator's
+    /// filtered angle).
+    #[arg(long, value_name = "ANGLE")]
+    error_angle: Option<controller::config::ErrorAngle>,
     /// Both processes poll the bus this many microseconds before blocking: lock-step runs
     /// about 4x faster, with the same results, when each process has a core of its own
     /// (0: never). Default: 100 on a machine with at least 4 cores, else 0.
@@ -73,6 +79,7 @@ pub fn run(args: Args) -> Result<i32> {
         laws,
         duration,
         mode,
+        error_angle,
         busy_poll_us,
         plant,
         model,
@@ -102,6 +109,7 @@ pub fn run(args: Args) -> Result<i32> {
         laws,
         duration_s: duration,
         mode,
+        error_angle,
         plant_profile: read(plant)?,
         model_profile: read(model)?,
     };
@@ -135,12 +143,17 @@ pub fn run(args: Args) -> Result<i32> {
     );
     report += &crate::table::render(&metrics);
     let failures: Vec<String> = outcomes.iter().flat_map(|o| o.failures()).collect();
+    let cut_off = interrupted.then(|| interruption(&sc, &outcomes));
+    if let Some(c) = &cut_off {
+        report += &format!("\n{c}\n");
+    }
     for f in &failures {
         report += &format!("\n{f}\n");
     }
     println!("{report}");
     let _ = std::fs::write(dir.join("report.txt"), &report);
-    if interrupted {
+    if let Some(c) = cut_off {
+        eprintln!("hil run: {c}");
         return Ok(INTERRUPTED);
     }
     match failures.as_slice() {
@@ -153,6 +166,33 @@ pub fn run(args: Args) -> Result<i32> {
         ))
         .into()),
     }
+}
+
+/// What Ctrl-C cut short: the run it stopped (how much of it ran, which the table's column
+/// covers) and the runs it never started.
+fn interruption(sc: &scenario::Scenario, outcomes: &[runner::RunOutcome]) -> String {
+    let mut s = "interrupted (Ctrl-C):".to_owned();
+    if let (Some(o), Some(plan)) = (outcomes.last(), sc.runs.get(outcomes.len().wrapping_sub(1))) {
+        let planned = plan.controller.duration_s;
+        match &o.metrics {
+            Some(m) => {
+                let ran = m.cycles as f64 * plan.controller.period_s();
+                s += &format!(
+                    " {} {} was cut off after {ran:.3} s of its {planned} s (its column covers that part)",
+                    o.case, o.law
+                );
+            }
+            None => s += &format!(" {} {} was cut off before it logged a cycle", o.case, o.law),
+        }
+    }
+    let not_run: Vec<String> = sc.runs[outcomes.len().min(sc.runs.len())..]
+        .iter()
+        .map(|p| format!("{} {}", p.case, p.law.label()))
+        .collect();
+    if !not_run.is_empty() {
+        s += &format!("; not run: {}", not_run.join(", "));
+    }
+    s
 }
 
 /// `hil run --uml`: the same command again inside a UML guest, on its vcan0.
