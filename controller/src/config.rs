@@ -113,6 +113,10 @@ pub struct ControllerConfig {
     pub excitation: Excitation,
     /// What a live gain change may do (ranges, the largest step).
     pub live: LiveLimits,
+    /// When the plant's scheduled input disturbances start, per joint, s (the scenario's, so
+    /// that reports time convergence before them and recovery after them); the control does
+    /// not use it.
+    pub disturbance_starts_s: [Vec<f64>; 2],
 }
 
 impl Default for ControllerConfig {
@@ -141,6 +145,7 @@ impl Default for ControllerConfig {
             model: None,
             excitation: Excitation::default(),
             live: LiveLimits::default(),
+            disturbance_starts_s: [vec![], vec![]],
         }
     }
 }
