@@ -67,8 +67,9 @@ list_tests() {
         || { echo "run-tests: building the tests failed" >&2; return 1; }
     python3 -c '
 import json, os, random, sys
-# The live view and tuning run in-process whatever the bus: nothing of SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune", "campaign_integrity"}
+# These run in-process or on buses of their own whatever the bus under test: nothing of
+# SocketCAN to test there.
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)
