@@ -15,7 +15,8 @@
 //! receives; [`busy_poll::BusyPoll`] wraps any bus and polls it for a few microseconds before
 //! each blocking wait (lock-step throughput with a core per process).
 //!
-//! The `hil-can` tool and the command-line helpers ([`init_tracing`], [`parse_args`],
+//! [`frame_syntax`] reads the `ID#HEXDATA` frames of `hil-can send`. The `hil-can` tool and
+//! the command-line helpers ([`init_tracing`], [`parse_args`],
 //! [`busy_poll::BusyPollArg`]) stay here: the tool only drives buses, and every binary that
 //! needs the helpers already depends on this crate, which a crate of their own would not improve.
 
@@ -23,6 +24,7 @@ pub mod affinity;
 pub mod busy_poll;
 pub mod can_error;
 pub mod clock;
+pub mod frame_syntax;
 pub mod inproc;
 pub mod local;
 pub mod recorder;

@@ -45,8 +45,32 @@ pub fn builtin(name: &str) -> Option<Motion> {
 }
 
 impl MotionFile {
+    /// The motion file `text`, read from `path` (named in the error).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::BadScenario {
+            path: path.to_owned(),
+            reason: e.message().to_owned(),
+        })
+    }
+
     /// Resolve against the file's directory (for the CSV) into a motion.
     pub fn resolve(self, file: &Path) -> Result<Motion, ConfigError> {
+        self.resolve_with(file, |path| {
+            std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+                what: "waypoints",
+                path: path.to_owned(),
+                reason: e.to_string(),
+            })
+        })
+    }
+
+    /// [`Self::resolve`] with the waypoint CSV's text from `read_csv` (given its path beside
+    /// the file): no file system, for tests and the fuzzer.
+    pub fn resolve_with(
+        self,
+        file: &Path,
+        read_csv: impl FnOnce(&Path) -> Result<String, ConfigError>,
+    ) -> Result<Motion, ConfigError> {
         let stem = file
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -55,11 +79,7 @@ impl MotionFile {
             (Some(t), None) => t,
             (None, Some(csv)) => {
                 let path = file.parent().unwrap_or(Path::new(".")).join(&csv);
-                let text = std::fs::read_to_string(&path).map_err(|e| ConfigError::Read {
-                    what: "waypoints",
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?;
+                let text = read_csv(&path)?;
                 Trajectory::waypoints_from_csv(&text).map_err(|e| ConfigError::InFile {
                     path,
                     source: Box::new(e),
@@ -105,9 +125,5 @@ pub fn load(name_or_file: &str) -> Result<Motion, ConfigError> {
         path: path.to_owned(),
         reason: e.to_string(),
     })?;
-    let file: MotionFile = toml::from_str(&text).map_err(|e| ConfigError::BadScenario {
-        path: path.to_owned(),
-        reason: e.message().to_owned(),
-    })?;
-    file.resolve(path)
+    MotionFile::parse(&text, path)?.resolve(path)
 }

@@ -1,7 +1,7 @@
 //! `hil-can`: candump and cansend for every bus of the harness (the user-space bus included),
 //! and a minimal protocol responder for checking a bus end to end.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use bus::can_error::ErrorClass;
 use bus::{BusEvent, BusSpec, CanBus};
 use clap::{Parser, Subcommand};
@@ -99,23 +99,6 @@ fn inject_errors(spec: &BusSpec, classes: &[ErrorClass]) -> Result<()> {
     Ok(())
 }
 
-fn parse_frame(text: &str) -> Result<CanFrame> {
-    let (id, data) = text
-        .split_once('#')
-        .with_context(|| format!("frame '{text}' is not ID#HEXDATA"))?;
-    let id = u16::from_str_radix(id, 16).with_context(|| format!("bad ID in frame '{text}'"))?;
-    if data.len() % 2 != 0 {
-        bail!("odd number of hex digits in frame '{text}'");
-    }
-    let bytes = (0..data.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&data[i..i + 2], 16))
-        .collect::<Result<Vec<u8>, _>>()
-        .with_context(|| format!("bad data in frame '{text}'"))?;
-    CanFrame::new(id, &bytes)
-        .with_context(|| format!("frame '{text}' out of range (11-bit ID, at most 8 bytes)"))
-}
-
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Cmd::Dump {
@@ -146,8 +129,8 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Send { bus, frames } => {
             let frames = frames
                 .iter()
-                .map(|f| parse_frame(f))
-                .collect::<Result<Vec<_>>>()?;
+                .map(|f| bus::frame_syntax::parse_frame(f))
+                .collect::<Result<Vec<_>, _>>()?;
             let mut b = bus.open(&[])?;
             for f in &frames {
                 b.send(f)?;

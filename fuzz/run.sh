@@ -1,0 +1,122 @@
+#!/usr/bin/env bash
+# Build every fuzz target (one release build with debug assertions and overflow checks, no
+# sanitizer: the code is safe Rust, panics are what we hunt) and run each for a bounded time on
+# its committed corpus. Exit 1 when a target crashed (its input is under fuzz/artifacts/TARGET/),
+# 2 on bad usage.
+#
+#   fuzz/run.sh [--seconds N] [--jobs N] [--cmin] [TARGET...]
+#
+#   --seconds N  run each target N seconds (default 20; FUZZ_SECONDS)
+#   --jobs N     run N targets at a time (default: the number of cores, at most 2; FUZZ_JOBS)
+#   --cmin       afterwards merge what the runs found into fuzz/corpus/TARGET, minimized
+#
+# Needs a nightly toolchain and cargo-fuzz (`cargo install --locked cargo-fuzz`).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")"
+
+seconds=${FUZZ_SECONDS:-20}
+jobs=${FUZZ_JOBS:-$(( $(nproc) < 2 ? $(nproc) : 2 ))}
+cmin=false
+targets=()
+while (($#)); do
+  case $1 in
+    --seconds) seconds=${2:-}; shift 2 ;;
+    --jobs) jobs=${2:-}; shift 2 ;;
+    --cmin) cmin=true; shift ;;
+    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -*) echo "fuzz/run.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
+    *) targets+=("$1"); shift ;;
+  esac
+done
+for n in "$seconds" "$jobs"; do
+  if ! [[ $n =~ ^[1-9][0-9]*$ ]]; then
+    echo "fuzz/run.sh: '$n' is not a positive whole number (--seconds, --jobs)" >&2
+    exit 2
+  fi
+done
+
+cargo_fuzz=(cargo +nightly fuzz)
+build_flags=(-s none)
+all=$("${cargo_fuzz[@]}" list)
+if ((${#targets[@]} == 0)); then
+  mapfile -t targets <<<"$all"
+fi
+for t in "${targets[@]}"; do
+  if ! grep -qx "$t" <<<"$all"; then
+    echo "fuzz/run.sh: unknown target '$t'; the targets are: $(echo $all)" >&2
+    exit 2
+  fi
+done
+
+echo "== fuzz: building ${#targets[@]} target(s)"
+start=$SECONDS
+if ((${#targets[@]} == $(wc -l <<<"$all"))); then
+  "${cargo_fuzz[@]}" build "${build_flags[@]}"
+else
+  for t in "${targets[@]}"; do "${cargo_fuzz[@]}" build "${build_flags[@]}" "$t"; done
+fi
+echo "   built in $((SECONDS - start)) s"
+bin=target/$(rustc +nightly -vV | sed -n 's/^host: //p')/release
+
+# New inputs go to a scratch corpus (the first directory libFuzzer is given); the committed
+# corpus is only read, unless --cmin merges into it.
+scratch=target/fuzz-corpus
+logs=target/fuzz-logs
+mkdir -p "$logs"
+run_one() {
+  local t=$1
+  mkdir -p "$scratch/$t" "corpus/$t" "artifacts/$t"
+  "$bin/$t" "$scratch/$t" "corpus/$t" -artifact_prefix="artifacts/$t/" \
+    -max_total_time="$seconds" -timeout=10 -max_len=4096 -print_final_stats=1 \
+    >"$logs/$t.log" 2>&1
+}
+
+echo "== fuzz: ${#targets[@]} target(s), $seconds s each, $jobs at a time"
+start=$SECONDS
+declare -A pid_of
+for t in "${targets[@]}"; do
+  while (($(jobs -rp | wc -l) >= jobs)); do wait -n || true; done
+  run_one "$t" &
+  pid_of[$t]=$!
+done
+failed=()
+for t in "${targets[@]}"; do
+  if ! wait "${pid_of[$t]}"; then failed+=("$t"); fi
+done
+echo "   ran in $((SECONDS - start)) s"
+
+printf '%-24s %12s %8s %8s %10s  %s\n' target executions cov ft corpus result
+for t in "${targets[@]}"; do
+  log=$logs/$t.log
+  # libFuzzer's last status line (`#N DONE cov: C ft: F corp: K/...`), or its last line of any
+  # kind when it stopped on a crash.
+  status=$(grep -E '^#[0-9]+' "$log" | tail -n 1 || true)
+  execs=$(sed -nE 's/^stat::number_of_executed_units: *([0-9]+).*/\1/p' "$log" | tail -n 1)
+  cov=$(sed -nE 's/.* cov: ([0-9]+).*/\1/p' <<<"$status")
+  ft=$(sed -nE 's/.* ft: ([0-9]+).*/\1/p' <<<"$status")
+  corp=$(sed -nE 's/.* corp: ([0-9]+\/[0-9]+[a-zA-Z]*).*/\1/p' <<<"$status")
+  result=ok
+  if printf '%s\n' "${failed[@]}" | grep -qx "$t"; then
+    result="CRASH: $(ls -t "artifacts/$t" | head -n 1 | sed "s|^|fuzz/artifacts/$t/|")"
+  fi
+  printf '%-24s %12s %8s %8s %10s  %s\n' "$t" "${execs:-?}" "${cov:-?}" "${ft:-?}" "${corp:-?}" "$result"
+done
+
+if $cmin && ((${#failed[@]} == 0)); then
+  echo "== fuzz: merging the new inputs into fuzz/corpus, minimized"
+  for t in "${targets[@]}"; do
+    rm -rf "corpus/$t.min" && mkdir "corpus/$t.min"
+    "$bin/$t" -merge=1 -max_len=4096 "corpus/$t.min" "corpus/$t" "$scratch/$t" >"$logs/$t.cmin.log" 2>&1
+    rm -rf "corpus/$t" && mv "corpus/$t.min" "corpus/$t"
+    echo "   $t: $(ls "corpus/$t" | wc -l) inputs, $(du -sh "corpus/$t" | cut -f1)"
+  done
+fi
+
+if ((${#failed[@]})); then
+  for t in "${failed[@]}"; do
+    echo "== fuzz: $t crashed; its log:" >&2
+    grep -E -A 30 'panicked|ERROR: libFuzzer|deadly signal|==[0-9]+== ERROR' "$logs/$t.log" | head -n 40 >&2 || tail -n 40 "$logs/$t.log" >&2
+    echo "   reproduce: (cd fuzz && cargo +nightly fuzz run -s none $t artifacts/$t/FILE)" >&2
+  done
+  exit 1
+fi
