@@ -36,7 +36,8 @@ for n in "$seconds" "$jobs"; do
 done
 
 cargo_fuzz=(cargo +nightly fuzz)
-build_flags=(-s none)
+# Many codegen units: a faster build (most of the CI time) for somewhat slower runs.
+build_flags=(-s none --codegen-units 16)
 all=$("${cargo_fuzz[@]}" list)
 if ((${#targets[@]} == 0)); then
   mapfile -t targets <<<"$all"
@@ -115,8 +116,10 @@ fi
 if ((${#failed[@]})); then
   for t in "${failed[@]}"; do
     echo "== fuzz: $t crashed; its log:" >&2
-    grep -E -A 30 'panicked|ERROR: libFuzzer|deadly signal|==[0-9]+== ERROR' "$logs/$t.log" | head -n 40 >&2 || tail -n 40 "$logs/$t.log" >&2
-    echo "   reproduce: (cd fuzz && cargo +nightly fuzz run -s none $t artifacts/$t/FILE)" >&2
+    # The panic and the top of its backtrace, or the end of the log.
+    grep -E -A 12 'panicked|ERROR: libFuzzer' "$logs/$t.log" | head -n 16 >&2 || tail -n 20 "$logs/$t.log" >&2
+    grep -E 'Test unit written' "$logs/$t.log" >&2 || true
+    echo "   replay: fuzz/$bin/$t fuzz/artifacts/$t/FILE" >&2
   done
   exit 1
 fi
