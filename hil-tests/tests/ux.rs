@@ -229,16 +229,6 @@ fn help_texts_name_what_they_take() {
     assert_eq!(out.status.code(), Some(2), "a run still needs its bus");
 }
 
-/// Kills the child when dropped, so a failed assertion leaves no process behind.
-struct Reaped(std::process::Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
     let dir = tempfile::tempdir().unwrap();
@@ -260,9 +250,9 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
         .arg(&out_dir)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .spawn()
+        .spawn_owned()
         .unwrap();
-    let mut child = Reaped(child);
+    let mut child = child;
     let start = Instant::now();
     // Wait for the first run's log, so the interrupt comes while it runs.
     while !std::fs::read_dir(&out_dir).is_ok_and(|mut d| {
@@ -275,26 +265,25 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(1500));
-    // SAFETY: kill(2) on our own child, not yet reaped.
-    unsafe { libc::kill(child.0.id() as i32, libc::SIGINT) };
+    child.signal(libc::SIGINT);
     let mut out = String::new();
     let mut err = String::new();
     use std::io::Read;
     child
-        .0
+        .child_mut()
         .stdout
         .take()
         .unwrap()
         .read_to_string(&mut out)
         .unwrap();
     child
-        .0
+        .child_mut()
         .stderr
         .take()
         .unwrap()
         .read_to_string(&mut err)
         .unwrap();
-    let status = child.0.wait().unwrap();
+    let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "{out}{err}");
     let line = out
         .lines()
