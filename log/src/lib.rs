@@ -9,16 +9,18 @@
 //! configuration, and the DBC is attached. The topics are fixed (`/can`, `/can/errors`,
 //! `/controller/cycle`, `/plant/truth`, `/events`): [`topics`] lists them with their schemas
 //! and fields, and how logs of the older format, with CAN topics named after the interface,
-//! are still read.
+//! are still read. [`candump`] parses candump `-L` logs, the other format `hil play` takes.
 
+pub mod candump;
 pub mod reader;
 pub mod schema;
 pub mod topics;
 pub mod writer;
 
 pub use reader::{
-    decode_as, decode_into, front_matter, read_log, scan_log, scan_log_with, ChannelInfo,
-    LogContents, LogMessage, LogSummary, MessageRef,
+    decode_as, decode_into, front_matter, read_log, read_log_bytes, read_log_bytes_with,
+    read_log_with, scan_log, scan_log_with, scan_log_with_options, ChannelInfo, Damage,
+    DamagedPart, LogContents, LogMessage, LogSummary, MessageRef, ReadOptions, Truncation,
 };
 pub use schema::{
     BusErrorRecord, CanFrameRecord, CycleMetricsView, CycleRecord, EventRecord, FrameHeader,
@@ -53,6 +55,14 @@ pub enum LogError {
     NotMcap { path: String },
     #[error("{path}: malformed MCAP: {detail}")]
     Malformed { path: String, detail: String },
+    /// A damaged chunk or record, or a CRC of the data or the summary that does not match
+    /// (not a file cut short: that is read up to its last whole chunk).
+    #[error("{path} is damaged: {description}")]
+    Damaged {
+        path: String,
+        description: String,
+        damage: Box<reader::Damage>,
+    },
     #[error("the log's flusher thread failed: {0}")]
     Flusher(String),
     #[error("MCAP write failed: {0}")]

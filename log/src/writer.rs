@@ -127,6 +127,12 @@ impl LogWriter {
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
             .chunk_size(Some(CHUNK_SIZE))
+            // The reader checks these: a damaged chunk, record or summary is told from a file
+            // cut short by its killed writer.
+            .calculate_chunk_crcs(true)
+            .calculate_data_section_crc(true)
+            .calculate_summary_section_crc(true)
+            .calculate_attachment_crcs(true)
             .profile("")
             .library(format!("pantograph-hil {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))?;

@@ -379,14 +379,14 @@ fn a_log_of_many_chunks_is_visited_in_file_order_and_decoded_on_the_workers() {
         },
     )
     .unwrap();
-    assert!(summary.complete && summary.torn_tail.is_none());
+    assert!(summary.complete && summary.truncated.is_none() && summary.damage.is_empty());
     assert_eq!(summary.message_count, written.len() as u64);
     assert_eq!(summary.time_span_ns, Some((0, 60 * 200 - 1)));
     assert_eq!(seen, written);
 }
 
 #[test]
-fn a_corrupt_chunk_ends_the_read_there_and_says_why() {
+fn a_corrupt_chunk_is_an_error_or_skipped_never_taken_for_the_end() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("good.mcap");
     let written = many_chunk_log(&path, 30, 100, 0);
@@ -394,16 +394,25 @@ fn a_corrupt_chunk_ends_the_read_there_and_says_why() {
     let bodies = chunk_bodies(&bytes);
     assert_eq!(bodies.len(), 30);
     // Damage the compressed data of the 12th chunk (its fixed header is 36 bytes plus the
-    // compression name): the chunks before it are whole, nothing after it may be trusted.
+    // compression name).
     bytes[bodies[11] + 80] ^= 0x5a;
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, &bytes).unwrap();
-    let got = read_log(&bad).unwrap();
-    assert!(!got.summary.complete);
-    let why = got.summary.torn_tail.clone().expect("a reason");
-    assert!(why.contains("chunk"), "{why}");
+    let err = read_log(&bad).unwrap_err().to_string();
+    assert!(
+        err.contains(&format!("chunk 12 of 30 at byte {}", bodies[11] - 9)),
+        "{err}"
+    );
+    // Recovering, every other chunk is read, the ones after it included.
+    let got = hil_log::read_log_with(&bad, hil_log::ReadOptions::recovering()).unwrap();
+    assert!(got.summary.complete);
     let times: Vec<u64> = got.messages.iter().map(|m| m.log_time_ns).collect();
-    let expected: Vec<u64> = written[..11 * 100].iter().map(|(_, t)| *t).collect();
+    let expected: Vec<u64> = written
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| k / 100 != 11)
+        .map(|(_, (_, t))| *t)
+        .collect();
     assert_eq!(times, expected);
 }
 
