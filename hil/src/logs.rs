@@ -1,16 +1,54 @@
 //! Finding, checking and reading the logs of this harness: the kind and front matter of a log,
 //! the controller logs of run directories, and the samples the metrics are computed from.
+//!
+//! Every command reads logs through [`scan_log_with`] here, under one policy for damage set
+//! from its `--recover` flag: a damaged log is refused (exit 2) naming the damaged part, or,
+//! recovering, its damaged parts are skipped with a note naming each.
 
 use crate::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamples};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
-    decode_into, scan_log, scan_log_with, BusErrorRecord, CanFrameRecord, FrameHeader, LogError,
-    LogSummary, MessageRef, Topic,
+    decode_into, BusErrorRecord, CanFrameRecord, FrameHeader, LogError, LogSummary, MessageRef,
+    ReadOptions, Topic,
 };
 use controller::config::ControllerConfig;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Whether this process skips the damaged parts of the logs it reads (`--recover`).
+static RECOVER_DAMAGED: AtomicBool = AtomicBool::new(false);
+
+/// Set from a command's `--recover`: the logs read from now on skip their damaged chunks and
+/// records, with a note naming each, instead of being refused.
+pub fn recover_damaged_logs(recover: bool) {
+    RECOVER_DAMAGED.store(recover, Ordering::Relaxed);
+}
+
+/// How this process reads logs.
+pub fn read_options() -> ReadOptions {
+    ReadOptions {
+        recover_damaged: RECOVER_DAMAGED.load(Ordering::Relaxed),
+    }
+}
+
+/// [`bus::log::scan_log_with`] under this process's policy for damage; the error of a damaged
+/// log says how to read it anyway.
+pub fn scan_log_with<T, D, V>(path: &Path, decode: D, visit: V) -> Result<LogSummary>
+where
+    T: Send,
+    D: FnMut(MessageRef<'_>) -> T + Clone + Send,
+    V: FnMut(MessageRef<'_>, T) -> Result<()>,
+{
+    bus::log::scan_log_with_options(path, read_options(), decode, visit).map_err(|e| {
+        if matches!(e.downcast_ref::<LogError>(), Some(LogError::Damaged { .. })) {
+            anyhow!("{e} (--recover skips the damage and reads the rest)")
+        } else {
+            e
+        }
+    })
+}
 
 /// The controller's configuration stored in its log.
 pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
@@ -48,7 +86,7 @@ pub fn check_front(path: &Path, wants: &[&str]) -> Result<(String, LogSummary)> 
     }
     // No kind up front: the whole log says why (cut short, or not this harness's), or has it
     // later on.
-    let whole = scan_log(path, |_| Ok::<(), LogError>(()))?;
+    let whole = scan_log_with(path, |_| (), |_, ()| Ok(()))?;
     Ok((check_kind(path, &whole, wants)?, whole))
 }
 
@@ -60,16 +98,50 @@ pub fn check_log(path: &Path, log: &LogSummary, want: &str) -> Result<()> {
     Ok(())
 }
 
-/// Say how much of a log was recovered when its writer was killed.
+/// Say what was skipped of a damaged log, and how much of a log was recovered when its writer
+/// was killed.
 pub fn note_recovery(path: &Path, log: &LogSummary) {
-    if !log.complete {
-        eprintln!(
-            "note: {} has no footer (its writer was killed?): recovered {} messages over {:.2} s of log time, up to the last whole chunk",
+    for note in recovery_notes(path, log) {
+        eprintln!("note: {note}");
+    }
+}
+
+/// The notes of [`note_recovery`], one line each: every damaged part skipped, then where a
+/// file without a footer ends. Log times count from the log's first message.
+pub fn recovery_notes(path: &Path, log: &LogSummary) -> Vec<String> {
+    let origin = log.origin_ns();
+    let mut notes: Vec<String> = log
+        .damage
+        .iter()
+        .map(|d| format!("{}: skipped {}", path.display(), d.describe(origin)))
+        .collect();
+    if !log.damage.is_empty() {
+        notes.push(format!(
+            "{}: read the rest: {} messages in {} whole chunks",
             path.display(),
             log.message_count,
-            log.span_s()
-        );
+            log.chunks_read
+        ));
     }
+    if let Some(cut) = &log.truncated {
+        let span = match (log.time_span_ns, origin) {
+            (Some((a, b)), Some(o)) => format!(
+                ", log time {:.3} to {:.3} s",
+                (a - o) as f64 / 1e9,
+                (b - o) as f64 / 1e9
+            ),
+            _ => String::new(),
+        };
+        notes.push(format!(
+            "{} has no footer (its writer was killed?): recovered {} messages{span}, up to the last whole chunk; the last {} bytes, from byte {}, are lost ({})",
+            path.display(),
+            log.message_count,
+            cut.lost_bytes,
+            cut.offset,
+            cut.detail
+        ));
+    }
+    notes
 }
 
 /// A controller log given as itself or as a run directory holding one (or several).
@@ -190,7 +262,8 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
         .metadata_named("controller-summary")
         .and_then(|m| m.get("summary"))
         .and_then(|s| serde_json::from_str(s).ok());
-    samples.complete = summary.complete;
+    // Metrics of part of a log (cut short, or with damage skipped) say so.
+    samples.complete = summary.complete && summary.damage.is_empty();
     samples.end_ns = summary.time_span_ns.map_or(0, |s| s.1);
     Ok((samples, cfg))
 }

@@ -1,9 +1,9 @@
 //! `hil plot`: the paper's figures from logs: x and y tracking against the desired path, joint
 //! errors, control inputs and sliding surfaces, several runs overlaid, as PNG and SVG.
 
-use crate::logs::{check_front, note_recovery, stored_config};
+use crate::logs::{check_front, note_recovery, scan_log_with, stored_config};
 use anyhow::{anyhow, bail, Context, Result};
-use bus::log::{decode_into, scan_log_with};
+use bus::log::decode_into;
 use controller::kinematics::INCH;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
 use plotters::coord::Shift;

@@ -1,13 +1,14 @@
 //! What reads a log back besides the report: CSV and candump export, bit-exact
 //! re-simulation, and playback onto a bus.
 
-use crate::logs::{check_front, note_recovery, stored_config};
+use crate::logs::{check_front, note_recovery, scan_log_with, stored_config};
 use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
+use bus::log::candump::{parse_candump, CandumpFrame};
 use bus::log::{
-    decode_as, decode_into, scan_log_with, CanFrameRecord, ChannelInfo, EventRecord, LogError,
-    LogSummary, MessageRef, Topic, EVENTS_TOPIC,
+    decode_as, decode_into, CanFrameRecord, ChannelInfo, EventRecord, LogError, LogSummary,
+    MessageRef, Topic, EVENTS_TOPIC,
 };
 use bus::CanBus;
 use controller::gain_change::{GainChange, GAIN_CHANGED};
@@ -155,50 +156,7 @@ pub fn export_candump(path: &Path, out: &Path) -> Result<usize> {
 
 /// A frame as a candump `-L` line (no newline).
 fn candump_line(iface: &str, f: &CanFrameRecord) -> String {
-    let t = f.timestamp_ns;
-    let data: String = f.data.iter().map(|b| format!("{b:02X}")).collect();
-    format!(
-        "({}.{:06}) {} {:03X}#{}",
-        t / 1_000_000_000,
-        (t % 1_000_000_000) / 1000,
-        iface,
-        f.id,
-        data
-    )
-}
-
-/// Parse candump `-L` lines back: (timestamp ns, iface, frame).
-pub fn parse_candump(text: &str) -> Result<Vec<(u64, String, CanFrame)>> {
-    let mut out = vec![];
-    for (n, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        let bad = || anyhow::anyhow!("candump line {}: cannot parse '{line}'", n + 1);
-        let mut parts = line.split_whitespace();
-        let ts = parts
-            .next()
-            .ok_or_else(bad)?
-            .trim_start_matches('(')
-            .trim_end_matches(')');
-        let (s, us) = ts.split_once('.').ok_or_else(bad)?;
-        let t = s.parse::<u64>().map_err(|_| bad())? * 1_000_000_000
-            + us.parse::<u64>().map_err(|_| bad())? * 1000;
-        let iface = parts.next().ok_or_else(bad)?.to_owned();
-        let (id, data) = parts
-            .next()
-            .ok_or_else(bad)?
-            .split_once('#')
-            .ok_or_else(bad)?;
-        let id = u16::from_str_radix(id, 16).map_err(|_| bad())?;
-        let bytes = (0..data.len() / 2)
-            .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16))
-            .collect::<Result<Vec<u8>, _>>()
-            .map_err(|_| bad())?;
-        out.push((t, iface, CanFrame::new(id, &bytes).ok_or_else(bad)?));
-    }
-    Ok(out)
+    bus::log::candump::candump_line(f.timestamp_ns, iface, f.id, &f.data)
 }
 
 /// How a re-simulation went.
@@ -312,9 +270,52 @@ pub struct PlayReport {
     pub error_us: Percentiles,
 }
 
+/// The frames of a log to play, in file order, and where each one is in its file.
+#[derive(Debug, Default)]
+pub struct Playable {
+    pub frames: Vec<(u64, CanFrame)>,
+    /// Where each frame is in its file: its line in a candump log, its number (from 1) among
+    /// the frames of an MCAP log.
+    pub places: Vec<usize>,
+    /// `line` or `frame`.
+    pub unit: &'static str,
+}
+
+impl Playable {
+    /// Where frame `i` is: `line 12` of a candump log, `frame 12` of an MCAP log.
+    pub fn place(&self, i: usize) -> String {
+        format!(
+            "{} {}",
+            self.unit,
+            self.places.get(i).copied().unwrap_or(i + 1)
+        )
+    }
+
+    /// Only the frames with these IDs.
+    pub fn only(self, ids: &[u16]) -> Self {
+        let keep: Vec<bool> = self
+            .frames
+            .iter()
+            .map(|(_, f)| ids.contains(&f.id()))
+            .collect();
+        fn kept<X>(v: Vec<X>, keep: &[bool]) -> Vec<X> {
+            v.into_iter()
+                .zip(keep)
+                .filter(|(_, k)| **k)
+                .map(|(x, _)| x)
+                .collect()
+        }
+        Self {
+            places: kept(self.places, &keep),
+            frames: kept(self.frames, &keep),
+            unit: self.unit,
+        }
+    }
+}
+
 /// The frames to play from a file: an MCAP log of this harness, or a candump `-L` log (from
 /// `hil export --candump`, can-utils or python-can).
-pub fn playable_frames(path: &Path) -> Result<Vec<(u64, CanFrame)>> {
+pub fn playable_frames(path: &Path) -> Result<Playable> {
     let mut head = [0u8; 8];
     let n = std::io::Read::read(
         &mut std::fs::File::open(path)
@@ -329,46 +330,138 @@ pub fn playable_frames(path: &Path) -> Result<Vec<(u64, CanFrame)>> {
             Ok(())
         })?;
         note_recovery(path, &summary);
-        return Ok(frames);
+        return Ok(Playable {
+            places: (1..=frames.len()).collect(),
+            frames,
+            unit: "frame",
+        });
     }
-    let text = std::fs::read_to_string(path).map_err(|_| {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        // The line of the first byte that is not UTF-8.
+        let line = 1 + bytes[..e.valid_up_to()]
+            .iter()
+            .filter(|b| **b == b'\n')
+            .count();
         anyhow::anyhow!(
-            "{} is neither an MCAP log nor a candump log",
+            "{} is neither an MCAP log nor a candump log: line {line} is not UTF-8 text",
             path.display()
         )
     })?;
-    let frames = parse_candump(&text).with_context(|| {
+    let frames = parse_candump(text).with_context(|| {
         format!(
             "{} is neither an MCAP log nor a candump log",
             path.display()
         )
     })?;
-    Ok(frames.into_iter().map(|(t, _, f)| (t, f)).collect())
+    let (lines, frames) = frames
+        .into_iter()
+        .map(
+            |CandumpFrame {
+                 line,
+                 timestamp_ns,
+                 frame,
+                 ..
+             }| (line, (timestamp_ns, frame)),
+        )
+        .unzip();
+    Ok(Playable {
+        frames,
+        places: lines,
+        unit: "line",
+    })
 }
 
-/// Put frames back on `bus` at their original times (÷ `speed`), each on its absolute
-/// deadline (never accumulated sleeps), optionally only some IDs.
+/// A log time, ns since the epoch, as `seconds.micros` (candump's way).
+fn log_time(t: u64) -> String {
+    format!("{}.{:06}", t / 1_000_000_000, (t % 1_000_000_000) / 1000)
+}
+
+/// When each frame of a playback is due, and where its times went backwards.
+#[derive(Debug, PartialEq)]
+pub struct Schedule {
+    /// Per frame, ns after the first is sent: never less than the one before.
+    pub due_ns: Vec<u64>,
+    /// The frames whose time is before the previous frame's (sent right after it).
+    pub backwards: Vec<usize>,
+}
+
+/// Why a log cannot be played as it is.
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum ScheduleError {
+    #[error("{place}: its time {time} s is before {previous_place}'s {previous} s: the log's times go backwards (--allow-backwards plays it in file order)")]
+    Backwards {
+        place: String,
+        time: String,
+        previous_place: String,
+        previous: String,
+    },
+    #[error("{place}: {gap_s:.3} s after {previous_place} ({previous} s to {time} s), more than --max-gap {max_gap_s} s of log time (a larger --max-gap plays it)")]
+    Gap {
+        place: String,
+        previous_place: String,
+        gap_s: f64,
+        previous: String,
+        time: String,
+        max_gap_s: f64,
+    },
+}
+
+/// When each frame is due, from the log's times, in file order, at `speed`: the gaps between
+/// frames are kept (÷ speed); a time before the previous one is refused, or, with
+/// `allow_backwards`, the frame is due with the previous one; a gap longer than `max_gap_s`
+/// of log time is refused, so no wait is longer than `max_gap_s / speed`. No clock: a plan.
+pub fn schedule(
+    playable: &Playable,
+    speed: f64,
+    allow_backwards: bool,
+    max_gap_s: f64,
+) -> Result<Schedule, ScheduleError> {
+    let max_gap_ns = max_gap_s * 1e9;
+    let mut log_offset = 0u64;
+    let mut due_ns = Vec::with_capacity(playable.frames.len());
+    let mut backwards = vec![];
+    for (i, (t, _)) in playable.frames.iter().enumerate() {
+        if let Some(k) = i.checked_sub(1) {
+            let before = playable.frames[k].0;
+            if *t < before {
+                if !allow_backwards {
+                    return Err(ScheduleError::Backwards {
+                        place: playable.place(i),
+                        time: log_time(*t),
+                        previous_place: playable.place(k),
+                        previous: log_time(before),
+                    });
+                }
+                backwards.push(i);
+            } else if (t - before) as f64 > max_gap_ns {
+                return Err(ScheduleError::Gap {
+                    place: playable.place(i),
+                    previous_place: playable.place(k),
+                    gap_s: (t - before) as f64 / 1e9,
+                    previous: log_time(before),
+                    time: log_time(*t),
+                    max_gap_s,
+                });
+            } else {
+                log_offset += t - before;
+            }
+        }
+        due_ns.push((log_offset as f64 / speed) as u64);
+    }
+    Ok(Schedule { due_ns, backwards })
+}
+
+/// Put frames back on `bus` on their due times (ns after the first, from [`schedule`]), each
+/// on its absolute deadline (never accumulated sleeps).
 pub fn play(
     frames: &[(u64, CanFrame)],
+    due_ns: &[u64],
     bus: &mut dyn CanBus,
-    speed: f64,
-    only: Option<&[u16]>,
 ) -> Result<PlayReport> {
-    let frames: Vec<&(u64, CanFrame)> = frames
-        .iter()
-        .filter(|(_, c)| only.is_none_or(|ids| ids.contains(&c.id())))
-        .collect();
     if frames.is_empty() {
-        bail!(
-            "nothing to play: no frames{}",
-            if only.is_some() {
-                " with those IDs"
-            } else {
-                ""
-            }
-        );
+        bail!("nothing to play: no frames");
     }
-    let t0_log = frames[0].0;
     // SAFETY: prctl(PR_SET_TIMERSLACK) on the calling thread with a valid value: without it a
     // sleep ends up to 50 µs late.
     unsafe {
@@ -376,8 +469,8 @@ pub fn play(
     }
     let start = monotonic_ns() + 20_000_000;
     let mut errors = Vec::with_capacity(frames.len());
-    for (t, f) in &frames {
-        let due = start + ((t - t0_log) as f64 / speed) as u64;
+    for ((_, f), offset) in frames.iter().zip(due_ns) {
+        let due = start + offset;
         // Sleep to just before the deadline, then wait the last stretch awake: a wake-up is
         // never exact, a clock read is.
         wait_until_monotonic(due, SPIN_NS);
@@ -389,4 +482,85 @@ pub fn play(
         frames: frames.len(),
         error_us: Percentiles::of(&errors),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn candump(times_s: &[f64]) -> Playable {
+        let frame = CanFrame::new(0x123, &[1]).unwrap();
+        Playable {
+            frames: times_s
+                .iter()
+                .map(|t| ((t * 1e9).round() as u64, frame))
+                .collect(),
+            places: (1..=times_s.len()).collect(),
+            unit: "line",
+        }
+    }
+
+    #[test]
+    fn the_gaps_of_the_log_are_kept_and_divided_by_the_speed() {
+        let s = schedule(&candump(&[100.0, 100.5, 102.0]), 2.0, false, 10.0).unwrap();
+        assert_eq!(s.due_ns, vec![0, 250_000_000, 1_000_000_000]);
+        assert!(s.backwards.is_empty());
+    }
+
+    #[test]
+    fn a_time_that_goes_backwards_is_refused_naming_both_lines_and_times() {
+        let e = schedule(&candump(&[100000.0, 1.0]), 1.0, false, 10.0).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with("line 2: its time 1.000000 s is before line 1's 100000.000000 s"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn allowed_to_go_backwards_a_frame_is_due_with_the_one_before() {
+        // 0.5 s back, then 0.25 s on: due at 0, 0, 0.25 s; never 50 s late nor waiting ages.
+        let s = schedule(&candump(&[50.0, 49.5, 49.75]), 1.0, true, 10.0).unwrap();
+        assert_eq!(s.due_ns, vec![0, 0, 250_000_000]);
+        assert_eq!(s.backwards, vec![1]);
+        let s = schedule(&candump(&[100000.0, 1.0]), 1.0, true, 10.0).unwrap();
+        assert_eq!(s.due_ns, vec![0, 0]);
+    }
+
+    #[test]
+    fn a_gap_longer_than_the_limit_is_refused_so_no_wait_is_unbounded() {
+        let e = schedule(&candump(&[1.0, 1.5, 12.0]), 1.0, false, 10.0).unwrap_err();
+        assert_eq!(
+            e,
+            ScheduleError::Gap {
+                place: "line 3".into(),
+                previous_place: "line 2".into(),
+                gap_s: 10.5,
+                previous: "1.500000".into(),
+                time: "12.000000".into(),
+                max_gap_s: 10.0,
+            }
+        );
+        // Exactly the limit is played.
+        assert!(schedule(&candump(&[1.0, 11.0]), 1.0, false, 10.0).is_ok());
+    }
+
+    #[test]
+    fn an_mcap_log_names_its_frames_by_number_and_only_keeps_the_places() {
+        let p = Playable {
+            frames: vec![
+                (5, CanFrame::new(0x80, &[]).unwrap()),
+                (6, CanFrame::new(0x180, &[]).unwrap()),
+                (7, CanFrame::new(0x80, &[]).unwrap()),
+            ],
+            places: vec![1, 2, 3],
+            unit: "frame",
+        };
+        assert_eq!(p.place(1), "frame 2");
+        let only = p.only(&[0x80]);
+        assert_eq!(only.frames.len(), 2);
+        assert_eq!(only.frames[1].0, 7);
+        // The second frame kept is still named as the third of the file.
+        assert_eq!(only.place(1), "frame 3");
+    }
 }

@@ -12,9 +12,14 @@ pub struct Args {
     logs: Vec<PathBuf>,
     #[arg(long, default_value_t = 0.0)]
     t0: f64,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    crate::logs::recover_damaged_logs(args.recover);
     let paths = all_controller_logs(&args.logs)?;
     let metrics = paths
         .iter()

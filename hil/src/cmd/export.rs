@@ -13,10 +13,20 @@ pub struct Args {
     csv: Option<PathBuf>,
     #[arg(long)]
     candump: Option<PathBuf>,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    let Args { log, csv, candump } = args;
+    let Args {
+        log,
+        csv,
+        candump,
+        recover,
+    } = args;
+    crate::logs::recover_damaged_logs(recover);
     if csv.is_none() && candump.is_none() {
         bail!("nothing to export: give --csv FILE and/or --candump FILE");
     }

@@ -17,6 +17,10 @@ pub struct Args {
     /// TrueType font for the labels (default: DejaVu Sans from the system).
     #[arg(long)]
     font: Option<PathBuf>,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 /// `T0:T1` in seconds.
@@ -32,6 +36,7 @@ fn parse_zoom(z: &str) -> Result<(f64, f64)> {
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    crate::logs::recover_damaged_logs(args.recover);
     let zoom = args.zoom.as_deref().map(parse_zoom).transpose()?;
     let files = crate::plot::plot(
         &all_controller_logs(&args.logs)?,

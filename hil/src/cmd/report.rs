@@ -18,6 +18,10 @@ pub struct Args {
     /// One JSON object per run instead of text (a list when several).
     #[arg(long)]
     json: bool,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
@@ -26,7 +30,9 @@ pub fn run(args: Args) -> Result<i32> {
         t0,
         bitrate,
         json,
+        recover,
     } = args;
+    crate::logs::recover_damaged_logs(recover);
     if !(t0.is_finite() && t0 >= 0.0 && bitrate.is_finite() && bitrate >= 1000.0) {
         bail!("--t0 must be zero or positive and --bitrate at least 1000, got {t0} and {bitrate}");
     }

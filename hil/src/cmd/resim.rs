@@ -9,9 +9,14 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct Args {
     log: PathBuf,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    crate::logs::recover_damaged_logs(args.recover);
     let (_, front) = check_front(&args.log, &["controller"])?;
     match replay::resim(&args.log, &front)? {
         Resim::Identical { cycles } => {
