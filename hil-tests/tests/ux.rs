@@ -235,7 +235,7 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
     let out_dir = dir.path().join("runs");
     let bus = test_bus("ctrl-c");
     // Real time: the first run lasts its 20 s of wall clock, Ctrl-C comes 1.5 s into it.
-    let child = Command::new(binary("hil"))
+    let mut child = Command::new(binary("hil"))
         .args([
             "run",
             "case2",
@@ -252,7 +252,6 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
         .stderr(Stdio::piped())
         .spawn_owned()
         .unwrap();
-    let mut child = child;
     let start = Instant::now();
     // Wait for the first run's log, so the interrupt comes while it runs.
     while !std::fs::read_dir(&out_dir).is_ok_and(|mut d| {

@@ -15,9 +15,14 @@ pub struct Args {
     /// Leave out t < T0 seconds (the start transient).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     t0: f64,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    crate::logs::recover_damaged_logs(args.recover);
     if !(args.t0.is_finite() && args.t0 >= 0.0) {
         anyhow::bail!("--t0 must be zero or positive, got {}", args.t0);
     }

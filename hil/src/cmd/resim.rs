@@ -10,9 +10,14 @@ use std::path::PathBuf;
 pub struct Args {
     /// A controller log, or a run directory holding one.
     log: PathBuf,
+    /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
+    /// instead of refusing it.
+    #[arg(long)]
+    recover: bool,
 }
 
 pub fn run(args: Args) -> Result<i32> {
+    crate::logs::recover_damaged_logs(args.recover);
     let log = one_controller_log(&args.log)?;
     let (_, front) = check_front(&log, &["controller"])?;
     match replay::resim(&log, &front)? {
