@@ -6,18 +6,8 @@
 use bus::{BusEvent, BusSpec};
 use hil_tests::*;
 use std::io::Read;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// A child killed when dropped (a failing assertion included).
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 struct Outcome {
     code: Option<i32>,
@@ -30,19 +20,18 @@ fn play(candump: &str, bus: &str, extra: &[&str], bound: Duration) -> Outcome {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("frames.log");
     std::fs::write(&file, candump).unwrap();
-    let mut child = Guard(
-        Command::new(binary("hil"))
-            .args(["play", file.to_str().unwrap(), "--bus", bus])
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
+    // Killed when dropped, a failing assertion included.
+    let mut child = Command::new(binary("hil"))
+        .args(["play", file.to_str().unwrap(), "--bus", bus])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn_owned()
+        .unwrap();
     let start = Instant::now();
     let status = loop {
-        if let Some(s) = child.0.try_wait().unwrap() {
+        if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
         assert!(
@@ -53,14 +42,14 @@ fn play(candump: &str, bus: &str, extra: &[&str], bound: Duration) -> Outcome {
     };
     let (mut stdout, mut stderr) = (String::new(), String::new());
     child
-        .0
+        .child_mut()
         .stdout
         .take()
         .unwrap()
         .read_to_string(&mut stdout)
         .unwrap();
     child
-        .0
+        .child_mut()
         .stderr
         .take()
         .unwrap()
