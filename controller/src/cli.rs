@@ -9,6 +9,7 @@ use crate::kinematics::Geometry;
 use crate::laws::{Gains, LawKind, LAWS};
 use crate::live::LiveServer;
 use crate::run::{run_live, ProcessSignals, RunError, RunOptions, RunSummary};
+use crate::schedule::OverrunPolicy;
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use canopen::select::DaqSelection;
@@ -81,6 +82,12 @@ struct Cli {
     /// README); it must be one this process may run on.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Real-time mode, after a stall: skip (default) passes over the slots slept through,
+    /// counts them as missed and runs the slot it woke in, so the trajectory keeps the
+    /// schedule's time; catch-up sends the missed SYNCs back to back, the trajectory behind
+    /// the wall clock until they are done.
+    #[arg(long, value_name = "POLICY")]
+    overrun: Option<OverrunPolicy>,
     /// The DAQ's wire protocol: native (this project's), canopen (a CiA 401 I/O module and
     /// two CiA 406 encoders, the stock device map) or canopen:MAP.toml.
     #[arg(long, default_value = "native", value_name = "PROFILE")]
@@ -259,6 +266,9 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
     }
     if cli.cpu.is_some() {
         c.cpu = cli.cpu;
+    }
+    if let Some(o) = cli.overrun {
+        c.overrun = o;
     }
     if let Some(cpu) = c.cpu {
         bus::affinity::check_cpu(cpu)?;

@@ -6,6 +6,7 @@ use crate::estimator::EstimatorConfig;
 use crate::excitation::{Excitation, JointModel};
 use crate::kinematics::{check_point, ik, Geometry, GuardError, GuardLimits, INCH};
 use crate::laws::{Gains, LawKind};
+use crate::schedule::OverrunPolicy;
 use crate::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 
@@ -105,6 +106,10 @@ pub struct ControllerConfig {
     /// Real-time mode: pin the control thread to this CPU (an isolated core, best); none:
     /// wherever the scheduler puts it.
     pub cpu: Option<usize>,
+    /// Real-time mode: what the loop does after a stall, with the slots it slept through:
+    /// skip them (counted as missed; the trajectory stays on the schedule's time) or catch
+    /// up on them back to back.
+    pub overrun: OverrunPolicy,
     /// Per joint, the plant (Km, Tm) its law's u_eq and its observer assume, e.g. a rig
     /// measured by `hil identify`; none: the gains' km and tm for both.
     pub model: Option<[JointModel; 2]>,
@@ -135,6 +140,7 @@ impl Default for ControllerConfig {
             rt_priority: None,
             rt_spin_us: 0.0,
             cpu: None,
+            overrun: OverrunPolicy::Skip,
             model: None,
             excitation: Excitation::default(),
         }
@@ -143,13 +149,17 @@ impl Default for ControllerConfig {
 
 impl ControllerConfig {
     /// The configuration stored in a log. Fields added since the log was written take their
-    /// defaults, except the error angle: logs from before it was a setting used the
-    /// estimator's angle, so they re-simulate as they ran.
+    /// defaults, except the error angle and the overrun policy: logs from before they were
+    /// settings used the estimator's angle and caught up after stalls, so they read as they
+    /// ran.
     pub fn from_logged_json(json: &str) -> Result<Self, serde_json::Error> {
         let mut value: serde_json::Value = serde_json::from_str(json)?;
         if let Some(map) = value.as_object_mut() {
             map.entry("error_angle")
                 .or_insert_with(|| serde_json::Value::from("estimated"));
+            // Logs from before the overrun policy caught up after every stall.
+            map.entry("overrun")
+                .or_insert_with(|| serde_json::Value::from("catch-up"));
         }
         serde_json::from_value(value)
     }

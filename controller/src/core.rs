@@ -151,6 +151,17 @@ impl ControllerCore {
         out
     }
 
+    /// `n` periods passed without a cycle (the real-time loop skipped them after a stall):
+    /// the estimators predict through them with the command the plant held, so that the next
+    /// measurement is not taken for one period's motion.
+    pub fn skip_periods(&mut self, n: u64) {
+        for _ in 0..n {
+            for j in 0..2 {
+                self.estimators[j].predict(self.u_prev[j]);
+            }
+        }
+    }
+
     /// [`step`](Self::step) into `output`, reusing its record's arrays: a loop that keeps one
     /// output allocates nothing per cycle.
     pub fn step_into(

@@ -15,6 +15,7 @@
 //! - [`gain_change`]: gains changed while a run goes, applied at a cycle boundary;
 //! - [`resim`]: a logged run through a fresh node, command for command;
 //! - [`live`]: the Foxglove live view beside the loop (an I/O edge, like the log);
+//! - [`schedule`]: the real-time grid and what the loop does after a stall (skip or catch up);
 //! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
 
 pub mod canopen;
@@ -36,6 +37,7 @@ pub mod record;
 pub mod resim;
 pub mod run;
 pub mod scenario;
+pub mod schedule;
 pub mod trajectory;
 
 pub use config::{ControllerConfig, Mode};

@@ -15,6 +15,7 @@ use crate::daq::{ControllerHealth, DaqInput, DaqProfile, NativeProfile};
 use crate::error::ConfigError;
 use crate::gain_change::{self, GainChange, GainRefused, GAIN_CHANGED};
 use crate::record::CycleRecord;
+use crate::schedule::{Lateness, LatenessHistogram, OverrunPolicy, Schedule, Skip, CYCLES_SKIPPED};
 use bus::can_error::ErrorClass;
 use protocol::{CanFrame, EStopReason};
 use serde::Serialize;
@@ -122,7 +123,14 @@ impl std::fmt::Display for Outcome {
 /// Counts of a finished (or stopped) run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RunSummary {
+    /// Control cycles run (SYNC, measurement, command); skipped ones are not among them.
     pub cycles: u64,
+    /// Real time: slots of the schedule skipped after overruns (`--overrun skip`), each also
+    /// counted in `deadline_misses`.
+    pub cycles_skipped: u64,
+    /// Real time: how late the SYNCs went out against their slots' due times, µs (the
+    /// loop's analogue of a timer's wake-up latency).
+    pub sync_late_us: Option<Lateness>,
     pub feedback_received: u64,
     pub feedback_missing: u64,
     /// Feedback that never came: cycles without feedback less those whose feedback came late.
@@ -178,6 +186,10 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     feedback_wait_ns: u64,
     heartbeat_every: u64,
     realtime: bool,
+    /// What real time does with the slots a stall passed over.
+    overrun: OverrunPolicy,
+    /// Each SYNC's lateness against its slot (real time).
+    sync_lateness: LatenessHistogram,
     /// Monotonic time of cycle 0's SYNC (real time).
     start_ns: u64,
     /// The cycle being run (or next to run).
@@ -222,6 +234,8 @@ impl<P: DaqProfile> ControllerNode<P> {
         Ok(Self {
             heartbeat_every: (profile.heartbeat_period_ns() / period_ns).max(1),
             realtime: cfg.mode == Mode::Realtime,
+            overrun: cfg.overrun,
+            sync_lateness: LatenessHistogram::default(),
             core,
             profile,
             phase: Phase::Idle,
@@ -266,6 +280,7 @@ impl<P: DaqProfile> ControllerNode<P> {
         s.feedback_lost = s
             .feedback_missing
             .saturating_sub(stats.rejected_for("stale"));
+        s.sync_late_us = self.sync_lateness.lateness();
         s.rejected = stats.rejected;
         s.lost_by_id = stats.lost_by_id;
         s
@@ -295,8 +310,9 @@ impl<P: DaqProfile> ControllerNode<P> {
     fn end(&mut self, outcome: Outcome, fx: &mut Effects) {
         if outcome != Outcome::Finished {
             let detail = outcome.to_string();
+            let slots_done = self.summary.cycles + self.summary.cycles_skipped;
             fx.events.push(NodeEvent {
-                t_s: self.summary.cycles as f64 * self.core.config().period_s(),
+                t_s: slots_done as f64 * self.core.config().period_s(),
                 kind: "stopped",
                 detail: detail.clone(),
             });
@@ -426,9 +442,16 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.end(Outcome::NotEnabled { waited_s }, fx);
             }
             Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
+                if !self.slot_due(now_ns, fx) {
+                    return;
+                }
                 self.apply_gains(fx);
                 let k = self.cycle;
                 self.emit(fx, |p, out| p.sync(k, out));
+                if self.realtime {
+                    let due = self.schedule().due_ns(k);
+                    self.sync_lateness.record(now_ns.saturating_sub(due));
+                }
                 self.sync_ns = now_ns;
                 self.measurement = None;
                 self.feedback_ns = None;
@@ -441,6 +464,73 @@ impl<P: DaqProfile> ControllerNode<P> {
             }
             _ => {}
         }
+    }
+
+    /// The real-time grid: slot k's SYNC at `start_ns + k · period`.
+    fn schedule(&self) -> Schedule {
+        Schedule {
+            start_ns: self.start_ns,
+            period_ns: self.period_ns,
+        }
+    }
+
+    /// Whether the current slot's SYNC goes out at `now_ns`, the policy having skipped the
+    /// slots a stall passed over (then it may be the next slot's, still ahead: the loop
+    /// sleeps again, or the run's time may be over).
+    fn slot_due(&mut self, now_ns: u64, fx: &mut Effects) -> bool {
+        if !self.realtime {
+            return true;
+        }
+        let slot = self.schedule().next_slot(self.overrun, self.cycle, now_ns);
+        if slot.skipped > 0 {
+            self.skip_to(slot.cycle, fx);
+        }
+        slot.due_ns <= now_ns && matches!(self.phase, Phase::BetweenCycles { .. })
+    }
+
+    /// Real time, between cycles: skip the slots up to `cycle` (counted as missed, logged as
+    /// a `cycles_skipped` event), so that the next SYNC is `cycle`'s, on its own time. The live
+    /// loop's policy calls it; `hil resim` calls it where the log says the run skipped. A
+    /// skip past the run's last slot finishes the run.
+    pub fn skip_to(&mut self, cycle: u64, fx: &mut Effects) {
+        if !matches!(self.phase, Phase::BetweenCycles { .. }) || cycle <= self.cycle {
+            return;
+        }
+        let end = self.core.config().cycles();
+        let to = cycle.min(end);
+        let skip = Skip {
+            from: self.cycle,
+            count: to - self.cycle,
+        };
+        self.core.skip_periods(skip.count);
+        self.summary.cycles_skipped += skip.count;
+        self.summary.deadline_misses += skip.count;
+        // The DAQ still hears the controller's heartbeat when its turn fell in the skip.
+        if to / self.heartbeat_every > skip.from / self.heartbeat_every {
+            let health = ControllerHealth {
+                saturating: std::mem::take(&mut self.saturating),
+                stopping: false,
+            };
+            self.emit(fx, |p, out| p.heartbeat(health, out));
+        }
+        self.cycle = to;
+        fx.events.push(NodeEvent {
+            t_s: self.t_s(),
+            kind: CYCLES_SKIPPED,
+            detail: skip.detail(self.core.config().period_s()),
+        });
+        if to == end {
+            self.finish(fx);
+        } else {
+            self.phase = Phase::BetweenCycles {
+                at_ns: self.schedule().due_ns(to),
+            };
+        }
+    }
+
+    /// Set the overrun policy (`hil resim` runs catch-up and replays the logged skips).
+    pub fn set_overrun(&mut self, policy: OverrunPolicy) {
+        self.overrun = policy;
     }
 
     /// Change one gain of the running law (its dotted name, as in the config) from the next
@@ -482,7 +572,10 @@ impl<P: DaqProfile> ControllerNode<P> {
         fx.events.push(NodeEvent {
             t_s: d,
             kind: "finished",
-            detail: format!("{} cycles", self.summary.cycles),
+            detail: match self.summary.cycles_skipped {
+                0 => format!("{} cycles", self.summary.cycles),
+                n => format!("{} cycles, {n} skipped after overruns", self.summary.cycles),
+            },
         });
         self.end(Outcome::Finished, fx);
     }
@@ -592,7 +685,7 @@ impl<P: DaqProfile> ControllerNode<P> {
         self.saturating |= self.out.record.saturated.iter().any(|&s| s);
         let (enable, volts) = (self.out.enable, self.out.volts);
         self.emit(fx, |p, out| p.command(enable, volts, out));
-        self.summary.cycles = k + 1;
+        self.summary.cycles += 1;
         if self.measurement.is_some() {
             self.summary.feedback_received += 1;
         } else {
@@ -636,7 +729,7 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.finish(fx);
             } else {
                 let at_ns = if self.realtime {
-                    self.start_ns + self.cycle * self.period_ns
+                    self.schedule().due_ns(self.cycle)
                 } else {
                     now_ns
                 };

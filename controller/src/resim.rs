@@ -10,13 +10,16 @@
 //! computed means the measurement's wait ran out. The e-stops are compared too; an operator's
 //! (a signal) ends the comparison, since nothing in the frames foretells it. Gains changed
 //! while the run went (its `gain_changed` events) are handed to the node before the SYNC of
-//! the cycle they applied from, as the running node had them.
+//! the cycle they applied from, as the running node had them. The slots a real-time run
+//! skipped after a stall (its `cycles_skipped` events) are skipped at the same cycles: the
+//! node here never decides a skip from the log's clock, which is not the one the run read.
 
 use crate::config::ControllerConfig;
 use crate::daq::{DaqProfile, NativeProfile, SentKind};
 use crate::error::ConfigError;
 use crate::gain_change::GainChange;
 use crate::node::{ControllerNode, Effects, Wake};
+use crate::schedule::{OverrunPolicy, Skip};
 use protocol::CanFrame;
 use std::collections::VecDeque;
 
@@ -53,6 +56,8 @@ pub struct Resimulator<P: DaqProfile = NativeProfile> {
     verdict: Option<Verdict>,
     /// The logged gain changes not yet applied, in cycle order.
     gain_changes: VecDeque<GainChange>,
+    /// The logged skips not yet applied, in cycle order.
+    skips: VecDeque<Skip>,
 }
 
 impl Resimulator<NativeProfile> {
@@ -64,8 +69,11 @@ impl Resimulator<NativeProfile> {
 
 impl<P: DaqProfile> Resimulator<P> {
     pub fn new(cfg: ControllerConfig, profile: P) -> Result<Self, ConfigError> {
+        let mut node = ControllerNode::new(cfg, profile)?;
+        // Skips come from the log (`with_skips`), never from this clock.
+        node.set_overrun(OverrunPolicy::CatchUp);
         Ok(Self {
-            node: ControllerNode::new(cfg, profile)?,
+            node,
             fx: Effects::default(),
             sent: VecDeque::new(),
             commands: 0,
@@ -75,7 +83,31 @@ impl<P: DaqProfile> Resimulator<P> {
             started: false,
             verdict: None,
             gain_changes: VecDeque::new(),
+            skips: VecDeque::new(),
         })
+    }
+
+    /// The slots the logged run skipped after stalls (its `cycles_skipped` events), to skip
+    /// at the same cycles.
+    pub fn with_skips(mut self, mut skips: Vec<Skip>) -> Self {
+        skips.sort_by_key(|s| s.from);
+        self.skips = skips.into();
+        self
+    }
+
+    /// Skip where the logged run skipped: once the node is between the cycle before a skip
+    /// and the next, before whatever the controller sent next.
+    fn apply_skips(&mut self) {
+        while let Some(s) = self.skips.front().copied() {
+            if s.from > self.node.cycle() {
+                break;
+            }
+            self.skips.pop_front();
+            if s.from == self.node.cycle() {
+                self.node.skip_to(s.resumed_at(), &mut self.fx);
+                self.collect();
+            }
+        }
     }
 
     /// The gain changes the logged run applied (its `gain_changed` events), to apply at the
@@ -133,6 +165,7 @@ impl<P: DaqProfile> Resimulator<P> {
             return;
         }
         self.settle();
+        self.apply_skips();
         match kind {
             SentKind::Sync => {
                 // The logged controller sent its next SYNC: it is due for the node too.
