@@ -128,9 +128,12 @@ pub struct RunSummary {
     /// Real time: slots of the schedule skipped after overruns (`--overrun skip`), each also
     /// counted in `deadline_misses`.
     pub cycles_skipped: u64,
-    /// Real time: how late the SYNCs went out against their slots' due times, µs (the
-    /// loop's analogue of a timer's wake-up latency).
-    pub sync_late_us: Option<Lateness>,
+    /// Real time: how late the loop woke for each SYNC against the deadline it slept toward,
+    /// µs (a timer's wake-up latency, as cyclictest measures it: a stall is one late wake-up).
+    pub wake_late_us: Option<Lateness>,
+    /// Real time: the change in that lateness from one wake-up to the next, µs (the period
+    /// jitter between consecutive wake-ups, as a timer's is taken).
+    pub wake_jitter_us: Option<Lateness>,
     pub feedback_received: u64,
     pub feedback_missing: u64,
     /// Feedback that never came: cycles without feedback less those whose feedback came late.
@@ -188,8 +191,11 @@ pub struct ControllerNode<P: DaqProfile = NativeProfile> {
     realtime: bool,
     /// What real time does with the slots a stall passed over.
     overrun: OverrunPolicy,
-    /// Each SYNC's lateness against its slot (real time).
-    sync_lateness: LatenessHistogram,
+    /// Each wake-up's lateness against the deadline slept toward, and its change from the
+    /// wake-up before (real time).
+    wake_lateness: LatenessHistogram,
+    wake_jitter: LatenessHistogram,
+    last_wake_late_ns: Option<u64>,
     /// Monotonic time of cycle 0's SYNC (real time).
     start_ns: u64,
     /// The cycle being run (or next to run).
@@ -235,7 +241,9 @@ impl<P: DaqProfile> ControllerNode<P> {
             heartbeat_every: (profile.heartbeat_period_ns() / period_ns).max(1),
             realtime: cfg.mode == Mode::Realtime,
             overrun: cfg.overrun,
-            sync_lateness: LatenessHistogram::default(),
+            wake_lateness: LatenessHistogram::default(),
+            wake_jitter: LatenessHistogram::default(),
+            last_wake_late_ns: None,
             core,
             profile,
             phase: Phase::Idle,
@@ -280,7 +288,8 @@ impl<P: DaqProfile> ControllerNode<P> {
         s.feedback_lost = s
             .feedback_missing
             .saturating_sub(stats.rejected_for("stale"));
-        s.sync_late_us = self.sync_lateness.lateness();
+        s.wake_late_us = self.wake_lateness.lateness();
+        s.wake_jitter_us = self.wake_jitter.lateness();
         s.rejected = stats.rejected;
         s.lost_by_id = stats.lost_by_id;
         s
@@ -442,16 +451,19 @@ impl<P: DaqProfile> ControllerNode<P> {
                 self.end(Outcome::NotEnabled { waited_s }, fx);
             }
             Phase::BetweenCycles { at_ns } if now_ns >= at_ns => {
+                if self.realtime {
+                    let late = now_ns - at_ns;
+                    self.wake_lateness.record(late);
+                    if let Some(before) = self.last_wake_late_ns.replace(late) {
+                        self.wake_jitter.record(late.abs_diff(before));
+                    }
+                }
                 if !self.slot_due(now_ns, fx) {
                     return;
                 }
                 self.apply_gains(fx);
                 let k = self.cycle;
                 self.emit(fx, |p, out| p.sync(k, out));
-                if self.realtime {
-                    let due = self.schedule().due_ns(k);
-                    self.sync_lateness.record(now_ns.saturating_sub(due));
-                }
                 self.sync_ns = now_ns;
                 self.measurement = None;
                 self.feedback_ns = None;

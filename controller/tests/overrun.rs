@@ -181,10 +181,17 @@ fn a_stall_under_skip_runs_the_slot_it_woke_in_with_that_slots_time_and_logs_the
     assert_eq!(syncs[i].0, woke_at);
     assert_eq!(syncs[i + 1].0 - syncs[i].0, 7 * T / 10);
     assert!(syncs.windows(2).all(|w| w[1].0 - w[0].0 >= T / 4));
-    // Every SYNC on its slot's time but the one on waking, 0.3 of a period late.
-    let late = r.summary.sync_late_us.unwrap();
-    assert_eq!((late.p50, late.max), (0.0, 300.0));
+    // Every wake-up on its deadline but the one after the stall, 50.3 periods late (50.3 ms,
+    // beyond the 20 ms histogram: its maximum is exact); the jitter is that change, twice
+    // (late, then on time again).
+    let late = r.summary.wake_late_us.unwrap();
+    assert_eq!((late.p50, late.max), (0.0, 50_300.0));
     assert_eq!(late.samples, total - skipped);
+    let jitter = r.summary.wake_jitter_us.unwrap();
+    assert_eq!(
+        (jitter.p50, jitter.max, jitter.samples),
+        (0.0, 50_300.0, late.samples - 1)
+    );
     // Counted as missed, and said in the finish.
     assert_eq!(r.summary.cycles, total - skipped);
     assert_eq!(r.summary.cycles_skipped, skipped);

@@ -2,7 +2,7 @@
 
 use crate::logs::analyse_controller_log;
 use crate::stats::{median, Percentiles};
-use crate::wakeup::{self, WakeupLatency, WakeupOptions, LATE_US};
+use crate::wakeup::{self, WakeupOptions};
 use anyhow::{Context, Result};
 use bus::busy_poll::with_busy_poll;
 use bus::clock::monotonic_ns;
@@ -135,8 +135,9 @@ fn two_process_cycles_per_s(
     Ok(cycles.len() as f64 / span)
 }
 
-/// The floor measured beside a real-time run: the doctor's sleeper at the loop's period and
-/// priority, and cyclictest too when it is installed.
+/// The floor measured beside a real-time run, at the loop's period and priority: the doctor's
+/// sleeper, and cyclictest too when it is installed (every wake-up printed, for its period
+/// jitter as well as its lateness).
 struct Floor {
     stop: Arc<AtomicBool>,
     sleeper: std::thread::JoinHandle<wakeup::Measured>,
@@ -154,16 +155,19 @@ impl Floor {
         Self {
             sleeper: wakeup::spawn(opts, seconds, Some(stop.clone())),
             cyclictest: wakeup::cyclictest_installed()
-                .then(|| wakeup::spawn_cyclictest(&opts, seconds).ok())
+                .then(|| wakeup::spawn_cyclictest_series(&opts, seconds).ok())
                 .flatten(),
             stop,
         }
     }
 
-    fn finish(self) -> (wakeup::Measured, Option<Result<WakeupLatency>>) {
+    fn finish(self) -> (wakeup::Measured, Option<Result<Vec<f64>>>) {
         self.stop.store(true, Ordering::SeqCst);
         let measured = self.sleeper.join().expect("the floor's sleeper panicked");
-        (measured, self.cyclictest.map(wakeup::finish_cyclictest))
+        (
+            measured,
+            self.cyclictest.map(wakeup::finish_cyclictest_series),
+        )
     }
 }
 
@@ -173,6 +177,30 @@ fn children_faults() -> (i64, i64) {
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
     unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) };
     (u.ru_minflt, u.ru_majflt)
+}
+
+/// p50 / p99 / max, µs, on one line.
+fn pmm(p: &Percentiles) -> String {
+    format!("p50 {:.1} / p99 {:.1} / max {:.0} us", p.p50, p.p99, p.max)
+}
+
+/// Like against like: the loop's p99 over the floor's p99 (a floor below 1 µs counts as 1).
+fn ratio(loop_p99: f64, floor_p99: f64) -> f64 {
+    loop_p99 / floor_p99.max(1.0)
+}
+
+/// The figures of one real-time run held against the floor measured beside it.
+#[derive(Debug, Clone)]
+struct RtRun {
+    line: String,
+    /// The loop's p99 wake-up lateness for its SYNCs (against the deadline slept toward) over the
+    /// sleeper's p99 wake-up lateness, and over cyclictest's.
+    lateness: f64,
+    lateness_cyclictest: Option<f64>,
+    /// The loop's p99 period jitter (between consecutive SYNCs) over the sleeper's (between
+    /// consecutive wake-ups), and over cyclictest's.
+    jitter: f64,
+    jitter_cyclictest: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -185,7 +213,7 @@ fn realtime(
     controller_options: &[&str],
     emulator_options: &[&str],
     priority: Option<i32>,
-) -> Result<String> {
+) -> Result<RtRun> {
     let period = 1000.0 / hz;
     let period_ms = period.to_string();
     let mut plant_args = vec![
@@ -238,88 +266,105 @@ fn realtime(
     let m = analyse_controller_log(&log, 0.0, 1e6)?;
     let t = &m.timing;
     let missing = m.frames.get("feedback_missing").copied().unwrap_or(0);
-    let miss_percent = t.deadline_misses as f64 / m.cycles.max(1) as f64 * 100.0;
+    let lp = loop_figures(&log, period * 1e6)?;
+    // Misses over the schedule's slots: those run late and those skipped.
+    let slots = m.cycles + t.cycles_skipped;
+    let miss_percent = t.deadline_misses as f64 / slots.max(1) as f64 * 100.0;
     // The floor's analogue of a miss: a wake-up later than half the loop's period (at 1 kHz,
-    // the doctor's 500 us line), where the feedback wait is gone.
+    // the doctor's 500 us line), where the feedback wait is gone, or a deadline slept through.
     let floor_late_percent = floor.missed_share(period * 500.0) * 100.0;
-    let f = &floor.latency;
-    let own = loop_own_work(&log, period * 1e6)?;
+    let sleeper_late = Percentiles::of(&floor.samples_us);
+    let sleeper_jitter = Percentiles::of(&floor.period_jitter());
+    let (mut lateness_cyclictest, mut jitter_cyclictest) = (None, None);
     let cyclic = match cyclictest {
-        Some(Ok(c)) => format!(
-            "; cyclictest beside it: p99 {:.0} / max {:.0} us, {:.2} % later than {LATE_US:.0} us (ratio to it {:.2})",
-            c.p99,
-            c.max,
-            c.late_share * 100.0,
-            t.period_jitter_us.p99 / c.p99.max(1.0)
-        ),
-        Some(Err(e)) => format!("; cyclictest failed: {e:#}"),
+        Some(Ok(series)) => {
+            let late = Percentiles::of(&series);
+            let jitter = Percentiles::of(&wakeup::period_jitter(&series));
+            lateness_cyclictest = Some(ratio(lp.lateness.p99, late.p99));
+            jitter_cyclictest = Some(ratio(lp.jitter.p99, jitter.p99));
+            format!(
+                "\n         cyclictest beside it ({} wake-ups): lateness {}; period jitter {}",
+                series.len(),
+                pmm(&late),
+                pmm(&jitter)
+            )
+        }
+        Some(Err(e)) => format!("\n         cyclictest failed: {e:#}"),
         None => String::new(),
     };
-    Ok(format!(
-        "{hz:>5.0} Hz, {seconds} s: period jitter p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.0} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.0} us; deadline misses {} of {} ({miss_percent:.3} %); feedback missing {missing}\n         floor beside it (a sleeper at the same period{}): {}\n         ratios: p99 jitter / floor p99 = {:.2} (goal <= 1.2); misses {miss_percent:.3} % against the floor's {floor_late_percent:.3} % deadlines missed by more than half a period{cyclic}\n         the loop's own share: its SYNCs woke p99 {:.0} us above their minimum (the floor's {:.0}); feedback-to-command (compute and the command's send) p50 {:.1} / p99 {:.1} us; controller page faults {} minor, {} major\n         catching up after stalls: {} cycles ({:.2} %) came less than half a period after the one before; without them p99 jitter {:.1} us, ratio {:.2}",
-        t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
-        t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
-        t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
-        t.deadline_misses, m.cycles,
+    let run = RtRun {
+        line: String::new(),
+        lateness: ratio(lp.lateness.p99, sleeper_late.p99),
+        lateness_cyclictest,
+        jitter: ratio(lp.jitter.p99, sleeper_jitter.p99),
+        jitter_cyclictest,
+    };
+    let with_cyclictest =
+        |r: Option<f64>| r.map_or(String::new(), |r| format!(" (cyclictest: {r:.2})"));
+    let line = format!(
+        "{hz:>5.0} Hz, {seconds} s: wake-up lateness for each SYNC {}; period jitter between wake-ups {}; SYNC-to-feedback {}; SYNC-to-command {}; deadline misses {} of {slots} slots ({miss_percent:.3} %, {} of them skipped after stalls); feedback missing {missing}\n         the sleeper beside it (the same period{}, {} wake-ups): lateness {}; period jitter {}{cyclic}\n         ratios, like against like (goal <= 1.2 each): lateness p99 {:.2}{}; period jitter p99 {:.2}{}; misses {miss_percent:.3} % against the sleeper's {floor_late_percent:.3} % (later than half a period, or slept through)\n         the loop's own work: feedback-to-command (compute and the command's send) {}; controller page faults {} minor, {} major; SYNCs less than a quarter period after the one before: {}",
+        pmm(&lp.lateness), pmm(&lp.jitter),
+        pmm(&t.sync_to_feedback_us), pmm(&t.latency_us),
+        t.deadline_misses, t.cycles_skipped,
         floor.priority.map_or(String::new(), |p| format!(", SCHED_FIFO {p}")),
-        f.line(),
-        t.period_jitter_us.p99 / f.p99.max(1.0),
-        own.sync_late_p99, f.p99 - f.min,
-        own.to_command.p50, own.to_command.p99,
+        floor.samples_us.len(),
+        pmm(&sleeper_late), pmm(&sleeper_jitter),
+        run.lateness, with_cyclictest(run.lateness_cyclictest),
+        run.jitter, with_cyclictest(run.jitter_cyclictest),
+        pmm(&lp.to_command),
         faults_after.0 - faults_before.0, faults_after.1 - faults_before.1,
-        own.catch_up_cycles, own.catch_up_cycles as f64 / m.cycles.max(1) as f64 * 100.0,
-        own.jitter_p99_without_catch_up, own.jitter_p99_without_catch_up / f.p99.max(1.0),
-    ))
+        lp.bursts,
+    );
+    Ok(RtRun { line, ..run })
 }
 
-/// What the loop itself spends, from its log's cycle records, µs.
-struct OwnWork {
-    /// How late each SYNC went out on the loop's absolute grid, above the least of them: the
-    /// loop's own wake-up latency, to hold against the floor's.
-    sync_late_p99: f64,
+/// The loop's timing from its log, µs, each figure of the same kind as the floor's.
+pub(crate) struct LoopFigures {
+    /// How late the loop woke for each SYNC against the deadline it slept toward (the
+    /// node's own measure, in the run's summary): a timer wake-up's lateness.
+    pub(crate) lateness: Percentiles,
+    /// Its change between consecutive wake-ups: the floor's period jitter.
+    pub(crate) jitter: Percentiles,
     /// From feedback to command: the compute and the command's send.
-    to_command: Percentiles,
-    /// Cycles whose SYNC came less than half a period after the one before: the loop
-    /// catching up on its absolute grid after a stall, each a period-jitter sample of about
-    /// a period (the floor's sleeper, like cyclictest, skips the deadlines it slept through).
-    catch_up_cycles: usize,
-    /// The p99 period jitter of the other cycles, µs.
-    jitter_p99_without_catch_up: f64,
+    pub(crate) to_command: Percentiles,
+    /// SYNCs less than a quarter period after the one before (a catch-up burst; none under
+    /// the default `--overrun skip`).
+    pub(crate) bursts: usize,
 }
 
-fn loop_own_work(log: &Path, period_ns: f64) -> Result<OwnWork> {
+pub(crate) fn loop_figures(log: &Path, period_ns: f64) -> Result<LoopFigures> {
     let l = bus::log::read_log(log)?;
+    let summary: serde_json::Value = l
+        .summary
+        .metadata_named("controller-summary")
+        .and_then(|m| m.get("summary"))
+        .and_then(|s| serde_json::from_str(s).ok())
+        .context("the log has no controller summary")?;
+    let figures = |key: &str| -> Result<Percentiles> {
+        let l: controller::schedule::Lateness = serde_json::from_value(summary[key].clone())
+            .with_context(|| format!("the log's summary has no {key} (not a real-time run?)"))?;
+        Ok(Percentiles {
+            p50: l.p50,
+            p99: l.p99,
+            max: l.max,
+        })
+    };
     let cycles: Vec<(u64, controller::record::CycleRecord)> =
         l.decode(controller::record::RECORD_TOPIC)?;
     let mut to_command = vec![];
-    // The grid is absolute, so each SYNC's lateness is the previous one's plus this
-    // period's excess over the nominal one.
-    let mut late = vec![];
-    let mut lateness = 0.0;
-    let mut catch_up_cycles = 0;
-    let mut steady_jitter = vec![];
+    let mut bursts = 0;
     for (_, r) in &cycles {
         if r.feedback_valid {
             to_command
                 .push(r.sync_to_command_ns.saturating_sub(r.sync_to_feedback_ns) as f64 / 1e3);
         }
-        if r.period_ns > 0 {
-            lateness += (r.period_ns as f64 - period_ns) / 1e3;
-            late.push(lateness);
-            if (r.period_ns as f64) < period_ns / 2.0 {
-                catch_up_cycles += 1;
-            } else {
-                steady_jitter.push((r.period_ns as f64 - period_ns).abs() / 1e3);
-            }
-        }
+        bursts += usize::from(r.period_ns > 0 && (r.period_ns as f64) < period_ns / 4.0);
     }
-    let least = late.iter().copied().fold(f64::INFINITY, f64::min);
-    let above: Vec<f64> = late.iter().map(|l| l - least).collect();
-    Ok(OwnWork {
-        sync_late_p99: Percentiles::of(&above).p99,
+    Ok(LoopFigures {
+        lateness: figures("wake_late_us")?,
+        jitter: figures("wake_jitter_us")?,
         to_command: Percentiles::of(&to_command),
-        catch_up_cycles,
-        jitter_p99_without_catch_up: Percentiles::of(&steady_jitter).p99,
+        bursts,
     })
 }
 
@@ -381,6 +426,8 @@ pub enum Section {
 pub struct BenchOptions {
     pub bus: String,
     pub realtime_seconds: f64,
+    /// Runs of each real-time row; their ratios' medians are the figures.
+    pub realtime_repeats: usize,
     pub report_minutes: f64,
     /// Runs of the campaign section (the goal is stated for 10 000).
     pub campaign_runs: u64,
@@ -576,59 +623,111 @@ fn realtime_section(
     dir: &Path,
 ) -> Result<()> {
     println!(
-        "real time on {}{}:",
+        "real time on {}{}, {} run(s) of each, the floor measured beside each run; load average before: {}",
         opts.bus,
         if on_local {
             ""
         } else {
             " (vcan in a UML guest has a 10 ms tick: no timing reference)"
-        }
+        },
+        opts.realtime_repeats,
+        load_average()
     );
-    for hz in [1000.0, 2000.0, 5000.0] {
-        println!(
-            "  {}",
-            realtime(
-                exe,
-                &bus_for(&format!("rt{hz}")),
-                hz,
-                opts.realtime_seconds,
-                dir,
-                &[],
-                &[],
-                None,
-            )?
-        );
-    }
-    println!("  the same at 1 kHz with the control thread SCHED_FIFO 80 and memory locked (--rt-priority 80):");
-    println!(
-        "  {}",
-        realtime(
-            exe,
-            &bus_for("rtfifo"),
+    let plain: [(&str, f64, &[&str], &[&str], Option<i32>); 5] = [
+        ("1 kHz", 1000.0, &[], &[], None),
+        ("2 kHz", 2000.0, &[], &[], None),
+        ("5 kHz", 5000.0, &[], &[], None),
+        (
+            "1 kHz, SCHED_FIFO 80 and memory locked (--rt-priority 80), the floor at SCHED_FIFO 80 too",
             1000.0,
-            opts.realtime_seconds,
-            dir,
             &["--rt-priority", "80"],
             &[],
             Some(80),
-        )?
-    );
-    println!("  the same at 1 kHz at the price of two busy cores: the controller spins the last 200 us before each SYNC and polls for feedback (--rt-spin-us 200 --busy-poll-us 500), the emulator polls for SYNC (--busy-poll-us 2000):");
-    println!(
-        "  {}",
-        realtime(
-            exe,
-            &bus_for("rtspin"),
+        ),
+        (
+            "1 kHz at the price of two busy cores: the controller spins the last 200 us before each SYNC and polls for feedback (--rt-spin-us 200 --busy-poll-us 500), the emulator polls for SYNC (--busy-poll-us 2000)",
             1000.0,
-            opts.realtime_seconds,
-            dir,
             &["--rt-spin-us", "200", "--busy-poll-us", "500"],
             &["--busy-poll-us", "2000"],
             None,
-        )?
+        ),
+    ];
+    let mut medians = vec![];
+    for (i, (label, hz, ctl, emu, priority)) in plain.iter().enumerate() {
+        println!("  {label}:");
+        let mut runs = vec![];
+        for k in 0..opts.realtime_repeats {
+            let run = realtime(
+                exe,
+                &bus_for(&format!("rt{i}-{k}")),
+                *hz,
+                opts.realtime_seconds,
+                dir,
+                ctl,
+                emu,
+                *priority,
+            )?;
+            println!("  {}", run.line);
+            runs.push(run);
+        }
+        let m = RatioMedians::of(&runs);
+        println!("    {}", m.line());
+        medians.push((label.split(':').next().unwrap_or(label).to_owned(), m));
+    }
+    println!(
+        "  medians of the ratios (goal <= 1.2 each), load average after: {}",
+        load_average()
     );
+    for (label, m) in &medians {
+        println!("    {label:<40.40} {}", m.line());
+    }
     println!();
     Ok(())
+}
+
+/// The medians of the ratios of repeated runs.
+struct RatioMedians {
+    runs: usize,
+    lateness: f64,
+    lateness_cyclictest: Option<f64>,
+    jitter: f64,
+    jitter_cyclictest: Option<f64>,
+}
+
+impl RatioMedians {
+    fn of(runs: &[RtRun]) -> Self {
+        let all = |f: &dyn Fn(&RtRun) -> Option<f64>| -> Option<f64> {
+            let v: Vec<f64> = runs.iter().filter_map(f).collect();
+            (!v.is_empty()).then(|| median(v))
+        };
+        Self {
+            runs: runs.len(),
+            lateness: all(&|r| Some(r.lateness)).unwrap_or(f64::NAN),
+            lateness_cyclictest: all(&|r| r.lateness_cyclictest),
+            jitter: all(&|r| Some(r.jitter)).unwrap_or(f64::NAN),
+            jitter_cyclictest: all(&|r| r.jitter_cyclictest),
+        }
+    }
+
+    fn line(&self) -> String {
+        let c = |r: Option<f64>| r.map_or(String::new(), |r| format!(" (cyclictest {r:.2})"));
+        format!(
+            "median of {}: lateness ratio {:.2}{}, period jitter ratio {:.2}{}",
+            self.runs,
+            self.lateness,
+            c(self.lateness_cyclictest),
+            self.jitter,
+            c(self.jitter_cyclictest)
+        )
+    }
+}
+
+/// The 1, 5 and 15 minute load averages, as /proc/loadavg has them (or why not).
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg").map_or_else(
+        |e| format!("unknown ({e})"),
+        |s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "),
+    )
 }
 
 /// The 1 kHz real-time figures without a live view, and with one and a client subscribed to
@@ -671,7 +770,8 @@ fn live_section(
             &args,
             &[],
             None,
-        )?;
+        )?
+        .line;
         let received = watcher.map(crate::watch::Watcher::finish).transpose()?;
         let m = analyse_controller_log(&dir.join("rt-1000.mcap"), 0.0, 1e6)?;
         println!(

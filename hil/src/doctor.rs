@@ -2,7 +2,8 @@
 //! function of what the kernel reports (files, `ip -json` output, limits), so each is tested
 //! on the texts a kernel writes; [`gather`] reads them.
 
-use crate::wakeup::{Measured, WakeupLatency, LATE_US};
+use crate::stats::Percentiles;
+use crate::wakeup::{Measured, WakeupLatency};
 use serde::Serialize;
 use serde_json::Value;
 
@@ -513,21 +514,48 @@ pub fn check_wakeup(name: &str, how: &str, l: &WakeupLatency, period_us: f64) ->
     }
 }
 
+/// A short real-time run of the controller's own loop (its node and scheduler, against an
+/// in-process emulator), measured as `hil bench` measures one: what the doctor predicts from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LoopMeasurement {
+    pub seconds: f64,
+    pub hz: f64,
+    /// The cycles it ran, and the slots it skipped after stalls.
+    pub cycles: u64,
+    pub cycles_skipped: u64,
+    /// SCHED_FIFO at this priority, as the controller would ask.
+    pub priority: Option<i32>,
+    /// How late it woke for each SYNC against the deadline it slept toward, µs.
+    pub lateness_us: Percentiles,
+    /// The change in that lateness between consecutive wake-ups, µs.
+    pub period_jitter_us: Percentiles,
+    /// Deadline misses (late and skipped) of the slots, %.
+    pub miss_percent: f64,
+}
+
 /// What follows for the controller on this machine.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Advice {
-    /// The loop adds nothing of its own when its p99 period jitter is about the floor's p99
-    /// wake-up latency; the goal is at most 1.2 times it.
-    pub expected_p99_jitter_us: f64,
-    /// Deadline misses to expect: about the floor's share of late wake-ups, %.
-    pub expected_miss_percent: f64,
+    /// The loop measured, when it ran.
+    pub measured: Option<LoopMeasurement>,
+    /// A run of the controller here should show about the measured loop's figures.
+    pub expected_p99_jitter_us: Option<f64>,
+    pub expected_p99_lateness_us: Option<f64>,
+    pub expected_miss_percent: Option<f64>,
+    /// The measured loop's p99 lateness over the timer's p99 wake-up lateness (`hil bench`'s
+    /// goal: at most 1.2).
+    pub lateness_vs_floor: Option<f64>,
+    /// Why no loop was measured.
+    pub not_measured: Option<String>,
     pub controller_options: Vec<String>,
 }
 
-/// The options to use: SCHED_FIFO when granted; a spin window covering the p99 wake-up when
-/// a core can be spared for it (more than one CPU) and it fits well inside the period; the
-/// first isolated CPU.
+/// The options to use: SCHED_FIFO when granted; a spin window covering the p99 wake-up lateness
+/// (the measured loop's, or the timer's without it) when a core can be spared for it (more
+/// than one CPU) and it fits well inside the period; the first isolated CPU. The figures to
+/// expect are the measured loop's.
 pub fn advise(
+    measured: Result<LoopMeasurement, String>,
     floor: &WakeupLatency,
     priority: Option<i32>,
     cpus: usize,
@@ -538,32 +566,61 @@ pub fn advise(
     if let Some(p) = priority {
         o.push(format!("--rt-priority {p}"));
     }
-    let spin = (floor.p99 / 50.0).ceil() * 50.0;
+    let late_p99 = measured.as_ref().map_or(floor.p99, |m| m.lateness_us.p99);
+    let spin = (late_p99 / 50.0).ceil() * 50.0;
     if cpus > 1 && spin > 0.0 && spin <= period_us / 2.0 {
         o.push(format!("--rt-spin-us {spin:.0}"));
     }
     if let Some(c) = isolated {
         o.push(format!("--cpu {c}"));
     }
+    let m = measured.as_ref().ok().copied();
     Advice {
-        expected_p99_jitter_us: floor.p99,
-        expected_miss_percent: floor.late_share * 100.0,
+        measured: m,
+        expected_p99_jitter_us: m.map(|m| m.period_jitter_us.p99),
+        expected_p99_lateness_us: m.map(|m| m.lateness_us.p99),
+        expected_miss_percent: m.map(|m| m.miss_percent),
+        lateness_vs_floor: m.map(|m| m.lateness_us.p99 / floor.p99.max(1.0)),
+        not_measured: measured.err(),
         controller_options: o,
     }
 }
 
 impl Advice {
     pub fn check(&self) -> Check {
-        Check::pass(
-            "what follows",
-            format!(
-                "expect p99 period jitter near {:.0} us (the goal: at most 1.2x that, {:.0} us) and about {:.2} % deadline misses (wake-ups later than {LATE_US:.0} us); run: controller {}",
-                self.expected_p99_jitter_us,
-                self.expected_p99_jitter_us * 1.2,
-                self.expected_miss_percent,
-                self.controller_options.join(" ")
+        let run = format!("run: controller {}", self.controller_options.join(" "));
+        match (&self.measured, &self.not_measured) {
+            (Some(m), _) => Check::pass(
+                "what follows",
+                format!(
+                    "measured: the controller's own loop (its node and scheduler against an in-process emulator) in real time at {:.0} Hz for {} s{}, {} cycles: wake-up lateness for each SYNC p50 {:.0} / p99 {:.0} / max {:.0} us ({:.2}x the timer's p99 wake-up), period jitter p50 {:.0} / p99 {:.0} / max {:.0} us, {:.2} % deadline misses ({} cycles skipped after stalls); expect about that: p99 period jitter near {:.0} us, p99 wake-up lateness near {:.0} us, {:.2} % misses; {run}",
+                    m.hz,
+                    m.seconds,
+                    m.priority.map_or(String::new(), |p| format!(", SCHED_FIFO {p}")),
+                    m.cycles,
+                    m.lateness_us.p50,
+                    m.lateness_us.p99,
+                    m.lateness_us.max,
+                    self.lateness_vs_floor.unwrap_or(f64::NAN),
+                    m.period_jitter_us.p50,
+                    m.period_jitter_us.p99,
+                    m.period_jitter_us.max,
+                    m.miss_percent,
+                    m.cycles_skipped,
+                    m.period_jitter_us.p99,
+                    m.lateness_us.p99,
+                    m.miss_percent,
+                ),
             ),
-        )
+            (None, why) => Check::warn(
+                "what follows",
+                format!(
+                    "no prediction: the loop could not be measured ({}); {run}",
+                    why.as_deref().unwrap_or("not run")
+                ),
+                "run hil bench --only realtime for the loop's figures",
+            ),
+        }
     }
 }
 
@@ -694,6 +751,68 @@ pub mod gather {
             read("/sys/devices/system/cpu/isolated").unwrap_or_default(),
             read("/sys/devices/system/cpu/nohz_full"),
         )
+    }
+
+    /// Run the controller's own loop in real time at `hz` for `seconds` against an
+    /// in-process emulator, at the priority and on the CPU the controller would get, and
+    /// measure it from its log as `hil bench` does.
+    pub fn measure_loop(
+        hz: f64,
+        seconds: f64,
+        priority: Option<i32>,
+        cpu: Option<usize>,
+    ) -> anyhow::Result<LoopMeasurement> {
+        use controller::config::{ControllerConfig, Mode, SafetyConfig};
+        let dir = tempfile::tempdir()?;
+        let log = dir.path().join("doctor-loop.mcap");
+        let period_ms = 1000.0 / hz;
+        let config = ControllerConfig {
+            mode: Mode::Realtime,
+            duration_s: seconds,
+            period_ms,
+            rt_priority: priority,
+            cpu,
+            // Timing is measured here: a stalled machine must not stop the run.
+            safety: SafetyConfig {
+                stale_cycles: 1_000_000,
+                heartbeat_timeout_ms: 600_000.0,
+                daq_watchdog_ms: 1000,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let hub = bus::inproc::InProcHub::new();
+        let plant = plant_emulator::run::EmulatorThread::spawn(
+            plant_emulator::EmulatorConfig {
+                mode: plant_emulator::Mode::Realtime,
+                period_ms,
+                ..Default::default()
+            },
+            None,
+            Box::new(hub.endpoint("daq")),
+        );
+        let summary = controller::run::run_with(
+            controller::run::RunOptions {
+                config,
+                log: Some(log.clone()),
+            },
+            Box::new(hub.endpoint("controller")),
+            &std::sync::atomic::AtomicBool::new(false),
+        );
+        let _ = plant.stop();
+        let summary = summary?;
+        let figures = crate::bench::loop_figures(&log, period_ms * 1e6)?;
+        let slots = summary.cycles + summary.cycles_skipped;
+        Ok(LoopMeasurement {
+            seconds,
+            hz,
+            cycles: summary.cycles,
+            cycles_skipped: summary.cycles_skipped,
+            priority,
+            lateness_us: figures.lateness,
+            period_jitter_us: figures.jitter,
+            miss_percent: summary.deadline_misses as f64 / slots.max(1) as f64 * 100.0,
+        })
     }
 
     pub fn governors() -> Vec<String> {
@@ -876,7 +995,7 @@ mod tests {
     }
 
     #[test]
-    fn the_wakeup_judged_against_the_period_and_the_advice_follows_the_floor() {
+    fn the_wakeup_judged_against_the_period_and_the_advice_follows_the_measured_loop() {
         let floor = |p99: f64, late: f64| WakeupLatency {
             samples: 1000,
             p99,
@@ -896,15 +1015,66 @@ mod tests {
             check_wakeup("w", "", &floor(600.0, 0.02), 1000.0).status,
             Status::Fail
         );
-        let a = advise(&floor(104.0, 0.0038), Some(80), 2, None, 1000.0);
-        assert_eq!(a.expected_p99_jitter_us, 104.0);
-        assert!((a.expected_miss_percent - 0.38).abs() < 1e-9);
-        // The spin window covers the p99 wake-up, rounded up to 50 us.
+        // The loop measured: 1.2x the timer's p99 in lateness, its jitter its own.
+        let measured = LoopMeasurement {
+            seconds: 2.0,
+            hz: 1000.0,
+            cycles: 2000,
+            lateness_us: Percentiles {
+                p50: 20.0,
+                p99: 124.8,
+                max: 900.0,
+            },
+            period_jitter_us: Percentiles {
+                p50: 3.0,
+                p99: 61.0,
+                max: 880.0,
+            },
+            miss_percent: 0.25,
+            ..Default::default()
+        };
+        let a = advise(
+            Ok(measured),
+            &floor(104.0, 0.0038),
+            Some(80),
+            2,
+            None,
+            1000.0,
+        );
+        // The figures to expect are the loop's, not the timer's.
+        assert_eq!(a.expected_p99_jitter_us, Some(61.0));
+        assert_eq!(a.expected_p99_lateness_us, Some(124.8));
+        assert_eq!(a.expected_miss_percent, Some(0.25));
+        assert!((a.lateness_vs_floor.unwrap() - 1.2).abs() < 1e-12);
+        // The spin window covers the loop's p99 lateness, rounded up to 50 us.
         assert_eq!(
             a.controller_options,
             ["--mode realtime", "--rt-priority 80", "--rt-spin-us 150"]
         );
-        let one_cpu = advise(&floor(104.0, 0.0), None, 1, Some(0), 1000.0);
+        let line = a.check();
+        assert_eq!(line.status, Status::Pass);
+        for said in [
+            "measured:",
+            "for 2 s",
+            "2000 cycles",
+            "p99 125",
+            "near 61 us",
+        ] {
+            assert!(line.detail.contains(said), "{said}: {}", line.detail);
+        }
+        // Without a loop there is nothing to predict from, and the line says why.
+        let none = advise(
+            Err("no bus".into()),
+            &floor(104.0, 0.0),
+            None,
+            1,
+            Some(0),
+            1000.0,
+        );
+        assert_eq!(none.expected_p99_jitter_us, None);
+        assert_eq!(none.check().status, Status::Warn);
+        assert!(none.check().detail.contains("no bus"));
+        let one_cpu = none;
         assert_eq!(one_cpu.controller_options, ["--mode realtime", "--cpu 0"]);
     }
 }

@@ -49,7 +49,11 @@ pub struct TimingMetrics {
     /// SYNC to command sent, µs.
     pub latency_us: Percentiles,
     pub sync_to_feedback_us: Percentiles,
+    /// Cycles whose command went out after their period ended, plus the skipped ones.
     pub deadline_misses: u64,
+    /// Slots the real-time loop skipped after stalls (`--overrun skip`): the gaps in the
+    /// cycle numbers of the records.
+    pub cycles_skipped: u64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -294,6 +298,14 @@ fn joint_metrics(cols: &Columns, j: usize, dt: f64, span: f64) -> JointMetrics {
     }
 }
 
+/// The cycles missing between consecutive records' times `t` (each a whole number of periods
+/// `dt`): the slots a real-time loop skipped.
+pub fn skipped_cycles(t: &[f64], dt: f64) -> u64 {
+    t.windows(2)
+        .map(|w| (((w[1] - w[0]) / dt).round() as u64).saturating_sub(1))
+        .sum()
+}
+
 /// Frames by direction and kind, and the controller's own counters.
 fn frame_counts(samples: &RunSamples) -> BTreeMap<String, u64> {
     let mut frames = BTreeMap::new();
@@ -363,12 +375,18 @@ pub fn run_metrics(
         .filter(|&&p| p > 0)
         .map(|&p| (p as f64 - nominal_ns).abs() / 1e3)
         .collect();
+    // Lock-step never skips; its records are every cycle's.
+    let cycles_skipped = match cfg.mode {
+        controller::config::Mode::Realtime => skipped_cycles(&cols.t, dt),
+        controller::config::Mode::Lockstep => 0,
+    };
     let timing = TimingMetrics {
         mode: format!("{:?}", cfg.mode).to_lowercase(),
         period_jitter_us: Percentiles::of(&jitter),
         latency_us: Percentiles::of(&us(&cols.sync_to_command_ns)),
         sync_to_feedback_us: Percentiles::of(&us(&cols.sync_to_feedback_ns)),
-        deadline_misses: cols.deadline_misses,
+        deadline_misses: cols.deadline_misses + cycles_skipped,
+        cycles_skipped,
     };
     // The load the logged traffic would put on a real bus over the run's simulated time.
     let seconds = (samples.cycles as f64 * dt).max(1e-9);
@@ -402,6 +420,19 @@ pub fn run_metrics(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn skipped_cycles_are_the_gaps_in_the_records_times() {
+        // Cycles 0, 1, 2, then 6 (3 to 5 skipped), 7, then 60 (8 to 59 skipped), at 0.2 ms.
+        let dt = 2e-4;
+        let t: Vec<f64> = [0u64, 1, 2, 6, 7, 60]
+            .iter()
+            .map(|&k| k as f64 * dt)
+            .collect();
+        assert_eq!(skipped_cycles(&t, dt), 3 + 52);
+        assert_eq!(skipped_cycles(&t[..3], dt), 0);
+        assert_eq!(skipped_cycles(&[], dt), 0);
+    }
 
     #[test]
     fn bus_errors_are_counted_by_class_and_passive_time_summed() {

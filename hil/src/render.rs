@@ -69,13 +69,17 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
     let t = &m.timing;
     let _ = writeln!(
         o,
-        "  timing ({} mode{}): period jitter p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.1} us; {} deadline misses",
+        "  timing ({} mode{}): period jitter p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-command p50 {:.1} / p99 {:.1} / max {:.1} us; SYNC-to-feedback p50 {:.1} / p99 {:.1} / max {:.1} us; {} deadline misses{}",
         t.mode,
         if t.mode == "lockstep" { ", periods are as fast as the bus allows" } else { "" },
         t.period_jitter_us.p50, t.period_jitter_us.p99, t.period_jitter_us.max,
         t.latency_us.p50, t.latency_us.p99, t.latency_us.max,
         t.sync_to_feedback_us.p50, t.sync_to_feedback_us.p99, t.sync_to_feedback_us.max,
-        t.deadline_misses
+        t.deadline_misses,
+        match t.cycles_skipped {
+            0 => String::new(),
+            n => format!(" ({n} of them cycles skipped after stalls)"),
+        }
     );
     let _ = writeln!(
         o,

@@ -13,6 +13,7 @@ use bus::CanBus;
 use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::resim::{Resimulator, Verdict};
+use controller::schedule::{Skip, CYCLES_SKIPPED};
 use protocol::CanFrame;
 use std::io::Write;
 use std::path::Path;
@@ -254,9 +255,11 @@ fn resim_with<P: controller::daq::DaqProfile>(
     path: &Path,
     sim: Result<Resimulator<P>, controller::error::ConfigError>,
 ) -> Result<Resim> {
+    let (changes, skips) = logged_decisions(path)?;
     let mut sim = sim
         .map_err(|e| anyhow::anyhow!("stored configuration: {e}"))?
-        .with_gain_changes(gain_changes(path)?);
+        .with_gain_changes(changes)
+        .with_skips(skips);
     let summary = scan_frames(path, |f| {
         if let Some(frame) = CanFrame::new(f.id as u16, &f.data) {
             sim.frame(f.timestamp_ns, f.transmitted, &frame);
@@ -281,9 +284,10 @@ fn resim_with<P: controller::daq::DaqProfile>(
     })
 }
 
-/// The gain changes of a log (its `gain_changed` events), in file order.
-pub fn gain_changes(path: &Path) -> Result<Vec<GainChange>> {
-    let mut changes = vec![];
+/// What a logged run decided that its frames alone do not show, in file order: its gain
+/// changes (`gain_changed` events) and the slots it skipped after stalls (`cycles_skipped`).
+pub fn logged_decisions(path: &Path) -> Result<(Vec<GainChange>, Vec<Skip>)> {
+    let (mut changes, mut skips) = (vec![], vec![]);
     scan_log_with(
         path,
         |m| {
@@ -294,12 +298,14 @@ pub fn gain_changes(path: &Path) -> Result<Vec<GainChange>> {
             if let Some(e) = event.transpose()? {
                 if e.kind == GAIN_CHANGED {
                     changes.push(GainChange::parse(&e.detail)?);
+                } else if e.kind == CYCLES_SKIPPED {
+                    skips.push(Skip::parse(&e.detail)?);
                 }
             }
             Ok(())
         },
     )?;
-    Ok(changes)
+    Ok((changes, skips))
 }
 
 /// How long before each deadline `play` stops sleeping and waits awake.

@@ -96,6 +96,20 @@ impl Measured {
         let all = self.samples_us.len() as u64 + self.skipped_deadlines;
         (late + self.skipped_deadlines) as f64 / all.max(1) as f64
     }
+
+    /// The sleeper's period jitter, µs: see [`period_jitter`].
+    pub fn period_jitter(&self) -> Vec<f64> {
+        period_jitter(&self.samples_us)
+    }
+}
+
+/// The period jitter of a periodic waker from its lateness against each deadline, in order:
+/// how far each interval between consecutive wake-ups is from the whole number of periods
+/// between their deadlines, |late_i − late_(i−1)|, µs. A deadline passed over (cyclictest,
+/// the doctor's sleeper, a loop that skips) does not count against it, and a waker late by
+/// the same amount every time has none: that is lateness, measured against the deadline.
+pub fn period_jitter(late_us: &[f64]) -> Vec<f64> {
+    late_us.windows(2).map(|w| (w[1] - w[0]).abs()).collect()
 }
 
 /// Measure for `seconds`, or until `stop` is set when given (beside another run).
@@ -190,10 +204,13 @@ const HISTOGRAM_US: u32 = 20_000;
 /// one thread, quiet, with a histogram to read the tail from.
 pub fn cyclictest_args(opts: &WakeupOptions, seconds: f64) -> Vec<String> {
     let loops = ((seconds * 1e6) / opts.interval_us as f64).ceil().max(1.0) as u64;
+    // One thread at the interval asked: `-d0`, or cyclictest adds its default 500 µs
+    // "distance" to thread 0's interval (rt-tests 2.4 runs `-t1 -i1000` at 1500 µs).
     let mut a = vec![
         "-q".to_owned(),
         "-m".to_owned(),
         "-t1".to_owned(),
+        "-d0".to_owned(),
         format!("-i{}", opts.interval_us),
         format!("-l{loops}"),
         format!("-h{HISTOGRAM_US}"),
@@ -205,6 +222,64 @@ pub fn cyclictest_args(opts: &WakeupOptions, seconds: f64) -> Vec<String> {
         a.push(format!("-a{cpu}"));
     }
     a
+}
+
+/// The cyclictest command line of [`cyclictest_args`] printing every wake-up's latency in
+/// order (`-v`) instead of the histogram, for the period jitter between wake-ups.
+pub fn cyclictest_series_args(opts: &WakeupOptions, seconds: f64) -> Vec<String> {
+    let mut a = cyclictest_args(opts, seconds);
+    a.retain(|x| !x.starts_with("-h"));
+    a.push("-v".to_owned());
+    a
+}
+
+/// The latencies of cyclictest's `-v` output, µs, in order: lines `THREAD: COUNT: LATENCY`.
+pub fn parse_cyclictest_series(text: &str) -> Result<Vec<f64>> {
+    let mut v = vec![];
+    for line in text.lines() {
+        let fields: Vec<&str> = line.split(':').map(str::trim).collect();
+        if let [thread, count, latency] = fields[..] {
+            if let (Ok(_), Ok(_), Ok(l)) = (
+                thread.parse::<u32>(),
+                count.parse::<u64>(),
+                latency.parse::<u64>(),
+            ) {
+                v.push(l as f64);
+            }
+        }
+    }
+    if v.is_empty() {
+        bail!("cyclictest printed no wake-ups (expected THREAD: COUNT: LATENCY lines)");
+    }
+    Ok(v)
+}
+
+/// Start cyclictest printing every wake-up ([`cyclictest_series_args`]) beside something
+/// else; [`finish_cyclictest_series`] reads it.
+pub fn spawn_cyclictest_series(opts: &WakeupOptions, seconds: f64) -> Result<std::process::Child> {
+    Command::new("cyclictest")
+        .args(cyclictest_series_args(opts, seconds))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("cannot run cyclictest")
+}
+
+/// Wait for a cyclictest started by [`spawn_cyclictest_series`]: every wake-up's latency, µs.
+pub fn finish_cyclictest_series(child: std::process::Child) -> Result<Vec<f64>> {
+    let out = child
+        .wait_with_output()
+        .context("cannot wait for cyclictest")?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        bail!(
+            "cyclictest failed ({}): {}",
+            out.status,
+            err.lines().last().unwrap_or("").trim()
+        );
+    }
+    parse_cyclictest_series(&String::from_utf8_lossy(&out.stdout))
 }
 
 /// Run cyclictest with `opts` for `seconds`; an error when it fails (its last line).
@@ -351,8 +426,39 @@ mod tests {
             },
             2.0,
         );
-        for want in ["-m", "-i500", "-l4000", "-p80", "-a1"] {
+        for want in ["-m", "-d0", "-i500", "-l4000", "-p80", "-a1"] {
             assert!(a.iter().any(|x| x == want), "{want} in {a:?}");
         }
+        let series = cyclictest_series_args(
+            &WakeupOptions {
+                interval_us: 200,
+                priority: None,
+                cpu: None,
+            },
+            1.0,
+        );
+        for want in ["-d0", "-i200", "-l5000", "-v"] {
+            assert!(series.iter().any(|x| x == want), "{want} in {series:?}");
+        }
+        assert!(!series.iter().any(|x| x.starts_with("-h")), "{series:?}");
+    }
+
+    #[test]
+    fn cyclictest_series_are_read_in_order() {
+        // As rt-tests 2.4 prints `cyclictest -q -v`: a header, then THREAD: COUNT: LATENCY.
+        let text = "Max CPUs = 2\nOnline CPUs = 2\n# /dev/cpu_dma_latency set to 0us\nThread 0 Interval: 1000\n       0:       0:      71\n       0:       1:    7121\n       0:       2:      97\n";
+        assert_eq!(parse_cyclictest_series(text).unwrap(), [71.0, 7121.0, 97.0]);
+        assert!(parse_cyclictest_series("Thread 0 Interval: 1000\n").is_err());
+    }
+
+    #[test]
+    fn period_jitter_is_the_change_in_lateness_between_wake_ups() {
+        // Always 40 µs late: no jitter. Then one wake-up 340 µs late, and back: 300 each way.
+        assert_eq!(period_jitter(&[40.0, 40.0, 40.0]), [0.0, 0.0]);
+        assert_eq!(
+            period_jitter(&[40.0, 340.0, 40.0, 45.0]),
+            [300.0, 300.0, 5.0]
+        );
+        assert!(period_jitter(&[40.0]).is_empty());
     }
 }

@@ -608,6 +608,7 @@ mod tests {
                 latency_us: Percentiles::default(),
                 sync_to_feedback_us: Percentiles::default(),
                 deadline_misses: 0,
+                cycles_skipped: 0,
             },
             bus_load: BusLoad {
                 bitrate: 1e6,

@@ -11,6 +11,9 @@ pub struct Args {
     /// Length of each real-time run (1, 2 and 5 kHz), s.
     #[arg(long, default_value_t = 60.0)]
     realtime_seconds: f64,
+    /// Runs of each real-time row (their ratios' medians are the figures).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=100))]
+    realtime_repeats: u64,
     /// Length of the log the report is timed on, minutes (0 skips it).
     #[arg(long, default_value_t = 10.0)]
     report_minutes: f64,
@@ -26,6 +29,7 @@ pub fn run(args: Args) -> Result<i32> {
     let Args {
         bus,
         realtime_seconds,
+        realtime_repeats,
         report_minutes,
         campaign_runs,
         only,
@@ -33,6 +37,7 @@ pub fn run(args: Args) -> Result<i32> {
     bench::run(&BenchOptions {
         bus,
         realtime_seconds,
+        realtime_repeats: realtime_repeats as usize,
         report_minutes,
         campaign_runs,
         only,

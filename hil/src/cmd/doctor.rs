@@ -16,7 +16,8 @@ pub struct Args {
     /// The bit rate the bus must run at, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     bitrate: u32,
-    /// Length of the timer wake-up measurement (and of cyclictest's, when installed), s.
+    /// Length of the timer wake-up measurement (and of cyclictest's, when installed, and of
+    /// the controller loop the prediction is measured on), s.
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
     /// The SCHED_FIFO priority the controller would ask for (--rt-priority).
@@ -173,7 +174,11 @@ pub fn run(args: Args) -> Result<i32> {
         _ => measured.latency,
     };
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // The prediction is a measurement: the controller's own loop, as long as the timer's.
+    let measured_loop = gather::measure_loop(1e6 / period, seconds, measured.priority, cpu)
+        .map_err(|e| format!("{e:#}"));
     let advice: Advice = doctor::advise(
+        measured_loop,
         &floor,
         measured.priority,
         cpus,

@@ -50,6 +50,9 @@ pub struct Args {
     /// CANopen plant) or canopen:MAP.toml (its device map).
     #[arg(long, value_name = "PROFILE")]
     daq: Option<String>,
+    /// Real time, after a stall: skip (default) or catch-up (see `controller --help`).
+    #[arg(long, value_name = "POLICY")]
+    overrun: Option<controller::schedule::OverrunPolicy>,
     /// The controller serves a Foxglove live view of each run (see `controller --help`).
     #[command(flatten)]
     live: controller::cli::LiveArgs,
@@ -77,6 +80,7 @@ pub fn run(args: Args) -> Result<i32> {
         plant,
         model,
         daq,
+        overrun,
         live,
     } = args;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -92,7 +96,11 @@ pub fn run(args: Args) -> Result<i32> {
     let options = ProcessOptions {
         busy_poll_us,
         daq,
-        controller_args: live.to_args(),
+        controller_args: live
+            .to_args()
+            .into_iter()
+            .chain(overrun.map(|o| format!("--overrun={}", o.label())))
+            .collect(),
     };
     if uml {
         return uml_rerun();
