@@ -615,6 +615,10 @@ fn throughput(
     Ok(())
 }
 
+/// A real-time row: its label, rate, the controller's and the emulator's extra options, and
+/// the SCHED_FIFO priority of the floor beside it.
+type RtRow<'a> = (&'a str, f64, &'a [&'a str], &'a [&'a str], Option<i32>);
+
 fn realtime_section(
     opts: &BenchOptions,
     exe: &Path,
@@ -633,7 +637,7 @@ fn realtime_section(
         opts.realtime_repeats,
         load_average()
     );
-    let plain: [(&str, f64, &[&str], &[&str], Option<i32>); 5] = [
+    let plain: [RtRow; 5] = [
         ("1 kHz", 1000.0, &[], &[], None),
         ("2 kHz", 2000.0, &[], &[], None),
         ("5 kHz", 5000.0, &[], &[], None),
