@@ -256,6 +256,7 @@ mod tests {
                 latency_us: p,
                 sync_to_feedback_us: p,
                 deadline_misses: 0,
+                cycles_skipped: 0,
             },
             bus_load: BusLoad {
                 bitrate: 1e6,
