@@ -35,12 +35,11 @@ fn stalled_run(dir: &Path, overrun: &str) -> LogContents {
     let log = dir.join("controller.mcap");
     let period = PERIOD_MS.to_string();
     // Killed and reaped however the test ends (a stopped child too: SIGKILL ends it).
-    let mut procs: Vec<Spawned> = vec![];
-    procs.push(spawn_role(
+    let mut procs: Vec<Spawned> = vec![spawn_role(
         "plant-emulator",
         &["--bus", &bus, "--mode", "realtime", "--period-ms", &period],
         &dir.join("plant.err"),
-    ));
+    )];
     procs.push(spawn_role(
         "controller",
         &[
