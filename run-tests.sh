@@ -55,7 +55,7 @@ echo "== workspace tests (native)"
 # need not build them themselves. The tests that need real vcan are #[ignore]d here and run in
 # the next step.
 cargo build --workspace --bins "$@"
-PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets "$@"
+PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets --no-fail-fast "$@"
 
 echo "== SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests

@@ -878,22 +878,31 @@ mod tests {
     #[test]
     fn a_set_is_checked_then_queued_for_the_loop_and_a_read_only_server_refuses_all() {
         let (g, rx) = gains(None);
-        g.set_one(&Parameter::float64("smc.k", 3.0)).unwrap();
+        g.set_one(&Parameter::float64("smc.k", 10.0)).unwrap();
         assert_eq!(
             rx.try_recv().unwrap(),
             GainRequest {
                 name: "smc.k".into(),
-                value: 3.0
+                value: 10.0
             }
         );
         assert_eq!(
             g.current(&["smc.k".into()]),
-            [Parameter::float64("smc.k", 3.0)]
+            [Parameter::float64("smc.k", 10.0)]
         );
-        // K may be 0 but not negative (the config's bounds); a string is not a number.
+        // K may not be negative (the law's range), nor leave its live range nor more than
+        // double or halve at once (the config's [live] limits); a string is not a number.
         assert!(matches!(
             g.set_one(&Parameter::float64("smc.k", -1.0)),
             Err(GainRefused::Invalid(_))
+        ));
+        assert!(matches!(
+            g.set_one(&Parameter::float64("smc.k", 1e12)),
+            Err(GainRefused::OutOfBounds { .. })
+        ));
+        assert!(matches!(
+            g.set_one(&Parameter::float64("smc.k", 40.0)),
+            Err(GainRefused::StepTooLarge { .. })
         ));
         assert!(matches!(
             g.set_one(&Parameter::string("smc.k", "3")),
@@ -901,7 +910,7 @@ mod tests {
         ));
         assert!(rx.try_recv().is_err(), "nothing refused reaches the loop");
         let (ro, rx) = gains(Some(GainRefused::ReadOnly));
-        let e = ro.set_one(&Parameter::float64("smc.k", 3.0)).unwrap_err();
+        let e = ro.set_one(&Parameter::float64("smc.k", 10.0)).unwrap_err();
         assert!(e.to_string().contains("--live-read-only"), "{e}");
         assert!(rx.try_recv().is_err());
     }
