@@ -43,18 +43,28 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
     assert!(matches!(last[1], Message::EStop(e) if e.reason == EStopReason::Operator));
     let log = bus::log::read_log(&path).unwrap();
     assert!(log.summary.complete, "the log was finished");
-    let events: Vec<String> = log
+    let records: Vec<bus::log::EventRecord> = log
         .decode::<bus::log::EventRecord>(bus::log::EVENTS_TOPIC)
         .unwrap()
         .into_iter()
-        .map(|(_, e)| e.kind)
+        .map(|(_, e)| e)
+        .collect();
+    let events: Vec<String> = records.iter().map(|e| e.kind.clone()).collect();
+    // A real-time run on a loaded machine may skip slots after a stall (`--overrun skip`):
+    // re-simulation replays the logged skips, as `hil resim` does.
+    let skips: Vec<controller::schedule::Skip> = records
+        .iter()
+        .filter(|e| e.kind == controller::schedule::CYCLES_SKIPPED)
+        .map(|e| controller::schedule::Skip::parse(&e.detail).unwrap())
         .collect();
     assert!(events.contains(&"stopped".to_owned()), "{events:?}");
     // The log of an interrupted run re-simulates: its zero command and e-stop are the
     // operator's, which no frame foretells, and are not held against it.
     let cfg = controller::ControllerConfig::from_logged_json(log.summary.info("config").unwrap())
         .unwrap();
-    let mut sim = controller::resim::Resimulator::native(cfg).unwrap();
+    let mut sim = controller::resim::Resimulator::native(cfg)
+        .unwrap()
+        .with_skips(skips);
     let mut frames = vec![];
     frames.extend(
         log.decode::<bus::log::CanFrameRecord>(bus::log::FRAMES_TOPIC)
