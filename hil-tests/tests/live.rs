@@ -149,7 +149,12 @@ fn a_live_real_time_run_streams_what_it_logs_and_takes_a_gain_change_at_a_cycle(
             .iter()
             .map(|v| v.as_f64().unwrap())
             .collect();
-        assert_eq!(theta, records[k as usize].theta_hat, "cycle {k}");
+        // By cycle number: a real-time run may have skipped slots after a stall.
+        let record = records
+            .iter()
+            .find(|r| r.cycle == k)
+            .unwrap_or_else(|| panic!("no logged cycle {k}"));
+        assert_eq!(theta, record.theta_hat, "cycle {k}");
         let joints = &seen["joints"][c[1].as_u64().unwrap().to_string()];
         if !joints.is_null() {
             assert_eq!(
@@ -205,16 +210,12 @@ fn a_live_real_time_run_streams_what_it_logs_and_takes_a_gain_change_at_a_cycle(
         let q = b * g.hsf.k * hsf(r.s[0]);
         (q.abs() > 1e-6).then(|| r.u_sw[0] / q)
     };
-    let k0 = change.cycle as usize;
-    assert!(k0 > 0 && k0 < records.len());
-    for r in &records[..k0] {
+    let k0 = change.cycle;
+    assert!(k0 > 0 && records.iter().any(|r| r.cycle > k0));
+    for r in &records {
         if let Some(c1) = c1_of(r) {
-            assert!((c1 - 6.5).abs() < 1e-9, "C1 {c1} at cycle {}", r.cycle);
-        }
-    }
-    for r in &records[k0..] {
-        if let Some(c1) = c1_of(r) {
-            assert!((c1 - 10.0).abs() < 1e-9, "C1 {c1} at cycle {}", r.cycle);
+            let want = if r.cycle < k0 { 6.5 } else { 10.0 };
+            assert!((c1 - want).abs() < 1e-9, "C1 {c1} at cycle {}", r.cycle);
         }
     }
 

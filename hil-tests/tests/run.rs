@@ -211,7 +211,14 @@ fn mode_overrides_the_scenarios_mode() {
             toml::from_str(&std::fs::read_to_string(dir.join("case2-smc/plant.toml")).unwrap())
                 .unwrap();
         assert_eq!(plant["mode"].as_str(), Some(mode), "the emulator's mode");
-        assert_eq!(cycles(&log).len(), expected_cycles(SHORT_S, 2.0));
+        // In real time a stall of the loaded machine may skip slots (`--overrun skip`): the
+        // cycles' numbers still cover every slot of the run.
+        let records = cycles(&log);
+        let slots = records.last().map_or(0, |r| r.cycle + 1) as usize;
+        assert_eq!(slots, expected_cycles(SHORT_S, 2.0), "{mode}");
+        if mode == "lockstep" {
+            assert_eq!(records.len(), slots, "lock-step skips nothing");
+        }
     }
 }
 

@@ -148,18 +148,14 @@ pub fn recovery_notes(path: &Path, log: &LogSummary) -> Vec<String> {
 /// lock-step run's wall-clock span is far shorter than the run time it logged).
 pub fn note_recovered_cycles(path: &Path, log: &LogSummary, cycles: u64, period_s: f64) {
     let mut notes = recovery_notes(path, log);
-    if let Some(cut) = &log.truncated {
-        // The last note is the cut's, told here in run time.
-        notes.pop();
-        notes.push(format!(
-            "{} has no footer (its writer was killed?): recovered {cycles} control cycles, {:.3} s of run time ({} messages, {:.2} s of wall-clock log time), up to the last whole chunk; the last {} bytes, from byte {}, are lost",
-            path.display(),
-            cycles as f64 * period_s,
-            log.message_count,
-            log.span_s(),
-            cut.lost_bytes,
-            cut.offset
-        ));
+    if log.truncated.is_some() {
+        // The cut's note (the last) in the run time its cycles cover as well.
+        if let Some(last) = notes.last_mut() {
+            last.push_str(&format!(
+                "; in run time: recovered {cycles} control cycles, {:.3} s of run time",
+                cycles as f64 * period_s
+            ));
+        }
     }
     for note in notes {
         eprintln!("note: {note}");

@@ -16,8 +16,8 @@ pub struct Args {
     /// The bit rate the bus must run at, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     bitrate: u32,
-    /// Length of the timer wake-up measurement, s; cyclictest, when installed, and the
-    /// controller loop the prediction is measured on each run as long again after it.
+    /// Length of the timer wake-up measurement, s; cyclictest, when installed, runs as long
+    /// again after it, and so does the controller loop the prediction is measured on.
     #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     seconds: f64,
     /// The SCHED_FIFO priority the controller would ask for (--rt-priority).
