@@ -18,6 +18,22 @@ const SKIPPED: &[(&str, &str)] = &[
         "runs every test of the workspace, this one among them",
     ),
     (
+        "rustup toolchain install nightly --profile minimal && cargo install --locked cargo-fuzz",
+        "installs a toolchain (.ci/run does, then runs the fuzz targets)",
+    ),
+    (
+        "fuzz/run.sh",
+        "builds every fuzz target with nightly (.ci/run runs it)",
+    ),
+    (
+        "fuzz/run.sh --seconds 300 sdo_server",
+        "five minutes of one fuzz target",
+    ),
+    (
+        "fuzz/run.sh --cmin",
+        "builds and runs every fuzz target, then rewrites the committed corpora",
+    ),
+    (
         "hil campaign campaigns/pulse-vs-km.toml",
         "a 126-run campaign (its --dry-run line runs)",
     ),
