@@ -22,6 +22,10 @@ const SKIPPED: &[(&str, &str)] = &[
         "installs a toolchain (.ci/run does, then runs the fuzz targets)",
     ),
     (
+        "controller --bus local:daq --mode realtime --overrun catch-up --log run.mcap",
+        "needs a DAQ (or `hil plant-emulator --bus local:daq --mode realtime`) on local:daq",
+    ),
+    (
         "fuzz/run.sh",
         "builds every fuzz target with nightly (.ci/run runs it)",
     ),
