@@ -4,6 +4,18 @@
 use hil_tests::*;
 use std::process::{Command, Stdio};
 
+/// Timing is not what these tests check (a shared machine stalls now and then; benchmarks
+/// measure latency): the latency bound is loose, 1 ms natively; under UML's 10 ms tick, where
+/// every system call is a ptrace round trip, 20 ms, and 5 ms periods, so that a SYNC answered
+/// within 0.8 period is not a matter of luck on a busy host.
+fn loose_timing() -> Vec<&'static str> {
+    if on_socketcan() {
+        vec!["--latency-bound-us", "20000", "--period-ms", "5"]
+    } else {
+        vec!["--latency-bound-us", "1000"]
+    }
+}
+
 fn check(faults: &[&str]) -> (bool, String) {
     let bus = test_bus("conf");
     let mut plant = Command::new(binary("hil"))
@@ -13,11 +25,9 @@ fn check(faults: &[&str]) -> (bool, String) {
         .stderr(Stdio::null())
         .spawn_owned()
         .unwrap();
-    // Timing is not what these tests check (a shared machine stalls now and then; benchmarks
-    // measure latency): the bound is loose, 1 ms natively and 20 ms under UML's 10 ms tick.
-    let bound = if on_socketcan() { "20000" } else { "1000" };
     let out = Command::new(binary("hil"))
-        .args(["conformance", "--bus", &bus, "--latency-bound-us", bound])
+        .args(["conformance", "--bus", &bus])
+        .args(loose_timing())
         .output()
         .unwrap();
     plant.kill().unwrap();
@@ -92,9 +102,9 @@ fn sigint_mid_rule_leaves_the_daq_at_0_v_disabled_and_e_stopped() {
         .unwrap()
         .open(&[protocol::id::COMMAND])
         .unwrap();
-    let bound = if on_socketcan() { "20000" } else { "1000" };
     let conformance = Command::new(binary("hil"))
-        .args(["conformance", "--bus", &bus, "--latency-bound-us", bound])
+        .args(["conformance", "--bus", &bus])
+        .args(loose_timing())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn_owned()
