@@ -69,7 +69,7 @@ list_tests() {
 import json, os, random, sys
 # These run in-process or on buses of their own whatever the bus under test: nothing of
 # SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme"}
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)

@@ -336,9 +336,14 @@ pub fn playable_frames(path: &Path) -> Result<Playable> {
             Ok(())
         })?;
         note_recovery(path, &summary);
+        // A log holds frames in the order they were written, stamped when they were on the bus
+        // (a received frame by the kernel, a sent one when sent): played in the order of those
+        // times, each named by its place in the log.
+        let mut order: Vec<usize> = (0..frames.len()).collect();
+        order.sort_by_key(|&i| frames[i].0);
         return Ok(Playable {
-            places: (1..=frames.len()).collect(),
-            frames,
+            places: order.iter().map(|&i| i + 1).collect(),
+            frames: order.iter().map(|&i| frames[i].clone()).collect(),
             unit: "frame",
         });
     }
