@@ -5,12 +5,12 @@ use hil_tests::*;
 use std::process::{Command, Stdio};
 
 /// Timing is not what these tests check (a shared machine stalls now and then; benchmarks
-/// measure latency): the latency bound is loose, 1 ms natively; under UML's 10 ms tick, where
-/// every system call is a ptrace round trip, 20 ms, and 5 ms periods, so that a SYNC answered
-/// within 0.8 period is not a matter of luck on a busy host.
+/// measure latency): the latency bound is loose, 1 ms natively and 20 ms under UML's 10 ms
+/// tick. (Longer periods under UML would make the SYNC rule surer, but the watchdog rule's
+/// motion window then finds too few answers: left for later.)
 fn loose_timing() -> Vec<&'static str> {
     if on_socketcan() {
-        vec!["--latency-bound-us", "20000", "--period-ms", "5"]
+        vec!["--latency-bound-us", "20000"]
     } else {
         vec!["--latency-bound-us", "1000"]
     }
