@@ -343,7 +343,7 @@ pub fn playable_frames(path: &Path) -> Result<Playable> {
         order.sort_by_key(|&i| frames[i].0);
         return Ok(Playable {
             places: order.iter().map(|&i| i + 1).collect(),
-            frames: order.iter().map(|&i| frames[i].clone()).collect(),
+            frames: order.iter().map(|&i| frames[i]).collect(),
             unit: "frame",
         });
     }
