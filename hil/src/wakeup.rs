@@ -257,8 +257,18 @@ pub fn parse_cyclictest_series(text: &str) -> Result<Vec<f64>> {
 /// Start cyclictest printing every wake-up ([`cyclictest_series_args`]) beside something
 /// else; [`finish_cyclictest_series`] reads it.
 pub fn spawn_cyclictest_series(opts: &WakeupOptions, seconds: f64) -> Result<std::process::Child> {
+    spawn_cyclictest_with(cyclictest_series_args(opts, seconds))
+}
+
+/// Wait for a cyclictest started by [`spawn_cyclictest_series`]: every wake-up's latency, µs.
+pub fn finish_cyclictest_series(child: std::process::Child) -> Result<Vec<f64>> {
+    parse_cyclictest_series(&cyclictest_output(child)?)
+}
+
+/// Start cyclictest with `args`, its output piped.
+fn spawn_cyclictest_with(args: Vec<String>) -> Result<std::process::Child> {
     Command::new("cyclictest")
-        .args(cyclictest_series_args(opts, seconds))
+        .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -266,8 +276,8 @@ pub fn spawn_cyclictest_series(opts: &WakeupOptions, seconds: f64) -> Result<std
         .context("cannot run cyclictest")
 }
 
-/// Wait for a cyclictest started by [`spawn_cyclictest_series`]: every wake-up's latency, µs.
-pub fn finish_cyclictest_series(child: std::process::Child) -> Result<Vec<f64>> {
+/// What a cyclictest printed, once it exited; an error when it failed (its last line).
+fn cyclictest_output(child: std::process::Child) -> Result<String> {
     let out = child
         .wait_with_output()
         .context("cannot wait for cyclictest")?;
@@ -279,7 +289,7 @@ pub fn finish_cyclictest_series(child: std::process::Child) -> Result<Vec<f64>> 
             err.lines().last().unwrap_or("").trim()
         );
     }
-    parse_cyclictest_series(&String::from_utf8_lossy(&out.stdout))
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
 /// Run cyclictest with `opts` for `seconds`; an error when it fails (its last line).
@@ -289,29 +299,12 @@ pub fn run_cyclictest(opts: &WakeupOptions, seconds: f64) -> Result<WakeupLatenc
 
 /// Start cyclictest with `opts` for `seconds`, beside something else.
 pub fn spawn_cyclictest(opts: &WakeupOptions, seconds: f64) -> Result<std::process::Child> {
-    Command::new("cyclictest")
-        .args(cyclictest_args(opts, seconds))
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("cannot run cyclictest")
+    spawn_cyclictest_with(cyclictest_args(opts, seconds))
 }
 
 /// Wait for a cyclictest started by [`spawn_cyclictest`] and read its figures.
 pub fn finish_cyclictest(child: std::process::Child) -> Result<WakeupLatency> {
-    let out = child
-        .wait_with_output()
-        .context("cannot wait for cyclictest")?;
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        bail!(
-            "cyclictest failed ({}): {}",
-            out.status,
-            err.lines().last().unwrap_or("").trim()
-        );
-    }
-    parse_cyclictest(&String::from_utf8_lossy(&out.stdout))
+    parse_cyclictest(&cyclictest_output(child)?)
 }
 
 /// The figures of cyclictest's histogram output (`-h N`, one thread): lines `BUCKET COUNT`

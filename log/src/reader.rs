@@ -328,6 +328,16 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     read_log_with(path, ReadOptions::default())
 }
 
+/// A message as [`LogContents`] holds it: its channel, log time and bytes.
+fn keep_message(messages: &mut Vec<LogMessage>, m: MessageRef<'_>) -> Result<(), LogError> {
+    messages.push(LogMessage {
+        channel: m.channel_id,
+        log_time_ns: m.log_time_ns,
+        data: m.data.to_vec(),
+    });
+    Ok(())
+}
+
 /// [`read_log`], treating damage as `options` say.
 pub fn read_log_with(path: &Path, options: ReadOptions) -> Result<LogContents, LogError> {
     let mut messages = Vec::new();
@@ -335,14 +345,7 @@ pub fn read_log_with(path: &Path, options: ReadOptions) -> Result<LogContents, L
         path,
         options,
         |_| (),
-        |m, ()| {
-            messages.push(LogMessage {
-                channel: m.channel_id,
-                log_time_ns: m.log_time_ns,
-                data: m.data.to_vec(),
-            });
-            Ok::<(), LogError>(())
-        },
+        |m, ()| keep_message(&mut messages, m),
     )?;
     Ok(LogContents { summary, messages })
 }
@@ -1170,14 +1173,7 @@ pub fn read_log_bytes_with(bytes: &[u8], options: ReadOptions) -> Result<LogCont
         BYTES_NAME,
         options,
         |_| (),
-        |m, ()| {
-            messages.push(LogMessage {
-                channel: m.channel_id,
-                log_time_ns: m.log_time_ns,
-                data: m.data.to_vec(),
-            });
-            Ok::<(), LogError>(())
-        },
+        |m, ()| keep_message(&mut messages, m),
     )?;
     Ok(LogContents { summary, messages })
 }
