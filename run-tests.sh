@@ -9,6 +9,14 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 
+# Each step says how long it took: CI has a budget, and these say where it goes.
+step_started=$SECONDS
+step() {
+    echo "   ($((SECONDS - step_started)) s)"
+    step_started=$SECONDS
+    echo "== $1"
+}
+
 if ! python3 -c 'import mcap, mcap_protobuf, cantools, can, control' 2>/dev/null; then
     echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can, control)" >&2
     python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control canopen websockets \
@@ -42,7 +50,7 @@ trap 'report_skips; [ -z "${slurm_started:-}" ] || tools/slurm/single-node.sh --
 # are missing), and stopped at the end if this script started it. Without it (not root, or
 # PANTOGRAPH_SLURM=0) the Slurm tests fail, unless skips are allowed.
 if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
-    echo "== a single-node Slurm for the campaign tests"
+    step "a single-node Slurm for the campaign tests"
     if ! tools/slurm/single-node.sh --status 2>/dev/null | grep -q "^slurmctld running"; then
         slurm_started=1
     fi
@@ -50,14 +58,14 @@ if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
     eval "$slurm_env"
 fi
 
-echo "== workspace tests (native)"
+step "workspace tests (native)"
 # The binaries the end-to-end tests start (hil, hil-can, ...), built once here so the tests
 # need not build them themselves. The tests that need real vcan are #[ignore]d here and run in
 # the next step.
 cargo build --workspace --bins "$@"
 PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets --no-fail-fast "$@"
 
-echo "== SocketCAN tests on real vcan"
+step "SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests
 # run again with the bus under test set to SocketCAN.
 list_tests() {
@@ -105,8 +113,10 @@ run_vcan_tests() {
         ip link add dev "$iface" type vcan && ip link set "$iface" up \
             || { echo "run-tests: cannot create $iface" >&2; return 1; }
         echo "-- $(basename "$t") on $iface"
+        local started=$SECONDS
         PANTOGRAPH_TEST_BUS="socketcan:$iface" PANTOGRAPH_SKIP_BUILD=1 \
             "$t" --include-ignored --test-threads=1 --color never || failed=1
+        echo "   ($((SECONDS - started)) s)"
         ip link del "$iface" || true
     done
     return $failed
@@ -117,4 +127,4 @@ else
     echo "(no vcan on this kernel: running them inside a User-Mode Linux guest)"
     ./vcan-setup.sh --uml --timeout 1200 -- bash -c "$(declare -p vcan_tests); $(declare -f run_vcan_tests); run_vcan_tests"
 fi
-echo "== all tests passed"
+step "all tests passed"

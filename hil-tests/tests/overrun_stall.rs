@@ -171,7 +171,13 @@ fn after_a_real_stall_the_loop_skips_to_its_slot_instead_of_bursting() {
     // period, and that is the schedule's time when its SYNC went out. The grid's origin is
     // the earliest of the SYNCs' (log time − cycle · T) before the stall.
     let rec = records.iter().find(|r| r.cycle == c_after).unwrap();
-    assert_eq!(rec.t_s, c_after as f64 * PERIOD_MS / 1e3);
+    // t = k·T, to within rounding (k·T and k·4/1000 may differ in the last bit).
+    let t_slot = c_after as f64 * PERIOD_MS / 1e3;
+    assert!(
+        (rec.t_s - t_slot).abs() < 1e-9,
+        "cycle {c_after}: trajectory time {} s, its slot's {t_slot} s",
+        rec.t_s
+    );
     let origin = syncs[..i]
         .iter()
         .map(|&(t, c)| t as f64 - c as f64 * T_NS)
