@@ -115,6 +115,14 @@ impl LocalBus {
         Ok(bus)
     }
 
+    /// How long a send waits for a full peer before it counts a drop (default [`PEER_WAIT`]).
+    /// A reader that a loaded machine leaves unscheduled for longer loses frames.
+    pub fn set_peer_wait(&mut self, wait: Duration) -> Result<(), BusError> {
+        self.socket
+            .set_write_timeout(Some(wait))
+            .map_err(|e| io_err(&self.name, e))
+    }
+
     /// Number of other endpoints this one currently sends to.
     pub fn peer_count(&mut self) -> usize {
         let _ = self.refresh_peers(false);

@@ -79,6 +79,9 @@ fn an_unpaced_burst_arrives_complete_and_in_order() {
     let name = unique("burst");
     let mut rx = LocalBus::join(&name).unwrap();
     let mut tx = LocalBus::join(&name).unwrap();
+    // What is tested is back-pressure, not the scheduler: a loaded machine may leave the
+    // reader unscheduled for longer than the default 20 ms wait (then a drop is counted).
+    tx.set_peer_wait(Duration::from_secs(5)).unwrap();
     let reader = std::thread::spawn(move || {
         let mut got = 0u32;
         while let Some(BusEvent::Frame(f)) = rx.recv(Some(Duration::from_secs(5))).unwrap() {

@@ -10,6 +10,8 @@
 //! - [`config`], [`core`]: the sans-IO control cycle with its safety supervisor;
 //! - [`daq`]: the DAQ-profile seam (counts in, volts out) and the native protocol behind it;
 //! - [`canopen`]: the CANopen DAQ profile (CiA 401 outputs, CiA 406 encoders);
+//! - [`edge`]: what a loop gives the node, and the one function that hands it the node's
+//!   effects (every loop, resim and the in-process run are edges);
 //! - [`node`]: the controller as one sans-IO node (frames and time in, frames, records and
 //!   the outcome out), driven by every loop;
 //! - [`gain_change`]: gains changed while a run goes, applied at a cycle boundary;
@@ -23,6 +25,7 @@ pub mod cli;
 pub mod config;
 pub mod core;
 pub mod daq;
+pub mod edge;
 pub mod error;
 pub mod estimator;
 pub mod excitation;

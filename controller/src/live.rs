@@ -18,7 +18,6 @@ use crate::gain_change::{self, GainRefused};
 use crate::node::NodeEvent;
 use crate::record::CycleRecord;
 use bus::clock::wall_ns;
-use bus::{BusError, BusEvent, CanBus, TxStats};
 use foxglove::messages::{JointState, JointStates, Timestamp};
 use foxglove::websocket::{
     AnyClient, Capability, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
@@ -347,42 +346,6 @@ impl LiveTap {
     /// The next gain change a client asked for, if any (never waits).
     pub fn next_gain(&self) -> Option<GainRequest> {
         self.gains.lock().expect("gain queue lock").try_recv().ok()
-    }
-}
-
-/// The bus as the loop sees it, every frame also handed to the live view.
-pub struct LiveBus<'a, B: CanBus + ?Sized> {
-    pub inner: &'a mut B,
-    pub tap: &'a LiveTap,
-}
-
-impl<B: CanBus + ?Sized> std::fmt::Debug for LiveBus<'_, B> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "LiveBus({})", self.inner.name())
-    }
-}
-
-impl<B: CanBus + ?Sized> CanBus for LiveBus<'_, B> {
-    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
-        self.inner.send(frame)?;
-        self.tap.frame(frame, true);
-        Ok(())
-    }
-    fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
-        let ev = self.inner.recv(timeout)?;
-        if let Some(BusEvent::Frame(f)) = &ev {
-            self.tap.frame(&f.frame, false);
-        }
-        Ok(ev)
-    }
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-    fn tx_stats(&self) -> TxStats {
-        self.inner.tx_stats()
-    }
-    fn kernel_timestamps(&self) -> bool {
-        self.inner.kernel_timestamps()
     }
 }
 

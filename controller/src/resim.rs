@@ -16,9 +16,11 @@
 
 use crate::config::ControllerConfig;
 use crate::daq::{DaqProfile, NativeProfile, SentKind};
+use crate::edge::{self, Edge, SendFailure};
 use crate::error::ConfigError;
 use crate::gain_change::GainChange;
-use crate::node::{ControllerNode, Effects, Wake};
+use crate::node::{ControllerNode, Effects, NodeEvent, Wake};
+use crate::record::CycleRecord;
 use crate::schedule::{OverrunPolicy, Skip};
 use protocol::CanFrame;
 use std::collections::VecDeque;
@@ -216,25 +218,20 @@ impl<P: DaqProfile> Resimulator<P> {
         }
     }
 
-    /// Take the node's command frames; complete a computed cycle as sent.
+    /// Take the node's command frames; complete a computed cycle as sent, at the log's time.
     fn collect(&mut self) {
-        loop {
-            let cycle = self.node.cycle();
-            let profile = self.node.profile();
-            for f in self.fx.frames.drain(..) {
-                if matches!(
-                    profile.sent_kind(&f),
-                    SentKind::Command | SentKind::EStop { .. }
-                ) {
-                    self.sent.push_back((cycle, f));
-                }
-            }
-            self.fx.events.clear();
-            if !std::mem::take(&mut self.fx.cycle_done) {
-                return;
-            }
-            self.node.cycle_sent(self.now_ns, &mut self.fx);
-        }
+        let mut edge = Collect {
+            sent: &mut self.sent,
+            now_ns: self.now_ns,
+        };
+        let Ok(()) = edge::deliver(&mut self.node, &mut self.fx, &mut edge);
+        let profile = self.node.profile();
+        self.sent.retain(|(_, f)| {
+            matches!(
+                profile.sent_kind(f),
+                SentKind::Command | SentKind::EStop { .. }
+            )
+        });
     }
 
     /// The verdict once the log is read: commands the node sent beyond the log's end are not
@@ -249,4 +246,28 @@ impl<P: DaqProfile> Resimulator<P> {
             },
         }
     }
+}
+
+/// The re-simulation's edge: frames are kept (the caller keeps the commands) to compare with
+/// the log's, at the log's clock; events and records go nowhere.
+struct Collect<'a> {
+    sent: &'a mut VecDeque<(u64, CanFrame)>,
+    now_ns: u64,
+}
+
+impl Edge for Collect<'_> {
+    type Error = std::convert::Infallible;
+
+    fn now_ns(&mut self) -> u64 {
+        self.now_ns
+    }
+
+    fn send(&mut self, frame: &CanFrame, cycle: u64) -> Result<(), SendFailure<Self::Error>> {
+        self.sent.push_back((cycle, *frame));
+        Ok(())
+    }
+
+    fn event(&mut self, _: &NodeEvent) {}
+
+    fn cycle(&mut self, _: &CycleRecord) {}
 }

@@ -7,9 +7,10 @@
 
 use crate::config::{ControllerConfig, Mode};
 use crate::daq::{DaqProfile, NativeProfile};
+use crate::edge::{self, Edge, Input, LoopEdge, SendFailure};
 use crate::error::ConfigError;
 use crate::kinematics::GuardError;
-use crate::live::{LiveBus, LiveTap};
+use crate::live::LiveTap;
 use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
@@ -136,8 +137,9 @@ impl ControllerLog {
         &self.log
     }
 
-    pub fn event(&self, e: &NodeEvent) {
-        let now = wall_ns();
+    /// An event, logged at `now` (ns, the log's time base: the wall clock of a run on a bus,
+    /// the simulated clock of an in-process one).
+    pub fn event(&self, now: u64, e: &NodeEvent) {
         let rec = EventRecord {
             timestamp_ns: now,
             time_s: e.t_s,
@@ -154,8 +156,8 @@ impl ControllerLog {
         }
     }
 
-    pub fn cycle(&self, r: &CycleRecord) {
-        let now = wall_ns();
+    /// A cycle's record, logged at `now` (as [`Self::event`]).
+    pub fn cycle(&self, now: u64, r: &CycleRecord) {
         if let Err(e) = self
             .log
             .lock()
@@ -282,30 +284,119 @@ fn set_realtime(priority: Option<i32>, cpu: Option<usize>) {
     }
 }
 
-/// The one loop of the controller: it asks the node what to do next, does the I/O and the
-/// waiting, and hands the node frames and the time.
-fn drive<P: DaqProfile>(
-    node: ControllerNode<P>,
-    bus: &mut dyn CanBus,
-    log: Option<&ControllerLog>,
-    live: Option<&LiveTap>,
-    stop: &dyn StopRequest,
+/// The loop's edge: the bus, the monotonic clock, the log and the live view, the stop
+/// request. Frames received and sent reach the live view here; the log takes them from the
+/// [`RecordingBus`] under the bus.
+struct BusEdge<'a> {
+    bus: &'a mut dyn CanBus,
+    log: Option<&'a ControllerLog>,
+    live: Option<&'a LiveTap>,
+    stop: &'a dyn StopRequest,
     spin_ns: u64,
-) -> (Result<(), RunError>, RunSummary) {
-    match live {
-        Some(tap) => drive_on(
-            node,
-            &mut LiveBus { inner: bus, tap },
-            log,
-            live,
-            stop,
-            spin_ns,
-        ),
-        None => drive_on(node, bus, log, None, stop, spin_ns),
+}
+
+impl Edge for BusEdge<'_> {
+    type Error = RunError;
+
+    fn now_ns(&mut self) -> u64 {
+        monotonic_ns()
+    }
+
+    fn send(
+        &mut self,
+        frame: &protocol::CanFrame,
+        _cycle: u64,
+    ) -> Result<(), SendFailure<RunError>> {
+        match self.bus.send(frame) {
+            Ok(()) => {
+                if let Some(tap) = self.live {
+                    tap.frame(frame, true);
+                }
+                Ok(())
+            }
+            Err(e @ bus::BusError::TxQueueFull { .. }) => Err(SendFailure::QueueFull(e.into())),
+            Err(e) => Err(SendFailure::Failed(e.into())),
+        }
+    }
+
+    fn event(&mut self, e: &NodeEvent) {
+        if let Some(l) = self.log {
+            l.event(wall_ns(), e);
+        }
+        if let Some(l) = self.live {
+            l.event(e);
+        }
+    }
+
+    fn cycle(&mut self, r: &CycleRecord) {
+        if let Some(l) = self.log {
+            l.cycle(wall_ns(), r);
+        }
+        if let Some(l) = self.live {
+            l.cycle(r);
+        }
     }
 }
 
-fn drive_on<P: DaqProfile>(
+impl LoopEdge for BusEdge<'_> {
+    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, RunError> {
+        match wake {
+            Wake::Done => Ok(None),
+            Wake::Sleep { until_ns } => {
+                wait_until_monotonic(until_ns, self.spin_ns);
+                Ok(Some(Input::Time {
+                    now_ns: monotonic_ns(),
+                }))
+            }
+            Wake::Listen { until_ns } => {
+                // At most 20 ms at a time, so that a stop request is seen.
+                let left = until_ns.saturating_sub(monotonic_ns()).min(20_000_000);
+                let ev = if left == 0 {
+                    None
+                } else {
+                    self.bus.recv(Some(Duration::from_nanos(left)))?
+                };
+                Ok(Some(match ev {
+                    Some(BusEvent::Frame(f)) => {
+                        if let Some(tap) = self.live {
+                            tap.frame(&f.frame, false);
+                        }
+                        Input::Frame {
+                            now_ns: monotonic_ns(),
+                            frame: f.frame,
+                        }
+                    }
+                    Some(BusEvent::Error(e)) => Input::BusError(e.classes()),
+                    None => Input::Time {
+                        now_ns: monotonic_ns(),
+                    },
+                }))
+            }
+        }
+    }
+
+    fn between<P: DaqProfile>(
+        &mut self,
+        node: &mut ControllerNode<P>,
+        fx: &mut Effects,
+    ) -> Result<(), RunError> {
+        if let Some(signal) = self.stop.requested() {
+            node.request_stop(signal, fx);
+        }
+        if let Some(tap) = self.live {
+            while let Some(g) = tap.next_gain() {
+                if let Err(e) = node.set_gain(&g.name, g.value) {
+                    tracing::warn!("live gain change {} = {} refused: {e}", g.name, g.value);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The one loop of the controller, over the bus: the node driven by [`edge::drive`]; on an
+/// error, the stop the DAQ is still owed.
+fn drive<P: DaqProfile>(
     mut node: ControllerNode<P>,
     bus: &mut dyn CanBus,
     log: Option<&ControllerLog>,
@@ -313,59 +404,17 @@ fn drive_on<P: DaqProfile>(
     stop: &dyn StopRequest,
     spin_ns: u64,
 ) -> (Result<(), RunError>, RunSummary) {
-    let log = Sinks { log, live };
     let bus_name = bus.name().to_owned();
     let mut fx = Effects::default();
-    let mut sending = Vec::new();
-    let result = (|| -> Result<(), RunError> {
-        node.start(monotonic_ns(), &mut fx);
-        loop {
-            flush(bus, &mut node, &mut fx, &mut sending, log)?;
-            if let Some(signal) = stop.requested() {
-                node.request_stop(signal, &mut fx);
-                flush(bus, &mut node, &mut fx, &mut sending, log)?;
-            }
-            if let Some(tap) = live {
-                while let Some(g) = tap.next_gain() {
-                    if let Err(e) = node.set_gain(&g.name, g.value) {
-                        tracing::warn!("live gain change {} = {} refused: {e}", g.name, g.value);
-                    }
-                }
-            }
-            match node.wake() {
-                Wake::Done => return Ok(()),
-                Wake::Sleep { until_ns } => {
-                    wait_until_monotonic(until_ns, spin_ns);
-                    node.on_time(monotonic_ns(), &mut fx);
-                }
-                Wake::Listen { until_ns } => {
-                    // At most 20 ms at a time, so that a stop request is seen.
-                    let left = until_ns.saturating_sub(monotonic_ns()).min(20_000_000);
-                    let ev = if left == 0 {
-                        None
-                    } else {
-                        bus.recv(Some(Duration::from_nanos(left)))?
-                    };
-                    match ev {
-                        Some(BusEvent::Frame(f)) => {
-                            node.on_frame(monotonic_ns(), &f.frame, &mut fx)
-                        }
-                        Some(BusEvent::Error(e)) => node.on_bus_error(&e.classes(), &mut fx),
-                        None => node.on_time(monotonic_ns(), &mut fx),
-                    }
-                }
-            }
-            if std::mem::take(&mut fx.cycle_done) {
-                send_all(bus, &mut node, &mut fx, &mut sending)?;
-                if node.outcome().is_some() {
-                    // The command could not go out and the bus is lost: no cycle to finish.
-                    continue;
-                }
-                let record = node.cycle_sent(monotonic_ns(), &mut fx);
-                log.cycle(record);
-            }
-        }
-    })();
+    let mut edge = BusEdge {
+        bus,
+        log,
+        live,
+        stop,
+        spin_ns,
+    };
+    let result = edge::drive(&mut node, &mut fx, &mut edge);
+    let BusEdge { bus, .. } = edge;
     let result = result.map_err(|e| {
         // A failing bus must not leave the DAQ driving: 0 V and an e-stop, each frame tried
         // on its own, whatever was left unsent.
@@ -417,85 +466,14 @@ fn drive_on<P: DaqProfile>(
     if let Err(e) = &result {
         summary.stop = Some(e.to_string());
     }
-    log_events(&mut fx, log);
-    (result, summary)
-}
-
-/// Send what the node produced, in order. A frame the full transmit queue refused is the
-/// node's to judge (counted by the transport, never silent); any other failure ends the run.
-/// `sending` is a spare buffer, so the loop allocates nothing.
-fn send_all<P: DaqProfile>(
-    bus: &mut dyn CanBus,
-    node: &mut ControllerNode<P>,
-    fx: &mut Effects,
-    sending: &mut Vec<protocol::CanFrame>,
-) -> Result<(), bus::BusError> {
-    while !fx.frames.is_empty() {
-        std::mem::swap(&mut fx.frames, sending);
-        for f in sending.drain(..) {
-            match bus.send(&f) {
-                Ok(()) => node.on_send_ok(),
-                Err(e @ bus::BusError::TxQueueFull { .. }) => {
-                    // The frames of a stop or a finish (0 V, the e-stop, the disable) are not
-                    // to be dropped: the loop's error path sends them again one by one. Once
-                    // the bus is lost they are tried and counted, and the error says the DAQ's
-                    // watchdog stops the motors.
-                    match node.outcome() {
-                        Some(Outcome::BusLost { .. }) => continue,
-                        Some(_) => return Err(e),
-                        None => {}
-                    }
-                    if node.on_send_failed(monotonic_ns(), fx) {
-                        // The stop's frames replace the rest.
-                        break;
-                    }
-                }
-                Err(e) => return Err(e),
-            }
-        }
-        sending.clear();
-    }
-    Ok(())
-}
-
-/// Where the loop's records and events go: the log, the live view, both or neither.
-#[derive(Clone, Copy)]
-struct Sinks<'a> {
-    log: Option<&'a ControllerLog>,
-    live: Option<&'a LiveTap>,
-}
-
-impl Sinks<'_> {
-    fn cycle(&self, r: &CycleRecord) {
-        if let Some(l) = self.log {
-            l.cycle(r);
-        }
-        if let Some(l) = self.live {
-            l.cycle(r);
-        }
-    }
-}
-
-/// Send what the node produced and log its events.
-fn flush<P: DaqProfile>(
-    bus: &mut dyn CanBus,
-    node: &mut ControllerNode<P>,
-    fx: &mut Effects,
-    sending: &mut Vec<protocol::CanFrame>,
-    log: Sinks<'_>,
-) -> Result<(), bus::BusError> {
-    send_all(bus, node, fx, sending)?;
-    log_events(fx, log);
-    Ok(())
-}
-
-fn log_events(fx: &mut Effects, sinks: Sinks<'_>) {
+    // The events of the ending (the abort's among them).
     for e in fx.events.drain(..) {
-        if let Some(l) = sinks.log {
-            l.event(&e);
+        if let Some(l) = log {
+            l.event(wall_ns(), &e);
         }
-        if let Some(l) = sinks.live {
+        if let Some(l) = live {
             l.event(&e);
         }
     }
+    (result, summary)
 }

@@ -8,9 +8,10 @@
 
 use controller::config::ControllerConfig;
 use controller::daq::{DaqProfile, NativeProfile};
+use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
 use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::laws::LawKind;
-use controller::node::{Effects, Wake};
+use controller::node::{Effects, NodeEvent, Wake};
 use controller::record::CycleRecord;
 use controller::resim::{Resimulator, Verdict};
 use controller::ControllerNode;
@@ -26,55 +27,100 @@ struct Run {
     events: Vec<(&'static str, String)>,
 }
 
+/// The test's edge: the emulator node answering at once, the node's own clock, every frame
+/// kept in the order the controller saw it.
+struct LockStep {
+    emu: EmulatorNode,
+    inbox: VecDeque<CanFrame>,
+    heard: Vec<u16>,
+    now: u64,
+    out: Run,
+    /// A gain to set once this cycle has been sent.
+    change: Option<(u64, &'static str, f64)>,
+}
+
+impl Edge for LockStep {
+    type Error = std::convert::Infallible;
+
+    fn now_ns(&mut self) -> u64 {
+        self.now
+    }
+
+    fn send(&mut self, f: &CanFrame, _cycle: u64) -> Result<(), SendFailure<Self::Error>> {
+        self.out.frames.push((self.now, true, *f));
+        let t = self.emu.now_ns();
+        self.inbox.extend(self.emu.on_frame(f, t));
+        let t = self.emu.now_ns();
+        self.inbox.extend(self.emu.on_tick(t));
+        Ok(())
+    }
+
+    fn event(&mut self, e: &NodeEvent) {
+        self.out.events.push((e.kind, e.detail.clone()));
+    }
+
+    fn cycle(&mut self, record: &CycleRecord) {
+        self.out.records.push(record.clone());
+    }
+}
+
+impl LoopEdge for LockStep {
+    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Self::Error> {
+        while let Some(frame) = self.inbox.pop_front() {
+            if self.heard.contains(&frame.id()) {
+                self.out.frames.push((self.now, false, frame));
+                return Ok(Some(Input::Frame {
+                    now_ns: self.now,
+                    frame,
+                }));
+            }
+        }
+        Ok(match wake {
+            Wake::Done => None,
+            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
+                self.now = self.now.max(until_ns);
+                Some(Input::Time { now_ns: self.now })
+            }
+        })
+    }
+
+    fn between<P: DaqProfile>(
+        &mut self,
+        node: &mut ControllerNode<P>,
+        _: &mut Effects,
+    ) -> Result<(), Self::Error> {
+        let _ = self.emu.drain_events();
+        if let Some((at, name, value)) = self.change {
+            if self.out.records.last().is_some_and(|r| r.cycle == at) {
+                node.set_gain(name, value).expect("a valid change");
+                self.change = None;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A lock-step run of `cfg`; when `change` is given, `set_gain` is called as soon as cycle
 /// `at` has been sent.
-fn run(cfg: &ControllerConfig, change: Option<(u64, &str, f64)>) -> Run {
+fn run(cfg: &ControllerConfig, change: Option<(u64, &'static str, f64)>) -> Run {
     let profile = NativeProfile::new();
     let heard = profile.receive_ids();
     let mut ctl = ControllerNode::new(cfg.clone(), profile).unwrap();
     let mut emu = EmulatorNode::new(EmulatorConfig::default()).unwrap();
-    let mut out = Run {
-        frames: vec![],
-        records: vec![],
-        events: vec![],
+    let mut edge = LockStep {
+        inbox: emu.startup().into(),
+        emu,
+        heard,
+        now: 0,
+        out: Run {
+            frames: vec![],
+            records: vec![],
+            events: vec![],
+        },
+        change,
     };
-    let mut fx = Effects::default();
-    let mut inbox: VecDeque<CanFrame> = emu.startup().into();
-    ctl.start(0, &mut fx);
-    let mut now = 0;
-    loop {
-        for f in fx.frames.drain(..) {
-            out.frames.push((now, true, f));
-            inbox.extend(emu.on_frame(&f, emu.now_ns()));
-            inbox.extend(emu.on_tick(emu.now_ns()));
-        }
-        let _ = emu.drain_events();
-        out.events
-            .extend(fx.events.drain(..).map(|e| (e.kind, e.detail)));
-        if std::mem::take(&mut fx.cycle_done) {
-            let record = ctl.cycle_sent(now, &mut fx).clone();
-            if let Some((at, name, value)) = change {
-                if record.cycle == at {
-                    ctl.set_gain(name, value).expect("a valid change");
-                }
-            }
-            out.records.push(record);
-        } else if let Some(f) = inbox.pop_front() {
-            if heard.contains(&f.id()) {
-                out.frames.push((now, false, f));
-                ctl.on_frame(now, &f, &mut fx);
-            }
-        } else {
-            match ctl.wake() {
-                Wake::Done => break,
-                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                    now = now.max(until_ns);
-                    ctl.on_time(now, &mut fx);
-                }
-            }
-        }
-    }
-    out
+    let Ok(()) = edge::drive(&mut ctl, &mut Effects::default(), &mut edge);
+    edge.out
 }
 
 fn resim(cfg: &ControllerConfig, run: &Run, changes: Vec<GainChange>) -> Verdict {

@@ -10,7 +10,8 @@
 
 use controller::config::{ControllerConfig, Mode, SafetyConfig};
 use controller::daq::{DaqProfile, NativeProfile};
-use controller::node::{Effects, Outcome, RunSummary, Wake};
+use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
+use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
 use controller::record::CycleRecord;
 use controller::resim::{Resimulator, Verdict};
 use controller::schedule::{OverrunPolicy, Skip, CYCLES_SKIPPED};
@@ -70,6 +71,77 @@ fn config(policy: OverrunPolicy) -> ControllerConfig {
     }
 }
 
+/// The test's edge: the emulator node (real time, on the same virtual clock) answering at
+/// once, every frame kept in the order the controller saw it; the one stall.
+struct Stalling {
+    emu: EmulatorNode,
+    inbox: VecDeque<CanFrame>,
+    heard: Vec<u16>,
+    now: u64,
+    out: Run,
+    /// Before slot `stall.0`'s SYNC, wake `stall.1` ns late; once.
+    stall: Option<(u64, u64)>,
+    /// The cycle the node is in, as its last frame said.
+    cycle: u64,
+}
+
+impl Edge for Stalling {
+    type Error = std::convert::Infallible;
+
+    fn now_ns(&mut self) -> u64 {
+        self.now
+    }
+
+    fn send(&mut self, f: &CanFrame, cycle: u64) -> Result<(), SendFailure<Self::Error>> {
+        self.cycle = cycle;
+        self.out.frames.push((self.now, true, *f));
+        self.inbox.extend(self.emu.on_frame(f, self.now));
+        Ok(())
+    }
+
+    fn event(&mut self, e: &NodeEvent) {
+        self.out.events.push((e.kind, e.detail.clone()));
+    }
+
+    fn cycle(&mut self, record: &CycleRecord) {
+        self.cycle = record.cycle + 1;
+        self.out.records.push(record.clone());
+    }
+}
+
+impl LoopEdge for Stalling {
+    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Self::Error> {
+        let _ = self.emu.drain_events();
+        while let Some(frame) = self.inbox.pop_front() {
+            if self.heard.contains(&frame.id()) {
+                self.out.frames.push((self.now, false, frame));
+                return Ok(Some(Input::Frame {
+                    now_ns: self.now,
+                    frame,
+                }));
+            }
+        }
+        match wake {
+            Wake::Done => return Ok(None),
+            Wake::Sleep { until_ns } if self.stall.is_some_and(|s| s.0 == self.cycle) => {
+                let late = self.stall.take().expect("a stall").1;
+                self.now = self.now.max(until_ns + late);
+            }
+            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
+                // The emulator's own deadlines (its heartbeat) come first.
+                let emu_due = self.emu.next_deadline_ns();
+                if emu_due < until_ns && emu_due > self.now {
+                    self.now = emu_due;
+                    self.inbox.extend(self.emu.on_tick(self.now));
+                    return self.wait(wake);
+                }
+                self.now = self.now.max(until_ns);
+            }
+        }
+        Ok(Some(Input::Time { now_ns: self.now }))
+    }
+}
+
 /// A real-time run of `cfg` on a virtual clock; when the loop is about to sleep to slot
 /// `stall.0`'s SYNC, it wakes `stall.1` ns after that slot's due time instead (the stall).
 /// Frames take no time, so a burst is SYNCs at one instant.
@@ -82,55 +154,23 @@ fn run(cfg: &ControllerConfig, stall: (u64, u64)) -> Run {
         ..Default::default()
     })
     .unwrap();
-    let mut out = Run {
-        frames: vec![],
-        records: vec![],
-        events: vec![],
-        summary: RunSummary::default(),
-        outcome: None,
+    let mut edge = Stalling {
+        inbox: emu.startup().into(),
+        emu,
+        heard,
+        now: 0,
+        out: Run {
+            frames: vec![],
+            records: vec![],
+            events: vec![],
+            summary: RunSummary::default(),
+            outcome: None,
+        },
+        stall: Some(stall),
+        cycle: 0,
     };
-    let mut fx = Effects::default();
-    let mut inbox: VecDeque<CanFrame> = emu.startup().into();
-    ctl.start(0, &mut fx);
-    let mut now = 0;
-    let mut stalled = false;
-    loop {
-        for f in fx.frames.drain(..) {
-            out.frames.push((now, true, f));
-            inbox.extend(emu.on_frame(&f, now));
-        }
-        let _ = emu.drain_events();
-        out.events
-            .extend(fx.events.drain(..).map(|e| (e.kind, e.detail)));
-        if std::mem::take(&mut fx.cycle_done) {
-            out.records.push(ctl.cycle_sent(now, &mut fx).clone());
-        } else if let Some(f) = inbox.pop_front() {
-            if heard.contains(&f.id()) {
-                out.frames.push((now, false, f));
-                ctl.on_frame(now, &f, &mut fx);
-            }
-        } else {
-            match ctl.wake() {
-                Wake::Done => break,
-                Wake::Sleep { until_ns } if !stalled && ctl.cycle() == stall.0 => {
-                    stalled = true;
-                    now = now.max(until_ns + stall.1);
-                    ctl.on_time(now, &mut fx);
-                }
-                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                    // The emulator's own deadlines (its heartbeat) come first.
-                    let emu_due = emu.next_deadline_ns();
-                    if emu_due < until_ns && emu_due > now {
-                        now = emu_due;
-                        inbox.extend(emu.on_tick(now));
-                    } else {
-                        now = now.max(until_ns);
-                        ctl.on_time(now, &mut fx);
-                    }
-                }
-            }
-        }
-    }
+    let Ok(()) = edge::drive(&mut ctl, &mut Effects::default(), &mut edge);
+    let mut out = edge.out;
     out.summary = ctl.summary();
     out.outcome = ctl.outcome().cloned();
     out

@@ -4,14 +4,17 @@
 //! run needs no log; a log is written only when asked for, in the controller's own format.
 
 use crate::metrics::{cycle_sample, RunSamples};
-use bus::clock::wall_ns;
 use bus::log::{CanFrameRecord, ChannelId};
 use controller::config::ControllerConfig;
 use controller::daq::{DaqProfile, NativeProfile};
-use controller::node::{Effects, Outcome, RunSummary, Wake};
+use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
+use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
+use controller::record::CycleRecord;
 use controller::run::ControllerLog;
 use controller::ControllerNode;
-use plant_emulator::daq::PlantSteps;
+use plant_emulator::daq::{DaqNode, PlantSteps};
+use plant_emulator::plant::ServoPlant;
+use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::TruthRecord;
 use plant_emulator::{EmulatorConfig, EmulatorNode};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
@@ -55,7 +58,8 @@ struct Traffic {
 }
 
 impl Traffic {
-    fn frame(&mut self, frame: &CanFrame, transmitted: bool) {
+    /// A frame at simulated time `now`, the log's time base.
+    fn frame(&mut self, now: u64, frame: &CanFrame, transmitted: bool) {
         let s = &mut self.samples;
         *s.frames_by_id
             .entry((transmitted, u32::from(frame.id())))
@@ -64,7 +68,6 @@ impl Traffic {
         s.bits.0 += u64::from(frame_bits_unstuffed(len));
         s.bits.1 += u64::from(frame_bits_worst_case(len));
         if let Some((log, channel)) = &self.log {
-            let now = wall_ns();
             let rec = CanFrameRecord {
                 timestamp_ns: now,
                 id: u32::from(frame.id()),
@@ -80,6 +83,102 @@ impl Traffic {
                 tracing::error!("cannot log a frame: {e}");
             }
         }
+    }
+}
+
+/// The run was abandoned: the caller's stop said so.
+#[derive(Debug)]
+struct Abandoned;
+
+/// The in-process edge: the emulator node on the other side of a bus that delivers at once,
+/// the simulated clock (the node's own wake-ups), the samples and the log.
+struct InProcess<'a, 't, W: WireProfile> {
+    emu: DaqNode<ServoPlant, W>,
+    /// What the emulator sent, not yet handed to the controller.
+    inbox: VecDeque<CanFrame>,
+    /// The IDs the controller hears, as a bus filter would let through.
+    heard: Vec<u16>,
+    now: u64,
+    traffic: Traffic,
+    after_t0: RunSamples,
+    t0: f64,
+    stop: &'a dyn Fn() -> bool,
+    passes: u32,
+    truth: Option<&'t mut dyn FnMut(Vec<TruthRecord>)>,
+}
+
+impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
+    type Error = Abandoned;
+
+    fn now_ns(&mut self) -> u64 {
+        self.now
+    }
+
+    fn send(&mut self, frame: &CanFrame, _cycle: u64) -> Result<(), SendFailure<Abandoned>> {
+        self.traffic.frame(self.now, frame, true);
+        let t = self.emu.now_ns();
+        self.inbox.extend(self.emu.on_frame(frame, t));
+        // As the emulator's loop does after every frame: release what is due.
+        let t = self.emu.now_ns();
+        self.inbox.extend(self.emu.on_tick(t));
+        Ok(())
+    }
+
+    fn event(&mut self, e: &NodeEvent) {
+        if let Some((l, _)) = &self.traffic.log {
+            l.event(self.now, e);
+        }
+    }
+
+    fn cycle(&mut self, record: &CycleRecord) {
+        if let Some((l, _)) = &self.traffic.log {
+            l.cycle(self.now, record);
+        }
+        self.traffic.samples.cycles += 1;
+        if let Some(c) = cycle_sample!(record) {
+            self.traffic.samples.columns.push(&c);
+            if c.t >= self.t0 {
+                self.after_t0.columns.push(&c);
+            }
+        }
+    }
+}
+
+impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
+    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Abandoned> {
+        // What the emulator sent arrives first, at once; then the node's own wake-up.
+        while let Some(frame) = self.inbox.pop_front() {
+            if self.heard.contains(&frame.id()) {
+                self.traffic.frame(self.now, &frame, false);
+                return Ok(Some(Input::Frame {
+                    now_ns: self.now,
+                    frame,
+                }));
+            }
+        }
+        Ok(match wake {
+            Wake::Done => None,
+            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
+                self.now = self.now.max(until_ns);
+                Some(Input::Time { now_ns: self.now })
+            }
+        })
+    }
+
+    fn between<P: DaqProfile>(
+        &mut self,
+        _: &mut ControllerNode<P>,
+        _: &mut Effects,
+    ) -> Result<(), Abandoned> {
+        self.passes = self.passes.wrapping_add(1);
+        if self.passes % 4096 == 1 && (self.stop)() {
+            return Err(Abandoned);
+        }
+        let _ = self.emu.drain_events();
+        if let Some(t) = self.truth.as_mut() {
+            t(self.emu.drain_truth());
+        }
+        Ok(())
     }
 }
 
@@ -104,84 +203,84 @@ pub fn simulate_observed(
     t0: f64,
     log: Option<&Path>,
     stop: &dyn Fn() -> bool,
-    mut truth: Option<&mut dyn FnMut(Vec<TruthRecord>)>,
+    truth: Option<&mut dyn FnMut(Vec<TruthRecord>)>,
 ) -> Result<Option<SimRun>, SimError> {
-    let profile = NativeProfile::new();
-    // The controller hears only what its bus filter lets through, as on a real bus.
+    let sides = Sides {
+        controller: NativeProfile::new(),
+        emulator: EmulatorNode::new(plant.clone())?,
+    };
+    simulate_daq(cc, sides, t0, log, stop, truth)
+}
+
+/// The two ends of an in-process run: the controller's DAQ profile and the emulator speaking
+/// the same wire.
+#[derive(Debug)]
+pub struct Sides<P, W: WireProfile> {
+    pub controller: P,
+    pub emulator: DaqNode<ServoPlant, W>,
+}
+
+/// [`simulate_observed`] over any DAQ profile: the controller's and the emulator's sides of
+/// the same wire.
+pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
+    cc: &ControllerConfig,
+    sides: Sides<P, W>,
+    t0: f64,
+    log: Option<&Path>,
+    stop: &dyn Fn() -> bool,
+    truth: Option<&mut dyn FnMut(Vec<TruthRecord>)>,
+) -> Result<Option<SimRun>, SimError> {
+    let Sides {
+        controller: profile,
+        emulator: mut emu,
+    } = sides;
     let heard = profile.receive_ids();
+    let log_metadata = profile.log_metadata();
     let mut ctl = ControllerNode::new(cc.clone(), profile)?;
-    let mut emu = EmulatorNode::new(plant.clone())?;
     emu.keep_truth(truth.is_some());
     let mut traffic = Traffic::default();
     if let Some(path) = log {
-        let l = ControllerLog::create(path, cc)?;
+        let l = ControllerLog::create_with(path, cc, log_metadata)?;
         let ch = l.shared().lock().expect("log lock").frames_channel(IFACE)?;
         traffic.log = Some((l, ch));
     }
-    let mut after_t0 = RunSamples::default();
     let n = cc.cycles() as usize;
     traffic.samples.columns.reserve(n);
+    let mut after_t0 = RunSamples::default();
     after_t0
         .columns
         .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
+    let inbox = emu.startup().into();
+    let mut edge = InProcess {
+        emu,
+        inbox,
+        heard,
+        now: 0,
+        traffic,
+        after_t0,
+        t0,
+        stop,
+        passes: 0,
+        truth,
+    };
     let mut fx = Effects::default();
-    let mut inbox: VecDeque<CanFrame> = emu.startup().into();
-    ctl.start(0, &mut fx);
-    let mut now = 0;
-    let mut pass = 0u32;
-    loop {
-        pass = pass.wrapping_add(1);
-        if pass % 4096 == 1 && stop() {
-            return Ok(None);
-        }
-        for f in fx.frames.drain(..) {
-            traffic.frame(&f, true);
-            inbox.extend(emu.on_frame(&f, emu.now_ns()));
-            // As the emulator's loop does after every frame: release what is due.
-            inbox.extend(emu.on_tick(emu.now_ns()));
-        }
-        let _ = emu.drain_events();
-        if let Some(t) = truth.as_mut() {
-            t(emu.drain_truth());
-        }
-        if let Some((l, _)) = &traffic.log {
-            fx.events.iter().for_each(|e| l.event(e));
-        }
-        fx.events.clear();
-        if std::mem::take(&mut fx.cycle_done) {
-            let record = ctl.cycle_sent(now, &mut fx);
-            if let Some((l, _)) = &traffic.log {
-                l.cycle(record);
-            }
-            traffic.samples.cycles += 1;
-            if let Some(c) = cycle_sample!(record) {
-                traffic.samples.columns.push(&c);
-                if c.t >= t0 {
-                    after_t0.columns.push(&c);
-                }
-            }
-        } else if let Some(f) = inbox.pop_front() {
-            if heard.contains(&f.id()) {
-                traffic.frame(&f, false);
-                ctl.on_frame(now, &f, &mut fx);
-            }
-        } else {
-            match ctl.wake() {
-                Wake::Done => break,
-                Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                    now = now.max(until_ns);
-                    ctl.on_time(now, &mut fx);
-                }
-            }
-        }
+    if edge::drive(&mut ctl, &mut fx, &mut edge).is_err() {
+        return Ok(None);
     }
     let summary = ctl.summary();
     let outcome = ctl
         .outcome()
         .cloned()
         .expect("the loop ends when the node is done");
+    let InProcess {
+        emu,
+        traffic,
+        mut after_t0,
+        now,
+        ..
+    } = edge;
     if let Some((l, _)) = &traffic.log {
-        fx.events.iter().for_each(|e| l.event(e));
+        fx.events.iter().for_each(|e| l.event(now, e));
         l.finish(&summary)?;
     }
     let mut whole = traffic.samples;
