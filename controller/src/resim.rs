@@ -104,6 +104,11 @@ impl<P: DaqProfile> Resimulator<P> {
             if s.from > self.node.cycle() {
                 break;
             }
+            if s.from == self.node.cycle() && !matches!(self.node.wake(), Wake::Sleep { .. }) {
+                // Not between cycles yet (a skip from cycle 0 while the DAQ is still being
+                // enabled): it applies at a later frame.
+                break;
+            }
             self.skips.pop_front();
             if s.from == self.node.cycle() {
                 self.node.skip_to(s.resumed_at(), &mut self.fx);

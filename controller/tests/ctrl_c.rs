@@ -24,6 +24,13 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
         // Long enough never to end by itself (the guard checks the whole motion first).
         duration_s: 60.0,
         mode: controller::Mode::Realtime,
+        // What is tested is the operator's stop: a loaded machine that starves the fake DAQ's
+        // thread must not stop the run first for stale feedback or a late heartbeat.
+        safety: controller::config::SafetyConfig {
+            stale_cycles: 10_000,
+            heartbeat_timeout_ms: 10_000.0,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let result = run(
@@ -65,12 +72,14 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
     let mut sim = controller::resim::Resimulator::native(cfg)
         .unwrap()
         .with_skips(skips);
-    let mut frames = vec![];
-    frames.extend(
-        log.decode::<bus::log::CanFrameRecord>(bus::log::FRAMES_TOPIC)
-            .unwrap(),
-    );
-    frames.sort_by_key(|(t, _)| *t);
+    // In file order, the order the controller took them in, as `hil resim` reads them: a
+    // received frame's time is the bus's, when it arrived, so a feedback that came just before
+    // its wait ran out, but was taken after the command went without it, has an earlier time
+    // than that command (sorted by time, the feedback would be used: a loaded machine
+    // diverged 4 runs in 4 that way).
+    let frames = log
+        .decode::<bus::log::CanFrameRecord>(bus::log::FRAMES_TOPIC)
+        .unwrap();
     for (_, f) in &frames {
         sim.frame(
             f.timestamp_ns,
@@ -80,9 +89,10 @@ fn ctrl_c_sends_zero_volts_and_an_estop_and_finishes_the_log() {
     }
     match sim.finish() {
         controller::resim::Verdict::Identical { cycles, commands } => {
-            // Every cycle's command but the one the stop replaced.
+            // Every cycle's command but the one the stop replaced (a loaded machine may have
+            // skipped most slots of the 300 ms: the cycles run are fewer, never none).
             assert!(
-                cycles > 100 && commands + 1 >= cycles,
+                cycles > 10 && commands + 1 >= cycles,
                 "{cycles} cycles, {commands} commands"
             )
         }

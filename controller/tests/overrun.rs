@@ -302,3 +302,21 @@ fn a_stall_past_the_runs_end_skips_the_rest_and_finishes() {
         Verdict::Identical { cycles: 200, .. }
     ));
 }
+
+#[test]
+fn a_stall_before_the_first_sync_is_skipped_and_resimulated_from_cycle_0() {
+    // A loaded machine may wake late for the very first SYNC: slot 0 due, woken 2.3 periods
+    // later, inside slot 2. The skip's cycle 0 is the node's before the DAQ is even enabled,
+    // so a re-simulation must hold it until the node is between cycles.
+    let cfg = config(OverrunPolicy::Skip);
+    let r = run(&cfg, (0, 2 * T + 3 * T / 10));
+    assert_eq!(r.outcome, Some(Outcome::Finished), "{:?}", r.summary.stop);
+    assert_eq!(r.skips(), [Skip { from: 0, count: 2 }]);
+    assert_eq!(r.records[0].cycle, 2);
+    let total = (cfg.duration_s / cfg.period_s()).round() as u64;
+    let verdict = resim(&cfg, &r, r.skips());
+    assert!(
+        matches!(verdict, Verdict::Identical { cycles, .. } if cycles == total - 2),
+        "{verdict:?}"
+    );
+}
