@@ -37,29 +37,49 @@ fn check(faults: &[&str]) -> (bool, String) {
     (out.status.success(), text)
 }
 
-/// The SYNC-timing rule, whose figure under UML (every system call a ptrace round trip, a
-/// 10 ms tick) is the guest's, not the emulator's: there a few SYNCs in 1000 go unanswered
-/// within 0.8 ms now and then (11 seen, 10 allowed). Natively it is held to as any rule.
+/// The SYNC-timing rule, whose figure is the machine's as much as the emulator's: under UML
+/// (every system call a ptrace round trip, a 10 ms tick) a few SYNCs in 1000 go unanswered
+/// within 0.8 ms now and then (11 seen, 10 allowed), and natively a loaded CI machine saw 21.
+/// These tests hold every other rule; that this one fails a DAQ that answers late is
+/// [`a_daq_that_answers_late_fails_the_timing_rule`]'s, and the latency itself is
+/// `hil bench`'s.
 const TIMING_RULE: &str = "feedback answers SYNC in time";
 
-/// The rules that failed, but for the timing rule under UML.
+/// The rules that failed, but for the timing rule.
 fn failed_rules(text: &str) -> Vec<String> {
     text.lines()
         .filter(|l| l.starts_with("FAIL"))
         .map(|l| l[5..49].trim().to_owned())
-        .filter(|r| !(on_socketcan() && r == TIMING_RULE))
+        .filter(|r| r != TIMING_RULE)
         .collect()
 }
 
 #[test]
 fn the_emulator_passes_every_rule() {
     let (ok, text) = check(&[]);
-    assert!(ok || on_socketcan(), "{text}");
     assert_eq!(failed_rules(&text), Vec::<String>::new(), "{text}");
+    // The exit status is the rules' verdict: it fails only with a failed rule.
+    let timing_failed = text
+        .lines()
+        .any(|l| l.starts_with("FAIL") && l.contains(TIMING_RULE));
+    assert_eq!(ok, !timing_failed, "{text}");
     let rules = text
         .lines()
         .filter(|l| l.starts_with("PASS") || l.starts_with("FAIL"));
     assert_eq!(rules.count(), 8, "{text}");
+}
+
+#[test]
+fn a_daq_that_answers_late_fails_the_timing_rule() {
+    // Half the answers held back 5 periods: about 500 of 1000 SYNCs unanswered in time, far
+    // above the 10 allowed, whatever the machine adds.
+    let (ok, text) = check(&["--delay-probability", "0.5", "--delay-ms", "5"]);
+    assert!(!ok, "{text}");
+    let line = text
+        .lines()
+        .find(|l| l.contains(TIMING_RULE))
+        .unwrap_or_else(|| panic!("no timing rule: {text}"));
+    assert!(line.starts_with("FAIL"), "{line}");
 }
 
 #[test]
