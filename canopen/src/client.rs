@@ -4,7 +4,7 @@
 //! transfer with an abort of our own (0x05040000), as CiA 301 asks of the client.
 
 use crate::frame::{CanopenMessage, NodeId};
-use crate::sdo::{AbortCode, Direction, Initiate, SdoCommand, Segment};
+use crate::sdo::{AbortCode, Direction, Initiate, SdoCommand, Segment, MAX_SEGMENTED_BYTES};
 use protocol::CanFrame;
 
 /// A transfer that completed.
@@ -208,6 +208,11 @@ impl SdoClient {
                     sub,
                     data: initiate.expedited_bytes().expect("expedited").to_vec(),
                 })),
+                Initiate::Segmented { size }
+                    if size.is_some_and(|s| s as usize > MAX_SEGMENTED_BYTES) =>
+                {
+                    Some(Err(self.abort(AbortCode::OUT_OF_MEMORY, out)))
+                }
                 Initiate::Segmented { size } => {
                     self.transfer = Transfer::UploadSegments {
                         toggle: false,
@@ -230,6 +235,9 @@ impl SdoClient {
             ) => {
                 if seg.toggle != toggle {
                     return Some(Err(self.abort(AbortCode::TOGGLE_BIT, out)));
+                }
+                if data.len() + seg.bytes().len() > MAX_SEGMENTED_BYTES {
+                    return Some(Err(self.abort(AbortCode::OUT_OF_MEMORY, out)));
                 }
                 data.extend_from_slice(seg.bytes());
                 if !seg.last {
@@ -407,6 +415,45 @@ mod tests {
             request(&out[0]),
             [0x80, 0x08, 0x10, 0x00, 0x00, 0x00, 0x03, 0x05]
         );
+    }
+
+    #[test]
+    fn a_segmented_read_without_end_is_aborted_at_the_limit() {
+        let mut c = client();
+        let mut out = vec![];
+        let aborted = |done: Option<Result<SdoDone, SdoError>>| {
+            matches!(
+                done,
+                Some(Err(SdoError::AbortedByClient { code, .. })) if code == AbortCode::OUT_OF_MEMORY
+            )
+        };
+        // A larger size indicated is refused at once.
+        c.upload(0, 0x1008, 0);
+        let size = (MAX_SEGMENTED_BYTES as u32 + 1).to_le_bytes();
+        let done = c.on_response(
+            1,
+            &[0x41, 0x08, 0x10, 0x00, size[0], size[1], size[2], size[3]],
+            &mut out,
+        );
+        assert!(aborted(done));
+        // No size, then 7-byte segments that never say last: the one past the limit aborts.
+        c.upload(0, 0x1008, 0);
+        out.clear();
+        assert_eq!(
+            c.on_response(1, &[0x40, 0x08, 0x10, 0x00, 0, 0, 0, 0], &mut out),
+            None
+        );
+        let fit = MAX_SEGMENTED_BYTES / 7;
+        for k in 0..=fit {
+            let toggle = (k % 2) as u8;
+            let done = c.on_response(2, &[toggle << 4, 1, 2, 3, 4, 5, 6, 7], &mut out);
+            if k < fit {
+                assert_eq!(done, None, "segment {k}");
+            } else {
+                assert!(aborted(done), "segment {k}");
+            }
+        }
+        assert!(!c.busy());
     }
 
     #[test]

@@ -12,6 +12,7 @@ impl AbortCode {
     pub const TOGGLE_BIT: Self = Self(0x0503_0000);
     pub const TIMEOUT: Self = Self(0x0504_0000);
     pub const BAD_COMMAND: Self = Self(0x0504_0001);
+    pub const OUT_OF_MEMORY: Self = Self(0x0504_0005);
     pub const UNSUPPORTED_ACCESS: Self = Self(0x0601_0000);
     pub const WRITE_ONLY: Self = Self(0x0601_0001);
     pub const READ_ONLY: Self = Self(0x0601_0002);
@@ -61,6 +62,12 @@ impl AbortCode {
         }
     }
 }
+
+/// The most bytes a segmented transfer may move, either way: a peer that sends segments
+/// without end (or indicates a larger size) is aborted with [`AbortCode::OUT_OF_MEMORY`]
+/// before it can fill the memory. CiA 301 allows up to 4 GiB; the largest object of this
+/// plant's devices is a name string of a few dozen bytes.
+pub const MAX_SEGMENTED_BYTES: usize = 64 * 1024;
 
 impl core::fmt::Display for AbortCode {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {

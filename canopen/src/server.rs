@@ -1,7 +1,7 @@
 //! An SDO server (CiA 301, 7.2.4): expedited and segmented upload and download over what a
 //! device exposes, sans-IO: one request's 8 bytes in, at most one response's 8 bytes out.
 
-use crate::sdo::{AbortCode, Direction, Initiate, SdoCommand, Segment};
+use crate::sdo::{AbortCode, Direction, Initiate, SdoCommand, Segment, MAX_SEGMENTED_BYTES};
 
 /// What an SDO server serves: a device's object dictionary behind its own rules (e.g. no PDO
 /// mapping change while the PDO is valid).
@@ -156,6 +156,9 @@ impl SdoServer {
                 }
                 Initiate::Segmented { size } => match target.may_download(index, sub) {
                     Err(code) => abort(index, sub, code),
+                    Ok(()) if size.is_some_and(|s| s as usize > MAX_SEGMENTED_BYTES) => {
+                        abort(index, sub, AbortCode::OUT_OF_MEMORY)
+                    }
                     Ok(()) => {
                         self.transfer = Transfer::Download {
                             index,
@@ -182,6 +185,10 @@ impl SdoServer {
                 let (index, sub) = (*index, *sub);
                 if segment.toggle != *toggle {
                     return Some(abort(index, sub, AbortCode::TOGGLE_BIT));
+                }
+                if data.len() + segment.bytes().len() > MAX_SEGMENTED_BYTES {
+                    self.transfer = Transfer::Idle;
+                    return Some(abort(index, sub, AbortCode::OUT_OF_MEMORY));
                 }
                 data.extend_from_slice(segment.bytes());
                 *toggle = !*toggle;
@@ -282,6 +289,41 @@ mod tests {
             [0x60, 0x17, 0x10, 0, 0, 0, 0, 0]
         );
         assert_eq!(t.0.number(0x1017, 0), Some(50));
+    }
+
+    #[test]
+    fn a_segmented_download_without_end_is_aborted_at_the_limit_not_kept_in_memory() {
+        let (mut s, mut t) = (SdoServer::new(), target());
+        let code = |r: [u8; 8]| (r[0], u32::from_le_bytes([r[4], r[5], r[6], r[7]]));
+        // A larger size indicated is refused at once (0x21: segmented, size indicated).
+        let too_big = (MAX_SEGMENTED_BYTES as u32 + 1).to_le_bytes();
+        let r = ask(
+            &mut s,
+            &mut t,
+            [
+                0x21, 0x00, 0x20, 0, too_big[0], too_big[1], too_big[2], too_big[3],
+            ],
+        );
+        assert_eq!(code(r), (0x80, 0x0504_0005));
+        // Without a size (0x20), 7-byte segments that never say last: each is confirmed while
+        // the bytes fit, and the one that would pass the limit is aborted.
+        assert_eq!(
+            ask(&mut s, &mut t, [0x20, 0x00, 0x20, 0, 0, 0, 0, 0])[0],
+            0x60
+        );
+        let fit = MAX_SEGMENTED_BYTES / 7;
+        for k in 0..=fit {
+            let toggle = (k % 2) as u8;
+            let r = ask(&mut s, &mut t, [toggle << 4, 1, 2, 3, 4, 5, 6, 7]);
+            if k < fit {
+                assert_eq!(r[0], 0x20 | toggle << 4, "segment {k}");
+            } else {
+                assert_eq!(code(r), (0x80, 0x0504_0005), "segment {k}");
+            }
+        }
+        // The transfer is over: a next segment is no transfer's.
+        let r = ask(&mut s, &mut t, [0x10, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(code(r), (0x80, 0x0504_0001));
     }
 
     #[test]

@@ -238,6 +238,13 @@ pub fn check_point(
         y_in: e[1] / INCH,
         detail,
     };
+    // A NaN fails every comparison below, so it would pass them all.
+    if !(e[0].is_finite() && e[1].is_finite()) {
+        return Err(err(format!(
+            "the point ({}, {}) m is not a number",
+            e[0], e[1]
+        )));
+    }
     let two_l = 2.0 * g.link;
     let rho1 = (e[0] * e[0] + e[1] * e[1]).sqrt();
     let rho2 = ((e[0] - g.base).powi(2) + e[1] * e[1]).sqrt();
@@ -365,5 +372,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(origin.contains("arm 1"), "{origin}");
+    }
+
+    #[test]
+    fn a_point_that_is_not_a_number_is_rejected_not_passed() {
+        let g = Geometry::PAPER;
+        let limits = GuardLimits::default();
+        for e in [
+            [f64::NAN, 5.0 * INCH],
+            [5.0 * INCH, f64::NAN],
+            [f64::INFINITY, 5.0 * INCH],
+        ] {
+            let why = check_point(&g, &limits, 2.0, e).unwrap_err().to_string();
+            assert!(
+                why.contains("t = 2.000 s") && why.contains("not a number"),
+                "{why}"
+            );
+        }
     }
 }

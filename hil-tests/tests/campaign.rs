@@ -2,7 +2,9 @@
 //! a killed and restarted campaign, and shards collected.
 
 use bus::log::read_log;
-use hil_tests::{frames, hil, hil_ok, last_line, run_dir, test_bus, SpawnOwned};
+use hil_tests::{
+    assert_same_frames, frames, hil, hil_ok, last_line, run_dir, test_bus, SpawnOwned,
+};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -183,6 +185,61 @@ fn an_in_process_run_equals_the_same_run_as_two_processes() {
         );
     }
     assert_eq!(row["outcome"], "converged", "{row}");
+}
+
+/// A campaign on the CANopen plant runs in-process, both sides speaking CANopen, and its
+/// controller sends what `hil run --daq canopen` sends over two processes in lock-step: every
+/// frame, byte for byte, from the first SYNC to the end (before it the processes' start-up
+/// follows the wall clock).
+#[test]
+fn a_canopen_in_process_run_sends_the_frames_of_the_two_process_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = write(
+        dir.path(),
+        "co.toml",
+        "scenario = \"case3\"\nlaws = [\"hsf-smc\"]\nduration_s = 0.5\nkeep_logs = \"all\"\ndaq = \"canopen\"\n",
+    );
+    let out_dir = dir.path().join("c");
+    hil_ok(&["campaign", &file, "--out", out_dir.to_str().unwrap()]);
+    let row = &rows(&out_dir.join("rows.jsonl"))[0];
+    assert_eq!(row["outcome"], "converged", "{row}");
+    let kept = out_dir.join(row["log"].as_str().expect("the log is kept"));
+
+    let runs = dir.path().join("runs");
+    let bus = test_bus("campaign-co");
+    let out = hil_ok(&[
+        "run",
+        "case3",
+        "--laws",
+        "hsf-smc",
+        "--duration",
+        "0.5",
+        "--daq",
+        "canopen",
+        "--bus",
+        &bus,
+        "--out",
+        runs.to_str().unwrap(),
+    ]);
+    let two = run_dir(&runs, "case3", &out).join("case3-hsf-smc/controller.mcap");
+
+    // CANopen's SYNC, 0x080.
+    let sent_from_first_sync = |p: &Path| -> Vec<(u32, Vec<u8>)> {
+        let sent: Vec<(u32, Vec<u8>)> = frames(&read_log(p).unwrap())
+            .into_iter()
+            .filter(|(tx, _, _)| *tx)
+            .map(|(_, id, data)| (id, data))
+            .collect();
+        let first = sent
+            .iter()
+            .position(|(id, _)| *id == 0x080)
+            .unwrap_or_else(|| panic!("no SYNC in {}", p.display()));
+        sent[first..].to_vec()
+    };
+    let (a, b) = (sent_from_first_sync(&kept), sent_from_first_sync(&two));
+    let syncs = a.iter().filter(|(id, _)| *id == 0x080).count();
+    assert_eq!(syncs, 500, "a SYNC per cycle of 0.5 s");
+    assert_same_frames("in-process against two processes", &a, &b);
 }
 
 /// 2 laws × 3 Km values × 30 draws of the Coulomb friction, 2 s each.

@@ -272,7 +272,12 @@ const SPIN_NS: u64 = 150_000;
 /// The timing error of a playback against the log, µs.
 #[derive(Debug)]
 pub struct PlayReport {
+    /// Frames played.
     pub frames: usize,
+    /// Stopped before the log's end.
+    pub interrupted: bool,
+    /// Frames sent after a stop to leave a DAQ safe (0 V, e-stop; NMT stop).
+    pub safe_frames: usize,
     pub error_us: Percentiles,
 }
 
@@ -464,11 +469,14 @@ pub fn schedule(
 }
 
 /// Put frames back on `bus` on their due times (ns after the first, from [`schedule`]), each
-/// on its absolute deadline (never accumulated sleeps).
+/// on its absolute deadline (never accumulated sleeps), until `stop` says so. However it
+/// ends, a DAQ that was sent commands is left safe ([`leave_safe`]), unless the log played to
+/// its end (a log's own end is its run's, 0 V and disable included).
 pub fn play(
     frames: &[(u64, CanFrame)],
     due_ns: &[u64],
     bus: &mut dyn CanBus,
+    stop: &dyn Fn() -> bool,
 ) -> Result<PlayReport> {
     if frames.is_empty() {
         bail!("nothing to play: no frames");
@@ -480,19 +488,93 @@ pub fn play(
     }
     let start = monotonic_ns() + 20_000_000;
     let mut errors = Vec::with_capacity(frames.len());
-    for ((_, f), offset) in frames.iter().zip(due_ns) {
-        let due = start + offset;
-        // Sleep to just before the deadline, then wait the last stretch awake: a wake-up is
-        // never exact, a clock read is.
-        wait_until_monotonic(due, SPIN_NS);
-        let at = monotonic_ns();
-        bus.send(f)?;
-        errors.push(at.saturating_sub(due) as f64 / 1e3);
-    }
+    let mut played = 0;
+    let ran = (|| -> Result<()> {
+        for ((_, f), offset) in frames.iter().zip(due_ns) {
+            let due = start + offset;
+            // Sleep to just before the deadline, then wait the last stretch awake: a wake-up
+            // is never exact, a clock read is. At most 20 ms at a time, so a stop is seen.
+            while monotonic_ns() + 20_000_000 < due {
+                if stop() {
+                    return Ok(());
+                }
+                wait_until_monotonic(monotonic_ns() + 20_000_000, SPIN_NS);
+            }
+            if stop() {
+                return Ok(());
+            }
+            wait_until_monotonic(due, SPIN_NS);
+            let at = monotonic_ns();
+            bus.send(f)?;
+            played += 1;
+            errors.push(at.saturating_sub(due) as f64 / 1e3);
+        }
+        Ok(())
+    })();
+    let interrupted = played < frames.len();
+    let left = if interrupted {
+        leave_safe(&frames[..played], bus)
+    } else {
+        Ok(0)
+    };
+    ran?;
+    let safe_frames = left?;
     Ok(PlayReport {
-        frames: frames.len(),
+        frames: played,
+        interrupted,
+        safe_frames,
         error_us: Percentiles::of(&errors),
     })
+}
+
+/// What a stopped playback still owes a DAQ it drove: after native commands, a 0 V command
+/// (its alive counter the next of the last one played, so the DAQ takes it) and an operator's
+/// e-stop; after CANopen NMT commands, an NMT stop of every node. Each frame is tried on its
+/// own; the count sent is returned, an error when any could not be.
+pub fn leave_safe(played: &[(u64, CanFrame)], bus: &mut dyn CanBus) -> Result<usize> {
+    use protocol::{Command, EStop, EStopReason, Message, NodeId};
+    let native = |id: u16| {
+        played
+            .iter()
+            .rev()
+            .filter(|(_, f)| f.id() == id)
+            .find_map(|(_, f)| protocol::decode(f).ok())
+    };
+    let mut owed = vec![];
+    if let Some(last) = native(protocol::id::COMMAND) {
+        owed.push(protocol::encode(
+            &Message::Command(Command::zero()),
+            last.alive.wrapping_add(1),
+        ));
+        let alive = native(protocol::id::ESTOP).map_or(0, |e| e.alive.wrapping_add(1));
+        owed.push(protocol::encode(
+            &Message::EStop(EStop {
+                source: NodeId::Controller as u8,
+                reason: EStopReason::Operator,
+            }),
+            alive,
+        ));
+    }
+    let canopen_nmt = played.iter().any(|(_, f)| {
+        f.id() == canopen::frame::cob::NMT && canopen::frame::CanopenMessage::decode(f).is_ok()
+    });
+    if canopen_nmt {
+        owed.push(
+            canopen::frame::CanopenMessage::Nmt {
+                command: canopen::frame::NmtCommand::Stop,
+                node: None,
+            }
+            .encode(),
+        );
+    }
+    let failed = owed.iter().filter(|f| bus.send(f).is_err()).count();
+    if failed > 0 {
+        bail!(
+            "{failed} of the {} frame(s) that leave the DAQ safe could not be sent: its watchdog is now what stops the motors",
+            owed.len()
+        );
+    }
+    Ok(owed.len())
 }
 
 #[cfg(test)]
@@ -573,5 +655,71 @@ mod tests {
         assert_eq!(only.frames[1].0, 7);
         // The second frame kept is still named as the third of the file.
         assert_eq!(only.place(1), "frame 3");
+    }
+
+    /// Everything an endpoint of `hub` has received so far.
+    fn received(bus: &mut dyn CanBus) -> Vec<CanFrame> {
+        let mut got = vec![];
+        while let Some(bus::BusEvent::Frame(f)) = bus.recv(Some(std::time::Duration::ZERO)).unwrap()
+        {
+            got.push(f.frame);
+        }
+        got
+    }
+
+    #[test]
+    fn a_stopped_playback_of_commands_leaves_the_daq_at_0_v_and_e_stopped() {
+        use protocol::{decode, encode, Command, EStopReason, Message};
+        let hub = bus::inproc::InProcHub::new();
+        let mut daq = hub.endpoint("daq");
+        let mut player = hub.endpoint("player");
+        // 1 V commands 1 ms apart, then the rest of the log 10 s later: stopped in between.
+        let frames: Vec<(u64, CanFrame)> = (0..6u8)
+            .map(|k| {
+                let t = if k < 3 {
+                    u64::from(k) * 1_000_000
+                } else {
+                    10_000_000_000
+                };
+                (
+                    t,
+                    encode(&Message::Command(Command::from_volts(true, [1.0, 1.0])), k),
+                )
+            })
+            .collect();
+        let due: Vec<u64> = frames.iter().map(|(t, _)| *t).collect();
+        let begun = std::time::Instant::now();
+        let stop = || begun.elapsed() > std::time::Duration::from_millis(200);
+        let r = play(&frames, &due, &mut player, &stop).unwrap();
+        assert!(r.interrupted && r.frames < frames.len(), "{r:?}");
+        assert_eq!(r.safe_frames, 2);
+        let got: Vec<_> = received(&mut daq)
+            .iter()
+            .map(|f| decode(f).unwrap())
+            .collect();
+        // What was played, then 0 V with the next alive counter, then the operator's e-stop.
+        assert_eq!(got.len(), r.frames + 2);
+        let zero = &got[r.frames];
+        assert_eq!(zero.message, Message::Command(Command::zero()));
+        assert_eq!(zero.alive, r.frames as u8 % 16);
+        assert!(
+            matches!(got[r.frames + 1].message, Message::EStop(e) if e.reason == EStopReason::Operator),
+            "{:?}",
+            got[r.frames + 1]
+        );
+    }
+
+    #[test]
+    fn a_playback_to_the_logs_end_adds_nothing() {
+        let hub = bus::inproc::InProcHub::new();
+        let mut daq = hub.endpoint("daq");
+        let mut player = hub.endpoint("player");
+        let frames: Vec<(u64, CanFrame)> = (0..3u64)
+            .map(|k| (k * 1_000_000, CanFrame::new(0x123, &[k as u8]).unwrap()))
+            .collect();
+        let due: Vec<u64> = frames.iter().map(|(t, _)| *t).collect();
+        let r = play(&frames, &due, &mut player, &|| false).unwrap();
+        assert!(!r.interrupted && r.safe_frames == 0, "{r:?}");
+        assert_eq!(received(&mut daq).len(), 3);
     }
 }

@@ -573,6 +573,27 @@ fn resolve(file: ScenarioFile, path: &Path) -> Result<Scenario> {
     })
 }
 
+/// The `daq` of a campaign or tuning file, as `--daq` takes it, with a device map relative to
+/// the file's directory `dir`: the selection, and the argument for processes started
+/// elsewhere (the map's path made whole). None: the native protocol.
+pub fn daq_beside(
+    arg: Option<&str>,
+    dir: &Path,
+) -> anyhow::Result<(canopen::select::DaqSelection, Option<String>)> {
+    let Some(arg) = arg else {
+        return Ok((canopen::select::DaqSelection::Native, None));
+    };
+    let arg = match arg.split_once(':') {
+        Some((profile, map)) if !Path::new(map).is_absolute() => {
+            format!("{profile}:{}", dir.join(map).display())
+        }
+        _ => arg.to_owned(),
+    };
+    let daq =
+        canopen::select::DaqSelection::parse(&arg).map_err(|e| anyhow::anyhow!("daq: {e}"))?;
+    Ok((daq, Some(arg)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

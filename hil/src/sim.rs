@@ -5,6 +5,7 @@
 
 use crate::metrics::{cycle_sample, RunSamples};
 use bus::log::{CanFrameRecord, ChannelId};
+use canopen::select::DaqSelection;
 use controller::config::ControllerConfig;
 use controller::daq::{DaqProfile, NativeProfile};
 use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
@@ -212,6 +213,29 @@ pub fn simulate_observed(
     simulate_daq(cc, sides, t0, log, stop, truth)
 }
 
+/// [`simulate`] on the DAQ profile `daq`: the native protocol, or a CANopen plant of a
+/// device map on both sides (the controller's CANopen master, the emulator's CANopen DAQ).
+pub fn simulate_on(
+    daq: &DaqSelection,
+    cc: &ControllerConfig,
+    plant: &EmulatorConfig,
+    t0: f64,
+    log: Option<&Path>,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<SimRun>, SimError> {
+    match daq {
+        DaqSelection::Native => simulate(cc, plant, t0, log, stop),
+        DaqSelection::Canopen { map, .. } => {
+            let period_ns = (cc.period_ms * 1e6).round() as u64;
+            let sides = Sides {
+                controller: controller::canopen::CanopenProfile::new(map.clone(), period_ns),
+                emulator: plant_emulator::canopen::canopen_node(plant, map)?,
+            };
+            simulate_daq(cc, sides, t0, log, stop, None)
+        }
+    }
+}
+
 /// The two ends of an in-process run: the controller's DAQ profile and the emulator speaking
 /// the same wire.
 #[derive(Debug)]
@@ -328,5 +352,57 @@ mod tests {
         assert!(simulate(&cc, &plant, 0.0, None, &|| true)
             .unwrap()
             .is_none());
+    }
+
+    /// Every message of a log: (channel, log time, bytes), in file order.
+    fn messages(path: &Path) -> Vec<(u16, u64, Vec<u8>)> {
+        bus::log::read_log(path)
+            .unwrap()
+            .messages
+            .into_iter()
+            .map(|m| (m.channel, m.log_time_ns, m.data))
+            .collect()
+    }
+
+    #[test]
+    fn two_lock_step_runs_of_one_configuration_write_the_same_log() {
+        let cc = ControllerConfig {
+            duration_s: 0.2,
+            ..Default::default()
+        };
+        let plant = EmulatorConfig::default();
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        for path in [&a, &b] {
+            simulate(&cc, &plant, 0.0, Some(path), &|| false)
+                .unwrap()
+                .unwrap();
+        }
+        let (a, b) = (messages(&a), messages(&b));
+        // The frames, the cycle records, the events: 200 cycles of at least a SYNC, a
+        // feedback and a command each.
+        assert!(a.len() > 600, "{} messages", a.len());
+        // Logged at the simulated clock: 0.2 s of it, not the wall clock's epoch.
+        let last = a.iter().map(|m| m.1).max().unwrap();
+        assert!(last < 1_000_000_000, "log time {last} ns");
+        assert!(a == b, "the two logs differ");
+    }
+
+    #[test]
+    fn a_canopen_configuration_runs_in_process_to_its_end() {
+        let cc = ControllerConfig {
+            duration_s: 0.2,
+            ..Default::default()
+        };
+        let daq = DaqSelection::parse("canopen").unwrap();
+        let run = simulate_on(&daq, &cc, &EmulatorConfig::default(), 0.0, None, &|| false)
+            .unwrap()
+            .unwrap();
+        assert_eq!(run.outcome, Outcome::Finished, "{:?}", run.summary.stop);
+        assert_eq!(run.whole.cycles, 200);
+        // CANopen's SYNC (0x080), every cycle; no native-protocol frame.
+        let sent = |id: u32| run.whole.frames_by_id.get(&(true, id)).copied();
+        assert_eq!(sent(0x080), Some(200));
+        assert_eq!(sent(u32::from(protocol::id::COMMAND)), None);
     }
 }

@@ -42,6 +42,9 @@ pub struct TuneFile {
     pub gains: BTreeMap<String, GainBounds>,
     #[serde(default)]
     pub objective: Objective,
+    /// The DAQ's wire protocol the runs speak, as `--daq` takes it: native (default), canopen,
+    /// or canopen:MAP.toml (relative to this file).
+    pub daq: Option<String>,
     /// Plant variations by dotted name (`"plant.axis1.km" = 1.79`); the objective is their
     /// mean. None: the scenario's plant alone.
     #[serde(default)]
@@ -207,6 +210,9 @@ impl Axis {
 pub struct Tuning {
     pub name: String,
     pub file: TuneFile,
+    /// The DAQ profile of every run, and its `--daq` argument for batch nodes.
+    pub daq: canopen::select::DaqSelection,
+    pub daq_arg: Option<String>,
     base: ScenarioFile,
     base_path: PathBuf,
 }
@@ -249,6 +255,7 @@ impl Tuning {
             )
         })?;
         let dir = path.parent().unwrap_or(Path::new("."));
+        let (daq, daq_arg) = scenario::daq_beside(file.daq.as_deref(), dir)?;
         let (mut base, base_path) = scenario::load_file(&file.scenario, dir)?;
         if let Some(laws) = &file.laws {
             base.laws.clone_from(laws);
@@ -261,6 +268,8 @@ impl Tuning {
         let t = Self {
             name,
             file,
+            daq,
+            daq_arg,
             base,
             base_path,
         };

@@ -304,7 +304,7 @@ fn in_process(
         Err(why) => return Some(error_row(spec, why.clone())),
     };
     let start = Instant::now();
-    let run = match crate::sim::simulate(cc, plant, c.t0_s, log, stop) {
+    let run = match crate::sim::simulate_on(&c.daq, cc, plant, c.t0_s, log, stop) {
         Ok(Some(run)) => run,
         Ok(None) => return None,
         Err(e) => return Some(error_row(spec, e.to_string())),
@@ -353,7 +353,10 @@ fn two_process(c: &Campaign, spec: &RunSpec, dir: &Path) -> Option<Row> {
             &plan,
             dir,
             &label,
-            &ProcessOptions::default(),
+            &ProcessOptions {
+                daq: c.daq_arg.clone(),
+                ..ProcessOptions::default()
+            },
             true,
         ))?;
         // Ctrl-C reaches the processes of the run too: what they did then is no result.

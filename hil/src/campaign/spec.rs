@@ -9,6 +9,7 @@
 
 use crate::scenario::{self, Overrides, RunPlan};
 use anyhow::{anyhow, bail, Result};
+use canopen::select::DaqSelection;
 use controller::config::ControllerConfig;
 use controller::laws::LawKind;
 use plant_emulator::EmulatorConfig;
@@ -58,6 +59,9 @@ struct CampaignFile {
     t0_s: f64,
     #[serde(default)]
     keep_logs: KeepLogs,
+    /// The DAQ's wire protocol, as `--daq` takes it: native (default), canopen, or
+    /// canopen:MAP.toml (relative to the campaign file).
+    daq: Option<String>,
     #[serde(default)]
     axes: Vec<AxisFile>,
 }
@@ -141,6 +145,10 @@ pub struct Campaign {
     pub text: String,
     pub t0_s: f64,
     pub keep_logs: KeepLogs,
+    /// The DAQ profile both sides speak, and its `--daq` argument for two-process runs (its
+    /// device map's path made absolute); none: the native protocol.
+    pub daq: DaqSelection,
+    pub daq_arg: Option<String>,
     pub axes: Vec<Axis>,
     pub laws: Vec<LawKind>,
     pub cases: Vec<String>,
@@ -594,6 +602,8 @@ pub fn load(path: &Path) -> Result<Campaign> {
         };
         p.to_string_lossy().into_owned()
     };
+    let (daq, daq_arg) =
+        scenario::daq_beside(file.daq.as_deref(), path.parent().unwrap_or(Path::new(".")))?;
     let overrides = Overrides {
         laws: file.laws.clone(),
         duration_s: file.duration_s,
@@ -674,6 +684,8 @@ pub fn load(path: &Path) -> Result<Campaign> {
         text,
         t0_s: file.t0_s,
         keep_logs: file.keep_logs,
+        daq,
+        daq_arg,
         axes,
         laws,
         cases,
@@ -780,8 +792,20 @@ impl Campaign {
             "total_runs": self.total(),
             "t0_s": self.t0_s,
             "keep_logs": self.keep_logs,
+            "daq": self.daq_record(),
             "base": self.base_record(),
         })
+    }
+
+    /// The DAQ profile as the manifest records it: its name, and a CANopen plant's device map
+    /// (a changed map shows up in it).
+    pub fn daq_record(&self) -> Value {
+        match &self.daq {
+            DaqSelection::Native => serde_json::json!({ "profile": "native" }),
+            DaqSelection::Canopen { map, .. } => {
+                serde_json::json!({ "profile": "canopen", "map": map })
+            }
+        }
     }
 
     /// The base configuration of every case and law, as resolved before the axes: what a

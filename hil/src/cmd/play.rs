@@ -80,7 +80,23 @@ pub fn run(args: Args) -> Result<i32> {
         );
     }
     let mut b = BusSpec::parse(&bus)?.open(&[])?;
-    let r = replay::play(&frames.frames, &plan.due_ns, b.as_mut())?;
+    // Ctrl-C stops the playback, and a DAQ it drove is left at 0 V and e-stopped.
+    bus::shutdown::install();
+    let r = replay::play(
+        &frames.frames,
+        &plan.due_ns,
+        b.as_mut(),
+        &bus::shutdown::requested,
+    )?;
+    if r.interrupted {
+        eprintln!(
+            "hil play: interrupted after {} of {} frames; {} frame(s) sent to leave the DAQ safe",
+            r.frames,
+            frames.frames.len(),
+            r.safe_frames
+        );
+        return Ok(super::INTERRUPTED);
+    }
     println!(
         "played {} frames on {bus} at {speed}x: timing error against the log p50 {:.1} us, p99 {:.1} us, max {:.1} us",
         r.frames, r.error_us.p50, r.error_us.p99, r.error_us.max

@@ -5,8 +5,9 @@ use crate::metrics::run_metrics;
 use crate::scenario::RunPlan;
 use crate::tune::{Evaluator, LawResult, Point, RunEnd, Terms, Tuning};
 use anyhow::{anyhow, Context, Result};
+use canopen::select::DaqSelection;
 use controller::node::Outcome;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -50,6 +51,9 @@ pub struct WorkerArgs {
     shard: u64,
     #[arg(long)]
     t0: f64,
+    /// The DAQ profile of the runs, as `hil tune` resolved it (default: native).
+    #[arg(long, value_name = "PROFILE")]
+    daq: Option<String>,
 }
 
 pub fn run(args: Args) -> Result<i32> {
@@ -60,7 +64,10 @@ pub fn run(args: Args) -> Result<i32> {
     if jobs == 0 {
         anyhow::bail!("--jobs must be at least 1, got 0");
     }
-    let local = InProcess { jobs };
+    let local = InProcess {
+        jobs,
+        daq: tuning.daq.clone(),
+    };
     let cluster;
     let runner: &dyn Evaluator = if args.slurm {
         let dir = args
@@ -90,6 +97,7 @@ pub fn run(args: Args) -> Result<i32> {
                 .with_context(|| format!("cannot resolve {}", dir.display()))?,
             hil: std::env::current_exe().context("cannot find the hil executable")?,
             array_size: args.array_size,
+            daq_arg: tuning.daq_arg.clone(),
             options,
             evaluations: AtomicUsize::new(0),
         };
@@ -176,12 +184,13 @@ fn render(r: &LawResult) -> String {
 /// thread ([`crate::sim`], as campaigns run), `jobs` runs at once.
 struct InProcess {
     jobs: usize,
+    daq: DaqSelection,
 }
 
 impl InProcess {
-    fn one(plan: &RunPlan, t0: f64) -> RunEnd {
+    fn one(daq: &DaqSelection, plan: &RunPlan, t0: f64) -> RunEnd {
         let cc = &plan.controller;
-        match crate::sim::simulate(cc, &plan.plant, t0, None, &|| false) {
+        match crate::sim::simulate_on(daq, cc, &plan.plant, t0, None, &|| false) {
             Ok(Some(run)) if run.outcome == Outcome::Finished => {
                 match run_metrics(&run.after_t0, cc, t0, 1e6) {
                     Some(m) => RunEnd::Finished(Terms::of(&m)),
@@ -204,7 +213,7 @@ impl Evaluator for InProcess {
                 s.spawn(|| loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(plan) = plans.get(i) else { break };
-                    let end = Self::one(plan, t0);
+                    let end = Self::one(&self.daq, plan, t0);
                     ends.lock().expect("not poisoned")[i] = Some(end);
                 });
             }
@@ -226,6 +235,8 @@ struct OnSlurm {
     dir: PathBuf,
     hil: PathBuf,
     array_size: Option<u64>,
+    /// The `--daq` of the workers.
+    daq_arg: Option<String>,
     /// Partition and time limit; one CPU per task.
     options: crate::campaign::slurm::SlurmOptions,
     evaluations: AtomicUsize,
@@ -245,9 +256,13 @@ impl OnSlurm {
         let mut script = sbatch_header("hil-tune", &dir.join("slurm/task-%a.out"), &self.options)?;
         script += &format!("#SBATCH --array=0-{}\n", tasks - 1);
         script += &format!(
-            "exec {} tune-worker {} --shard {tasks} --t0 {t0}\n",
+            "exec {} tune-worker {} --shard {tasks} --t0 {t0}{}\n",
             quoted(&self.hil),
-            quoted(&dir)
+            quoted(&dir),
+            self.daq_arg.as_ref().map_or(String::new(), |d| format!(
+                " --daq {}",
+                quoted(Path::new(d))
+            ))
         );
         let path = dir.join("slurm/array.sbatch");
         std::fs::write(&path, script)?;
@@ -294,6 +309,10 @@ pub fn worker(args: WorkerArgs) -> Result<i32> {
     if args.shard == 0 || k >= args.shard {
         anyhow::bail!("--shard {} with task {k}: K must be below N", args.shard);
     }
+    let daq = match &args.daq {
+        Some(d) => DaqSelection::parse(d)?,
+        None => DaqSelection::Native,
+    };
     let file = args.dir.join("plans.json");
     let plans: Vec<RunPlan> = serde_json::from_slice(
         &std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?,
@@ -303,7 +322,7 @@ pub fn worker(args: WorkerArgs) -> Result<i32> {
         .iter()
         .enumerate()
         .filter(|(i, _)| *i as u64 % args.shard == k)
-        .map(|(i, p)| (i, InProcess::one(p, args.t0)))
+        .map(|(i, p)| (i, InProcess::one(&daq, p, args.t0)))
         .collect();
     let out = args.dir.join(format!("ends-{k}.json"));
     let tmp = args.dir.join(format!(".ends-{k}.json.tmp"));
