@@ -69,7 +69,8 @@ pub trait LoopEdge: Edge {
 
 /// Hand what the node produced to the edge: its frames in order, its events, and when a
 /// cycle is computed, the cycle's completion at the edge's time once its command is out (and
-/// whatever that completion produces in turn). `fx` is empty afterwards.
+/// whatever that completion produces in turn). `fx` is empty afterwards, but on an error:
+/// then its events are still there, for the caller to log with the stop it sends.
 pub fn deliver<P: DaqProfile, E: Edge>(
     node: &mut ControllerNode<P>,
     fx: &mut Effects,

@@ -241,7 +241,7 @@ pub fn check_point(
     // A NaN fails every comparison below, so it would pass them all.
     if !(e[0].is_finite() && e[1].is_finite()) {
         return Err(err(format!(
-            "the point ({}, {}) m is not a number",
+            "the point ({}, {}) m is not finite",
             e[0], e[1]
         )));
     }
@@ -375,7 +375,7 @@ mod tests {
     }
 
     #[test]
-    fn a_point_that_is_not_a_number_is_rejected_not_passed() {
+    fn a_point_that_is_not_finite_is_rejected_not_passed() {
         let g = Geometry::PAPER;
         let limits = GuardLimits::default();
         for e in [
@@ -385,7 +385,7 @@ mod tests {
         ] {
             let why = check_point(&g, &limits, 2.0, e).unwrap_err().to_string();
             assert!(
-                why.contains("t = 2.000 s") && why.contains("not a number"),
+                why.contains("t = 2.000 s") && why.contains("not finite"),
                 "{why}"
             );
         }

@@ -419,7 +419,17 @@ fn drive<P: DaqProfile>(
         // A failing bus must not leave the DAQ driving: 0 V and an e-stop, each frame tried
         // on its own, whatever was left unsent.
         node.abort(e.to_string(), &mut fx);
-        let unsent = fx.frames.drain(..).filter(|f| bus.send(f).is_err()).count();
+        let unsent = fx
+            .frames
+            .drain(..)
+            .filter(|f| {
+                let sent = bus.send(f).is_ok();
+                if let (true, Some(tap)) = (sent, live) {
+                    tap.frame(f, true);
+                }
+                !sent
+            })
+            .count();
         if unsent > 0 {
             RunError::StopUnsent {
                 detail: e.to_string(),

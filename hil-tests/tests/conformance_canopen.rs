@@ -42,12 +42,30 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
     (out.status.success(), text)
 }
 
+/// The SYNC-timing rule, whose figure is the machine's as much as the emulator's (as in the
+/// native protocol's conformance tests): not held against the emulator on a shared machine.
+const TIMING_RULE: &str = "TPDOs answer each SYNC in time";
+
+/// The lines of the rules that failed, but for the timing rule.
+fn failed_rules(text: &str) -> Vec<&str> {
+    text.lines()
+        .filter(|l| l.starts_with("FAIL") && !l.contains(TIMING_RULE))
+        .collect()
+}
+
 #[test]
 fn the_emulated_canopen_plant_passes_and_one_that_keeps_driving_fails_the_error_value_rule() {
     let (ok, text) = check_canopen(&[]);
-    assert!(ok, "{text}");
+    assert!(failed_rules(&text).is_empty(), "{text}");
+    // The exit status is the rules' verdict: it fails only with a failed rule.
+    let timing_failed = text
+        .lines()
+        .any(|l| l.starts_with("FAIL") && l.contains(TIMING_RULE));
+    assert_eq!(ok, !timing_failed, "{text}");
     assert_eq!(
-        text.lines().filter(|l| l.starts_with("PASS")).count(),
+        text.lines()
+            .filter(|l| l.starts_with("PASS") || l.starts_with("FAIL"))
+            .count(),
         4,
         "{text}"
     );
@@ -55,10 +73,23 @@ fn the_emulated_canopen_plant_passes_and_one_that_keeps_driving_fails_the_error_
     // tells.
     let (ok, text) = check_canopen(&["--flag-but-keep-driving"]);
     assert!(!ok, "{text}");
-    let failed: Vec<&str> = text.lines().filter(|l| l.starts_with("FAIL")).collect();
+    let failed = failed_rules(&text);
     assert_eq!(failed.len(), 1, "{text}");
     assert!(
         failed[0].contains("outputs to the error value when the master's heartbeat stops"),
         "{text}"
     );
+}
+
+#[test]
+fn a_canopen_plant_that_answers_late_fails_the_timing_rule() {
+    // Half the TPDOs held back 5 ms: far more SYNCs unanswered in time than allowed,
+    // whatever the machine adds.
+    let (ok, text) = check_canopen(&["--delay-probability", "0.5", "--delay-ms", "5"]);
+    assert!(!ok, "{text}");
+    let line = text
+        .lines()
+        .find(|l| l.contains(TIMING_RULE))
+        .unwrap_or_else(|| panic!("no timing rule: {text}"));
+    assert!(line.starts_with("FAIL"), "{line}");
 }

@@ -471,7 +471,7 @@ pub fn schedule(
 /// Put frames back on `bus` on their due times (ns after the first, from [`schedule`]), each
 /// on its absolute deadline (never accumulated sleeps), until `stop` says so. However it
 /// ends, a DAQ that was sent commands is left safe ([`leave_safe`]), unless the log played to
-/// its end (a log's own end is its run's, 0 V and disable included).
+/// its end and its own end left the outputs at 0 (a finished run's log does).
 pub fn play(
     frames: &[(u64, CanFrame)],
     due_ns: &[u64],
@@ -512,13 +512,16 @@ pub fn play(
         Ok(())
     })();
     let interrupted = played < frames.len();
-    let left = if interrupted {
-        leave_safe(&frames[..played], bus)
-    } else {
-        Ok(0)
+    let left = leave_safe(&frames[..played], interrupted, bus);
+    let safe_frames = match (ran, left) {
+        (Ok(()), left) => left?,
+        (Err(e), Ok(n)) => {
+            return Err(e.context(format!(
+                "playback failed; {n} frame(s) sent to leave the DAQ safe"
+            )))
+        }
+        (Err(e), Err(left)) => return Err(e.context(format!("playback failed, and {left}"))),
     };
-    ran?;
-    let safe_frames = left?;
     Ok(PlayReport {
         frames: played,
         interrupted,
@@ -527,11 +530,19 @@ pub fn play(
     })
 }
 
-/// What a stopped playback still owes a DAQ it drove: after native commands, a 0 V command
-/// (its alive counter the next of the last one played, so the DAQ takes it) and an operator's
-/// e-stop; after CANopen NMT commands, an NMT stop of every node. Each frame is tried on its
-/// own; the count sent is returned, an error when any could not be.
-pub fn leave_safe(played: &[(u64, CanFrame)], bus: &mut dyn CanBus) -> Result<usize> {
+/// What a playback still owes a DAQ it drove, once it stopped (`interrupted`) or played to
+/// the end of a log whose last command still drives (a log cut short by a kill). After native
+/// commands: a 0 V command (its alive counter the next of the last one played, so the DAQ
+/// takes it) and an operator's e-stop. After CANopen RPDOs or NMT commands: each RPDO played,
+/// zeroed (CiA 401 outputs at 0, as the controller's own stop sends them), then an NMT stop
+/// of every node. Each frame is tried on its own; the count sent is returned, an error when
+/// any could not be.
+pub fn leave_safe(
+    played: &[(u64, CanFrame)],
+    interrupted: bool,
+    bus: &mut dyn CanBus,
+) -> Result<usize> {
+    use canopen::frame::{CanopenMessage, NmtCommand};
     use protocol::{Command, EStop, EStopReason, Message, NodeId};
     let native = |id: u16| {
         played
@@ -542,26 +553,43 @@ pub fn leave_safe(played: &[(u64, CanFrame)], bus: &mut dyn CanBus) -> Result<us
     };
     let mut owed = vec![];
     if let Some(last) = native(protocol::id::COMMAND) {
-        owed.push(protocol::encode(
-            &Message::Command(Command::zero()),
-            last.alive.wrapping_add(1),
-        ));
-        let alive = native(protocol::id::ESTOP).map_or(0, |e| e.alive.wrapping_add(1));
-        owed.push(protocol::encode(
-            &Message::EStop(EStop {
-                source: NodeId::Controller as u8,
-                reason: EStopReason::Operator,
-            }),
-            alive,
-        ));
+        let driving = last.message != Message::Command(Command::zero());
+        if interrupted || driving {
+            owed.push(protocol::encode(
+                &Message::Command(Command::zero()),
+                last.alive.wrapping_add(1),
+            ));
+            let alive = native(protocol::id::ESTOP).map_or(0, |e| e.alive.wrapping_add(1));
+            owed.push(protocol::encode(
+                &Message::EStop(EStop {
+                    source: NodeId::Controller as u8,
+                    reason: EStopReason::Operator,
+                }),
+                alive,
+            ));
+        }
     }
-    let canopen_nmt = played.iter().any(|(_, f)| {
-        f.id() == canopen::frame::cob::NMT && canopen::frame::CanopenMessage::decode(f).is_ok()
-    });
-    if canopen_nmt {
+    // The last frame played of each RPDO, and whether any NMT command was played.
+    let mut rpdos: Vec<CanFrame> = vec![];
+    let mut nmt = false;
+    for (_, f) in played {
+        match CanopenMessage::decode(f) {
+            Ok(CanopenMessage::Rpdo { .. }) => {
+                rpdos.retain(|r| r.id() != f.id());
+                rpdos.push(*f);
+            }
+            Ok(CanopenMessage::Nmt { .. }) => nmt = true,
+            _ => {}
+        }
+    }
+    let driving = rpdos.iter().any(|r| r.data().iter().any(|&b| b != 0));
+    if (nmt || !rpdos.is_empty()) && (interrupted || driving) {
+        for r in &rpdos {
+            owed.push(CanFrame::new(r.id(), &vec![0; r.data().len()]).expect("an RPDO's length"));
+        }
         owed.push(
-            canopen::frame::CanopenMessage::Nmt {
-                command: canopen::frame::NmtCommand::Stop,
+            CanopenMessage::Nmt {
+                command: NmtCommand::Stop,
                 node: None,
             }
             .encode(),
@@ -706,6 +734,51 @@ mod tests {
             matches!(got[r.frames + 1].message, Message::EStop(e) if e.reason == EStopReason::Operator),
             "{:?}",
             got[r.frames + 1]
+        );
+    }
+
+    #[test]
+    fn a_stopped_playback_of_canopen_rpdos_zeroes_them_and_stops_every_node() {
+        let hub = bus::inproc::InProcHub::new();
+        let mut daq = hub.endpoint("daq");
+        let mut player = hub.endpoint("player");
+        // RPDO1 of node 3 (0x203) with two nonzero output words, twice; no NMT played (as
+        // `--only 203` would play).
+        let rpdo = CanFrame::new(0x203, &[0x10, 0x27, 0xF0, 0xD8]).unwrap();
+        let frames = vec![(0, rpdo), (1_000_000, rpdo), (10_000_000_000, rpdo)];
+        let due: Vec<u64> = frames.iter().map(|(t, _)| *t).collect();
+        let begun = std::time::Instant::now();
+        let stop = || begun.elapsed() > std::time::Duration::from_millis(200);
+        let r = play(&frames, &due, &mut player, &stop).unwrap();
+        assert!(r.interrupted, "{r:?}");
+        let got = received(&mut daq);
+        let owed = &got[r.frames..];
+        // The RPDO at 0 (0 V on both outputs), then NMT stop (0x02) to all nodes (0).
+        assert_eq!(owed.len(), 2, "{owed:?}");
+        assert_eq!((owed[0].id(), owed[0].data()), (0x203, &[0u8; 4][..]));
+        assert_eq!((owed[1].id(), owed[1].data()), (0x000, &[0x02, 0x00][..]));
+    }
+
+    #[test]
+    fn a_log_cut_short_while_driving_is_left_safe_even_played_to_its_end() {
+        use protocol::{encode, Command, Message};
+        let hub = bus::inproc::InProcHub::new();
+        let mut daq = hub.endpoint("daq");
+        let mut player = hub.endpoint("player");
+        // A killed controller's log: its last command still 1 V.
+        let frames: Vec<(u64, CanFrame)> = (0..3u8)
+            .map(|k| {
+                let c = Command::from_volts(true, [1.0, 1.0]);
+                (u64::from(k) * 1_000_000, encode(&Message::Command(c), k))
+            })
+            .collect();
+        let due: Vec<u64> = frames.iter().map(|(t, _)| *t).collect();
+        let r = play(&frames, &due, &mut player, &|| false).unwrap();
+        assert!(!r.interrupted && r.safe_frames == 2, "{r:?}");
+        let got = received(&mut daq);
+        assert_eq!(
+            protocol::decode(&got[3]).unwrap().message,
+            Message::Command(Command::zero())
         );
     }
 

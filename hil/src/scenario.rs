@@ -584,10 +584,12 @@ pub fn daq_beside(
         return Ok((canopen::select::DaqSelection::Native, None));
     };
     let arg = match arg.split_once(':') {
-        Some((profile, map)) if !Path::new(map).is_absolute() => {
-            format!("{profile}:{}", dir.join(map).display())
+        Some((profile, map)) => {
+            let whole = std::path::absolute(dir.join(map))
+                .map_err(|e| anyhow::anyhow!("daq: cannot resolve {map}: {e}"))?;
+            format!("{profile}:{}", whole.display())
         }
-        _ => arg.to_owned(),
+        None => arg.to_owned(),
     };
     let daq =
         canopen::select::DaqSelection::parse(&arg).map_err(|e| anyhow::anyhow!("daq: {e}"))?;

@@ -14,6 +14,7 @@ use controller::record::CycleRecord;
 use controller::run::ControllerLog;
 use controller::ControllerNode;
 use plant_emulator::daq::{DaqNode, PlantSteps};
+use plant_emulator::lockstep::LockstepWatch;
 use plant_emulator::plant::ServoPlant;
 use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::TruthRecord;
@@ -92,9 +93,14 @@ impl Traffic {
 struct Abandoned;
 
 /// The in-process edge: the emulator node on the other side of a bus that delivers at once,
-/// the simulated clock (the node's own wake-ups), the samples and the log.
+/// the simulated clock (the node's own wake-ups), the samples and the log. The log's time is
+/// the plant's simulated time (a period a SYNC): in lock-step the controller's clock stands
+/// still while the emulator answers at once.
 struct InProcess<'a, 't, W: WireProfile> {
     emu: DaqNode<ServoPlant, W>,
+    /// Lock-step: the emulator's heartbeats before the start and its silence trip, on the
+    /// simulated clock, as its process has them on the wall clock.
+    watch: Option<LockstepWatch>,
     /// What the emulator sent, not yet handed to the controller.
     inbox: VecDeque<CanFrame>,
     /// The IDs the controller hears, as a bus filter would let through.
@@ -116,24 +122,28 @@ impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
     }
 
     fn send(&mut self, frame: &CanFrame, _cycle: u64) -> Result<(), SendFailure<Abandoned>> {
-        self.traffic.frame(self.now, frame, true);
+        self.traffic.frame(self.emu.now_ns(), frame, true);
+        if let Some(w) = &mut self.watch {
+            w.heard(&self.emu, frame, self.now);
+        }
         let t = self.emu.now_ns();
         self.inbox.extend(self.emu.on_frame(frame, t));
         // As the emulator's loop does after every frame: release what is due.
         let t = self.emu.now_ns();
         self.inbox.extend(self.emu.on_tick(t));
+        self.watch_poll();
         Ok(())
     }
 
     fn event(&mut self, e: &NodeEvent) {
         if let Some((l, _)) = &self.traffic.log {
-            l.event(self.now, e);
+            l.event(self.emu.now_ns(), e);
         }
     }
 
     fn cycle(&mut self, record: &CycleRecord) {
         if let Some((l, _)) = &self.traffic.log {
-            l.cycle(self.now, record);
+            l.cycle(self.emu.now_ns(), record);
         }
         self.traffic.samples.cycles += 1;
         if let Some(c) = cycle_sample!(record) {
@@ -145,12 +155,20 @@ impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
     }
 }
 
+impl<W: WireProfile> InProcess<'_, '_, W> {
+    fn watch_poll(&mut self) {
+        if let Some(w) = &mut self.watch {
+            self.inbox.extend(w.poll(&mut self.emu, self.now));
+        }
+    }
+}
+
 impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
     fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Abandoned> {
         // What the emulator sent arrives first, at once; then the node's own wake-up.
         while let Some(frame) = self.inbox.pop_front() {
             if self.heard.contains(&frame.id()) {
-                self.traffic.frame(self.now, &frame, false);
+                self.traffic.frame(self.emu.now_ns(), &frame, false);
                 return Ok(Some(Input::Frame {
                     now_ns: self.now,
                     frame,
@@ -161,6 +179,7 @@ impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
             Wake::Done => None,
             Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
                 self.now = self.now.max(until_ns);
+                self.watch_poll();
                 Some(Input::Time { now_ns: self.now })
             }
         })
@@ -210,7 +229,7 @@ pub fn simulate_observed(
         controller: NativeProfile::new(),
         emulator: EmulatorNode::new(plant.clone())?,
     };
-    simulate_daq(cc, sides, t0, log, stop, truth)
+    simulate_daq(cc, plant, sides, t0, log, stop, truth)
 }
 
 /// [`simulate`] on the DAQ profile `daq`: the native protocol, or a CANopen plant of a
@@ -231,13 +250,13 @@ pub fn simulate_on(
                 controller: controller::canopen::CanopenProfile::new(map.clone(), period_ns),
                 emulator: plant_emulator::canopen::canopen_node(plant, map)?,
             };
-            simulate_daq(cc, sides, t0, log, stop, None)
+            simulate_daq(cc, plant, sides, t0, log, stop, None)
         }
     }
 }
 
-/// The two ends of an in-process run: the controller's DAQ profile and the emulator speaking
-/// the same wire.
+/// The two ends of an in-process run: the controller's DAQ profile and the emulator (of the
+/// configuration given beside it) speaking the same wire.
 #[derive(Debug)]
 pub struct Sides<P, W: WireProfile> {
     pub controller: P,
@@ -248,6 +267,7 @@ pub struct Sides<P, W: WireProfile> {
 /// the same wire.
 pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
     cc: &ControllerConfig,
+    plant_config: &EmulatorConfig,
     sides: Sides<P, W>,
     t0: f64,
     log: Option<&Path>,
@@ -275,8 +295,11 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
         .columns
         .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
     let inbox = emu.startup().into();
+    let watch = (emu.mode() == plant_emulator::Mode::Lockstep)
+        .then(|| LockstepWatch::new(&plant_config, 0));
     let mut edge = InProcess {
         emu,
+        watch,
         inbox,
         heard,
         now: 0,
@@ -300,11 +323,9 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
         emu,
         traffic,
         mut after_t0,
-        now,
         ..
     } = edge;
     if let Some((l, _)) = &traffic.log {
-        fx.events.iter().for_each(|e| l.event(now, e));
         l.finish(&summary)?;
     }
     let mut whole = traffic.samples;
@@ -382,9 +403,13 @@ mod tests {
         // The frames, the cycle records, the events: 200 cycles of at least a SYNC, a
         // feedback and a command each.
         assert!(a.len() > 600, "{} messages", a.len());
-        // Logged at the simulated clock: 0.2 s of it, not the wall clock's epoch.
+        // Logged at the plant's simulated time: a period a SYNC, 200 periods of 1 ms, not
+        // the wall clock's epoch (and not one instant either).
         let last = a.iter().map(|m| m.1).max().unwrap();
-        assert!(last < 1_000_000_000, "log time {last} ns");
+        assert!(
+            (199_000_000..=201_000_000).contains(&last),
+            "last log time {last} ns"
+        );
         assert!(a == b, "the two logs differ");
     }
 

@@ -14,6 +14,9 @@
 //!   encoders, with their object dictionaries and EDS files;
 //! - [`node`]: the emulator as a sans-IO protocol node (frames and time in, frames out): the
 //!   DAQ over the servos, speaking the native protocol;
+//! - [`lockstep`]: what a lock-step DAQ decides on the loop's clock, not the node's: heartbeats
+//!   before the start, the trip of a silent controller (the process's loop and the in-process
+//!   run both use it);
 //! - [`run`]: the I/O loop over a bus, with the MCAP truth log.
 
 pub mod canopen;
@@ -22,6 +25,7 @@ pub mod config;
 pub mod daq;
 pub mod disturbance;
 pub mod faults;
+pub mod lockstep;
 pub mod node;
 pub mod plant;
 pub mod profile;

@@ -3,6 +3,7 @@
 use crate::canopen::canopen_node;
 use crate::config::{ConfigError, EmulatorConfig, Mode};
 use crate::daq::DaqNode;
+use crate::lockstep::LockstepWatch;
 use crate::node::EmulatorNode;
 use crate::plant::ServoPlant;
 use crate::profile::WireProfile;
@@ -187,13 +188,10 @@ fn serve<W: WireProfile>(
         }
     }
     let start = monotonic_ns();
-    let heartbeat_ns = (opts.config.heartbeat_ms * 1e6) as u64;
-    let silence_ns = (opts.config.peer_silence_ms * 1e6) as u64;
     let node_now = || monotonic_ns() - start;
     let first = node.startup();
     io.send_all(first)?;
-    let mut last_wall_heartbeat = monotonic_ns();
-    let mut last_controller_frame = monotonic_ns();
+    let mut watch = LockstepWatch::new(&opts.config, monotonic_ns());
     let poll = Duration::from_millis(2);
     let stopped = || {
         opts.stop
@@ -215,9 +213,7 @@ fn serve<W: WireProfile>(
         };
         match io.bus.recv(Some(timeout))? {
             Some(BusEvent::Frame(rx)) => {
-                if node.wire().is_from_controller(rx.frame.id()) {
-                    last_controller_frame = monotonic_ns();
-                }
+                watch.heard(node, &rx.frame, monotonic_ns());
                 let t = match node.mode() {
                     Mode::Realtime => node_now(),
                     Mode::Lockstep => node.now_ns(),
@@ -231,15 +227,8 @@ fn serve<W: WireProfile>(
         let out = match node.mode() {
             Mode::Realtime => node.on_tick(node_now()),
             Mode::Lockstep => {
-                let wall = monotonic_ns();
                 let mut out = node.on_tick(node.now_ns());
-                if !node.started() && wall - last_wall_heartbeat >= heartbeat_ns {
-                    out.extend(node.heartbeat_now());
-                    last_wall_heartbeat = wall;
-                }
-                if node.started() && wall - last_controller_frame > silence_ns {
-                    out.extend(node.controller_silent((wall - last_controller_frame) as f64 / 1e6));
-                }
+                out.extend(watch.poll(node, monotonic_ns()));
                 out
             }
         };

@@ -782,7 +782,7 @@ impl Campaign {
 
     /// What the manifest records of the campaign.
     pub fn manifest(&self) -> Value {
-        serde_json::json!({
+        let mut manifest = serde_json::json!({
             "name": self.name,
             "file": self.text,
             "axes": self.axes,
@@ -792,18 +792,23 @@ impl Campaign {
             "total_runs": self.total(),
             "t0_s": self.t0_s,
             "keep_logs": self.keep_logs,
-            "daq": self.daq_record(),
             "base": self.base_record(),
-        })
+        });
+        // Native runs record nothing more: a campaign begun before there was a choice
+        // resumes as the same campaign.
+        if let Some(daq) = self.daq_record() {
+            manifest["daq"] = daq;
+        }
+        manifest
     }
 
-    /// The DAQ profile as the manifest records it: its name, and a CANopen plant's device map
-    /// (a changed map shows up in it).
-    pub fn daq_record(&self) -> Value {
+    /// The DAQ profile as the manifest records it, none for the native protocol: a CANopen
+    /// plant's device map (a changed map shows up in it).
+    pub fn daq_record(&self) -> Option<Value> {
         match &self.daq {
-            DaqSelection::Native => serde_json::json!({ "profile": "native" }),
+            DaqSelection::Native => None,
             DaqSelection::Canopen { map, .. } => {
-                serde_json::json!({ "profile": "canopen", "map": map })
+                Some(serde_json::json!({ "profile": "canopen", "map": map }))
             }
         }
     }
