@@ -296,7 +296,7 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
         .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
     let inbox = emu.startup().into();
     let watch = (emu.mode() == plant_emulator::Mode::Lockstep)
-        .then(|| LockstepWatch::new(&plant_config, 0));
+        .then(|| LockstepWatch::new(plant_config, 0));
     let mut edge = InProcess {
         emu,
         watch,
