@@ -4,26 +4,31 @@
 # its committed corpus. Exit 1 when a target crashed (its input is under fuzz/artifacts/TARGET/),
 # 2 on bad usage.
 #
-#   fuzz/run.sh [--seconds N] [--jobs N] [--cmin] [TARGET...]
+#   fuzz/run.sh [--seconds N] [--jobs N] [--cmin] [--build-only] [TARGET...]
 #
-#   --seconds N  run each target N seconds (default 20; FUZZ_SECONDS)
-#   --jobs N     run N targets at a time (default: the number of cores, at most 2; FUZZ_JOBS)
-#   --cmin       afterwards merge what the runs found into fuzz/corpus/TARGET, minimized
+#   --seconds N   run each target N seconds (default 20; FUZZ_SECONDS)
+#   --jobs N      run N targets at a time (default: the number of cores, at most 2; FUZZ_JOBS)
+#   --cmin        afterwards merge what the runs found into fuzz/corpus/TARGET, minimized
+#   --build-only  build the targets, run none
 #
-# Needs a nightly toolchain and cargo-fuzz (`cargo install --locked cargo-fuzz`).
+# Needs cargo-fuzz (`cargo install --locked cargo-fuzz`) and a nightly toolchain, or, where
+# none can be had, the stable one told to take nightly's flags (FUZZ_TOOLCHAIN=stable; the
+# default when rustup has no nightly).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 
 seconds=${FUZZ_SECONDS:-20}
 jobs=${FUZZ_JOBS:-$(( $(nproc) < 2 ? $(nproc) : 2 ))}
 cmin=false
+build_only=false
 targets=()
 while (($#)); do
   case $1 in
     --seconds) seconds=${2:-}; shift 2 ;;
     --jobs) jobs=${2:-}; shift 2 ;;
     --cmin) cmin=true; shift ;;
-    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --build-only) build_only=true; shift ;;
+    -h|--help) sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) echo "fuzz/run.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
     *) targets+=("$1"); shift ;;
   esac
@@ -35,7 +40,18 @@ for n in "$seconds" "$jobs"; do
   fi
 done
 
-cargo_fuzz=(cargo +nightly fuzz)
+# cargo-fuzz passes rustc flags only a nightly compiler takes: nightly when rustup has it, else
+# the stable compiler with RUSTC_BOOTSTRAP=1, which makes it take them (CI's machines have one
+# toolchain, and fetch no other).
+toolchain=${FUZZ_TOOLCHAIN:-}
+if [[ -z $toolchain ]]; then
+  if rustup toolchain list 2>/dev/null | grep -q '^nightly'; then toolchain=nightly; else toolchain=stable; fi
+fi
+case $toolchain in
+  nightly) cargo_fuzz=(cargo +nightly fuzz); rustc_vv=(rustc +nightly -vV) ;;
+  stable) export RUSTC_BOOTSTRAP=1; cargo_fuzz=(cargo fuzz); rustc_vv=(rustc -vV) ;;
+  *) echo "fuzz/run.sh: FUZZ_TOOLCHAIN must be nightly or stable, got '$toolchain'" >&2; exit 2 ;;
+esac
 # Many codegen units: a faster build (most of the CI time) for somewhat slower runs.
 build_flags=(-s none --codegen-units 16)
 all=$("${cargo_fuzz[@]}" list)
@@ -49,7 +65,7 @@ for t in "${targets[@]}"; do
   fi
 done
 
-echo "== fuzz: building ${#targets[@]} target(s)"
+echo "== fuzz: building ${#targets[@]} target(s) with the $toolchain toolchain"
 start=$SECONDS
 if ((${#targets[@]} == $(wc -l <<<"$all"))); then
   "${cargo_fuzz[@]}" build "${build_flags[@]}"
@@ -57,7 +73,10 @@ else
   for t in "${targets[@]}"; do "${cargo_fuzz[@]}" build "${build_flags[@]}" "$t"; done
 fi
 echo "   built in $((SECONDS - start)) s"
-bin=target/$(rustc +nightly -vV | sed -n 's/^host: //p')/release
+bin=target/$("${rustc_vv[@]}" | sed -n 's/^host: //p')/release
+if $build_only; then
+  exit 0
+fi
 
 # New inputs go to a scratch corpus (the first directory libFuzzer is given); the committed
 # corpus is only read, unless --cmin merges into it.

@@ -295,8 +295,8 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
         .columns
         .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
     let inbox = emu.startup().into();
-    let watch = (emu.mode() == plant_emulator::Mode::Lockstep)
-        .then(|| LockstepWatch::new(plant_config, 0));
+    let watch =
+        (emu.mode() == plant_emulator::Mode::Lockstep).then(|| LockstepWatch::new(plant_config, 0));
     let mut edge = InProcess {
         emu,
         watch,
