@@ -18,8 +18,8 @@ const SKIPPED: &[(&str, &str)] = &[
         "runs every test of the workspace, this one among them",
     ),
     (
-        "rustup toolchain install nightly --profile minimal && cargo install --locked cargo-fuzz",
-        "installs a toolchain (.ci/run does, then runs the fuzz targets)",
+        "cargo install --locked cargo-fuzz",
+        "installs a tool (.ci/run does, then runs the fuzz targets)",
     ),
     (
         "controller --bus local:daq --mode realtime --overrun catch-up --log run.mcap",
@@ -27,7 +27,7 @@ const SKIPPED: &[(&str, &str)] = &[
     ),
     (
         "fuzz/run.sh",
-        "builds every fuzz target with nightly (.ci/run runs it)",
+        "builds every fuzz target (.ci/run builds them beside the tests, then runs them)",
     ),
     (
         "fuzz/run.sh --seconds 300 sdo_server",
