@@ -211,13 +211,19 @@ fn mode_overrides_the_scenarios_mode() {
             toml::from_str(&std::fs::read_to_string(dir.join("case2-smc/plant.toml")).unwrap())
                 .unwrap();
         assert_eq!(plant["mode"].as_str(), Some(mode), "the emulator's mode");
-        // In real time a stall of the loaded machine may skip slots (`--overrun skip`): the
-        // cycles' numbers still cover every slot of the run.
+        // In real time a stall of the loaded machine may skip slots (`--overrun skip`), the
+        // last ones too (a skip past the end finishes the run; UML's 10 ms tick did, at 2 ms
+        // periods): the cycles run and those skipped are every slot of the run.
         let records = cycles(&log);
-        let slots = records.last().map_or(0, |r| r.cycle + 1) as usize;
-        assert_eq!(slots, expected_cycles(SHORT_S, 2.0), "{mode}");
+        let counts = summary(&log, "controller-summary");
+        let (run, skipped) = (
+            counts["cycles"].as_u64().unwrap() as usize,
+            counts["cycles_skipped"].as_u64().unwrap() as usize,
+        );
+        assert_eq!(records.len(), run, "{mode}: a record per cycle run");
+        assert_eq!(run + skipped, expected_cycles(SHORT_S, 2.0), "{mode}");
         if mode == "lockstep" {
-            assert_eq!(records.len(), slots, "lock-step skips nothing");
+            assert_eq!(skipped, 0, "lock-step skips nothing");
         }
     }
 }
