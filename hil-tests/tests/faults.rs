@@ -286,13 +286,18 @@ fn foreign_traffic_is_ignored_and_counted() {
     } else {
         bus.clone()
     };
+    // 5000 frames/s; 1000 on vcan in a UML guest, whose slow system calls let the emulator's
+    // socket queue overflow at 5000 and drop the SYNCs among the flood (a stale-feedback stop
+    // seen there): foreign traffic is the test, not the guest's throughput.
+    let rate: u64 = if on_socketcan() { 1000 } else { 5000 };
+    let rate_arg = rate.to_string();
     let mut flood = Command::new(binary("hil-can"))
         .args([
             "flood",
             "--bus",
             &flood_bus,
             "--rate",
-            "5000",
+            &rate_arg,
             "--seconds",
             "60",
             "--seed",
@@ -332,9 +337,10 @@ fn foreign_traffic_is_ignored_and_counted() {
         .filter_map(|v| v.as_u64())
         .sum();
     println!("foreign traffic: the emulator received {undecodable} undecodable frames and rejected {rejected} ({})", ps["rejected"]);
-    // At 5000 frames/s, 200 is 40 ms of overlap; a 4 s lock-step run lasts a few tenths of a
-    // second here, so the count says how long the flood and the run overlapped, not the run.
-    assert!(undecodable > 200, "the flood did not overlap the run");
+    // At least 40 ms of overlap (200 frames at 5000 frames/s); a 4 s lock-step run lasts a few
+    // tenths of a second here, so the count says how long the flood and the run overlapped,
+    // not the run.
+    assert!(undecodable > rate / 25, "the flood did not overlap the run");
     assert!(rejected >= undecodable);
     let (a, b) = (rms_e2(&clean), rms_e2(&noisy));
     println!("RMS e2 quiet {a:.6} rad, under foreign traffic {b:.6} rad");
