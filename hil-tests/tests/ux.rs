@@ -234,11 +234,20 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("runs");
     let bus = test_bus("ctrl-c");
+    // Case 2 with both laws, and a patient supervisor and DAQ watchdog: on a loaded machine a
+    // real-time run must not end by itself for stale feedback before the Ctrl-C (CI saw the
+    // first run stop early and the second cut off instead).
+    let scenario = dir.path().join("patient.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"patient\"\nlaws = [\"hsf-smc\", \"smc\"]\n[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 60000\n[[cases]]\nname = \"case2\"\n",
+    )
+    .unwrap();
     // Real time: the first run lasts its 20 s of wall clock, Ctrl-C comes 1.5 s into it.
     let mut child = Command::new(binary("hil"))
         .args([
             "run",
-            "case2",
+            scenario.to_str().unwrap(),
             "--mode",
             "realtime",
             "--duration",
