@@ -22,7 +22,6 @@
 
 pub mod affinity;
 pub mod busy_poll;
-pub mod can_error;
 pub mod clock;
 pub mod frame_syntax;
 pub mod inproc;
@@ -30,6 +29,9 @@ pub mod local;
 pub mod recorder;
 pub mod shutdown;
 pub mod socketcan;
+
+/// Error frames' classes, decoded sans-IO in the protocol crate.
+pub use protocol::can_error;
 
 pub use hil_log as log;
 

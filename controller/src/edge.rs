@@ -8,7 +8,7 @@
 use crate::daq::DaqProfile;
 use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
 use crate::record::CycleRecord;
-use bus::can_error::ErrorClass;
+use protocol::can_error::ErrorClass;
 use protocol::CanFrame;
 
 /// Why a frame did not leave.

@@ -16,12 +16,12 @@
 //!   the outcome out), driven by every loop;
 //! - [`gain_change`]: gains changed while a run goes, applied at a cycle boundary;
 //! - [`resim`]: a logged run through a fresh node, command for command;
-//! - [`live`]: the Foxglove live view beside the loop (an I/O edge, like the log);
-//! - [`schedule`]: the real-time grid and what the loop does after a stall (skip or catch up);
-//! - [`run`]: the I/O edge (real-time thread or lock-step) with the MCAP log.
+//! - [`schedule`]: the real-time grid and what the loop does after a stall (skip or catch up).
+//!
+//! Pure: frames and time in, frames and records out. The loops over a bus, the log files, the
+//! live view and the command line are the `controller-io` crate's.
 
 pub mod canopen;
-pub mod cli;
 pub mod config;
 pub mod core;
 pub mod daq;
@@ -33,12 +33,10 @@ pub mod gain_change;
 pub mod jet;
 pub mod kinematics;
 pub mod laws;
-pub mod live;
 pub mod metrics;
 pub mod node;
 pub mod record;
 pub mod resim;
-pub mod run;
 pub mod scenario;
 pub mod schedule;
 pub mod trajectory;

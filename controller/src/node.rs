@@ -16,7 +16,7 @@ use crate::error::ConfigError;
 use crate::gain_change::{self, GainChange, GainRefused, GAIN_CHANGED};
 use crate::record::CycleRecord;
 use crate::schedule::{Lateness, LatenessHistogram, OverrunPolicy, Schedule, Skip, CYCLES_SKIPPED};
-use bus::can_error::ErrorClass;
+use protocol::can_error::ErrorClass;
 use protocol::{CanFrame, EStopReason};
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -141,10 +141,10 @@ fn two_processes_give_the_in_process_result() {
     let hub = InProcHub::new();
     let ctl = hub.endpoint("controller");
     let daq = hub.endpoint("daq");
-    let plant = plant_emulator::run::EmulatorThread::spawn(pcfg, None, Box::new(daq));
+    let plant = plant_emulator_io::run::EmulatorThread::spawn(pcfg, None, Box::new(daq));
     let log = dir.path().join("inproc.mcap");
-    controller::run::run(
-        controller::run::RunOptions {
+    controller_io::run::run(
+        controller_io::run::RunOptions {
             config: ccfg,
             log: Some(log.clone()),
         },

@@ -5,7 +5,7 @@
 
 use bus::inproc::InProcHub;
 use bus::{BusError, BusEvent, CanBus, RxFrame, TxStats};
-use controller::run::{RunError, RunOptions};
+use controller_io::run::{RunError, RunOptions};
 use hil_tests::hil;
 use protocol::messages::EStop;
 use protocol::{encode, CanFrame, EStopReason, Message, NodeId};
@@ -88,13 +88,13 @@ fn faulted_run(dir: &Path, fault: Fault) -> (std::path::PathBuf, RunError) {
         fault,
         held: None,
     };
-    let plant = plant_emulator::run::EmulatorThread::spawn(
+    let plant = plant_emulator_io::run::EmulatorThread::spawn(
         plant_emulator::EmulatorConfig::default(),
         None,
         Box::new(daq),
     );
     let log = dir.join(format!("{fault:?}.mcap"));
-    let result = controller::run::run(
+    let result = controller_io::run::run(
         RunOptions {
             config: controller::ControllerConfig {
                 duration_s: 2.0,

@@ -61,9 +61,9 @@ fn in_process(
     let hub = InProcHub::new();
     let ctl = with_busy_poll(Box::new(hub.endpoint("controller")), busy_poll);
     let daq = with_busy_poll(Box::new(hub.endpoint("daq")), busy_poll);
-    let plant = plant_emulator::run::EmulatorThread::spawn(EmulatorConfig::default(), None, daq);
+    let plant = plant_emulator_io::run::EmulatorThread::spawn(EmulatorConfig::default(), None, daq);
     let start = Instant::now();
-    let result = controller::run::run(controller::run::RunOptions { config: cfg, log }, ctl);
+    let result = controller_io::run::run(controller_io::run::RunOptions { config: cfg, log }, ctl);
     let wall = start.elapsed().as_secs_f64();
     let _ = plant.stop();
     Ok((result?.cycles, wall))

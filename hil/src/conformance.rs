@@ -610,7 +610,7 @@ mod tests {
             mode: plant_emulator::Mode::Realtime,
             ..Default::default()
         };
-        let plant = plant_emulator::run::EmulatorThread::spawn(
+        let plant = plant_emulator_io::run::EmulatorThread::spawn(
             config,
             Some(log.clone()),
             Box::new(hub.endpoint("daq")),

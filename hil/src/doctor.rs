@@ -782,7 +782,7 @@ pub mod gather {
             ..Default::default()
         };
         let hub = bus::inproc::InProcHub::new();
-        let plant = plant_emulator::run::EmulatorThread::spawn(
+        let plant = plant_emulator_io::run::EmulatorThread::spawn(
             plant_emulator::EmulatorConfig {
                 mode: plant_emulator::Mode::Realtime,
                 period_ms,
@@ -791,8 +791,8 @@ pub mod gather {
             None,
             Box::new(hub.endpoint("daq")),
         );
-        let summary = controller::run::run_with(
-            controller::run::RunOptions {
+        let summary = controller_io::run::run_with(
+            controller_io::run::RunOptions {
                 config,
                 log: Some(log.clone()),
             },

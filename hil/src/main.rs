@@ -100,13 +100,13 @@ fn main() {
     let (prefix, outcome) = match cli.command {
         Cmd::Controller { args } => (
             "hil",
-            Ok(controller::cli::main_with_args(
+            Ok(controller_io::cli::main_with_args(
                 std::iter::once(OsString::from("controller")).chain(args),
             )),
         ),
         Cmd::PlantEmulator { args } => (
             "hil",
-            Ok(plant_emulator::cli::main_with_args(
+            Ok(plant_emulator_io::cli::main_with_args(
                 std::iter::once(OsString::from("plant-emulator")).chain(args),
             )),
         ),

@@ -1,5 +1,5 @@
 //! The DAQ as a protocol node, sans-IO: frames and time in, frames out. The I/O loop
-//! ([`crate::run`]) owns the bus, the clock and the log.
+//! (`plant_emulator_io::run`) owns the bus, the clock and the log.
 //!
 //! [`DaqNode`] is the DAQ's state machine, generic over the two things it sits between:
 //! - the [`Plant`] it drives: it only sees voltages in and encoder counts out, and is stepped

@@ -16,11 +16,12 @@
 //!   DAQ over the servos, speaking the native protocol;
 //! - [`lockstep`]: what a lock-step DAQ decides on the loop's clock, not the node's: heartbeats
 //!   before the start, the trip of a silent controller (the process's loop and the in-process
-//!   run both use it);
-//! - [`run`]: the I/O loop over a bus, with the MCAP truth log.
+//!   run both use it).
+//!
+//! Pure: frames and time in, frames out. The loop over a bus, the truth log and the command
+//! line are the `plant-emulator-io` crate's.
 
 pub mod canopen;
-pub mod cli;
 pub mod config;
 pub mod daq;
 pub mod disturbance;
@@ -29,7 +30,6 @@ pub mod lockstep;
 pub mod node;
 pub mod plant;
 pub mod profile;
-pub mod run;
 pub mod servo;
 pub mod truth;
 

@@ -10,8 +10,7 @@ use protocol::CanFrame;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-mod common;
-use common::Ctl;
+use testkit::stand_in::Ctl;
 
 /// One control period as the emulator ended it.
 #[derive(Debug)]

@@ -5,8 +5,7 @@ use plant_emulator::config::{EmulatorConfig, Mode};
 use plant_emulator::faults::FaultConfig;
 use plant_emulator::EmulatorNode;
 
-mod common;
-use common::{feedbacks, Ctl};
+use testkit::stand_in::{feedbacks, Ctl};
 
 const CYCLES: u16 = 300;
 

@@ -7,8 +7,7 @@ use plant_emulator::EmulatorNode;
 use protocol::messages::{EStop, EStopReason};
 use protocol::{decode, CanFrame, Message, NodeState};
 
-mod common;
-use common::Ctl;
+use testkit::stand_in::Ctl;
 
 fn feedback_counts(frames: &[CanFrame]) -> Option<[i16; 2]> {
     frames.iter().find_map(|f| match decode(f).ok()?.message {
@@ -268,7 +267,7 @@ fn the_flag_but_keep_driving_fault_reports_a_trip_and_keeps_the_voltage_on() {
     }
     assert_eq!(n.state(), NodeState::Fault);
     assert!(!n.output_enabled());
-    let fb = common::feedbacks(&last);
+    let fb = testkit::stand_in::feedbacks(&last);
     assert!(fb[0].status.output_disabled, "the flag says off");
     let truth = n.drain_truth();
     let after: Vec<_> = truth.iter().filter(|t| t.time_s > 0.0290001).collect();

@@ -5,10 +5,11 @@
 //! - [`rx`]: the receiving rules (decode, sequence check, counts by reason);
 //! - [`tx`]: the sending rule (each ID's next alive counter);
 //! - [`busload`]: the bus load of the frame plan;
+//! - [`can_error`]: CAN error frames (SocketCAN's layout) decoded into their classes;
 //! - `pantograph.dbc` (beside this crate's manifest), the layouts for other tools, held equal
 //!   to [`messages::CATALOGUE`] by a test.
 //!
-//! `no_std`, for DAQ firmware. Features: `alloc` adds [`rx`], [`tx`] and [`busload::frame_plan`];
+//! `no_std`, for DAQ firmware. Features: `alloc` adds [`rx`], [`tx`], [`can_error`] and [`busload::frame_plan`];
 //! `std` (default) implies it and turns on the dependencies' std support.
 
 #![no_std]
@@ -21,6 +22,8 @@ extern crate alloc;
 extern crate std;
 
 pub mod busload;
+#[cfg(feature = "alloc")]
+pub mod can_error;
 pub mod crc;
 pub mod e2e;
 pub mod frame;

@@ -8,6 +8,10 @@
 //!   Slurm) is missing: it fails, unless the developer set `PANTOGRAPH_ALLOW_SKIP=1` by hand,
 //!   and then the skip is printed and written to `PANTOGRAPH_SKIP_LOG`, which `run-tests.sh`
 //!   counts at the end. No test passes without testing.
+//! - [`stand_in`]: a controller stand-in for the emulator's tests, numbering frames as a
+//!   controller does.
+
+pub mod stand_in;
 
 use std::io::Write;
 use std::os::unix::process::CommandExt;

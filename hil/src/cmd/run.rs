@@ -26,7 +26,7 @@ pub struct Args {
     #[arg(long, default_value = "runs")]
     out: PathBuf,
     /// Run only these laws (comma-separated), overriding the scenario's.
-    #[arg(long, value_delimiter = ',', value_parser = controller::cli::LawParser)]
+    #[arg(long, value_delimiter = ',', value_parser = controller_io::cli::LawParser)]
     laws: Option<Vec<controller::laws::LawKind>>,
     /// Override every case's duration, s.
     #[arg(long, allow_negative_numbers = true)]
@@ -61,7 +61,7 @@ pub struct Args {
     overrun: Option<controller::schedule::OverrunPolicy>,
     /// The controller serves a Foxglove live view of each run (see `controller --help`).
     #[command(flatten)]
-    live: controller::cli::LiveArgs,
+    live: controller_io::cli::LiveArgs,
 }
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
@@ -98,7 +98,7 @@ pub fn run(args: Args) -> Result<i32> {
     }
     // A bad address, or a port that is taken, before anything starts.
     if let Some(o) = live.options()? {
-        controller::live::check_free(&o)?;
+        controller_io::live::check_free(&o)?;
     }
     let options = ProcessOptions {
         busy_poll_us,

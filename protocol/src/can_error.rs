@@ -2,6 +2,8 @@
 //! error frame's class bits (its ID without `CAN_ERR_FLAG`) and its eight data bytes, as
 //! linux/can/error.h lays them out.
 
+use alloc::vec;
+use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
 
 /// Error class bits of an error frame's ID (linux/can/error.h).
@@ -149,8 +151,8 @@ impl ErrorClass {
     }
 }
 
-impl std::fmt::Display for ErrorClass {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Display for ErrorClass {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(self.name())
     }
 }

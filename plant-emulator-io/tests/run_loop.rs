@@ -3,14 +3,13 @@
 use bus::inproc::{InProcBus, InProcHub};
 use bus::{BusEvent, CanBus};
 use plant_emulator::config::{EmulatorConfig, Mode};
-use plant_emulator::run::{run, RunOptions};
+use plant_emulator_io::run::{run, RunOptions};
 use protocol::{decode, Heartbeat, Message, NodeId, NodeState};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-mod common;
-use common::Ctl;
+use testkit::stand_in::Ctl;
 
 /// The first message from the DAQ that `pick` takes, within `wait` of wall time.
 fn first_from_daq<T>(

@@ -1,17 +1,17 @@
 //! The emulator's I/O loop: one bus, the clock, the MCAP log around the sans-IO node.
 
-use crate::canopen::canopen_node;
-use crate::config::{ConfigError, EmulatorConfig, Mode};
-use crate::daq::DaqNode;
-use crate::lockstep::LockstepWatch;
-use crate::node::EmulatorNode;
-use crate::plant::ServoPlant;
-use crate::profile::WireProfile;
-use crate::truth::{TruthRecord, TRUTH_TOPIC};
 use bus::clock::{monotonic_ns, wall_ns};
 use bus::log::{EventRecord, LogError, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusError, BusEvent, CanBus};
+use plant_emulator::canopen::canopen_node;
+use plant_emulator::config::{ConfigError, EmulatorConfig, Mode};
+use plant_emulator::daq::DaqNode;
+use plant_emulator::lockstep::LockstepWatch;
+use plant_emulator::node::EmulatorNode;
+use plant_emulator::plant::ServoPlant;
+use plant_emulator::profile::WireProfile;
+use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
 use protocol::CanFrame;
 use std::collections::BTreeMap;
 use std::path::PathBuf;

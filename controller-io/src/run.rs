@@ -5,18 +5,18 @@
 //! (clock_nanosleep, TIMER_ABSTIME), optionally SCHED_FIFO with locked memory. Lock-step mode
 //! sends the next SYNC as soon as a cycle is done.
 
-use crate::config::{ControllerConfig, Mode};
-use crate::daq::{DaqProfile, NativeProfile};
-use crate::edge::{self, Edge, Input, LoopEdge, SendFailure};
-use crate::error::ConfigError;
-use crate::kinematics::GuardError;
 use crate::live::LiveTap;
-use crate::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
-use crate::record::{CycleRecord, RECORD_TOPIC};
 use bus::clock::{monotonic_ns, wait_until_monotonic, wall_ns};
 use bus::log::{ChannelId, EventRecord, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusEvent, CanBus};
+use controller::config::{ControllerConfig, Mode};
+use controller::daq::{DaqProfile, NativeProfile};
+use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
+use controller::error::ConfigError;
+use controller::kinematics::GuardError;
+use controller::node::{ControllerNode, Effects, NodeEvent, Outcome, Wake};
+use controller::record::{CycleRecord, RECORD_TOPIC};
 use protocol::EStopReason;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -45,7 +45,7 @@ pub enum RunError {
     DaqRefused { detail: String },
     #[error(
         "bus lost at cycle {cycle}: {detail}; {} (0 V and e-stop tried)",
-        crate::node::BUS_LOST_CONSEQUENCE
+        controller::node::BUS_LOST_CONSEQUENCE
     )]
     BusLost { cycle: u64, detail: String },
     #[error("bad configuration: {0}")]
@@ -60,7 +60,7 @@ pub enum RunError {
     Log(#[from] bus::log::LogError),
 }
 
-pub use crate::node::{RunSummary, TransportStats};
+pub use controller::node::{RunSummary, TransportStats};
 
 #[derive(Debug)]
 pub struct RunOptions {

@@ -6,7 +6,7 @@ mod common;
 use bus::inproc::InProcHub;
 use common::{fake_daq, tail, Script};
 use controller::config::ControllerConfig;
-use controller::run::{run, RunError, RunOptions};
+use controller_io::run::{run, RunError, RunOptions};
 use protocol::{Command, EStopReason, Message};
 
 #[test]

@@ -8,22 +8,22 @@ use controller::config::ControllerConfig;
 use controller::laws::LawKind;
 use controller::metrics::{joint_convergence_time, max_abs, rms, total_variation_per_s};
 use controller::record::{CycleRecord, RECORD_TOPIC};
-use controller::run::{run, RunOptions};
 use controller::trajectory::Trajectory;
+use controller_io::run::{run, RunOptions};
 use plant_emulator::config::{EmulatorConfig, ScheduledDisturbance};
 use plant_emulator::disturbance::Disturbance;
 
 #[derive(Debug)]
 pub struct Outcome {
     pub records: Vec<CycleRecord>,
-    pub summary: controller::run::RunSummary,
+    pub summary: controller_io::run::RunSummary,
 }
 
 pub fn closed_loop(cfg: ControllerConfig, plant: EmulatorConfig) -> Outcome {
     let hub = InProcHub::new();
     let daq_bus = Box::new(hub.endpoint("daq"));
     let ctl_bus = Box::new(hub.endpoint("controller"));
-    let plant_thread = plant_emulator::run::EmulatorThread::spawn(plant, None, daq_bus);
+    let plant_thread = plant_emulator_io::run::EmulatorThread::spawn(plant, None, daq_bus);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("controller.mcap");
     let summary = run(

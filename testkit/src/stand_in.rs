@@ -3,12 +3,11 @@
 use protocol::messages::{ControlRequest, NodeControl};
 use protocol::{decode, CanFrame, Command, Feedback, Message, Sender, Sync};
 
-#[derive(Default)]
+#[derive(Debug, Default)]
 pub struct Ctl {
     tx: Sender,
 }
 
-#[allow(dead_code)]
 impl Ctl {
     pub fn frame(&mut self, m: Message) -> CanFrame {
         self.tx.encode(&m)
@@ -28,7 +27,6 @@ impl Ctl {
 }
 
 /// The feedback frames among `frames`, decoded.
-#[allow(dead_code)]
 pub fn feedbacks(frames: &[CanFrame]) -> Vec<Feedback> {
     frames
         .iter()

@@ -5,13 +5,16 @@ mod common;
 use bus::inproc::InProcHub;
 use common::{fake_daq, tail, Script};
 use controller::config::ControllerConfig;
-use controller::run::{run, RunError, RunOptions};
+use controller_io::run::{run, RunError, RunOptions};
 use protocol::{Command, EStopReason, Message};
 
 fn run_against(
     script: Script,
     cfg: ControllerConfig,
-) -> (Result<controller::run::RunSummary, RunError>, Vec<Message>) {
+) -> (
+    Result<controller_io::run::RunSummary, RunError>,
+    Vec<Message>,
+) {
     let hub = InProcHub::new();
     // The controller's endpoint first, so it hears the DAQ's first heartbeat.
     let ctl = hub.endpoint("controller");
@@ -29,7 +32,7 @@ fn run_against(
 
 /// The cycle, reason and detail of the safety stop that `result` must be.
 fn safety_stop(
-    result: Result<controller::run::RunSummary, RunError>,
+    result: Result<controller_io::run::RunSummary, RunError>,
 ) -> (u64, EStopReason, String) {
     match result {
         Err(RunError::SafetyStop {
@@ -268,7 +271,7 @@ fn the_run_itself_refuses_a_motion_the_guard_rejects_before_anything_is_sent() {
 
 #[test]
 fn the_controller_heartbeat_reports_what_it_rejected() {
-    use controller::run::RunSummary;
+    use controller_io::run::RunSummary;
     let hub = InProcHub::new();
     let ctl = hub.endpoint("controller");
     let daq = fake_daq(

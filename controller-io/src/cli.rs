@@ -1,19 +1,19 @@
 //! The `controller` command line: drives the pantograph over CAN, against the plant emulator
 //! or a real DAQ.
 
-use crate::canopen::CanopenProfile;
-use crate::config::{ControllerConfig, ErrorAngle, Mode};
-use crate::daq::{DaqProfile, NativeProfile};
-use crate::estimator::EstimatorConfig;
-use crate::kinematics::Geometry;
-use crate::laws::{Gains, LawKind, LAWS};
 use crate::live::LiveServer;
 use crate::run::{run_live, ProcessSignals, RunError, RunOptions, RunSummary};
-use crate::schedule::OverrunPolicy;
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use canopen::select::DaqSelection;
 use clap::Parser;
+use controller::canopen::CanopenProfile;
+use controller::config::{ControllerConfig, ErrorAngle, Mode};
+use controller::daq::{DaqProfile, NativeProfile};
+use controller::estimator::EstimatorConfig;
+use controller::kinematics::Geometry;
+use controller::laws::{Gains, LawKind, LAWS};
+use controller::schedule::OverrunPolicy;
 use std::path::PathBuf;
 
 /// Drives the two-servo pantograph over CAN: produces SYNC, reads the encoder feedback,
@@ -194,7 +194,7 @@ fn config(cli: &Cli) -> Result<ControllerConfig> {
         None => ControllerConfig::default(),
     };
     if let Some(name) = &cli.scenario {
-        let m = crate::scenario::load(name).map_err(|e| anyhow!(e))?;
+        let m = controller::scenario::load(name).map_err(|e| anyhow!(e))?;
         c.trajectory = m.trajectory;
         c.duration_s = m.duration_s;
         c.start_in = m.start_in;

@@ -13,11 +13,11 @@
 //! - `/live/can/<MESSAGE>`: each CAN message of the DBC decoded to its signals (JSON, fields
 //!   named as in the DBC) with its cycle and direction.
 
-use crate::config::{ControllerConfig, Mode};
-use crate::gain_change::{self, GainRefused};
-use crate::node::NodeEvent;
-use crate::record::CycleRecord;
 use bus::clock::wall_ns;
+use controller::config::{ControllerConfig, Mode};
+use controller::gain_change::{self, GainRefused};
+use controller::node::NodeEvent;
+use controller::record::CycleRecord;
 use foxglove::messages::{JointState, JointStates, Timestamp};
 use foxglove::websocket::{
     AnyClient, Capability, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
@@ -824,7 +824,7 @@ mod tests {
     fn gains(refused: Option<GainRefused>) -> (Gains, Receiver<GainRequest>) {
         let (to_loop, rx) = std::sync::mpsc::sync_channel(4);
         let cfg = ControllerConfig {
-            law: crate::laws::LawKind::SMC,
+            law: controller::laws::LawKind::SMC,
             mode: Mode::Realtime,
             ..Default::default()
         };

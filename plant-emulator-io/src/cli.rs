@@ -1,11 +1,11 @@
 //! The `plant-emulator` command line: two SRV02 servos answering the pantograph protocol.
 
-use crate::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
-use crate::disturbance::Disturbance;
 use crate::run::{run, Daq, RunError, RunOptions};
 use bus::{BusError, BusSpec};
 use canopen::select::{DaqSelection, SelectionError};
 use clap::Parser;
+use plant_emulator::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
+use plant_emulator::disturbance::Disturbance;
 use std::path::PathBuf;
 use std::time::Duration;
 use thiserror::Error;
