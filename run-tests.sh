@@ -77,7 +77,7 @@ list_tests() {
 import json, os, random, sys
 # These run in-process or on buses of their own whatever the bus under test: nothing of
 # SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux"}
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)

@@ -4,7 +4,7 @@
 //!
 //! Encodings are MCAP well-known ones, so the official `mcap` CLI, its Python library and
 //! Foxglove read the logs: every channel is `protobuf`, its schema the `FileDescriptorSet` of
-//! `proto/pantograph.proto`, compiled at build time (see [`schema`]).
+//! `schema/proto/pantograph.proto` (the `hil-schema` crate), compiled at build time.
 //! A log explains itself: a `pantograph` metadata record names the writer (`kind`) and holds its
 //! configuration, and the DBC is attached. The topics are fixed (`/can`, `/can/errors`,
 //! `/controller/cycle`, `/plant/truth`, `/events`): [`topics`] lists them with their schemas
@@ -13,22 +13,23 @@
 
 pub mod candump;
 pub mod reader;
-pub mod schema;
-pub mod topics;
 pub mod writer;
 
+/// The records and topics, defined in `hil-schema` (pure, so the nodes need no MCAP writer).
+pub use hil_schema::{schema, topics};
+
+pub use hil_schema::{
+    BusErrorRecord, CanFrameRecord, CycleMetricsView, CycleRecord, EventRecord, FrameHeader,
+    LogSchema, TruthRecord, FILE_DESCRIPTOR_SET,
+};
+pub use hil_schema::{
+    Topic, CYCLE_TOPIC, ERRORS_TOPIC, EVENTS_TOPIC, FRAMES_TOPIC, INTERFACE_KEY, TOPIC_SCHEMAS,
+    TRUTH_TOPIC,
+};
 pub use reader::{
     decode_as, decode_into, front_matter, read_log, read_log_bytes, read_log_bytes_with,
     read_log_with, scan_log, scan_log_with, scan_log_with_options, ChannelInfo, Damage,
     DamagedPart, LogContents, LogMessage, LogSummary, MessageRef, ReadOptions, Truncation,
-};
-pub use schema::{
-    BusErrorRecord, CanFrameRecord, CycleMetricsView, CycleRecord, EventRecord, FrameHeader,
-    LogSchema, TruthRecord, FILE_DESCRIPTOR_SET,
-};
-pub use topics::{
-    Topic, CYCLE_TOPIC, ERRORS_TOPIC, EVENTS_TOPIC, FRAMES_TOPIC, INTERFACE_KEY, TOPIC_SCHEMAS,
-    TRUTH_TOPIC,
 };
 pub use writer::{ChannelId, LogWriter, SharedLog, FLUSH_PERIOD_NS};
 

@@ -91,7 +91,7 @@ fn legacy_can_topic(topic: &str) -> Option<(&str, bool)> {
 }
 
 /// The interface an older CAN topic was named after (`/can/vcan0/errors` → `vcan0`).
-pub(crate) fn legacy_interface(topic: &str) -> Option<&str> {
+pub fn legacy_interface(topic: &str) -> Option<&str> {
     legacy_can_topic(topic).map(|(iface, _)| iface)
 }
 
