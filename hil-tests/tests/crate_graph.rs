@@ -1,5 +1,5 @@
-//! The pure cores stay pure: the protocol, CANopen, the schemas, the controller's node and laws
-//! and the plant model depend on no command-line, async, live-view, log-file or OS crate. Their
+//! The pure cores stay pure: the protocol, CANopen, the schemas, the controller's node and laws,
+//! the plant model and the analysis (metrics, statistics, identification) depend on no command-line, async, live-view, log-file or OS crate. Their
 //! I/O edges live in `bus`, `hil-log`, `controller-io` and `plant-emulator-io`. Read from
 //! cargo's own resolution of the workspace, so a dependency added anywhere in a core's tree, not
 //! only in its manifest, fails here.
@@ -14,6 +14,7 @@ const PURE: &[&str] = &[
     "hil-schema",
     "controller",
     "plant-emulator",
+    "hil-analysis",
 ];
 
 /// What none of them may pull in, however indirectly: command lines, async runtimes, the live

@@ -1,7 +1,6 @@
 //! `hil bench`: the figures of BENCHMARKS.md, measured on this machine and printed.
 
 use crate::logs::analyse_controller_log;
-use crate::stats::{median, Percentiles};
 use crate::wakeup::{self, WakeupOptions};
 use anyhow::{Context, Result};
 use bus::busy_poll::with_busy_poll;
@@ -10,6 +9,7 @@ use bus::inproc::InProcHub;
 use bus::{BusEvent, BusSpec, CanBus};
 use controller::config::{ControllerConfig, Mode};
 use controller::node::Outcome;
+use hil_analysis::stats::{median, Percentiles};
 use plant_emulator::EmulatorConfig;
 use protocol::{encode, Message, Sync};
 use std::path::Path;

@@ -10,10 +10,10 @@
 //! constants have passed since it, so a DAQ that reports the trip but keeps applying the
 //! voltage fails them.
 
-use crate::stats::Percentiles;
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
+use hil_analysis::stats::Percentiles;
 use protocol::messages::{ControlRequest, EStop, NodeControl, PROTOCOL_VERSION};
 use protocol::{
     encode, id, Command, EStopReason, Feedback, Heartbeat, Message, NodeId, NodeState, Receiver,

@@ -5,7 +5,6 @@
 //! from its `--recover` flag: a damaged log is refused (exit 2) naming the damaged part, or,
 //! recovering, its damaged parts are skipped with a note naming each.
 
-use crate::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamples};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
     decode_into, BusErrorRecord, CanFrameRecord, FrameHeader, LogError, LogSummary, MessageRef,
@@ -13,6 +12,7 @@ use bus::log::{
 };
 use controller::config::ControllerConfig;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
+use hil_analysis::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamples};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};

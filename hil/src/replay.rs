@@ -2,7 +2,6 @@
 //! re-simulation, and playback onto a bus.
 
 use crate::logs::{check_front, note_recovery, scan_log_with, stored_config};
-use crate::stats::Percentiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::candump::{parse_candump, CandumpFrame};
@@ -15,6 +14,7 @@ use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::record::{CycleRecord, RECORD_TOPIC};
 use controller::resim::{Resimulator, Verdict};
 use controller::schedule::{Skip, CYCLES_SKIPPED};
+use hil_analysis::stats::Percentiles;
 use protocol::CanFrame;
 use std::io::Write;
 use std::path::Path;

@@ -2,10 +2,10 @@
 //! case and law, each into its own directory of the run directory.
 
 use crate::logs::analyse_controller_log;
-use crate::metrics::RunMetrics;
 use crate::scenario::{RunPlan, Scenario};
 use anyhow::{bail, Context, Result};
 use bus::BusSpec;
+use hil_analysis::metrics::RunMetrics;
 use std::io::Write;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};

@@ -3,7 +3,6 @@
 //! compute floor) and campaigns run on it. It collects what the metrics need as it goes, so a
 //! run needs no log; a log is written only when asked for, in the controller's own format.
 
-use crate::metrics::{cycle_sample, RunSamples};
 use bus::log::{CanFrameRecord, ChannelId};
 use canopen::select::DaqSelection;
 use controller::config::ControllerConfig;
@@ -13,6 +12,7 @@ use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
 use controller::record::CycleRecord;
 use controller::ControllerNode;
 use controller_io::run::ControllerLog;
+use hil_analysis::metrics::{cycle_sample, RunSamples};
 use plant_emulator::daq::{DaqNode, PlantSteps};
 use plant_emulator::lockstep::LockstepWatch;
 use plant_emulator::plant::ServoPlant;

@@ -2,12 +2,12 @@
 //! cases and plant variations, so that the tuning holds for the plants one may really have
 //! rather than for one. Nelder–Mead (argmin) in a unit box, from a seeded starting simplex.
 
-use crate::metrics::RunMetrics;
 use crate::scenario::{self, RunPlan, ScenarioFile};
 use anyhow::{anyhow, bail, Context, Result};
 use argmin::core::{CostFunction, Executor};
 use argmin::solver::neldermead::NelderMead;
 use controller::laws::LawKind;
+use hil_analysis::metrics::RunMetrics;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -116,7 +116,7 @@ impl Terms {
     /// What the objective takes of a finished run's metrics after t0.
     pub fn of(m: &RunMetrics) -> Self {
         Terms {
-            rms_rad: crate::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
+            rms_rad: hil_analysis::metrics::combined_rms(m.joints.iter().map(|j| j.rms_rad)),
             tv_u_per_s: m.joints.iter().map(|j| j.tv_u_per_s).sum(),
             not_converged: u32::from(m.joints.iter().any(|j| !j.settled())),
             stopped: 0,

@@ -3,9 +3,9 @@
 //! priority and on the CPU the controller's thread would get, and how late it wakes; measured
 //! as cyclictest measures it, and by cyclictest itself when it is installed.
 
-use crate::stats::quantiles;
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
+use hil_analysis::stats::quantiles;
 use serde::Serialize;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -4,13 +4,13 @@
 
 use super::rows::{rewrite_rows, scan_rows, tally, CsvLayout, Row, RowWriter, RunOutcome};
 use super::spec::{self, Campaign, KeepLogs, RunSpec};
-use crate::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
 use crate::runner::{self, ProcessOptions};
 use crate::scenario::RunPlan;
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use controller::config::ControllerConfig;
 use controller::node::Outcome;
+use hil_analysis::metrics::{run_metrics, CycleSample, RunMetrics, RunSamples};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};

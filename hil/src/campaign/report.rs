@@ -7,8 +7,8 @@
 //! by their JSON.
 
 use super::report_plots;
-use crate::stats::Spread;
 use anyhow::{anyhow, bail, Context, Result};
+use hil_analysis::stats::Spread;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt::Write as _;
@@ -175,7 +175,7 @@ fn metric_columns(whole: Option<&MetricsIn>, after: Option<&MetricsIn>) -> [f64;
     let mut m = [f64::NAN; METRICS.len()];
     if let Some(a) = after.filter(|a| a.joints.len() == 2) {
         let (e1, e2) = (a.joints[0].rms_rad, a.joints[1].rms_rad);
-        m[0] = crate::metrics::combined_rms([e1, e2]);
+        m[0] = hil_analysis::metrics::combined_rms([e1, e2]);
         m[1] = e1;
         m[2] = e2;
         m[3] = a.joints[0].max_rad.max(a.joints[1].max_rad);
@@ -651,10 +651,10 @@ pub fn report(dir: &Path, out: Option<&Path>, json: bool) -> Result<i32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{
+    use hil_analysis::metrics::{
         BusErrors, BusLoad, JointMetrics, RunMetrics, TaskMetrics, TimingMetrics,
     };
-    use crate::stats::Percentiles;
+    use hil_analysis::stats::Percentiles;
     use serde_json::json;
 
     /// A `hil report --json` object with these figures (the rest zero).

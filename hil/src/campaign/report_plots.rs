@@ -9,8 +9,8 @@
 
 use super::report::{rms_by_point, AxisKind, Campaign, METRICS, RMS};
 use crate::plot::{register_font, COLORS};
-use crate::stats::{median, Spread};
 use anyhow::{anyhow, Context, Result};
+use hil_analysis::stats::{median, Spread};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;

@@ -93,7 +93,7 @@ impl Row {
         let joints = self.metrics_after_t0.as_ref()?.get("joints")?.as_array()?;
         let rms: Option<Vec<f64>> = joints.iter().map(|j| j.get("rms_rad")?.as_f64()).collect();
         let rms = rms?;
-        (!rms.is_empty()).then(|| crate::metrics::combined_rms(rms))
+        (!rms.is_empty()).then(|| hil_analysis::metrics::combined_rms(rms))
     }
 }
 

@@ -2,8 +2,8 @@
 //! how far each one's joint trajectories are from the first's (a rig against its twin).
 
 use crate::logs::{all_controller_logs, analyse_controller_log, read_cycle_series};
-use crate::metrics::RunMetrics;
 use anyhow::Result;
+use hil_analysis::metrics::RunMetrics;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -32,7 +32,7 @@ pub fn run(args: Args) -> Result<i32> {
         .map(|p| analyse_controller_log(p, args.t0, 1e6))
         .collect::<Result<Vec<_>>>()?;
     let refs: Vec<&RunMetrics> = metrics.iter().collect();
-    print!("{}", crate::table::render(&refs));
+    print!("{}", hil_analysis::table::render(&refs));
     if let [first, rest @ ..] = paths.as_slice() {
         if !rest.is_empty() {
             print!("{}", joint_differences(first, rest, args.t0)?);

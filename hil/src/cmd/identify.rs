@@ -3,16 +3,16 @@
 //! and fitted responses and, for chirp and multisine logs, the Bode plot; a plant profile the
 //! emulator and the controller load.
 
-use crate::identify::{
-    fit_axis, frequency_response, model_response, AxisData, AxisFit, FitOptions, FrequencyPoint,
-    Segment, MAX_DELAY,
-};
 use crate::logs::{all_controller_logs, read_cycle_series, CycleSeries};
 use crate::plot::{draw, register_font, Panel, Series, COLORS};
 use crate::scenario::{PlantProfile, ProfilePlant};
 use anyhow::{anyhow, bail, Context, Result};
 use controller::config::ControllerConfig;
 use controller::excitation::{JointModel, Program};
+use hil_analysis::identify::{
+    fit_axis, frequency_response, model_response, AxisData, AxisFit, FitOptions, FrequencyPoint,
+    Segment, MAX_DELAY,
+};
 use plant_emulator::config::AxisOverrides;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};

@@ -1,8 +1,8 @@
 //! `hil report`: the metrics of runs, as text or JSON.
 
 use crate::logs::{all_controller_logs, analyse_controller_log};
-use crate::render::render_report;
 use anyhow::{bail, Result};
+use hil_analysis::render::render_report;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

@@ -149,7 +149,7 @@ pub fn run(args: Args) -> Result<i32> {
         sc.name,
         dir.display()
     );
-    report += &crate::table::render(&metrics);
+    report += &hil_analysis::table::render(&metrics);
     let failures: Vec<String> = outcomes.iter().flat_map(|o| o.failures()).collect();
     let cut_off = interrupted.then(|| interruption(&sc, &outcomes));
     if let Some(c) = &cut_off {

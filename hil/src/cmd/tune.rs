@@ -1,12 +1,12 @@
 //! `hil tune FILE.toml`: the best gains of each law for the file's objective, over its cases
 //! and plant variations; writes a scenario with them.
 
-use crate::metrics::run_metrics;
 use crate::scenario::RunPlan;
 use crate::tune::{Evaluator, LawResult, Point, RunEnd, Terms, Tuning};
 use anyhow::{anyhow, Context, Result};
 use canopen::select::DaqSelection;
 use controller::node::Outcome;
+use hil_analysis::metrics::run_metrics;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;

@@ -2,11 +2,11 @@
 //! controller log (`logs::read_controller_log` gathers them).
 
 use crate::stats::Percentiles;
-use bus::can_error::ErrorClass;
 use controller::config::ControllerConfig;
 use controller::metrics::{
     convergence_time, max_abs, rms, total_variation_per_s, zero_crossings_per_s,
 };
+use protocol::can_error::ErrorClass;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -158,6 +158,7 @@ pub struct CycleSample {
 
 /// The sample of a cycle record with both joints, if it has them: of the controller's
 /// `CycleRecord` in memory or of its `CycleMetricsView` read from a log (the same fields).
+#[macro_export]
 macro_rules! cycle_sample {
     ($r:expr) => {{
         let r = $r;
@@ -179,7 +180,7 @@ macro_rules! cycle_sample {
         })()
     }};
 }
-pub(crate) use cycle_sample;
+pub use crate::cycle_sample;
 
 /// The signals of the analysed cycles (t ≥ t0), one column per signal.
 #[derive(Debug, Default)]
