@@ -1,21 +1,8 @@
 //! `hil`: the pantograph HIL tool. Parses the command line and hands it to its command
-//! (`cmd/`); an error becomes one line on stderr and the command's exit status.
+//! (`cmd/`), which calls the `hil` library; an error becomes one line on stderr and the
+//! command's exit status.
 
-mod bench;
-mod campaign;
 mod cmd;
-mod conformance;
-mod conformance_canopen;
-mod doctor;
-mod logs;
-mod plot;
-mod replay;
-mod runner;
-mod scenario;
-mod sim;
-mod tune;
-mod wakeup;
-mod watch;
 
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;

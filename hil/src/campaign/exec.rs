@@ -1,11 +1,11 @@
 //! Running a campaign: the runs still missing from its directory, fanned out over worker
-//! threads, each run in-process ([`crate::sim`]) or as the two processes of `hil run`; rows
+//! threads, each run in-process ([`crate::runs::sim`]) or as the two processes of `hil run`; rows
 //! streamed as they finish; a progress bar; Ctrl-C stops cleanly.
 
 use super::rows::{rewrite_rows, scan_rows, tally, CsvLayout, Row, RowWriter, RunOutcome};
 use super::spec::{self, Campaign, KeepLogs, RunSpec};
-use crate::runner::{self, ProcessOptions};
-use crate::scenario::RunPlan;
+use crate::runs::runner::{self, ProcessOptions};
+use crate::runs::scenario::RunPlan;
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
 use controller::config::ControllerConfig;
@@ -304,7 +304,7 @@ fn in_process(
         Err(why) => return Some(error_row(spec, why.clone())),
     };
     let start = Instant::now();
-    let run = match crate::sim::simulate_on(&c.daq, cc, plant, c.t0_s, log, stop) {
+    let run = match crate::runs::sim::simulate_on(&c.daq, cc, plant, c.t0_s, log, stop) {
         Ok(Some(run)) => run,
         Ok(None) => return None,
         Err(e) => return Some(error_row(spec, e.to_string())),
@@ -643,7 +643,7 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
     });
     progress.finish();
     if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(crate::cmd::Failed(e).into());
+        return Err(crate::outcome::Failed(e).into());
     }
     let _ = std::fs::remove_dir_all(opts.dir.join(".tmp"));
     let left = pending.len() as u64 - finished.load(Ordering::SeqCst);

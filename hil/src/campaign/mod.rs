@@ -10,7 +10,6 @@
 
 pub mod exec;
 pub mod report;
-pub mod report_plots;
 pub mod rows;
 pub mod slurm;
 pub mod spec;

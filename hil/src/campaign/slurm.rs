@@ -5,7 +5,7 @@
 
 use crate::campaign::exec::claim_dir;
 use crate::campaign::spec::Campaign;
-use crate::cmd::Failed;
+use crate::outcome::Failed;
 use anyhow::{anyhow, bail, Context, Result};
 use std::path::Path;
 use std::process::Command;
@@ -35,7 +35,7 @@ pub struct Scripts {
 }
 
 /// Single-quoted for a POSIX shell.
-pub(crate) fn quoted(p: &Path) -> String {
+pub fn quoted(p: &Path) -> String {
     format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
 }
 
@@ -55,7 +55,7 @@ fn check_word(key: &str, value: &str, also: &[char]) -> Result<()> {
 /// A path of an `#SBATCH` line: no quoting works for it in every Slurm version, so a space, a
 /// quote, a backslash, a control character (a newline would start a shell line) or `%` (a
 /// Slurm file-name pattern) is refused.
-pub(crate) fn check_sbatch_path(key: &str, path: &Path) -> Result<()> {
+pub fn check_sbatch_path(key: &str, path: &Path) -> Result<()> {
     let text = path.to_str().ok_or_else(|| {
         anyhow!(
             "{key} {} is not UTF-8: it cannot go into an #SBATCH line",
@@ -88,7 +88,7 @@ impl SlurmOptions {
 
 /// A script's first lines: its job name, where its output goes, and the options asked for,
 /// each checked to fit an `#SBATCH` line unquoted.
-pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<String> {
+pub fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<String> {
     check_word("the job name", job, &['-', '_', '.'])?;
     // The file name may hold Slurm's patterns (`%a`: the task); the directory may not.
     let (Some(parent), Some(name)) = (output.parent(), output.file_name()) else {
@@ -223,7 +223,7 @@ pub fn submit(
 }
 
 /// `sbatch --parsable ARGS`: the job id.
-pub(crate) fn sbatch(args: &[&str]) -> Result<String> {
+pub fn sbatch(args: &[&str]) -> Result<String> {
     let out = Command::new("sbatch")
         .arg("--parsable")
         .args(args)
@@ -254,7 +254,7 @@ pub(crate) fn sbatch(args: &[&str]) -> Result<String> {
 /// `sbatch --wait` polls every 2 s). A failed task fails the wait at once, the dependent jobs
 /// cancelled: without `kill_invalid_depend` a job whose dependency can never be met would
 /// wait forever. Task K's output is `dir/slurm/task-K.out`.
-pub(crate) fn wait_for(array_id: &str, dependents: &[&str], dir: &Path) -> Result<()> {
+pub fn wait_for(array_id: &str, dependents: &[&str], dir: &Path) -> Result<()> {
     let list = std::iter::once(array_id)
         .chain(dependents.iter().copied())
         .collect::<Vec<_>>()

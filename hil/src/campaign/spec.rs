@@ -7,7 +7,7 @@
 //! a random axis is drawn from an RNG seeded by (its seed, k, its name): every grid point sees
 //! the same N draws, and nothing depends on which runs ran before.
 
-use crate::scenario::{self, Overrides, RunPlan};
+use crate::runs::scenario::{self, Overrides, RunPlan};
 use anyhow::{anyhow, bail, Result};
 use canopen::select::DaqSelection;
 use controller::config::ControllerConfig;
@@ -507,7 +507,7 @@ fn apply(
     let mut p: EmulatorConfig = serde_json::from_value(plant)
         .map_err(|e| Ok(format!("axes {}: a value does not fit: {e}", names())))?;
     // The report times recovery from the disturbances as this point moved them.
-    cc.disturbance_starts_s = crate::scenario::disturbance_starts(&p.disturbances);
+    cc.disturbance_starts_s = crate::runs::scenario::disturbance_starts(&p.disturbances);
     cc.validate().map_err(|e| Err(e.to_string()))?;
     if axes
         .iter()
@@ -574,7 +574,7 @@ pub fn load(path: &Path) -> Result<Campaign> {
     let file: CampaignFile = toml::from_str(&text).map_err(|e| {
         let line = e
             .span()
-            .map(|s| crate::scenario::toml_error_line(&text, s.start, e.message()));
+            .map(|s| crate::runs::scenario::toml_error_line(&text, s.start, e.message()));
         anyhow!(
             "bad campaign {}{}: {}",
             path.display(),

@@ -1,7 +1,7 @@
 //! `hil bench`: the figures of BENCHMARKS.md.
 
-use crate::bench::{self, BenchOptions, Section};
 use anyhow::Result;
+use hil::bench::{self, BenchOptions, Section};
 
 #[derive(clap::Args)]
 pub struct Args {

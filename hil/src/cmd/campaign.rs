@@ -2,9 +2,9 @@
 //! core; `collect` merges shards; `report` sums a campaign up.
 
 use super::Failed;
-use crate::campaign::exec::{self, ExecOptions};
-use crate::campaign::{rows, spec};
 use anyhow::{anyhow, bail, Context, Result};
+use hil::campaign::exec::{self, ExecOptions};
+use hil::campaign::{rows, spec};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -106,7 +106,7 @@ pub fn run(args: Args) -> Result<i32> {
         Some(Sub::Submit(s)) => submit(s),
         Some(Sub::Collect { dir }) => collect(&dir),
         Some(Sub::Report { dir, out, json }) => {
-            crate::campaign::report::report(&dir, out.as_deref(), json)
+            hil::campaign::report::report(&dir, out.as_deref(), json)
         }
         None => run_campaign(args.run),
     }
@@ -177,11 +177,11 @@ fn submit(args: SubmitArgs) -> Result<i32> {
     let dir = args
         .out
         .unwrap_or_else(|| Path::new("campaigns").join(safe_name(&c.name)));
-    crate::campaign::slurm::submit(
+    hil::campaign::slurm::submit(
         &c,
         &args.file,
         &dir,
-        &crate::campaign::slurm::SlurmOptions {
+        &hil::campaign::slurm::SlurmOptions {
             partition: args.partition,
             array_size: args.array_size,
             time: args.time,

@@ -1,8 +1,8 @@
 //! `hil compare`: one table across runs, laid out like the paper's Table 3; with several runs,
 //! how far each one's joint trajectories are from the first's (a rig against its twin).
 
-use crate::logs::{all_controller_logs, analyse_controller_log, read_cycle_series};
 use anyhow::Result;
+use hil::logs::{all_controller_logs, analyse_controller_log, read_cycle_series};
 use hil_analysis::metrics::RunMetrics;
 use std::path::{Path, PathBuf};
 
@@ -22,7 +22,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    crate::logs::recover_damaged_logs(args.recover);
+    hil::logs::recover_damaged_logs(args.recover);
     if !(args.t0.is_finite() && args.t0 >= 0.0) {
         anyhow::bail!("--t0 must be zero or positive, got {}", args.t0);
     }

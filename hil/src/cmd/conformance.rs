@@ -2,10 +2,10 @@
 //! line per rule.
 
 use super::{Failed, INTERRUPTED};
-use crate::conformance::{check, Interrupted, Options};
 use anyhow::{bail, Result};
 use bus::BusSpec;
 use canopen::select::DaqSelection;
+use hil::conformance::{check, Interrupted, Options};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -54,8 +54,8 @@ pub fn run(args: Args) -> Result<i32> {
     let verdicts = match daq {
         DaqSelection::Native => check(spec.open(&[])?.as_mut(), &opts),
         DaqSelection::Canopen { map, .. } => {
-            let ids = crate::conformance_canopen::receive_ids(&map);
-            crate::conformance_canopen::check(spec.open(&ids)?.as_mut(), map, &opts)
+            let ids = hil::conformance::canopen::receive_ids(&map);
+            hil::conformance::canopen::check(spec.open(&ids)?.as_mut(), map, &opts)
         }
     };
     let verdicts = match verdicts {

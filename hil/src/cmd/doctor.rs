@@ -2,10 +2,10 @@
 //! with the fix when not a pass); exit 0 when nothing failed, 1 otherwise.
 
 use super::Failed;
-use crate::doctor::{self, gather, Advice, Check, Diagnosis, LinkReport, Status};
-use crate::wakeup::{self, WakeupOptions};
 use anyhow::{bail, Result};
 use bus::BusSpec;
+use hil::bench::doctor::{self, gather, Advice, Check, Diagnosis, LinkReport, Status};
+use hil::bench::wakeup::{self, WakeupOptions};
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -1,9 +1,9 @@
 //! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L log (any
 //! log).
 
-use crate::logs::{check_front, one_controller_log};
-use crate::replay;
 use anyhow::{bail, Result};
+use hil::logs::replay;
+use hil::logs::{check_front, one_controller_log};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -29,7 +29,7 @@ pub fn run(args: Args) -> Result<i32> {
         candump,
         recover,
     } = args;
-    crate::logs::recover_damaged_logs(recover);
+    hil::logs::recover_damaged_logs(recover);
     if csv.is_none() && candump.is_none() {
         bail!("nothing to export: give --csv FILE and/or --candump FILE");
     }

@@ -1,8 +1,8 @@
 //! `hil play`: a log's frames back on a bus with their original timing.
 
-use crate::replay;
 use anyhow::{anyhow, bail, Result};
 use bus::BusSpec;
+use hil::logs::replay;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -53,7 +53,7 @@ pub fn run(args: Args) -> Result<i32> {
     if !(max_gap.is_finite() && max_gap > 0.0) {
         bail!("--max-gap must be a positive number of seconds, got {max_gap}");
     }
-    crate::logs::recover_damaged_logs(recover);
+    hil::logs::recover_damaged_logs(recover);
     let ids = only
         .map(|v| v.iter().map(|s| parse_id(s)).collect::<Result<Vec<u16>>>())
         .transpose()?;

@@ -1,7 +1,7 @@
 //! `hil plot`: the paper's figures as PNG and SVG, several runs overlaid.
 
-use crate::logs::all_controller_logs;
 use anyhow::{anyhow, Result};
+use hil::logs::all_controller_logs;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -37,9 +37,9 @@ fn parse_zoom(z: &str) -> Result<(f64, f64)> {
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    crate::logs::recover_damaged_logs(args.recover);
+    hil::logs::recover_damaged_logs(args.recover);
     let zoom = args.zoom.as_deref().map(parse_zoom).transpose()?;
-    let files = crate::plot::plot(
+    let files = hil::plots::plot(
         &all_controller_logs(&args.logs)?,
         &args.out,
         zoom,

@@ -1,7 +1,7 @@
 //! `hil report`: the metrics of runs, as text or JSON.
 
-use crate::logs::{all_controller_logs, analyse_controller_log};
 use anyhow::{bail, Result};
+use hil::logs::{all_controller_logs, analyse_controller_log};
 use hil_analysis::render::render_report;
 use std::path::PathBuf;
 
@@ -33,7 +33,7 @@ pub fn run(args: Args) -> Result<i32> {
         json,
         recover,
     } = args;
-    crate::logs::recover_damaged_logs(recover);
+    hil::logs::recover_damaged_logs(recover);
     if !(t0.is_finite() && t0 >= 0.0 && bitrate.is_finite() && bitrate >= 1000.0) {
         bail!("--t0 must be zero or positive and --bitrate at least 1000, got {t0} and {bitrate}");
     }

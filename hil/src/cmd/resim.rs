@@ -1,9 +1,9 @@
 //! `hil resim`: a fresh controller re-run on a log's feedback, its commands checked bit for
 //! bit against the logged ones.
 
-use crate::logs::{check_front, one_controller_log};
-use crate::replay::{self, Resim};
 use anyhow::Result;
+use hil::logs::replay::{self, Resim};
+use hil::logs::{check_front, one_controller_log};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -17,7 +17,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<i32> {
-    crate::logs::recover_damaged_logs(args.recover);
+    hil::logs::recover_damaged_logs(args.recover);
     let log = one_controller_log(&args.log)?;
     let (_, front) = check_front(&log, &["controller"])?;
     match replay::resim(&log, &front)? {

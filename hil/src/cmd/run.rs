@@ -1,10 +1,10 @@
 //! `hil run`: a scenario's runs, both processes on one bus each time, then the comparison.
 
 use super::Failed;
-use crate::runner::{self, ProcessOptions};
-use crate::scenario::{self, Overrides};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::BusSpec;
+use hil::runs::runner::{self, ProcessOptions};
+use hil::runs::scenario::{self, Overrides};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -66,9 +66,6 @@ pub struct Args {
 
 /// Cores from which `hil run` busy-polls by default: one per process and two to spare.
 const BUSY_POLL_MIN_CORES: usize = 4;
-
-/// Exit status of a run stopped by Ctrl-C.
-const INTERRUPTED: i32 = 130;
 
 /// 0 when every run finished and was analysed; errors of input before anything is created
 /// (status 2), a failed run (a process, or the analysis of its log) after the report
@@ -162,7 +159,7 @@ pub fn run(args: Args) -> Result<i32> {
     let _ = std::fs::write(dir.join("report.txt"), &report);
     if let Some(c) = cut_off {
         eprintln!("hil run: {c}");
-        return Ok(INTERRUPTED);
+        return Ok(super::INTERRUPTED);
     }
     match failures.as_slice() {
         [] => Ok(0),

@@ -4,7 +4,7 @@ use anyhow::Result;
 use controller::laws::LAWS;
 
 pub fn run() -> Result<i32> {
-    for b in crate::scenario::BUILTIN {
+    for b in hil::runs::scenario::BUILTIN {
         println!("{:<10} {}", b.name, b.description());
     }
     println!("\nlaws (hil run --laws, controller --law):");

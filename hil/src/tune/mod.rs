@@ -2,7 +2,9 @@
 //! cases and plant variations, so that the tuning holds for the plants one may really have
 //! rather than for one. Nelder–Mead (argmin) in a unit box, from a seeded starting simplex.
 
-use crate::scenario::{self, RunPlan, ScenarioFile};
+pub mod evaluate;
+
+use crate::runs::scenario::{self, RunPlan, ScenarioFile};
 use anyhow::{anyhow, bail, Context, Result};
 use argmin::core::{CostFunction, Executor};
 use argmin::solver::neldermead::NelderMead;

@@ -2,7 +2,7 @@
 //! function of what the kernel reports (files, `ip -json` output, limits), so each is tested
 //! on the texts a kernel writes; [`gather`] reads them.
 
-use crate::wakeup::{Measured, WakeupLatency};
+use crate::bench::wakeup::{Measured, WakeupLatency};
 use hil_analysis::stats::Percentiles;
 use serde::Serialize;
 use serde_json::Value;

@@ -1,6 +1,8 @@
 //! `hil plot`: the paper's figures from logs: x and y tracking against the desired path, joint
 //! errors, control inputs and sliding surfaces, several runs overlaid, as PNG and SVG.
 
+pub mod campaign;
+
 use crate::logs::{check_front, note_recovered_cycles, scan_log_with, stored_config};
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::decode_into;
@@ -18,7 +20,7 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 ];
 
-pub(crate) fn register_font(explicit: Option<&Path>) -> Result<()> {
+pub fn register_font(explicit: Option<&Path>) -> Result<()> {
     let path = match explicit {
         Some(p) => p.to_owned(),
         None => FONT_PATHS
@@ -43,19 +45,21 @@ struct Run {
     records: Vec<CycleMetricsView>,
 }
 
-pub(crate) struct Series {
+#[derive(Debug)]
+pub struct Series {
     pub label: String,
     pub color: RGBColor,
     pub dashed: bool,
     pub points: Vec<(f64, f64)>,
 }
 
-pub(crate) struct Panel {
+#[derive(Debug)]
+pub struct Panel {
     pub y_label: &'static str,
     pub series: Vec<Series>,
 }
 
-pub(crate) const COLORS: [RGBColor; 6] = [
+pub const COLORS: [RGBColor; 6] = [
     RGBColor(0, 90, 181),
     RGBColor(220, 50, 32),
     RGBColor(0, 150, 60),
@@ -65,7 +69,7 @@ pub(crate) const COLORS: [RGBColor; 6] = [
 ];
 
 /// How a backend strokes a path wider than a pixel.
-pub(crate) trait Stroke {
+pub trait Stroke {
     /// plotters' bitmap backend fills a thick path as one polygon whose inner corners are not
     /// capped: at a dense series' sharp reversals (a chattering u) they reach tens of pixels
     /// beyond the data. Such a backend gets every segment drawn on its own, without joins.
@@ -83,7 +87,7 @@ impl Stroke for SVGBackend<'_> {
 /// Where a panel went in the picture: the pixel columns the window's start and end map to,
 /// the pixel rows of the top and the bottom of its value range, and those values.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct PanelFrame {
+pub struct PanelFrame {
     pub x_px: (i32, i32),
     pub y_px: (i32, i32),
     pub x: (f64, f64),
@@ -91,7 +95,7 @@ pub(crate) struct PanelFrame {
 }
 
 /// Draw `panels` one above the other over the time `window`; where each panel went.
-pub(crate) fn draw<DB: DrawingBackend + Stroke>(
+pub fn draw<DB: DrawingBackend + Stroke>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel],

@@ -7,8 +7,8 @@
 //! - `beats_<a>_vs_<b>_<axis1>_<axis2>_<case>`: where law a beats law b over those axes,
 //!   coloured by the margin (b's RMS after t0 minus a's; blue where a is better).
 
-use super::report::{rms_by_point, AxisKind, Campaign, METRICS, RMS};
-use crate::plot::{register_font, COLORS};
+use crate::campaign::report::{rms_by_point, AxisKind, Campaign, METRICS, RMS};
+use crate::plots::{register_font, COLORS};
 use anyhow::{anyhow, Context, Result};
 use hil_analysis::stats::{median, Spread};
 use plotters::coord::Shift;
@@ -198,7 +198,7 @@ fn grid_label(values: &[f64], x: f64) -> String {
     if (x - i).abs() > 1e-6 || i < 0.0 || i as usize >= values.len() {
         return String::new();
     }
-    super::spec::show(values[i as usize])
+    crate::campaign::spec::show(values[i as usize])
 }
 
 /// Maps side by side, one per (title, layer), coloured by `color` of the value over

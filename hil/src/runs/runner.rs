@@ -2,7 +2,7 @@
 //! case and law, each into its own directory of the run directory.
 
 use crate::logs::analyse_controller_log;
-use crate::scenario::{RunPlan, Scenario};
+use crate::runs::scenario::{RunPlan, Scenario};
 use anyhow::{bail, Context, Result};
 use bus::BusSpec;
 use hil_analysis::metrics::RunMetrics;

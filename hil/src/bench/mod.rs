@@ -1,7 +1,11 @@
 //! `hil bench`: the figures of BENCHMARKS.md, measured on this machine and printed.
 
+pub mod doctor;
+pub mod wakeup;
+pub mod watch;
+
+use self::wakeup::WakeupOptions;
 use crate::logs::analyse_controller_log;
-use crate::wakeup::{self, WakeupOptions};
 use anyhow::{Context, Result};
 use bus::busy_poll::with_busy_poll;
 use bus::clock::monotonic_ns;
@@ -22,7 +26,7 @@ use std::time::{Duration, Instant};
 /// scheduler tick.
 const BUSY_POLL_US: u64 = 100;
 
-/// The compute floor: the closed loop in one thread without any bus ([`crate::sim`], samples
+/// The compute floor: the closed loop in one thread without any bus ([`crate::runs::sim`], samples
 /// for the metrics collected) on the default scenario, in cycles/s, with the plant's exact
 /// step or always sub-stepped; and the share of periods in one exact step.
 fn pure_cycles_per_s(cycles: u64, exact_step: bool) -> (f64, f64) {
@@ -35,7 +39,7 @@ fn pure_cycles_per_s(cycles: u64, exact_step: bool) -> (f64, f64) {
         ..Default::default()
     };
     let start = Instant::now();
-    let run = crate::sim::simulate(&cfg, &plant, 0.0, None, &|| false)
+    let run = crate::runs::sim::simulate(&cfg, &plant, 0.0, None, &|| false)
         .expect("the default configurations are valid")
         .expect("never stopped");
     let elapsed = start.elapsed().as_secs_f64();
@@ -319,20 +323,21 @@ fn realtime(
 }
 
 /// The loop's timing from its log, µs, each figure of the same kind as the floor's.
-pub(crate) struct LoopFigures {
+#[derive(Debug)]
+pub struct LoopFigures {
     /// How late the loop woke for each SYNC against the deadline it slept toward (the
     /// node's own measure, in the run's summary): a timer wake-up's lateness.
-    pub(crate) lateness: Percentiles,
+    pub lateness: Percentiles,
     /// Its change between consecutive wake-ups: the floor's period jitter.
-    pub(crate) jitter: Percentiles,
+    pub jitter: Percentiles,
     /// From feedback to command: the compute and the command's send.
-    pub(crate) to_command: Percentiles,
+    pub to_command: Percentiles,
     /// SYNCs less than a quarter period after the one before (a catch-up burst; none under
     /// the default `--overrun skip`).
-    pub(crate) bursts: usize,
+    pub bursts: usize,
 }
 
-pub(crate) fn loop_figures(log: &Path, period_ns: f64) -> Result<LoopFigures> {
+pub fn loop_figures(log: &Path, period_ns: f64) -> Result<LoopFigures> {
     let l = bus::log::read_log(log)?;
     let summary: serde_json::Value = l
         .summary
@@ -518,7 +523,7 @@ fn floor_section() {
 }
 
 /// The campaign of the benchmark: case 3, HSF-SMC and SMC, Km, Tm, u_c and the pulse drawn.
-const MONTE_CARLO: &str = include_str!("../../campaigns/monte-carlo-case3.toml");
+const MONTE_CARLO: &str = include_str!("../../../campaigns/monte-carlo-case3.toml");
 /// Its runs as committed.
 const MONTE_CARLO_RUNS: u64 = 10_000;
 
@@ -763,8 +768,9 @@ fn live_section(
             ],
         };
         let args: Vec<&str> = live_args.iter().map(String::as_str).collect();
-        let watcher = rate
-            .map(|_| crate::watch::Watcher::start(format!("ws://{addr}"), Duration::from_secs(10)));
+        let watcher = rate.map(|_| {
+            crate::bench::watch::Watcher::start(format!("ws://{addr}"), Duration::from_secs(10))
+        });
         let line = realtime(
             exe,
             &bus_for("rtlive"),
@@ -776,7 +782,9 @@ fn live_section(
             None,
         )?
         .line;
-        let received = watcher.map(crate::watch::Watcher::finish).transpose()?;
+        let received = watcher
+            .map(crate::bench::watch::Watcher::finish)
+            .transpose()?;
         let m = analyse_controller_log(&dir.join("rt-1000.mcap"), 0.0, 1e6)?;
         println!(
             "  {label}{}:\n  {line}",
@@ -851,12 +859,12 @@ fn report_section(minutes: f64, dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scenario::{load, Overrides};
+    use crate::runs::scenario::{load, Overrides};
     use plant_emulator::truth::TruthRecord;
 
     /// The emulator's truth of one closed-loop run, and its plant's steps.
     fn truth_of(
-        plan: &crate::scenario::RunPlan,
+        plan: &crate::runs::scenario::RunPlan,
         profile: &str,
         exact_step: bool,
     ) -> (Vec<TruthRecord>, plant_emulator::daq::PlantSteps) {
@@ -867,7 +875,7 @@ mod tests {
         };
         let mut truth = vec![];
         let mut keep = |t: Vec<TruthRecord>| truth.extend(t);
-        let run = crate::sim::simulate_observed(
+        let run = crate::runs::sim::simulate_observed(
             &plan.controller,
             &plant,
             0.0,

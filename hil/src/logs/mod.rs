@@ -5,6 +5,8 @@
 //! from its `--recover` flag: a damaged log is refused (exit 2) naming the damaged part, or,
 //! recovering, its damaged parts are skipped with a note naming each.
 
+pub mod replay;
+
 use anyhow::{anyhow, bail, Context, Result};
 use bus::log::{
     decode_into, BusErrorRecord, CanFrameRecord, FrameHeader, LogError, LogSummary, MessageRef,
