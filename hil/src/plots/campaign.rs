@@ -7,7 +7,7 @@
 //! - `beats_<a>_vs_<b>_<axis1>_<axis2>_<case>`: where law a beats law b over those axes,
 //!   coloured by the margin (b's RMS after t0 minus a's; blue where a is better).
 
-use crate::campaign::report::{rms_by_point, AxisKind, Campaign, METRICS, RMS};
+use crate::campaign::report::{rms_by_point, AxisDraw, CampaignResults, METRICS, RMS};
 use crate::plots::{register_font, COLORS};
 use anyhow::{anyhow, Context, Result};
 use hil_analysis::stats::{median, Spread};
@@ -337,8 +337,8 @@ fn distinct(values: impl Iterator<Item = f64>) -> Vec<f64> {
 
 /// Which x group each value falls in, and the groups' x: the values themselves on a grid,
 /// ten bins of the range otherwise (log-spaced for a log-uniform axis).
-fn groups_of(kind: AxisKind, values: &[f64]) -> (Vec<usize>, Vec<f64>) {
-    if kind == AxisKind::Grid {
+fn groups_of(kind: AxisDraw, values: &[f64]) -> (Vec<usize>, Vec<f64>) {
+    if kind == AxisDraw::Grid {
         let xs = distinct(values.iter().copied());
         let at = values
             .iter()
@@ -346,7 +346,7 @@ fn groups_of(kind: AxisKind, values: &[f64]) -> (Vec<usize>, Vec<f64>) {
             .collect();
         return (at, xs);
     }
-    let log = kind == AxisKind::LogUniform && values.iter().all(|&v| v > 0.0);
+    let log = kind == AxisDraw::LogUniform && values.iter().all(|&v| v > 0.0);
     let f = |v: f64| if log { v.ln() } else { v };
     let lo = values.iter().map(|&v| f(v)).fold(f64::INFINITY, f64::min);
     let hi = values
@@ -376,7 +376,7 @@ fn groups_of(kind: AxisKind, values: &[f64]) -> (Vec<usize>, Vec<f64>) {
 }
 
 /// Write every plot of `c` into `out`; returns the files written.
-pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
+pub fn write_all(c: &CampaignResults, out: &Path) -> Result<Vec<PathBuf>> {
     let (m, r) = (&c.manifest, &c.runs);
     let mut written = vec![];
     if m.axes.is_empty() {
@@ -438,7 +438,7 @@ pub fn write_all(c: &Campaign, out: &Path) -> Result<Vec<PathBuf>> {
         for i in 0..m.axes.len() {
             for j in i + 1..m.axes.len() {
                 let (ax, ay) = (&m.axes[i], &m.axes[j]);
-                let grids = ax.kind == AxisKind::Grid && ay.kind == AxisKind::Grid;
+                let grids = ax.kind == AxisDraw::Grid && ay.kind == AxisDraw::Grid;
                 let xs = distinct(rows.iter().map(|&k| r.params[k][i]));
                 let ys = distinct(rows.iter().map(|&k| r.params[k][j]));
                 let cell = |k: usize| {

@@ -180,12 +180,12 @@ fn gains_text(gains: &BTreeMap<String, f64>) -> String {
 
 /// One gain's place in the unit box the simplex moves in.
 #[derive(Debug, Clone)]
-struct Axis {
+struct GainAxis {
     name: String,
     bounds: GainBounds,
 }
 
-impl Axis {
+impl GainAxis {
     fn value(&self, x: f64) -> f64 {
         let (lo, hi) = (self.bounds.low, self.bounds.high);
         let x = x.clamp(0.0, 1.0);
@@ -343,13 +343,13 @@ impl Tuning {
     }
 
     /// The gains to tune that `law` owns.
-    fn axes(&self, law: LawKind) -> Vec<Axis> {
+    fn axes(&self, law: LawKind) -> Vec<GainAxis> {
         let owned = law.spec().gains;
         self.file
             .gains
             .iter()
             .filter(|(n, _)| owned.iter().any(|g| g.name == n.as_str()))
-            .map(|(n, b)| Axis {
+            .map(|(n, b)| GainAxis {
                 name: n.clone(),
                 bounds: *b,
             })
@@ -532,7 +532,7 @@ impl Tuning {
 struct Problem<'a> {
     tuning: &'a Tuning,
     law: LawKind,
-    axes: &'a [Axis],
+    axes: &'a [GainAxis],
     runner: &'a dyn Evaluator,
     best: Mutex<Point>,
     evaluations: Mutex<u64>,
@@ -591,7 +591,7 @@ mod tests {
 
     #[test]
     fn an_axis_maps_the_unit_box_onto_its_bounds_and_back() {
-        let lin = Axis {
+        let lin = GainAxis {
             name: "smc.k".into(),
             bounds: GainBounds {
                 low: 2.0,
@@ -602,7 +602,7 @@ mod tests {
         assert_eq!(lin.value(0.5), 7.0);
         assert_eq!(lin.unit(4.5), 0.25);
         assert_eq!(lin.value(-1.0), 2.0, "outside the box it is clamped");
-        let log = Axis {
+        let log = GainAxis {
             name: "smc.k".into(),
             bounds: GainBounds {
                 low: 0.1,
