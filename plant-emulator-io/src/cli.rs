@@ -1,10 +1,10 @@
 //! The `plant-emulator` command line: two SRV02 servos answering the pantograph protocol.
 
-use crate::run::{run, Daq, RunError, RunOptions};
+use crate::run::{run, Daq, EmulatorRunError, EmulatorRunOptions};
 use bus::{BusError, BusSpec};
 use canopen::select::{DaqSelection, SelectionError};
 use clap::Parser;
-use plant_emulator::config::{ConfigError, EmulatorConfig, Mode, ScheduledDisturbance};
+use plant_emulator::config::{EmulatorConfig, EmulatorConfigError, Mode, ScheduledDisturbance};
 use plant_emulator::disturbance::Disturbance;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -20,9 +20,12 @@ enum CliError {
         source: std::io::Error,
     },
     #[error("bad config {}: {problem}", path.display())]
-    BadConfig { path: PathBuf, problem: ConfigError },
+    BadConfig {
+        path: PathBuf,
+        problem: EmulatorConfigError,
+    },
     #[error(transparent)]
-    Config(#[from] ConfigError),
+    Config(#[from] EmulatorConfigError),
     #[error(transparent)]
     Daq(#[from] SelectionError),
     #[error("--max-seconds must be positive, got {0}")]
@@ -32,7 +35,7 @@ enum CliError {
     #[error(transparent)]
     Cpu(#[from] bus::affinity::CpuError),
     #[error(transparent)]
-    Run(#[from] RunError),
+    Run(#[from] EmulatorRunError),
 }
 
 /// An error and its sources on one line, `outer: inner: ...`.
@@ -230,7 +233,7 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
     // Opened before the log is created: a bus that cannot be opened leaves no log behind.
     let raw = cli.busy_poll.wrap(bus.open(&[])?);
     let result = run(
-        RunOptions {
+        EmulatorRunOptions {
             log: cli.log.clone(),
             config,
             max_wall,

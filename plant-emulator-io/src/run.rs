@@ -5,7 +5,7 @@ use bus::log::{EventRecord, LogError, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusError, BusEvent, CanBus};
 use plant_emulator::canopen::canopen_node;
-use plant_emulator::config::{ConfigError, EmulatorConfig, Mode};
+use plant_emulator::config::{EmulatorConfig, EmulatorConfigError, Mode};
 use plant_emulator::daq::DaqNode;
 use plant_emulator::lockstep::LockstepWatch;
 use plant_emulator::node::EmulatorNode;
@@ -20,9 +20,9 @@ use thiserror::Error;
 
 /// Why a run stopped short.
 #[derive(Debug, Error)]
-pub enum RunError {
+pub enum EmulatorRunError {
     #[error(transparent)]
-    Config(#[from] ConfigError),
+    Config(#[from] EmulatorConfigError),
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]
@@ -33,7 +33,7 @@ pub enum RunError {
 
 /// Counters of a finished run.
 #[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct RunSummary {
+pub struct EmulatorRunSummary {
     pub syncs_answered: u64,
     pub rejected: BTreeMap<String, u64>,
     pub ignored: BTreeMap<String, u64>,
@@ -44,7 +44,7 @@ pub struct RunSummary {
 }
 
 #[derive(Debug)]
-pub struct RunOptions {
+pub struct EmulatorRunOptions {
     pub log: Option<PathBuf>,
     pub config: EmulatorConfig,
     /// Stop after this much wall time (none: until SIGINT/SIGTERM).
@@ -74,7 +74,7 @@ struct Io {
 }
 
 impl Io {
-    fn send_all(&mut self, frames: Vec<CanFrame>) -> Result<(), RunError> {
+    fn send_all(&mut self, frames: Vec<CanFrame>) -> Result<(), EmulatorRunError> {
         for f in frames {
             self.bus.send(&f)?;
             self.sent += 1;
@@ -85,7 +85,7 @@ impl Io {
     fn log_node<W: WireProfile>(
         &mut self,
         node: &mut DaqNode<ServoPlant, W>,
-    ) -> Result<(), RunError> {
+    ) -> Result<(), EmulatorRunError> {
         let truth = node.drain_truth();
         let events = node.drain_events();
         if let Some((log, truth_ch, events_ch)) = &self.log {
@@ -110,7 +110,10 @@ impl Io {
 
 /// Run the emulator until a stop is requested ([`bus::shutdown`]) or `max_wall` passes.
 /// The bus should be opened without a receive filter, so foreign frames are counted too.
-pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunError> {
+pub fn run(
+    opts: EmulatorRunOptions,
+    raw: Box<dyn CanBus>,
+) -> Result<EmulatorRunSummary, EmulatorRunError> {
     match &opts.daq {
         Daq::Native => {
             let node = EmulatorNode::new(opts.config.clone())?;
@@ -125,9 +128,9 @@ pub fn run(opts: RunOptions, raw: Box<dyn CanBus>) -> Result<RunSummary, RunErro
 
 fn run_node<W: WireProfile>(
     mut node: DaqNode<ServoPlant, W>,
-    opts: &RunOptions,
+    opts: &EmulatorRunOptions,
     raw: Box<dyn CanBus>,
-) -> Result<RunSummary, RunError> {
+) -> Result<EmulatorRunSummary, EmulatorRunError> {
     let mut io = match &opts.log {
         Some(path) => {
             let config_json = serde_json::to_string(&opts.config)?;
@@ -157,7 +160,7 @@ fn run_node<W: WireProfile>(
     node.shutdown();
     let logged = io.log_node(&mut node);
     // Whatever happened: outputs off in the truth log, counters written, log finished.
-    let summary = RunSummary {
+    let summary = EmulatorRunSummary {
         syncs_answered: node.syncs_seen(),
         rejected: node.rejected(),
         ignored: node.ignored().clone(),
@@ -179,8 +182,8 @@ fn run_node<W: WireProfile>(
 fn serve<W: WireProfile>(
     node: &mut DaqNode<ServoPlant, W>,
     io: &mut Io,
-    opts: &RunOptions,
-) -> Result<(), RunError> {
+    opts: &EmulatorRunOptions,
+) -> Result<(), EmulatorRunError> {
     // Here, not before the log: its flusher thread stays free to run on another CPU.
     if let Some(cpu) = opts.cpu {
         if let Err(e) = bus::affinity::pin_current_thread(cpu) {
@@ -260,7 +263,7 @@ fn serve<W: WireProfile>(
 #[derive(Debug)]
 pub struct EmulatorThread {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    handle: std::thread::JoinHandle<Result<RunSummary, RunError>>,
+    handle: std::thread::JoinHandle<Result<EmulatorRunSummary, EmulatorRunError>>,
 }
 
 impl EmulatorThread {
@@ -277,7 +280,7 @@ impl EmulatorThread {
         bus: Box<dyn CanBus>,
     ) -> Self {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let opts = RunOptions {
+        let opts = EmulatorRunOptions {
             log,
             config,
             max_wall: None,
@@ -292,7 +295,7 @@ impl EmulatorThread {
     }
 
     /// Stop it (outputs to 0 V, its log finished) and wait for it.
-    pub fn stop(self) -> Result<RunSummary, RunError> {
+    pub fn stop(self) -> Result<EmulatorRunSummary, EmulatorRunError> {
         self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
         self.handle.join().expect("the emulator thread panicked")
     }

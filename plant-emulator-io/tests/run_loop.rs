@@ -3,7 +3,7 @@
 use bus::inproc::{InProcBus, InProcHub};
 use bus::{BusEvent, CanBus};
 use plant_emulator::config::{EmulatorConfig, Mode};
-use plant_emulator_io::run::{run, RunOptions};
+use plant_emulator_io::run::{run, EmulatorRunOptions};
 use protocol::{decode, Heartbeat, Message, NodeId, NodeState};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -44,7 +44,7 @@ fn a_lock_step_emulator_whose_controller_falls_silent_on_the_wall_clock_trips_to
         let stop = stop.clone();
         std::thread::spawn(move || {
             run(
-                RunOptions {
+                EmulatorRunOptions {
                     log: None,
                     config,
                     max_wall: Some(Duration::from_secs(60)),

@@ -18,7 +18,7 @@
 //! Node time is the DAQ's: in lock-step it moves with SYNC, so before the first SYNC the
 //! heartbeats go on the I/O loop's wall-clock keep-alive instead of their producer times.
 
-use crate::config::{ConfigError, EmulatorConfig};
+use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::daq::{DaqNode, DaqTiming};
 use crate::plant::ServoPlant;
 use crate::profile::{DaqInput, Drive, FeedbackReport, StatusReport, WireProfile};
@@ -503,7 +503,10 @@ impl WireProfile for CanopenProfile {
 pub type CanopenNode = DaqNode<ServoPlant, CanopenProfile>;
 
 /// The emulator of `cfg` as the nodes of `map` (validated).
-pub fn canopen_node(cfg: &EmulatorConfig, map: &DeviceMap) -> Result<CanopenNode, ConfigError> {
+pub fn canopen_node(
+    cfg: &EmulatorConfig,
+    map: &DeviceMap,
+) -> Result<CanopenNode, EmulatorConfigError> {
     cfg.validate()?;
     Ok(DaqNode::with_parts(
         DaqTiming::of(cfg),

@@ -9,7 +9,7 @@ use thiserror::Error;
 
 /// Why a configuration is refused, with the offending value.
 #[derive(Debug, Clone, Error, PartialEq)]
-pub enum ConfigError {
+pub enum EmulatorConfigError {
     #[error("unknown profile '{0}': expected nominal, with-links, realistic or six-volt")]
     UnknownProfile(String),
     #[error("axis {axis}: {problem}")]
@@ -51,7 +51,7 @@ pub enum DisturbanceEntryError {
 pub use protocol::Mode;
 
 /// The named plant profiles of pantograph-model.md §1.
-pub fn profile(name: &str) -> Result<AxisParams, ConfigError> {
+pub fn profile(name: &str) -> Result<AxisParams, EmulatorConfigError> {
     let n = AxisParams::NOMINAL;
     Ok(match name {
         "nominal" => n,
@@ -66,7 +66,7 @@ pub fn profile(name: &str) -> Result<AxisParams, ConfigError> {
             saturation_v: 6.0,
             ..n
         },
-        other => return Err(ConfigError::UnknownProfile(other.to_owned())),
+        other => return Err(EmulatorConfigError::UnknownProfile(other.to_owned())),
     })
 }
 
@@ -255,11 +255,11 @@ impl Default for EmulatorConfig {
 
 impl EmulatorConfig {
     /// The two axes' parameters, validated.
-    pub fn axes(&self) -> Result<[AxisParams; 2], ConfigError> {
+    pub fn axes(&self) -> Result<[AxisParams; 2], EmulatorConfigError> {
         let base = profile(&self.profile)?;
         let axes = [self.axis1.apply(base), self.axis2.apply(base)];
         for (i, a) in axes.iter().enumerate() {
-            a.validate().map_err(|problem| ConfigError::Axis {
+            a.validate().map_err(|problem| EmulatorConfigError::Axis {
                 axis: i + 1,
                 problem,
             })?;
@@ -267,13 +267,13 @@ impl EmulatorConfig {
         Ok(axes)
     }
 
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), EmulatorConfigError> {
         self.axes()?;
         let check = |name: &'static str, value: f64, lo: f64, hi: f64| {
             if value.is_finite() && value >= lo && value <= hi {
                 Ok(())
             } else {
-                Err(ConfigError::OutOfRange {
+                Err(EmulatorConfigError::OutOfRange {
                     name,
                     value,
                     lo,
@@ -288,7 +288,7 @@ impl EmulatorConfig {
         check("heartbeat_ms", self.heartbeat_ms, 1.0, 10_000.0)?;
         let ratio = self.period_ms / self.substep_ms;
         if (ratio - ratio.round()).abs() > 1e-9 {
-            return Err(ConfigError::PeriodNotWholeSubsteps {
+            return Err(EmulatorConfigError::PeriodNotWholeSubsteps {
                 period_ms: self.period_ms,
                 substep_ms: self.substep_ms,
             });
@@ -297,14 +297,14 @@ impl EmulatorConfig {
             d.disturbance.validate()?;
             if let Some(a) = d.axis {
                 if a != 1 && a != 2 {
-                    return Err(ConfigError::DisturbanceAxis(a));
+                    return Err(EmulatorConfigError::DisturbanceAxis(a));
                 }
             }
         }
         self.faults.validate()?;
         for a in self.initial_angles_rad {
             if !a.is_finite() {
-                return Err(ConfigError::InitialAngle(a));
+                return Err(EmulatorConfigError::InitialAngle(a));
             }
         }
         Ok(())
@@ -320,27 +320,28 @@ impl EmulatorConfig {
     }
 
     /// Parse a TOML configuration; the error is one line naming the place and the problem.
-    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError::from_toml(&e))
+    pub fn from_toml(text: &str) -> Result<Self, EmulatorConfigError> {
+        toml::from_str(text).map_err(|e| EmulatorConfigError::from_toml(&e))
     }
 
     /// The emulator's own file, or one that keeps its settings under `[plant]` beside others:
     /// a plant profile written by `hil identify --profile-out` (with the controller's `model`),
     /// loaded as it is.
-    pub fn from_file_text(text: &str) -> Result<Self, ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::from_toml(&e))?;
+    pub fn from_file_text(text: &str) -> Result<Self, EmulatorConfigError> {
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| EmulatorConfigError::from_toml(&e))?;
         match table.get("plant") {
             Some(toml::Value::Table(plant)) if !table.contains_key("profile") => {
                 toml::Value::Table(plant.clone())
                     .try_into()
-                    .map_err(|e| ConfigError::from_toml(&e))
+                    .map_err(|e| EmulatorConfigError::from_toml(&e))
             }
             _ => Self::from_toml(text),
         }
     }
 }
 
-impl ConfigError {
+impl EmulatorConfigError {
     /// A TOML error as one line: where (the first line of its report), and what.
     pub fn from_toml(e: &toml::de::Error) -> Self {
         let location = e
@@ -349,7 +350,7 @@ impl ConfigError {
             .next()
             .unwrap_or("bad TOML")
             .to_owned();
-        ConfigError::Toml {
+        EmulatorConfigError::Toml {
             location,
             message: e.message().to_owned(),
         }
@@ -374,7 +375,7 @@ mod tests {
         assert_eq!(profile("six-volt").unwrap().saturation_v, 6.0);
         assert_eq!(
             profile("bogus"),
-            Err(ConfigError::UnknownProfile("bogus".into()))
+            Err(EmulatorConfigError::UnknownProfile("bogus".into()))
         );
     }
 
@@ -385,7 +386,7 @@ mod tests {
         let e = c.validate().unwrap_err();
         assert_eq!(
             e,
-            ConfigError::Axis {
+            EmulatorConfigError::Axis {
                 axis: 1,
                 problem: AxisParamError::NotPositive {
                     name: "tm",
@@ -400,7 +401,7 @@ mod tests {
         };
         assert_eq!(
             c.validate(),
-            Err(ConfigError::PeriodNotWholeSubsteps {
+            Err(EmulatorConfigError::PeriodNotWholeSubsteps {
                 period_ms: 1.0,
                 substep_ms: 0.3
             })
@@ -411,13 +412,13 @@ mod tests {
         };
         assert!(matches!(
             c.validate(),
-            Err(ConfigError::OutOfRange { name: "watchdog_ms", value, .. }) if value == 0.0
+            Err(EmulatorConfigError::OutOfRange { name: "watchdog_ms", value, .. }) if value == 0.0
         ));
         let mut c = EmulatorConfig::default();
         c.faults.drop_probability = 1.5;
         assert_eq!(
             c.validate(),
-            Err(ConfigError::Faults(FaultConfigError::Probability {
+            Err(EmulatorConfigError::Faults(FaultConfigError::Probability {
                 name: "drop_probability",
                 value: 1.5
             }))
@@ -469,7 +470,7 @@ volts = -0.1
         )
         .unwrap_err();
         assert!(
-            matches!(&bad, ConfigError::Toml { message, .. } if message.contains("volt")),
+            matches!(&bad, EmulatorConfigError::Toml { message, .. } if message.contains("volt")),
             "{bad}"
         );
         let back: EmulatorConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();

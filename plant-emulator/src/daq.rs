@@ -34,7 +34,7 @@ const MS: f64 = 1e6;
 
 /// A safety or lifecycle event for the log.
 #[derive(Debug, Clone, PartialEq)]
-pub struct NodeEvent {
+pub struct DaqEvent {
     pub time_ns: u64,
     pub kind: &'static str,
     pub detail: String,
@@ -112,7 +112,7 @@ pub struct DaqNode<P, W> {
     /// Whether truth records are kept for [`Self::drain_truth`] (a loop without a log
     /// turns them off: they are most of the node's allocations).
     keep_truth: bool,
-    events: Vec<NodeEvent>,
+    events: Vec<DaqEvent>,
     /// Rejections beyond the profile's (e.g. a second command within one cycle).
     extra_rejected: BTreeMap<String, u64>,
     ignored: BTreeMap<String, u64>,
@@ -273,13 +273,13 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         std::mem::take(&mut self.truth)
     }
 
-    pub fn drain_events(&mut self) -> Vec<NodeEvent> {
+    pub fn drain_events(&mut self) -> Vec<DaqEvent> {
         std::mem::take(&mut self.events)
     }
 
     fn event(&mut self, kind: &'static str, detail: String) {
         tracing::info!(time_s = self.now_ns as f64 / 1e9, kind, "{detail}");
-        self.events.push(NodeEvent {
+        self.events.push(DaqEvent {
             time_ns: self.now_ns,
             kind,
             detail,
@@ -725,7 +725,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
 mod tests {
     use super::*;
     use crate::plant::{EncoderReading, PlantTruth};
-    use crate::profile::NativeProfile;
+    use crate::profile::NativeWire;
     use protocol::messages::NodeControl;
     use protocol::{encode, Message, Sync};
 
@@ -774,7 +774,7 @@ mod tests {
             heartbeat_ns: 100_000_000,
         };
         let faults = FaultConfig::default();
-        let wire = NativeProfile::new(&faults);
+        let wire = NativeWire::new(&faults);
         let mut n = DaqNode::with_parts(timing, faults, VoltsRecorder::default(), wire);
         n.startup();
         let enable = Message::NodeControl(NodeControl {

@@ -1,27 +1,27 @@
 //! The emulator as a protocol node, sans-IO: the DAQ state machine ([`crate::daq`]) over the
 //! two SRV02 servos ([`crate::plant::ServoPlant`]), speaking the native protocol
-//! ([`crate::profile::NativeProfile`]).
+//! ([`crate::profile::NativeWire`]).
 
-use crate::config::{ConfigError, EmulatorConfig};
+use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::daq::{DaqNode, DaqTiming};
 use crate::plant::ServoPlant;
-use crate::profile::NativeProfile;
+use crate::profile::NativeWire;
 use crate::servo::Axis;
 
-pub use crate::daq::NodeEvent;
+pub use crate::daq::DaqEvent;
 
 /// The pantograph's DAQ emulator.
-pub type EmulatorNode = DaqNode<ServoPlant, NativeProfile>;
+pub type EmulatorNode = DaqNode<ServoPlant, NativeWire>;
 
 impl EmulatorNode {
     /// The emulator of a configuration, validated.
-    pub fn new(cfg: EmulatorConfig) -> Result<Self, ConfigError> {
+    pub fn new(cfg: EmulatorConfig) -> Result<Self, EmulatorConfigError> {
         cfg.validate()?;
         Ok(DaqNode::with_parts(
             DaqTiming::of(&cfg),
             cfg.faults.clone(),
             ServoPlant::new(&cfg)?,
-            NativeProfile::new(&cfg.faults),
+            NativeWire::new(&cfg.faults),
         ))
     }
 

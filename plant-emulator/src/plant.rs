@@ -6,7 +6,7 @@
 //! [`ServoPlant`] is the pantograph's plant: two SRV02 axes ([`crate::servo`]) with their input
 //! disturbances ([`crate::disturbance`]).
 
-use crate::config::{ConfigError, EmulatorConfig};
+use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::disturbance::{total, Disturbance};
 use crate::servo::{Axis, StepReport};
 
@@ -84,7 +84,7 @@ pub struct ServoPlant {
 impl ServoPlant {
     /// The plant of `cfg`: its profile and per-axis overrides, sub-step, disturbances and
     /// power-up pose.
-    pub fn new(cfg: &EmulatorConfig) -> Result<Self, ConfigError> {
+    pub fn new(cfg: &EmulatorConfig) -> Result<Self, EmulatorConfigError> {
         let [p1, p2] = cfg.axes()?;
         let substep_s = cfg.substep_ms / 1e3;
         Ok(Self {

@@ -10,7 +10,7 @@
 //! dictionaries, SDO answers, boot-up messages and heartbeat timers) also answers frames
 //! itself ([`WireProfile::take_replies`]) and keeps timers of its own ([`WireProfile::on_time`]).
 //!
-//! [`NativeProfile`] is the pantograph protocol of the `protocol` crate; the CANopen profile
+//! [`NativeWire`] is the pantograph protocol of the `protocol` crate; the CANopen profile
 //! is [`crate::canopen::CanopenProfile`].
 
 use crate::faults::FaultConfig;
@@ -141,14 +141,14 @@ pub trait WireProfile {
 
 /// The pantograph protocol: CRC-8 and a 4-bit alive counter per frame (AUTOSAR E2E style).
 #[derive(Debug)]
-pub struct NativeProfile {
+pub struct NativeWire {
     rx: Receiver,
     tx: protocol::Sender,
     /// Deliberately wrong, for the conformance check: frames with a bad CRC are acted on.
     accept_bad_crc: bool,
 }
 
-impl NativeProfile {
+impl NativeWire {
     pub fn new(faults: &FaultConfig) -> Self {
         Self {
             rx: Receiver::new(SkipPolicy::AcceptAndCount),
@@ -162,7 +162,7 @@ impl NativeProfile {
     }
 }
 
-impl WireProfile for NativeProfile {
+impl WireProfile for NativeWire {
     fn receive(&mut self, frame: &CanFrame, _now_ns: u64) -> Option<DaqInput> {
         let message = match self.rx.accept(frame) {
             Ok(a) => a.message,

@@ -34,7 +34,7 @@ pub enum SimError {
     #[error("controller: {0}")]
     Controller(#[from] controller::error::ConfigError),
     #[error("plant: {0}")]
-    Plant(#[from] plant_emulator::config::ConfigError),
+    Plant(#[from] plant_emulator::config::EmulatorConfigError),
     #[error("log: {0}")]
     Log(#[from] bus::log::LogError),
 }
