@@ -6,7 +6,7 @@
 //! microseconds first catches the frame without sleeping, at the price of keeping a core busy:
 //! worth it with a core per process, harmful when processes share one.
 
-use crate::{BusError, BusEvent, CanBus, TxStats};
+use crate::{BusError, BusEvent, CanBus};
 use protocol::CanFrame;
 use std::time::{Duration, Instant};
 
@@ -45,17 +45,7 @@ impl<B: CanBus> CanBus for BusyPoll<B> {
         self.inner.recv(timeout.map(|t| t.saturating_sub(spin)))
     }
 
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-
-    fn tx_stats(&self) -> TxStats {
-        self.inner.tx_stats()
-    }
-
-    fn kernel_timestamps(&self) -> bool {
-        self.inner.kernel_timestamps()
-    }
+    crate::pass_through_bus_info!(|this| &this.inner);
 }
 
 /// `bus` polled for `budget` before each blocking wait; `bus` itself for a zero budget.

@@ -153,6 +153,27 @@ pub trait CanBus: Send {
     }
 }
 
+/// The [`CanBus`] methods a wrapper passes through unchanged to the bus it wraps, which
+/// `$inner` names from `self`: `name`, `tx_stats` and `kernel_timestamps` (a wrapper writes
+/// only `send` and `recv`, where it adds something).
+#[macro_export]
+macro_rules! pass_through_bus_info {
+    (|$this:ident| $inner:expr) => {
+        fn name(&self) -> &str {
+            let $this = self;
+            $crate::CanBus::name($inner)
+        }
+        fn tx_stats(&self) -> $crate::TxStats {
+            let $this = self;
+            $crate::CanBus::tx_stats($inner)
+        }
+        fn kernel_timestamps(&self) -> bool {
+            let $this = self;
+            $crate::CanBus::kernel_timestamps($inner)
+        }
+    };
+}
+
 impl CanBus for Box<dyn CanBus> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         (**self).send(frame)
@@ -160,15 +181,7 @@ impl CanBus for Box<dyn CanBus> {
     fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<BusEvent>, BusError> {
         (**self).recv(timeout)
     }
-    fn name(&self) -> &str {
-        (**self).name()
-    }
-    fn tx_stats(&self) -> TxStats {
-        (**self).tx_stats()
-    }
-    fn kernel_timestamps(&self) -> bool {
-        (**self).kernel_timestamps()
-    }
+    pass_through_bus_info!(|this| &**this);
 }
 
 /// Which bus to open, parsed from text such as `socketcan:vcan0` or `local:bench`.

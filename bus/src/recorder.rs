@@ -1,7 +1,7 @@
 //! A bus wrapper that logs every frame sent and received, and every error frame, to MCAP.
 
 use crate::log::{BusErrorRecord, CanFrameRecord, ChannelId, SharedLog};
-use crate::{clock::wall_ns, BusError, BusEvent, CanBus, TxStats};
+use crate::{clock::wall_ns, BusError, BusEvent, CanBus};
 use protocol::CanFrame;
 use std::time::Duration;
 
@@ -98,15 +98,5 @@ impl<B: CanBus> CanBus for RecordingBus<B> {
         Ok(event)
     }
 
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-
-    fn tx_stats(&self) -> TxStats {
-        self.inner.tx_stats()
-    }
-
-    fn kernel_timestamps(&self) -> bool {
-        self.inner.kernel_timestamps()
-    }
+    crate::pass_through_bus_info!(|this| &this.inner);
 }

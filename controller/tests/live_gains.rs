@@ -3,124 +3,27 @@
 //! change reproduces every command bit for bit, and one that leaves it out does not.
 //!
 //! The run is the controller node and the emulator node handing each other their frames in
-//! one thread (lock-step, no bus), every frame kept in the order the controller saw it, as
-//! a log has them.
+//! one thread (lock-step, no bus: `common`'s bench), every frame kept in the order the
+//! controller saw it, as a log has them.
 
 use controller::config::ControllerConfig;
-use controller::daq::{DaqProfile, NativeProfile};
-use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
 use controller::gain_change::{GainChange, GAIN_CHANGED};
 use controller::laws::LawKind;
-use controller::node::{Effects, NodeEvent, Wake};
-use controller::record::CycleRecord;
 use controller::resim::{Resimulator, Verdict};
 use controller::ControllerNode;
-use plant_emulator::{EmulatorConfig, EmulatorNode};
-use protocol::CanFrame;
-use std::collections::VecDeque;
 
-/// What a run leaves: the controller's frames in order (time, sent, frame), its records and
-/// its events (kind, detail).
-struct Run {
-    frames: Vec<(u64, bool, CanFrame)>,
-    records: Vec<CycleRecord>,
-    events: Vec<(&'static str, String)>,
-}
+mod common;
 
-/// The test's edge: the emulator node answering at once, the node's own clock, every frame
-/// kept in the order the controller saw it.
-struct LockStep {
-    emu: EmulatorNode,
-    inbox: VecDeque<CanFrame>,
-    heard: Vec<u16>,
-    now: u64,
-    out: Run,
-    /// A gain to set once this cycle has been sent.
-    change: Option<(u64, &'static str, f64)>,
-}
-
-impl Edge for LockStep {
-    type Error = std::convert::Infallible;
-
-    fn now_ns(&mut self) -> u64 {
-        self.now
-    }
-
-    fn send(&mut self, f: &CanFrame, _cycle: u64) -> Result<(), SendFailure<Self::Error>> {
-        self.out.frames.push((self.now, true, *f));
-        let t = self.emu.now_ns();
-        self.inbox.extend(self.emu.on_frame(f, t));
-        let t = self.emu.now_ns();
-        self.inbox.extend(self.emu.on_tick(t));
-        Ok(())
-    }
-
-    fn event(&mut self, e: &NodeEvent) {
-        self.out.events.push((e.kind, e.detail.clone()));
-    }
-
-    fn cycle(&mut self, record: &CycleRecord) {
-        self.out.records.push(record.clone());
-    }
-}
-
-impl LoopEdge for LockStep {
-    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Self::Error> {
-        while let Some(frame) = self.inbox.pop_front() {
-            if self.heard.contains(&frame.id()) {
-                self.out.frames.push((self.now, false, frame));
-                return Ok(Some(Input::Frame {
-                    now_ns: self.now,
-                    frame,
-                }));
-            }
-        }
-        Ok(match wake {
-            Wake::Done => None,
-            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                self.now = self.now.max(until_ns);
-                Some(Input::Time { now_ns: self.now })
-            }
-        })
-    }
-
-    fn between<P: DaqProfile>(
-        &mut self,
-        node: &mut ControllerNode<P>,
-        _: &mut Effects,
-    ) -> Result<(), Self::Error> {
-        let _ = self.emu.drain_events();
-        if let Some((at, name, value)) = self.change {
-            if self.out.records.last().is_some_and(|r| r.cycle == at) {
-                node.set_gain(name, value).expect("a valid change");
-                self.change = None;
-            }
-        }
-        Ok(())
-    }
-}
+use common::{Run, Script};
 
 /// A lock-step run of `cfg`; when `change` is given, `set_gain` is called as soon as cycle
 /// `at` has been sent.
 fn run(cfg: &ControllerConfig, change: Option<(u64, &'static str, f64)>) -> Run {
-    let profile = NativeProfile::new();
-    let heard = profile.receive_ids();
-    let mut ctl = ControllerNode::new(cfg.clone(), profile).unwrap();
-    let mut emu = EmulatorNode::new(EmulatorConfig::default()).unwrap();
-    let mut edge = LockStep {
-        inbox: emu.startup().into(),
-        emu,
-        heard,
-        now: 0,
-        out: Run {
-            frames: vec![],
-            records: vec![],
-            events: vec![],
-        },
+    let script = Script {
         change,
+        ..Script::default()
     };
-    let Ok(()) = edge::drive(&mut ctl, &mut Effects::default(), &mut edge);
-    edge.out
+    common::run(cfg, plant_emulator::Mode::Lockstep, script)
 }
 
 fn resim(cfg: &ControllerConfig, run: &Run, changes: Vec<GainChange>) -> Verdict {

@@ -9,50 +9,23 @@
 //! controller saw it, as a log has them.
 
 use controller::config::{ControllerConfig, Mode, SafetyConfig};
-use controller::daq::{DaqProfile, NativeProfile};
-use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
-use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
-use controller::record::CycleRecord;
+use controller::node::Outcome;
 use controller::resim::{Resimulator, Verdict};
 use controller::schedule::{OverrunPolicy, Skip, CYCLES_SKIPPED};
-use controller::ControllerNode;
-use plant_emulator::{EmulatorConfig, EmulatorNode};
-use protocol::{decode, CanFrame, Message};
-use std::collections::VecDeque;
 
 /// 1 kHz.
 const T: u64 = 1_000_000;
 
-/// What a run leaves: the controller's frames in order (time, sent, frame), its records, its
-/// events (kind, detail) and its summary.
-struct Run {
-    frames: Vec<(u64, bool, CanFrame)>,
-    records: Vec<CycleRecord>,
-    events: Vec<(&'static str, String)>,
-    summary: RunSummary,
-    outcome: Option<Outcome>,
-}
+mod common;
 
-impl Run {
-    /// The SYNCs sent: (time, cycle on the wire).
-    fn syncs(&self) -> Vec<(u64, u16)> {
-        self.frames
-            .iter()
-            .filter(|(_, sent, _)| *sent)
-            .filter_map(|(t, _, f)| match decode(f).ok()?.message {
-                Message::Sync(s) => Some((*t, s.cycle)),
-                _ => None,
-            })
-            .collect()
-    }
+use common::{Run, Script};
 
-    fn skips(&self) -> Vec<Skip> {
-        self.events
-            .iter()
-            .filter(|(k, _)| *k == CYCLES_SKIPPED)
-            .map(|(_, d)| Skip::parse(d).unwrap())
-            .collect()
-    }
+/// The skips a run logged.
+fn skips(r: &Run) -> Vec<Skip> {
+    r.details(CYCLES_SKIPPED)
+        .into_iter()
+        .map(|d| Skip::parse(d).unwrap())
+        .collect()
 }
 
 fn config(policy: OverrunPolicy) -> ControllerConfig {
@@ -71,109 +44,15 @@ fn config(policy: OverrunPolicy) -> ControllerConfig {
     }
 }
 
-/// The test's edge: the emulator node (real time, on the same virtual clock) answering at
-/// once, every frame kept in the order the controller saw it; the one stall.
-struct Stalling {
-    emu: EmulatorNode,
-    inbox: VecDeque<CanFrame>,
-    heard: Vec<u16>,
-    now: u64,
-    out: Run,
-    /// Before slot `stall.0`'s SYNC, wake `stall.1` ns late; once.
-    stall: Option<(u64, u64)>,
-    /// The cycle the node is in, as its last frame said.
-    cycle: u64,
-}
-
-impl Edge for Stalling {
-    type Error = std::convert::Infallible;
-
-    fn now_ns(&mut self) -> u64 {
-        self.now
-    }
-
-    fn send(&mut self, f: &CanFrame, cycle: u64) -> Result<(), SendFailure<Self::Error>> {
-        self.cycle = cycle;
-        self.out.frames.push((self.now, true, *f));
-        self.inbox.extend(self.emu.on_frame(f, self.now));
-        Ok(())
-    }
-
-    fn event(&mut self, e: &NodeEvent) {
-        self.out.events.push((e.kind, e.detail.clone()));
-    }
-
-    fn cycle(&mut self, record: &CycleRecord) {
-        self.cycle = record.cycle + 1;
-        self.out.records.push(record.clone());
-    }
-}
-
-impl LoopEdge for Stalling {
-    fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Self::Error> {
-        let _ = self.emu.drain_events();
-        while let Some(frame) = self.inbox.pop_front() {
-            if self.heard.contains(&frame.id()) {
-                self.out.frames.push((self.now, false, frame));
-                return Ok(Some(Input::Frame {
-                    now_ns: self.now,
-                    frame,
-                }));
-            }
-        }
-        match wake {
-            Wake::Done => return Ok(None),
-            Wake::Sleep { until_ns } if self.stall.is_some_and(|s| s.0 == self.cycle) => {
-                let late = self.stall.take().expect("a stall").1;
-                self.now = self.now.max(until_ns + late);
-            }
-            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                // The emulator's own deadlines (its heartbeat) come first.
-                let emu_due = self.emu.next_deadline_ns();
-                if emu_due < until_ns && emu_due > self.now {
-                    self.now = emu_due;
-                    self.inbox.extend(self.emu.on_tick(self.now));
-                    return self.wait(wake);
-                }
-                self.now = self.now.max(until_ns);
-            }
-        }
-        Ok(Some(Input::Time { now_ns: self.now }))
-    }
-}
-
 /// A real-time run of `cfg` on a virtual clock; when the loop is about to sleep to slot
 /// `stall.0`'s SYNC, it wakes `stall.1` ns after that slot's due time instead (the stall).
 /// Frames take no time, so a burst is SYNCs at one instant.
 fn run(cfg: &ControllerConfig, stall: (u64, u64)) -> Run {
-    let profile = NativeProfile::new();
-    let heard = profile.receive_ids();
-    let mut ctl = ControllerNode::new(cfg.clone(), profile).unwrap();
-    let mut emu = EmulatorNode::new(EmulatorConfig {
-        mode: plant_emulator::Mode::Realtime,
-        ..Default::default()
-    })
-    .unwrap();
-    let mut edge = Stalling {
-        inbox: emu.startup().into(),
-        emu,
-        heard,
-        now: 0,
-        out: Run {
-            frames: vec![],
-            records: vec![],
-            events: vec![],
-            summary: RunSummary::default(),
-            outcome: None,
-        },
+    let script = Script {
         stall: Some(stall),
-        cycle: 0,
+        ..Script::default()
     };
-    let Ok(()) = edge::drive(&mut ctl, &mut Effects::default(), &mut edge);
-    let mut out = edge.out;
-    out.summary = ctl.summary();
-    out.outcome = ctl.outcome().cloned();
-    out
+    common::run(cfg, plant_emulator::Mode::Realtime, script)
 }
 
 fn resim(cfg: &ControllerConfig, run: &Run, skips: Vec<Skip>) -> Verdict {
@@ -196,7 +75,7 @@ fn a_stall_under_skip_runs_the_slot_it_woke_in_with_that_slots_time_and_logs_the
     // so slots 200 to 249 are skipped and 250 runs at once.
     let (woke_in, skipped) = (200 + 50, 50);
     assert_eq!(
-        r.skips(),
+        skips(&r),
         [Skip {
             from: 200,
             count: skipped
@@ -243,11 +122,11 @@ fn a_stall_under_skip_runs_the_slot_it_woke_in_with_that_slots_time_and_logs_the
     // and its commands differ from the stall on.
     assert!(
         matches!(
-            resim(&cfg, &r, r.skips()),
+            resim(&cfg, &r, skips(&r)),
             Verdict::Identical { cycles, .. } if cycles == total - skipped
         ),
         "{:?}",
-        resim(&cfg, &r, r.skips())
+        resim(&cfg, &r, skips(&r))
     );
     match resim(&cfg, &r, vec![]) {
         Verdict::Diverged { cycle, .. } => assert!(cycle >= 200, "diverged at {cycle}"),
@@ -260,7 +139,7 @@ fn a_stall_under_catch_up_sends_every_missed_sync_back_to_back() {
     let cfg = config(OverrunPolicy::CatchUp);
     let r = run(&cfg, STALL);
     assert_eq!(r.outcome, Some(Outcome::Finished), "{:?}", r.summary.stop);
-    assert!(r.skips().is_empty());
+    assert!(skips(&r).is_empty());
     let syncs = r.syncs();
     let woke_at = syncs.iter().find(|s| s.1 == 199).unwrap().0 + 51 * T + 3 * T / 10;
     // Slots 200 to 250 are all due when it wakes (250's at 50 periods, the wake-up at 50.3).
@@ -289,7 +168,7 @@ fn a_stall_past_the_runs_end_skips_the_rest_and_finishes() {
     let r = run(&cfg, (200, 400 * T));
     assert_eq!(r.outcome, Some(Outcome::Finished), "{:?}", r.summary.stop);
     assert_eq!(
-        r.skips(),
+        skips(&r),
         [Skip {
             from: 200,
             count: 300
@@ -298,7 +177,7 @@ fn a_stall_past_the_runs_end_skips_the_rest_and_finishes() {
     assert_eq!(r.records.last().unwrap().cycle, 199);
     assert_eq!(r.summary.cycles_skipped, 300);
     assert!(matches!(
-        resim(&cfg, &r, r.skips()),
+        resim(&cfg, &r, skips(&r)),
         Verdict::Identical { cycles: 200, .. }
     ));
 }
@@ -311,10 +190,10 @@ fn a_stall_before_the_first_sync_is_skipped_and_resimulated_from_cycle_0() {
     let cfg = config(OverrunPolicy::Skip);
     let r = run(&cfg, (0, 2 * T + 3 * T / 10));
     assert_eq!(r.outcome, Some(Outcome::Finished), "{:?}", r.summary.stop);
-    assert_eq!(r.skips(), [Skip { from: 0, count: 2 }]);
+    assert_eq!(skips(&r), [Skip { from: 0, count: 2 }]);
     assert_eq!(r.records[0].cycle, 2);
     let total = (cfg.duration_s / cfg.period_s()).round() as u64;
-    let verdict = resim(&cfg, &r, r.skips());
+    let verdict = resim(&cfg, &r, skips(&r));
     assert!(
         matches!(verdict, Verdict::Identical { cycles, .. } if cycles == total - 2),
         "{verdict:?}"

@@ -6,16 +6,26 @@
 use hil_tests::*;
 use std::process::{Command, Stdio};
 
+/// The stock device map but for the I/O module's consumer time for the master's heartbeat:
+/// 250 ms, not 50, so that a stall of this shared machine (10–130 ms are seen) cannot trip it
+/// while the last rule drives, which would then see no motion. The rule's subject, the
+/// outputs going to their error value once the master is silent, is unchanged.
+const PATIENT_MAP: &str = "[io_module]\nmaster_timeout_ms = 250\n";
+
 /// `hil conformance --daq canopen` against the emulator as the CANopen plant, with `faults`.
 fn check_canopen(faults: &[&str]) -> (bool, String) {
     let bus = test_bus("conf-canopen");
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("map.toml");
+    std::fs::write(&map, PATIENT_MAP).unwrap();
+    let daq = format!("canopen:{}", map.display());
     let mut plant = Command::new(binary("hil"))
         .args([
             "plant-emulator",
             "--bus",
             &bus,
             "--daq",
-            "canopen",
+            &daq,
             "--mode",
             "realtime",
         ])
@@ -31,7 +41,7 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
         ("1000", "1")
     };
     let out = Command::new(binary("hil"))
-        .args(["conformance", "--bus", &bus, "--daq", "canopen"])
+        .args(["conformance", "--bus", &bus, "--daq", &daq])
         .args(["--latency-bound-us", bound, "--period-ms", period])
         .output()
         .unwrap();
