@@ -1,5 +1,5 @@
 //! Metrics of a run (pantograph-model.md §5): pure functions over the samples read from its
-//! controller log (`logs::read_controller_log` gathers them).
+//! controller log (`hil::logs::read_controller_log` gathers them).
 
 use crate::stats::Percentiles;
 use controller::config::ControllerConfig;

@@ -10,8 +10,8 @@
 //! absolute-deadline sleeps (tokio's timer has millisecond granularity), and lock-step runs are
 //! a strict ping-pong that gains nothing from an executor.
 //!
-//! [`log`] is the `hil-log` crate (MCAP writer, reader, record schemas), re-exported under its
-//! old path; [`recorder::RecordingBus`] wraps any bus and logs every frame it sends and
+//! [`log`] is the `hil-log` crate (MCAP writer and reader, with `hil-schema`'s records),
+//! re-exported under its old path; [`recorder::RecordingBus`] wraps any bus and logs every frame it sends and
 //! receives; [`busy_poll::BusyPoll`] wraps any bus and polls it for a few microseconds before
 //! each blocking wait (lock-step throughput with a core per process).
 //!

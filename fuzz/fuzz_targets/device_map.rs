@@ -20,6 +20,6 @@ fuzz_target!(|data: &[u8]| {
     }
     plant_emulator::canopen::io_module_eds(&map);
     plant_emulator::canopen::encoder_eds(&map);
-    plant_emulator::canopen::CanopenProfile::new(&map);
+    plant_emulator::canopen::CanopenWire::new(&map);
     controller::canopen::CanopenProfile::new(map, 1_000_000);
 });

@@ -287,7 +287,7 @@ pub fn encoder_eds(map: &DeviceMap) -> String {
 
 /// The three nodes on the wire.
 #[derive(Debug)]
-pub struct CanopenProfile {
+pub struct CanopenWire {
     map: DeviceMap,
     io: Device,
     encoders: [Device; 2],
@@ -299,7 +299,7 @@ pub struct CanopenProfile {
     lost_by_id: BTreeMap<u16, u64>,
 }
 
-impl CanopenProfile {
+impl CanopenWire {
     /// The nodes of `map` (validated) at power-up: booted, their boot-up messages queued.
     pub fn new(map: &DeviceMap) -> Self {
         let node = |n: u8| NodeId::new(n).expect("a validated map");
@@ -391,7 +391,7 @@ impl CanopenProfile {
     }
 }
 
-impl WireProfile for CanopenProfile {
+impl WireProfile for CanopenWire {
     fn receive(&mut self, frame: &CanFrame, now_ns: u64) -> Option<DaqInput> {
         if frame.id() == cob::SYNC && frame.len() <= 1 {
             self.sync_cycle = self.sync_cycle.wrapping_add(1);
@@ -500,7 +500,7 @@ impl WireProfile for CanopenProfile {
 }
 
 /// The emulator as the CANopen plant.
-pub type CanopenNode = DaqNode<ServoPlant, CanopenProfile>;
+pub type CanopenNode = DaqNode<ServoPlant, CanopenWire>;
 
 /// The emulator of `cfg` as the nodes of `map` (validated).
 pub fn canopen_node(
@@ -512,7 +512,7 @@ pub fn canopen_node(
         DaqTiming::of(cfg),
         cfg.faults.clone(),
         ServoPlant::new(cfg)?,
-        CanopenProfile::new(map),
+        CanopenWire::new(map),
     ))
 }
 

@@ -11,7 +11,7 @@
 //! itself ([`WireProfile::take_replies`]) and keeps timers of its own ([`WireProfile::on_time`]).
 //!
 //! [`NativeWire`] is the pantograph protocol of the `protocol` crate; the CANopen profile
-//! is [`crate::canopen::CanopenProfile`].
+//! is [`crate::canopen::CanopenWire`].
 
 use crate::faults::FaultConfig;
 use protocol::messages::{ControlRequest, FeedbackStatus, PROTOCOL_VERSION};

@@ -24,7 +24,7 @@ use foxglove::websocket::{
     SetParametersResponder,
 };
 use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
-use hil_log::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC, FILE_DESCRIPTOR_SET};
+use hil_schema::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC, FILE_DESCRIPTOR_SET};
 use prost::Message;
 use protocol::messages::{spec_of, MessageSpec, CATALOGUE};
 use protocol::CanFrame;

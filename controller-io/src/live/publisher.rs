@@ -8,15 +8,15 @@ pub(super) struct ServerTime(pub(super) Option<Arc<WebSocketServerHandle>>);
 
 /// The Foxglove channels of the live view.
 pub(super) struct Channels {
-    pub(super) cycle: Arc<RawChannel>,
-    pub(super) events: Arc<RawChannel>,
-    pub(super) desired: Channel<JointStates>,
-    pub(super) measured: Channel<JointStates>,
+    cycle: Arc<RawChannel>,
+    events: Arc<RawChannel>,
+    desired: Channel<JointStates>,
+    measured: Channel<JointStates>,
     /// By CAN ID.
-    pub(super) can: HashMap<u16, (&'static MessageSpec, Arc<RawChannel>)>,
+    can: HashMap<u16, (&'static MessageSpec, Arc<RawChannel>)>,
 }
 
-pub(super) fn protobuf(ctx: &Arc<Context>, topic: &str, schema: &str) -> Arc<RawChannel> {
+fn protobuf(ctx: &Arc<Context>, topic: &str, schema: &str) -> Arc<RawChannel> {
     ctx.channel_builder(topic)
         .message_encoding("protobuf")
         .schema(Schema::new(schema, "protobuf", FILE_DESCRIPTOR_SET))
@@ -25,7 +25,7 @@ pub(super) fn protobuf(ctx: &Arc<Context>, topic: &str, schema: &str) -> Arc<Raw
 }
 
 /// The JSON schema of a CAN message's channel: its cycle, direction and DBC signals.
-pub(super) fn can_schema(spec: &MessageSpec) -> Vec<u8> {
+fn can_schema(spec: &MessageSpec) -> Vec<u8> {
     let mut props = serde_json::Map::new();
     props.insert("cycle".into(), serde_json::json!({"type": "integer"}));
     props.insert("transmitted".into(), serde_json::json!({"type": "boolean"}));
@@ -75,10 +75,10 @@ impl Channels {
 #[derive(Debug)]
 pub(super) struct Decimator {
     /// Seconds of run time between two messages of one channel (0: every one).
-    pub(super) every_s: f64,
-    pub(super) period_s: f64,
+    every_s: f64,
+    period_s: f64,
     /// Run time of each channel's last message, by channel ([`CYCLE_KEY`], else the CAN ID).
-    pub(super) last: HashMap<u32, f64>,
+    last: HashMap<u32, f64>,
 }
 
 impl Decimator {
@@ -136,7 +136,7 @@ impl Publisher {
     }
 
     /// The log time of a message at run time `t_s`, seen at `wall_ns`.
-    pub(super) fn log_time(&self, t_s: f64, wall_ns: u64) -> u64 {
+    fn log_time(&self, t_s: f64, wall_ns: u64) -> u64 {
         if self.lockstep {
             (t_s * 1e9).round() as u64
         } else {
@@ -144,7 +144,7 @@ impl Publisher {
         }
     }
 
-    pub(super) fn publish(&mut self, item: Item, queue: &Queue) {
+    fn publish(&mut self, item: Item, queue: &Queue) {
         match item {
             Item::Cycle(c) => {
                 if self.decimator.due(CYCLE_KEY, c.t_s) {
@@ -199,7 +199,7 @@ impl Publisher {
         }
     }
 
-    pub(super) fn cycle(&mut self, c: &CycleSample) {
+    fn cycle(&mut self, c: &CycleSample) {
         let at = self.log_time(c.t_s, c.wall_ns);
         let meta = PartialMetadata::with_log_time(at);
         self.channels

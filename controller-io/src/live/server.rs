@@ -6,14 +6,14 @@ use super::*;
 /// The running server and its publisher thread.
 #[derive(Debug)]
 pub struct LiveServer {
-    pub(super) tap: LiveTap,
-    pub(super) server: Option<Arc<WebSocketServerHandle>>,
-    pub(super) publisher: Option<std::thread::JoinHandle<()>>,
-    pub(super) stop: Arc<AtomicBool>,
+    tap: LiveTap,
+    server: Option<Arc<WebSocketServerHandle>>,
+    publisher: Option<std::thread::JoinHandle<()>>,
+    stop: Arc<AtomicBool>,
     /// The SDK context of the server and the channels: they close when it is dropped.
-    pub(super) _context: Arc<Context>,
-    pub(super) host: String,
-    pub(super) port: u16,
+    _context: Arc<Context>,
+    host: String,
+    port: u16,
 }
 
 impl LiveServer {
@@ -111,7 +111,7 @@ impl LiveServer {
         self.shut();
     }
 
-    pub(super) fn shut(&mut self) {
+    fn shut(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
         if let Some(p) = self.publisher.take() {
             let _ = p.join();

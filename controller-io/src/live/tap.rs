@@ -20,35 +20,35 @@ pub(super) enum Item {
 /// A cycle record's values in fixed arrays: copied without allocating.
 #[derive(Debug, Default, Clone, Copy)]
 pub(super) struct CycleSample {
-    pub(super) cycle: u64,
+    cycle: u64,
     pub(super) t_s: f64,
     pub(super) wall_ns: u64,
     pub(super) theta_d: [f64; 2],
     pub(super) theta_dot_d: [f64; 2],
     pub(super) theta_hat: [f64; 2],
     pub(super) omega_hat: [f64; 2],
-    pub(super) e: [f64; 2],
-    pub(super) e_dot: [f64; 2],
-    pub(super) s: [f64; 2],
-    pub(super) u_eq: [f64; 2],
-    pub(super) u_sw: [f64; 2],
-    pub(super) u: [f64; 2],
-    pub(super) saturated: [bool; 2],
-    pub(super) xy_desired_m: [f64; 2],
-    pub(super) xy_measured_m: [f64; 2],
-    pub(super) feedback_valid: bool,
-    pub(super) counts: Option<[i32; 2]>,
-    pub(super) period_ns: u64,
-    pub(super) sync_to_feedback_ns: u64,
-    pub(super) compute_ns: u64,
-    pub(super) sync_to_command_ns: u64,
-    pub(super) deadline_missed: bool,
-    pub(super) frames_sent: u64,
-    pub(super) frames_received: u64,
-    pub(super) feedback_missing: u64,
+    e: [f64; 2],
+    e_dot: [f64; 2],
+    s: [f64; 2],
+    u_eq: [f64; 2],
+    u_sw: [f64; 2],
+    u: [f64; 2],
+    saturated: [bool; 2],
+    xy_desired_m: [f64; 2],
+    xy_measured_m: [f64; 2],
+    feedback_valid: bool,
+    counts: Option<[i32; 2]>,
+    period_ns: u64,
+    sync_to_feedback_ns: u64,
+    compute_ns: u64,
+    sync_to_command_ns: u64,
+    deadline_missed: bool,
+    frames_sent: u64,
+    frames_received: u64,
+    feedback_missing: u64,
 }
 
-pub(super) fn pair<T: Copy + Default>(v: &[T]) -> [T; 2] {
+fn pair<T: Copy + Default>(v: &[T]) -> [T; 2] {
     [
         v.first().copied().unwrap_or_default(),
         v.get(1).copied().unwrap_or_default(),
@@ -56,7 +56,7 @@ pub(super) fn pair<T: Copy + Default>(v: &[T]) -> [T; 2] {
 }
 
 impl CycleSample {
-    pub(super) fn fill(&mut self, r: &CycleRecord, wall_ns: u64) {
+    fn fill(&mut self, r: &CycleRecord, wall_ns: u64) {
         *self = CycleSample {
             cycle: r.cycle,
             t_s: r.t_s,
@@ -128,10 +128,10 @@ pub(super) struct Queue {
     /// Boxes of cycle samples the publisher is done with.
     // The boxes are what is pooled: each goes through the queue and back without allocating.
     #[allow(clippy::vec_box)]
-    pub(super) spare: Mutex<Vec<Box<CycleSample>>>,
+    spare: Mutex<Vec<Box<CycleSample>>>,
     pub(super) dropped: AtomicU64,
     /// Boxes the control thread let go of (the pool's lock was taken), to allocate again.
-    pub(super) lost_boxes: AtomicU64,
+    lost_boxes: AtomicU64,
 }
 
 impl Queue {
@@ -166,7 +166,7 @@ impl Queue {
 
     /// A box back to the pool from the control thread; with the pool's lock taken it is let
     /// go, and the publisher allocates its replacement.
-    pub(super) fn try_give_back(&self, b: Box<CycleSample>) {
+    fn try_give_back(&self, b: Box<CycleSample>) {
         match self.spare.try_lock() {
             Ok(mut spare) if spare.len() < QUEUE_LEN / 2 => spare.push(b),
             Ok(_) => {}

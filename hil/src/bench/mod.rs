@@ -1,4 +1,6 @@
-//! `hil bench`: the figures of BENCHMARKS.md, measured on this machine and printed.
+//! The bench: `hil bench`'s figures of BENCHMARKS.md, measured on this machine and printed; the
+//! machine's timer floor ([`wakeup`]), the live view's client ([`watch`]) and `hil doctor`'s
+//! checks ([`doctor`]).
 
 pub mod doctor;
 pub mod wakeup;

@@ -17,9 +17,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
-/// Exit status of a campaign stopped by Ctrl-C.
-pub const INTERRUPTED: i32 = 130;
-
 /// Bit rate of the bus-load figures, as `hil report` by default.
 const BITRATE: f64 = 1e6;
 
@@ -652,7 +649,7 @@ pub fn run(c: &Campaign, opts: &ExecOptions) -> Result<i32> {
             "hil campaign: interrupted: {left} of {} runs left; the same command runs them",
             pending.len()
         );
-        return Ok(INTERRUPTED);
+        return Ok(crate::outcome::INTERRUPTED);
     }
     if c.keep_logs == KeepLogs::Worst {
         keep_worst(c, opts, &rows_path)?;

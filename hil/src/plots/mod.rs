@@ -1,7 +1,10 @@
+//! The plots, drawn with plotters in one style: `hil plot`'s here, a campaign report's in
+//! [`campaign_report`], `hil identify`'s (`crate::identify_rig`) with the drawing below.
+//!
 //! `hil plot`: the paper's figures from logs: x and y tracking against the desired path, joint
 //! errors, control inputs and sliding surfaces, several runs overlaid, as PNG and SVG.
 
-pub mod campaign;
+pub mod campaign_report;
 
 use crate::logs::{check_front, note_recovered_cycles, scan_log_with, stored_config};
 use anyhow::{anyhow, bail, Context, Result};

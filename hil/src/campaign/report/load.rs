@@ -21,28 +21,28 @@ pub enum AxisDraw {
 #[serde(try_from = "WrittenAxis")]
 pub struct ManifestAxis {
     pub name: String,
-    pub kind: AxisDraw,
+    pub draw: AxisDraw,
 }
 
 /// An axis as the campaign writes it (`spec::Axis`): a grid, or a random draw.
 #[derive(Debug, Deserialize)]
-pub(super) struct WrittenAxis {
-    pub(super) name: String,
-    pub(super) kind: String,
-    pub(super) draw: Option<String>,
+struct WrittenAxis {
+    name: String,
+    kind: String,
+    draw: Option<String>,
 }
 
 impl TryFrom<WrittenAxis> for ManifestAxis {
     type Error = String;
     fn try_from(a: WrittenAxis) -> Result<Self, String> {
-        let kind = match (a.kind.as_str(), a.draw.as_deref()) {
+        let draw = match (a.kind.as_str(), a.draw.as_deref()) {
             ("grid", _) => AxisDraw::Grid,
             ("random", Some("uniform")) => AxisDraw::Uniform,
             ("random", Some("normal")) => AxisDraw::Normal,
             ("random", Some("log-uniform")) => AxisDraw::LogUniform,
             (k, d) => return Err(format!("axis {}: unknown kind {k} (draw {d:?})", a.name)),
         };
-        Ok(ManifestAxis { name: a.name, kind })
+        Ok(ManifestAxis { name: a.name, draw })
     }
 }
 
@@ -60,46 +60,46 @@ pub struct Manifest {
 
 /// The parts of a `hil report --json` object the report reads.
 #[derive(Debug, Deserialize)]
-pub(super) struct JointIn {
+struct JointIn {
     #[serde(deserialize_with = "nan_for_null")]
-    pub(super) rms_rad: f64,
+    rms_rad: f64,
     #[serde(deserialize_with = "nan_for_null")]
-    pub(super) max_rad: f64,
-    pub(super) convergence_s: Option<f64>,
+    max_rad: f64,
+    convergence_s: Option<f64>,
     #[serde(deserialize_with = "nan_for_null")]
-    pub(super) tv_u_per_s: f64,
+    tv_u_per_s: f64,
 }
 
 /// JSON has no NaN: a figure that could not be computed (the task error of a run that left the
 /// workspace) is written as null, and read back as NaN, which the spreads leave out.
-pub(super) fn nan_for_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 #[derive(Debug, Deserialize)]
-pub(super) struct TaskIn {
+struct TaskIn {
     #[serde(deserialize_with = "nan_for_null")]
-    pub(super) rms_mm: f64,
+    rms_mm: f64,
 }
 
 #[derive(Debug, Deserialize)]
-pub(super) struct MetricsIn {
-    pub(super) joints: Vec<JointIn>,
-    pub(super) task: TaskIn,
+struct MetricsIn {
+    joints: Vec<JointIn>,
+    task: TaskIn,
 }
 
 /// One line of `rows.jsonl`, as far as the report needs it.
 #[derive(Debug, Deserialize)]
-pub(super) struct RowIn {
-    pub(super) index: u64,
-    pub(super) point: u64,
-    pub(super) law: String,
-    pub(super) case: String,
-    pub(super) params: BTreeMap<String, f64>,
-    pub(super) outcome: RunOutcome,
-    pub(super) metrics: Option<MetricsIn>,
-    pub(super) metrics_after_t0: Option<MetricsIn>,
-    pub(super) log: Option<String>,
+struct RowIn {
+    index: u64,
+    point: u64,
+    law: String,
+    case: String,
+    params: BTreeMap<String, f64>,
+    outcome: RunOutcome,
+    metrics: Option<MetricsIn>,
+    metrics_after_t0: Option<MetricsIn>,
+    log: Option<String>,
 }
 
 /// The main metrics, one column each: (key, label).
@@ -122,10 +122,7 @@ pub(super) const TASK: usize = 5;
 pub(super) const CONVERGENCE: usize = 6;
 
 /// The main metrics of a row (NaN where it has none: no metrics, or never converged).
-pub(super) fn metric_columns(
-    whole: Option<&MetricsIn>,
-    after: Option<&MetricsIn>,
-) -> [f64; METRICS.len()] {
+fn metric_columns(whole: Option<&MetricsIn>, after: Option<&MetricsIn>) -> [f64; METRICS.len()] {
     let mut m = [f64::NAN; METRICS.len()];
     if let Some(a) = after.filter(|a| a.joints.len() == 2) {
         let (e1, e2) = (a.joints[0].rms_rad, a.joints[1].rms_rad);
@@ -169,7 +166,7 @@ pub struct CampaignResults {
     pub runs: Runs,
 }
 
-pub(super) fn position(list: &[String], name: &str) -> Option<usize> {
+fn position(list: &[String], name: &str) -> Option<usize> {
     list.iter().position(|x| x == name)
 }
 

@@ -1,13 +1,13 @@
 //! `hil campaign report DIR`: what a campaign's result rows say, per law and case (outcomes,
 //! the spread of the main metrics, the worst run), law against law per case, and plots over
-//! the campaign's axes ([`crate::plots::campaign`]).
+//! the campaign's axes ([`crate::plots::campaign_report`]).
 //!
 //! The rows are streamed: each line of `rows.jsonl` is parsed into the few columns kept here
 //! (a handful of numbers per run), so memory grows with the runs by tens of bytes each, never
 //! by their JSON.
 
 use super::rows::RunOutcome;
-use crate::plots::campaign as report_plots;
+use crate::plots::campaign_report as report_plots;
 use anyhow::{anyhow, bail, Context, Result};
 use hil_analysis::stats::Spread;
 use serde::{Deserialize, Serialize};

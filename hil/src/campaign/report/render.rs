@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) fn fmt(x: f64) -> String {
+fn fmt(x: f64) -> String {
     if x == 0.0 || (1e-3..1e4).contains(&x.abs()) {
         format!("{x:.4}")
     } else {

@@ -207,11 +207,7 @@ pub fn summarise(c: &CampaignResults) -> Summary {
 
 /// Why run metric `i` is missing from a row: the run has no metrics at all (it ended before
 /// t0, or in an error), or that one figure could not be computed.
-pub(super) fn missing_reason(
-    i: usize,
-    [whole, after]: [bool; 2],
-    outcome: RunOutcome,
-) -> &'static str {
+fn missing_reason(i: usize, [whole, after]: [bool; 2], outcome: RunOutcome) -> &'static str {
     let has = if i == CONVERGENCE { whole } else { after };
     match (has, i) {
         (false, CONVERGENCE) => "no metrics (an error)",

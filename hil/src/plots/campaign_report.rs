@@ -392,7 +392,7 @@ pub fn write_all(c: &CampaignResults, out: &Path) -> Result<Vec<PathBuf>> {
         // Each metric against each axis.
         for (ai, axis) in m.axes.iter().enumerate() {
             let values: Vec<f64> = rows.iter().map(|&k| r.params[k][ai]).collect();
-            let (group, xs) = groups_of(axis.kind, &values);
+            let (group, xs) = groups_of(axis.draw, &values);
             let panels: Vec<(&str, Vec<Band>)> = METRICS
                 .iter()
                 .enumerate()
@@ -438,7 +438,7 @@ pub fn write_all(c: &CampaignResults, out: &Path) -> Result<Vec<PathBuf>> {
         for i in 0..m.axes.len() {
             for j in i + 1..m.axes.len() {
                 let (ax, ay) = (&m.axes[i], &m.axes[j]);
-                let grids = ax.kind == AxisDraw::Grid && ay.kind == AxisDraw::Grid;
+                let grids = ax.draw == AxisDraw::Grid && ay.draw == AxisDraw::Grid;
                 let xs = distinct(rows.iter().map(|&k| r.params[k][i]));
                 let ys = distinct(rows.iter().map(|&k| r.params[k][j]));
                 let cell = |k: usize| {
