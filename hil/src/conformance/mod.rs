@@ -55,10 +55,31 @@ struct Tester<'a> {
 struct Answer {
     feedback: Option<Feedback>,
     latency_ns: u64,
-    /// Feedback frames that came in meanwhile for one of the last few SYNCs (late ones).
+    /// Feedback frames that came in meanwhile for an earlier SYNC (late ones).
     late: u32,
-    /// Feedback frames whose echo matches no recent SYNC.
+    /// Feedback frames whose echo is of no SYNC sent yet.
     wrong_echo: u32,
+}
+
+/// What a feedback's SYNC echo says, against the cycle of the SYNC just sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Echo {
+    /// The answer to this SYNC.
+    This,
+    /// An answer to an earlier SYNC, come late. However late (a DAQ stalled for several
+    /// periods answers them in a burst), lateness is the timing rule's to judge, not a wrong
+    /// echo. The echo is a byte: half its range behind, half ahead.
+    Earlier,
+    /// An echo of a SYNC not sent yet: wrong.
+    Wrong,
+}
+
+fn echo_of(sent: u16, echo: u8) -> Echo {
+    match (sent as u8).wrapping_sub(echo) {
+        0 => Echo::This,
+        1..=127 => Echo::Earlier,
+        _ => Echo::Wrong,
+    }
 }
 
 impl Tester<'_> {
@@ -125,14 +146,13 @@ impl Tester<'_> {
             };
             let at = monotonic_ns();
             if let Some(Message::Feedback(fb)) = self.note(&f.frame, at) {
-                let behind = (k as u8).wrapping_sub(fb.sync_echo);
-                match behind {
-                    0 => {
+                match echo_of(k, fb.sync_echo) {
+                    Echo::This => {
                         answer.feedback = Some(fb);
                         answer.latency_ns = at - t0;
                     }
-                    1..=4 => answer.late += 1,
-                    _ => answer.wrong_echo += 1,
+                    Echo::Earlier => answer.late += 1,
+                    Echo::Wrong => answer.wrong_echo += 1,
                 }
             }
         }
@@ -548,6 +568,17 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
 mod tests {
     use super::*;
     use bus::inproc::InProcHub;
+
+    #[test]
+    fn an_answer_five_periods_late_is_late_not_a_wrong_echo() {
+        // A DAQ stalled for 5 periods answers SYNC k-5 while SYNC k is out (CI saw it under
+        // load): late, for the timing rule; only an echo of a SYNC not yet sent is wrong.
+        assert_eq!(echo_of(300, 300u16 as u8), Echo::This);
+        assert_eq!(echo_of(300, 295u16 as u8), Echo::Earlier);
+        assert_eq!(echo_of(3, 254), Echo::Earlier, "across the byte's wrap");
+        assert_eq!(echo_of(300, 301u16 as u8), Echo::Wrong);
+        assert_eq!(echo_of(0, 1), Echo::Wrong);
+    }
     use bus::log::{read_log, EventRecord, EVENTS_TOPIC};
     use bus::{BusError, TxStats};
 
