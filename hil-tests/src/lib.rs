@@ -17,6 +17,12 @@ static BUILD: Once = Once::new();
 static SERIAL: AtomicU32 = AtomicU32::new(0);
 
 /// The directory of the workspace's built binaries (beside this test's `deps/`).
+/// A `[safety]` table no loaded machine can trip: a supervisor that waits for feedback and
+/// heartbeats almost for ever, and a minute's DAQ watchdog. For tests whose subject is not the
+/// supervisor but must run in real time beside other tests (the machine stalls 10–130 ms).
+pub const PATIENT_SAFETY: &str =
+    "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 60000\n";
+
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     exe.parent()

@@ -27,11 +27,7 @@ fn stalled_run(dir: &Path, overrun: &str) -> LogContents {
     let bus = test_bus("stall");
     let cfg = dir.join("safety.toml");
     // The stall is the test, not the supervisor or the DAQ's watchdog: both generous.
-    std::fs::write(
-        &cfg,
-        "[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 60000\n",
-    )
-    .unwrap();
+    std::fs::write(&cfg, PATIENT_SAFETY).unwrap();
     let log = dir.join("controller.mcap");
     let period = PERIOD_MS.to_string();
     // Killed and reaped however the test ends (a stopped child too: SIGKILL ends it).

@@ -74,15 +74,15 @@ const SHORTENED: &[(&str, &str, &str, &str)] = &[(
     "case2 --laws hsf-smc --mode realtime --duration 30",
     "patient-case2.toml --laws hsf-smc --mode realtime --duration 0.5",
     "30 s of wall clock in real time; half a second shows the live view starts and stops, with \
-     case 2 under a patient supervisor (PATIENT_CASE2): on a loaded machine a real-time run may \
+     case 2 under a patient supervisor (patient_case2): on a loaded machine a real-time run may \
      miss feedback, which is not what this line shows (CI saw a stale-feedback stop)",
 )];
 
-/// Case 2 with a supervisor and a DAQ watchdog that a loaded machine cannot trip in half a
-/// second, for the shortened real-time line.
-const PATIENT_CASE2: &str = "name = \"patient-case2\"\n[safety]\nstale_cycles = 1000000\n\
-                             heartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 60000\n\
-                             [[cases]]\nname = \"case2\"\n";
+/// Case 2 with a supervisor and a DAQ watchdog that a loaded machine cannot trip, for the
+/// shortened real-time line.
+fn patient_case2() -> String {
+    format!("name = \"patient-case2\"\n{PATIENT_SAFETY}[[cases]]\nname = \"case2\"\n")
+}
 
 /// The ```sh blocks of a Markdown text, each as its lines.
 fn sh_blocks(text: &str) -> Vec<Vec<String>> {
@@ -139,7 +139,7 @@ fn every_readme_command_runs_as_written() {
     for dir in ["scenarios", "campaigns", "tuning", "plants"] {
         copy_tree(&root.join(dir), &cwd.join(dir));
     }
-    std::fs::write(cwd.join("patient-case2.toml"), PATIENT_CASE2).unwrap();
+    std::fs::write(cwd.join("patient-case2.toml"), patient_case2()).unwrap();
     // The built binaries first on PATH, so `hil ...` is the one under test.
     let bin = binary("hil").parent().unwrap().to_owned();
     let path = format!(

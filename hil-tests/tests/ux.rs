@@ -240,7 +240,9 @@ fn an_interrupted_run_names_the_run_it_cut_off_and_those_it_never_ran() {
     let scenario = dir.path().join("patient.toml");
     std::fs::write(
         &scenario,
-        "name = \"patient\"\nlaws = [\"hsf-smc\", \"smc\"]\n[safety]\nstale_cycles = 1000000\nheartbeat_timeout_ms = 600000.0\ndaq_watchdog_ms = 60000\n[[cases]]\nname = \"case2\"\n",
+        format!(
+            "name = \"patient\"\nlaws = [\"hsf-smc\", \"smc\"]\n{PATIENT_SAFETY}[[cases]]\nname = \"case2\"\n"
+        ),
     )
     .unwrap();
     // Real time: the first run lasts its 20 s of wall clock, Ctrl-C comes 1.5 s into it.
