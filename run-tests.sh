@@ -4,6 +4,7 @@
 #   2. the SocketCAN tests on real vcan: natively when vcan0 is up, otherwise inside a throwaway
 #      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly;
 #   3. as root, campaigns submitted to a real single-node Slurm (tools/slurm/).
+# PANTOGRAPH_STEPS=vcan runs only step 2 (tools/soak.sh repeats it under load).
 # Python's mcap, cantools and python-can serve as independent readers, and python-control as
 # an independent check of hil identify's model; they are installed when missing.
 set -euo pipefail
@@ -49,7 +50,12 @@ trap 'report_skips; [ -z "${slurm_started:-}" ] || tools/slurm/single-node.sh --
 # this runs as root (tools/slurm/single-node.sh installs Debian's slurm-wlm and munge when they
 # are missing), and stopped at the end if this script started it. Without it (not root, or
 # PANTOGRAPH_SLURM=0) the Slurm tests fail, unless skips are allowed.
-if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
+steps="${PANTOGRAPH_STEPS:-all}"
+case "$steps" in
+    all | vcan) ;;
+    *) echo "run-tests: PANTOGRAPH_STEPS must be all or vcan, got '$steps'" >&2; exit 2 ;;
+esac
+if [ "$steps" = all ] && [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
     step "a single-node Slurm for the campaign tests"
     if ! tools/slurm/single-node.sh --status 2>/dev/null | grep -q "^slurmctld running"; then
         slurm_started=1
@@ -58,12 +64,14 @@ if [ "$(id -u)" -eq 0 ] && [ "${PANTOGRAPH_SLURM:-1}" != 0 ]; then
     eval "$slurm_env"
 fi
 
-step "workspace tests (native)"
-# The binaries the end-to-end tests start (hil, hil-can, ...), built once here so the tests
-# need not build them themselves. The tests that need real vcan are #[ignore]d here and run in
-# the next step.
+step "building the binaries the tests start"
+# hil, hil-can, ...: built once here, so the tests need not build them themselves.
 cargo build --workspace --bins "$@"
-PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets --no-fail-fast "$@"
+if [ "$steps" = all ]; then
+    step "workspace tests (native)"
+    # The tests that need real vcan are #[ignore]d here and run in the next step.
+    PANTOGRAPH_SKIP_BUILD=1 cargo test --workspace --all-targets --no-fail-fast "$@"
+fi
 
 step "SocketCAN tests on real vcan"
 # Test binaries whose name says vcan hold SocketCAN tests; the end-to-end ones of hil-tests

@@ -326,7 +326,7 @@ fn realtime(
 
 /// The loop's timing from its log, µs, each figure of the same kind as the floor's.
 #[derive(Debug)]
-pub struct LoopFigures {
+pub(crate) struct LoopFigures {
     /// How late the loop woke for each SYNC against the deadline it slept toward (the
     /// node's own measure, in the run's summary): a timer wake-up's lateness.
     pub lateness: Percentiles,
@@ -339,7 +339,7 @@ pub struct LoopFigures {
     pub bursts: usize,
 }
 
-pub fn loop_figures(log: &Path, period_ns: f64) -> Result<LoopFigures> {
+pub(crate) fn loop_figures(log: &Path, period_ns: f64) -> Result<LoopFigures> {
     let l = bus::log::read_log(log)?;
     let summary: serde_json::Value = l
         .summary

@@ -29,13 +29,13 @@ pub struct SlurmOptions {
 
 /// The two scripts of a submission.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Scripts {
+pub(crate) struct Scripts {
     pub array: String,
     pub collect: String,
 }
 
 /// Single-quoted for a POSIX shell.
-pub fn quoted(p: &Path) -> String {
+pub(crate) fn quoted(p: &Path) -> String {
     format!("'{}'", p.display().to_string().replace('\'', r"'\''"))
 }
 
@@ -88,7 +88,7 @@ impl SlurmOptions {
 
 /// A script's first lines: its job name, where its output goes, and the options asked for,
 /// each checked to fit an `#SBATCH` line unquoted.
-pub fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<String> {
+pub(crate) fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<String> {
     check_word("the job name", job, &['-', '_', '.'])?;
     // The file name may hold Slurm's patterns (`%a`: the task); the directory may not.
     let (Some(parent), Some(name)) = (output.parent(), output.file_name()) else {
@@ -116,7 +116,7 @@ pub fn sbatch_header(job: &str, output: &Path, opts: &SlurmOptions) -> Result<St
 }
 
 /// The sbatch scripts that run campaign `name` of `file` into `dir` as `tasks` shards.
-pub fn scripts(
+pub(crate) fn scripts(
     hil: &Path,
     file: &Path,
     dir: &Path,
@@ -223,7 +223,7 @@ pub fn submit(
 }
 
 /// `sbatch --parsable ARGS`: the job id.
-pub fn sbatch(args: &[&str]) -> Result<String> {
+pub(crate) fn sbatch(args: &[&str]) -> Result<String> {
     let out = Command::new("sbatch")
         .arg("--parsable")
         .args(args)
@@ -254,7 +254,7 @@ pub fn sbatch(args: &[&str]) -> Result<String> {
 /// `sbatch --wait` polls every 2 s). A failed task fails the wait at once, the dependent jobs
 /// cancelled: without `kill_invalid_depend` a job whose dependency can never be met would
 /// wait forever. Task K's output is `dir/slurm/task-K.out`.
-pub fn wait_for(array_id: &str, dependents: &[&str], dir: &Path) -> Result<()> {
+pub(crate) fn wait_for(array_id: &str, dependents: &[&str], dir: &Path) -> Result<()> {
     let list = std::iter::once(array_id)
         .chain(dependents.iter().copied())
         .collect::<Vec<_>>()

@@ -234,7 +234,7 @@ impl Tester<'_> {
 pub struct Interrupted(pub i32);
 
 /// An error once SIGINT or SIGTERM asked for a stop, so the rules end at once.
-pub fn interrupted() -> Result<()> {
+pub(crate) fn interrupted() -> Result<()> {
     if bus::shutdown::requested() {
         return Err(Interrupted(bus::shutdown::signal()).into());
     }
@@ -244,7 +244,7 @@ pub fn interrupted() -> Result<()> {
 /// Run `rules` on `tester`, then `leave_safe` however they ended: an error (a bus error among
 /// them), an interruption or a panic, which goes on unwinding once the DAQ was told to stop.
 /// The rules' error comes first; else the safe exit's.
-pub fn then_leave_safe<T>(
+pub(crate) fn then_leave_safe<T>(
     tester: &mut T,
     rules: impl FnOnce(&mut T) -> Result<()>,
     leave_safe: impl FnOnce(&mut T) -> Result<()>,
@@ -263,16 +263,16 @@ fn zero() -> Command {
 
 /// The slowest mechanical time constant of the plants checked: SRV02 units measure Tm up to
 /// 0.048 s with the pantograph's links on (pantograph-model.md §1).
-pub const SLOWEST_TM_S: f64 = 0.05;
+pub(crate) const SLOWEST_TM_S: f64 = 0.05;
 
 /// Once the outputs are off, the shafts coast down as e^(−t/Tm): from 5 Tm on, a shaft that was
 /// turning at ω0 = Km·0.5 V ≈ 0.77 rad/s covers at most ω0·Tm·e^−5 ≈ 0.0003 rad, under a
 /// count (4096 per revolution), in all the time after. Still driven at 0.5 V it covers
 /// ω0·0.1 s ≈ 0.077 rad ≈ 50 counts in the window.
-pub const SETTLE_AFTER_TM: f64 = 5.0;
-pub const SETTLE_WINDOW_MS: f64 = 100.0;
+pub(crate) const SETTLE_AFTER_TM: f64 = 5.0;
+pub(crate) const SETTLE_WINDOW_MS: f64 = 100.0;
 /// A shaft at rest may still sit on a count boundary.
-pub const SETTLED_COUNTS: i32 = 1;
+pub(crate) const SETTLED_COUNTS: i32 = 1;
 
 /// 0.5 V on both axes, `sign` the way.
 fn drive(sign: f64) -> Command {
@@ -283,7 +283,7 @@ fn drive(sign: f64) -> Command {
 /// The rule of 1000 SYNCs answered in time: a shared machine stalls now and then, so up to
 /// 1 % may go unanswered within the deadline (counted, and shown); the p99 latency of the
 /// answers must hold `bound_us`. Whether it passes, and the latency figures.
-pub fn answered_in_time(lat_us: &[f64], missing: usize, bound_us: f64) -> (bool, String) {
+pub(crate) fn answered_in_time(lat_us: &[f64], missing: usize, bound_us: f64) -> (bool, String) {
     let p = Percentiles::of(lat_us);
     (
         missing <= 10 && p.p99 <= bound_us,

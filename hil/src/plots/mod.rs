@@ -49,7 +49,7 @@ struct Run {
 }
 
 #[derive(Debug)]
-pub struct Series {
+pub(crate) struct Series {
     pub label: String,
     pub color: RGBColor,
     pub dashed: bool,
@@ -57,12 +57,12 @@ pub struct Series {
 }
 
 #[derive(Debug)]
-pub struct Panel {
+pub(crate) struct Panel {
     pub y_label: &'static str,
     pub series: Vec<Series>,
 }
 
-pub const COLORS: [RGBColor; 6] = [
+pub(crate) const COLORS: [RGBColor; 6] = [
     RGBColor(0, 90, 181),
     RGBColor(220, 50, 32),
     RGBColor(0, 150, 60),
@@ -72,7 +72,7 @@ pub const COLORS: [RGBColor; 6] = [
 ];
 
 /// How a backend strokes a path wider than a pixel.
-pub trait Stroke {
+pub(crate) trait Stroke {
     /// plotters' bitmap backend fills a thick path as one polygon whose inner corners are not
     /// capped: at a dense series' sharp reversals (a chattering u) they reach tens of pixels
     /// beyond the data. Such a backend gets every segment drawn on its own, without joins.
@@ -90,7 +90,7 @@ impl Stroke for SVGBackend<'_> {
 /// Where a panel went in the picture: the pixel columns the window's start and end map to,
 /// the pixel rows of the top and the bottom of its value range, and those values.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PanelFrame {
+pub(crate) struct PanelFrame {
     pub x_px: (i32, i32),
     pub y_px: (i32, i32),
     pub x: (f64, f64),
@@ -98,7 +98,7 @@ pub struct PanelFrame {
 }
 
 /// Draw `panels` one above the other over the time `window`; where each panel went.
-pub fn draw<DB: DrawingBackend + Stroke>(
+pub(crate) fn draw<DB: DrawingBackend + Stroke>(
     root: DrawingArea<DB, Shift>,
     title: &str,
     panels: &[Panel],

@@ -2,7 +2,7 @@
 //! every message path in it names a topic the logs have and a field of that topic's schema,
 //! so renaming a field or a topic breaks this test, not the layout a user opens.
 
-use hil_log::{FILE_DESCRIPTOR_SET, TOPIC_SCHEMAS};
+use hil_schema::{FILE_DESCRIPTOR_SET, TOPIC_SCHEMAS};
 use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FileDescriptorSet};
