@@ -59,48 +59,33 @@ pub mod cob {
     pub const HEARTBEAT: u16 = 0x700;
 }
 
-/// An NMT command's specifier.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum NmtCommand {
-    Start = 0x01,
-    Stop = 0x02,
-    EnterPreOperational = 0x80,
-    ResetNode = 0x81,
-    ResetCommunication = 0x82,
-}
-
-impl NmtCommand {
-    pub fn from_byte(b: u8) -> Option<Self> {
-        Some(match b {
-            0x01 => Self::Start,
-            0x02 => Self::Stop,
-            0x80 => Self::EnterPreOperational,
-            0x81 => Self::ResetNode,
-            0x82 => Self::ResetCommunication,
-            _ => return None,
-        })
+protocol::wire_enum! {
+    /// An NMT command's specifier.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum NmtCommand: u8 {
+        Start = 0x01,
+        Stop = 0x02,
+        EnterPreOperational = 0x80,
+        ResetNode = 0x81,
+        ResetCommunication = 0x82,
     }
 }
 
-/// A node's NMT state as its heartbeat reports it (`BootUp` is the boot-up message).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum NmtState {
-    BootUp = 0x00,
-    Stopped = 0x04,
-    Operational = 0x05,
-    PreOperational = 0x7F,
+protocol::wire_enum! {
+    /// A node's NMT state as its heartbeat reports it (`BootUp` is the boot-up message).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum NmtState: u8 {
+        BootUp = 0x00,
+        Stopped = 0x04,
+        Operational = 0x05,
+        PreOperational = 0x7F,
+    }
 }
 
 impl NmtState {
     pub fn from_byte(b: u8) -> Option<Self> {
         // Bit 7 is the toggle bit of node guarding, not part of the state.
-        Some(match b & 0x7F {
-            0x00 => Self::BootUp,
-            0x04 => Self::Stopped,
-            0x05 => Self::Operational,
-            0x7F => Self::PreOperational,
-            _ => return None,
-        })
+        Self::from_raw(b & 0x7F)
     }
 }
 
@@ -232,7 +217,7 @@ impl CanopenMessage {
             if len != 2 {
                 return Err(bad_len("2"));
             }
-            let command = NmtCommand::from_byte(data[0]).ok_or(FrameError::BadByte {
+            let command = NmtCommand::from_raw(data[0]).ok_or(FrameError::BadByte {
                 id,
                 byte: data[0],
                 what: "NMT command",

@@ -8,17 +8,19 @@
 use crate::sdo::AbortCode;
 use std::collections::BTreeMap;
 
-/// The data types of CiA 301 (table 44) this project's devices use, by their code.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum DataType {
-    Boolean = 0x0001,
-    Integer8 = 0x0002,
-    Integer16 = 0x0003,
-    Integer32 = 0x0004,
-    Unsigned8 = 0x0005,
-    Unsigned16 = 0x0006,
-    Unsigned32 = 0x0007,
-    VisibleString = 0x0009,
+protocol::wire_enum! {
+    /// The data types of CiA 301 (table 44) this project's devices use, by their code.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum DataType: u16 {
+        Boolean = 0x0001,
+        Integer8 = 0x0002,
+        Integer16 = 0x0003,
+        Integer32 = 0x0004,
+        Unsigned8 = 0x0005,
+        Unsigned16 = 0x0006,
+        Unsigned32 = 0x0007,
+        VisibleString = 0x0009,
+    }
 }
 
 impl DataType {
@@ -152,24 +154,22 @@ impl Entry {
     }
 }
 
-/// How an object's sub-indices are organised (the EDS `ObjectType`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ObjectKind {
-    /// One value at sub-index 0 (0x7).
-    Var,
-    /// Sub-index 0 the count, then entries of one type (0x8).
-    Array,
-    /// Sub-index 0 the highest sub-index, then entries of any types (0x9).
-    Record,
+protocol::wire_enum! {
+    /// How an object's sub-indices are organised (the EDS `ObjectType`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+    pub enum ObjectKind: u8 {
+        /// One value at sub-index 0.
+        Var = 0x7,
+        /// Sub-index 0 the count, then entries of one type.
+        Array = 0x8,
+        /// Sub-index 0 the highest sub-index, then entries of any types.
+        Record = 0x9,
+    }
 }
 
 impl ObjectKind {
     pub fn code(self) -> u8 {
-        match self {
-            Self::Var => 0x7,
-            Self::Array => 0x8,
-            Self::Record => 0x9,
-        }
+        self as u8
     }
 }
 

@@ -34,6 +34,7 @@ pub mod signal;
 pub mod timing;
 #[cfg(feature = "alloc")]
 pub mod tx;
+mod wire_enum;
 
 pub use frame::CanFrame;
 pub use messages::{

@@ -37,22 +37,13 @@ pub mod id {
     ];
 }
 
-/// The two nodes of the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[repr(u8)]
-pub enum NodeId {
-    Controller = 1,
-    /// The plant side: the emulator, or a real DAQ.
-    Daq = 2,
-}
-
-impl NodeId {
-    pub fn from_raw(raw: u8) -> Option<Self> {
-        match raw {
-            1 => Some(Self::Controller),
-            2 => Some(Self::Daq),
-            _ => None,
-        }
+crate::wire_enum! {
+    /// The two nodes of the loop.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+    pub enum NodeId: u8 {
+        Controller = 1,
+        /// The plant side: the emulator, or a real DAQ.
+        Daq = 2,
     }
 }
 
@@ -278,76 +269,44 @@ pub fn spec_of(id: u16) -> Option<&'static MessageSpec> {
     CATALOGUE.iter().find(|m| m.id == id)
 }
 
-/// Why a node stopped everything.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[repr(u8)]
-pub enum EStopReason {
-    Operator = 1,
-    StaleFeedback = 2,
-    HeartbeatLost = 3,
-    LimitViolated = 4,
-    PeerFault = 5,
-    Shutdown = 6,
-    InternalFault = 7,
-}
-
-impl EStopReason {
-    pub fn from_raw(raw: u8) -> Option<Self> {
-        use EStopReason::*;
-        [
-            Operator,
-            StaleFeedback,
-            HeartbeatLost,
-            LimitViolated,
-            PeerFault,
-            Shutdown,
-            InternalFault,
-        ]
-        .into_iter()
-        .find(|r| *r as u8 == raw)
+crate::wire_enum! {
+    /// Why a node stopped everything.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+    pub enum EStopReason: u8 {
+        Operator = 1,
+        StaleFeedback = 2,
+        HeartbeatLost = 3,
+        LimitViolated = 4,
+        PeerFault = 5,
+        Shutdown = 6,
+        InternalFault = 7,
     }
 }
 
-/// Node state in the heartbeat.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[repr(u8)]
-pub enum NodeState {
-    Boot = 0,
-    /// Up, outputs disabled, waiting for an enable.
-    Ready = 1,
-    /// Outputs follow the commands.
-    Operational = 2,
-    /// A fault is latched; outputs at 0 V until cleared by a node-control enable.
-    Fault = 3,
-}
-
-impl NodeState {
-    pub fn from_raw(raw: u8) -> Option<Self> {
-        use NodeState::*;
-        [Boot, Ready, Operational, Fault]
-            .into_iter()
-            .find(|s| *s as u8 == raw)
+crate::wire_enum! {
+    /// Node state in the heartbeat.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+    pub enum NodeState: u8 {
+        Boot = 0,
+        /// Up, outputs disabled, waiting for an enable.
+        Ready = 1,
+        /// Outputs follow the commands.
+        Operational = 2,
+        /// A fault is latched; outputs at 0 V until cleared by a node-control enable.
+        Fault = 3,
     }
 }
 
-/// Requests of the node-control frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[repr(u8)]
-pub enum ControlRequest {
-    /// Only (re)configure the watchdog.
-    None = 0,
-    /// Clear latched faults and enable the outputs: the explicit re-enable.
-    Enable = 1,
-    /// Disable the outputs (0 V) without latching a fault.
-    Disable = 2,
-}
-
-impl ControlRequest {
-    pub fn from_raw(raw: u8) -> Option<Self> {
-        use ControlRequest::*;
-        [None, Enable, Disable]
-            .into_iter()
-            .find(|r| *r as u8 == raw)
+crate::wire_enum! {
+    /// Requests of the node-control frame.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+    pub enum ControlRequest: u8 {
+        /// Only (re)configure the watchdog.
+        None = 0,
+        /// Clear latched faults and enable the outputs: the explicit re-enable.
+        Enable = 1,
+        /// Disable the outputs (0 V) without latching a fault.
+        Disable = 2,
     }
 }
 
