@@ -138,30 +138,10 @@ pub fn write_eds(info: &DeviceInfo, od: &ObjectDictionary) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::od::Access;
 
     #[test]
     fn an_object_becomes_cia_306_sections() {
-        let mut od = ObjectDictionary::new();
-        od.var(
-            0x1000,
-            Entry::number(
-                "Device type",
-                DataType::Unsigned32,
-                Access::Const,
-                0x0008_0191,
-            ),
-        )
-        .compound(
-            0x1800,
-            "TPDO1 communication parameter",
-            ObjectKind::Record,
-            false,
-            [
-                Entry::number("COB-ID", DataType::Unsigned32, Access::ReadWrite, 0)
-                    .plus_node(0x180, 0x11),
-            ],
-        );
+        let od = crate::od::test_dictionary();
         let info = DeviceInfo {
             file_name: "x.eds".into(),
             description: "d".into(),
@@ -184,6 +164,9 @@ mod tests {
         assert!(eds.contains("[1800sub1]\nParameterName=COB-ID\n"));
         assert!(eds.contains("DefaultValue=$NODEID+0x180\n"));
         assert!(eds.contains("[MandatoryObjects]\nSupportedObjects=1\n1=0x1000\n"));
-        assert!(eds.contains("[OptionalObjects]\nSupportedObjects=1\n1=0x1800\n"));
+        assert!(eds.contains(
+            "[OptionalObjects]\nSupportedObjects=5\n1=0x1008\n2=0x1017\n3=0x1800\n4=0x6411\n5=0x6443\n"
+        ));
+        assert!(eds.contains("[ManufacturerObjects]\nSupportedObjects=1\n1=0x2000\n"));
     }
 }

@@ -350,55 +350,73 @@ impl ObjectDictionary {
     }
 }
 
+/// The one dictionary the crate's unit tests use: a small I/O module with an object of every
+/// kind and access they exercise.
+#[cfg(test)]
+pub(crate) fn test_dictionary() -> ObjectDictionary {
+    let mut od = ObjectDictionary::new();
+    od.var(
+        0x1000,
+        Entry::number(
+            "Device type",
+            DataType::Unsigned32,
+            Access::Const,
+            0x0008_0191,
+        ),
+    )
+    .var(
+        0x1008,
+        Entry::string("Manufacturer device name", Access::Const, "pantograph io"),
+    )
+    .var(
+        0x1017,
+        Entry::number(
+            "Producer heartbeat time",
+            DataType::Unsigned16,
+            Access::ReadWrite,
+            0,
+        ),
+    )
+    .compound(
+        0x1800,
+        "TPDO1 communication parameter",
+        ObjectKind::Record,
+        false,
+        [
+            Entry::number("COB-ID", DataType::Unsigned32, Access::ReadWrite, 0)
+                .plus_node(0x180, 0x11),
+        ],
+    )
+    .var(0x2000, Entry::string("Scratch", Access::ReadWrite, ""))
+    .compound(
+        0x6411,
+        "Write analogue output 16-bit",
+        ObjectKind::Array,
+        false,
+        [
+            Entry::number("Output 1", DataType::Integer16, Access::ReadWrite, 0),
+            Entry::number("Output 2", DataType::Integer16, Access::ReadWrite, 0),
+        ],
+    )
+    .compound(
+        0x6443,
+        "Error mode",
+        ObjectKind::Array,
+        false,
+        [Entry::number("Output 1", DataType::Unsigned8, Access::ReadWrite, 1).limits(0, 1)],
+    );
+    od
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn od() -> ObjectDictionary {
-        let mut od = ObjectDictionary::new();
-        od.var(
-            0x1000,
-            Entry::number(
-                "Device type",
-                DataType::Unsigned32,
-                Access::Const,
-                0x0008_0191,
-            ),
-        )
-        .var(
-            0x1017,
-            Entry::number(
-                "Producer heartbeat time",
-                DataType::Unsigned16,
-                Access::ReadWrite,
-                0,
-            ),
-        )
-        .compound(
-            0x6411,
-            "Write analogue output 16-bit",
-            ObjectKind::Array,
-            false,
-            [
-                Entry::number("Output 1", DataType::Integer16, Access::ReadWrite, 0),
-                Entry::number("Output 2", DataType::Integer16, Access::ReadWrite, 0),
-            ],
-        )
-        .compound(
-            0x6443,
-            "Error mode",
-            ObjectKind::Array,
-            false,
-            [Entry::number("Output 1", DataType::Unsigned8, Access::ReadWrite, 1).limits(0, 1)],
-        );
-        od
-    }
-
     #[test]
     fn reads_and_writes_are_refused_with_cia_301s_abort_codes() {
-        let mut od = od();
+        let mut od = test_dictionary();
         assert_eq!(od.read(0x1000, 0), Ok(&[0x91, 0x01, 0x08, 0x00][..]));
-        assert_eq!(od.read(0x2000, 0), Err(AbortCode::NO_OBJECT));
+        assert_eq!(od.read(0x2100, 0), Err(AbortCode::NO_OBJECT));
         assert_eq!(od.read(0x6411, 3), Err(AbortCode::NO_SUBINDEX));
         assert_eq!(od.write(0x1000, 0, &[0; 4]), Err(AbortCode::READ_ONLY));
         assert_eq!(od.write(0x6411, 0, &[5]), Err(AbortCode::READ_ONLY));

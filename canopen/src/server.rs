@@ -219,7 +219,7 @@ impl SdoServer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::od::{Access, DataType, Entry, ObjectDictionary};
+    use crate::od::ObjectDictionary;
 
     struct Od(ObjectDictionary);
 
@@ -239,31 +239,7 @@ mod tests {
     }
 
     fn target() -> Od {
-        let mut od = ObjectDictionary::new();
-        od.var(
-            0x1000,
-            Entry::number(
-                "Device type",
-                DataType::Unsigned32,
-                Access::Const,
-                0x0008_0191,
-            ),
-        )
-        .var(
-            0x1008,
-            Entry::string("Manufacturer device name", Access::Const, "pantograph io"),
-        )
-        .var(
-            0x1017,
-            Entry::number(
-                "Producer heartbeat time",
-                DataType::Unsigned16,
-                Access::ReadWrite,
-                0,
-            ),
-        )
-        .var(0x2000, Entry::string("Scratch", Access::ReadWrite, ""));
-        Od(od)
+        Od(crate::od::test_dictionary())
     }
 
     fn ask(s: &mut SdoServer, t: &mut Od, request: [u8; 8]) -> [u8; 8] {
