@@ -7,8 +7,8 @@
 //! NMT stop.
 
 use crate::conformance::{
-    answered_in_time, Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM, SETTLE_WINDOW_MS,
-    SLOWEST_TM_S,
+    answered_in_time, sync_latencies, Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM,
+    SETTLE_WINDOW_MS, SLOWEST_TM_S, TIMING_SYNCS,
 };
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
@@ -231,20 +231,15 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
 
     // 2. Both TPDOs answer each SYNC, at 0 V.
     t.next_sync = monotonic_ns();
-    let mut lat_us = vec![];
-    let mut missing = 0;
-    for _ in 0..1000 {
+    let (lat_us, missing) = sync_latencies(|| {
         let a = t.cycle(0.0)?;
-        match a.positions {
-            Some(_) => lat_us.push(a.latency_ns as f64 / 1e3),
-            None => missing += 1,
-        }
-    }
+        Ok(a.positions.map(|_| a.latency_ns))
+    })?;
     let (pass, latency) = answered_in_time(&lat_us, missing, opts.latency_bound_us);
     verdict(
         "TPDOs answer each SYNC in time",
         pass,
-        format!("1000 SYNCs: {missing} without both TPDOs within 0.8 period, {latency}"),
+        format!("{TIMING_SYNCS} SYNCs: {missing} without both TPDOs within 0.8 period, {latency}"),
     );
 
     // 3. Every node's heartbeat, operational, at its producer time.

@@ -279,10 +279,28 @@ fn drive(sign: f64) -> Command {
     Command::from_volts(true, [0.5 * sign, 0.5 * sign])
 }
 
-/// The figure of a motion check: how far the shafts moved in the window, or why unknown.
-/// The rule of 1000 SYNCs answered in time: a shared machine stalls now and then, so up to
-/// 1 % may go unanswered within the deadline (counted, and shown); the p99 latency of the
-/// answers must hold `bound_us`. Whether it passes, and the latency figures.
+/// SYNCs the timing rule sends, at 0 V.
+pub(crate) const TIMING_SYNCS: usize = 1000;
+
+/// The timing rule's cycles: `cycle` runs one SYNC and gives the answer's latency, or `None`
+/// when the DAQ did not answer within the deadline. The latencies in µs, and how many SYNCs
+/// went unanswered.
+pub(crate) fn sync_latencies(
+    mut cycle: impl FnMut() -> Result<Option<u64>>,
+) -> Result<(Vec<f64>, usize)> {
+    let (mut lat_us, mut missing) = (Vec::with_capacity(TIMING_SYNCS), 0);
+    for _ in 0..TIMING_SYNCS {
+        match cycle()? {
+            Some(ns) => lat_us.push(ns as f64 / 1e3),
+            None => missing += 1,
+        }
+    }
+    Ok((lat_us, missing))
+}
+
+/// The rule of [`TIMING_SYNCS`] SYNCs answered in time: a shared machine stalls now and then,
+/// so up to 1 % may go unanswered within the deadline (counted, and shown); the p99 latency of
+/// the answers must hold `bound_us`. Whether it passes, and the latency figures.
 pub(crate) fn answered_in_time(lat_us: &[f64], missing: usize, bound_us: f64) -> (bool, String) {
     let p = Percentiles::of(lat_us);
     (
@@ -362,25 +380,19 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     );
 
     // 3. Feedback answers SYNC, echo, counters and CRCs right.
-    let mut lat_us = vec![];
-    let mut echo_bad = 0;
-    let mut missing = 0;
-    let mut late = 0;
-    for _ in 0..1000 {
+    let (mut echo_bad, mut late) = (0, 0);
+    let (lat_us, missing) = sync_latencies(|| {
         let a = t.cycle(Some(zero()))?;
         echo_bad += a.wrong_echo;
         late += a.late;
-        match a.feedback {
-            Some(_) => lat_us.push(a.latency_ns as f64 / 1e3),
-            None => missing += 1,
-        }
-    }
+        Ok(a.feedback.map(|_| a.latency_ns))
+    })?;
     let (pass, latency) = answered_in_time(&lat_us, missing, opts.latency_bound_us);
     verdict(
         "feedback answers SYNC in time",
         pass,
         format!(
-            "1000 SYNCs: {missing} not answered within 0.8 period ({late} answers late), {latency}"
+            "{TIMING_SYNCS} SYNCs: {missing} not answered within 0.8 period ({late} answers late), {latency}"
         ),
     );
     let rej = t.rx.stats().rejected.clone();
