@@ -28,6 +28,7 @@ pub mod disturbance;
 pub mod faults;
 pub mod lockstep;
 pub mod node;
+pub mod peer;
 pub mod plant;
 pub mod profile;
 pub mod servo;

@@ -11,9 +11,11 @@ use controller::edge::{self, Edge, Input, LoopEdge, SendFailure};
 use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
 use controller::record::CycleRecord;
 use controller::ControllerNode;
+use plant_emulator::peer::InstantPeer;
+use plant_emulator::plant::ServoPlant;
+use plant_emulator::profile::NativeWire;
 use plant_emulator::{EmulatorConfig, EmulatorNode, Mode};
 use protocol::{decode, CanFrame, Message};
-use std::collections::VecDeque;
 
 /// What a run leaves: the controller's frames in order (time, sent, frame), its records, its
 /// events (kind, detail), its summary and how it ended.
@@ -59,10 +61,7 @@ pub struct Script {
 }
 
 struct Bench {
-    emu: EmulatorNode,
-    lockstep: bool,
-    inbox: VecDeque<CanFrame>,
-    heard: Vec<u16>,
+    peer: InstantPeer<ServoPlant, NativeWire>,
     now: u64,
     out: Run,
     script: Script,
@@ -80,14 +79,7 @@ impl Edge for Bench {
     fn send(&mut self, f: &CanFrame, cycle: u64) -> Result<(), SendFailure<Self::Error>> {
         self.cycle = cycle;
         self.out.frames.push((self.now, true, *f));
-        if self.lockstep {
-            let t = self.emu.now_ns();
-            self.inbox.extend(self.emu.on_frame(f, t));
-            let t = self.emu.now_ns();
-            self.inbox.extend(self.emu.on_tick(t));
-        } else {
-            self.inbox.extend(self.emu.on_frame(f, self.now));
-        }
+        self.peer.deliver(f, self.now);
         Ok(())
     }
 
@@ -103,34 +95,32 @@ impl Edge for Bench {
 
 impl LoopEdge for Bench {
     fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Self::Error> {
-        let _ = self.emu.drain_events();
-        while let Some(frame) = self.inbox.pop_front() {
-            if self.heard.contains(&frame.id()) {
+        let _ = self.peer.daq_mut().drain_events();
+        loop {
+            if let Some(frame) = self.peer.take() {
                 self.out.frames.push((self.now, false, frame));
                 return Ok(Some(Input::Frame {
                     now_ns: self.now,
                     frame,
                 }));
             }
-        }
-        match wake {
-            Wake::Done => return Ok(None),
-            Wake::Sleep { until_ns } if self.script.stall.is_some_and(|s| s.0 == self.cycle) => {
+            let (Wake::Sleep { until_ns } | Wake::Listen { until_ns }) = wake else {
+                return Ok(None);
+            };
+            if matches!(wake, Wake::Sleep { .. })
+                && self.script.stall.is_some_and(|s| s.0 == self.cycle)
+            {
                 let late = self.script.stall.take().expect("a stall").1;
                 self.now = self.now.max(until_ns + late);
+                return Ok(Some(Input::Time { now_ns: self.now }));
             }
-            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                // In real time the emulator's own deadlines (its heartbeat) come first.
-                let emu_due = self.emu.next_deadline_ns();
-                if !self.lockstep && emu_due < until_ns && emu_due > self.now {
-                    self.now = emu_due;
-                    self.inbox.extend(self.emu.on_tick(self.now));
-                    return self.wait(wake);
-                }
-                self.now = self.now.max(until_ns);
+            // In real time the emulator's own deadlines (its heartbeat) come first.
+            self.now = self.peer.next_stop_ns(self.now, until_ns);
+            self.peer.advance(self.now);
+            if self.now >= until_ns {
+                return Ok(Some(Input::Time { now_ns: self.now }));
             }
         }
-        Ok(Some(Input::Time { now_ns: self.now }))
     }
 
     fn between<P: DaqProfile>(
@@ -153,16 +143,13 @@ pub fn run(cfg: &ControllerConfig, emulator_mode: Mode, script: Script) -> Run {
     let profile = NativeProfile::new();
     let heard = profile.receive_ids();
     let mut ctl = ControllerNode::new(cfg.clone(), profile).expect("a valid configuration");
-    let mut emu = EmulatorNode::new(EmulatorConfig {
+    let emulator = EmulatorConfig {
         mode: emulator_mode,
         ..Default::default()
-    })
-    .expect("the default emulator");
+    };
+    let emu = EmulatorNode::new(emulator.clone()).expect("the default emulator");
     let mut bench = Bench {
-        inbox: emu.startup().into(),
-        emu,
-        lockstep: emulator_mode == Mode::Lockstep,
-        heard,
+        peer: InstantPeer::new(emu, &emulator, heard),
         now: 0,
         out: Run {
             frames: vec![],

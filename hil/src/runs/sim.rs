@@ -14,14 +14,13 @@ use controller::ControllerNode;
 use controller_io::run::ControllerLog;
 use hil_analysis::metrics::{cycle_sample, RunSamples};
 use plant_emulator::daq::{DaqNode, PlantSteps};
-use plant_emulator::lockstep::LockstepWatch;
+use plant_emulator::peer::InstantPeer;
 use plant_emulator::plant::ServoPlant;
 use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::TruthRecord;
 use plant_emulator::{EmulatorConfig, EmulatorNode};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use protocol::CanFrame;
-use std::collections::VecDeque;
 use std::path::Path;
 use thiserror::Error;
 
@@ -97,14 +96,7 @@ struct Abandoned;
 /// the plant's simulated time (a period a SYNC): in lock-step the controller's clock stands
 /// still while the emulator answers at once.
 struct InProcess<'a, 't, W: WireProfile> {
-    emu: DaqNode<ServoPlant, W>,
-    /// Lock-step: the emulator's heartbeats before the start and its silence trip, on the
-    /// simulated clock, as its process has them on the wall clock.
-    watch: Option<LockstepWatch>,
-    /// What the emulator sent, not yet handed to the controller.
-    inbox: VecDeque<CanFrame>,
-    /// The IDs the controller hears, as a bus filter would let through.
-    heard: Vec<u16>,
+    peer: InstantPeer<ServoPlant, W>,
     now: u64,
     traffic: Traffic,
     after_t0: RunSamples,
@@ -112,6 +104,13 @@ struct InProcess<'a, 't, W: WireProfile> {
     stop: &'a dyn Fn() -> bool,
     passes: u32,
     truth: Option<&'t mut dyn FnMut(Vec<TruthRecord>)>,
+}
+
+impl<W: WireProfile> InProcess<'_, '_, W> {
+    /// The log's time: the plant's simulated time.
+    fn log_time(&self) -> u64 {
+        self.peer.daq().now_ns()
+    }
 }
 
 impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
@@ -122,28 +121,20 @@ impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
     }
 
     fn send(&mut self, frame: &CanFrame, _cycle: u64) -> Result<(), SendFailure<Abandoned>> {
-        self.traffic.frame(self.emu.now_ns(), frame, true);
-        if let Some(w) = &mut self.watch {
-            w.heard(&self.emu, frame, self.now);
-        }
-        let t = self.emu.now_ns();
-        self.inbox.extend(self.emu.on_frame(frame, t));
-        // As the emulator's loop does after every frame: release what is due.
-        let t = self.emu.now_ns();
-        self.inbox.extend(self.emu.on_tick(t));
-        self.watch_poll();
+        self.traffic.frame(self.log_time(), frame, true);
+        self.peer.deliver(frame, self.now);
         Ok(())
     }
 
     fn event(&mut self, e: &NodeEvent) {
         if let Some((l, _)) = &self.traffic.log {
-            l.event(self.emu.now_ns(), e);
+            l.event(self.log_time(), e);
         }
     }
 
     fn cycle(&mut self, record: &CycleRecord) {
         if let Some((l, _)) = &self.traffic.log {
-            l.cycle(self.emu.now_ns(), record);
+            l.cycle(self.log_time(), record);
         }
         self.traffic.samples.cycles += 1;
         if let Some(c) = cycle_sample!(record) {
@@ -155,34 +146,26 @@ impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
     }
 }
 
-impl<W: WireProfile> InProcess<'_, '_, W> {
-    fn watch_poll(&mut self) {
-        if let Some(w) = &mut self.watch {
-            self.inbox.extend(w.poll(&mut self.emu, self.now));
-        }
-    }
-}
-
 impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
     fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Abandoned> {
-        // What the emulator sent arrives first, at once; then the node's own wake-up.
-        while let Some(frame) = self.inbox.pop_front() {
-            if self.heard.contains(&frame.id()) {
-                self.traffic.frame(self.emu.now_ns(), &frame, false);
+        loop {
+            // What the emulator sent arrives first, at once; then the node's own wake-up.
+            if let Some(frame) = self.peer.take() {
+                self.traffic.frame(self.log_time(), &frame, false);
                 return Ok(Some(Input::Frame {
                     now_ns: self.now,
                     frame,
                 }));
             }
-        }
-        Ok(match wake {
-            Wake::Done => None,
-            Wake::Sleep { until_ns } | Wake::Listen { until_ns } => {
-                self.now = self.now.max(until_ns);
-                self.watch_poll();
-                Some(Input::Time { now_ns: self.now })
+            let (Wake::Sleep { until_ns } | Wake::Listen { until_ns }) = wake else {
+                return Ok(None);
+            };
+            self.now = self.peer.next_stop_ns(self.now, until_ns);
+            self.peer.advance(self.now);
+            if self.now >= until_ns {
+                return Ok(Some(Input::Time { now_ns: self.now }));
             }
-        })
+        }
     }
 
     fn between<P: DaqProfile>(
@@ -194,9 +177,10 @@ impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
         if self.passes % 4096 == 1 && (self.stop)() {
             return Err(Abandoned);
         }
-        let _ = self.emu.drain_events();
+        let daq = self.peer.daq_mut();
+        let _ = daq.drain_events();
         if let Some(t) = self.truth.as_mut() {
-            t(self.emu.drain_truth());
+            t(daq.drain_truth());
         }
         Ok(())
     }
@@ -294,14 +278,8 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
     after_t0
         .columns
         .reserve(n.saturating_sub((t0 / cc.period_s()) as usize));
-    let inbox = emu.startup().into();
-    let watch =
-        (emu.mode() == plant_emulator::Mode::Lockstep).then(|| LockstepWatch::new(plant_config, 0));
     let mut edge = InProcess {
-        emu,
-        watch,
-        inbox,
-        heard,
+        peer: InstantPeer::new(emu, plant_config, heard),
         now: 0,
         traffic,
         after_t0,
@@ -320,11 +298,12 @@ pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
         .cloned()
         .expect("the loop ends when the node is done");
     let InProcess {
-        emu,
+        peer,
         traffic,
         mut after_t0,
         ..
     } = edge;
+    let emu = peer.into_daq();
     if let Some((l, _)) = &traffic.log {
         l.finish(&summary)?;
     }
