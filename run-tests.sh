@@ -85,7 +85,7 @@ list_tests() {
 import json, os, random, sys
 # These run in-process or on buses of their own whatever the bus under test: nothing of
 # SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph"}
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph", "can_logs"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)

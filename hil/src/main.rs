@@ -29,13 +29,16 @@ enum Cmd {
     /// The paper's figures (tracking, joint errors, control inputs, sliding surfaces) as PNG
     /// and SVG, several runs overlaid.
     Plot(cmd::plot::Args),
-    /// Decoded signals as CSV (controller logs), raw frames as a candump -L log (any log).
+    /// Decoded signals as CSV (controller logs), raw frames as a candump -L or a Vector ASC log
+    /// (any log).
     Export(cmd::export::Args),
+    /// Another CAN tool's log (Vector ASC) as an MCAP log of this harness, the DBC attached.
+    Convert(cmd::convert::Args),
     /// Re-run a fresh controller from the configuration in the log on the logged feedback and
     /// check its commands equal the logged ones bit for bit.
     Resim(cmd::resim::Args),
     /// Put a log's frames back on a bus with their original timing (an MCAP log of this
-    /// harness, or a candump -L log).
+    /// harness, a Vector ASC log, or a candump -L log).
     Play(cmd::play::Args),
     /// Is this machine ready for a bench? Kernel CAN, the interface's state and settings,
     /// real-time limits, preemption, isolated CPUs, the timer wake-up latency, and the
@@ -98,6 +101,7 @@ fn main() {
         Cmd::Compare(a) => ("hil", cmd::compare::run(a)),
         Cmd::Plot(a) => ("hil", cmd::plot::run(a)),
         Cmd::Export(a) => ("hil", cmd::export::run(a)),
+        Cmd::Convert(a) => ("hil", cmd::convert::run(a)),
         Cmd::Resim(a) => ("hil", cmd::resim::run(a)),
         Cmd::Play(a) => ("hil", cmd::play::run(a)),
         Cmd::Bench(a) => ("hil", cmd::bench::run(a)),

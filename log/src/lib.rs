@@ -12,6 +12,7 @@
 //! are still read. [`candump`] parses candump `-L` logs, the other format `hil play` takes.
 
 pub mod candump;
+pub mod canlog;
 pub mod reader;
 pub mod writer;
 

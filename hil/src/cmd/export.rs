@@ -1,7 +1,8 @@
-//! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L log (any
-//! log).
+//! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L or a
+//! Vector ASC log (any log).
 
 use anyhow::{bail, Result};
+use hil::logs::canlog::{self, FRAME_LOG_KINDS};
 use hil::logs::replay;
 use hil::logs::{check_front, one_controller_log};
 use std::path::PathBuf;
@@ -16,6 +17,9 @@ pub struct Args {
     /// Write the frames as a candump -L log.
     #[arg(long)]
     candump: Option<PathBuf>,
+    /// Write the frames and error frames as a Vector ASC log (CANoe, CANalyzer, python-can).
+    #[arg(long)]
+    asc: Option<PathBuf>,
     /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
     /// instead of refusing it.
     #[arg(long)]
@@ -27,14 +31,15 @@ pub fn run(args: Args) -> Result<i32> {
         log,
         csv,
         candump,
+        asc,
         recover,
     } = args;
     hil::logs::recover_damaged_logs(recover);
-    if csv.is_none() && candump.is_none() {
-        bail!("nothing to export: give --csv FILE and/or --candump FILE");
+    if csv.is_none() && candump.is_none() && asc.is_none() {
+        bail!("nothing to export: give --csv FILE, --candump FILE and/or --asc FILE");
     }
     let log = one_controller_log(&log)?;
-    let (kind, _) = check_front(&log, &["controller", "plant-emulator"])?;
+    let (kind, _) = check_front(&log, &FRAME_LOG_KINDS)?;
     if let Some(c) = &csv {
         if kind != "controller" {
             bail!(
@@ -48,6 +53,10 @@ pub fn run(args: Args) -> Result<i32> {
     if let Some(c) = &candump {
         let n = replay::export_candump(&log, c)?;
         eprintln!("{n} frames to {}", c.display());
+    }
+    if let Some(a) = &asc {
+        let n = canlog::export(&log, a, canlog::Format::Asc)?;
+        eprintln!("{n} frames and error frames to {}", a.display());
     }
     Ok(0)
 }

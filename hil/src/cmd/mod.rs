@@ -7,6 +7,7 @@ pub mod busload;
 pub mod campaign;
 pub mod compare;
 pub mod conformance;
+pub mod convert;
 pub mod doctor;
 pub mod export;
 pub mod identify;

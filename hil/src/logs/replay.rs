@@ -324,8 +324,8 @@ impl Playable {
     }
 }
 
-/// The frames to play from a file: an MCAP log of this harness, or a candump `-L` log (from
-/// `hil export --candump`, can-utils or python-can).
+/// The frames to play from a file: an MCAP log of this harness, another tool's log (Vector
+/// ASC), or a candump `-L` log (from `hil export --candump`, can-utils or python-can).
 pub fn playable_frames(path: &Path) -> Result<Playable> {
     let mut head = [0u8; 8];
     let n = std::io::Read::read(
@@ -334,7 +334,7 @@ pub fn playable_frames(path: &Path) -> Result<Playable> {
         &mut head,
     )?;
     if n == 8 && head == *mcap::MAGIC {
-        check_front(path, &["controller", "plant-emulator"])?;
+        check_front(path, &super::canlog::FRAME_LOG_KINDS)?;
         let mut frames = vec![];
         let summary = scan_frames(path, |f| {
             frames.extend(CanFrame::new(f.id as u16, &f.data).map(|c| (f.timestamp_ns, c)));
@@ -353,6 +353,9 @@ pub fn playable_frames(path: &Path) -> Result<Playable> {
         });
     }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if let Some((_, log)) = super::canlog::read_foreign(path, &bytes)? {
+        return super::canlog::playable(path, &log);
+    }
     let text = std::str::from_utf8(&bytes).map_err(|e| {
         // The line of the first byte that is not UTF-8.
         let line = 1 + bytes[..e.valid_up_to()]

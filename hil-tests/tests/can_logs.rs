@@ -1,0 +1,223 @@
+//! Logs of other CAN tools, both ways, against python-can's own ASC reader and writer: a
+//! golden log exported as ASC reads back in python-can with every frame, its direction and its
+//! time to the microsecond; an ASC log python-can writes converts to an MCAP log of the same
+//! frames; a cut or a damaged file gives a partial read with a note, or one line and exit 2.
+
+use bus::log::{decode_as, read_log, BusErrorRecord, CanFrameRecord, Topic};
+use hil_tests::*;
+use std::path::{Path, PathBuf};
+
+fn golden(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("golden")
+        .join(format!("{name}.mcap"))
+}
+
+/// python-can reads ASC dates as local time: UTC here, as the harness writes them.
+const UTC: &str = "import os, time\nos.environ['TZ'] = 'UTC'\ntime.tzset()\n";
+
+/// Every frame of an MCAP log in file order: (µs since the epoch, sent, ID, data), with the
+/// interface of its channel.
+fn mcap_frames(path: &Path) -> Vec<(u64, bool, u32, Vec<u8>, String)> {
+    let log = read_log(path).unwrap();
+    log.messages
+        .iter()
+        .filter_map(|m| {
+            let channel = &log.summary.channels[&m.channel];
+            (channel.kind() == Topic::Frames).then(|| {
+                let f = decode_as::<CanFrameRecord>(&channel.topic, &m.data).unwrap();
+                let iface = channel.interface().unwrap_or_default().to_owned();
+                (f.timestamp_ns / 1000, f.transmitted, f.id, f.data, iface)
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn an_asc_export_reads_in_python_can_with_every_frame_direction_and_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let asc = dir.path().join("run.asc");
+    let log = golden("case2-hsf-smc");
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--asc",
+        asc.to_str().unwrap(),
+    ]);
+    let expected = mcap_frames(&log);
+    assert!(expected.len() > 1500, "{} frames", expected.len());
+    assert!(python_with(&["can"]));
+    let script = format!(
+        r#"{UTC}import sys, can
+for m in can.ASCReader(sys.argv[1], relative_timestamp=False):
+    assert not m.is_error_frame and not m.is_extended_id and not m.is_remote_frame
+    print(round(m.timestamp * 1e6), int(not m.is_rx), m.channel, "%X" % m.arbitration_id, m.data.hex())
+"#
+    );
+    let out = python(&script, &[asc.to_str().unwrap()]);
+    let got: Vec<(u64, bool, u32, Vec<u8>)> = out
+        .lines()
+        .map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            // One bus: ASC channel 1, python-can's channel 0.
+            assert_eq!(w[2], "0", "{l}");
+            let hex = w.get(4).copied().unwrap_or("");
+            (
+                w[0].parse().unwrap(),
+                w[1] == "1",
+                u32::from_str_radix(w[3], 16).unwrap(),
+                (0..hex.len() / 2)
+                    .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
+                    .collect(),
+            )
+        })
+        .collect();
+    let want: Vec<(u64, bool, u32, Vec<u8>)> = expected
+        .iter()
+        .map(|(t, tx, id, d, _)| (*t, *tx, *id, d.clone()))
+        .collect();
+    assert_same_frames("python-can's reading of the ASC export", &got, &want);
+}
+
+#[test]
+fn an_asc_log_written_by_python_can_converts_to_the_same_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let asc = dir.path().join("bench.asc");
+    assert!(python_with(&["can"]));
+    // Frames the test makes: two buses, both directions, 0 to 8 bytes, an error frame; the
+    // first at a whole millisecond (the trigger block's date has milliseconds), then every
+    // 250 µs.
+    let script = format!(
+        r#"{UTC}import sys, can
+t0 = 1766589255.123
+with can.ASCWriter(sys.argv[1]) as w:
+    for k in range(300):
+        t = t0 + k * 0.00025
+        if k == 150:
+            w.on_message_received(can.Message(timestamp=t, is_error_frame=True, channel=1))
+            continue
+        n = k % 9
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=(k * 37) % 0x800,
+            is_extended_id=False, data=bytes((k + i) % 256 for i in range(n)),
+            is_rx=(k % 3 != 0), channel=k % 2))
+"#
+    );
+    python(&script, &[asc.to_str().unwrap()]);
+    let mcap = dir.path().join("bench.mcap");
+    let out = hil(&[
+        "convert",
+        asc.to_str().unwrap(),
+        "-o",
+        mcap.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = mcap_frames(&mcap);
+    assert_eq!(got.len(), 299);
+    // The times python-can was given, to the microsecond: t0 = 1 766 589 255.123 s.
+    let t0_us: u64 = 1_766_589_255_123_000;
+    for (k, (t, tx, id, data, iface)) in (0..300u64).filter(|k| *k != 150).zip(&got) {
+        let want_t = t0_us + k * 250;
+        assert!(
+            t.abs_diff(want_t) <= 1,
+            "frame {k}: {t} µs, wanted {want_t}"
+        );
+        assert_eq!(*tx, k % 3 == 0, "frame {k}'s direction");
+        assert_eq!(u64::from(*id), (k * 37) % 0x800, "frame {k}'s ID");
+        let want: Vec<u8> = (0..k % 9).map(|i| ((k + i) % 256) as u8).collect();
+        assert_eq!(data, &want, "frame {k}'s data");
+        // python-can's channel 0 is ASC channel 1; the file names none.
+        assert_eq!(iface, &format!("can{}", k % 2 + 1), "frame {k}'s bus");
+    }
+    let log = read_log(&mcap).unwrap();
+    let errors = log
+        .decode::<BusErrorRecord>(bus::log::ERRORS_TOPIC)
+        .unwrap();
+    assert_eq!(errors.len(), 1);
+    assert!((errors[0].1.timestamp_ns / 1000).abs_diff(t0_us + 150 * 250) <= 1);
+    assert_eq!(log.info("kind"), Some("converted"));
+    assert!(
+        log.summary
+            .attachments
+            .iter()
+            .any(|(n, _)| n.ends_with(".dbc")),
+        "the DBC is attached"
+    );
+}
+
+#[test]
+fn a_cut_asc_log_is_read_to_its_last_whole_line_and_a_damaged_one_is_named_by_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let asc = dir.path().join("run.asc");
+    let log = golden("case2-smc");
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--asc",
+        asc.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&asc).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    // The header is 6 lines with the comment naming the bus, then "Start of measurement".
+    let first_frame = lines
+        .iter()
+        .position(|l| l.contains(" Rx ") || l.contains(" Tx "))
+        .unwrap();
+    // Cut in the middle of the line after 100 frames.
+    let cut_at: usize = lines[..first_frame + 100]
+        .iter()
+        .map(|l| l.len() + 1)
+        .sum::<usize>()
+        + 7;
+    let cut = dir.path().join("cut.asc");
+    std::fs::write(&cut, &text[..cut_at]).unwrap();
+    let out_mcap = dir.path().join("cut.mcap");
+    let out = hil(&[
+        "convert",
+        cut.to_str().unwrap(),
+        "-o",
+        out_mcap.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("line {} is cut short", first_frame + 101)),
+        "{err}"
+    );
+    assert_eq!(mcap_frames(&out_mcap).len(), 100);
+    assert_eq!(
+        mcap_frames(&out_mcap)[..],
+        mcap_frames(&log)[..100],
+        "the same 100 frames"
+    );
+
+    // A data byte that is not hex, on the 50th frame's line.
+    let mut bad_lines = lines.clone();
+    let damaged = format!(
+        "{} ZZ",
+        bad_lines[first_frame + 49].rsplit_once(' ').unwrap().0
+    );
+    bad_lines[first_frame + 49] = &damaged;
+    let bad = dir.path().join("bad.asc");
+    std::fs::write(&bad, bad_lines.join("\n") + "\n").unwrap();
+    let out = hil(&[
+        "convert",
+        bad.to_str().unwrap(),
+        "-o",
+        dir.path().join("bad.mcap").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let line = last_line(&out.stderr);
+    assert!(
+        line.contains(&format!("ASC line {}", first_frame + 50)) && line.contains("\"ZZ\""),
+        "{line}"
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr).trim().lines().count(),
+        1
+    );
+    assert!(!dir.path().join("bad.mcap").exists(), "no partial log left");
+}

@@ -1,0 +1,85 @@
+//! CAN logs of other tools, in and out, through one record. Each format is a reader that makes
+//! [`BusRecord`]s from a file's text or bytes and a writer that takes them, so a new format is
+//! one reader and one writer, and every command that takes or gives frames ([`hil export`],
+//! `hil play`, `hil convert`) gets it at once. No file I/O here: readers take what was read,
+//! writers write to any [`std::io::Write`].
+//!
+//! Formats: [`asc`] (Vector's ASCII log, CANoe and CANalyzer).
+
+pub mod asc;
+mod civil;
+
+use std::collections::BTreeMap;
+
+/// Which way a frame went, as the logging node saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Direction {
+    /// Received.
+    Rx,
+    /// Sent by the logging node.
+    Tx,
+}
+
+/// What was on the bus.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusEvent {
+    /// A data frame: 0 to 8 bytes.
+    Data {
+        id: u32,
+        extended: bool,
+        data: Vec<u8>,
+    },
+    /// A remote frame, asking for `dlc` bytes.
+    Remote { id: u32, extended: bool, dlc: u8 },
+    /// An error frame.
+    Error,
+}
+
+/// One record of a CAN log, whatever its format.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusRecord {
+    /// ns since the Unix epoch.
+    pub time_ns: u64,
+    /// The bus, numbered from 1 as the formats number them.
+    pub channel: u16,
+    pub direction: Direction,
+    pub event: BusEvent,
+    /// Where the record is in its file (a line of a text format, a byte offset of a binary
+    /// one), for the errors of whoever takes it.
+    pub at: Position,
+}
+
+/// A record's place in its file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Position {
+    Line(usize),
+    Offset(u64),
+}
+
+impl std::fmt::Display for Position {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Line(n) => write!(f, "line {n}"),
+            Self::Offset(o) => write!(f, "byte offset {o}"),
+        }
+    }
+}
+
+/// A CAN log read: its records in file order, the channels' names where the file gives them,
+/// and what was left unread at its end, when it was cut short.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CanLog {
+    pub records: Vec<BusRecord>,
+    pub channel_names: BTreeMap<u16, String>,
+    /// Events of the file that are not frames (statistics, status lines, comments), skipped.
+    pub skipped: usize,
+    /// The file ends before its end marker: read up to its last whole record; this says where.
+    pub truncated: Option<String>,
+}
+
+/// A writer of one format. `finish` writes the end marker; a writer dropped without it leaves
+/// a file the readers take as cut short.
+pub trait BusLogWriter {
+    fn record(&mut self, r: &BusRecord) -> std::io::Result<()>;
+    fn finish(&mut self) -> std::io::Result<()>;
+}
