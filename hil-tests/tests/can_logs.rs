@@ -1,7 +1,8 @@
-//! Logs of other CAN tools, both ways, against python-can's own ASC reader and writer: a
-//! golden log exported as ASC reads back in python-can with every frame, its direction and its
-//! time to the microsecond; an ASC log python-can writes converts to an MCAP log of the same
-//! frames; a cut or a damaged file gives a partial read with a note, or one line and exit 2.
+//! Logs of other CAN tools, both ways, against python-can's own ASC and BLF readers and
+//! writers: a golden log exported as ASC or BLF reads back in python-can with every frame, its
+//! direction and its time (to the microsecond); a log python-can writes converts to an MCAP log
+//! of the same frames; a cut or a damaged file gives a partial read with a note, or one line and
+//! exit 2.
 
 use bus::log::{decode_as, read_log, BusErrorRecord, CanFrameRecord, Topic};
 use hil_tests::*;
@@ -220,4 +221,145 @@ fn a_cut_asc_log_is_read_to_its_last_whole_line_and_a_damaged_one_is_named_by_li
         1
     );
     assert!(!dir.path().join("bad.mcap").exists(), "no partial log left");
+}
+
+/// python-can's reading of a BLF file: (ns since the epoch, sent, channel, ID, data) per
+/// frame; its times are floats, good to a few hundred ns.
+fn python_can_blf(path: &Path) -> Vec<(u64, bool, u16, u32, Vec<u8>)> {
+    assert!(python_with(&["can"]));
+    let script = r#"
+import sys, can
+for m in can.BLFReader(sys.argv[1]):
+    assert not m.is_error_frame and not m.is_extended_id and not m.is_remote_frame
+    print(round(m.timestamp * 1e9), int(not m.is_rx), m.channel, "%X" % m.arbitration_id, m.data.hex())
+"#;
+    python(script, &[path.to_str().unwrap()])
+        .lines()
+        .map(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            let hex = w.get(4).copied().unwrap_or("");
+            (
+                w[0].parse().unwrap(),
+                w[1] == "1",
+                w[2].parse().unwrap(),
+                u32::from_str_radix(w[3], 16).unwrap(),
+                (0..hex.len() / 2)
+                    .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_blf_export_reads_in_python_can_and_a_python_can_blf_converts_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let blf = dir.path().join("run.blf");
+    let log = golden("case2-hsf-smc");
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--blf",
+        blf.to_str().unwrap(),
+    ]);
+    let expected = mcap_frames(&log);
+    let got = python_can_blf(&blf);
+    assert_eq!(got.len(), expected.len());
+    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
+        // The log's times are µs here (mcap_frames); python-can's float, to ±1 µs.
+        assert!(
+            (g.0 / 1000).abs_diff(e.0) <= 1,
+            "frame {i}: python-can {} ns, the log {} µs",
+            g.0,
+            e.0
+        );
+        // One bus: BLF channel 1, python-can's channel 0.
+        assert_eq!((g.1, g.2, g.3, &g.4), (e.1, 0, e.2, &e.3), "frame {i}");
+    }
+
+    // python-can's writer, compressed containers of its default size, frames the test makes.
+    let theirs = dir.path().join("theirs.blf");
+    let script = r#"
+import sys, can
+t0 = 1766589255.123
+with can.BLFWriter(sys.argv[1]) as w:
+    for k in range(5000):
+        t = t0 + k * 0.00025
+        if k == 150:
+            w.on_message_received(can.Message(timestamp=t, is_error_frame=True, channel=1))
+            continue
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=(k * 37) % 0x800,
+            is_extended_id=False, data=bytes((k + i) % 256 for i in range(k % 9)),
+            is_rx=(k % 3 != 0), channel=k % 2))
+"#;
+    python(script, &[theirs.to_str().unwrap()]);
+    let mcap = dir.path().join("theirs.mcap");
+    hil_ok(&[
+        "convert",
+        theirs.to_str().unwrap(),
+        "-o",
+        mcap.to_str().unwrap(),
+    ]);
+    let frames = mcap_frames(&mcap);
+    assert_eq!(frames.len(), 4999);
+    let t0_us: u64 = 1_766_589_255_123_000;
+    for (k, (t, tx, id, data, iface)) in (0..5000u64).filter(|k| *k != 150).zip(&frames) {
+        assert!(t.abs_diff(t0_us + k * 250) <= 1, "frame {k}: {t} µs");
+        assert_eq!(*tx, k % 3 == 0, "frame {k}'s direction");
+        assert_eq!(u64::from(*id), (k * 37) % 0x800, "frame {k}'s ID");
+        let want: Vec<u8> = (0..k % 9).map(|i| ((k + i) % 256) as u8).collect();
+        assert_eq!(data, &want, "frame {k}'s data");
+        assert_eq!(iface, &format!("can{}", k % 2 + 1), "frame {k}'s bus");
+    }
+    let errors = read_log(&mcap)
+        .unwrap()
+        .decode::<BusErrorRecord>(bus::log::ERRORS_TOPIC)
+        .unwrap();
+    assert_eq!(errors.len(), 1);
+
+    // Cut in the last third: read up to the last whole object, with a note; damaged: one line
+    // naming the byte offset, exit 2, no log left.
+    let bytes = std::fs::read(&theirs).unwrap();
+    let cut = dir.path().join("cut.blf");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let cut_mcap = dir.path().join("cut.mcap");
+    let out = hil(&[
+        "convert",
+        cut.to_str().unwrap(),
+        "-o",
+        cut_mcap.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("ends inside"), "{err}");
+    let partial = mcap_frames(&cut_mcap);
+    assert!(
+        partial.len() > 1000 && partial.len() < 4999,
+        "{} frames",
+        partial.len()
+    );
+    assert_eq!(
+        partial[..],
+        frames[..partial.len()],
+        "the frames before the cut"
+    );
+    let mut bad = bytes.clone();
+    // The first container's compressed data: 144 bytes of file header, 32 of its own.
+    for b in &mut bad[144 + 32 + 100..144 + 32 + 140] {
+        *b ^= 0x5A;
+    }
+    let bad_path = dir.path().join("bad.blf");
+    std::fs::write(&bad_path, &bad).unwrap();
+    let bad_mcap = dir.path().join("bad.mcap");
+    let out = hil(&[
+        "convert",
+        bad_path.to_str().unwrap(),
+        "-o",
+        bad_mcap.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("BLF at byte 144"), "{stderr}");
+    assert!(!bad_mcap.exists(), "no partial log left");
 }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log to convert: Vector ASC.
+    /// The log to convert: Vector ASC or BLF.
     input: PathBuf,
     /// The MCAP log to write.
     #[arg(short, long)]

@@ -1,5 +1,5 @@
 //! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L or a
-//! Vector ASC log (any log).
+//! Vector ASC or BLF log (any log).
 
 use anyhow::{bail, Result};
 use hil::logs::canlog::{self, FRAME_LOG_KINDS};
@@ -20,6 +20,9 @@ pub struct Args {
     /// Write the frames and error frames as a Vector ASC log (CANoe, CANalyzer, python-can).
     #[arg(long)]
     asc: Option<PathBuf>,
+    /// Write the frames and error frames as a Vector BLF log (zlib containers).
+    #[arg(long)]
+    blf: Option<PathBuf>,
     /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
     /// instead of refusing it.
     #[arg(long)]
@@ -32,11 +35,12 @@ pub fn run(args: Args) -> Result<i32> {
         csv,
         candump,
         asc,
+        blf,
         recover,
     } = args;
     hil::logs::recover_damaged_logs(recover);
-    if csv.is_none() && candump.is_none() && asc.is_none() {
-        bail!("nothing to export: give --csv FILE, --candump FILE and/or --asc FILE");
+    if [&csv, &candump, &asc, &blf].iter().all(|f| f.is_none()) {
+        bail!("nothing to export: give --csv FILE, --candump FILE, --asc FILE and/or --blf FILE");
     }
     let log = one_controller_log(&log)?;
     let (kind, _) = check_front(&log, &FRAME_LOG_KINDS)?;
@@ -57,6 +61,10 @@ pub fn run(args: Args) -> Result<i32> {
     if let Some(a) = &asc {
         let n = canlog::export(&log, a, canlog::Format::Asc)?;
         eprintln!("{n} frames and error frames to {}", a.display());
+    }
+    if let Some(b) = &blf {
+        let n = canlog::export(&log, b, canlog::Format::Blf)?;
+        eprintln!("{n} frames and error frames to {}", b.display());
     }
     Ok(0)
 }

@@ -1,10 +1,11 @@
-//! Logs of other CAN tools, in and out (`hil export --asc`, `hil play`, `hil convert`),
+//! Logs of other CAN tools, in and out (`hil export --asc/--blf`, `hil play`, `hil convert`),
 //! through the log crate's one record ([`BusRecord`]): a format added there is a variant here.
 
 use super::replay::Playable;
 use crate::logs::{check_front, note_recovery, scan_log_with};
 use anyhow::{bail, Context, Result};
 use bus::log::canlog::asc::{parse_asc, AscWriter};
+use bus::log::canlog::blf::{parse_blf, BlfWriter};
 use bus::log::canlog::{BusEvent, BusLogWriter, BusRecord, CanLog, Direction, Position};
 use bus::log::{decode_as, BusErrorRecord, CanFrameRecord, LogError, LogWriter, Topic};
 use protocol::CanFrame;
@@ -23,17 +24,23 @@ pub const CONVERTED_KIND: &str = "converted";
 pub enum Format {
     /// Vector ASC.
     Asc,
+    /// Vector BLF.
+    Blf,
 }
 
 impl Format {
     pub fn name(self) -> &'static str {
         match self {
             Self::Asc => "ASC",
+            Self::Blf => "BLF",
         }
     }
 
     /// The format of a file, from its text: `None` when it is none of these.
     pub fn of(bytes: &[u8]) -> Option<Self> {
+        if bytes.starts_with(b"LOGG") {
+            return Some(Self::Blf);
+        }
         // ASC begins with its header (`date`, `base`, comments) or its trigger block.
         let head = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]).to_ascii_lowercase();
         let first = head
@@ -63,6 +70,7 @@ impl Format {
                 })?;
                 Ok(parse_asc(text)?)
             }
+            Self::Blf => Ok(parse_blf(bytes)?),
         }
     }
 }
@@ -86,7 +94,10 @@ pub fn read_foreign(path: &Path, bytes: &[u8]) -> Result<Option<(Format, CanLog)
 /// cannot carry is refused by place, as a candump log's lines are.
 pub fn playable(path: &Path, log: &CanLog) -> Result<Playable> {
     let mut p = Playable {
-        unit: "line",
+        unit: match log.records.first().map(|r| r.at) {
+            Some(Position::Offset(_)) => "the object container at byte",
+            _ => "line",
+        },
         ..Default::default()
     };
     for r in &log.records {
@@ -173,6 +184,7 @@ pub fn export(path: &Path, out: &Path, format: Format) -> Result<usize> {
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut writer: Box<dyn BusLogWriter> = match format {
         Format::Asc => Box::new(AscWriter::new(std::io::BufWriter::new(file), &names)),
+        Format::Blf => Box::new(BlfWriter::new(std::io::BufWriter::new(file))?),
     };
     let mut n = 0usize;
     let mut write = || -> Result<()> {
@@ -213,7 +225,7 @@ pub fn convert(input: &Path, out: &Path) -> Result<usize> {
     let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
     let Some((format, log)) = read_foreign(input, &bytes)? else {
         bail!(
-            "{} is not a log format hil convert reads (ASC)",
+            "{} is not a log format hil convert reads (ASC or BLF)",
             input.display()
         );
     };

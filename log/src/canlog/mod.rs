@@ -4,9 +4,10 @@
 //! `hil play`, `hil convert`) gets it at once. No file I/O here: readers take what was read,
 //! writers write to any [`std::io::Write`].
 //!
-//! Formats: [`asc`] (Vector's ASCII log, CANoe and CANalyzer).
+//! Formats: [`asc`] and [`blf`] (Vector's ASCII and binary logs, CANoe and CANalyzer).
 
 pub mod asc;
+pub mod blf;
 mod civil;
 
 use std::collections::BTreeMap;
@@ -31,7 +32,7 @@ pub enum BusEvent {
     },
     /// A remote frame, asking for `dlc` bytes.
     Remote { id: u32, extended: bool, dlc: u8 },
-    /// An error frame.
+    /// An error frame. The formats give it no direction: it is read as `Rx`.
     Error,
 }
 
