@@ -7,10 +7,11 @@ use hil_tests::*;
 use std::process::{Command, Stdio};
 
 /// The stock device map but for the I/O module's consumer time for the master's heartbeat:
-/// 250 ms, not 50, so that a stall of this shared machine (10–130 ms are seen) cannot trip it
-/// while the last rule drives, which would then see no motion. The rule's subject, the
+/// 1 s, not 50 ms, so that a stall of this shared machine cannot trip it while the last rule
+/// drives, which would then see no motion (10–130 ms stalls are seen; beside a CPU hog,
+/// `tools/soak.sh`, the guest's processes were starved past 250 ms). The rule's subject, the
 /// outputs going to their error value once the master is silent, is unchanged.
-const PATIENT_MAP: &str = "[io_module]\nmaster_timeout_ms = 250\n";
+const PATIENT_MAP: &str = "[io_module]\nmaster_timeout_ms = 1000\n";
 
 /// `hil conformance --daq canopen` against the emulator as the CANopen plant, with `faults`.
 fn check_canopen(faults: &[&str]) -> (bool, String) {

@@ -463,7 +463,15 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     for _ in 0..10 {
         t.cycle(None)?;
     }
-    let still = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+    // The first answer after it: a loaded machine may miss one, and more cycles at 0 V move
+    // no shaft at rest.
+    let mut still = None;
+    for _ in 0..20 {
+        still = t.cycle(Some(zero()))?.feedback.map(|f| f.counts);
+        if still.is_some() {
+            break;
+        }
+    }
     t.listen(150.0)?;
     t.next_sync = monotonic_ns();
     let rejected_after = t.latest_heartbeat().map_or(0, |h| h.rejected_frames);
