@@ -1,7 +1,12 @@
 //! A campaign directory read back: its manifest, its result rows (as far as the report needs
 //! them), the metric columns.
 
-use super::*;
+use crate::campaign::rows::RunOutcome;
+use anyhow::{anyhow, bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
 
 pub const MANIFEST: &str = "campaign.json";
 pub const ROWS: &str = "rows.jsonl";

@@ -6,15 +6,9 @@
 //! (a handful of numbers per run), so memory grows with the runs by tens of bytes each, never
 //! by their JSON.
 
-use super::rows::RunOutcome;
 use crate::plots::campaign_report as report_plots;
-use anyhow::{anyhow, bail, Context, Result};
-use hil_analysis::stats::Spread;
-use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap, HashSet};
-use std::fmt::Write as _;
-use std::io::BufRead;
-use std::path::{Path, PathBuf};
+use anyhow::Result;
+use std::path::Path;
 
 mod load;
 mod render;
@@ -42,6 +36,7 @@ pub fn report(dir: &Path, out: Option<&Path>, json: bool) -> Result<i32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeMap;
     use hil_analysis::metrics::{
         BusErrors, BusLoad, JointMetrics, RunMetrics, TaskMetrics, TimingMetrics,
     };

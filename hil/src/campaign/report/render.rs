@@ -1,6 +1,10 @@
 //! The summary as people read it.
 
-use super::*;
+use super::load::METRICS;
+use super::summary::Summary;
+use crate::campaign::rows::RunOutcome;
+use std::fmt::Write as _;
+use std::path::Path;
 
 fn fmt(x: f64) -> String {
     if x == 0.0 || (1e-3..1e4).contains(&x.abs()) {

@@ -1,7 +1,12 @@
 //! What the rows say: per law and case the outcomes, the spread of each metric and the worst
 //! run; law against law per case.
 
-use super::*;
+use super::load::{CampaignResults, CONVERGENCE, METRICS, RMS, TASK};
+use crate::campaign::rows::RunOutcome;
+use hil_analysis::stats::Spread;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashSet};
+use std::path::PathBuf;
 
 /// The worst run of a law and case.
 #[derive(Debug, Clone, Serialize)]
