@@ -13,26 +13,7 @@
 //! - `/live/can/<MESSAGE>`: each CAN message of the DBC decoded to its signals (JSON, fields
 //!   named as in the DBC) with its cycle and direction.
 
-use bus::clock::wall_ns;
-use controller::config::{ControllerConfig, Mode};
-use controller::gain_change::{self, GainRefused};
-use controller::node::NodeEvent;
-use controller::record::CycleRecord;
-use foxglove::messages::{JointState, JointStates, Timestamp};
-use foxglove::websocket::{
-    AnyClient, Capability, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
-    SetParametersResponder,
-};
-use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
-use hil_schema::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC, FILE_DESCRIPTOR_SET};
-use prost::Message;
-use protocol::messages::{spec_of, MessageSpec, CATALOGUE};
-use protocol::CanFrame;
-use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use thiserror::Error;
 
 mod params;
@@ -43,9 +24,6 @@ mod tap;
 pub use server::LiveServer;
 pub use tap::{GainRequest, LiveTap};
 // The parts use each other's items through `super::*`.
-use params::*;
-use publisher::*;
-use tap::*;
 
 /// The default address: loopback only, since whoever reaches the port can change gains.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
@@ -128,7 +106,17 @@ pub fn check_free(opts: &LiveOptions) -> Result<(), LiveError> {
 
 #[cfg(test)]
 mod tests {
+    use super::params::Gains;
+    use super::publisher::{Decimator, CYCLE_KEY};
+    use super::tap::{Item, Queue};
     use super::*;
+    use controller::config::{ControllerConfig, Mode};
+    use controller::gain_change::GainRefused;
+    use foxglove::websocket::Parameter;
+    use protocol::CanFrame;
+    use std::sync::atomic::Ordering;
+    use std::sync::mpsc::Receiver;
+    use std::sync::Mutex;
 
     #[test]
     fn options_parse_and_bad_ones_name_the_value() {

@@ -1,7 +1,15 @@
 //! Gains as Foxglove parameters: read from the config, set from the Parameters panel, checked
 //! against the configuration's bounds and queued for the loop.
 
-use super::*;
+use super::tap::GainRequest;
+use controller::config::ControllerConfig;
+use controller::gain_change::{self, GainRefused};
+use foxglove::websocket::{
+    AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
+    SetParametersResponder,
+};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::Mutex;
 
 /// The Parameters capability: the running law's gains; a set is checked against the config's
 /// bounds and queued for the loop, or refused with the reason (to the asking client).

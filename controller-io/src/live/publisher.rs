@@ -1,7 +1,17 @@
 //! The publisher thread: decimates the tap's items to the asked rate and logs them to the
 //! Foxglove channels (cycle records, events, joint states, each CAN message decoded).
 
-use super::*;
+use super::tap::{CycleSample, Item, Queue};
+use super::{QUEUE_LEN, TIME_EVERY};
+use foxglove::messages::{JointState, JointStates, Timestamp};
+use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
+use hil_schema::{EventRecord, CYCLE_TOPIC, EVENTS_TOPIC, FILE_DESCRIPTOR_SET};
+use prost::Message;
+use protocol::messages::{spec_of, MessageSpec, CATALOGUE};
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// The server's clock broadcast, in lock-step only.
 pub(super) struct ServerTime(pub(super) Option<Arc<WebSocketServerHandle>>);

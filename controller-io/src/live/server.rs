@@ -1,7 +1,17 @@
 //! The server: the Foxglove WebSocket server, its channels and the publisher thread, up for as
 //! long as the run.
 
-use super::*;
+use super::params::Gains;
+use super::publisher::{Channels, Decimator, Publisher, ServerTime};
+use super::tap::{LiveTap, Queue};
+use super::{LiveError, LiveOptions};
+use controller::config::{ControllerConfig, Mode};
+use controller::gain_change::GainRefused;
+use foxglove::websocket::Capability;
+use foxglove::{Context, WebSocketServerHandle};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// The running server and its publisher thread.
 #[derive(Debug)]

@@ -2,7 +2,15 @@
 //! queue that drops the oldest, never waiting and allocating nothing per item; and the gain
 //! changes the view queued for the loop.
 
-use super::*;
+use super::QUEUE_LEN;
+use bus::clock::wall_ns;
+use controller::node::NodeEvent;
+use controller::record::CycleRecord;
+use protocol::CanFrame;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::Receiver;
+use std::sync::{Arc, Mutex};
 
 /// What the control thread hands the publisher.
 #[derive(Debug)]

@@ -36,12 +36,12 @@ pub fn report(dir: &Path, out: Option<&Path>, json: bool) -> Result<i32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::BTreeMap;
     use hil_analysis::metrics::{
         BusErrors, BusLoad, JointMetrics, RunMetrics, TaskMetrics, TimingMetrics,
     };
     use hil_analysis::stats::Percentiles;
     use serde_json::json;
+    use std::collections::BTreeMap;
 
     /// A `hil report --json` object with these figures (the rest zero).
     fn metrics(rms: [f64; 2], convergence: [Option<f64>; 2]) -> serde_json::Value {
