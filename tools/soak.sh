@@ -19,11 +19,13 @@ done
 # The real-time tests that run natively: each drives a loop against the wall clock.
 realtime_tests=("-p controller --test overrun" "-p controller-io --tests" "-p plant-emulator-io --tests" "-p hil-tests --test overrun_stall")
 run_realtime_tests() {
-    local t
+    local t failed=0
     for t in "${realtime_tests[@]}"; do
+        # Each suite runs, whatever the one before did.
         # shellcheck disable=SC2086 # each entry is a list of cargo arguments
-        cargo test --locked $t "$@" || return 1
+        cargo test --locked $t "$@" || failed=1
     done
+    return $failed
 }
 cargo build --workspace --bins --locked
 run_realtime_tests --no-run >/dev/null 2>&1 || { echo "soak: building the real-time tests failed" >&2; exit 1; }
@@ -33,8 +35,11 @@ run_realtime_tests --no-run >/dev/null 2>&1 || { echo "soak: building the real-t
 hog_pid=
 start_hog() {
     [ "$hog" = 1 ] || return 0
-    taskset -c "$(( $(nproc) - 1 ))" bash -c 'while :; do :; done' &
+    # The loop ends with this script, even killed by a signal it cannot trap.
+    taskset -c "$(( $(nproc) - 1 ))" bash -c 'while kill -0 '"$$"' 2>/dev/null; do :; done' &
     hog_pid=$!
+    sleep 0.2
+    kill -0 "$hog_pid" 2>/dev/null || { echo "soak: the CPU hog did not start (taskset?)" >&2; exit 1; }
 }
 stop_hog() { [ -z "$hog_pid" ] || { kill "$hog_pid" 2>/dev/null || true; wait "$hog_pid" 2>/dev/null || true; hog_pid=; }; }
 trap stop_hog EXIT

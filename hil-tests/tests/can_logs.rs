@@ -333,8 +333,9 @@ with can.BLFWriter(sys.argv[1]) as w:
     assert!(out.status.success(), "{err}");
     assert!(err.contains("ends inside"), "{err}");
     let partial = mcap_frames(&cut_mcap);
+    // The first container holds the objects that start in its 128 KiB, 48 bytes each: 2731.
     assert!(
-        partial.len() > 1000 && partial.len() < 4999,
+        partial.len() > 2731 + 100 && partial.len() < 4999,
         "{} frames",
         partial.len()
     );
@@ -362,4 +363,37 @@ with can.BLFWriter(sys.argv[1]) as w:
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(stderr.contains("BLF at byte 144"), "{stderr}");
     assert!(!bad_mcap.exists(), "no partial log left");
+}
+
+#[test]
+fn a_log_that_fails_part_way_through_its_conversion_leaves_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let asc = dir.path().join("ext.asc");
+    assert!(python_with(&["can"]));
+    // 50 classic frames, then one with an extended ID, which this harness's logs cannot hold.
+    let script = format!(
+        r#"{UTC}import sys, can
+with can.ASCWriter(sys.argv[1]) as w:
+    for k in range(51):
+        w.on_message_received(can.Message(timestamp=1766589255.0 + k * 0.001,
+            arbitration_id=0x100 + k if k < 50 else 0x1ABCDEF, is_extended_id=(k == 50),
+            data=b"\x01"))
+"#
+    );
+    python(&script, &[asc.to_str().unwrap()]);
+    let out_path = dir.path().join("ext.mcap");
+    let out = hil(&[
+        "convert",
+        asc.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let line = last_line(&out.stderr);
+    // Its line: the header's 4, "Start of measurement", then the 51st frame.
+    assert!(
+        line.contains("line 56") && line.contains("extended (29-bit) ID"),
+        "{line}"
+    );
+    assert!(!out_path.exists(), "the partial log is removed");
 }

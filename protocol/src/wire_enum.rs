@@ -29,9 +29,10 @@ macro_rules! wire_enum {
 
         impl $name {
             /// The variant whose value on the wire is `raw`; `None` for a value no variant has.
-            pub const fn from_raw(raw: $repr) -> Option<Self> {
-                $( if raw == $value { return Some(Self::$variant); } )+
-                None
+            // Qualified: an enum of the macro may have a variant called `None`.
+            pub const fn from_raw(raw: $repr) -> ::core::option::Option<Self> {
+                $( if raw == $value { return ::core::option::Option::Some(Self::$variant); } )+
+                ::core::option::Option::None
             }
         }
     };

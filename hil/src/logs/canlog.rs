@@ -169,7 +169,17 @@ pub fn export(path: &Path, out: &Path, format: Format) -> Result<usize> {
     // The header names the buses, so they are needed before the first record: the channels
     // come before their messages, and only a pass over the log finds them all. Frames and
     // errors of one bus share its number.
-    let channels = scan_log_with(path, |_| (), |_, ()| Ok::<(), anyhow::Error>(()))?.channels;
+    // The earliest record starts the file (records are in arrival order, and a format's times
+    // count from its start).
+    let mut earliest = u64::MAX;
+    let channels = scan_log_with(path, record_of, |_, rec| {
+        if let Some(rec) = rec {
+            earliest = earliest.min(rec?.3);
+        }
+        Ok::<(), anyhow::Error>(())
+    })?
+    .channels;
+    let earliest = (earliest < u64::MAX).then_some(earliest);
     let buses: std::collections::BTreeSet<String> = channels
         .values()
         .filter_map(|c| c.interface().map(str::to_owned))
@@ -183,8 +193,20 @@ pub fn export(path: &Path, out: &Path, format: Format) -> Result<usize> {
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut writer: Box<dyn BusLogWriter> = match format {
-        Format::Asc => Box::new(AscWriter::new(std::io::BufWriter::new(file), &names)),
-        Format::Blf => Box::new(BlfWriter::new(std::io::BufWriter::new(file))?),
+        Format::Asc => {
+            let w = AscWriter::new(std::io::BufWriter::new(file), &names);
+            Box::new(match earliest {
+                Some(t) => w.starting_at(t),
+                None => w,
+            })
+        }
+        Format::Blf => {
+            let w = BlfWriter::new(std::io::BufWriter::new(file))?;
+            Box::new(match earliest {
+                Some(t) => w.starting_at(t),
+                None => w,
+            })
+        }
     };
     let mut n = 0usize;
     let mut write = || -> Result<()> {
@@ -233,14 +255,14 @@ pub fn convert(input: &Path, out: &Path) -> Result<usize> {
         "source": input.display().to_string(),
         "format": format.name(),
     });
-    let mut w = LogWriter::create_manual(out, CONVERTED_KIND, &config.to_string())?;
     let name = |c: u16| {
         log.channel_names
             .get(&c)
             .cloned()
             .unwrap_or_else(|| format!("can{c}"))
     };
-    let mut write = || -> Result<()> {
+    let write = || -> Result<()> {
+        let mut w = LogWriter::create_manual(out, CONVERTED_KIND, &config.to_string())?;
         for r in &log.records {
             let bus = name(r.channel);
             match &r.event {

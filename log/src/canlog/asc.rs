@@ -61,7 +61,10 @@ fn seconds(ns: u64) -> String {
 pub struct AscWriter<W: Write> {
     out: W,
     channel_names: Vec<(u16, String)>,
+    /// The trigger block's start, once its header is written.
     start_ns: Option<u64>,
+    /// The start asked for: the earliest record's time, when the caller knows it.
+    start_at: Option<u64>,
     finished: bool,
 }
 
@@ -73,8 +76,17 @@ impl<W: Write> AscWriter<W> {
             out,
             channel_names: channel_names.to_vec(),
             start_ns: None,
+            start_at: None,
             finished: false,
         }
+    }
+
+    /// Start the trigger block at `ns` (cut to the millisecond), not at the first record's
+    /// time: a log's records are in arrival order, and one before the start would be written
+    /// at it.
+    pub fn starting_at(mut self, ns: u64) -> Self {
+        self.start_at = Some(ns);
+        self
     }
 
     fn header(&mut self, start_ns: u64) -> std::io::Result<()> {
@@ -100,7 +112,8 @@ impl<W: Write> BusLogWriter for AscWriter<W> {
         let start = match self.start_ns {
             Some(s) => s,
             None => {
-                let s = r.time_ns - r.time_ns % 1_000_000;
+                let first = self.start_at.unwrap_or(r.time_ns);
+                let s = first - first % 1_000_000;
                 self.header(s)?;
                 self.start_ns = Some(s);
                 s
@@ -203,7 +216,8 @@ fn parse_date(text: &str) -> Option<u64> {
         half = Some(next.eq_ignore_ascii_case("pm"));
         next = parts.next()?;
     }
-    let year: i64 = next.parse().ok()?;
+    // Years the times can hold (ns since 1970 in 64 bits end in 2554).
+    let year: i64 = next.parse().ok().filter(|y| (1970..=2554).contains(y))?;
     if parts.next().is_some() {
         return None;
     }
@@ -259,8 +273,13 @@ pub fn parse_asc(text: &str) -> Result<CanLog, AscError> {
             line: number,
             problem,
         };
-        // A last line without its newline was being written when the file was cut.
-        if number == lines.len() && !whole && !raw.trim().is_empty() {
+        // A last line without its newline was being written when the file was cut (but
+        // for the end marker, which some writers end without one).
+        let end_marker = raw
+            .trim()
+            .to_ascii_lowercase()
+            .starts_with("end triggerblock");
+        if number == lines.len() && !whole && !raw.trim().is_empty() && !end_marker {
             log.truncated = Some(format!(
                 "line {number} is cut short ({}): read up to line {}",
                 quote(raw),

@@ -78,7 +78,9 @@ fn unix_ns(st: [u16; 8]) -> Option<u64> {
         return None;
     }
     let secs = days * 86_400 + u64::from(st[4]) * 3600 + u64::from(st[5]) * 60 + u64::from(st[6]);
-    Some(secs * NS + u64::from(st[7]) * 1_000_000)
+    // Past the year 2554 the ns do not fit: not a date this reader takes.
+    secs.checked_mul(NS)?
+        .checked_add(u64::from(st[7]) * 1_000_000)
 }
 
 /// Writes a BLF log: the objects go into zlib containers as they come, and the file header,
@@ -115,6 +117,13 @@ impl<W: Write + Seek> BlfWriter<W> {
         self.out
     }
 
+    /// Start the measurement at `ns` (cut to the millisecond), not at the first record's time:
+    /// a log's records are in arrival order, and one before the start would be written at it.
+    pub fn starting_at(mut self, ns: u64) -> Self {
+        self.start_ns = Some(ns - ns % 1_000_000);
+        self
+    }
+
     fn object(&mut self, kind: u32, time_ns: u64, body: &[u8]) -> std::io::Result<()> {
         let start = *self.start_ns.get_or_insert(time_ns - time_ns % 1_000_000);
         self.stop_ns = self.stop_ns.max(time_ns);
@@ -131,7 +140,8 @@ impl<W: Write + Seek> BlfWriter<W> {
         b.extend_from_slice(&0u16.to_le_bytes()); // object version
         b.extend_from_slice(&time_ns.saturating_sub(start).to_le_bytes());
         b.extend_from_slice(body);
-        b.resize(b.len() + (4 - size % 4) % 4, 0);
+        // Padding of `size % 4` bytes, as python-can and Vector's readers skip it.
+        b.resize(b.len() + size % 4, 0);
         self.objects += 1;
         while self.buffer.len() >= CONTAINER_BYTES {
             self.container(CONTAINER_BYTES)?;
@@ -158,7 +168,7 @@ impl<W: Write + Seek> BlfWriter<W> {
         head.extend_from_slice(&[0; 4]);
         self.out.write_all(&head)?;
         self.out.write_all(&data)?;
-        let pad = (4 - size % 4) % 4;
+        let pad = size % 4;
         self.out.write_all(&[0; 3][..pad])?;
         self.file_bytes += (size + pad) as u64;
         self.uncompressed_bytes += (OBJECT_HEADER_BASE + 16 + raw.len()) as u64;
@@ -254,6 +264,10 @@ fn u64_at(b: &[u8], at: usize) -> Option<u64> {
 /// The largest container this reader inflates: far above the 128 KiB writers use, and a bound
 /// on what a damaged size field can make it allocate.
 pub const MAX_CONTAINER_BYTES: usize = 64 << 20;
+
+/// The largest logged object this reader takes (a CAN message is 48 bytes; text objects of
+/// other tools are kilobytes): what an object cut across containers may hold in memory.
+pub const MAX_OBJECT_BYTES: usize = 1 << 20;
 
 /// Read a BLF log. Damage is an error naming the byte offset; a file cut short is read up to
 /// its last whole object, and [`CanLog::truncated`] says where it ends.
@@ -386,13 +400,22 @@ pub fn parse_blf(bytes: &[u8]) -> Result<CanLog, BlfError> {
     Ok(log)
 }
 
-/// `data` inflated: at most `limit` bytes, as much as a cut stream gives.
+/// `data` inflated: at most `limit` bytes, as much as a cut stream gives. The output grows as
+/// the data inflates, so a size field alone allocates nothing.
 fn inflate(data: &[u8], limit: usize) -> Result<Vec<u8>, String> {
     let mut z = flate2::Decompress::new(true);
-    let mut out = Vec::with_capacity(limit);
-    match z.decompress_vec(data, &mut out, flate2::FlushDecompress::Finish) {
-        Ok(_) => Ok(out),
-        Err(e) => Err(e.to_string()),
+    let mut out = Vec::new();
+    loop {
+        out.reserve((limit - out.len()).min(256 << 10));
+        let (read, written) = (z.total_in(), z.total_out());
+        let input = &data[(read as usize).min(data.len())..];
+        let status = z
+            .decompress_vec(input, &mut out, flate2::FlushDecompress::Finish)
+            .map_err(|e| e.to_string())?;
+        let stuck = z.total_in() == read && z.total_out() == written;
+        if status == flate2::Status::StreamEnd || out.len() >= limit || stuck {
+            return Ok(out);
+        }
     }
 }
 
@@ -442,9 +465,10 @@ impl Stream {
                 return Ok(());
             };
             let (header, size) = (usize::from(header), size as usize);
-            if size < OBJECT_HEADER_BASE + 16 || header > size {
+            if size < OBJECT_HEADER_BASE + 16 || header > size || size > MAX_OBJECT_BYTES {
                 return Err(err(format!(
-                    "a logged object of {size} bytes with a {header}-byte header"
+                    "a logged object of {size} bytes with a {header}-byte header (objects are {}..={MAX_OBJECT_BYTES} bytes)",
+                    OBJECT_HEADER_BASE + 16
                 )));
             }
             if obj + size > b.len() {
@@ -604,14 +628,32 @@ mod tests {
     fn a_cut_file_reads_to_its_last_whole_object_and_damage_names_its_offset() {
         let rs = records(20_000, 1_766_589_255_000_000_000);
         let bytes = written(&rs);
-        let cut = parse_blf(&bytes[..bytes.len() / 2]).unwrap();
+        // Cut in the middle of a container: what the whole ones before it hold, and more.
+        let mut containers = vec![];
+        let mut at = FILE_HEADER_SIZE;
+        while at < bytes.len() {
+            let size = u32_at(&bytes, at + 8).unwrap() as usize;
+            containers.push((at, size, u32_at(&bytes, at + 24).unwrap() as usize));
+            at += size + size % 4;
+        }
+        assert!(containers.len() >= 7, "{} containers", containers.len());
+        let (cut_in, size, _) = containers[containers.len() / 2];
+        let whole_objects: usize = containers[..containers.len() / 2]
+            .iter()
+            .map(|c| c.2)
+            .sum::<usize>()
+            / 48;
+        let cut = parse_blf(&bytes[..cut_in + size / 2]).unwrap();
         assert!(cut
             .truncated
             .as_deref()
             .unwrap()
             .contains("ends inside the log container"));
         let n = cut.records.len();
-        assert!(n > 5000 && n < 20_000, "{n} records");
+        assert!(
+            n > whole_objects + 100 && n < 20_000,
+            "{n} records, {whole_objects} in the whole containers"
+        );
         assert_eq!(cut.records[n - 1].time_ns, rs[n - 1].time_ns);
         let mut bad = bytes.clone();
         // The first container's zlib data, a few hundred bytes in.
@@ -630,6 +672,68 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("expected an object"));
+    }
+
+    /// A logged CAN message object: header version 1 or 2, time `time` in the unit `flags`
+    /// says, ID 0x123 on channel 3, two bytes.
+    fn can_object(version: u16, flags: u32, time: u64) -> Vec<u8> {
+        let header: usize = if version == 1 { 32 } else { 40 };
+        let mut o = Vec::new();
+        o.extend_from_slice(b"LOBJ");
+        o.extend_from_slice(&(header as u16).to_le_bytes());
+        o.extend_from_slice(&version.to_le_bytes());
+        o.extend_from_slice(&((header + 16) as u32).to_le_bytes());
+        o.extend_from_slice(&CAN_MESSAGE.to_le_bytes());
+        o.extend_from_slice(&flags.to_le_bytes());
+        o.extend_from_slice(&[0; 4]); // client index or status, object version
+        o.extend_from_slice(&time.to_le_bytes());
+        o.resize(header, 0); // v2: the original time stamp
+        o.extend_from_slice(&3u16.to_le_bytes());
+        o.extend_from_slice(&[DIR_TX, 2]);
+        o.extend_from_slice(&0x123u32.to_le_bytes());
+        o.extend_from_slice(&[0xAB, 0xCD, 0, 0, 0, 0, 0, 0]);
+        o
+    }
+
+    #[test]
+    fn object_headers_of_version_2_and_times_in_10_us_read_as_the_format_says() {
+        // 2026-12-24 15:14:15.123 UTC as the measurement's start.
+        let start = systemtime((20_811 * 86_400 + 15 * 3600 + 14 * 60 + 15) * NS + 123_000_000);
+        let mut inner = can_object(2, TIME_TEN_MICS, 12_345);
+        inner.extend(can_object(1, TIME_ONE_NANS, 7));
+        let mut file = vec![0u8; FILE_HEADER_SIZE];
+        file[0..4].copy_from_slice(b"LOGG");
+        file[4..8].copy_from_slice(&(FILE_HEADER_SIZE as u32).to_le_bytes());
+        for (i, v) in start.iter().enumerate() {
+            file[40 + 2 * i..42 + 2 * i].copy_from_slice(&v.to_le_bytes());
+        }
+        // One stored (uncompressed) container.
+        file.extend_from_slice(b"LOBJ");
+        file.extend_from_slice(&16u16.to_le_bytes());
+        file.extend_from_slice(&1u16.to_le_bytes());
+        file.extend_from_slice(&((32 + inner.len()) as u32).to_le_bytes());
+        file.extend_from_slice(&LOG_CONTAINER.to_le_bytes());
+        file.extend_from_slice(&NO_COMPRESSION.to_le_bytes());
+        file.extend_from_slice(&[0; 6]);
+        file.extend_from_slice(&(inner.len() as u32).to_le_bytes());
+        file.extend_from_slice(&[0; 4]);
+        file.extend_from_slice(&inner);
+        let log = parse_blf(&file).unwrap();
+        let t0 = unix_ns(start).unwrap();
+        let times: Vec<u64> = log.records.iter().map(|r| r.time_ns - t0).collect();
+        // 12 345 units of 10 µs, then 7 ns.
+        assert_eq!(times, [123_450_000, 7]);
+        for r in &log.records {
+            assert_eq!((r.channel, r.direction), (3, Direction::Tx));
+            assert_eq!(
+                r.event,
+                BusEvent::Data {
+                    id: 0x123,
+                    extended: false,
+                    data: vec![0xAB, 0xCD]
+                }
+            );
+        }
     }
 
     #[test]

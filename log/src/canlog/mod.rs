@@ -78,8 +78,9 @@ pub struct CanLog {
     pub truncated: Option<String>,
 }
 
-/// A writer of one format. `finish` writes the end marker; a writer dropped without it leaves
-/// a file the readers take as cut short.
+/// A writer of one format. `finish` writes the end marker (ASC) or the file header with its
+/// counts (BLF); a writer dropped without it leaves an ASC file the reader takes as cut short,
+/// a BLF file it refuses (its header is zero).
 pub trait BusLogWriter {
     fn record(&mut self, r: &BusRecord) -> std::io::Result<()>;
     fn finish(&mut self) -> std::io::Result<()>;
