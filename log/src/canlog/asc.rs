@@ -539,6 +539,17 @@ mod tests {
     }
 
     #[test]
+    fn a_year_no_time_can_hold_is_refused_not_overflowed() {
+        // Found by the asc fuzz target: the year 4e16 overflowed the day count.
+        assert_eq!(parse_date("Dec 24 15:34:2.3219 40000000000000052"), None);
+        assert_eq!(parse_date("Dec 24 15:34:02 2555"), None);
+        assert_eq!(parse_date("Jan 1 00:00:00 1969"), None);
+        let e = parse_asc("date Thu Dec 24 15:34:2.3219 40000000000000052\n").unwrap_err();
+        assert_eq!(e.line, 1);
+        assert!(e.problem.contains("does not read"), "{e}");
+    }
+
+    #[test]
     fn relative_times_decimal_numbers_and_other_events() {
         let text = "date Thu Dec 24 03:14:15.000 pm 2026\nbase dec  timestamps relative\n\
                     no internal events logged\nBegin Triggerblock\n\

@@ -743,5 +743,14 @@ mod tests {
         assert_eq!(systemtime(ns), [2026, 12, 4, 24, 15, 14, 15, 123]);
         assert_eq!(unix_ns(systemtime(ns)), Some(ns - 456_789));
         assert_eq!(unix_ns([0; 8]), None);
+        // Found by the blf fuzz target: a start in the year 65535 overflowed its ns; such a
+        // start is no date, and the file's times count from the epoch.
+        assert_eq!(unix_ns([65_535, 12, 0, 24, 15, 14, 15, 123]), None);
+        let mut file = vec![0u8; FILE_HEADER_SIZE];
+        file[0..4].copy_from_slice(b"LOGG");
+        file[4..8].copy_from_slice(&(FILE_HEADER_SIZE as u32).to_le_bytes());
+        file[40..56]
+            .copy_from_slice(&[0xFF, 0xFF, 12, 0, 0, 0, 24, 0, 15, 0, 14, 0, 15, 0, 123, 0]);
+        assert_eq!(parse_blf(&file).unwrap().records, vec![]);
     }
 }
