@@ -397,3 +397,64 @@ with can.ASCWriter(sys.argv[1]) as w:
     );
     assert!(!out_path.exists(), "the partial log is removed");
 }
+
+#[test]
+fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = golden("case2-hsf-smc");
+    let (asc, blf) = (dir.path().join("run.asc"), dir.path().join("run.blf"));
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--asc",
+        asc.to_str().unwrap(),
+        "--blf",
+        blf.to_str().unwrap(),
+    ]);
+    // The controller's own counters, kept by its node as it ran (not read from the frames).
+    let node: serde_json::Value =
+        serde_json::from_slice(&hil_ok(&["report", log.to_str().unwrap(), "--json"]).stdout)
+            .unwrap();
+    let counted: serde_json::Map<String, serde_json::Value> = node["frames"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| k.starts_with("sent.") || k.starts_with("received."))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    assert!(counted["sent.SYNC"].as_u64().unwrap() >= 500);
+    for file in [&asc, &blf] {
+        let bus: serde_json::Value =
+            serde_json::from_slice(&hil_ok(&["report", file.to_str().unwrap(), "--json"]).stdout)
+                .unwrap();
+        assert_eq!(
+            bus["by_kind"].as_object().unwrap(),
+            &counted,
+            "{}",
+            file.display()
+        );
+        assert_eq!(bus["lost_by_counter"], 0);
+        assert_eq!(bus["rejected"].as_object().unwrap().len(), 0);
+    }
+    // One FEEDBACK taken out of the ASC: one frame lost by its counter, one fewer counted.
+    let text = std::fs::read_to_string(&asc).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let feedback: Vec<usize> = (0..lines.len())
+        .filter(|&i| lines[i].contains(" 180 ") && lines[i].contains(" Rx "))
+        .collect();
+    let drop = feedback[feedback.len() / 2];
+    let kept: Vec<&str> = (0..lines.len())
+        .filter(|&i| i != drop)
+        .map(|i| lines[i])
+        .collect();
+    let gap = dir.path().join("gap.asc");
+    std::fs::write(&gap, kept.join("\n") + "\n").unwrap();
+    let bus: serde_json::Value =
+        serde_json::from_slice(&hil_ok(&["report", gap.to_str().unwrap(), "--json"]).stdout)
+            .unwrap();
+    assert_eq!(bus["lost_by_counter"], 1);
+    assert_eq!(
+        bus["by_kind"]["received.FEEDBACK"].as_u64().unwrap() + 1,
+        counted["received.FEEDBACK"].as_u64().unwrap()
+    );
+}

@@ -1,13 +1,15 @@
 //! `hil report`: the metrics of runs, as text or JSON.
 
 use anyhow::{bail, Result};
-use hil::logs::{all_controller_logs, analyse_controller_log};
+use hil::logs::{all_controller_logs, analyse_controller_log, bus_report};
 use hil_analysis::render::render_report;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Controller logs, or run directories holding them (`hil run`'s, or one run's).
+    /// Controller logs, or run directories holding them (`hil run`'s, or one run's); or
+    /// another tool's log (Vector ASC, BLF) or one `hil convert` made, whose report is the
+    /// bus's: frames by kind, rejected by reason, lost by counter, bus load, periods.
     #[arg(required = true)]
     logs: Vec<PathBuf>,
     /// Leave out t < T0 seconds (the start transient).
@@ -37,20 +39,31 @@ pub fn run(args: Args) -> Result<i32> {
     if !(t0.is_finite() && t0 >= 0.0 && bitrate.is_finite() && bitrate >= 1000.0) {
         bail!("--t0 must be zero or positive and --bitrate at least 1000, got {t0} and {bitrate}");
     }
-    let paths = all_controller_logs(&logs)?;
+    // Another tool's log (or one `hil convert` made) holds frames and nothing of a node: its
+    // report is the bus's.
+    let (frames_only, node_logs): (Vec<PathBuf>, Vec<PathBuf>) = logs
+        .into_iter()
+        .partition(|p| p.is_file() && bus_report::is_frames_only(p));
     let mut all = vec![];
-    for p in &paths {
+    for p in &frames_only {
+        let f = bus_report::bus_figures(p, bitrate)?;
+        if !json {
+            println!("{}", bus_report::render(p, &f));
+        }
+        all.push(serde_json::to_value(&f)?);
+    }
+    for p in &all_controller_logs(&node_logs)? {
         let m = analyse_controller_log(p, t0, bitrate)?;
         if !json {
             println!("{}", render_report(p, &m));
         }
-        all.push(m);
+        all.push(serde_json::to_value(&m)?);
     }
     if json {
         let v = if all.len() == 1 {
-            serde_json::to_value(&all[0])?
+            all.remove(0)
         } else {
-            serde_json::to_value(&all)?
+            serde_json::Value::Array(all)
         };
         println!("{}", serde_json::to_string_pretty(&v)?);
     }

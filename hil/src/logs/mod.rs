@@ -5,6 +5,7 @@
 //! from its `--recover` flag: a damaged log is refused (exit 2) naming the damaged part, or,
 //! recovering, its damaged parts are skipped with a note naming each.
 
+pub mod bus_report;
 pub mod canlog;
 pub mod replay;
 
