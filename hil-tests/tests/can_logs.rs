@@ -436,6 +436,35 @@ fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_co
         assert_eq!(bus["lost_by_counter"], 0);
         assert_eq!(bus["rejected"].as_object().unwrap().len(), 0);
     }
+    // A candump -L export says no direction: every frame reads as received, each kind the
+    // same count.
+    let dump = dir.path().join("run.log");
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--candump",
+        dump.to_str().unwrap(),
+    ]);
+    let bus: serde_json::Value =
+        serde_json::from_slice(&hil_ok(&["report", dump.to_str().unwrap(), "--json"]).stdout)
+            .unwrap();
+    let undirected: std::collections::BTreeMap<String, u64> = counted
+        .iter()
+        .map(|(k, v)| (k.split_once('.').unwrap().1.to_owned(), v.as_u64().unwrap()))
+        .collect();
+    let got: std::collections::BTreeMap<String, u64> = bus["by_kind"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.strip_prefix("received.").unwrap().to_owned(),
+                v.as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(got, undirected);
+
     // One FEEDBACK taken out of the ASC: one frame lost by its counter, one fewer counted.
     let text = std::fs::read_to_string(&asc).unwrap();
     let lines: Vec<&str> = text.lines().collect();

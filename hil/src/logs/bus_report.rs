@@ -1,9 +1,9 @@
 //! `hil report` of a log that holds frames and nothing of a node (another tool's ASC or BLF log,
-//! or what `hil convert` made of one): what was on the bus, read by the native protocol: frames
+//! a candump `-L` log, or what `hil convert` made of one): what was on the bus, read by the native protocol: frames
 //! by kind and direction, rejected by reason and lost by counter (each direction read by its
 //! own receiver, as the peer would), the bus load over the log's span, and each kind's period.
 
-use super::canlog::{read_foreign, CONVERTED_KIND};
+use super::canlog::{read_frames_log, CONVERTED_KIND};
 use super::check_front;
 use anyhow::{Context, Result};
 use bus::log::canlog::{BusEvent, Direction};
@@ -55,7 +55,7 @@ pub fn is_frames_only(path: &Path) -> bool {
     }) else {
         return false;
     };
-    if super::canlog::Format::of(&head).is_some() {
+    if super::canlog::Format::of(&head).is_some() || head.trim_ascii_start().starts_with(b"(") {
         return true;
     }
     head.starts_with(mcap::MAGIC)
@@ -67,7 +67,7 @@ pub fn bus_figures(path: &Path, bitrate_bps: f64) -> Result<BusFigures> {
     let mut seen = vec![];
     let (mut errors, mut foreign) = (vec![], 0u64);
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if let Some((_, log)) = read_foreign(path, &bytes)? {
+    if let Some((_, log)) = read_frames_log(path, &bytes)? {
         for r in log.records {
             match r.event {
                 BusEvent::Data {

@@ -90,6 +90,43 @@ pub fn read_foreign(path: &Path, bytes: &[u8]) -> Result<Option<(Format, CanLog)
     Ok(Some((format, log)))
 }
 
+/// The log at `path` as records, for `hil convert` and `hil report`: another tool's, or a
+/// candump `-L` log (each interface a channel, numbered in the order it first appears, every
+/// frame `Rx`: candump's lines say no direction); `None` when it is neither. Its format's name
+/// with it.
+pub fn read_frames_log(path: &Path, bytes: &[u8]) -> Result<Option<(&'static str, CanLog)>> {
+    if let Some((format, log)) = read_foreign(path, bytes)? {
+        return Ok(Some((format.name(), log)));
+    }
+    let Ok(text) = std::str::from_utf8(bytes) else {
+        return Ok(None);
+    };
+    if !text.trim_start().starts_with('(') {
+        return Ok(None);
+    }
+    let frames = bus::log::candump::parse_candump(text)
+        .with_context(|| format!("{} (read as candump)", path.display()))?;
+    let mut log = CanLog::default();
+    let mut numbers: BTreeMap<String, u16> = BTreeMap::new();
+    for f in frames {
+        let next = numbers.len() as u16 + 1;
+        let channel = *numbers.entry(f.iface.clone()).or_insert(next);
+        log.channel_names.entry(channel).or_insert(f.iface);
+        log.records.push(BusRecord {
+            time_ns: f.timestamp_ns,
+            channel,
+            direction: Direction::Rx,
+            event: BusEvent::Data {
+                id: u32::from(f.frame.id()),
+                extended: false,
+                data: f.frame.data().to_vec(),
+            },
+            at: Position::Line(f.line),
+        });
+    }
+    Ok(Some(("candump", log)))
+}
+
 /// The frames of another tool's log to play, each named by its place. What this harness's bus
 /// cannot carry is refused by place, as a candump log's lines are.
 pub fn playable(path: &Path, log: &CanLog) -> Result<Playable> {
@@ -245,15 +282,15 @@ pub fn export(path: &Path, out: &Path, format: Format) -> Result<usize> {
 /// The number of records.
 pub fn convert(input: &Path, out: &Path) -> Result<usize> {
     let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
-    let Some((format, log)) = read_foreign(input, &bytes)? else {
+    let Some((format, log)) = read_frames_log(input, &bytes)? else {
         bail!(
-            "{} is not a log format hil convert reads (ASC or BLF)",
+            "{} is not a log format hil convert reads (ASC, BLF or candump -L)",
             input.display()
         );
     };
     let config = serde_json::json!({
         "source": input.display().to_string(),
-        "format": format.name(),
+        "format": format,
     });
     let name = |c: u16| {
         log.channel_names
