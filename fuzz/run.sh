@@ -127,6 +127,10 @@ if $cmin && ((${#failed[@]} == 0)); then
   for t in "${targets[@]}"; do
     rm -rf "corpus/$t.min" && mkdir "corpus/$t.min"
     "$bin/$t" -merge=1 -max_len=4096 "corpus/$t.min" "corpus/$t" "$scratch/$t" >"$logs/$t.cmin.log" 2>&1
+    # Named seeds (the project's files, and each crash turned regression) stay as they are;
+    # the merge names what it keeps by content hash.
+    find "corpus/$t" -maxdepth 1 -type f -regextype posix-extended ! -regex '.*/[0-9a-f]{40}' \
+      -exec cp {} "corpus/$t.min/" \;
     rm -rf "corpus/$t" && mv "corpus/$t.min" "corpus/$t"
     echo "   $t: $(ls "corpus/$t" | wc -l) inputs, $(du -sh "corpus/$t" | cut -f1)"
   done
