@@ -572,7 +572,41 @@ fn campaign_section(runs: u64, dir: &Path) -> Result<()> {
         per_cpu / 1e6,
         cycles as f64 / n as f64 * MONTE_CARLO_RUNS as f64 / per_cpu / jobs as f64,
     );
+    numpy_peer(n, per_cpu);
     Ok(())
+}
+
+/// The campaign's peer, in the same run: the same runs simulated in numpy, every run a column
+/// of the same arrays (tools/bench/campaign_peer.py says what it simulates), one core. The
+/// ratio is of simulated cycles per CPU-second, so the cores each had do not enter it.
+fn numpy_peer(runs: u64, per_cpu: f64) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/bench/campaign_peer.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(runs.to_string())
+        .output();
+    let peer = out
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok());
+    let Some(p) = peer else {
+        println!(
+            "campaign peer: not run (needs python3 with numpy, and {})",
+            script.display()
+        );
+        return;
+    };
+    let (cycles, cpu, wall) = (
+        p["cycles"].as_f64().unwrap_or(0.0),
+        p["cpu_s"].as_f64().unwrap_or(f64::NAN),
+        p["wall_s"].as_f64().unwrap_or(f64::NAN),
+    );
+    let peer_per_cpu = cycles / cpu;
+    println!(
+        "campaign peer (numpy, the same {runs} runs as columns of one array, one core): {wall:.1} s wall, {cpu:.1} s of CPU, {:.2} M cycles per CPU-second; the campaign does {:.2}x its cycles per CPU-second",
+        peer_per_cpu / 1e6,
+        per_cpu / peer_per_cpu,
+    );
 }
 
 /// User and system CPU time of this process so far, s.
