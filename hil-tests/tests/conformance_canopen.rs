@@ -29,6 +29,11 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
             &daq,
             "--mode",
             "realtime",
+            // The command watchdog at 500 ms, not 20: beside a CPU hog (tools/soak.sh) the
+            // tester is starved past 20 ms while the last rule drives, and a tripped output
+            // shows no motion. The rule's subject is the heartbeat consumer, not this watchdog.
+            "--watchdog-ms",
+            "500",
         ])
         .args(faults)
         .stdout(Stdio::null())

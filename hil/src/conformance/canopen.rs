@@ -254,16 +254,20 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
             .filter(|(at, n, s)| n == node && *at >= started_at && *s == NmtState::Operational)
             .map(|(at, _, _)| *at)
             .collect();
-        let gaps: Vec<f64> = times
+        let mut gaps: Vec<f64> = times
             .windows(2)
             .map(|w| (w[1] - w[0]) as f64 / 1e6)
             .collect();
         let mean = gaps.iter().sum::<f64>() / gaps.len().max(1) as f64;
+        // Judged by the median interval: a producer at the wrong period moves it, one stall of
+        // a shared machine (a late heartbeat, then an early one) does not.
+        gaps.sort_by(f64::total_cmp);
+        let median = gaps.get(gaps.len() / 2).copied().unwrap_or(f64::NAN);
         let ok = gaps.len() >= 3
-            && (mean - f64::from(producer_ms)).abs() <= 0.2 * f64::from(producer_ms);
+            && (median - f64::from(producer_ms)).abs() <= 0.2 * f64::from(producer_ms);
         heartbeats_ok &= ok;
         worst += &format!(
-            "{node}: {} operational, mean {mean:.1} ms (0x1017 = {producer_ms}); ",
+            "{node}: {} operational, median {median:.1} ms, mean {mean:.1} ms (0x1017 = {producer_ms}); ",
             times.len()
         );
     }
