@@ -194,6 +194,25 @@ impl Tester<'_> {
     }
 }
 
+/// Whether heartbeats at `times_ns` keep the producer time `producer_ms`, with the median and
+/// the mean interval, ms. Judged by the median, within 20 %: a producer at the wrong period
+/// moves it, one stall of a shared machine (a late heartbeat, then an early one) does not.
+fn heartbeat_period(times_ns: &[u64], producer_ms: u16) -> (bool, f64, f64) {
+    let mut gaps: Vec<f64> = times_ns
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]) as f64 / 1e6)
+        .collect();
+    let mean = gaps.iter().sum::<f64>() / gaps.len().max(1) as f64;
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps.get(gaps.len() / 2).copied().unwrap_or(f64::NAN);
+    let p = f64::from(producer_ms);
+    (
+        gaps.len() >= 3 && (median - p).abs() <= 0.2 * p,
+        median,
+        mean,
+    )
+}
+
 /// Run every check against the CANopen plant of `map` on `bus`.
 pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec<Verdict>> {
     let period_ns = (opts.period_ms * 1e6).round() as u64;
@@ -254,17 +273,7 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
             .filter(|(at, n, s)| n == node && *at >= started_at && *s == NmtState::Operational)
             .map(|(at, _, _)| *at)
             .collect();
-        let mut gaps: Vec<f64> = times
-            .windows(2)
-            .map(|w| (w[1] - w[0]) as f64 / 1e6)
-            .collect();
-        let mean = gaps.iter().sum::<f64>() / gaps.len().max(1) as f64;
-        // Judged by the median interval: a producer at the wrong period moves it, one stall of
-        // a shared machine (a late heartbeat, then an early one) does not.
-        gaps.sort_by(f64::total_cmp);
-        let median = gaps.get(gaps.len() / 2).copied().unwrap_or(f64::NAN);
-        let ok = gaps.len() >= 3
-            && (median - f64::from(producer_ms)).abs() <= 0.2 * f64::from(producer_ms);
+        let (ok, median, mean) = heartbeat_period(&times, producer_ms);
         heartbeats_ok &= ok;
         worst += &format!(
             "{node}: {} operational, median {median:.1} ms, mean {mean:.1} ms (0x1017 = {producer_ms}); ",
@@ -316,4 +325,29 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
 /// The CAN IDs the checks listen to.
 pub fn receive_ids(map: &DeviceMap) -> Vec<u16> {
     map.master_receive_ids()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::heartbeat_period;
+
+    #[test]
+    fn a_stall_does_not_fail_the_heartbeat_rule_and_a_wrong_period_does() {
+        let ms = 1_000_000u64;
+        // Heartbeats at 100 ms with a stall: one at 760 ms instead of 600, then on time again
+        // at 800. Intervals 100 ×5, 260, 40, 100 ×2: median 100 ms, mean 1000/9 = 111.1 ms.
+        let stalled: Vec<u64> = [0, 100, 200, 300, 400, 500, 760, 800, 900, 1000]
+            .iter()
+            .map(|t| t * ms)
+            .collect();
+        let (ok, median, mean) = heartbeat_period(&stalled, 100);
+        assert!(ok, "{median} {mean}");
+        assert_eq!(median, 100.0);
+        assert!((mean - 1000.0 / 9.0).abs() < 1e-9, "{mean}");
+        // A producer at 125 ms fails.
+        let slow: Vec<u64> = (0..10).map(|k| k * 125 * ms).collect();
+        assert!(!heartbeat_period(&slow, 100).0);
+        // Fewer than 4 heartbeats say nothing.
+        assert!(!heartbeat_period(&stalled[..3], 100).0);
+    }
 }
