@@ -128,18 +128,33 @@ fn after_a_real_stall_the_loop_skips_to_its_slot_instead_of_bursting() {
         .filter(|(_, e)| e.kind == CYCLES_SKIPPED)
         .map(|(_, e)| Skip::parse(&e.detail).unwrap())
         .collect();
-    let skip = skips
+    let first = skips
         .iter()
         .find(|s| s.from == c_before + 1)
         .unwrap_or_else(|| panic!("no skip from cycle {}: {skips:?}", c_before + 1));
-    assert_eq!(skip.resumed_at(), c_after);
+    // A loaded machine may make the loop late again right after (seen beside a CPU hog): then
+    // each further skip starts where the one before resumed, and the last resumes at the SYNC
+    // after the stall. Every slot between the two SYNCs is a skipped one.
+    let (mut skipped, mut resumed) = (first.count, first.resumed_at());
+    while resumed < c_after {
+        let next = skips
+            .iter()
+            .find(|s| s.from == resumed)
+            .unwrap_or_else(|| panic!("cycle {resumed} neither sent nor skipped: {skips:?}"));
+        skipped += next.count;
+        resumed = next.resumed_at();
+    }
+    assert_eq!(
+        resumed, c_after,
+        "the skips resume past the SYNC after the stall: {skips:?}"
+    );
+    assert_eq!(skipped, c_after - c_before - 1);
     // Both SYNCs went out within their slots (at most 3/4 of a period late), so the gap is
     // the slots between them to within one period.
     let gap = (t_after - t_before) as f64 / T_NS;
     assert!(
-        (gap - (skip.count + 1) as f64).abs() < 1.0,
-        "a gap of {gap:.2} periods against {} skipped",
-        skip.count
+        (gap - (skipped + 1) as f64).abs() < 1.0,
+        "a gap of {gap:.2} periods against {skipped} skipped"
     );
 
     // No burst: the SYNCs after the stall are never back to back (the policy keeps them a
