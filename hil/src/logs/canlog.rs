@@ -52,6 +52,7 @@ impl Format {
             "base ",
             "begin triggerblock",
             "internal events logged",
+            "no internal events logged",
         ]
         .iter()
         .any(|p| first.starts_with(p))
