@@ -348,3 +348,30 @@ pub fn convert(input: &Path, out: &Path) -> Result<usize> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Format;
+
+    #[test]
+    fn a_file_is_told_by_its_first_bytes() {
+        assert_eq!(Format::of(b"LOGG\x90\0\0\0"), Some(Format::Blf));
+        for asc in [
+            "date Thu Dec 24 03:14:15.123 pm 2026\nbase hex  timestamps absolute\n",
+            "// a comment first\n\nbase dec  timestamps relative\n",
+            "Begin Triggerblock\n0.1 1 123 Rx d 0\n",
+            "no internal events logged\n",
+        ] {
+            assert_eq!(Format::of(asc.as_bytes()), Some(Format::Asc), "{asc}");
+        }
+        // candump -L, an MCAP file, text that is none of them.
+        for other in [
+            &b"(1436509052.249713) vcan0 123#DEADBEEF\n"[..],
+            b"\x89MCAP0\r\n",
+            b"hello\n",
+            b"",
+        ] {
+            assert_eq!(Format::of(other), None);
+        }
+    }
+}
