@@ -294,7 +294,10 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
         command: NmtCommand::Start,
         node: Some(t.map.io_node()),
     })?;
-    let driven = t.motion((50_000_000 / t.period_ns).max(10) as usize, 0.5)?;
+    // 200 ms of driving: from rest at 0.5 V the nominal shaft turns 0.13 rad (87 counts) in
+    // it, so a loaded tester that misses answers still sees the motion (a 50 ms window saw 1
+    // count beside a CPU hog).
+    let driven = t.motion((200_000_000 / t.period_ns).max(10) as usize, 0.5)?;
     t.heartbeat = false;
     let silent_at = monotonic_ns();
     let consumer_ns = u64::from(t.map.io_module.master_timeout_ms) * 1_000_000;
