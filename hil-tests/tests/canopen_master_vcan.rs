@@ -177,8 +177,9 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
         position
     };
     let mut exact = 0;
-    for r in records.iter().filter(|r| r.feedback_valid) {
-        let k = r.cycle as usize;
+    // The k-th record is the k-th SYNC's (as the RPDOs above pair with them): its cycle number
+    // is not, once the loop has skipped slots after a stall (seen beside a CPU hog).
+    for (k, r) in records.iter().enumerate().filter(|(_, r)| r.feedback_valid) {
         let logged = [0, 1].map(|j| i64::from(r.counts[j]));
         if logged == [sent(k, 0), sent(k, 1)] {
             exact += 1;
@@ -187,7 +188,8 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
         for j in 0..2 {
             assert!(
                 k > 0 && [sent(k, j), sent(k - 1, j)].contains(&logged[j]),
-                "cycle {k}, joint {}: logged {} counts, sent {} (and {} before)",
+                "SYNC {k} (cycle {}), joint {}: logged {} counts, sent {} (and {} before)",
+                r.cycle,
                 j + 1,
                 logged[j],
                 sent(k, j),
