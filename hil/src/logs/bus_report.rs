@@ -45,14 +45,22 @@ struct Seen {
     frame: CanFrame,
 }
 
+/// The first 4 KiB of the file at `path` (what the formats are told apart by).
+fn head_of(path: &Path) -> Option<Vec<u8>> {
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut b = vec![0u8; 4096];
+    let n = std::io::Read::read(&mut f, &mut b).ok()?;
+    b.truncate(n);
+    Some(b)
+}
+
+fn is_mcap(path: &Path) -> bool {
+    head_of(path).is_some_and(|h| h.starts_with(mcap::MAGIC))
+}
+
 /// Whether `path` is a log for this report: another tool's, or a converted one.
 pub fn is_frames_only(path: &Path) -> bool {
-    let Ok(head) = std::fs::File::open(path).and_then(|mut f| {
-        let mut b = vec![0u8; 4096];
-        let n = std::io::Read::read(&mut f, &mut b)?;
-        b.truncate(n);
-        Ok(b)
-    }) else {
+    let Some(head) = head_of(path) else {
         return false;
     };
     if super::canlog::Format::of(&head).is_some() || head.trim_ascii_start().starts_with(b"(") {
@@ -66,7 +74,12 @@ pub fn is_frames_only(path: &Path) -> bool {
 pub fn bus_figures(path: &Path, bitrate_bps: f64) -> Result<BusFigures> {
     let mut seen = vec![];
     let (mut errors, mut foreign) = (vec![], 0u64);
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // An MCAP log is read by the log reader; only another tool's is read whole here.
+    let bytes = if is_mcap(path) {
+        vec![]
+    } else {
+        std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?
+    };
     if let Some((_, log)) = read_frames_log(path, &bytes)? {
         for r in log.records {
             match r.event {
