@@ -5,9 +5,9 @@
 #![no_main]
 
 use bus::log::canlog::asc::{parse_asc, AscWriter};
-use bus::log::canlog::{BusEvent, BusLogWriter, Position};
+use bus::log::canlog::{BusLogWriter, Position};
 use libfuzzer_sys::fuzz_target;
-use pantograph_fuzz::text;
+use pantograph_fuzz::{assert_records_in_range, events, text};
 
 fuzz_target!(|data: &[u8]| {
     let Some(text) = text(data) else { return };
@@ -21,31 +21,20 @@ fuzz_target!(|data: &[u8]| {
                 };
                 assert!(line > before && line <= lines, "line {line} of {lines}");
                 before = line;
-                match &r.event {
-                    BusEvent::Data { id, extended, data } => {
-                        assert!(data.len() <= 8);
-                        assert!(*id <= if *extended { 0x1FFF_FFFF } else { 0x7FF });
-                    }
-                    BusEvent::Remote { id, extended, .. } => {
-                        assert!(*id <= if *extended { 0x1FFF_FFFF } else { 0x7FF });
-                    }
-                    BusEvent::Error => {}
-                }
             }
+            assert_records_in_range(&log);
             let mut w = AscWriter::new(Vec::new(), &[]);
             for r in &log.records {
                 w.record(r).unwrap();
             }
             w.finish().unwrap();
             let again = parse_asc(std::str::from_utf8(&w.into_inner()).unwrap()).unwrap();
-            let events = |l: &bus::log::canlog::CanLog| {
-                l.records
-                    .iter()
-                    .map(|r| (r.channel, r.direction, r.event.clone()))
-                    .collect::<Vec<_>>()
-            };
             assert_eq!(events(&again), events(&log));
         }
-        Err(e) => assert!(e.line >= 1 && e.line <= lines, "error at line {} of {lines}", e.line),
+        Err(e) => assert!(
+            e.line >= 1 && e.line <= lines,
+            "error at line {} of {lines}",
+            e.line
+        ),
     }
 });

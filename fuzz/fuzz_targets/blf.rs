@@ -5,38 +5,27 @@
 #![no_main]
 
 use bus::log::canlog::blf::{parse_blf, BlfWriter};
-use bus::log::canlog::{BusEvent, BusLogWriter};
+use bus::log::canlog::BusLogWriter;
 use libfuzzer_sys::fuzz_target;
+use pantograph_fuzz::{assert_records_in_range, events};
 
 fuzz_target!(|data: &[u8]| {
     match parse_blf(data) {
         Ok(log) => {
-            for r in &log.records {
-                match &r.event {
-                    BusEvent::Data { id, extended, data } => {
-                        assert!(data.len() <= 8);
-                        assert!(*id <= if *extended { 0x1FFF_FFFF } else { 0x7FF });
-                    }
-                    BusEvent::Remote { id, extended, .. } => {
-                        assert!(*id <= if *extended { 0x1FFF_FFFF } else { 0x7FF });
-                    }
-                    BusEvent::Error => {}
-                }
-            }
+            assert_records_in_range(&log);
             let mut w = BlfWriter::new(std::io::Cursor::new(Vec::new())).unwrap();
             for r in &log.records {
                 w.record(r).unwrap();
             }
             w.finish().unwrap();
             let again = parse_blf(&w.into_inner().into_inner()).unwrap();
-            let events = |l: &bus::log::canlog::CanLog| {
-                l.records
-                    .iter()
-                    .map(|r| (r.channel, r.direction, r.event.clone()))
-                    .collect::<Vec<_>>()
-            };
             assert_eq!(events(&again), events(&log));
         }
-        Err(e) => assert!(e.offset <= data.len() as u64, "offset {} of {}", e.offset, data.len()),
+        Err(e) => assert!(
+            e.offset <= data.len() as u64,
+            "offset {} of {}",
+            e.offset,
+            data.len()
+        ),
     }
 });

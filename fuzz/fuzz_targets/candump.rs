@@ -14,11 +14,19 @@ fuzz_target!(|data: &[u8]| {
         Ok(frames) => {
             let mut before = 0;
             for f in &frames {
-                assert!(f.line > before && f.line <= lines, "line {} of {lines}", f.line);
+                assert!(
+                    f.line > before && f.line <= lines,
+                    "line {} of {lines}",
+                    f.line
+                );
                 before = f.line;
                 assert!(f.frame.data().len() <= 8 && f.frame.id() <= 0x7FF);
             }
         }
-        Err(e) => assert!(e.line >= 1 && e.line <= lines, "error at line {} of {lines}", e.line),
+        Err(e) => assert!(
+            e.line >= 1 && e.line <= lines,
+            "error at line {} of {lines}",
+            e.line
+        ),
     }
 });

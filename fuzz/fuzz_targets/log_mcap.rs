@@ -21,6 +21,10 @@ fuzz_target!(|data: &[u8]| {
             assert!(key(&a) == key(&b), "two reads of the same bytes differ");
         }
         (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
-        (a, b) => panic!("one read passed, the other failed: {:?} / {:?}", a.err(), b.err()),
+        (a, b) => panic!(
+            "one read passed, the other failed: {:?} / {:?}",
+            a.err(),
+            b.err()
+        ),
     }
 });

@@ -3,7 +3,31 @@
 //! Inputs are plain byte layouts rather than `Arbitrary` structures, so that a corpus file can
 //! be written by hand from the frames of the project's tests.
 
+use bus::log::canlog::{max_id, BusEvent, CanLog, Direction};
 use protocol::CanFrame;
+
+/// What holds of every record a CAN log reader accepts: a frame of at most 8 bytes, its ID in
+/// range for its kind.
+pub fn assert_records_in_range(log: &CanLog) {
+    for r in &log.records {
+        match &r.event {
+            BusEvent::Data { id, extended, data } => {
+                assert!(data.len() <= 8);
+                assert!(*id <= max_id(*extended));
+            }
+            BusEvent::Remote { id, extended, .. } => assert!(*id <= max_id(*extended)),
+            BusEvent::Error => {}
+        }
+    }
+}
+
+/// The records' channels, directions and events: what writing a log and reading it back keep.
+pub fn events(log: &CanLog) -> Vec<(u16, Direction, BusEvent)> {
+    log.records
+        .iter()
+        .map(|r| (r.channel, r.direction, r.event.clone()))
+        .collect()
+}
 
 /// The fuzzer's bytes, read front to back; every read is `None` once they run out.
 #[derive(Debug)]

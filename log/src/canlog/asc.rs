@@ -14,7 +14,7 @@
 //! not read as its event.
 
 use super::civil::{civil_from_days, days_from_civil, weekday, MONTHS, WEEKDAYS};
-use super::{BusEvent, BusLogWriter, BusRecord, CanLog, Direction, Position};
+use super::{max_id, BusEvent, BusLogWriter, BusRecord, CanLog, Direction, Position};
 use std::io::Write;
 use thiserror::Error;
 
@@ -430,7 +430,7 @@ fn event(w: &[&str], base: Base) -> Result<Option<(Direction, BusEvent)>, String
     };
     let id = u32::from_str_radix(digits, base.radix)
         .ok()
-        .filter(|&i| i <= if extended { 0x1FFF_FFFF } else { 0x7FF })
+        .filter(|&i| i <= max_id(extended))
         .ok_or_else(|| format!("the ID {} is not an ID of CAN", quote(first)))?;
     let number = |s: &str, what: &str| {
         u8::from_str_radix(s, base.radix)

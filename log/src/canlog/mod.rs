@@ -36,6 +36,15 @@ pub enum BusEvent {
     Error,
 }
 
+/// The largest ID of a frame: 29 bits for an extended one, 11 for a standard one.
+pub const fn max_id(extended: bool) -> u32 {
+    if extended {
+        0x1FFF_FFFF
+    } else {
+        0x7FF
+    }
+}
+
 /// One record of a CAN log, whatever its format.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BusRecord {
