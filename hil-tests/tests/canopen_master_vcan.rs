@@ -161,10 +161,12 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
         }
     }
     assert!(rpdo.iter().any(|r| r != &[0, 0]), "the outputs were driven");
-    // Each cycle's measurement is the two TPDOs sent for its SYNC (0x11's then 0x12's), the
-    // UNSIGNED32 positions as signed counts. A TPDO has no SYNC counter here: one that comes
-    // after the next SYNC is taken for that cycle's, so a late one may stand for the next
-    // cycle; never any other.
+    // Each cycle's measurement is a TPDO its encoder sent (0x11's, then 0x12's), the UNSIGNED32
+    // positions as signed counts. A TPDO carries no SYNC counter here, so the loop takes the one
+    // that arrived before it computed: the one sent for its own SYNC, or, from a device that
+    // answered late (a Python device in the starved single-CPU guest is one or two SYNCs late),
+    // one sent for an earlier SYNC. Never one sent for a later SYNC, and never one older than the
+    // one the cycle before it logged.
     let tpdo: Vec<(u64, i64)> = seen["tpdo"]
         .as_array()
         .unwrap()
@@ -177,30 +179,40 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
         position
     };
     let mut exact = 0;
+    let mut most_late = 0;
+    // The SYNC whose TPDO each joint's last measurement was.
+    let mut taken_from = [0usize; 2];
     // The k-th record is the k-th SYNC's (as the RPDOs above pair with them): its cycle number
     // is not, once the loop has skipped slots after a stall (seen beside a CPU hog).
     for (k, r) in records.iter().enumerate().filter(|(_, r)| r.feedback_valid) {
         let logged = [0, 1].map(|j| i64::from(r.counts[j]));
         if logged == [sent(k, 0), sent(k, 1)] {
             exact += 1;
-            continue;
         }
         for j in 0..2 {
-            assert!(
-                k > 0 && [sent(k, j), sent(k - 1, j)].contains(&logged[j]),
-                "SYNC {k} (cycle {}), joint {}: logged {} counts, sent {} (and {} before)",
-                r.cycle,
-                j + 1,
-                logged[j],
-                sent(k, j),
-                if k > 0 { sent(k - 1, j) } else { 0 }
-            );
+            // The earliest SYNC it can stand for keeps the later cycles' choices open.
+            let Some(m) = (taken_from[j]..=k).find(|&m| sent(m, j) == logged[j]) else {
+                panic!(
+                    "SYNC {k} (cycle {}), joint {}: logged {} counts, which the encoder sent \
+                     for none of SYNCs {}..={k} ({:?})",
+                    r.cycle,
+                    j + 1,
+                    logged[j],
+                    taken_from[j],
+                    (taken_from[j]..=k).map(|m| sent(m, j)).collect::<Vec<_>>()
+                );
+            };
+            taken_from[j] = m;
+            most_late = most_late.max(k - m);
         }
     }
     // The stale-feedback rule let the run finish, so most cycles had a measurement; a
     // Python device in the single-CPU guest is often a SYNC late.
     let valid = records.iter().filter(|r| r.feedback_valid).count();
-    eprintln!("{valid} of 50 cycles measured, {exact} with the TPDOs of their own SYNC");
+    eprintln!(
+        "{valid} of 50 cycles measured, {exact} with the TPDOs of their own SYNC, \
+         the latest {most_late} SYNCs late"
+    );
     assert!(valid >= 25, "{valid} of 50 cycles measured");
 }
 
