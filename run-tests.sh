@@ -5,8 +5,9 @@
 #      User-Mode Linux guest (./vcan-setup.sh --uml), where a missing vcan fails loudly;
 #   3. as root, campaigns submitted to a real single-node Slurm (tools/slurm/).
 # PANTOGRAPH_STEPS=vcan runs only step 2 (tools/soak.sh repeats it under load).
-# Python's mcap, cantools and python-can serve as independent readers, and python-control as
-# an independent check of hil identify's model; they are installed when missing.
+# Python's mcap, cantools, python-can and asammdf serve as independent readers, python-control
+# as an independent check of hil identify's model (tools/python-requirements.txt); they are
+# installed when missing.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 
@@ -18,10 +19,10 @@ step() {
     echo "== $1"
 }
 
-if ! python3 -c 'import mcap, mcap_protobuf, cantools, can, control' 2>/dev/null; then
-    echo "run-tests: installing the Python reference readers (mcap, mcap-protobuf-support, cantools, python-can, control)" >&2
-    python3 -m pip install -q --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control canopen websockets \
-        || python3 -m pip install -q --user --disable-pip-version-check mcap mcap-protobuf-support cantools python-can msgpack control canopen websockets
+if ! python3 -c 'import mcap, mcap_protobuf, cantools, can, asammdf, msgpack, control, canopen, websockets' 2>/dev/null; then
+    echo "run-tests: installing the Python reference implementations (tools/python-requirements.txt)" >&2
+    python3 -m pip install -q --disable-pip-version-check -r tools/python-requirements.txt \
+        || python3 -m pip install -q --user --disable-pip-version-check -r tools/python-requirements.txt
 fi
 
 # The plots need a TrueType font for their labels.

@@ -83,11 +83,14 @@ fi
 scratch=target/fuzz-corpus
 logs=target/fuzz-logs
 mkdir -p "$logs"
+# Inputs up to 4 KiB, but MDF 4: its smallest bus log (the blocks of three channel groups)
+# is 5 KiB.
+max_len_of() { case $1 in mdf) echo 16384 ;; *) echo 4096 ;; esac; }
 run_one() {
   local t=$1
   mkdir -p "$scratch/$t" "corpus/$t" "artifacts/$t"
   "$bin/$t" "$scratch/$t" "corpus/$t" -artifact_prefix="artifacts/$t/" \
-    -max_total_time="$seconds" -timeout=10 -max_len=4096 -print_final_stats=1 \
+    -max_total_time="$seconds" -timeout=10 -max_len="$(max_len_of "$t")" -print_final_stats=1 \
     >"$logs/$t.log" 2>&1
 }
 
@@ -126,7 +129,7 @@ if $cmin && ((${#failed[@]} == 0)); then
   echo "== fuzz: merging the new inputs into fuzz/corpus, minimized"
   for t in "${targets[@]}"; do
     rm -rf "corpus/$t.min" && mkdir "corpus/$t.min"
-    "$bin/$t" -merge=1 -max_len=4096 "corpus/$t.min" "corpus/$t" "$scratch/$t" >"$logs/$t.cmin.log" 2>&1
+    "$bin/$t" -merge=1 -max_len="$(max_len_of "$t")" "corpus/$t.min" "corpus/$t" "$scratch/$t" >"$logs/$t.cmin.log" 2>&1
     # Named seeds (the project's files, and each crash turned regression) stay as they are;
     # the merge names what it keeps by content hash.
     find "corpus/$t" -maxdepth 1 -type f -regextype posix-extended ! -regex '.*/[0-9a-f]{40}' \

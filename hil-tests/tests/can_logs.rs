@@ -1,8 +1,9 @@
 //! Logs of other CAN tools, both ways, against python-can's own ASC and BLF readers and
-//! writers: a golden log exported as ASC or BLF reads back in python-can with every frame, its
-//! direction and its time (to the microsecond); a log python-can writes converts to an MCAP log
-//! of the same frames; a cut or a damaged file gives a partial read with a note, or one line and
-//! exit 2.
+//! writers and asammdf's MDF 4: a golden log exported as ASC or BLF reads back in python-can
+//! with every frame, its direction and its time (to the microsecond), and as MDF 4 decodes in
+//! asammdf with the DBC to the values of the CSV export; a log python-can writes converts to an
+//! MCAP log of the same frames; a cut or a damaged file gives a partial read with a note, or one
+//! line and exit 2.
 
 use bus::log::{decode_as, read_log, BusErrorRecord, CanFrameRecord, Topic};
 use hil_tests::*;
@@ -399,10 +400,14 @@ with can.ASCWriter(sys.argv[1]) as w:
 }
 
 #[test]
-fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_counted() {
+fn the_report_of_an_asc_blf_or_mdf4_log_is_the_buss_and_counts_what_the_controller_counted() {
     let dir = tempfile::tempdir().unwrap();
     let log = golden("case2-hsf-smc");
-    let (asc, blf) = (dir.path().join("run.asc"), dir.path().join("run.blf"));
+    let (asc, blf, mf4) = (
+        dir.path().join("run.asc"),
+        dir.path().join("run.blf"),
+        dir.path().join("run.mf4"),
+    );
     hil_ok(&[
         "export",
         log.to_str().unwrap(),
@@ -410,6 +415,8 @@ fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_co
         asc.to_str().unwrap(),
         "--blf",
         blf.to_str().unwrap(),
+        "--mf4",
+        mf4.to_str().unwrap(),
     ]);
     // The controller's own counters, kept by its node as it ran (not read from the frames).
     let node: serde_json::Value =
@@ -423,7 +430,7 @@ fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_co
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     assert!(counted["sent.SYNC"].as_u64().unwrap() >= 500);
-    for file in [&asc, &blf] {
+    for file in [&asc, &blf, &mf4] {
         let bus: serde_json::Value =
             serde_json::from_slice(&hil_ok(&["report", file.to_str().unwrap(), "--json"]).stdout)
                 .unwrap();
@@ -486,4 +493,226 @@ fn the_report_of_an_asc_or_blf_log_is_the_buss_and_counts_what_the_controller_co
         bus["by_kind"]["received.FEEDBACK"].as_u64().unwrap() + 1,
         counted["received.FEEDBACK"].as_u64().unwrap()
     );
+}
+
+/// Every frame of an MCAP log in file order: (ns since the epoch, sent, ID, data).
+fn mcap_frames_ns(path: &Path) -> Vec<(u64, bool, u32, Vec<u8>)> {
+    let log = read_log(path).unwrap();
+    log.messages
+        .iter()
+        .filter_map(|m| {
+            let channel = &log.summary.channels[&m.channel];
+            (channel.kind() == Topic::Frames).then(|| {
+                let f = decode_as::<CanFrameRecord>(&channel.topic, &m.data).unwrap();
+                (f.timestamp_ns, f.transmitted, f.id, f.data)
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn an_mdf4_export_decodes_in_asammdf_with_the_dbc_to_the_csv_exports_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mf4, csv) = (dir.path().join("run.mf4"), dir.path().join("run.csv"));
+    let log = golden("case2-hsf-smc");
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--mf4",
+        mf4.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    // python-can before asammdf: asammdf imports it, and its MF4 module imports asammdf.
+    assert!(python_with(&["can", "asammdf"]));
+    let dbc = Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocol/pantograph.dbc");
+    // asammdf's own reading: every frame's bus, direction, ID, data and time in ns from the
+    // file's start; then its bus-logging decoder with the project's DBC.
+    let script = r#"
+import sys, can, asammdf
+m = asammdf.MDF(sys.argv[1])
+g = next(i for i, g in enumerate(m.groups) if "CAN_DataFrame" in [c.name for c in g.channels])
+get = lambda n: m.get("CAN_DataFrame." + n, group=g)
+ids, bus, d, n, data = get("ID"), get("BusChannel"), get("Dir"), get("DataLength"), get("DataBytes")
+for k in range(len(ids)):
+    print("frame", round(ids.timestamps[k] * 1e9), int(bus.samples[k]), int(d.samples[k]),
+          int(ids.samples[k]), bytes(data.samples[k][:n.samples[k]]).hex())
+dec = m.extract_bus_logging({"CAN": [(sys.argv[2], 0)]})
+for name in ["Cmd_Voltage1", "Cmd_Voltage2", "Fb_Counts1", "Fb_Counts2"]:
+    print(name, *(repr(float(v)) for v in dec.get(name).samples))
+"#;
+    let out = python(script, &[mf4.to_str().unwrap(), dbc.to_str().unwrap()]);
+    let expected = mcap_frames_ns(&log);
+    let start = expected.iter().map(|f| f.0).min().unwrap();
+    let mut got = Vec::new();
+    let mut signals = std::collections::BTreeMap::new();
+    for line in out.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        if w[0] == "frame" {
+            // One bus, channel 1.
+            assert_eq!(w[2], "1", "{line}");
+            let hex = w.get(5).copied().unwrap_or("");
+            got.push((
+                start + w[1].parse::<u64>().unwrap(),
+                w[3] == "1",
+                w[4].parse::<u32>().unwrap(),
+                (0..hex.len() / 2)
+                    .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
+                    .collect::<Vec<u8>>(),
+            ));
+        } else {
+            let values: Vec<f64> = w[1..].iter().map(|v| v.parse().unwrap()).collect();
+            signals.insert(w[0].to_owned(), values);
+        }
+    }
+    // To the ns: the times are seconds from the start as f64, exact to far below 1 ns here.
+    assert_same_frames("asammdf's reading of the MDF4 export", &got, &expected);
+    // The decoded commands and counts are the CSV's cycle by cycle: the k-th COMMAND frame
+    // carries cycle k's voltages (mV on the wire, as the CSV gives them), the k-th FEEDBACK
+    // frame the counts cycle k used; the run ends with one more COMMAND, at 0 V.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = |name: &str| -> Vec<f64> {
+        let i = header.iter().position(|h| *h == name).unwrap();
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
+            .collect()
+    };
+    let cycles = column("u1_V").len();
+    assert!(cycles >= 500, "{cycles} cycles");
+    for (signal, col) in [
+        ("Cmd_Voltage1", "u1_V"),
+        ("Cmd_Voltage2", "u2_V"),
+        ("Fb_Counts1", "counts1"),
+        ("Fb_Counts2", "counts2"),
+    ] {
+        let decoded = &signals[signal];
+        let want = column(col);
+        assert_eq!(&decoded[..cycles], &want[..], "{signal} against {col}");
+        if signal.starts_with("Cmd") {
+            assert_eq!(&decoded[cycles..], &[0.0], "{signal} after the last cycle");
+        } else {
+            assert_eq!(decoded.len(), cycles, "{signal}");
+        }
+    }
+    assert!(
+        signals["Cmd_Voltage1"].iter().any(|v| v.abs() > 1.0),
+        "the run drove its motors"
+    );
+}
+
+#[test]
+fn an_mdf4_log_written_by_python_can_converts_to_the_same_frames_and_a_cut_one_reads_in_part() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(python_with(&["can", "asammdf"]));
+    // python-can's MF4Writer through asammdf: three channel groups (data, error and remote
+    // frames), deflated after transposition (its default) and stored, frames the test makes:
+    // two buses, both directions, 0 to 8 bytes, an error frame, every 250 µs.
+    let script = format!(
+        r#"{UTC}import sys, can
+t0 = 1766589255.123
+with can.MF4Writer(sys.argv[1], compression_level=int(sys.argv[2])) as w:
+    for k in range(3000):
+        t = t0 + k * 0.00025
+        if k == 150:
+            w.on_message_received(can.Message(timestamp=t, is_error_frame=True, channel=1))
+            continue
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=(k * 37) % 0x800,
+            is_extended_id=False, data=bytes((k + i) % 256 for i in range(k % 9)),
+            is_rx=(k % 3 != 0), channel=k % 2 + 1))
+"#
+    );
+    let t0_us: u64 = 1_766_589_255_123_000;
+    let check = |frames: &[(u64, bool, u32, Vec<u8>, String)], what: &str| {
+        for (k, (t, tx, id, data, iface)) in (0..3000u64).filter(|k| *k != 150).zip(frames) {
+            // python-can's floats: the start and the offsets from it, each a double.
+            assert!(
+                t.abs_diff(t0_us + k * 250) <= 1,
+                "{what}: frame {k}: {t} µs"
+            );
+            assert_eq!(*tx, k % 3 == 0, "{what}: frame {k}'s direction");
+            assert_eq!(u64::from(*id), (k * 37) % 0x800, "{what}: frame {k}'s ID");
+            let want: Vec<u8> = (0..k % 9).map(|i| ((k + i) % 256) as u8).collect();
+            assert_eq!(data, &want, "{what}: frame {k}'s data");
+            assert_eq!(
+                iface,
+                &format!("can{}", k % 2 + 1),
+                "{what}: frame {k}'s bus"
+            );
+        }
+    };
+    for compression in ["2", "0"] {
+        let theirs = dir.path().join(format!("theirs{compression}.mf4"));
+        python(&script, &[theirs.to_str().unwrap(), compression]);
+        let mcap = dir.path().join(format!("theirs{compression}.mcap"));
+        hil_ok(&[
+            "convert",
+            theirs.to_str().unwrap(),
+            "-o",
+            mcap.to_str().unwrap(),
+        ]);
+        let frames = mcap_frames(&mcap);
+        assert_eq!(frames.len(), 2999, "compression {compression}");
+        check(&frames, &format!("compression {compression}"));
+        let errors = read_log(&mcap)
+            .unwrap()
+            .decode::<BusErrorRecord>(bus::log::ERRORS_TOPIC)
+            .unwrap();
+        assert_eq!(errors.len(), 1);
+        assert!((errors[0].1.timestamp_ns / 1000).abs_diff(t0_us + 150 * 250) <= 1);
+    }
+
+    // This harness's MDF4 has its blocks first and its records after them, so a file cut
+    // short (a writer that died) reads up to its last whole record, with a note; damage is one
+    // line naming the byte, exit 2, no log left.
+    let ours = dir.path().join("ours.mf4");
+    let golden_log = golden("case2-smc");
+    hil_ok(&[
+        "export",
+        golden_log.to_str().unwrap(),
+        "--mf4",
+        ours.to_str().unwrap(),
+    ]);
+    let whole = mcap_frames(&golden_log);
+    let bytes = std::fs::read(&ours).unwrap();
+    let cut = dir.path().join("cut.mf4");
+    std::fs::write(&cut, &bytes[..bytes.len() - 1000]).unwrap();
+    let cut_mcap = dir.path().join("cut.mcap");
+    let out = hil(&[
+        "convert",
+        cut.to_str().unwrap(),
+        "-o",
+        cut_mcap.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("ends inside a record"), "{err}");
+    let partial = mcap_frames(&cut_mcap);
+    // 26 bytes a record (its ID, then 25): 1000 bytes are 38 or 39 of them, with the cut one.
+    let lost = whole.len() - partial.len();
+    assert!((38..=39).contains(&lost), "{lost} frames lost");
+    assert_eq!(
+        partial[..],
+        whole[..partial.len()],
+        "the frames before the cut"
+    );
+    let mut bad = bytes.clone();
+    // The header's link to its first data group, at byte 64 + 24, into the middle of a block.
+    bad[88..96].copy_from_slice(&1000u64.to_le_bytes());
+    let bad_path = dir.path().join("bad.mf4");
+    std::fs::write(&bad_path, &bad).unwrap();
+    let bad_mcap = dir.path().join("bad.mcap");
+    let out = hil(&[
+        "convert",
+        bad_path.to_str().unwrap(),
+        "-o",
+        bad_mcap.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("MDF at byte 1000"), "{stderr}");
+    assert!(!bad_mcap.exists(), "no partial log left");
 }

@@ -32,14 +32,14 @@ enum Cmd {
     /// Decoded signals as CSV (controller logs), raw frames as a candump -L or a Vector ASC or
     /// BLF log (any log).
     Export(cmd::export::Args),
-    /// Another CAN tool's log (Vector ASC or BLF) as an MCAP log of this harness, the DBC
+    /// Another CAN tool's log (Vector ASC or BLF, ASAM MDF4, candump -L) as an MCAP log of this harness, the DBC
     /// attached.
     Convert(cmd::convert::Args),
     /// Re-run a fresh controller from the configuration in the log on the logged feedback and
     /// check its commands equal the logged ones bit for bit.
     Resim(cmd::resim::Args),
     /// Put a log's frames back on a bus with their original timing (an MCAP log of this
-    /// harness, a Vector ASC or BLF log, or a candump -L log).
+    /// harness, a Vector ASC or BLF log, an MDF4 bus log, or a candump -L log).
     Play(cmd::play::Args),
     /// Is this machine ready for a bench? Kernel CAN, the interface's state and settings,
     /// real-time limits, preemption, isolated CPUs, the timer wake-up latency, and the

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The log to convert: Vector ASC or BLF.
+    /// The log to convert: Vector ASC or BLF, ASAM MDF4 bus logging, or candump -L.
     input: PathBuf,
     /// The MCAP log to write.
     #[arg(short, long)]

@@ -1,5 +1,5 @@
 //! `hil export`: decoded signals as CSV (controller logs), raw frames as a candump -L or a
-//! Vector ASC or BLF log (any log).
+//! Vector ASC or BLF log or an ASAM MDF 4 bus log (any log).
 
 use anyhow::{bail, Result};
 use hil::logs::canlog::{self, FRAME_LOG_KINDS};
@@ -23,6 +23,9 @@ pub struct Args {
     /// Write the frames and error frames as a Vector BLF log (zlib containers).
     #[arg(long)]
     blf: Option<PathBuf>,
+    /// Write the frames and error frames as an ASAM MDF 4 bus log (asammdf, CANape).
+    #[arg(long)]
+    mf4: Option<PathBuf>,
     /// Skip a log's damaged chunks and records (with a note naming each) and read the rest,
     /// instead of refusing it.
     #[arg(long)]
@@ -36,11 +39,18 @@ pub fn run(args: Args) -> Result<i32> {
         candump,
         asc,
         blf,
+        mf4,
         recover,
     } = args;
     hil::logs::recover_damaged_logs(recover);
-    if [&csv, &candump, &asc, &blf].iter().all(|f| f.is_none()) {
-        bail!("nothing to export: give --csv FILE, --candump FILE, --asc FILE and/or --blf FILE");
+    if [&csv, &candump, &asc, &blf, &mf4]
+        .iter()
+        .all(|f| f.is_none())
+    {
+        bail!(
+            "nothing to export: give --csv FILE, --candump FILE, --asc FILE, --blf FILE and/or \
+             --mf4 FILE"
+        );
     }
     let log = one_controller_log(&log)?;
     let (kind, _) = check_front(&log, &FRAME_LOG_KINDS)?;
@@ -65,6 +75,10 @@ pub fn run(args: Args) -> Result<i32> {
     if let Some(b) = &blf {
         let n = canlog::export(&log, b, canlog::Format::Blf)?;
         eprintln!("{n} frames and error frames to {}", b.display());
+    }
+    if let Some(m) = &mf4 {
+        let n = canlog::export(&log, m, canlog::Format::Mf4)?;
+        eprintln!("{n} frames and error frames to {}", m.display());
     }
     Ok(0)
 }

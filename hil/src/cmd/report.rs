@@ -8,7 +8,7 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct Args {
     /// Controller logs, or run directories holding them (`hil run`'s, or one run's); or
-    /// another tool's log (Vector ASC, BLF) or one `hil convert` made, whose report is the
+    /// another tool's log (Vector ASC, BLF, ASAM MDF4) or one `hil convert` made, whose report is the
     /// bus's: frames by kind, rejected by reason, lost by counter, bus load, periods.
     #[arg(required = true)]
     logs: Vec<PathBuf>,

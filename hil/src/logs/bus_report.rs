@@ -1,4 +1,4 @@
-//! `hil report` of a log that holds frames and nothing of a node (another tool's ASC or BLF log,
+//! `hil report` of a log that holds frames and nothing of a node (another tool's ASC, BLF or MDF4 log,
 //! a candump `-L` log, or what `hil convert` made of one): what was on the bus, read by the native protocol: frames
 //! by kind and direction, rejected by reason and lost by counter (each direction read by its
 //! own receiver, as the peer would), the bus load over the log's span, and each kind's period.

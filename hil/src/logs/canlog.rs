@@ -6,6 +6,7 @@ use crate::logs::{check_front, note_recovery, scan_log_with};
 use anyhow::{bail, Context, Result};
 use bus::log::canlog::asc::{parse_asc, AscWriter};
 use bus::log::canlog::blf::{parse_blf, BlfWriter};
+use bus::log::canlog::mdf::{parse_mf4, Mf4Writer};
 use bus::log::canlog::{BusEvent, BusLogWriter, BusRecord, CanLog, Direction, Position};
 use bus::log::{decode_as, BusErrorRecord, CanFrameRecord, LogError, LogWriter, Topic};
 use protocol::CanFrame;
@@ -26,6 +27,8 @@ pub enum Format {
     Asc,
     /// Vector BLF.
     Blf,
+    /// ASAM MDF 4 bus logging.
+    Mf4,
 }
 
 impl Format {
@@ -33,6 +36,7 @@ impl Format {
         match self {
             Self::Asc => "ASC",
             Self::Blf => "BLF",
+            Self::Mf4 => "MDF4",
         }
     }
 
@@ -40,6 +44,10 @@ impl Format {
     pub fn of(bytes: &[u8]) -> Option<Self> {
         if bytes.starts_with(b"LOGG") {
             return Some(Self::Blf);
+        }
+        // Finished, and unfinished (its writer died).
+        if bytes.starts_with(b"MDF     ") || bytes.starts_with(b"UnFinMF ") {
+            return Some(Self::Mf4);
         }
         // ASC begins with its header (`date`, `base`, comments) or its trigger block.
         let head = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]).to_ascii_lowercase();
@@ -72,6 +80,7 @@ impl Format {
                 Ok(parse_asc(text)?)
             }
             Self::Blf => Ok(parse_blf(bytes)?),
+            Self::Mf4 => Ok(parse_mf4(bytes)?),
         }
     }
 }
@@ -245,6 +254,13 @@ pub fn export(path: &Path, out: &Path, format: Format) -> Result<usize> {
                 None => w,
             })
         }
+        Format::Mf4 => {
+            let w = Mf4Writer::new(std::io::BufWriter::new(file), &names)?;
+            Box::new(match earliest {
+                Some(t) => w.starting_at(t),
+                None => w,
+            })
+        }
     };
     let mut n = 0usize;
     let mut write = || -> Result<()> {
@@ -285,7 +301,7 @@ pub fn convert(input: &Path, out: &Path) -> Result<usize> {
     let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
     let Some((format, log)) = read_frames_log(input, &bytes)? else {
         bail!(
-            "{} is not a log format hil convert reads (ASC, BLF or candump -L)",
+            "{} is not a log format hil convert reads (ASC, BLF, MDF4 or candump -L)",
             input.display()
         );
     };
@@ -356,6 +372,8 @@ mod tests {
     #[test]
     fn a_file_is_told_by_its_first_bytes() {
         assert_eq!(Format::of(b"LOGG\x90\0\0\0"), Some(Format::Blf));
+        assert_eq!(Format::of(b"MDF     4.10    "), Some(Format::Mf4));
+        assert_eq!(Format::of(b"UnFinMF 4.10    "), Some(Format::Mf4));
         for asc in [
             "date Thu Dec 24 03:14:15.123 pm 2026\nbase hex  timestamps absolute\n",
             "// a comment first\n\nbase dec  timestamps relative\n",

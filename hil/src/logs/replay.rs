@@ -325,7 +325,7 @@ impl Playable {
 }
 
 /// The frames to play from a file: an MCAP log of this harness, another tool's log (Vector
-/// ASC or BLF), or a candump `-L` log (from `hil export --candump`, can-utils or python-can).
+/// ASC, BLF or MDF4), or a candump `-L` log (from `hil export --candump`, can-utils or python-can).
 pub fn playable_frames(path: &Path) -> Result<Playable> {
     let mut head = [0u8; 8];
     let n = std::io::Read::read(

@@ -4,11 +4,13 @@
 //! `hil play`, `hil convert`) gets it at once. No file I/O here: readers take what was read,
 //! writers write to any [`std::io::Write`].
 //!
-//! Formats: [`asc`] and [`blf`] (Vector's ASCII and binary logs, CANoe and CANalyzer).
+//! Formats: [`asc`] and [`blf`] (Vector's ASCII and binary logs, CANoe and CANalyzer), [`mdf`]
+//! (ASAM MDF 4 bus logging: CANape, asammdf, hardware loggers).
 
 pub mod asc;
 pub mod blf;
 mod civil;
+pub mod mdf;
 
 use std::collections::BTreeMap;
 
