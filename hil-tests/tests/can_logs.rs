@@ -716,3 +716,62 @@ with can.MF4Writer(sys.argv[1], compression_level=int(sys.argv[2])) as w:
     assert!(stderr.contains("MDF at byte 1000"), "{stderr}");
     assert!(!bad_mcap.exists(), "no partial log left");
 }
+
+/// `hil play` of another tool's log puts its frames on the bus in its order: the exports of a
+/// golden log as ASC, BLF and MDF 4, each heard back on a bus of its own.
+#[test]
+fn hil_play_of_an_asc_blf_or_mdf4_export_sends_the_logs_frames_in_order() {
+    use bus::{BusEvent, BusSpec};
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let log = golden("case2-smc");
+    let files = ["run.asc", "run.blf", "run.mf4"].map(|f| dir.path().join(f));
+    hil_ok(&[
+        "export",
+        log.to_str().unwrap(),
+        "--asc",
+        files[0].to_str().unwrap(),
+        "--blf",
+        files[1].to_str().unwrap(),
+        "--mf4",
+        files[2].to_str().unwrap(),
+    ]);
+    let want: Vec<(u32, Vec<u8>)> = mcap_frames(&log)
+        .into_iter()
+        .map(|(_, _, id, data, _)| (id, data))
+        .collect();
+    for file in &files {
+        let spec = test_bus("play-foreign");
+        let mut heard = BusSpec::parse(&spec).unwrap().open(&[]).unwrap();
+        let player = std::process::Command::new(binary("hil"))
+            .args([
+                "play",
+                file.to_str().unwrap(),
+                "--bus",
+                &spec,
+                "--speed",
+                "20",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn_owned()
+            .unwrap();
+        let mut got = Vec::new();
+        // Until a second of silence after the first frame (10 s for the first).
+        let mut wait = Duration::from_secs(10);
+        while let Some(event) = heard.recv(Some(wait)).unwrap() {
+            if let BusEvent::Frame(f) = event {
+                wait = Duration::from_secs(1);
+                got.push((u32::from(f.frame.id()), f.frame.data().to_vec()));
+            }
+        }
+        let out = player.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            file.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_same_frames(&format!("hil play {}", file.display()), &got, &want);
+    }
+}

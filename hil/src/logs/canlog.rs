@@ -139,11 +139,13 @@ pub fn read_frames_log(path: &Path, bytes: &[u8]) -> Result<Option<(&'static str
 
 /// The frames of another tool's log to play, each named by its place. What this harness's bus
 /// cannot carry is refused by place, as a candump log's lines are.
-pub fn playable(path: &Path, log: &CanLog) -> Result<Playable> {
+pub fn playable(path: &Path, format: Format, log: &CanLog) -> Result<Playable> {
     let mut p = Playable {
-        unit: match log.records.first().map(|r| r.at) {
-            Some(Position::Offset(_)) => "the object container at byte",
-            _ => "line",
+        unit: match format {
+            Format::Asc => "line",
+            // A BLF record's place is its container's.
+            Format::Blf => "the object container at byte",
+            Format::Mf4 => "the record at byte",
         },
         ..Default::default()
     };

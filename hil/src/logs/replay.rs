@@ -353,8 +353,8 @@ pub fn playable_frames(path: &Path) -> Result<Playable> {
         });
     }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if let Some((_, log)) = super::canlog::read_foreign(path, &bytes)? {
-        return super::canlog::playable(path, &log);
+    if let Some((format, log)) = super::canlog::read_foreign(path, &bytes)? {
+        return super::canlog::playable(path, format, &log);
     }
     let text = std::str::from_utf8(&bytes).map_err(|e| {
         // The line of the first byte that is not UTF-8.
