@@ -478,11 +478,15 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         }
     }
 
+    /// The delayed frames that are due, in the order they were held. Called after every
+    /// frame and tick, so it allocates nothing (nearly always there are none).
     fn release_delayed(&mut self) {
         let now = self.now_ns;
-        let (due, later): (Vec<_>, Vec<_>) = self.delayed.drain(..).partition(|(t, _)| *t <= now);
-        self.delayed = later;
-        self.out.extend(due.into_iter().map(|(_, f)| f));
+        self.out.extend(
+            self.delayed
+                .extract_if(.., |(t, _)| *t <= now)
+                .map(|(_, f)| f),
+        );
     }
 
     /// Real-time mode: time has moved on to `now_ns`; lock-step mode: only releases frames
