@@ -1,6 +1,7 @@
 //! The CANopen subset the pantograph plant needs, sans-IO: frames in and out as values, no
 //! clock and no bus.
 //!
+//! - [`cia402`]: the CiA 402 power state machine of a drive, and the master's steps through it;
 //! - [`frame`]: the CiA 301 messages (NMT, SYNC, EMCY, heartbeat, PDO, SDO) and their COB-IDs;
 //! - [`sdo`]: the SDO command layer (expedited and segmented transfers, abort codes);
 //! - [`client`]: the SDO client (one transfer at a time, with its timeout);
@@ -18,6 +19,7 @@
 //! - [`busload`]: the frames a loop puts on the bus every second, for `hil busload`.
 
 pub mod busload;
+pub mod cia402;
 pub mod client;
 pub mod configure;
 pub mod device;

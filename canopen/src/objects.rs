@@ -1,4 +1,4 @@
-//! The object-dictionary indices this project uses (CiA 301, 401, 406) and the device types
+//! The object-dictionary indices this project uses (CiA 301, 401, 402, 406) and the device types
 //! it expects.
 
 // CiA 301 communication profile.
@@ -18,6 +18,29 @@ pub const TPDO_MAPPING: u16 = 0x1A00;
 pub const ANALOGUE_OUTPUT_16: u16 = 0x6411;
 pub const ANALOGUE_OUTPUT_ERROR_MODE: u16 = 0x6443;
 pub const ANALOGUE_OUTPUT_ERROR_VALUE: u16 = 0x6444;
+
+// CiA 402 drives.
+pub const ABORT_CONNECTION_OPTION: u16 = 0x6007;
+pub const ERROR_CODE: u16 = 0x603F;
+pub const CONTROLWORD: u16 = 0x6040;
+pub const STATUSWORD: u16 = 0x6041;
+pub const QUICK_STOP_OPTION: u16 = 0x605A;
+pub const MODES_OF_OPERATION: u16 = 0x6060;
+pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+pub const POSITION_ACTUAL_VALUE: u16 = 0x6064;
+pub const VELOCITY_ACTUAL_VALUE: u16 = 0x606C;
+pub const TARGET_TORQUE: u16 = 0x6071;
+pub const MAX_TORQUE: u16 = 0x6072;
+pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
+pub const TORQUE_ACTUAL_VALUE: u16 = 0x6077;
+pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
+pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
+/// The low word of a CiA 402 drive's type.
+pub const PROFILE_402: u16 = 0x0192;
+/// Modes of operation 0x6060: cyclic synchronous torque.
+pub const MODE_CYCLIC_SYNCHRONOUS_TORQUE: i8 = 10;
+/// Its bit in the supported drive modes 0x6502.
+pub const SUPPORTS_CYCLIC_SYNCHRONOUS_TORQUE: u32 = 1 << 9;
 
 // CiA 406 encoders.
 pub const MEASURING_UNITS_PER_REVOLUTION: u16 = 0x6001;
