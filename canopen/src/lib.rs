@@ -13,6 +13,7 @@
 //! - [`eds`]: an EDS file written from an object dictionary;
 //! - [`objects`]: the object indices of CiA 301, 401 and 406 this project uses;
 //! - [`select`]: the `--daq` argument (native, canopen, canopen:MAP.toml);
+//! - [`drives`]: the plant as two CiA 402 drives (nodes, torque scale, stop options);
 //! - [`map`]: the plant's device map (which node is what, scalings, heartbeat times), one
 //!   source for the controller, the emulator and the tools;
 //! - [`pdo`]: the plant's RPDO1 (outputs) and TPDO1 (positions) as the master maps them;
@@ -23,6 +24,7 @@ pub mod cia402;
 pub mod client;
 pub mod configure;
 pub mod device;
+pub mod drives;
 pub mod eds;
 pub mod frame;
 pub mod map;

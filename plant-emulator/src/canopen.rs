@@ -53,16 +53,22 @@ const VENDOR_NAME: &str = "pantograph HIL harness";
 pub const IO_MODULE_NAME: &str = "pantograph CiA 401 analogue output module (emulated)";
 pub const ENCODER_NAME: &str = "pantograph CiA 406 rotary encoder (emulated)";
 
-fn u8_entry(name: &str, access: Access, value: i64) -> Entry {
+pub(crate) fn u8_entry(name: &str, access: Access, value: i64) -> Entry {
     Entry::number(name, DataType::Unsigned8, access, value)
 }
 
-fn u32_entry(name: &str, access: Access, value: i64) -> Entry {
+pub(crate) fn u32_entry(name: &str, access: Access, value: i64) -> Entry {
     Entry::number(name, DataType::Unsigned32, access, value)
 }
 
 /// The communication objects every node has: 0x1000, 0x1001, 0x1008, 0x1017, 0x1018.
-fn communication(od: &mut ObjectDictionary, node: u8, device_type: u32, name: &str, product: u32) {
+pub(crate) fn communication(
+    od: &mut ObjectDictionary,
+    node: u8,
+    device_type: u32,
+    name: &str,
+    product: u32,
+) {
     od.var(
         obj::DEVICE_TYPE,
         u32_entry("Device type", Access::Const, i64::from(device_type)),
@@ -100,7 +106,7 @@ fn communication(od: &mut ObjectDictionary, node: u8, device_type: u32, name: &s
 
 /// A PDO's communication (sub 1 COB-ID, sub 2 transmission type) and mapping (8 entries,
 /// `mapped` first) objects.
-fn pdo(
+pub(crate) fn pdo(
     od: &mut ObjectDictionary,
     (comm, map): (u16, u16),
     what: &str,
@@ -246,7 +252,12 @@ pub fn encoder_od(map: &DeviceMap, i: usize) -> ObjectDictionary {
     od
 }
 
-fn info(file_name: &str, description: &str, product_name: &str, product: u32) -> DeviceInfo {
+pub(crate) fn info(
+    file_name: &str,
+    description: &str,
+    product_name: &str,
+    product: u32,
+) -> DeviceInfo {
     DeviceInfo {
         file_name: file_name.into(),
         description: description.into(),

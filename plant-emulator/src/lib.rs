@@ -22,6 +22,7 @@
 //! line are the `plant-emulator-io` crate's.
 
 pub mod canopen;
+pub mod cia402;
 pub mod config;
 pub mod daq;
 pub mod disturbance;

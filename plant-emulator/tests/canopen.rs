@@ -428,10 +428,21 @@ fn pythons_canopen_reads_the_committed_eds_as_the_emulators_objects() {
     }
     let map = DeviceMap::default();
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../canopen/eds");
-    let cases: [(&str, u8, ObjectDictionary); 3] = [
+    let drives = canopen::drives::DriveMap::default();
+    let cases: [(&str, u8, ObjectDictionary); 5] = [
         ("io-module.eds", 0x10, io_module_od(&map)),
         ("encoder.eds", 0x11, encoder_od(&map, 0)),
         ("encoder.eds", 0x12, encoder_od(&map, 1)),
+        (
+            "drive.eds",
+            0x21,
+            plant_emulator::cia402::drive_od(&drives, 0),
+        ),
+        (
+            "drive.eds",
+            0x22,
+            plant_emulator::cia402::drive_od(&drives, 1),
+        ),
     ];
     for (file, node, od) in cases {
         let path = dir.join(file);

@@ -1,0 +1,571 @@
+//! The emulator as two CiA 402 servo drives in cyclic synchronous torque mode, as a
+//! [`WireProfile`] of the DAQ state machine, which keeps the physics, the faults, the watchdog
+//! and the truth log.
+//!
+//! How CiA 402 maps onto the DAQ's lifecycle:
+//! - each drive walks the power state machine of [`canopen::cia402::Drive`] from its
+//!   controlword (0x6040, by RPDO1 or SDO); the statusword (0x6041) follows at once;
+//! - the outputs are enabled while both drives are in operation enabled with cyclic
+//!   synchronous torque (0x6061 = 10) displayed, and disabled when either leaves it on command
+//!   (shutdown, disable operation, disable voltage);
+//! - the target torque (0x6071, per mille of rated torque, limited by 0x6072) is the command:
+//!   the servo model sees it as volts through [`canopen::drives::ServoDrive::volts_of`]. A
+//!   received RPDO applies at once (transmission type 0xFF); the one that completes the
+//!   enabling starts the outputs at 0 V, as an enable does, and the next one drives them;
+//! - a quick stop is 0 torque at once (no ramp: the servo coasts against its friction), then,
+//!   with quick stop options 1 to 4, switch on disabled;
+//! - the master's heartbeat lost (0x1016) acts per 0x6007: 1 fault (EMCY 0x8130, the fault
+//!   bit until a fault reset), 2 disable voltage, 3 quick stop; NMT stop or leaving
+//!   operational while enabled does the same. Each puts the outputs to 0 V and the DAQ in
+//!   `Fault` until the next enable;
+//! - each SYNC samples the encoders into 0x6064 (increments, 0x608F) and the drives send
+//!   TPDO1: statusword and position actual value.
+//!
+//! Not yet: the drive's own current loop (its lag is taken as none), velocity actual value,
+//! over-torque and position-limit faults.
+
+use crate::canopen::{communication, info, pdo, u32_entry, EMCY_HEARTBEAT};
+use crate::config::{EmulatorConfig, EmulatorConfigError};
+use crate::daq::{DaqNode, DaqTiming};
+use crate::plant::ServoPlant;
+use crate::profile::{DaqInput, Drive as Outputs, FeedbackReport, StatusReport, WireProfile};
+use canopen::cia402::{controlword, Drive, PowerState};
+use canopen::device::{default_rpdo_cob_id, Device, DeviceEvent};
+use canopen::drives::{DriveMap, ServoDrive};
+use canopen::eds::write_eds;
+use canopen::frame::cob;
+use canopen::nmt::SlaveState;
+use canopen::objects as obj;
+use canopen::od::{Access, DataType, Entry, ObjectDictionary, ObjectKind};
+use canopen::NodeId;
+use protocol::messages::ControlRequest;
+use protocol::CanFrame;
+use std::collections::BTreeMap;
+
+/// CiA 402 device type: profile 0x0192, servo drive (type 2) in the high word.
+pub const DEVICE_TYPE_SERVO_DRIVE: u32 = 0x0002_0192;
+pub const PRODUCT_DRIVE: u32 = 0x0402_0001;
+pub const DRIVE_NAME: &str = "pantograph CiA 402 servo drive (emulated)";
+/// Error code (0x603F) and EMCY of a lost master heartbeat.
+const ERROR_HEARTBEAT: u16 = EMCY_HEARTBEAT;
+/// Error register bits (0x1001): generic, communication.
+const ERROR_GENERIC: u8 = 0x01;
+const ERROR_COMMUNICATION: u8 = 0x10;
+/// Abort connection option codes (0x6007).
+const ABORT_FAULT: i16 = 1;
+const ABORT_DISABLE_VOLTAGE: i16 = 2;
+
+fn number(name: &str, t: DataType, access: Access, value: i64) -> Entry {
+    Entry::number(name, t, access, value)
+}
+
+/// Drive `i`'s object dictionary.
+pub fn drive_od(map: &DriveMap, i: usize) -> ObjectDictionary {
+    let d = &map.drives[i];
+    let node = d.node;
+    let mut od = ObjectDictionary::new();
+    communication(
+        &mut od,
+        node,
+        DEVICE_TYPE_SERVO_DRIVE,
+        DRIVE_NAME,
+        PRODUCT_DRIVE,
+    );
+    od.compound(
+        obj::CONSUMER_HEARTBEAT_TIME,
+        "Consumer heartbeat time",
+        ObjectKind::Array,
+        false,
+        [u32_entry("Consumer heartbeat time 1", Access::ReadWrite, 0)],
+    );
+    let entry = |index, bits| obj::mapping_entry(index, 0, bits);
+    pdo(
+        &mut od,
+        (obj::RPDO_COMMUNICATION, obj::RPDO_MAPPING),
+        "RPDO1",
+        (u32::from(cob::RPDO[0]), node),
+        obj::TRANSMISSION_EVENT,
+        &[entry(obj::CONTROLWORD, 16), entry(obj::TARGET_TORQUE, 16)],
+    );
+    pdo(
+        &mut od,
+        (obj::TPDO_COMMUNICATION, obj::TPDO_MAPPING),
+        "TPDO1",
+        (u32::from(cob::TPDO[0]), node),
+        obj::TRANSMISSION_EVERY_SYNC,
+        &[
+            entry(obj::STATUSWORD, 16),
+            entry(obj::POSITION_ACTUAL_VALUE, 32),
+        ],
+    );
+    use Access::{ReadOnly, ReadWrite};
+    use DataType::*;
+    od.var(
+        obj::ABORT_CONNECTION_OPTION,
+        number(
+            "Abort connection option code",
+            Integer16,
+            ReadWrite,
+            i64::from(d.abort_connection_option),
+        )
+        .limits(1, 3),
+    )
+    .var(
+        obj::ERROR_CODE,
+        number("Error code", Unsigned16, ReadOnly, 0),
+    )
+    .var(
+        obj::CONTROLWORD,
+        number("Controlword", Unsigned16, ReadWrite, 0).mappable(),
+    )
+    .var(
+        obj::STATUSWORD,
+        number("Statusword", Unsigned16, ReadOnly, 0).mappable(),
+    )
+    .var(
+        obj::QUICK_STOP_OPTION,
+        number(
+            "Quick stop option code",
+            Integer16,
+            ReadWrite,
+            i64::from(d.quick_stop_option),
+        )
+        .limits(0, 8),
+    )
+    // The one mode this drive has, or none.
+    .var(
+        obj::MODES_OF_OPERATION,
+        number("Modes of operation", Integer8, ReadWrite, 0)
+            .limits(0, i64::from(obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE))
+            .mappable(),
+    )
+    .var(
+        obj::MODES_OF_OPERATION_DISPLAY,
+        number("Modes of operation display", Integer8, ReadOnly, 0).mappable(),
+    )
+    .var(
+        obj::POSITION_ACTUAL_VALUE,
+        number("Position actual value", Integer32, ReadOnly, 0).mappable(),
+    )
+    .var(
+        obj::TARGET_TORQUE,
+        number("Target torque", Integer16, ReadWrite, 0).mappable(),
+    )
+    .var(
+        obj::MAX_TORQUE,
+        number(
+            "Max torque",
+            Unsigned16,
+            ReadWrite,
+            i64::from(d.max_torque_per_mille),
+        ),
+    )
+    .var(
+        obj::MOTOR_RATED_TORQUE,
+        number(
+            "Motor rated torque",
+            Unsigned32,
+            ReadOnly,
+            i64::from(d.rated_torque_mnm),
+        ),
+    )
+    .var(
+        obj::TORQUE_ACTUAL_VALUE,
+        number("Torque actual value", Integer16, ReadOnly, 0).mappable(),
+    )
+    .compound(
+        obj::POSITION_ENCODER_RESOLUTION,
+        "Position encoder resolution",
+        ObjectKind::Array,
+        false,
+        [
+            u32_entry(
+                "Encoder increments",
+                ReadOnly,
+                i64::from(d.increments_per_revolution),
+            ),
+            u32_entry("Motor revolutions", ReadOnly, 1),
+        ],
+    )
+    .var(
+        obj::SUPPORTED_DRIVE_MODES,
+        u32_entry(
+            "Supported drive modes",
+            Access::Const,
+            i64::from(obj::SUPPORTS_CYCLIC_SYNCHRONOUS_TORQUE),
+        ),
+    );
+    od
+}
+
+/// The EDS of the drives of `map` (committed as `canopen/eds/drive.eds` for the default map).
+pub fn drive_eds(map: &DriveMap) -> String {
+    let mut i = info(
+        "drive.eds",
+        "CiA 402 servo drive in cyclic synchronous torque mode on one servo, as the plant emulator implements it",
+        DRIVE_NAME,
+        PRODUCT_DRIVE,
+    );
+    i.rx_pdos = 1;
+    i.tx_pdos = 1;
+    write_eds(&i, &drive_od(map, 0))
+}
+
+/// One drive: its CANopen device, its power state machine and what it was last told.
+#[derive(Debug)]
+struct Axis {
+    device: Device,
+    power: Drive,
+    config: ServoDrive,
+}
+
+impl Axis {
+    fn od_number(&self, index: u16) -> i64 {
+        self.device.od().number(index, 0).unwrap_or(0)
+    }
+
+    /// The statusword, mode display and error code into the dictionary, as the state is now.
+    fn publish(&mut self) {
+        let word = self.power.statusword();
+        let od = self.device.od_mut();
+        let _ = od.set(obj::STATUSWORD, 0, &word.to_le_bytes());
+    }
+
+    fn torque(&self) -> i16 {
+        self.od_number(obj::TARGET_TORQUE) as i16
+    }
+
+    /// The model's volts of the target torque, within the drive's max torque (0x6072).
+    fn volts(&self) -> f64 {
+        let limit = self
+            .od_number(obj::MAX_TORQUE)
+            .clamp(0, i64::from(u16::MAX)) as u16;
+        ServoDrive {
+            max_torque_per_mille: limit,
+            ..self.config.clone()
+        }
+        .volts_of(self.torque())
+    }
+
+    fn in_torque_mode(&self) -> bool {
+        self.od_number(obj::MODES_OF_OPERATION_DISPLAY)
+            == i64::from(obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE)
+    }
+
+    /// React to a lost master or a lost operational state, per 0x6007; whether the drive was
+    /// driving the motor.
+    fn abort_connection(&mut self, replies: &mut Vec<CanFrame>) -> bool {
+        let driving = self.power.state().drives_the_motor();
+        match self.od_number(obj::ABORT_CONNECTION_OPTION) as i16 {
+            ABORT_FAULT => {
+                self.power.fault();
+                self.power.fault_reaction_done();
+                let od = self.device.od_mut();
+                let _ = od.set(obj::ERROR_CODE, 0, &ERROR_HEARTBEAT.to_le_bytes());
+                let _ = od.set(
+                    obj::ERROR_REGISTER,
+                    0,
+                    &[ERROR_GENERIC | ERROR_COMMUNICATION],
+                );
+                replies.extend(
+                    self.device
+                        .emcy(ERROR_HEARTBEAT, ERROR_GENERIC | ERROR_COMMUNICATION),
+                );
+            }
+            ABORT_DISABLE_VOLTAGE => {
+                self.power.on_controlword(controlword::DISABLE_VOLTAGE);
+            }
+            _ => {
+                self.power.on_controlword(controlword::QUICK_STOP_CMD);
+                // 0 torque at once: the stop is immediate.
+                self.power.stopped();
+            }
+        }
+        self.publish();
+        driving
+    }
+}
+
+/// The two drives on the wire.
+#[derive(Debug)]
+pub struct Cia402Wire {
+    map: DriveMap,
+    axes: [Axis; 2],
+    /// Both drives enabled in torque mode, as last told to the DAQ.
+    enabled: bool,
+    sync_cycle: u16,
+    replies: Vec<CanFrame>,
+    events: Vec<DeviceEvent>,
+    rejected: BTreeMap<String, u64>,
+    lost_by_id: BTreeMap<u16, u64>,
+}
+
+impl Cia402Wire {
+    /// The drives of `map` (validated) at power-up: booted, initialised (switch on disabled),
+    /// their boot-up messages queued.
+    pub fn new(map: &DriveMap) -> Self {
+        let axes = [0, 1].map(|i| {
+            let node = NodeId::new(map.drives[i].node).expect("a validated map");
+            let mut power = Drive::new(map.drives[i].quick_stop());
+            power.initialised();
+            let mut a = Axis {
+                device: Device::new(node, drive_od(map, i)),
+                power,
+                config: map.drives[i].clone(),
+            };
+            a.publish();
+            a
+        });
+        let mut p = Self {
+            map: map.clone(),
+            axes,
+            enabled: false,
+            sync_cycle: 0,
+            replies: vec![],
+            events: vec![],
+            rejected: BTreeMap::new(),
+            lost_by_id: BTreeMap::new(),
+        };
+        let mut replies = vec![];
+        for a in &mut p.axes {
+            a.device.boot(0, &mut replies);
+        }
+        p.replies = replies;
+        p
+    }
+
+    /// Each drive's power state, joint 1 first.
+    pub fn states(&self) -> [PowerState; 2] {
+        [0, 1].map(|i| self.axes[i].power.state())
+    }
+
+    pub fn devices(&self) -> [&Device; 2] {
+        [&self.axes[0].device, &self.axes[1].device]
+    }
+
+    /// What the drives' latest events mean to the DAQ: enable, disable, an error stop or a
+    /// new command.
+    fn daq_input(
+        &mut self,
+        commanded: bool,
+        error: Option<(&'static str, String)>,
+    ) -> Option<DaqInput> {
+        let now = self
+            .axes
+            .iter()
+            .all(|a| a.power.state() == PowerState::OperationEnabled && a.in_torque_mode());
+        let was = std::mem::replace(&mut self.enabled, now);
+        if let Some((kind, detail)) = error {
+            if was {
+                return Some(DaqInput::ErrorOutputs {
+                    kind,
+                    detail: format!("{detail}: outputs to 0 V"),
+                    volts: [Some(0.0); 2],
+                });
+            }
+        }
+        match (was, now) {
+            (false, true) => Some(DaqInput::Control {
+                request: ControlRequest::Enable,
+                watchdog_ms: None,
+            }),
+            (true, false) => Some(DaqInput::Control {
+                request: ControlRequest::Disable,
+                watchdog_ms: None,
+            }),
+            (true, true) if commanded => Some(DaqInput::Command(Outputs {
+                enable: true,
+                volts: [self.axes[0].volts(), self.axes[1].volts()],
+            })),
+            _ => None,
+        }
+    }
+
+    fn describe(&self, i: usize) -> String {
+        format!(
+            "drive 0x{:02X} ({})",
+            self.map.drives[i].node,
+            self.axes[i].power.state()
+        )
+    }
+}
+
+impl WireProfile for Cia402Wire {
+    fn receive(&mut self, frame: &CanFrame, now_ns: u64) -> Option<DaqInput> {
+        if frame.id() == cob::SYNC && frame.len() <= 1 {
+            self.sync_cycle = self.sync_cycle.wrapping_add(1);
+            return Some(DaqInput::Sync {
+                cycle: self.sync_cycle,
+            });
+        }
+        let mut events = std::mem::take(&mut self.events);
+        let mut commanded = false;
+        let mut error = None;
+        for i in 0..2 {
+            let a = &mut self.axes[i];
+            a.device
+                .on_frame(frame, now_ns, &mut self.replies, &mut events);
+            for e in events.drain(..) {
+                let controlword_written = match e {
+                    DeviceEvent::RpdoApplied { .. } => {
+                        commanded = true;
+                        true
+                    }
+                    DeviceEvent::Written { index, .. } => {
+                        match index {
+                            obj::TARGET_TORQUE => commanded = true,
+                            obj::MODES_OF_OPERATION => {
+                                // The display follows a mode this drive has (none, or cyclic
+                                // synchronous torque); another stays undisplayed.
+                                let mode = a.od_number(obj::MODES_OF_OPERATION) as i8;
+                                if mode == 0 || mode == obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE {
+                                    let _ = a.device.od_mut().set(
+                                        obj::MODES_OF_OPERATION_DISPLAY,
+                                        0,
+                                        &mode.to_le_bytes(),
+                                    );
+                                }
+                            }
+                            _ => {}
+                        }
+                        index == obj::CONTROLWORD
+                    }
+                    DeviceEvent::Nmt(t) => {
+                        if t.reset.is_some() {
+                            // The application's objects are back at their defaults: so is
+                            // the power state machine.
+                            a.power = Drive::new(a.config.quick_stop());
+                            a.power.initialised();
+                            a.publish();
+                        } else if t.from == SlaveState::Operational
+                            && t.to != SlaveState::Operational
+                            && a.abort_connection(&mut self.replies)
+                        {
+                            error = Some(("nmt_left_operational", String::new()));
+                        }
+                        false
+                    }
+                    DeviceEvent::ConsumerTimeout(_) => false,
+                };
+                if controlword_written {
+                    let word = a.od_number(obj::CONTROLWORD) as u16;
+                    a.power.on_controlword(word);
+                    if a.power.state() == PowerState::QuickStopActive {
+                        a.power.stopped();
+                    }
+                    a.publish();
+                }
+            }
+            if let Some((kind, detail)) = &mut error {
+                if detail.is_empty() {
+                    *detail = format!("{} left NMT operational ({kind})", self.describe(i));
+                }
+            }
+        }
+        self.events = events;
+        self.daq_input(commanded, error)
+    }
+
+    fn heartbeat(&mut self, _status: &StatusReport) -> Option<CanFrame> {
+        // Each drive's heartbeat follows its own producer time (0x1017), in `on_time`.
+        None
+    }
+
+    fn heartbeats_now(&mut self, _status: &StatusReport, out: &mut Vec<CanFrame>) {
+        out.extend(self.axes.iter().filter_map(|a| a.device.heartbeat()));
+    }
+
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
+        let enabled = self.enabled;
+        for (i, a) in self.axes.iter_mut().enumerate() {
+            let torque = if enabled { a.torque() } else { 0 };
+            let od = a.device.od_mut();
+            let _ = od.set(
+                obj::POSITION_ACTUAL_VALUE,
+                0,
+                &report.positions[i].to_le_bytes(),
+            );
+            let _ = od.set(obj::TORQUE_ACTUAL_VALUE, 0, &torque.to_le_bytes());
+            a.publish();
+            a.device.on_sync(out);
+        }
+    }
+
+    fn take_replies(&mut self, out: &mut Vec<CanFrame>) {
+        out.append(&mut self.replies);
+    }
+
+    fn on_time(&mut self, now_ns: u64) -> Option<DaqInput> {
+        let mut events = std::mem::take(&mut self.events);
+        let mut error = None;
+        for i in 0..2 {
+            self.axes[i]
+                .device
+                .on_time(now_ns, &mut self.replies, &mut events);
+            for e in events.drain(..) {
+                if let DeviceEvent::ConsumerTimeout(t) = e {
+                    let was_driving = self.axes[i].abort_connection(&mut self.replies);
+                    if was_driving || error.is_none() {
+                        error = Some((
+                            "heartbeat_consumer_timeout",
+                            format!(
+                                "no heartbeat from node {} for {:.1} ms (consumer time {} ms): {} \
+                                 by its abort connection option",
+                                t.node,
+                                t.silent_ns as f64 / 1e6,
+                                t.time_ms,
+                                self.describe(i)
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        self.events = events;
+        self.daq_input(false, error)
+    }
+
+    fn next_due_ns(&self) -> Option<u64> {
+        self.axes
+            .iter()
+            .filter_map(|a| a.device.next_due_ns())
+            .min()
+    }
+
+    fn is_from_controller(&self, id: u16) -> bool {
+        let ours = |n: u16| self.map.drives.iter().any(|d| u16::from(d.node) == n);
+        id == cob::NMT
+            || id == cob::SYNC
+            || id == cob::HEARTBEAT + u16::from(self.map.master_node)
+            || (id & !0x7F == cob::SDO_RX && ours(id & 0x7F))
+            || self
+                .axes
+                .iter()
+                .any(|a| u32::from(id) == default_rpdo_cob_id(1, a.device.node()))
+    }
+
+    fn rejected(&self) -> &BTreeMap<String, u64> {
+        &self.rejected
+    }
+
+    fn lost_by_id(&self) -> &BTreeMap<u16, u64> {
+        &self.lost_by_id
+    }
+}
+
+/// The emulator as the drives.
+pub type Cia402Node = DaqNode<ServoPlant, Cia402Wire>;
+
+/// The emulator of `cfg` as the drives of `map` (validated).
+pub fn cia402_node(
+    cfg: &EmulatorConfig,
+    map: &DriveMap,
+) -> Result<Cia402Node, EmulatorConfigError> {
+    cfg.validate()?;
+    Ok(DaqNode::with_parts(
+        DaqTiming::of(cfg),
+        cfg.faults.clone(),
+        ServoPlant::new(cfg)?,
+        Cia402Wire::new(map),
+    ))
+}

@@ -1,0 +1,213 @@
+//! The emulator as two CiA 402 drives, frames in and out as a master sends them: the power
+//! state machine walked by RPDO controlwords and read back from the TPDO statusword (its bits
+//! as CiA 402 gives them), cyclic synchronous torque set by SDO, torque commands reaching the
+//! servo model as volts, and the lost master stopping the motor per the abort connection
+//! option.
+
+use canopen::drives::DriveMap;
+use plant_emulator::cia402::{cia402_node, drive_eds, Cia402Node};
+use plant_emulator::EmulatorConfig;
+use protocol::CanFrame;
+
+const DRIVES: [u16; 2] = [0x21, 0x22];
+const MS: u64 = 1_000_000;
+/// CiA 402's statusword patterns (mask 0x6F, or 0x4F where bit 5 does not count).
+const READY_TO_SWITCH_ON: (u16, u16) = (0x6F, 0x21);
+const SWITCHED_ON: (u16, u16) = (0x6F, 0x23);
+const OPERATION_ENABLED: (u16, u16) = (0x6F, 0x27);
+const SWITCH_ON_DISABLED: (u16, u16) = (0x4F, 0x40);
+const FAULT: (u16, u16) = (0x4F, 0x08);
+
+fn frame(id: u16, data: &[u8]) -> CanFrame {
+    CanFrame::new(id, data).unwrap()
+}
+
+fn node(cfg: &EmulatorConfig) -> Cia402Node {
+    let mut n = cia402_node(cfg, &DriveMap::default()).unwrap();
+    let boot = n.startup();
+    assert_eq!(boot, vec![frame(0x721, &[0]), frame(0x722, &[0])]);
+    n
+}
+
+/// An expedited SDO download to drive `d`; its answer must be a confirmation.
+fn write(n: &mut Cia402Node, d: u16, index: u16, sub: u8, value: &[u8], t: u64) {
+    let command = [0x2F, 0x2B, 0x27, 0x23][value.len() - 1];
+    let [i0, i1] = index.to_le_bytes();
+    let mut data = [command, i0, i1, sub, 0, 0, 0, 0];
+    data[4..4 + value.len()].copy_from_slice(value);
+    let out = n.on_frame(&frame(0x600 + d, &data), t);
+    let answer = out.iter().find(|f| f.id() == 0x580 + d).expect("an answer");
+    assert_eq!(answer.data()[0], 0x60, "0x{index:04X} written: {answer:?}");
+}
+
+/// RPDO1 of both drives: controlword and target torque.
+fn rpdo(n: &mut Cia402Node, controlword: u16, torque: [i16; 2], t: u64) -> Vec<CanFrame> {
+    let mut out = vec![];
+    for (i, d) in DRIVES.iter().enumerate() {
+        let [a, b] = controlword.to_le_bytes();
+        let [c, e] = torque[i].to_le_bytes();
+        out.extend(n.on_frame(&frame(0x200 + d, &[a, b, c, e]), t));
+    }
+    out
+}
+
+/// A SYNC; each drive's TPDO1: statusword and position actual value.
+fn sync(n: &mut Cia402Node, t: u64) -> [(u16, i32); 2] {
+    let out = n.on_frame(&frame(0x080, &[]), t);
+    DRIVES.map(|d| {
+        let tpdo = out
+            .iter()
+            .find(|f| f.id() == 0x180 + d)
+            .unwrap_or_else(|| panic!("no TPDO1 from 0x{d:02X}: {out:?}"));
+        let b = tpdo.data();
+        assert_eq!(b.len(), 6);
+        (
+            u16::from_le_bytes([b[0], b[1]]),
+            i32::from_le_bytes([b[2], b[3], b[4], b[5]]),
+        )
+    })
+}
+
+fn is(word: u16, (mask, value): (u16, u16)) -> bool {
+    word & mask == value
+}
+
+/// Started, cyclic synchronous torque (10) set in 0x6060, walked to operation enabled.
+fn enabled(cfg: &EmulatorConfig) -> Cia402Node {
+    let mut n = node(cfg);
+    n.on_frame(&frame(0x000, &[0x01, 0]), 0);
+    for d in DRIVES {
+        write(&mut n, d, 0x6060, 0, &[10], 0);
+    }
+    for (controlword, state) in [
+        (0x06, READY_TO_SWITCH_ON),
+        (0x07, SWITCHED_ON),
+        (0x0F, OPERATION_ENABLED),
+    ] {
+        rpdo(&mut n, controlword, [0, 0], 0);
+        for (word, _) in sync(&mut n, 0) {
+            assert!(is(word, state), "after {controlword:#04x}: {word:#06x}");
+        }
+    }
+    // The word that enabled operation enabled the outputs at 0 V; the next one drives them.
+    assert!(!n.output_enabled());
+    rpdo(&mut n, 0x0F, [0, 0], 0);
+    assert!(n.output_enabled());
+    n
+}
+
+#[test]
+fn the_drives_walk_the_state_machine_and_their_torque_drives_the_servos() {
+    let mut n = node(&EmulatorConfig::default());
+    // Not operational: no PDOs; switch on disabled, bit 9 (remote) set.
+    n.on_frame(&frame(0x000, &[0x01, 0]), 0);
+    for (word, _) in sync(&mut n, 0) {
+        assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+        assert_ne!(word & 0x0200, 0, "remote");
+    }
+    // Enable operation straight from switch on disabled is no CiA 402 transition: ignored.
+    rpdo(&mut n, 0x0F, [0, 0], 0);
+    for (word, _) in sync(&mut n, 0) {
+        assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+    }
+    // Walked to operation enabled without the torque mode: the outputs stay off.
+    for controlword in [0x06, 0x07, 0x0F] {
+        rpdo(&mut n, controlword, [0, 0], 0);
+    }
+    for (word, _) in sync(&mut n, 0) {
+        assert!(is(word, OPERATION_ENABLED), "{word:#06x}");
+    }
+    assert!(!n.output_enabled(), "no torque mode, no torque");
+
+    let mut n = enabled(&EmulatorConfig::default());
+    n.keep_truth(true);
+    // 500 ‰ and -250 ‰ of rated torque: 5 V and -2.5 V of the voltage model (rated = 10 V).
+    let mut last = [0; 2];
+    for k in 1..=200u64 {
+        rpdo(&mut n, 0x0F, [500, -250], k * MS);
+        let tpdo = sync(&mut n, k * MS);
+        last = [tpdo[0].1, tpdo[1].1];
+    }
+    let truth = n.drain_truth().pop().unwrap();
+    assert_eq!(truth.command_v, [5.0, -2.5]);
+    // The TPDO carries the encoders' counts (4096 increments a revolution, 0x608F).
+    assert_eq!(
+        last.to_vec(),
+        truth.counts,
+        "TPDO positions are the encoders'"
+    );
+    assert!(
+        last[0] > 100 && last[1] < -50,
+        "the servos turned each its way: {last:?}"
+    );
+    // Disable operation: switched on, outputs off.
+    rpdo(&mut n, 0x07, [500, -250], 201 * MS);
+    for (word, _) in sync(&mut n, 201 * MS) {
+        assert!(is(word, SWITCHED_ON), "{word:#06x}");
+    }
+    assert!(!n.output_enabled());
+}
+
+#[test]
+fn a_lost_master_stops_the_motor_by_the_abort_connection_option_and_a_fault_resets() {
+    let cfg = EmulatorConfig {
+        mode: plant_emulator::Mode::Realtime,
+        ..Default::default()
+    };
+    for (option, after) in [
+        (3i16, SWITCH_ON_DISABLED),
+        (2, SWITCH_ON_DISABLED),
+        (1, FAULT),
+    ] {
+        let mut n = enabled(&cfg);
+        for d in DRIVES {
+            // The master (node 1) watched for 50 ms; the abort connection option.
+            write(&mut n, d, 0x1016, 1, &((1u32 << 16) | 50).to_le_bytes(), 0);
+            write(&mut n, d, 0x6007, 0, &option.to_le_bytes(), 0);
+        }
+        rpdo(&mut n, 0x0F, [300, 300], MS);
+        n.on_frame(&frame(0x701, &[0x05]), 10 * MS);
+        // Silent since 10 ms: past 60 ms the drives stop the motor, the DAQ at 0 V.
+        let out = n.on_tick(100 * MS);
+        assert!(!n.output_enabled(), "option {option}");
+        let emcy: Vec<_> = out.iter().filter(|f| f.id() & !0x7F == 0x080).collect();
+        if option == 1 {
+            assert_eq!(emcy.len(), 2, "an EMCY 0x8130 from each drive: {out:?}");
+            assert!(emcy.iter().all(|f| f.data()[..2] == [0x30, 0x81]));
+        } else {
+            assert!(emcy.is_empty(), "{out:?}");
+        }
+        for (word, _) in sync(&mut n, 110 * MS) {
+            assert!(is(word, after), "option {option}: {word:#06x}");
+        }
+        let stop = n
+            .drain_events()
+            .into_iter()
+            .find(|e| e.kind == "heartbeat_consumer_timeout")
+            .expect("the timeout event");
+        assert!((60 * MS..=61 * MS).contains(&stop.time_ns), "{stop:?}");
+        if option == 1 {
+            // Fault reset: a rising edge of bit 7, then the walk again.
+            n.on_frame(&frame(0x701, &[0x05]), 120 * MS);
+            rpdo(&mut n, 0x80, [0, 0], 120 * MS);
+            for (word, _) in sync(&mut n, 121 * MS) {
+                assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_committed_drive_eds_is_the_emulators_object_dictionary() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../canopen/eds/drive.eds");
+    let text = drive_eds(&DriveMap::default());
+    if std::env::var_os("PANTOGRAPH_WRITE_EDS").is_some() {
+        std::fs::write(&path, &text).unwrap();
+    }
+    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        committed == text,
+        "drive.eds differs from the emulator's object dictionary; \
+         PANTOGRAPH_WRITE_EDS=1 cargo test -p plant-emulator --test cia402 rewrites it"
+    );
+}
