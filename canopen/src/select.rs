@@ -1,6 +1,8 @@
 //! The `--daq` argument of the controller, the emulator and `hil run`: `native` (the default),
-//! `canopen` (the stock plant's device map) or `canopen:MAP.toml`.
+//! `canopen` (the stock plant's device map) or `canopen:MAP.toml`, `cia402` (two servo
+//! drives) or `cia402:MAP.toml`.
 
+use crate::drives::{DriveMap, DriveMapError};
 use crate::map::{DeviceMap, MapError};
 use std::path::PathBuf;
 
@@ -13,33 +15,74 @@ pub enum DaqSelection {
         map: DeviceMap,
         path: Option<PathBuf>,
     },
+    /// CiA 402 servo drives: the drive map, and its file.
+    Cia402 {
+        map: DriveMap,
+        path: Option<PathBuf>,
+    },
 }
 
 /// A `--daq` value that cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SelectionError {
-    #[error("--daq {0}: expected native, canopen or canopen:MAP.toml")]
+    #[error("--daq {0}: expected native, canopen, canopen:MAP.toml, cia402 or cia402:MAP.toml")]
     Unknown(String),
-    #[error("--daq canopen:{}: cannot read the device map: {reason}", path.display())]
-    Read { path: PathBuf, reason: String },
+    #[error("--daq {profile}:{}: cannot read the map: {reason}", path.display())]
+    Read {
+        profile: &'static str,
+        path: PathBuf,
+        reason: String,
+    },
     #[error("--daq canopen:{}: {source}", path.display())]
     Map { path: PathBuf, source: MapError },
+    #[error("--daq cia402:{}: {source}", path.display())]
+    DriveMap {
+        path: PathBuf,
+        source: DriveMapError,
+    },
+    /// Only the emulator can be CiA 402 drives so far.
+    #[error(
+        "--daq cia402: {0} cannot drive CiA 402 drives yet (the plant emulator can be them: \
+         plant-emulator --daq cia402)"
+    )]
+    Cia402NotYet(&'static str),
 }
 
 impl DaqSelection {
     pub fn parse(arg: &str) -> Result<Self, SelectionError> {
+        let read = |profile, path: &PathBuf| {
+            std::fs::read_to_string(path).map_err(|e| SelectionError::Read {
+                profile,
+                path: path.clone(),
+                reason: e.to_string(),
+            })
+        };
         match arg.split_once(':') {
             None if arg == "native" => Ok(Self::Native),
             None if arg == "canopen" => Ok(Self::Canopen {
                 map: DeviceMap::default(),
                 path: None,
             }),
+            None if arg == "cia402" => Ok(Self::Cia402 {
+                map: DriveMap::default(),
+                path: None,
+            }),
+            Some(("cia402", file)) if !file.is_empty() => {
+                let path = PathBuf::from(file);
+                let map = DriveMap::from_toml(&read("cia402", &path)?).map_err(|source| {
+                    SelectionError::DriveMap {
+                        path: path.clone(),
+                        source,
+                    }
+                })?;
+                Ok(Self::Cia402 {
+                    map,
+                    path: Some(path),
+                })
+            }
             Some(("canopen", file)) if !file.is_empty() => {
                 let path = PathBuf::from(file);
-                let text = std::fs::read_to_string(&path).map_err(|e| SelectionError::Read {
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?;
+                let text = read("canopen", &path)?;
                 let map = DeviceMap::from_toml(&text).map_err(|source| SelectionError::Map {
                     path: path.clone(),
                     source,
@@ -50,6 +93,15 @@ impl DaqSelection {
                 })
             }
             _ => Err(SelectionError::Unknown(arg.into())),
+        }
+    }
+
+    /// This selection, for `what`, which cannot drive CiA 402 drives yet: refused with one
+    /// line saying so.
+    pub fn without_cia402(self, what: &'static str) -> Result<Self, SelectionError> {
+        match self {
+            Self::Cia402 { .. } => Err(SelectionError::Cia402NotYet(what)),
+            other => Ok(other),
         }
     }
 }
@@ -65,7 +117,16 @@ mod tests {
             DaqSelection::parse("canopen"),
             Ok(DaqSelection::Canopen { path: None, map }) if map == DeviceMap::default()
         ));
-        for bad in ["canopen:", "can", "native:x.toml"] {
+        assert!(matches!(
+            DaqSelection::parse("cia402"),
+            Ok(DaqSelection::Cia402 { path: None, map }) if map == DriveMap::default()
+        ));
+        let refused = DaqSelection::parse("cia402")
+            .unwrap()
+            .without_cia402("the controller")
+            .unwrap_err();
+        assert!(refused.to_string().contains("the controller cannot drive"));
+        for bad in ["canopen:", "can", "native:x.toml", "cia402:"] {
             assert_eq!(
                 DaqSelection::parse(bad),
                 Err(SelectionError::Unknown(bad.into()))

@@ -295,7 +295,7 @@ where
     bus::init_tracing();
     // Bad input: exit 2 before anything is sent or logged.
     let parsed = config(&cli).and_then(|c| {
-        let daq = DaqSelection::parse(&cli.daq)?;
+        let daq = DaqSelection::parse(&cli.daq)?.without_cia402("the controller")?;
         // Only --print-config goes without a bus, and it stops before one is opened.
         let bus = match &cli.bus {
             Some(b) => Some(BusSpec::parse(b)?),
@@ -340,6 +340,7 @@ where
             let period_ns = (opts.config.period_ms * 1e6).round() as u64;
             open_and_run(&cli, &spec, opts, CanopenProfile::new(map, period_ns), tap)
         }
+        DaqSelection::Cia402 { .. } => unreachable!("refused when --daq was read"),
     };
     if let Some(l) = live {
         l.finish();

@@ -214,6 +214,7 @@ fn daq(spec: &str) -> Result<Daq, CliError> {
     Ok(match DaqSelection::parse(spec)? {
         DaqSelection::Native => Daq::Native,
         DaqSelection::Canopen { map, .. } => Daq::Canopen(map),
+        DaqSelection::Cia402 { map, .. } => Daq::Cia402(map),
     })
 }
 

@@ -65,6 +65,8 @@ pub enum Daq {
     Native,
     /// The CANopen plant of a device map: a CiA 401 I/O module and two CiA 406 encoders.
     Canopen(canopen::DeviceMap),
+    /// Two CiA 402 servo drives in cyclic synchronous torque mode.
+    Cia402(canopen::drives::DriveMap),
 }
 
 struct Io {
@@ -121,6 +123,10 @@ pub fn run(
         }
         Daq::Canopen(map) => {
             let node = canopen_node(&opts.config, map)?;
+            run_node(node, &opts, raw)
+        }
+        Daq::Cia402(map) => {
+            let node = plant_emulator::cia402::cia402_node(&opts.config, map)?;
             run_node(node, &opts, raw)
         }
     }

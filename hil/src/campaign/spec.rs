@@ -810,6 +810,9 @@ impl Campaign {
             DaqSelection::Canopen { map, .. } => {
                 Some(serde_json::json!({ "profile": "canopen", "map": map }))
             }
+            DaqSelection::Cia402 { map, .. } => {
+                Some(serde_json::json!({ "profile": "cia402", "map": map }))
+            }
         }
     }
 

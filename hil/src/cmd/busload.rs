@@ -31,10 +31,13 @@ enum Plan {
 impl Plan {
     /// `native`, `canopen` or `canopen:MAP.toml` (the map read and checked).
     fn parse(daq: &str) -> Result<Self> {
-        Ok(match DaqSelection::parse(daq)? {
-            DaqSelection::Native => Self::Native,
-            DaqSelection::Canopen { map, .. } => Self::Canopen(Box::new(map)),
-        })
+        Ok(
+            match DaqSelection::parse(daq)?.without_cia402("hil busload")? {
+                DaqSelection::Native => Self::Native,
+                DaqSelection::Canopen { map, .. } => Self::Canopen(Box::new(map)),
+                DaqSelection::Cia402 { .. } => unreachable!("refused above"),
+            },
+        )
     }
 
     fn frames(&self, loop_hz: f64) -> Vec<PlannedFrame> {

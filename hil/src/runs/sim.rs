@@ -36,6 +36,8 @@ pub enum SimError {
     Plant(#[from] plant_emulator::config::EmulatorConfigError),
     #[error("log: {0}")]
     Log(#[from] bus::log::LogError),
+    #[error("{0}")]
+    Daq(#[from] canopen::select::SelectionError),
 }
 
 /// A finished (or stopped) run.
@@ -235,6 +237,9 @@ pub fn simulate_on(
                 emulator: plant_emulator::canopen::canopen_node(plant, map)?,
             };
             simulate_daq(cc, plant, sides, t0, log, stop, None)
+        }
+        DaqSelection::Cia402 { .. } => {
+            Err(canopen::select::SelectionError::Cia402NotYet("an in-process run").into())
         }
     }
 }
