@@ -301,11 +301,11 @@ impl<W: Write + Seek> Mf4Writer<W> {
         b.set(16, b"hil     ");
         b.set(28, &410u16.to_le_bytes());
         b.set(60, &(UNFIN_CYCLE_COUNTS | UNFIN_DT_LENGTH).to_le_bytes());
-        // The data block, its length written at the end: until then as long as can be, so a
-        // reader of a file whose writer died reads to its end.
+        // The data block, empty until `finish` writes its length; meanwhile the file's
+        // unfinished flags say so, and a reader of a file whose writer died (this one's,
+        // asammdf's) reads the records to the file's end.
         let dt = b.add(b"DT", &[], &[]);
         debug_assert_eq!(dt, data_at);
-        b.set(dt + 8, &u64::MAX.to_le_bytes());
         b.bytes.truncate(data_at as usize + BLOCK_HEADER);
         out.write_all(&b.bytes)?;
         Ok(Self {
@@ -490,7 +490,23 @@ struct File<'a> {
     bytes: &'a [u8],
     /// Notes of what was cut short.
     truncated: Vec<String>,
+    /// The file says its last DT block's length was not written (unfinished, flag bit 2): a
+    /// DT block then reaches to the next block known, or the file's end.
+    dt_length_unwritten: bool,
+    /// Every link read so far: where the blocks are, for a DT block of unwritten length.
+    links_seen: std::collections::BTreeSet<u64>,
+    /// The data blocks read: each at most once, so a list that repeats a block cannot make a
+    /// small file fill memory.
+    data_blocks_read: HashSet<u64>,
+    /// What DZ blocks may still inflate to: a bound on memory that a deflate stream (which
+    /// can expand a thousandfold) cannot talk past.
+    inflate_budget: u64,
 }
+
+/// How many times its own size a file's DZ blocks may inflate to (CAN bus logs deflate about
+/// 5 to 50 times), and at least this many bytes.
+const INFLATE_RATIO: u64 = 256;
+const INFLATE_FLOOR: u64 = 16 << 20;
 
 impl<'a> File<'a> {
     /// The block at `at`. A data block may reach past the file's end (a file cut short): its
@@ -522,7 +538,23 @@ impl<'a> File<'a> {
             );
         }
         let available = (self.bytes.len() - start) as u64;
-        let length = if length > available {
+        let length = if &id == b"DT" && self.dt_length_unwritten {
+            // Its writer never wrote the length: to the next block this reader knows of, or
+            // the file's end.
+            let end = self
+                .links_seen
+                .range(at + 1..)
+                .next()
+                .map_or(available, |next| next - at);
+            if end > length {
+                self.truncated.push(format!(
+                    "the DT block at byte {at} says {length} bytes, but the file says that \
+                     length was never written: read to byte {}",
+                    at + end
+                ));
+            }
+            end.max(links_end)
+        } else if length > available {
             if !matches!(&id, b"DT" | b"SD" | b"DZ") || links_end > available {
                 return err(
                     at,
@@ -544,6 +576,7 @@ impl<'a> File<'a> {
             .chunks_exact(8)
             .map(|c| u64::from_le_bytes(c.try_into().unwrap()))
             .collect();
+        self.links_seen.extend(links.iter().filter(|l| **l != 0));
         if let Some((i, l)) = links
             .iter()
             .enumerate()
@@ -637,6 +670,12 @@ impl<'a> File<'a> {
             _ => vec![at],
         };
         for b in blocks {
+            if !self.data_blocks_read.insert(b) {
+                return err(
+                    b,
+                    "a data block linked a second time (by a list or a group that repeats it)",
+                );
+            }
             let block = self.block(b)?;
             let before = self.truncated.len();
             let bytes = match &block.id {
@@ -677,12 +716,23 @@ impl<'a> File<'a> {
         let original = b.u64_at(8);
         let stored = b.u64_at(16);
         let input = &b.data[24..];
+        if original > self.inflate_budget {
+            return err(
+                b.at,
+                format!(
+                    "a DZ block that says it inflates to {original} bytes: more than this \
+                     reader takes of a {}-byte file",
+                    self.bytes.len()
+                ),
+            );
+        }
         let cut = (input.len() as u64) < stored;
         let mut out = Vec::new();
         // The output grows with the data, up to what the block says it holds.
         let read = flate2::read::ZlibDecoder::new(&input[..input.len().min(stored as usize)])
             .take(original)
             .read_to_end(&mut out);
+        self.inflate_budget -= out.len() as u64;
         match (read, cut) {
             (Ok(_), false) if out.len() as u64 == original => {}
             (Ok(_), false) => {
@@ -1052,9 +1102,16 @@ pub fn parse_mf4(bytes: &[u8]) -> Result<CanLog, MdfError> {
             format!("MDF version {version}: this reader takes MDF 4"),
         );
     }
+    let unfinished_flags = u16::from_le_bytes([bytes[60], bytes[61]]);
     let mut file = File {
         bytes,
         truncated: Vec::new(),
+        dt_length_unwritten: !finished && unfinished_flags & UNFIN_DT_LENGTH != 0,
+        links_seen: Default::default(),
+        data_blocks_read: HashSet::new(),
+        inflate_budget: (bytes.len() as u64)
+            .saturating_mul(INFLATE_RATIO)
+            .max(INFLATE_FLOOR),
     };
     if !finished {
         file.truncated.push(
@@ -1161,17 +1218,24 @@ pub fn parse_mf4(bytes: &[u8]) -> Result<CanLog, MdfError> {
         }
         streams.push(stream);
     }
-    // The data groups' frames in time order, each group's in its own.
-    let mut heads = vec![0usize; streams.len()];
+    // The data groups merged by time, each group's frames in its own order: the earliest
+    // head of a group next, the first group on a tie.
     let total = streams.iter().map(Vec::len).sum();
     log.records.reserve(total);
-    for _ in 0..total {
-        let next = (0..streams.len())
-            .filter(|&s| heads[s] < streams[s].len())
-            .min_by_key(|&s| streams[s][heads[s]].time_ns)
-            .unwrap();
-        log.records.push(streams[next][heads[next]].clone());
-        heads[next] += 1;
+    let mut streams: Vec<_> = streams.into_iter().map(Vec::into_iter).collect();
+    let mut heads: Vec<Option<BusRecord>> = streams.iter_mut().map(Iterator::next).collect();
+    let mut queue: std::collections::BinaryHeap<std::cmp::Reverse<(u64, usize)>> = heads
+        .iter()
+        .enumerate()
+        .filter_map(|(s, h)| h.as_ref().map(|r| std::cmp::Reverse((r.time_ns, s))))
+        .collect();
+    while let Some(std::cmp::Reverse((_, s))) = queue.pop() {
+        let record = heads[s].take().expect("a queued head");
+        heads[s] = streams[s].next();
+        if let Some(r) = &heads[s] {
+            queue.push(std::cmp::Reverse((r.time_ns, s)));
+        }
+        log.records.push(record);
     }
     if !file.truncated.is_empty() {
         log.truncated = Some(file.truncated.join("; "));
@@ -1200,6 +1264,11 @@ fn split_records(
             return err(*at, "a channel group of 0-byte records, with data");
         }
     }
+    let by_id: std::collections::HashMap<u64, usize> = groups
+        .iter()
+        .enumerate()
+        .map(|(g, group)| (group.record_id, g))
+        .collect();
     let mut i = 0;
     let cut = |i: usize, truncated: &mut Vec<String>| {
         truncated.push(format!(
@@ -1218,8 +1287,8 @@ fn split_records(
             let mut id = [0u8; 8];
             id[..id_size].copy_from_slice(raw);
             let id = u64::from_le_bytes(id);
-            match groups.iter().position(|g| g.record_id == id) {
-                Some(g) => g,
+            match by_id.get(&id) {
+                Some(&g) => g,
                 None => {
                     return err(
                         data.position(i),
@@ -1593,21 +1662,39 @@ mod tests {
         // Offset 0 is no link.
         b.bytes.resize(64, 0);
         let dz = b.add(b"DZ", &[], &data);
-        // And a list of it twice; a list without links (found by the fuzzer: it was sliced
-        // past its end) holds nothing.
+        // A list of it twice, and a list without links (found by the fuzzer: it was sliced
+        // past its end), which holds nothing.
         let mut list = vec![0u8; 4];
         list.extend_from_slice(&2u32.to_le_bytes());
         list.extend_from_slice(&(records.len() as u64).to_le_bytes());
         let twice = b.add(b"DL", &[0, dz, dz], &list);
         let empty = b.add(b"DL", &[], &[0; 16]);
-        let mut file = File {
-            bytes: &b.bytes,
+        let file = |bytes| File {
+            bytes,
             truncated: vec![],
+            dt_length_unwritten: false,
+            links_seen: Default::default(),
+            data_blocks_read: HashSet::new(),
+            inflate_budget: INFLATE_FLOOR,
         };
-        assert_eq!(file.data(dz).unwrap().bytes, records);
-        let both = [&records[..], &records[..]].concat();
-        assert_eq!(file.data(twice).unwrap().bytes, both);
-        assert!(file.data(empty).unwrap().bytes.is_empty());
+        assert_eq!(file(&b.bytes).data(dz).unwrap().bytes, records);
+        // A list naming one block twice would read it twice: refused, naming the block.
+        let e = file(&b.bytes).data(twice).err().unwrap();
+        assert_eq!(
+            (e.offset, e.problem.contains("second time")),
+            (dz, true),
+            "{e}"
+        );
+        assert!(file(&b.bytes).data(empty).unwrap().bytes.is_empty());
+        // A block that says it inflates past the budget is refused before inflating.
+        let mut small = file(&b.bytes);
+        small.inflate_budget = records.len() as u64 - 1;
+        assert!(small
+            .data(dz)
+            .err()
+            .unwrap()
+            .problem
+            .contains("more than this reader takes"));
     }
 
     /// A member channel of a hand-built file: name, byte offset, bit offset, bits, data type,
