@@ -102,8 +102,10 @@ run_uml() {
         echo
     } > "$job/cmd"
     # Every guest system call is a ptrace round trip between host processes: pinned to one
-    # CPU, latencies are steady (unpinned, medians swing from 20 to 190 us).
-    cpu=$(( $(nproc) - 1 ))
+    # CPU, latencies are steady (unpinned, medians swing from 20 to 190 us). The last CPU,
+    # unless VCAN_UML_CPU names another (a second guest beside a soak's, say).
+    cpu=${VCAN_UML_CPU:-$(( $(nproc) - 1 ))}
+    [[ "$cpu" =~ ^[0-9]+$ ]] && (( cpu < $(nproc) )) || die "VCAN_UML_CPU=$cpu: not a CPU of this machine (0 to $(( $(nproc) - 1 )))"
     set +e
     timeout --kill-after=5 "$limit" taskset -c "$cpu" env LD_PRELOAD="$shim" linux.uml \
         mem=1G root=/dev/root rootfstype=hostfs rootflags=/ rw init="$here/tools/uml/guest-init.sh" \
