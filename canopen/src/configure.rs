@@ -12,8 +12,16 @@
 //!   master;
 //! - each encoder: 0x6001 read and checked against the map; TPDO1 mapping the position value
 //!   0x6004 (UNSIGNED32), transmission type 1 (every SYNC).
+//!
+//! Or, for a plant of CiA 402 drives ([`Configurator::for_drives`]), each drive: 0x1000
+//! checked for profile 402, 0x6502 for cyclic synchronous torque, 0x608F against the map's
+//! increments; the mode (0x6060 = 10, read back from 0x6061), max torque 0x6072, the quick
+//! stop and abort connection options (0x605A, 0x6007, so that a lost master stops the motor);
+//! RPDO1 mapping controlword and target torque (0xFF), TPDO1 mapping statusword and position
+//! actual value (every SYNC); the consumer heartbeat 0x1016 watching the master.
 
 use crate::client::{SdoClient, SdoDone, SdoError};
+use crate::drives::DriveMap;
 use crate::frame::{CanopenMessage, NmtCommand, NmtState, NodeId};
 use crate::map::DeviceMap;
 use crate::objects::*;
@@ -26,6 +34,8 @@ pub enum Role {
     IoModule,
     /// Joint 1 or 2.
     Encoder(u8),
+    /// The CiA 402 drive of joint 1 or 2.
+    Drive(u8),
 }
 
 impl core::fmt::Display for Role {
@@ -33,6 +43,7 @@ impl core::fmt::Display for Role {
         match self {
             Role::IoModule => write!(f, "the I/O module"),
             Role::Encoder(j) => write!(f, "the encoder of joint {j}"),
+            Role::Drive(j) => write!(f, "the drive of joint {j}"),
         }
     }
 }
@@ -106,6 +117,10 @@ enum Check {
     IoDeviceType,
     /// Device type of a CiA 406 encoder.
     EncoderDeviceType,
+    /// Device type of a CiA 402 drive.
+    DriveDeviceType,
+    /// These bits all set.
+    AllBits(u32),
     Equals(u32),
     /// Identity sub-index (1..=4); 2..=4 may be missing.
     Identity(u8),
@@ -199,6 +214,87 @@ fn identify(device_type: Check) -> Vec<Step> {
 }
 
 impl Configurator {
+    /// The sequence for the drives of `map` (validated).
+    pub fn for_drives(map: &DriveMap, sdo_timeout_ns: u64, boot_timeout_ns: u64) -> Self {
+        let mut nodes = vec![];
+        let mut plans = vec![];
+        for (j, d) in map.drives.iter().enumerate() {
+            let node = NodeId::new(d.node).expect("a validated map");
+            let mut plan = identify(Check::DriveDeviceType);
+            plan.extend([
+                read(
+                    SUPPORTED_DRIVE_MODES,
+                    0,
+                    Check::AllBits(SUPPORTS_CYCLIC_SYNCHRONOUS_TORQUE),
+                ),
+                read(
+                    POSITION_ENCODER_RESOLUTION,
+                    1,
+                    Check::Equals(d.increments_per_revolution),
+                ),
+                write_u8(MODES_OF_OPERATION, 0, MODE_CYCLIC_SYNCHRONOUS_TORQUE as u8),
+                read(
+                    MODES_OF_OPERATION_DISPLAY,
+                    0,
+                    Check::Equals(MODE_CYCLIC_SYNCHRONOUS_TORQUE as u32),
+                ),
+                write_u16(MAX_TORQUE, 0, d.max_torque_per_mille),
+                write_u16(QUICK_STOP_OPTION, 0, d.quick_stop_option as u16),
+                write_u16(ABORT_CONNECTION_OPTION, 0, d.abort_connection_option as u16),
+            ]);
+            plan.extend(pdo(
+                RPDO_COMMUNICATION,
+                RPDO_MAPPING,
+                crate::frame::cob::RPDO[0] + u16::from(node.get()),
+                TRANSMISSION_EVENT,
+                &[
+                    mapping_entry(CONTROLWORD, 0, 16),
+                    mapping_entry(TARGET_TORQUE, 0, 16),
+                ],
+            ));
+            plan.extend(pdo(
+                TPDO_COMMUNICATION,
+                TPDO_MAPPING,
+                crate::frame::cob::TPDO[0] + u16::from(node.get()),
+                TRANSMISSION_EVERY_SYNC,
+                &[
+                    mapping_entry(STATUSWORD, 0, 16),
+                    mapping_entry(POSITION_ACTUAL_VALUE, 0, 32),
+                ],
+            ));
+            plan.push(write_u32(
+                CONSUMER_HEARTBEAT_TIME,
+                1,
+                (u32::from(map.master_node) << 16) | u32::from(d.master_timeout_ms),
+            ));
+            plan.push(write_u16(PRODUCER_HEARTBEAT_TIME, 0, d.heartbeat_ms));
+            nodes.push((node, Role::Drive(j as u8 + 1)));
+            plans.push(plan);
+        }
+        Self::with_plans(nodes, plans, sdo_timeout_ns, boot_timeout_ns)
+    }
+
+    fn with_plans(
+        nodes: Vec<(NodeId, Role)>,
+        plans: Vec<Vec<Step>>,
+        sdo_timeout_ns: u64,
+        boot_timeout_ns: u64,
+    ) -> Self {
+        Self {
+            clients: nodes
+                .iter()
+                .map(|&(n, _)| SdoClient::new(n, sdo_timeout_ns))
+                .collect(),
+            booted: vec![false; nodes.len()],
+            nodes,
+            plans,
+            boot_timeout_ns,
+            stage: Stage::Idle,
+            device_type: 0,
+            identity: Identity::default(),
+        }
+    }
+
     /// The sequence for `map` (validated); SDO transfers time out after `sdo_timeout_ns`,
     /// the boot-ups after `boot_timeout_ns`.
     pub fn new(map: &DeviceMap, sdo_timeout_ns: u64, boot_timeout_ns: u64) -> Self {
@@ -248,19 +344,7 @@ impl Configurator {
             plan.push(write_u16(PRODUCER_HEARTBEAT_TIME, 0, enc.heartbeat_ms));
             plans.push(plan);
         }
-        Self {
-            clients: nodes
-                .iter()
-                .map(|&(n, _)| SdoClient::new(n, sdo_timeout_ns))
-                .collect(),
-            booted: vec![false; nodes.len()],
-            nodes,
-            plans,
-            boot_timeout_ns,
-            stage: Stage::Idle,
-            device_type: 0,
-            identity: Identity::default(),
-        }
+        Self::with_plans(nodes, plans, sdo_timeout_ns, boot_timeout_ns)
     }
 
     /// The nodes and what each is, the I/O module first.
@@ -401,10 +485,12 @@ impl Configurator {
             return Ok(());
         };
         let (id, role) = self.nodes[node];
-        let value = data
-            .ok()
-            .and_then(|d| d.try_into().ok())
-            .map(u32::from_le_bytes);
+        // UNSIGNED8 to UNSIGNED32 (an INTEGER8 mode display among them), zero-extended.
+        let value = data.ok().filter(|d| (1..=4).contains(&d.len())).map(|d| {
+            let mut b = [0u8; 4];
+            b[..d.len()].copy_from_slice(d);
+            u32::from_le_bytes(b)
+        });
         let mismatch = |found: String, expected: &str| ConfigureError::Mismatch {
             node: id,
             role,
@@ -420,7 +506,7 @@ impl Configurator {
             self.stage = Stage::Failed;
             return Err(mismatch(
                 format!("{} bytes", data.map_or(0, <[u8]>::len)),
-                "an UNSIGNED32 (4 bytes)",
+                "a number of 1 to 4 bytes",
             ));
         };
         let ok = match check {
@@ -433,6 +519,11 @@ impl Configurator {
                 self.device_type = v;
                 v & 0xFFFF == u32::from(PROFILE_406)
             }
+            Check::DriveDeviceType => {
+                self.device_type = v;
+                v & 0xFFFF == u32::from(PROFILE_402)
+            }
+            Check::AllBits(bits) => v & bits == bits,
             Check::Equals(x) => v == x,
             Check::Identity(s) => {
                 let slot = match s {
@@ -457,6 +548,14 @@ impl Configurator {
             Check::EncoderDeviceType => mismatch(
                 format!("device type 0x{v:08X}"),
                 "a CiA 406 encoder (0x0196 in the low word)",
+            ),
+            Check::DriveDeviceType => mismatch(
+                format!("device type 0x{v:08X}"),
+                "a CiA 402 drive (0x0192 in the low word)",
+            ),
+            Check::AllBits(bits) => mismatch(
+                format!("0x{v:08X}"),
+                &format!("bits 0x{bits:08X} set (for the supported drive modes: cyclic synchronous torque)"),
             ),
             Check::Equals(x) => mismatch(v.to_string(), &x.to_string()),
             _ => unreachable!("always ok"),

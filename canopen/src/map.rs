@@ -284,6 +284,7 @@ impl DeviceMap {
         match role {
             Role::IoModule => self.io_module.heartbeat_ms,
             Role::Encoder(j) => self.encoders[usize::from(j) - 1].heartbeat_ms,
+            Role::Drive(_) => unreachable!("a device map of I/O module and encoders has no drives"),
         }
     }
 

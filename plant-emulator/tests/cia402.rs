@@ -211,3 +211,81 @@ fn the_committed_drive_eds_is_the_emulators_object_dictionary() {
          PANTOGRAPH_WRITE_EDS=1 cargo test -p plant-emulator --test cia402 rewrites it"
     );
 }
+
+/// The master's start-up of a drive plant ([`canopen::configure::Configurator::for_drives`])
+/// against the emulated drives, frames handed back and forth: every check passes, every write
+/// lands, the NMT start makes both operational in cyclic synchronous torque; a map that
+/// expects another encoder resolution is refused naming the drive and the object.
+#[test]
+fn the_masters_start_up_configures_the_emulated_drives() {
+    use canopen::configure::{Configurator, ConfigureError, Progress};
+    use canopen::CanopenMessage;
+
+    /// Frames back and forth until the configurator is done: its last progress, or its error.
+    fn run(n: &mut Cia402Node, map: &DriveMap) -> Result<Vec<Progress>, ConfigureError> {
+        let mut c = Configurator::for_drives(map, 200 * MS, 2000 * MS);
+        let mut to_node = vec![];
+        c.start(0, &mut to_node);
+        let mut progress = vec![];
+        let mut configured = false;
+        for _ in 0..1000 {
+            let mut to_master = vec![];
+            for f in to_node.drain(..) {
+                to_master.extend(n.on_frame(&f, 0));
+            }
+            for f in to_master {
+                let Ok(m) = CanopenMessage::decode(&f) else {
+                    continue;
+                };
+                if let Some(p) = c.on_message(0, &m, &mut to_node)? {
+                    progress.push(p.clone());
+                    if p == Progress::AllBooted && !configured {
+                        configured = true;
+                        progress.extend(c.configure(0, &mut to_node));
+                    }
+                    if p == Progress::Started {
+                        for f in to_node.drain(..) {
+                            n.on_frame(&f, 0);
+                        }
+                        return Ok(progress);
+                    }
+                }
+            }
+        }
+        panic!("the start-up did not end: {progress:?}");
+    }
+
+    let map = DriveMap::default();
+    let mut n = node(&EmulatorConfig::default());
+    let progress = run(&mut n, &map).unwrap();
+    let identified = progress
+        .iter()
+        .filter(|p| matches!(p, Progress::Identified { device_type, .. } if device_type & 0xFFFF == 0x0192))
+        .count();
+    assert_eq!(identified, 2, "{progress:?}");
+    for d in n.wire().devices() {
+        let od = d.od();
+        assert_eq!(d.state(), canopen::nmt::SlaveState::Operational);
+        assert_eq!(od.number(0x6061, 0), Some(10), "the mode displayed");
+        assert_eq!(od.number(0x1016, 1), Some((1 << 16) | 50));
+        assert_eq!(od.number(0x1017, 0), Some(100));
+        assert_eq!(od.number(0x6007, 0), Some(3), "quick stop on a lost master");
+        assert_eq!(od.number(0x1600, 1), Some(0x6040_0010));
+        assert_eq!(od.number(0x1600, 2), Some(0x6071_0010));
+        assert_eq!(od.number(0x1A00, 1), Some(0x6041_0010));
+        assert_eq!(od.number(0x1A00, 2), Some(0x6064_0020));
+    }
+    // The walk from here is the master's: the next controlword from each statusword.
+    for (word, _) in sync(&mut n, MS) {
+        assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+    }
+
+    let mut wrong = DriveMap::default();
+    wrong.drives[0].increments_per_revolution = 8192;
+    let mut n = node(&EmulatorConfig::default());
+    let e = run(&mut n, &wrong).unwrap_err().to_string();
+    assert!(
+        e.contains("node 0x21") && e.contains("0x608F") && e.contains("4096") && e.contains("8192"),
+        "{e}"
+    );
+}
