@@ -40,10 +40,10 @@ pub enum SelectionError {
         path: PathBuf,
         source: DriveMapError,
     },
-    /// Only the emulator can be CiA 402 drives so far.
+    /// A tool that has no CiA 402 form yet.
     #[error(
-        "--daq cia402: {0} cannot drive CiA 402 drives yet (the plant emulator can be them: \
-         plant-emulator --daq cia402)"
+        "--daq cia402: {0} cannot work with CiA 402 drives yet (the controller, the emulator, \
+         hil run, campaigns and tuning can)"
     )]
     Cia402NotYet(&'static str),
 }
@@ -123,9 +123,9 @@ mod tests {
         ));
         let refused = DaqSelection::parse("cia402")
             .unwrap()
-            .without_cia402("the controller")
+            .without_cia402("hil busload")
             .unwrap_err();
-        assert!(refused.to_string().contains("the controller cannot drive"));
+        assert!(refused.to_string().contains("hil busload cannot work"));
         for bad in ["canopen:", "can", "native:x.toml", "cia402:"] {
             assert_eq!(
                 DaqSelection::parse(bad),

@@ -8,6 +8,7 @@ use bus::BusSpec;
 use canopen::select::DaqSelection;
 use clap::Parser;
 use controller::canopen::CanopenProfile;
+use controller::cia402::Cia402Profile;
 use controller::config::{ControllerConfig, ErrorAngle, Mode};
 use controller::daq::{DaqProfile, NativeProfile};
 use controller::estimator::EstimatorConfig;
@@ -295,7 +296,7 @@ where
     bus::init_tracing();
     // Bad input: exit 2 before anything is sent or logged.
     let parsed = config(&cli).and_then(|c| {
-        let daq = DaqSelection::parse(&cli.daq)?.without_cia402("the controller")?;
+        let daq = DaqSelection::parse(&cli.daq)?;
         // Only --print-config goes without a bus, and it stops before one is opened.
         let bus = match &cli.bus {
             Some(b) => Some(BusSpec::parse(b)?),
@@ -340,7 +341,10 @@ where
             let period_ns = (opts.config.period_ms * 1e6).round() as u64;
             open_and_run(&cli, &spec, opts, CanopenProfile::new(map, period_ns), tap)
         }
-        DaqSelection::Cia402 { .. } => unreachable!("refused when --daq was read"),
+        DaqSelection::Cia402 { map, .. } => {
+            let period_ns = (opts.config.period_ms * 1e6).round() as u64;
+            open_and_run(&cli, &spec, opts, Cia402Profile::new(map, period_ns), tap)
+        }
     };
     if let Some(l) = live {
         l.finish();

@@ -14,12 +14,147 @@
 //!   run's nominal time once the cycles run (the time the core judges the DAQ by); an EMCY
 //!   with a non-zero code, a lost heartbeat or a node leaving operational stops the run;
 //! - stop and finish: both outputs to 0 V (RPDO1 of zeros), then NMT stop of every node.
+//!
+//! The master is one [`CanopenMaster`] over a [`Plant`]: what differs between plants (which
+//! nodes, how the outputs are driven, what the TPDOs carry, when the outputs are ready) is the
+//! plant's; the start-up, the heartbeats, the EMCYs and the cycles are the master's. The
+//! I/O-module plant is [`IoPlant`]; CiA 402 drives are [`crate::cia402::DrivePlant`].
 
 use crate::daq::{ControllerHealth, DaqInput, DaqProfile, DaqStatus, LinkStats, SentKind};
 use canopen::configure::{Configurator, ConfigureError, Progress, Role};
 use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
 use protocol::{CanFrame, EStopReason};
 use std::collections::BTreeMap;
+
+/// What a TPDO of the plant carried.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TpdoIn {
+    /// A joint's position, counts.
+    Position { joint: usize, counts: i32 },
+    /// A position, and a drive that left the state it must hold: the run stops.
+    Fault {
+        joint: usize,
+        counts: i32,
+        reason: String,
+    },
+    /// Not a TPDO of the plant's.
+    NotOurs,
+    /// Of the wrong length.
+    Malformed,
+}
+
+/// What differs between the CANopen plants the controller masters.
+pub trait Plant: std::fmt::Debug {
+    /// The DAQ profile's name (`canopen`, `cia402`).
+    fn name(&self) -> &'static str;
+    /// The metadata record of the log that holds the plant's map, and the map as TOML.
+    fn metadata(&self) -> (&'static str, String);
+    /// The start-up sequence of the plant's nodes.
+    fn configurator(&self) -> Configurator;
+    /// The controller's node and its heartbeat time, ms.
+    fn master(&self) -> NodeId;
+    fn master_heartbeat_ms(&self) -> u16;
+    /// The heartbeat producer time of the node of `role`, ms.
+    fn heartbeat_ms(&self, role: Role) -> u16;
+    fn receive_ids(&self) -> Vec<u16>;
+    /// The volts the plant applies for `volts`: the wire's quantisation.
+    fn quantise(&self, volts: [f64; 2]) -> [f64; 2];
+    /// The frames that drive the outputs at `volts`, or at 0 (`None`).
+    fn drive(&mut self, volts: Option<[f64; 2]>, out: &mut Vec<CanFrame>);
+    /// The outputs to 0 and the plant made safe, before the NMT stop (`emergency`: a fault
+    /// or an e-stop, not a clean end).
+    fn stop(&mut self, emergency: bool, out: &mut Vec<CanFrame>);
+    /// TPDO1 of `node`.
+    fn tpdo(&mut self, node: NodeId, data: &[u8]) -> TpdoIn;
+    /// Whether the outputs follow commands once the nodes are started.
+    fn ready(&self) -> bool;
+    /// Started but not ready: the frames of one step toward ready (sent once a period).
+    fn prepare(&mut self, _out: &mut Vec<CanFrame>) {}
+    /// Why the plant is not ready, when the steps toward it ran out.
+    fn not_ready(&self) -> String {
+        "the plant did not become ready".into()
+    }
+    /// Whether `frame` is one that drives the outputs.
+    fn is_command(&self, frame: &CanFrame) -> bool;
+}
+
+/// The CiA 401 I/O module and CiA 406 encoders of a [`DeviceMap`].
+#[derive(Debug, Clone)]
+pub struct IoPlant {
+    map: DeviceMap,
+    encoders: [NodeId; 2],
+    io: NodeId,
+}
+
+impl IoPlant {
+    fn rpdo1(&self, counts: [i16; 2]) -> CanFrame {
+        canopen::pdo::outputs_rpdo(&self.map, counts)
+    }
+}
+
+impl Plant for IoPlant {
+    fn name(&self) -> &'static str {
+        "canopen"
+    }
+
+    fn metadata(&self) -> (&'static str, String) {
+        (
+            MAP_METADATA,
+            toml::to_string(&self.map).expect("the map serialises"),
+        )
+    }
+
+    fn configurator(&self) -> Configurator {
+        Configurator::new(&self.map, SDO_TIMEOUT_NS, BOOT_TIMEOUT_NS)
+    }
+
+    fn master(&self) -> NodeId {
+        self.map.master()
+    }
+
+    fn master_heartbeat_ms(&self) -> u16 {
+        self.map.master_heartbeat_ms
+    }
+
+    fn heartbeat_ms(&self, role: Role) -> u16 {
+        self.map.heartbeat_ms(role)
+    }
+
+    fn receive_ids(&self) -> Vec<u16> {
+        self.map.master_receive_ids()
+    }
+
+    fn quantise(&self, volts: [f64; 2]) -> [f64; 2] {
+        volts.map(|v| self.map.quantise(v))
+    }
+
+    fn drive(&mut self, volts: Option<[f64; 2]>, out: &mut Vec<CanFrame>) {
+        let counts = volts.map_or([0, 0], |v| v.map(|v| self.map.volts_to_counts(v)));
+        out.push(self.rpdo1(counts));
+    }
+
+    fn stop(&mut self, _emergency: bool, out: &mut Vec<CanFrame>) {
+        out.push(self.rpdo1([0, 0]));
+    }
+
+    fn tpdo(&mut self, node: NodeId, data: &[u8]) -> TpdoIn {
+        let Some(joint) = self.encoders.iter().position(|&e| e == node) else {
+            return TpdoIn::NotOurs;
+        };
+        match canopen::pdo::position(data) {
+            Some(counts) => TpdoIn::Position { joint, counts },
+            None => TpdoIn::Malformed,
+        }
+    }
+
+    fn ready(&self) -> bool {
+        true
+    }
+
+    fn is_command(&self, frame: &CanFrame) -> bool {
+        matches!(CanopenMessage::decode(frame), Ok(CanopenMessage::Rpdo { node, number: 1, .. }) if node == self.io)
+    }
+}
 
 /// The metadata record of the controller's log that holds the device map (TOML).
 pub const MAP_METADATA: &str = "canopen-device-map";
@@ -46,15 +181,13 @@ struct Watched {
     confirmed: bool,
 }
 
-/// The CANopen plant of a [`DeviceMap`].
+/// The controller as the NMT master of a CANopen plant.
 #[derive(Debug)]
-pub struct CanopenProfile {
-    map: DeviceMap,
+pub struct CanopenMaster<P: Plant> {
+    plant: P,
     configurator: Configurator,
     watched: Vec<Watched>,
     period_ns: u64,
-    encoders: [NodeId; 2],
-    io: NodeId,
     /// This cycle's positions, as they come.
     positions: [Option<i32>; 2],
     /// The cycle of the last SYNC, and whether a late TPDO of it was counted.
@@ -68,15 +201,45 @@ pub struct CanopenProfile {
     now_ns: u64,
     /// When the controller's next heartbeat is due while no cycles run.
     next_heartbeat_ns: Option<u64>,
+    /// Started, the plant not yet ready: when its next step toward ready is due, and how
+    /// many it took.
+    next_prepare_ns: Option<u64>,
+    prepared: u64,
+    /// The plant's readiness was reported.
+    ready_reported: bool,
     failed: bool,
     rejected: BTreeMap<String, u64>,
     notes: Vec<(&'static str, String)>,
 }
 
-impl CanopenProfile {
+/// The CANopen plant of a [`DeviceMap`]: I/O module and encoders.
+pub type CanopenProfile = CanopenMaster<IoPlant>;
+
+/// How many steps toward ready (periods) a plant may take once started, at most 1 s.
+const PREPARE_PERIODS_MAX_NS: u64 = 1_000_000_000;
+
+impl CanopenMaster<IoPlant> {
     /// The plant of `map` (validated), run at a period of `period_ns`.
     pub fn new(map: DeviceMap, period_ns: u64) -> Self {
-        let configurator = Configurator::new(&map, SDO_TIMEOUT_NS, BOOT_TIMEOUT_NS);
+        Self::of(
+            IoPlant {
+                encoders: map.encoder_nodes(),
+                io: map.io_node(),
+                map,
+            },
+            period_ns,
+        )
+    }
+
+    pub fn map(&self) -> &DeviceMap {
+        &self.plant.map
+    }
+}
+
+impl<P: Plant> CanopenMaster<P> {
+    /// The master of `plant`, run at a period of `period_ns`.
+    pub fn of(plant: P, period_ns: u64) -> Self {
+        let configurator = plant.configurator();
         let ms = |n: u16| u64::from(n) * 1_000_000;
         let watched = configurator
             .nodes()
@@ -84,16 +247,14 @@ impl CanopenProfile {
             .map(|&(node, role)| Watched {
                 node,
                 role,
-                consumer_ns: CONSUMER_FACTOR * ms(map.heartbeat_ms(role)),
+                consumer_ns: CONSUMER_FACTOR * ms(plant.heartbeat_ms(role)),
                 state: None,
                 last_ns: 0,
                 confirmed: false,
             })
             .collect();
         Self {
-            encoders: map.encoder_nodes(),
-            io: map.io_node(),
-            map,
+            plant,
             configurator,
             watched,
             period_ns,
@@ -104,14 +265,17 @@ impl CanopenProfile {
             operational: false,
             now_ns: 0,
             next_heartbeat_ns: None,
+            next_prepare_ns: None,
+            prepared: 0,
+            ready_reported: false,
             failed: false,
             rejected: BTreeMap::new(),
             notes: Vec::new(),
         }
     }
 
-    pub fn map(&self) -> &DeviceMap {
-        &self.map
+    pub fn plant(&self) -> &P {
+        &self.plant
     }
 
     fn reject(&mut self, reason: &str) {
@@ -120,18 +284,14 @@ impl CanopenProfile {
 
     fn own_heartbeat(&self) -> CanFrame {
         CanopenMessage::Heartbeat {
-            node: self.map.master(),
+            node: self.plant.master(),
             state: NmtState::Operational,
         }
         .encode()
     }
 
-    fn rpdo1(&self, counts: [i16; 2]) -> CanFrame {
-        canopen::pdo::outputs_rpdo(&self.map, counts)
-    }
-
-    fn zero_and_stop(&mut self, out: &mut Vec<CanFrame>) {
-        out.push(self.rpdo1([0, 0]));
+    fn zero_and_stop(&mut self, emergency: bool, out: &mut Vec<CanFrame>) {
+        self.plant.stop(emergency, out);
         for &(node, _) in self.configurator.nodes() {
             out.push(
                 CanopenMessage::Nmt {
@@ -173,6 +333,15 @@ impl CanopenProfile {
         }
         if !self.operational {
             return DaqInput::Nothing;
+        }
+        if let Some(due) = self.next_prepare_ns.filter(|&t| now_ns >= t) {
+            if self.prepared * self.period_ns >= PREPARE_PERIODS_MAX_NS {
+                self.failed = true;
+                return DaqInput::Refused(self.plant.not_ready());
+            }
+            self.plant.prepare(out);
+            self.prepared += 1;
+            self.next_prepare_ns = Some((due + self.period_ns).max(now_ns));
         }
         let t = self.clock(now_ns);
         if let Some(w) = self
@@ -255,10 +424,11 @@ impl CanopenProfile {
                 format!("node {node} ({role}): device type 0x{device_type:08X}, {identity}"),
             )),
             Ok(Some(Progress::Started)) => {
-                // The outputs at 0 V until the first cycle drives them; the nodes' heartbeats
-                // watched from now on, the cycles free to run: the nodes take the NMT start
-                // before any SYNC that follows it.
-                out.push(self.rpdo1([0, 0]));
+                // The outputs at 0 until the first cycle drives them; the nodes' heartbeats
+                // watched from now on. A ready plant lets the cycles run at once (the nodes
+                // take the NMT start before any SYNC that follows it); another is brought to
+                // ready first, a step each period.
+                self.plant.drive(None, out);
                 self.notes.push((
                     "canopen_started",
                     "every node configured; NMT start sent".into(),
@@ -268,6 +438,11 @@ impl CanopenProfile {
                     w.last_ns = now_ns;
                     w.confirmed = false;
                 }
+                if !self.plant.ready() {
+                    self.next_prepare_ns = Some(now_ns);
+                    return DaqInput::Nothing;
+                }
+                self.ready_reported = true;
                 return DaqInput::Status(DaqStatus {
                     operational: true,
                     latched_fault: None,
@@ -306,13 +481,36 @@ impl CanopenProfile {
     }
 
     fn tpdo_in(&mut self, node: NodeId, data: &[u8], cycle: Option<u64>) -> DaqInput {
-        let Some(j) = self.encoders.iter().position(|&e| e == node) else {
-            return DaqInput::Nothing;
+        let (j, position) = match self.plant.tpdo(node, data) {
+            TpdoIn::NotOurs => return DaqInput::Nothing,
+            TpdoIn::Malformed => {
+                self.reject("bad_length");
+                return DaqInput::Nothing;
+            }
+            TpdoIn::Fault { reason, .. } => {
+                self.failed = true;
+                return DaqInput::Fault(reason);
+            }
+            TpdoIn::Position { joint, counts } => (joint, counts),
         };
-        let Some(position) = canopen::pdo::position(data) else {
-            self.reject("bad_length");
-            return DaqInput::Nothing;
-        };
+        if self.plant.ready() && !self.ready_reported {
+            // Brought to ready: the cycles may run.
+            self.ready_reported = true;
+            self.next_prepare_ns = None;
+            self.notes.push((
+                "plant_ready",
+                format!(
+                    "{} plant ready after {} steps",
+                    self.plant.name(),
+                    self.prepared
+                ),
+            ));
+            return DaqInput::Status(DaqStatus {
+                operational: true,
+                latched_fault: None,
+                at_stop: [false; 2],
+            });
+        }
         if cycle.is_none() || cycle != self.sync_cycle {
             // After the cycle's deadline: too late for it, counted once per cycle.
             if self.sync_cycle.is_some() && !std::mem::replace(&mut self.late_counted, true) {
@@ -341,13 +539,13 @@ fn w_role(watched: &[Watched], node: NodeId) -> Role {
         .role
 }
 
-impl DaqProfile for CanopenProfile {
+impl<P: Plant> DaqProfile for CanopenMaster<P> {
     fn name(&self) -> &'static str {
-        "canopen"
+        self.plant.name()
     }
 
     fn receive_ids(&self) -> Vec<u16> {
-        self.map.master_receive_ids()
+        self.plant.receive_ids()
     }
 
     fn hello(&mut self, now_ns: u64, out: &mut Vec<CanFrame>) {
@@ -383,10 +581,14 @@ impl DaqProfile for CanopenProfile {
     }
 
     fn next_deadline_ns(&self) -> Option<u64> {
-        [self.configurator.next_deadline_ns(), self.next_heartbeat_ns]
-            .into_iter()
-            .flatten()
-            .min()
+        [
+            self.configurator.next_deadline_ns(),
+            self.next_heartbeat_ns,
+            self.next_prepare_ns,
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     fn enable_timeout_ns(&self) -> u64 {
@@ -413,16 +615,11 @@ impl DaqProfile for CanopenProfile {
     }
 
     fn quantise(&self, volts: [f64; 2]) -> [f64; 2] {
-        volts.map(|v| self.map.quantise(v))
+        self.plant.quantise(volts)
     }
 
     fn command(&mut self, enable: bool, volts: [f64; 2], out: &mut Vec<CanFrame>) {
-        let counts = if enable {
-            volts.map(|v| self.map.volts_to_counts(v))
-        } else {
-            [0, 0]
-        };
-        out.push(self.rpdo1(counts));
+        self.plant.drive(enable.then_some(volts), out);
     }
 
     fn heartbeat(&mut self, _health: ControllerHealth, out: &mut Vec<CanFrame>) {
@@ -430,11 +627,11 @@ impl DaqProfile for CanopenProfile {
     }
 
     fn safe_stop(&mut self, _reason: EStopReason, out: &mut Vec<CanFrame>) {
-        self.zero_and_stop(out);
+        self.zero_and_stop(true, out);
     }
 
     fn finish(&mut self, out: &mut Vec<CanFrame>) {
-        self.zero_and_stop(out);
+        self.zero_and_stop(false, out);
     }
 
     fn stats(&self) -> LinkStats {
@@ -445,25 +642,22 @@ impl DaqProfile for CanopenProfile {
     }
 
     fn heartbeat_period_ns(&self) -> u64 {
-        u64::from(self.map.master_heartbeat_ms) * 1_000_000
+        u64::from(self.plant.master_heartbeat_ms()) * 1_000_000
     }
 
     fn sent_kind(&self, frame: &CanFrame) -> SentKind {
         match CanopenMessage::decode(frame) {
-            Ok(CanopenMessage::Sync { .. }) => SentKind::Sync,
-            // The 0 V of the NMT start is not a cycle's command.
-            Ok(CanopenMessage::Rpdo {
-                node, number: 1, ..
-            }) if node == self.io && self.running => SentKind::Command,
+            // The SYNCs that bring a plant to ready are no cycle's.
+            Ok(CanopenMessage::Sync { .. }) if self.next_prepare_ns.is_none() => SentKind::Sync,
+            // Nor is the 0 V of the NMT start a cycle's command.
+            _ if self.running && self.plant.is_command(frame) => SentKind::Command,
             _ => SentKind::Other,
         }
     }
 
     fn log_metadata(&self) -> Option<(String, String)> {
-        Some((
-            MAP_METADATA.into(),
-            toml::to_string(&self.map).expect("the map serialises"),
-        ))
+        let (name, text) = self.plant.metadata();
+        Some((name.into(), text))
     }
 }
 

@@ -22,6 +22,7 @@
 //! live view and the command line are the `controller-io` crate's.
 
 pub mod canopen;
+pub mod cia402;
 pub mod config;
 pub mod core;
 pub mod daq;

@@ -91,7 +91,7 @@ pub fn run(args: Args) -> Result<i32> {
     let busy_poll_us = busy_poll_us.unwrap_or(if cores >= BUSY_POLL_MIN_CORES { 100 } else { 0 });
     // Checked here, so that a bad map is one line before anything starts.
     if let Some(d) = &daq {
-        canopen::select::DaqSelection::parse(d)?.without_cia402("hil run's controller")?;
+        canopen::select::DaqSelection::parse(d)?;
     }
     // A bad address, or a port that is taken, before anything starts.
     if let Some(o) = live.options()? {

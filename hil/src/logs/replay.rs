@@ -192,13 +192,21 @@ fn describe(frame: &CanFrame) -> String {
 /// command it sends with the logged ones, bit for bit.
 pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
+    let period_ns = (cfg.period_ms * 1e6).round() as u64;
+    // A CiA 402 run's log holds its drive map.
+    if let Some(m) = front.metadata_named(controller::cia402::DRIVE_MAP_METADATA) {
+        let text = m.get("text").map_or("", String::as_str);
+        let map = canopen::drives::DriveMap::from_toml(text)
+            .map_err(|e| anyhow::anyhow!("the log's drive map: {e}"))?;
+        let profile = controller::cia402::Cia402Profile::new(map, period_ns);
+        return resim_with(path, Resimulator::new(cfg, profile));
+    }
     // A CANopen run's log holds its device map; the native protocol's holds nothing more.
     match front.metadata_named(CANOPEN_MAP_METADATA) {
         Some(m) => {
             let text = m.get("text").map_or("", String::as_str);
             let map = canopen::DeviceMap::from_toml(text)
                 .map_err(|e| anyhow::anyhow!("the log's device map: {e}"))?;
-            let period_ns = (cfg.period_ms * 1e6).round() as u64;
             let profile = controller::canopen::CanopenProfile::new(map, period_ns);
             resim_with(path, Resimulator::new(cfg, profile))
         }

@@ -591,9 +591,8 @@ pub fn daq_beside(
         }
         None => arg.to_owned(),
     };
-    let daq = canopen::select::DaqSelection::parse(&arg)
-        .and_then(|d| d.without_cia402("a campaign or tuning run"))
-        .map_err(|e| anyhow::anyhow!("daq: {e}"))?;
+    let daq =
+        canopen::select::DaqSelection::parse(&arg).map_err(|e| anyhow::anyhow!("daq: {e}"))?;
     Ok((daq, Some(arg)))
 }
 

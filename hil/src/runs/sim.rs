@@ -238,8 +238,13 @@ pub fn simulate_on(
             };
             simulate_daq(cc, plant, sides, t0, log, stop, None)
         }
-        DaqSelection::Cia402 { .. } => {
-            Err(canopen::select::SelectionError::Cia402NotYet("an in-process run").into())
+        DaqSelection::Cia402 { map, .. } => {
+            let period_ns = (cc.period_ms * 1e6).round() as u64;
+            let sides = Sides {
+                controller: controller::cia402::Cia402Profile::new(map.clone(), period_ns),
+                emulator: plant_emulator::cia402::cia402_node(plant, map)?,
+            };
+            simulate_daq(cc, plant, sides, t0, log, stop, None)
         }
     }
 }
@@ -413,5 +418,61 @@ mod tests {
         let sent = |id: u32| run.whole.frames_by_id.get(&(true, id)).copied();
         assert_eq!(sent(0x080), Some(200));
         assert_eq!(sent(u32::from(protocol::id::COMMAND)), None);
+    }
+
+    /// The same case through two CiA 402 drives (the controller's master, the emulated
+    /// drives): the walk to operation enabled, then the cycles, whose tracking is the native
+    /// run's within the torque's quantisation (1 per mille of rated torque is 10 mV of the
+    /// voltage model, against the native command's 1 mV).
+    #[test]
+    fn a_cia402_configuration_runs_in_process_and_tracks_as_the_native_run() {
+        let cc = ControllerConfig {
+            duration_s: 1.0,
+            ..Default::default()
+        };
+        let plant = EmulatorConfig::default();
+        let drives = simulate_on(
+            &DaqSelection::parse("cia402").unwrap(),
+            &cc,
+            &plant,
+            0.0,
+            None,
+            &|| false,
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(
+            drives.outcome,
+            Outcome::Finished,
+            "{:?}",
+            drives.summary.stop
+        );
+        assert_eq!(drives.whole.cycles, 1000);
+        // Each cycle: a SYNC, both drives' RPDO1 (0x221, 0x222); the walk's SYNCs before.
+        let sent = |id: u32| drives.whole.frames_by_id.get(&(true, id)).copied();
+        assert!(sent(0x080).unwrap() > 1000, "{:?}", sent(0x080));
+        assert!(sent(0x221).unwrap() >= 1000 && sent(0x222).unwrap() >= 1000);
+        assert_eq!(sent(u32::from(protocol::id::COMMAND)), None);
+        let native = simulate(&cc, &plant, 0.0, None, &|| false)
+            .unwrap()
+            .unwrap();
+        let rms = |r: &SimRun, j: usize| {
+            let e = &r.whole.columns.e[j];
+            (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+        };
+        for j in 0..2 {
+            let (d, n) = (rms(&drives, j), rms(&native, j));
+            eprintln!(
+                "joint {}: RMS error {d:.6e} through the drives, {n:.6e} native",
+                j + 1
+            );
+            // The spec's 1 % agreement between implementations, doubled for the torque's
+            // coarser quantisation (0.64 % on joint 2 when this was written).
+            assert!(
+                (d - n).abs() <= 0.02 * n,
+                "joint {}: RMS error {d} through the drives, {n} native",
+                j + 1
+            );
+        }
     }
 }
