@@ -379,7 +379,9 @@ impl<P: Plant> CanopenMaster<P> {
             return DaqInput::Nothing;
         }
         DaqInput::Status(DaqStatus {
-            operational: state == NmtState::Operational,
+            // A node's NMT state is not the plant's: drives are operational once walked to
+            // operation enabled.
+            operational: state == NmtState::Operational && self.plant.ready(),
             latched_fault: (state != NmtState::Operational).then(|| {
                 format!("node {node} ({role}) reports NMT state {state:?}: no longer operational")
             }),
@@ -481,18 +483,29 @@ impl<P: Plant> CanopenMaster<P> {
     }
 
     fn tpdo_in(&mut self, node: NodeId, data: &[u8], cycle: Option<u64>) -> DaqInput {
-        let (j, position) = match self.plant.tpdo(node, data) {
+        let (j, position, fault) = match self.plant.tpdo(node, data) {
             TpdoIn::NotOurs => return DaqInput::Nothing,
             TpdoIn::Malformed => {
                 self.reject("bad_length");
                 return DaqInput::Nothing;
             }
-            TpdoIn::Fault { reason, .. } => {
-                self.failed = true;
-                return DaqInput::Fault(reason);
-            }
-            TpdoIn::Position { joint, counts } => (joint, counts),
+            TpdoIn::Fault {
+                joint,
+                counts,
+                reason,
+            } => (joint, counts, Some(reason)),
+            TpdoIn::Position { joint, counts } => (joint, counts, None),
         };
+        let input = self.position_in(j, position, cycle);
+        // As an EMCY does, the fault stops the run (at the cycle's end at the latest); the
+        // position counts for the cycle all the same.
+        match fault {
+            Some(reason) => DaqInput::Fault(reason),
+            None => input,
+        }
+    }
+
+    fn position_in(&mut self, j: usize, position: i32, cycle: Option<u64>) -> DaqInput {
         if self.plant.ready() && !self.ready_reported {
             // Brought to ready: the cycles may run.
             self.ready_reported = true;

@@ -201,6 +201,8 @@ impl Plant for DrivePlant {
             && (word & statusword::FAULT != 0
                 || PowerState::of_statusword(word) != Some(PowerState::OperationEnabled))
         {
+            // No torque from here; told once.
+            self.ready = false;
             return TpdoIn::Fault {
                 joint: j,
                 counts,
@@ -241,5 +243,290 @@ impl Plant for DrivePlant {
 
     fn is_command(&self, frame: &CanFrame) -> bool {
         matches!(CanopenMessage::decode(frame), Ok(CanopenMessage::Rpdo { node, number: 1, .. }) if self.nodes.contains(&node))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ControllerConfig, Mode};
+    use crate::node::{ControllerNode, Effects};
+    use canopen::sdo::{Direction, Initiate, SdoCommand};
+    use canopen::NmtState;
+
+    const MS: u64 = 1_000_000;
+
+    /// Two drives' SDO servers as the stock drive answers reads (402, the torque mode, 4096
+    /// increments, mode 10 displayed) and accepts every write.
+    fn answer(frame: &CanFrame) -> Option<CanFrame> {
+        let Ok(CanopenMessage::SdoRequest { node, data }) = CanopenMessage::decode(frame) else {
+            return None;
+        };
+        let reply = match SdoCommand::decode(Direction::ClientToServer, &data).unwrap() {
+            SdoCommand::InitiateUpload { index, sub } => {
+                let v: &[u8] = match index {
+                    0x1000 => &0x0002_0192u32.to_le_bytes(),
+                    0x6502 => &(1u32 << 9).to_le_bytes(),
+                    0x608F => &4096u32.to_le_bytes(),
+                    0x6061 => &[10],
+                    _ => &[1, 0, 0, 0],
+                };
+                SdoCommand::InitiateUploadResponse {
+                    index,
+                    sub,
+                    initiate: Initiate::expedited(v).unwrap(),
+                }
+            }
+            SdoCommand::InitiateDownload { index, sub, .. } => {
+                SdoCommand::InitiateDownloadResponse { index, sub }
+            }
+            other => panic!("unexpected {other:?}"),
+        };
+        Some(
+            CanopenMessage::SdoResponse {
+                node,
+                data: reply.encode(),
+            }
+            .encode(),
+        )
+    }
+
+    fn tpdo(node: u8, statusword: u16, position: i32) -> CanFrame {
+        let mut data = [0u8; 8];
+        data[..2].copy_from_slice(&statusword.to_le_bytes());
+        data[2..6].copy_from_slice(&position.to_le_bytes());
+        CanopenMessage::Tpdo {
+            node: NodeId::new(node).unwrap(),
+            number: 1,
+            data,
+            len: 6,
+        }
+        .encode()
+    }
+
+    fn heartbeat(node: u8, state: NmtState) -> CanFrame {
+        CanopenMessage::Heartbeat {
+            node: NodeId::new(node).unwrap(),
+            state,
+        }
+        .encode()
+    }
+
+    /// Time moved on, wake-up by wake-up (a heartbeat's among them), to the next SYNC the node
+    /// sends: when.
+    fn to_next_sync(node: &mut ControllerNode<Cia402Profile>, fx: &mut Effects) -> u64 {
+        for _ in 0..100 {
+            let (crate::node::Wake::Sleep { until_ns } | crate::node::Wake::Listen { until_ns }) =
+                node.wake()
+            else {
+                panic!("the node does not wait: {:?}", node.outcome());
+            };
+            let before = fx.frames.len();
+            node.on_time(until_ns, fx);
+            if fx.frames[before..].iter().any(|f| f.id() == 0x080) {
+                return until_ns;
+            }
+        }
+        panic!("no SYNC");
+    }
+
+    /// (ID, data) of each frame, for comparisons.
+    fn ids(frames: &[CanFrame]) -> Vec<(u16, Vec<u8>)> {
+        frames.iter().map(|f| (f.id(), f.data().to_vec())).collect()
+    }
+
+    /// A controller on the stock drive map, booted and configured at time 0: started.
+    fn started() -> (ControllerNode<Cia402Profile>, Effects) {
+        let cfg = ControllerConfig {
+            mode: Mode::Realtime,
+            duration_s: 1.0,
+            ..Default::default()
+        };
+        let mut node =
+            ControllerNode::new(cfg, Cia402Profile::new(DriveMap::default(), MS)).unwrap();
+        let mut fx = Effects::default();
+        node.start(0, &mut fx);
+        for n in [0x21, 0x22] {
+            node.on_frame(10, &heartbeat(n, NmtState::BootUp), &mut fx);
+        }
+        let mut other = vec![];
+        while let Some(f) = (!fx.frames.is_empty()).then(|| fx.frames.remove(0)) {
+            match answer(&f) {
+                Some(reply) => node.on_frame(20, &reply, &mut fx),
+                None => other.push(f),
+            }
+        }
+        assert!(
+            other
+                .iter()
+                .any(|f| f.id() == 0 && f.data() == [0x01, 0x22]),
+            "NMT start: {other:?}"
+        );
+        (node, fx)
+    }
+
+    /// A period of the walk: its SYNC and controlwords, each drive answering in `statusword`.
+    fn walk_step(
+        node: &mut ControllerNode<Cia402Profile>,
+        fx: &mut Effects,
+        t: u64,
+        statusword: [u16; 2],
+    ) -> Vec<(u16, Vec<u8>)> {
+        fx.frames.clear();
+        node.on_time(t, fx);
+        let sent = ids(&fx.frames);
+        for (n, w) in [0x21, 0x22].into_iter().zip(statusword) {
+            node.on_frame(t + 10, &heartbeat(n, NmtState::Operational), fx);
+            node.on_frame(t + 20, &tpdo(n, w, 0), fx);
+        }
+        sent
+    }
+
+    #[test]
+    fn the_walk_is_cia_402s_controlwords_from_each_statusword_then_torque() {
+        let (mut node, mut fx) = started();
+        // Each period a SYNC, then each drive's next word: from switch on disabled (0x0240)
+        // shutdown, from ready (0x0231) switch on, from switched on (0x0233) enable operation.
+        let mut t = 20;
+        walk_step(&mut node, &mut fx, t, [0x0240; 2]);
+        for (status, word) in [(0x0231, 0x06), (0x0233, 0x07), (0x0237, 0x0F)] {
+            t += MS;
+            let sent = walk_step(&mut node, &mut fx, t, [status; 2]);
+            assert_eq!(
+                sent,
+                [
+                    (0x080, vec![]),
+                    (0x221, vec![word, 0, 0, 0]),
+                    (0x222, vec![word, 0, 0, 0])
+                ],
+                "before statusword {status:#06x}"
+            );
+            assert!(
+                !fx.events.iter().any(|e| e.kind == "started") || status == 0x0237,
+                "no cycle before both are enabled"
+            );
+        }
+        // Both operation enabled (0x0237): the cycles run; each RPDO1 enable operation and the
+        // law's torque, per mille of rated (10 V), the observer seeing its quantisation.
+        assert!(
+            fx.events.iter().any(|e| e.kind == "started"),
+            "{:?}",
+            fx.events
+        );
+        fx.frames.clear();
+        let t = to_next_sync(&mut node, &mut fx);
+        assert_eq!(
+            ids(&fx.frames).last(),
+            Some(&(0x080, vec![])),
+            "the first cycle's SYNC"
+        );
+        node.on_frame(t + 10, &tpdo(0x21, 0x0237, 5), &mut fx);
+        node.on_frame(t + 20, &tpdo(0x22, 0x0237, -3), &mut fx);
+        assert!(fx.cycle_done);
+        let r = node.cycle_sent(t + 30, &mut fx).clone();
+        assert_eq!(r.counts, [5, -3]);
+        assert!(
+            r.u.iter().any(|u| u.abs() > 0.01),
+            "the law drives: {:?}",
+            r.u
+        );
+        for (j, id) in [(0, 0x221u16), (1, 0x222)] {
+            let rpdo = fx.frames.iter().find(|f| f.id() == id).unwrap();
+            assert_eq!(u16::from_le_bytes([rpdo.data()[0], rpdo.data()[1]]), 0x0F);
+            let torque = i16::from_le_bytes([rpdo.data()[2], rpdo.data()[3]]);
+            assert_eq!(
+                f64::from(torque),
+                (r.u[j] / 10.0 * 1000.0).round(),
+                "joint {}",
+                j + 1
+            );
+            assert_eq!(
+                r.u[j],
+                f64::from(torque) / 1000.0 * 10.0,
+                "the applied volts"
+            );
+        }
+    }
+
+    #[test]
+    fn a_drive_that_never_enables_is_refused_naming_it_and_its_state() {
+        let (mut node, mut fx) = started();
+        // Drive 0x22 stays in switch on disabled, whatever it is sent.
+        let mut t = 20;
+        while node.outcome().is_none() && t < 2000 * MS {
+            walk_step(&mut node, &mut fx, t, [0x0237, 0x0240]);
+            t += MS;
+        }
+        let line = node.outcome().expect("refused").to_string();
+        assert!(
+            line.contains("drive 0x22 (joint 2) is in switch on disabled (statusword 0x0240)")
+                && line.contains("not operation enabled 1 s after the NMT start"),
+            "{line}"
+        );
+        // About 1 s of periods, not the enable's own 3 s time-out.
+        assert!((1000 * MS..1100 * MS).contains(&t), "refused at {t} ns");
+        // No torque was ever sent; the drives were stopped.
+        assert!(!fx
+            .frames
+            .iter()
+            .any(|f| matches!(f.id(), 0x221 | 0x222) && f.data()[2..4] != [0, 0]));
+    }
+
+    #[test]
+    fn a_fault_in_a_run_stops_it_by_quick_stop_disable_voltage_and_nmt_stop() {
+        let (mut node, mut fx) = started();
+        let mut t = 20;
+        for w in [0x0240, 0x0231, 0x0233, 0x0237] {
+            walk_step(&mut node, &mut fx, t, [w; 2]);
+            t += MS;
+        }
+        assert!(fx.events.iter().any(|e| e.kind == "started"));
+        let t = to_next_sync(&mut node, &mut fx);
+        node.on_frame(t + 10, &tpdo(0x21, 0x0237, 0), &mut fx);
+        node.on_frame(t + 20, &tpdo(0x22, 0x0237, 0), &mut fx);
+        node.cycle_sent(t + 30, &mut fx);
+        fx.frames.clear();
+        fx.cycle_done = false;
+        // Drive 0x21's fault bit (0x0208: fault).
+        let t = to_next_sync(&mut node, &mut fx);
+        node.on_frame(t + 10, &tpdo(0x21, 0x0208, 0), &mut fx);
+        node.on_frame(t + 20, &tpdo(0x22, 0x0237, 0), &mut fx);
+        // Stopped at the cycle's end: its deadline, as no more TPDOs come.
+        for _ in 0..10 {
+            if fx.cycle_done {
+                fx.cycle_done = false;
+                node.cycle_sent(t + 30, &mut fx);
+            }
+            if node.outcome().is_some() {
+                break;
+            }
+            if let crate::node::Wake::Listen { until_ns } | crate::node::Wake::Sleep { until_ns } =
+                node.wake()
+            {
+                node.on_time(until_ns, &mut fx);
+            }
+        }
+        let line = node.outcome().expect("stopped").to_string();
+        assert!(
+            line.contains("drive 0x21 (joint 1) is in fault (statusword 0x0208)"),
+            "{line}"
+        );
+        let sent = ids(&fx.frames);
+        let stop: Vec<_> = sent
+            .iter()
+            .filter(|(id, _)| matches!(id, 0x000 | 0x221 | 0x222))
+            .cloned()
+            .collect();
+        assert_eq!(
+            stop[stop.len() - 6..],
+            [
+                (0x221, vec![0x02, 0, 0, 0]),
+                (0x222, vec![0x02, 0, 0, 0]),
+                (0x221, vec![0x00, 0, 0, 0]),
+                (0x222, vec![0x00, 0, 0, 0]),
+                (0x000, vec![0x02, 0x21]),
+                (0x000, vec![0x02, 0x22]),
+            ]
+        );
     }
 }
