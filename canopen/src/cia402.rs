@@ -256,6 +256,12 @@ impl Drive {
         self.state
     }
 
+    /// A controlword taken without its transition (a drive that refuses to be enabled now):
+    /// it is the word a fault reset's edge is judged against next.
+    pub fn hold(&mut self, word: u16) {
+        self.previous_controlword = word;
+    }
+
     /// The motor has come to rest in a quick stop: with options 1 to 4 the drive disables
     /// (transition 12).
     pub fn stopped(&mut self) {

@@ -125,16 +125,21 @@ fn pythons_basenode402_masters_the_emulated_drives() {
         serde_json::json!(["OPERATION ENABLED", "OPERATION ENABLED"]),
         "{m}"
     );
-    // The amplifiers saw the torque's volts, and 0 V once the master was lost.
+    // The amplifiers saw the torque's volts; the lost master took them off while that torque
+    // was still commanded (the master kept sending it): the last record driven before the
+    // fault drove it.
     let truth = truth(&bus::log::read_log(&log).unwrap());
-    let driven: Vec<_> = truth.iter().filter(|t| t.output_enabled).collect();
-    assert!(
-        driven.iter().any(|t| t.command_v == [volts, -volts]),
-        "the torque reached the amplifiers"
-    );
-    let faulted = truth
+    let driven = |t: &&plant_emulator::truth::TruthRecord| {
+        t.output_enabled && t.command_v == [volts, -volts]
+    };
+    let last = truth
         .iter()
-        .position(|t| t.command_v == [volts, -volts])
-        .and_then(|first| truth[first..].iter().position(|t| !t.output_enabled));
-    assert!(faulted.is_some(), "the outputs went off after the drive");
+        .rposition(|t| driven(&t))
+        .expect("the torque reached the amplifiers");
+    // Straight from that torque to off: not by a 0 the master sent first.
+    assert!(
+        !truth[last + 1].output_enabled,
+        "after the last driven record: {:?}",
+        &truth[last + 1]
+    );
 }

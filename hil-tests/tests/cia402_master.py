@@ -125,20 +125,33 @@ for k in range(60):
     positions.append([struct.unpack("<Hi", expect(q, f"TPDO at SYNC {k}"))[1] for q in tpdo])
 out["positions"] = positions
 
-# The master falls silent: the drives watch it for 50 ms and fault (0x6007 = 1).
+# The master's heartbeat falls silent while its torque keeps coming (a master whose
+# heartbeat died with its thread): the drives watch it for 50 ms and fault (0x6007 = 1).
 for d, t in zip(drives, TORQUE):
-    d.rpdo[1]["Target torque"].raw = 0
-    d.rpdo[1].transmit()
     d.sdo[0x1016][1].raw = (MASTER << 16) | 50
     d.sdo[0x6007].raw = 1
+    d.rpdo[1]["Target torque"].raw = t
 network.sync.start(PERIOD_S)
-time.sleep(0.2)
+
+
+def torque_for(seconds):
+    # Sent by hand each period: a PDO started periodically counts as periodic in the package
+    # ever after, and its controlword setter would then leave the sending to a stopped task.
+    for _ in range(round(seconds / PERIOD_S)):
+        for d in drives:
+            d.rpdo[1].transmit()
+        time.sleep(PERIOD_S)
+
+
+torque_for(0.2)
 heartbeat.stop()
+torque_for(0.3)
 codes = [struct.unpack("<H", expect(q, f"EMCY of 0x{n:02X}")[:2])[0] for n, q in zip(DRIVES, emcy)]
 out["emcy"] = codes
 for d in drives:
     d.check_statusword()
     out.setdefault("after_silence", []).append(d.state)
+    d.rpdo[1]["Target torque"].raw = 0
 # Back: the heartbeat again, a fault reset by the package's own sequence.
 heartbeat = network.send_periodic(0x700 + MASTER, b"\x05", 0.01)
 for d in drives:

@@ -51,6 +51,8 @@ const ERROR_HEARTBEAT: u16 = EMCY_HEARTBEAT;
 /// Error register bits (0x1001): generic, communication.
 const ERROR_GENERIC: u8 = 0x01;
 const ERROR_COMMUNICATION: u8 = 0x10;
+/// Error code and EMCY of a cyclic command that did not come (CiA 301: RPDO timeout).
+const ERROR_RPDO_TIMEOUT: u16 = 0x8250;
 /// Abort connection option codes (0x6007).
 const ABORT_FAULT: i16 = 1;
 const ABORT_DISABLE_VOLTAGE: i16 = 2;
@@ -217,6 +219,11 @@ struct Axis {
     device: Device,
     power: Drive,
     config: ServoDrive,
+    /// Its consumer of the master's heartbeat timed out, and no heartbeat came since: the
+    /// drive takes no controlword toward operation enabled until the master is back.
+    master_lost: bool,
+    /// A torque command (RPDO or SDO) came since the last SYNC.
+    fresh: bool,
 }
 
 impl Axis {
@@ -245,6 +252,55 @@ impl Axis {
             ..self.config.clone()
         }
         .volts_of(self.torque())
+    }
+
+    /// The mode display after a write of 0x6060: the mode when this drive has it (none, or
+    /// cyclic synchronous torque), else none (an unsupported mode drives nothing).
+    fn follow_mode(&mut self) {
+        let mode = self.od_number(obj::MODES_OF_OPERATION) as i8;
+        let shown = if mode == obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE {
+            mode
+        } else {
+            0
+        };
+        let _ = self
+            .device
+            .od_mut()
+            .set(obj::MODES_OF_OPERATION_DISPLAY, 0, &shown.to_le_bytes());
+    }
+
+    /// A controlword, as written now in 0x6040: the transition it commands, unless it leads
+    /// toward operation enabled while the master is lost.
+    fn apply_controlword(&mut self, replies: &mut Vec<CanFrame>) {
+        let word = self.od_number(obj::CONTROLWORD) as u16;
+        let option = self.od_number(obj::QUICK_STOP_OPTION) as i16;
+        self.power
+            .set_quick_stop_option(canopen::cia402::QuickStopOption(option));
+        let before = self.power.state();
+        let mut trial = self.power.clone();
+        let after = trial.on_controlword(word);
+        let enabling = matches!(
+            after,
+            PowerState::ReadyToSwitchOn | PowerState::SwitchedOn | PowerState::OperationEnabled
+        ) && after != before;
+        if self.master_lost && enabling {
+            // The word is taken (a fault reset's edge is judged against it) without its move.
+            self.power.hold(word);
+        } else {
+            self.power = trial;
+        }
+        if self.power.state() == PowerState::QuickStopActive {
+            // 0 torque at once: the stop is immediate.
+            self.power.stopped();
+        }
+        if self.power.state() == PowerState::SwitchOnDisabled && before == PowerState::Fault {
+            // A fault reset clears the error code and register, and says so (EMCY 0x0000).
+            let od = self.device.od_mut();
+            let _ = od.set(obj::ERROR_CODE, 0, &0u16.to_le_bytes());
+            let _ = od.set(obj::ERROR_REGISTER, 0, &[0]);
+            replies.extend(self.device.emcy(0, 0));
+        }
+        self.publish();
     }
 
     fn in_torque_mode(&self) -> bool {
@@ -277,8 +333,10 @@ impl Axis {
             }
             _ => {
                 self.power.on_controlword(controlword::QUICK_STOP_CMD);
-                // 0 torque at once: the stop is immediate.
+                // 0 torque at once, then disabled whatever the quick stop option: without its
+                // master the drive must not be enabled again by a controlword alone.
                 self.power.stopped();
+                self.power.on_controlword(controlword::DISABLE_VOLTAGE);
             }
         }
         self.publish();
@@ -312,6 +370,8 @@ impl Cia402Wire {
                 device: Device::new(node, drive_od(map, i)),
                 power,
                 config: map.drives[i].clone(),
+                master_lost: false,
+                fresh: false,
             };
             a.publish();
             a
@@ -350,10 +410,11 @@ impl Cia402Wire {
         commanded: bool,
         error: Option<(&'static str, String)>,
     ) -> Option<DaqInput> {
-        let now = self
-            .axes
-            .iter()
-            .all(|a| a.power.state() == PowerState::OperationEnabled && a.in_torque_mode());
+        let now = self.axes.iter().all(|a| {
+            a.power.state() == PowerState::OperationEnabled
+                && a.in_torque_mode()
+                && a.device.state() == SlaveState::Operational
+        });
         let was = std::mem::replace(&mut self.enabled, now);
         if let Some((kind, detail)) = error {
             if was {
@@ -373,10 +434,16 @@ impl Cia402Wire {
                 request: ControlRequest::Disable,
                 watchdog_ms: None,
             }),
-            (true, true) if commanded => Some(DaqInput::Command(Outputs {
-                enable: true,
-                volts: [self.axes[0].volts(), self.axes[1].volts()],
-            })),
+            // One command a SYNC, once both drives have theirs (the DAQ takes one a SYNC).
+            (true, true) if commanded && self.axes.iter().all(|a| a.fresh) => {
+                for a in &mut self.axes {
+                    a.fresh = false;
+                }
+                Some(DaqInput::Command(Outputs {
+                    enable: true,
+                    volts: [self.axes[0].volts(), self.axes[1].volts()],
+                }))
+            }
             _ => None,
         }
     }
@@ -394,9 +461,18 @@ impl WireProfile for Cia402Wire {
     fn receive(&mut self, frame: &CanFrame, now_ns: u64) -> Option<DaqInput> {
         if frame.id() == cob::SYNC && frame.len() <= 1 {
             self.sync_cycle = self.sync_cycle.wrapping_add(1);
+            for a in &mut self.axes {
+                a.fresh = false;
+            }
             return Some(DaqInput::Sync {
                 cycle: self.sync_cycle,
             });
+        }
+        if frame.id() == cob::HEARTBEAT + u16::from(self.map.master_node) {
+            // The master is back: its drives may be enabled again.
+            for a in &mut self.axes {
+                a.master_lost = false;
+            }
         }
         let mut events = std::mem::take(&mut self.events);
         let mut commanded = false;
@@ -406,30 +482,23 @@ impl WireProfile for Cia402Wire {
             a.device
                 .on_frame(frame, now_ns, &mut self.replies, &mut events);
             for e in events.drain(..) {
-                let controlword_written = match e {
+                match e {
+                    // A PDO may carry any mapped object: each is taken as if written.
                     DeviceEvent::RpdoApplied { .. } => {
+                        a.follow_mode();
+                        a.apply_controlword(&mut self.replies);
+                        a.fresh = true;
                         commanded = true;
-                        true
                     }
-                    DeviceEvent::Written { index, .. } => {
-                        match index {
-                            obj::TARGET_TORQUE => commanded = true,
-                            obj::MODES_OF_OPERATION => {
-                                // The display follows a mode this drive has (none, or cyclic
-                                // synchronous torque); another stays undisplayed.
-                                let mode = a.od_number(obj::MODES_OF_OPERATION) as i8;
-                                if mode == 0 || mode == obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE {
-                                    let _ = a.device.od_mut().set(
-                                        obj::MODES_OF_OPERATION_DISPLAY,
-                                        0,
-                                        &mode.to_le_bytes(),
-                                    );
-                                }
-                            }
-                            _ => {}
+                    DeviceEvent::Written { index, .. } => match index {
+                        obj::TARGET_TORQUE => {
+                            a.fresh = true;
+                            commanded = true;
                         }
-                        index == obj::CONTROLWORD
-                    }
+                        obj::MODES_OF_OPERATION => a.follow_mode(),
+                        obj::CONTROLWORD => a.apply_controlword(&mut self.replies),
+                        _ => {}
+                    },
                     DeviceEvent::Nmt(t) => {
                         if t.reset.is_some() {
                             // The application's objects are back at their defaults: so is
@@ -437,23 +506,16 @@ impl WireProfile for Cia402Wire {
                             a.power = Drive::new(a.config.quick_stop());
                             a.power.initialised();
                             a.publish();
-                        } else if t.from == SlaveState::Operational
-                            && t.to != SlaveState::Operational
+                        } else if (t.to == SlaveState::Stopped
+                            || (t.from == SlaveState::Operational
+                                && t.to != SlaveState::Operational))
                             && a.abort_connection(&mut self.replies)
                         {
+                            // Stopped, or no longer operational, while driving the motor.
                             error = Some(("nmt_left_operational", String::new()));
                         }
-                        false
                     }
-                    DeviceEvent::ConsumerTimeout(_) => false,
-                };
-                if controlword_written {
-                    let word = a.od_number(obj::CONTROLWORD) as u16;
-                    a.power.on_controlword(word);
-                    if a.power.state() == PowerState::QuickStopActive {
-                        a.power.stopped();
-                    }
-                    a.publish();
+                    DeviceEvent::ConsumerTimeout(_) => {}
                 }
             }
             if let Some((kind, detail)) = &mut error {
@@ -476,9 +538,33 @@ impl WireProfile for Cia402Wire {
     }
 
     fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
+        if self.enabled && report.tripped {
+            // The DAQ's command watchdog (no RPDO in time) or an e-stop took the outputs off:
+            // the drives say so, each with its fault bit and EMCY 0x8250 (RPDO timeout), as a
+            // drive that stops on a lost cyclic command does.
+            self.enabled = false;
+            for a in &mut self.axes {
+                a.power.fault();
+                a.power.fault_reaction_done();
+                let od = a.device.od_mut();
+                let _ = od.set(obj::ERROR_CODE, 0, &ERROR_RPDO_TIMEOUT.to_le_bytes());
+                let _ = od.set(
+                    obj::ERROR_REGISTER,
+                    0,
+                    &[ERROR_GENERIC | ERROR_COMMUNICATION],
+                );
+                self.replies.extend(
+                    a.device
+                        .emcy(ERROR_RPDO_TIMEOUT, ERROR_GENERIC | ERROR_COMMUNICATION),
+                );
+            }
+        }
         let enabled = self.enabled;
         for (i, a) in self.axes.iter_mut().enumerate() {
             let torque = if enabled { a.torque() } else { 0 };
+            // Bit 11: the target torque is beyond max torque (0x6072), and limited.
+            a.power.internal_limit =
+                enabled && i64::from(a.torque()).abs() > a.od_number(obj::MAX_TORQUE);
             let od = a.device.od_mut();
             let _ = od.set(
                 obj::POSITION_ACTUAL_VALUE,
@@ -504,6 +590,7 @@ impl WireProfile for Cia402Wire {
                 .on_time(now_ns, &mut self.replies, &mut events);
             for e in events.drain(..) {
                 if let DeviceEvent::ConsumerTimeout(t) = e {
+                    self.axes[i].master_lost = true;
                     let was_driving = self.axes[i].abort_connection(&mut self.replies);
                     if was_driving || error.is_none() {
                         error = Some((

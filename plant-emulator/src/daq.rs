@@ -679,6 +679,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
             at_stop: self.plant.at_stop(),
             saturating: self.saturated_since_sync,
             output_disabled: !self.output_enabled(),
+            tripped: self.watchdog_tripped || self.estop_latched,
         };
         self.record_truth_with(counts);
         self.saturated_since_sync = false;

@@ -106,6 +106,8 @@ pub struct FeedbackReport {
     /// An amplifier saturated since the last SYNC.
     pub saturating: bool,
     pub output_disabled: bool,
+    /// The command watchdog tripped or an e-stop latched: the outputs are off until an enable.
+    pub tripped: bool,
 }
 
 /// A DAQ's frame codec.

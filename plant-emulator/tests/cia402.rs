@@ -150,8 +150,10 @@ fn the_drives_walk_the_state_machine_and_their_torque_drives_the_servos() {
 
 #[test]
 fn a_lost_master_stops_the_motor_by_the_abort_connection_option_and_a_fault_resets() {
+    // A patient command watchdog: the heartbeat consumer is what stops the motor here.
     let cfg = EmulatorConfig {
         mode: plant_emulator::Mode::Realtime,
+        watchdog_ms: 10_000.0,
         ..Default::default()
     };
     for (option, after) in [
@@ -167,7 +169,9 @@ fn a_lost_master_stops_the_motor_by_the_abort_connection_option_and_a_fault_rese
         }
         rpdo(&mut n, 0x0F, [300, 300], MS);
         n.on_frame(&frame(0x701, &[0x05]), 10 * MS);
-        // Silent since 10 ms: past 60 ms the drives stop the motor, the DAQ at 0 V.
+        // Silent since 10 ms: until 60 ms the drives drive; past it they stop the motor.
+        n.on_tick(55 * MS);
+        assert!(n.output_enabled(), "option {option}: still driven at 55 ms");
         let out = n.on_tick(100 * MS);
         assert!(!n.output_enabled(), "option {option}");
         let emcy: Vec<_> = out.iter().filter(|f| f.id() & !0x7F == 0x080).collect();
@@ -192,6 +196,15 @@ fn a_lost_master_stops_the_motor_by_the_abort_connection_option_and_a_fault_rese
             rpdo(&mut n, 0x80, [0, 0], 120 * MS);
             for (word, _) in sync(&mut n, 121 * MS) {
                 assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+            }
+            // The master is back: the walk enables them again.
+            for (k, w) in [0x06u16, 0x07, 0x0F].into_iter().enumerate() {
+                let t = (122 + k as u64) * MS;
+                n.on_frame(&frame(0x701, &[0x05]), t);
+                rpdo(&mut n, w, [0, 0], t);
+            }
+            for (word, _) in sync(&mut n, 125 * MS) {
+                assert!(is(word, OPERATION_ENABLED), "after the reset: {word:#06x}");
             }
         }
     }
@@ -288,4 +301,102 @@ fn the_masters_start_up_configures_the_emulated_drives() {
         e.contains("node 0x21") && e.contains("0x608F") && e.contains("4096") && e.contains("8192"),
         "{e}"
     );
+}
+
+/// Found by an independent review: ways the outputs stayed driven after the motor should
+/// have stopped, and a second drive's command a cycle late.
+#[test]
+fn no_path_leaves_the_outputs_driven_when_the_profile_says_the_motor_is_off() {
+    let patient = EmulatorConfig {
+        mode: plant_emulator::Mode::Realtime,
+        watchdog_ms: 10_000.0,
+        ..Default::default()
+    };
+    // A lost master with quick stop option 6 (stay in quick stop active): the RPDOs that keep
+    // coming (enable operation) do not enable the drive again until the master's heartbeat
+    // is back and the walk is done again.
+    let mut n = enabled(&patient);
+    for d in DRIVES {
+        write(&mut n, d, 0x1016, 1, &((1u32 << 16) | 50).to_le_bytes(), 0);
+        write(&mut n, d, 0x605A, 0, &6i16.to_le_bytes(), 0);
+    }
+    n.on_frame(&frame(0x701, &[0x05]), MS);
+    for k in 2..=150u64 {
+        rpdo(&mut n, 0x0F, [300, 300], k * MS);
+        n.on_tick(k * MS);
+    }
+    assert!(
+        !n.output_enabled(),
+        "re-enabled by RPDOs without the master's heartbeat"
+    );
+    for (word, _) in sync(&mut n, 151 * MS) {
+        assert!(is(word, SWITCH_ON_DISABLED), "{word:#06x}");
+    }
+    n.on_frame(&frame(0x701, &[0x05]), 152 * MS);
+    for controlword in [0x06, 0x07, 0x0F, 0x0F] {
+        rpdo(&mut n, controlword, [0, 0], 152 * MS);
+    }
+    assert!(
+        n.output_enabled(),
+        "the master back, the walk again: enabled"
+    );
+
+    // 0x605A written by SDO is the drive's option: 6 holds a quick stop active.
+    let mut n = enabled(&patient);
+    for d in DRIVES {
+        write(&mut n, d, 0x605A, 0, &6i16.to_le_bytes(), 0);
+    }
+    rpdo(&mut n, 0x02, [0, 0], MS);
+    for (word, _) in sync(&mut n, MS) {
+        assert!(is(word, (0x6F, 0x07)), "quick stop active: {word:#06x}");
+    }
+    assert!(!n.output_enabled());
+
+    // Walked to operation enabled by SDO while pre-operational: no torque.
+    let mut n = node(&patient);
+    for d in DRIVES {
+        write(&mut n, d, 0x6060, 0, &[10], 0);
+        for w in [0x06u16, 0x07, 0x0F] {
+            write(&mut n, d, 0x6040, 0, &w.to_le_bytes(), 0);
+        }
+        write(&mut n, d, 0x6071, 0, &400i16.to_le_bytes(), 0);
+    }
+    assert!(!n.output_enabled(), "pre-operational drives drive nothing");
+
+    // A mode the drive lacks (8, cyclic synchronous position) is displayed as none: the
+    // outputs go off.
+    let mut n = enabled(&patient);
+    write(&mut n, 0x21, 0x6060, 0, &[8], MS);
+    assert!(!n.output_enabled(), "no torque mode, no torque");
+
+    // Both drives' torques of one SYNC reach the amplifiers in that SYNC.
+    let mut n = enabled(&patient);
+    n.keep_truth(true);
+    sync(&mut n, MS);
+    rpdo(&mut n, 0x0F, [500, 0], 2 * MS);
+    sync(&mut n, 2 * MS);
+    assert_eq!(n.drain_truth().pop().unwrap().command_v, [5.0, 0.0]);
+    rpdo(&mut n, 0x0F, [0, -250], 3 * MS);
+    sync(&mut n, 3 * MS);
+    assert_eq!(n.drain_truth().pop().unwrap().command_v, [0.0, -2.5]);
+    assert_eq!(n.rejected_total(), 0, "{:?}", n.rejected());
+
+    // The DAQ's command watchdog trips (no RPDO for 20 ms of lock-step time): the drives
+    // show it, each with its fault bit and EMCY 0x8250 (RPDO timeout).
+    let mut n = enabled(&EmulatorConfig::default());
+    let mut emcy = vec![];
+    let mut words = [0; 2];
+    for k in 1..=30u64 {
+        let out = n.on_frame(&frame(0x080, &[]), k * MS);
+        emcy.extend(out.iter().filter(|f| f.id() & !0x7F == 0x080).cloned());
+        for (j, d) in DRIVES.iter().enumerate() {
+            if let Some(t) = out.iter().find(|f| f.id() == 0x180 + d) {
+                words[j] = u16::from_le_bytes([t.data()[0], t.data()[1]]);
+            }
+        }
+    }
+    assert!(!n.output_enabled());
+    assert!(words.iter().all(|w| is(*w, FAULT)), "{words:04X?}");
+    assert_eq!(emcy.len(), 2, "{emcy:?}");
+    assert!(emcy.iter().all(|f| f.data()[..2] == [0x50, 0x82]));
 }

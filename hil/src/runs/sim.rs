@@ -466,10 +466,11 @@ mod tests {
                 "joint {}: RMS error {d:.6e} through the drives, {n:.6e} native",
                 j + 1
             );
-            // The spec's 1 % agreement between implementations, doubled for the torque's
-            // coarser quantisation (0.64 % on joint 2 when this was written).
+            // The spec's 1 % agreement between implementations: the torque's coarser
+            // quantisation is all that differs (0.01 % when this was written; 0.64 % while the
+            // emulated drive 2's command came a cycle late).
             assert!(
-                (d - n).abs() <= 0.02 * n,
+                (d - n).abs() <= 0.01 * n,
                 "joint {}: RMS error {d} through the drives, {n} native",
                 j + 1
             );
