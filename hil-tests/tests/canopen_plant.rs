@@ -1,8 +1,9 @@
 //! The whole loop over CANopen: the controller as NMT master of the emulated CiA 401 I/O
-//! module and CiA 406 encoders, on the bus under test. A case-2 run gives the native
-//! protocol's metrics within what the outputs' resolution explains, its log re-simulates
-//! command for command and reports like any other; a controller killed mid-run leaves the
-//! I/O module to drop its outputs to 0 V on its heartbeat consumer time.
+//! module and CiA 406 encoders, and of the emulated CiA 402 drives, on the bus under test. A
+//! case-2 run gives the native protocol's metrics within what the outputs' resolution
+//! explains, its log re-simulates command for command and reports like any other; a
+//! controller killed mid-run leaves the I/O module, or the drives, to drop the outputs to
+//! 0 V on their heartbeat consumer time.
 
 use bus::log::{read_log, CanFrameRecord, EventRecord, Topic, EVENTS_TOPIC};
 use bus::{BusEvent, BusSpec};
@@ -65,14 +66,42 @@ fn a_case2_run_over_canopen_has_the_native_metrics_within_the_output_resolution(
     }
     // The CANopen run's log works with the tools: re-simulated command for command, and
     // reported.
-    let log = Path::new(canopen["dir"].as_str().unwrap()).join("controller.mcap");
+    resim_and_report(&canopen);
+}
+
+fn resim_and_report(run: &serde_json::Value) {
+    let log = Path::new(run["dir"].as_str().unwrap()).join("controller.mcap");
     let resim = hil_ok(&["resim", log.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&resim.stdout);
     assert!(text.contains("every command identical"), "{text}");
     hil_ok(&["report", log.to_str().unwrap()]);
 }
 
-/// The I/O module's consumer time for the master's heartbeat (0x1016), the map's default.
+#[test]
+fn a_case2_run_through_cia402_drives_has_the_native_metrics_within_the_torques_resolution() {
+    let tmp = tempfile::tempdir().unwrap();
+    let native = case2(&tmp.path().join("native"), &[]);
+    let drives = case2(&tmp.path().join("cia402"), &["--daq", "cia402"]);
+    // As over CANopen's outputs, but the torque's quantum: 1 per mille of rated torque, which
+    // is 10 V (the drive map's default), so 10 mV against the native command's 1 mV.
+    let q = 0.5e-3 + 0.5 * 10.0 / 1000.0;
+    let bound = 1.75 * q * CASE2_S + 2.0 * std::f64::consts::PI / 4096.0;
+    for j in 0..2 {
+        for metric in ["rms_rad", "max_rad"] {
+            let a = native["metrics"]["joints"][j][metric].as_f64().unwrap();
+            let b = drives["metrics"]["joints"][j][metric].as_f64().unwrap();
+            assert!(
+                (a - b).abs() <= bound,
+                "joint {}: {metric} native {a} vs cia402 {b}, bound {bound}",
+                j + 1
+            );
+        }
+    }
+    resim_and_report(&drives);
+}
+
+/// The I/O module's and the drives' consumer time for the master's heartbeat (0x1016), the
+/// maps' default.
 const MASTER_TIMEOUT_MS: f64 = 50.0;
 /// How much later than its consumer time a trip may be seen in the log: the emulator's
 /// timer wakes on a busy machine, in a debug build.
@@ -80,6 +109,17 @@ const SCHEDULING_ALLOWANCE_MS: f64 = 250.0;
 
 #[test]
 fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer_time() {
+    // What the master sends: SYNC, RPDO1 to 0x10, its heartbeat (0x701), NMT.
+    killed_controller("canopen", &[0x080, 0x210, 0x701, 0x000]);
+}
+
+#[test]
+fn a_killed_controllers_drives_stop_within_their_heartbeat_consumer_time() {
+    // SYNC, RPDO1 to each drive, the master's heartbeat, NMT.
+    killed_controller("cia402", &[0x080, 0x221, 0x222, 0x701, 0x000]);
+}
+
+fn killed_controller(daq: &str, master_ids: &[u32]) {
     let tmp = tempfile::tempdir().unwrap();
     let bus = test_bus("canopen-kill");
     let plant_log = tmp.path().join("plant.mcap");
@@ -90,7 +130,7 @@ fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer
             "--bus",
             &bus,
             "--daq",
-            "canopen",
+            daq,
             "--mode",
             "realtime",
             "--log",
@@ -104,7 +144,7 @@ fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer
             "--bus",
             &bus,
             "--daq",
-            "canopen",
+            daq,
             "--scenario",
             "case2",
             "--mode",
@@ -137,9 +177,7 @@ fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer
         .iter()
         .flat_map(|t| log.decode::<CanFrameRecord>(t).unwrap())
         .collect();
-    // What the master sends: SYNC, RPDO1 to 0x10, its heartbeat (0x701), NMT.
-    let from_master =
-        |f: &CanFrameRecord| !f.transmitted && [0x080, 0x210, 0x701, 0x000].contains(&f.id);
+    let from_master = |f: &CanFrameRecord| !f.transmitted && master_ids.contains(&f.id);
     let last_frame_ns = frames
         .iter()
         .filter(|(_, f)| from_master(f))
@@ -152,8 +190,8 @@ fn a_killed_controllers_outputs_fall_to_zero_volts_within_the_heartbeat_consumer
         .max()
         .expect("the master's heartbeats reached the emulator");
     let last_frame_ns = last_frame_ns.unwrap();
-    // The outputs' fall: the I/O module's heartbeat consumer, or the emulator's command
-    // watchdog when it is the shorter (it also watches the RPDOs).
+    // The outputs' fall: the nodes' heartbeat consumer, or the emulator's command watchdog
+    // when it is the shorter (it also watches the RPDOs).
     let (trip_ns, trip) = log
         .decode::<EventRecord>(EVENTS_TOPIC)
         .unwrap()
