@@ -15,8 +15,8 @@ pub struct Args {
     /// Bit rates in bit/s.
     #[arg(long, value_delimiter = ',', default_values_t = vec![1_000_000.0, 500_000.0])]
     bitrate: Vec<f64>,
-    /// The DAQ profile whose frames are counted: native, or canopen[:MAP.toml] (the plant of
-    /// a device map; without one, the stock plant).
+    /// The DAQ profile whose frames are counted: native, canopen[:MAP.toml] (the plant of a
+    /// device map; without one, the stock plant) or cia402[:MAP.toml] (two drives).
     #[arg(long, default_value = "native")]
     daq: String,
 }
@@ -26,24 +26,24 @@ pub struct Args {
 enum Plan {
     Native,
     Canopen(Box<canopen::DeviceMap>),
+    Cia402(Box<canopen::drives::DriveMap>),
 }
 
 impl Plan {
-    /// `native`, `canopen` or `canopen:MAP.toml` (the map read and checked).
+    /// `native`, `canopen[:MAP.toml]` or `cia402[:MAP.toml]` (the map read and checked).
     fn parse(daq: &str) -> Result<Self> {
-        Ok(
-            match DaqSelection::parse(daq)?.without_cia402("hil busload")? {
-                DaqSelection::Native => Self::Native,
-                DaqSelection::Canopen { map, .. } => Self::Canopen(Box::new(map)),
-                DaqSelection::Cia402 { .. } => unreachable!("refused above"),
-            },
-        )
+        Ok(match DaqSelection::parse(daq)? {
+            DaqSelection::Native => Self::Native,
+            DaqSelection::Canopen { map, .. } => Self::Canopen(Box::new(map)),
+            DaqSelection::Cia402 { map, .. } => Self::Cia402(Box::new(map)),
+        })
     }
 
     fn frames(&self, loop_hz: f64) -> Vec<PlannedFrame> {
         match self {
             Self::Native => frame_plan(loop_hz),
             Self::Canopen(map) => canopen::busload::frame_plan(map, loop_hz),
+            Self::Cia402(map) => canopen::busload::drive_frame_plan(map, loop_hz),
         }
     }
 
@@ -51,6 +51,7 @@ impl Plan {
         match self {
             Self::Native => "Frame plan",
             Self::Canopen(_) => "CANopen frame plan",
+            Self::Cia402(_) => "CiA 402 frame plan (two drives)",
         }
     }
 }
