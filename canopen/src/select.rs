@@ -40,12 +40,6 @@ pub enum SelectionError {
         path: PathBuf,
         source: DriveMapError,
     },
-    /// A tool that has no CiA 402 form yet.
-    #[error(
-        "--daq cia402: {0} cannot work with CiA 402 drives yet (the controller, the emulator, \
-         hil run, campaigns and tuning can)"
-    )]
-    Cia402NotYet(&'static str),
 }
 
 impl DaqSelection {
@@ -95,15 +89,6 @@ impl DaqSelection {
             _ => Err(SelectionError::Unknown(arg.into())),
         }
     }
-
-    /// This selection, for `what`, which cannot drive CiA 402 drives yet: refused with one
-    /// line saying so.
-    pub fn without_cia402(self, what: &'static str) -> Result<Self, SelectionError> {
-        match self {
-            Self::Cia402 { .. } => Err(SelectionError::Cia402NotYet(what)),
-            other => Ok(other),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -121,11 +106,6 @@ mod tests {
             DaqSelection::parse("cia402"),
             Ok(DaqSelection::Cia402 { path: None, map }) if map == DriveMap::default()
         ));
-        let refused = DaqSelection::parse("cia402")
-            .unwrap()
-            .without_cia402("hil busload")
-            .unwrap_err();
-        assert!(refused.to_string().contains("hil busload cannot work"));
         for bad in ["canopen:", "can", "native:x.toml", "cia402:"] {
             assert_eq!(
                 DaqSelection::parse(bad),

@@ -56,6 +56,8 @@ pub trait Plant: std::fmt::Debug {
     fn master_heartbeat_ms(&self) -> u16;
     /// The heartbeat producer time of the node of `role`, ms.
     fn heartbeat_ms(&self, role: Role) -> u16;
+    /// The longest time a node of the plant waits for the master's heartbeat (0x1016), ms.
+    fn master_timeout_ms(&self) -> u16;
     fn receive_ids(&self) -> Vec<u16>;
     /// The volts the plant applies for `volts`: the wire's quantisation.
     fn quantise(&self, volts: [f64; 2]) -> [f64; 2];
@@ -87,6 +89,19 @@ pub struct IoPlant {
 }
 
 impl IoPlant {
+    /// The plant of `map` (validated).
+    pub fn new(map: DeviceMap) -> Self {
+        Self {
+            encoders: map.encoder_nodes(),
+            io: map.io_node(),
+            map,
+        }
+    }
+
+    pub fn map(&self) -> &DeviceMap {
+        &self.map
+    }
+
     fn rpdo1(&self, counts: [i16; 2]) -> CanFrame {
         canopen::pdo::outputs_rpdo(&self.map, counts)
     }
@@ -118,6 +133,10 @@ impl Plant for IoPlant {
 
     fn heartbeat_ms(&self, role: Role) -> u16 {
         self.map.heartbeat_ms(role)
+    }
+
+    fn master_timeout_ms(&self) -> u16 {
+        self.map.io_module.master_timeout_ms
     }
 
     fn receive_ids(&self) -> Vec<u16> {
@@ -221,14 +240,7 @@ const PREPARE_PERIODS_MAX_NS: u64 = 1_000_000_000;
 impl CanopenMaster<IoPlant> {
     /// The plant of `map` (validated), run at a period of `period_ns`.
     pub fn new(map: DeviceMap, period_ns: u64) -> Self {
-        Self::of(
-            IoPlant {
-                encoders: map.encoder_nodes(),
-                io: map.io_node(),
-                map,
-            },
-            period_ns,
-        )
+        Self::of(IoPlant::new(map), period_ns)
     }
 
     pub fn map(&self) -> &DeviceMap {

@@ -45,17 +45,7 @@ pub type Cia402Profile = CanopenMaster<DrivePlant>;
 
 impl CanopenMaster<DrivePlant> {
     pub fn new(map: DriveMap, period_ns: u64) -> Self {
-        let nodes = [0, 1].map(|i| NodeId::new(map.drives[i].node).expect("a validated map"));
-        Self::of(
-            DrivePlant {
-                map,
-                nodes,
-                statuswords: [None; 2],
-                sent: [controlword::DISABLE_VOLTAGE; 2],
-                ready: false,
-            },
-            period_ns,
-        )
+        Self::of(DrivePlant::new(map), period_ns)
     }
 
     pub fn drive_map(&self) -> &DriveMap {
@@ -64,6 +54,34 @@ impl CanopenMaster<DrivePlant> {
 }
 
 impl DrivePlant {
+    /// The drives of `map` (validated), not yet walked.
+    pub fn new(map: DriveMap) -> Self {
+        let nodes = [0, 1].map(|i| NodeId::new(map.drives[i].node).expect("a validated map"));
+        Self {
+            map,
+            nodes,
+            statuswords: [None; 2],
+            sent: [controlword::DISABLE_VOLTAGE; 2],
+            ready: false,
+        }
+    }
+
+    pub fn map(&self) -> &DriveMap {
+        &self.map
+    }
+
+    /// Each drive's node and last statusword.
+    pub fn statuswords(&self) -> [(NodeId, Option<u16>); 2] {
+        [0, 1].map(|j| (self.nodes[j], self.statuswords[j]))
+    }
+
+    /// Send `word` to both drives, at 0 torque.
+    pub fn controlword(&mut self, word: u16, out: &mut Vec<CanFrame>) {
+        for j in 0..2 {
+            self.rpdo(j, word, 0, out);
+        }
+    }
+
     fn rpdo(&mut self, j: usize, word: u16, torque: i16, out: &mut Vec<CanFrame>) {
         let mut data = [0u8; 8];
         data[..2].copy_from_slice(&word.to_le_bytes());
@@ -131,6 +149,15 @@ impl Plant for DrivePlant {
             Role::Drive(j) => self.map.drives[usize::from(j) - 1].heartbeat_ms,
             other => unreachable!("a drive plant has no {other}"),
         }
+    }
+
+    fn master_timeout_ms(&self) -> u16 {
+        self.map
+            .drives
+            .iter()
+            .map(|d| d.master_timeout_ms)
+            .max()
+            .unwrap_or(0)
     }
 
     fn receive_ids(&self) -> Vec<u16> {

@@ -1,7 +1,8 @@
-//! `hil conformance --daq canopen` against the emulator as the CANopen plant: it passes; one
-//! whose outputs keep driving after the master falls silent fails the error-value rule. A test
-//! binary of its own, so that its real-time runs do not share the machine with those of the
-//! native protocol's conformance tests.
+//! `hil conformance --daq canopen` against the emulator as the CANopen plant, and `--daq
+//! cia402` against it as two CiA 402 drives: each passes; one whose outputs keep driving after
+//! the master falls silent fails the error-value rule. A test binary of its own, so that its
+//! real-time runs do not share the machine with those of the native protocol's conformance
+//! tests.
 
 use hil_tests::*;
 use std::process::{Command, Stdio};
@@ -12,14 +13,22 @@ use std::process::{Command, Stdio};
 /// `tools/soak.sh`, the guest's processes were starved past 250 ms). The rule's subject, the
 /// outputs going to their error value once the master is silent, is unchanged.
 const PATIENT_MAP: &str = "[io_module]\nmaster_timeout_ms = 1000\n";
+/// The stock drive map, as patient.
+const PATIENT_DRIVES: &str = "[[drives]]\nnode = 0x21\nmaster_timeout_ms = 1000\n\
+    [[drives]]\nnode = 0x22\nmaster_timeout_ms = 1000\n";
 
 /// `hil conformance --daq canopen` against the emulator as the CANopen plant, with `faults`.
 fn check_canopen(faults: &[&str]) -> (bool, String) {
+    check_profile("canopen", PATIENT_MAP, faults)
+}
+
+/// `hil conformance --daq PROFILE:MAP` against the emulator as that plant, with `faults`.
+fn check_profile(profile: &str, map_text: &str, faults: &[&str]) -> (bool, String) {
     let bus = test_bus("conf-canopen");
     let dir = tempfile::tempdir().unwrap();
     let map = dir.path().join("map.toml");
-    std::fs::write(&map, PATIENT_MAP).unwrap();
-    let daq = format!("canopen:{}", map.display());
+    std::fs::write(&map, map_text).unwrap();
+    let daq = format!("{profile}:{}", map.display());
     let mut plant = Command::new(binary("hil"))
         .args([
             "plant-emulator",
@@ -54,7 +63,7 @@ fn check_canopen(faults: &[&str]) -> (bool, String) {
     plant.kill().unwrap();
     plant.wait().unwrap();
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    println!("canopen {faults:?}:\n{text}");
+    println!("{profile} {faults:?}:\n{text}");
     (out.status.success(), text)
 }
 
@@ -108,4 +117,32 @@ fn a_canopen_plant_that_answers_late_fails_the_timing_rule() {
         .find(|l| l.contains(TIMING_RULE))
         .unwrap_or_else(|| panic!("no timing rule: {text}"));
     assert!(line.starts_with("FAIL"), "{line}");
+}
+
+#[test]
+fn the_emulated_drives_pass_and_drives_that_keep_driving_fail_the_error_value_rule() {
+    let (ok, text) = check_profile("cia402", PATIENT_DRIVES, &[]);
+    assert!(failed_rules(&text).is_empty(), "{text}");
+    let timing_failed = text
+        .lines()
+        .any(|l| l.starts_with("FAIL") && l.contains(TIMING_RULE));
+    assert_eq!(ok, !timing_failed, "{text}");
+    // Identity, the walk to operation enabled, timing, heartbeats, the stop.
+    let rules: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("PASS") || l.starts_with("FAIL"))
+        .collect();
+    assert_eq!(rules.len(), 5, "{text}");
+    assert!(
+        rules[1].contains("the power state machine walked to operation enabled"),
+        "{text}"
+    );
+    let (ok, text) = check_profile("cia402", PATIENT_DRIVES, &["--flag-but-keep-driving"]);
+    assert!(!ok, "{text}");
+    let failed = failed_rules(&text);
+    assert_eq!(failed.len(), 1, "{text}");
+    assert!(
+        failed[0].contains("outputs to the error value when the master's heartbeat stops"),
+        "{text}"
+    );
 }

@@ -36,7 +36,7 @@ pub fn run(args: Args) -> Result<i32> {
         watchdog_ms,
         daq,
     } = args;
-    let daq = DaqSelection::parse(&daq)?.without_cia402("hil conformance")?;
+    let daq = DaqSelection::parse(&daq)?;
     let valid = (0.5..=10.0).contains(&period_ms)
         && (1.0..=1e6).contains(&latency_bound_us)
         && watchdog_ms > 0;
@@ -57,7 +57,10 @@ pub fn run(args: Args) -> Result<i32> {
             let ids = hil::conformance::canopen::receive_ids(&map);
             hil::conformance::canopen::check(spec.open(&ids)?.as_mut(), map, &opts)
         }
-        DaqSelection::Cia402 { .. } => unreachable!("refused when --daq was read"),
+        DaqSelection::Cia402 { map, .. } => {
+            let ids = hil::conformance::canopen::drive_receive_ids(&map);
+            hil::conformance::canopen::check_drives(spec.open(&ids)?.as_mut(), map, &opts)
+        }
     };
     let verdicts = match verdicts {
         Ok(v) => v,

@@ -1,10 +1,12 @@
-//! `hil conformance --daq canopen`: a CANopen plant (the device map's I/O module and encoders)
-//! checked before a lab trusts it, one pass/fail line per rule with its figure: identity and
-//! device types (the controller's own start-up sequence, so what passes here is what the
-//! controller accepts), TPDOs answering each SYNC in time, heartbeats at their producer
-//! times, and the outputs going to their error value when the master's heartbeat stops, seen
-//! as the encoder counts settling. Only ±0.5 V is ever commanded; everything ends with 0 V and
-//! NMT stop.
+//! `hil conformance --daq canopen` and `--daq cia402`: a CANopen plant (the device map's I/O
+//! module and encoders, or the drive map's CiA 402 drives) checked before a lab trusts it,
+//! one pass/fail line per rule with its figure: identity and device types (the controller's
+//! own start-up sequence, so what passes here is what the controller accepts); for drives, the
+//! power state machine walked to operation enabled; TPDOs answering each SYNC in time,
+//! heartbeats at their producer times, and the outputs going to their error value (or the
+//! drives stopping) when the master's heartbeat stops, seen as the encoder counts settling.
+//! Only ±0.5 V (or its torque) is ever commanded; everything ends with 0 V and NMT stop. The
+//! plant's frames are the controller's own ([`controller::canopen::Plant`]).
 
 use crate::conformance::{
     answered_in_time, sync_latencies, Options, Verdict, SETTLED_COUNTS, SETTLE_AFTER_TM,
@@ -13,15 +15,16 @@ use crate::conformance::{
 use anyhow::Result;
 use bus::clock::{monotonic_ns, sleep_until_monotonic};
 use bus::{BusEvent, CanBus};
-use canopen::configure::{Configurator, Progress};
-use canopen::{CanopenMessage, DeviceMap, NmtCommand, NmtState, NodeId};
-use controller::canopen::{BOOT_TIMEOUT_NS, SDO_TIMEOUT_NS};
+use canopen::configure::Progress;
+use canopen::{CanopenMessage, NmtCommand, NmtState, NodeId};
+use controller::canopen::{IoPlant, Plant, TpdoIn};
+use controller::cia402::DrivePlant;
 use protocol::CanFrame;
 use std::time::Duration;
 
-struct Tester<'a> {
+struct Tester<'a, P: Plant> {
     bus: &'a mut dyn CanBus,
-    map: DeviceMap,
+    plant: P,
     period_ns: u64,
     next_sync: u64,
     /// Send the master's heartbeat (the last rule stops it).
@@ -38,7 +41,7 @@ struct Answer {
     latency_ns: u64,
 }
 
-impl Tester<'_> {
+impl<P: Plant> Tester<'_, P> {
     fn send(&mut self, m: CanopenMessage) -> Result<()> {
         self.bus.send(&m.encode())?;
         Ok(())
@@ -60,9 +63,9 @@ impl Tester<'_> {
     fn master_heartbeat(&mut self) -> Result<()> {
         let now = monotonic_ns();
         if self.heartbeat && now >= self.next_heartbeat {
-            self.next_heartbeat = now + u64::from(self.map.master_heartbeat_ms) * 1_000_000;
+            self.next_heartbeat = now + u64::from(self.plant.master_heartbeat_ms()) * 1_000_000;
             self.send(CanopenMessage::Heartbeat {
-                node: self.map.master(),
+                node: self.plant.master(),
                 state: NmtState::Operational,
             })?;
         }
@@ -71,7 +74,7 @@ impl Tester<'_> {
 
     /// The master's start-up sequence: the identities, or the line that refused the plant.
     fn configure(&mut self) -> Result<std::result::Result<Vec<String>, String>> {
-        let mut c = Configurator::new(&self.map, SDO_TIMEOUT_NS, BOOT_TIMEOUT_NS);
+        let mut c = self.plant.configurator();
         let mut out = vec![];
         c.start(monotonic_ns(), &mut out);
         let mut identities = vec![];
@@ -114,23 +117,30 @@ impl Tester<'_> {
         }
     }
 
-    fn rpdo(&mut self, volts: f64) -> Result<()> {
-        let c = self.map.volts_to_counts(volts);
-        let frame = canopen::pdo::outputs_rpdo(&self.map, [c, c]);
-        self.bus.send(&frame)?;
+    fn send_all(&mut self, frames: Vec<CanFrame>) -> Result<()> {
+        for f in frames {
+            self.bus.send(&f)?;
+        }
         Ok(())
     }
 
-    /// One period: SYNC on its deadline, both TPDOs until 0.8 period, then RPDO1 of `volts`
-    /// on both outputs.
-    fn cycle(&mut self, volts: f64) -> Result<Answer> {
+    /// One period: SYNC on its deadline, both TPDOs until 0.8 period, then the plant's
+    /// command of `volts` on both outputs (`None`: the plant's step toward ready instead).
+    fn cycle(&mut self, volts: Option<f64>) -> Result<Answer> {
         crate::conformance::interrupted()?;
         sleep_until_monotonic(self.next_sync);
         self.next_sync = self.next_sync.max(monotonic_ns()) + self.period_ns;
         self.master_heartbeat()?;
         let t0 = monotonic_ns();
-        self.send(CanopenMessage::Sync { counter: None })?;
-        let encoders = self.map.encoder_nodes();
+        let mut out = vec![];
+        if volts.is_none() {
+            // The plant's step: its own SYNC first, then its controlwords.
+            self.plant.prepare(&mut out);
+        } else {
+            out.push(CanopenMessage::Sync { counter: None }.encode());
+        }
+        let sync = out.remove(0);
+        self.bus.send(&sync)?;
         let mut got: [Option<i32>; 2] = [None; 2];
         let mut latency_ns = 0;
         let deadline = t0 + self.period_ns * 8 / 10;
@@ -147,16 +157,22 @@ impl Tester<'_> {
                 node,
                 number: 1,
                 data,
-                len: 4..,
+                len,
             }) = self.note(&f.frame, at)
             {
-                if let Some(j) = encoders.iter().position(|&e| e == node) {
-                    got[j] = canopen::pdo::position(&data);
-                    latency_ns = at - t0;
+                match self.plant.tpdo(node, &data[..usize::from(len)]) {
+                    TpdoIn::Position { joint, counts } | TpdoIn::Fault { joint, counts, .. } => {
+                        got[joint] = Some(counts);
+                        latency_ns = at - t0;
+                    }
+                    TpdoIn::NotOurs | TpdoIn::Malformed => {}
                 }
             }
         }
-        self.rpdo(volts)?;
+        if let Some(v) = volts {
+            self.plant.drive(Some([v, v]), &mut out);
+        }
+        self.send_all(out)?;
         Ok(Answer {
             positions: match got {
                 [Some(a), Some(b)] => Some([a, b]),
@@ -170,7 +186,7 @@ impl Tester<'_> {
     fn motion(&mut self, cycles: usize, volts: f64) -> Result<Option<i32>> {
         let mut answered = vec![];
         for _ in 0..cycles {
-            answered.extend(self.cycle(volts)?.positions);
+            answered.extend(self.cycle(Some(volts))?.positions);
         }
         Ok(match (answered.first(), answered.last()) {
             (Some(a), Some(b)) if answered.len() >= 2 => {
@@ -180,11 +196,23 @@ impl Tester<'_> {
         })
     }
 
-    /// 0 V, then NMT stop of every node, each tried even when one before it failed; the first
-    /// error is returned.
+    /// 0 V (drives: quick stop, disable voltage), then NMT stop of every node, each tried
+    /// even when one before it failed; the first error is returned.
     fn stop(&mut self) -> Result<()> {
-        let mut sent = vec![self.rpdo(0.0)];
-        for (n, _) in self.map.devices() {
+        let mut out = vec![];
+        self.plant.stop(true, &mut out);
+        let mut sent: Vec<Result<()>> = out
+            .into_iter()
+            .map(|f| self.bus.send(&f).map_err(anyhow::Error::from))
+            .collect();
+        let nodes: Vec<NodeId> = self
+            .plant
+            .configurator()
+            .nodes()
+            .iter()
+            .map(|(n, _)| *n)
+            .collect();
+        for n in nodes {
             sent.push(self.send(CanopenMessage::Nmt {
                 command: NmtCommand::Stop,
                 node: Some(n),
@@ -214,11 +242,28 @@ fn heartbeat_period(times_ns: &[u64], producer_ms: u16) -> (bool, f64, f64) {
 }
 
 /// Run every check against the CANopen plant of `map` on `bus`.
-pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec<Verdict>> {
+pub fn check(
+    bus: &mut dyn CanBus,
+    map: canopen::DeviceMap,
+    opts: &Options,
+) -> Result<Vec<Verdict>> {
+    check_plant(bus, IoPlant::new(map), opts)
+}
+
+/// Run every check against the CiA 402 drives of `map` on `bus`.
+pub fn check_drives(
+    bus: &mut dyn CanBus,
+    map: canopen::drives::DriveMap,
+    opts: &Options,
+) -> Result<Vec<Verdict>> {
+    check_plant(bus, DrivePlant::new(map), opts)
+}
+
+fn check_plant<P: Plant>(bus: &mut dyn CanBus, plant: P, opts: &Options) -> Result<Vec<Verdict>> {
     let period_ns = (opts.period_ms * 1e6).round() as u64;
     let mut t = Tester {
         bus,
-        map,
+        plant,
         period_ns,
         next_sync: 0,
         heartbeat: true,
@@ -234,7 +279,7 @@ pub fn check(bus: &mut dyn CanBus, map: DeviceMap, opts: &Options) -> Result<Vec
 }
 
 /// The rules, in order, each verdict into `out`.
-fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
+fn rules<P: Plant>(t: &mut Tester<P>, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     let mut verdict = |rule, pass, figure: String| out.push(Verdict { rule, pass, figure });
 
     // 1. Boot-ups, device types, identities, and the configuration the controller writes.
@@ -247,11 +292,33 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     if configured.is_err() {
         return Ok(());
     }
+    t.next_sync = monotonic_ns();
+
+    // 1b. A plant that must be brought to ready (drives): walked there, within 1 s.
+    if !t.plant.ready() {
+        let mut steps = 0;
+        while !t.plant.ready() && steps * t.period_ns < 1_000_000_000 {
+            t.cycle(None)?;
+            steps += 1;
+        }
+        let ready = t.plant.ready();
+        verdict(
+            "the power state machine walked to operation enabled",
+            ready,
+            if ready {
+                format!("in {steps} SYNCs, one CiA 402 controlword a step")
+            } else {
+                t.plant.not_ready()
+            },
+        );
+        if !ready {
+            return Ok(());
+        }
+    }
 
     // 2. Both TPDOs answer each SYNC, at 0 V.
-    t.next_sync = monotonic_ns();
     let (lat_us, missing) = sync_latencies(|| {
-        let a = t.cycle(0.0)?;
+        let a = t.cycle(Some(0.0))?;
         Ok(a.positions.map(|_| a.latency_ns))
     })?;
     let (pass, latency) = answered_in_time(&lat_us, missing, opts.latency_bound_us);
@@ -262,11 +329,11 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     );
 
     // 3. Every node's heartbeat, operational, at its producer time.
-    let nodes = t.map.devices();
+    let nodes = t.plant.configurator().nodes().to_vec();
     let mut worst = String::new();
     let mut heartbeats_ok = true;
     for (node, role) in &nodes {
-        let producer_ms = t.map.heartbeat_ms(*role);
+        let producer_ms = t.plant.heartbeat_ms(*role);
         let times: Vec<u64> = t
             .heartbeats
             .iter()
@@ -287,47 +354,59 @@ fn rules(t: &mut Tester, opts: &Options, out: &mut Vec<Verdict>) -> Result<()> {
     );
 
     // 4. The master falls silent while driving 0.5 V: the outputs go to their error value
-    // (0 V), so the shafts, turning before, stand still a few time constants later.
-    // Started again first: a stall of the machine during the rules before may have tripped
-    // a device's own output watchdog, which must not decide this rule.
-    t.send(CanopenMessage::Nmt {
-        command: NmtCommand::Start,
-        node: Some(t.map.io_node()),
-    })?;
+    // (0 V; drives: by their abort connection option), so the shafts, turning before, stand
+    // still a few time constants later. Every node started again first: a stall of the
+    // machine during the rules before may have tripped the I/O module's own output watchdog,
+    // which must not decide this rule (a start leaves a drive's power state as it is).
+    for (node, _) in &nodes {
+        t.send(CanopenMessage::Nmt {
+            command: NmtCommand::Start,
+            node: Some(*node),
+        })?;
+    }
     // 200 ms of driving: from rest at 0.5 V the nominal shaft turns 0.13 rad (87 counts) in
     // it, so a loaded tester that misses answers still sees the motion (a 50 ms window saw 1
     // count beside a CPU hog).
     let driven = t.motion((200_000_000 / t.period_ns).max(10) as usize, 0.5)?;
     t.heartbeat = false;
     let silent_at = monotonic_ns();
-    let consumer_ns = u64::from(t.map.io_module.master_timeout_ms) * 1_000_000;
+    let consumer_ns = u64::from(t.plant.master_timeout_ms()) * 1_000_000;
     let from = silent_at + consumer_ns + (SETTLE_AFTER_TM * SLOWEST_TM_S * 1e9) as u64;
     while monotonic_ns() < from {
-        t.cycle(0.5)?;
+        t.cycle(Some(0.5))?;
     }
     let settled = t.motion((SETTLE_WINDOW_MS * 1e6 / t.period_ns as f64) as usize, 0.5)?;
-    let emcy = t
+    let emcy: Vec<String> = t
         .emcy
         .iter()
-        .find(|(n, _)| *n == t.map.io_node())
-        .map(|(_, c)| *c);
+        .map(|(n, c)| format!("{n}: 0x{c:04X}"))
+        .collect();
     verdict(
         "outputs to the error value when the master's heartbeat stops",
         driven.is_some_and(|m| m > SETTLED_COUNTS) && settled.is_some_and(|m| m <= SETTLED_COUNTS),
         format!(
-            "driven at 0.5 V: {}, {} ms after the master's silence: {} (EMCY of the I/O module: {})",
+            "driven at 0.5 V: {}, {} ms after the master's silence: {} (EMCY: {})",
             driven.map_or("not measured".into(), |m| format!("{m} counts")),
             (from - silent_at) / 1_000_000,
             settled.map_or("not measured".into(), |m| format!("{m} counts")),
-            emcy.map_or("none".into(), |c| format!("0x{c:04X}"))
+            if emcy.is_empty() {
+                "none".into()
+            } else {
+                emcy.join(", ")
+            }
         ),
     );
     Ok(())
 }
 
 /// The CAN IDs the checks listen to.
-pub fn receive_ids(map: &DeviceMap) -> Vec<u16> {
+pub fn receive_ids(map: &canopen::DeviceMap) -> Vec<u16> {
     map.master_receive_ids()
+}
+
+/// The CAN IDs the checks of drives listen to.
+pub fn drive_receive_ids(map: &canopen::drives::DriveMap) -> Vec<u16> {
+    DrivePlant::new(map.clone()).receive_ids()
 }
 
 #[cfg(test)]
