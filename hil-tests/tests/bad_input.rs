@@ -48,11 +48,11 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
         ),
         (
             vec!["--daq", "canopen:/nonexistent/map.toml"],
-            "--daq canopen:/nonexistent/map.toml: cannot read the device map",
+            "--daq canopen:/nonexistent/map.toml: cannot read the map",
         ),
         (
             vec!["--daq", "j1939"],
-            "--daq j1939: expected native, canopen or canopen:MAP.toml",
+            "--daq j1939: expected native, canopen, canopen:MAP.toml, cia402 or cia402:MAP.toml",
         ),
     ] {
         let mut a = vec![

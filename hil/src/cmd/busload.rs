@@ -134,11 +134,11 @@ mod tests {
         };
         assert_eq!(m.io_module.node, 0x20);
         let err = |daq: &str| format!("{:#}", Plan::parse(daq).unwrap_err());
-        assert!(err("j1939").contains("--daq j1939: expected native, canopen or canopen:MAP.toml"));
+        assert!(err("j1939").contains(
+            "--daq j1939: expected native, canopen, canopen:MAP.toml, cia402 or cia402:MAP.toml"
+        ));
         let missing = dir.path().join("missing.toml");
-        assert!(
-            err(&format!("canopen:{}", missing.display())).contains("cannot read the device map")
-        );
+        assert!(err(&format!("canopen:{}", missing.display())).contains("cannot read the map"));
         std::fs::write(&map, "[io_module]\nnode = 0x11\n").unwrap();
         assert!(err(&format!("canopen:{}", map.display()))
             .contains("node 0x11 is both io_module.node and encoders[0].node"));
