@@ -449,9 +449,19 @@ pub fn run_metrics(
         .filter(|&&p| p > 0)
         .map(|&p| (p as f64 - nominal_ns).abs() / 1e3)
         .collect();
-    // Lock-step never skips; its records are every cycle's.
+    // Lock-step never skips; its records are every cycle's. In real time the gaps between the
+    // records show the skipped slots, but not those after the last record (a stall as the run
+    // ends): the node's own count has them, and holds when every cycle is analysed.
     let cycles_skipped = match cfg.mode {
-        controller::config::Mode::Realtime => skipped_cycles(&cols.t, dt),
+        controller::config::Mode::Realtime => {
+            let gaps = skipped_cycles(&cols.t, dt);
+            let counted = samples
+                .counters
+                .as_ref()
+                .and_then(|c| c["cycles_skipped"].as_u64())
+                .filter(|_| cols.t.len() as u64 == samples.cycles);
+            counted.map_or(gaps, |n| n.max(gaps))
+        }
         controller::config::Mode::Lockstep => 0,
     };
     let timing = TimingMetrics {
@@ -571,6 +581,44 @@ mod tests {
             });
         }
         s
+    }
+
+    /// Seen in CI beside a CPU hog: a stall as the run ended skipped a slot after the last
+    /// record, which no gap between records shows; the node's own count has it.
+    #[test]
+    fn skipped_slots_after_the_last_record_count_from_the_nodes_summary() {
+        let cfg = ControllerConfig {
+            mode: controller::config::Mode::Realtime,
+            ..Default::default()
+        };
+        let mut s = samples(100, [0.1, -0.2]);
+        // Cycles 0..=49, then 53..=102: 3 slots skipped between records.
+        for (i, t) in s.columns.t.iter_mut().enumerate() {
+            let k = if i < 50 { i } else { i + 3 };
+            *t = k as f64 * 1e-3;
+        }
+        let gaps = run_metrics(&s, &cfg, 0.0, 1e6)
+            .unwrap()
+            .timing
+            .cycles_skipped;
+        assert_eq!(gaps, 3);
+        s.counters = Some(serde_json::json!({ "cycles_skipped": 4 }));
+        assert_eq!(
+            run_metrics(&s, &cfg, 0.0, 1e6)
+                .unwrap()
+                .timing
+                .cycles_skipped,
+            4
+        );
+        // Not every cycle analysed (t0 past the start): the window's own gaps.
+        s.cycles += 10;
+        assert_eq!(
+            run_metrics(&s, &cfg, 0.0, 1e6)
+                .unwrap()
+                .timing
+                .cycles_skipped,
+            3
+        );
     }
 
     #[test]
