@@ -492,13 +492,12 @@ impl WireProfile for CanopenWire {
     }
 
     fn is_from_controller(&self, id: u16) -> bool {
-        let io = u16::from(self.map.io_module.node);
-        let ours = |n: u16| n == io || self.map.encoders.iter().any(|e| u16::from(e.node) == n);
-        id == cob::NMT
-            || id == cob::SYNC
-            || id == cob::HEARTBEAT + u16::from(self.map.master_node)
-            || (id & !0x7F == cob::SDO_RX && ours(id & 0x7F))
-            || u32::from(id) == default_rpdo_cob_id(1, self.io.node())
+        let nodes = [
+            self.io.node(),
+            self.encoders[0].node(),
+            self.encoders[1].node(),
+        ];
+        from_master(id, self.map.master_node, &nodes, &[self.io.node()])
     }
 
     fn rejected(&self) -> &BTreeMap<String, u64> {
@@ -508,6 +507,20 @@ impl WireProfile for CanopenWire {
     fn lost_by_id(&self) -> &BTreeMap<u16, u64> {
         &self.lost_by_id
     }
+}
+
+/// Whether a frame of `id` is one a CANopen master (node `master`) sends to the plant's
+/// `nodes`: NMT, SYNC, its heartbeat, an SDO request to one of them, RPDO1 of a node in
+/// `rpdo_nodes`. Its silence is what the emulator watches.
+pub(crate) fn from_master(id: u16, master: u8, nodes: &[NodeId], rpdo_nodes: &[NodeId]) -> bool {
+    let ours = |n: u16| nodes.iter().any(|d| u16::from(d.get()) == n);
+    id == cob::NMT
+        || id == cob::SYNC
+        || id == cob::HEARTBEAT + u16::from(master)
+        || (id & !0x7F == cob::SDO_RX && ours(id & 0x7F))
+        || rpdo_nodes
+            .iter()
+            .any(|&n| u32::from(id) == default_rpdo_cob_id(1, n))
 }
 
 /// The emulator as the CANopen plant.

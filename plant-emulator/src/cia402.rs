@@ -24,13 +24,13 @@
 //! Not yet: the drive's own current loop (its lag is taken as none), velocity actual value,
 //! over-torque and position-limit faults.
 
-use crate::canopen::{communication, info, pdo, u32_entry, EMCY_HEARTBEAT};
+use crate::canopen::{communication, from_master, info, pdo, u32_entry, EMCY_HEARTBEAT};
 use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::daq::{DaqNode, DaqTiming};
 use crate::plant::ServoPlant;
 use crate::profile::{DaqInput, Drive as Outputs, FeedbackReport, StatusReport, WireProfile};
 use canopen::cia402::{controlword, Drive, PowerState};
-use canopen::device::{default_rpdo_cob_id, Device, DeviceEvent};
+use canopen::device::{Device, DeviceEvent};
 use canopen::drives::{DriveMap, ServoDrive};
 use canopen::eds::write_eds;
 use canopen::frame::cob;
@@ -620,15 +620,8 @@ impl WireProfile for Cia402Wire {
     }
 
     fn is_from_controller(&self, id: u16) -> bool {
-        let ours = |n: u16| self.map.drives.iter().any(|d| u16::from(d.node) == n);
-        id == cob::NMT
-            || id == cob::SYNC
-            || id == cob::HEARTBEAT + u16::from(self.map.master_node)
-            || (id & !0x7F == cob::SDO_RX && ours(id & 0x7F))
-            || self
-                .axes
-                .iter()
-                .any(|a| u32::from(id) == default_rpdo_cob_id(1, a.device.node()))
+        let nodes = self.axes.each_ref().map(|a| a.device.node());
+        from_master(id, self.map.master_node, &nodes, &nodes)
     }
 
     fn rejected(&self) -> &BTreeMap<String, u64> {
