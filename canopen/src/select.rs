@@ -33,12 +33,14 @@ pub enum SelectionError {
         path: PathBuf,
         reason: String,
     },
-    #[error("--daq canopen:{}: {source}", path.display())]
-    Map { path: PathBuf, source: MapError },
-    #[error("--daq cia402:{}: {source}", path.display())]
+    // Named `problem`, not `source`: the message already holds it, and a chain printed in
+    // full would say it twice.
+    #[error("--daq canopen:{}: {problem}", path.display())]
+    Map { path: PathBuf, problem: MapError },
+    #[error("--daq cia402:{}: {problem}", path.display())]
     DriveMap {
         path: PathBuf,
-        source: DriveMapError,
+        problem: DriveMapError,
     },
 }
 
@@ -63,10 +65,10 @@ impl DaqSelection {
             }),
             Some(("cia402", file)) if !file.is_empty() => {
                 let path = PathBuf::from(file);
-                let map = DriveMap::from_toml(&read("cia402", &path)?).map_err(|source| {
+                let map = DriveMap::from_toml(&read("cia402", &path)?).map_err(|problem| {
                     SelectionError::DriveMap {
                         path: path.clone(),
-                        source,
+                        problem,
                     }
                 })?;
                 Ok(Self::Cia402 {
@@ -77,9 +79,9 @@ impl DaqSelection {
             Some(("canopen", file)) if !file.is_empty() => {
                 let path = PathBuf::from(file);
                 let text = read("canopen", &path)?;
-                let map = DeviceMap::from_toml(&text).map_err(|source| SelectionError::Map {
+                let map = DeviceMap::from_toml(&text).map_err(|problem| SelectionError::Map {
                     path: path.clone(),
-                    source,
+                    problem,
                 })?;
                 Ok(Self::Canopen {
                     map,

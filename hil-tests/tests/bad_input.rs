@@ -27,6 +27,9 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
     let bad_map = dir.path().join("map.toml");
     std::fs::write(&bad_map, "[io_module]\nnode = 0x11\n").unwrap();
     let bad_map_daq = format!("canopen:{}", bad_map.display());
+    let bad_drives = dir.path().join("drives.toml");
+    std::fs::write(&bad_drives, "[[cases]]\nname = \"case2\"\n").unwrap();
+    let bad_drives_daq = format!("cia402:{}", bad_drives.display());
     let bus = test_bus("bad");
     for (args, expect) in [
         (vec!["--profile", "bogus"], "unknown profile 'bogus'"),
@@ -45,6 +48,10 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
         (
             vec!["--daq", &bad_map_daq],
             "node 0x11 is both io_module.node and encoders[0].node",
+        ),
+        (
+            vec!["--daq", &bad_drives_daq],
+            "drive map: unknown field `cases`",
         ),
         (
             vec!["--daq", "canopen:/nonexistent/map.toml"],
@@ -66,6 +73,7 @@ fn the_emulator_refuses_bad_input_without_leaving_a_log() {
         let (code, err) = run(&a);
         assert_eq!(code, Some(2), "{err}");
         assert!(one_line(&err) && err.contains(expect), "{err}");
+        assert_eq!(err.matches(expect).count(), 1, "said more than once: {err}");
         assert!(!log.exists(), "a log was left behind for {expect}");
     }
     let (code, err) = run(&[

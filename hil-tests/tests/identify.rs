@@ -440,3 +440,89 @@ for j in range(2):
     }
     assert_eq!(text.lines().count(), 2);
 }
+
+/// A rig of CiA 402 drives in torque mode: `hil identify` fits each axis in the drive's torque
+/// units, from the torque each drive was sent, and the profile it writes holds the model's
+/// volts. The drives' rated torque is 0.5 N·m and the map takes it as 10 V of the servo model,
+/// so one model volt is 0.05 N·m: a plant of Km volts is Km / 0.05 rad/(N·m·s) in torque, its
+/// Coulomb band u_c · 0.05 N·m. Logs in volts and in torque are refused together.
+#[test]
+fn a_drive_rig_is_identified_in_torque_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let map = d.join("drive-map.toml");
+    std::fs::write(
+        &map,
+        "[[drives]]\nnode = 0x21\nrated_torque_mnm = 500\nvolts_at_rated_torque = 10.0\n\
+         [[drives]]\nnode = 0x22\nrated_torque_mnm = 500\nvolts_at_rated_torque = 10.0\n",
+    )
+    .unwrap();
+    let nm_per_volt = 0.5 / 10.0;
+    let daq = format!("cia402:{}", map.display());
+    let plant = "[plant]\nprofile = \"realistic\"\n";
+    let drives = run(
+        d,
+        "drives",
+        &chirp_scenario("drives", plant),
+        &["--daq", &daq],
+    );
+    let profile = d.join("drive-twin.toml");
+    let result = identify(&[
+        drives.to_str().unwrap(),
+        "--profile-out",
+        profile.to_str().unwrap(),
+    ]);
+    let (km, tm, uc) = REALISTIC;
+    for axis in [1, 2] {
+        let a = result["axes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|a| a["axis"] == axis)
+            .unwrap();
+        // The fit in the model's volts recovers the plant as a voltage-driven rig's does.
+        assert_recovered(&format!("drives, axis {axis}"), &a["fit"], km, tm, uc);
+        let t = &a["torque"];
+        let got = |k: &str| t[k]["value"].as_f64().unwrap();
+        let (km_t, uc_t) = (got("km_rad_per_nm_s"), got("coulomb_nm"));
+        println!("drives, axis {axis}: Km {km_t:.3} rad/(N·m·s), u_c {uc_t:.5} N·m");
+        assert!(
+            (km_t / (km / nm_per_volt) - 1.0).abs() < 0.01,
+            "axis {axis}: Km {km_t} rad/(N·m·s), expected {} within 1 %: {t}",
+            km / nm_per_volt
+        );
+        assert!(
+            (uc_t - uc * nm_per_volt).abs() < 0.02 * nm_per_volt,
+            "axis {axis}: u_c {uc_t} N·m, expected {}: {t}",
+            uc * nm_per_volt
+        );
+        assert_eq!(t["nm_per_model_volt"].as_f64(), Some(nm_per_volt));
+    }
+    // The text says the unit.
+    let out = hil_ok(&["identify", drives.to_str().unwrap(), "--axis", "1"]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("rad/(N·m·s)") && text.contains(" N·m ("),
+        "{text}"
+    );
+    // The profile is in the model's volts: the emulator and the controller's model take it.
+    let written = std::fs::read_to_string(&profile).unwrap();
+    let table: toml::Value = toml::from_str(&written).unwrap();
+    let model_km = table["model"][0]["km"].as_float().unwrap();
+    assert!((model_km / km - 1.0).abs() < 0.01, "{written}");
+    assert!(written.contains("in the drive's torque"), "{written}");
+    // A log in volts with one in torque: one line, no fit.
+    let volts = run(d, "volts", &chirp_scenario("volts", plant), &[]);
+    let out = hil(&[
+        "identify",
+        drives.to_str().unwrap(),
+        volts.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("identify logs of one command unit together"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

@@ -10,7 +10,8 @@ use anyhow::{anyhow, Context, Result};
 use controller::config::ControllerConfig;
 use controller::excitation::{JointModel, Program};
 use hil_analysis::identify::{
-    frequency_response, model_response, AxisFit, FitOptions, FrequencyPoint, Segment, MAX_DELAY,
+    frequency_response, model_response, AxisFit, Estimate, FitOptions, FrequencyPoint, Segment,
+    MAX_DELAY,
 };
 use plant_emulator::config::AxisOverrides;
 use plotters::prelude::*;
@@ -43,15 +44,31 @@ impl LogRun {
     }
 
     /// Joint `j`'s segment: the commands and the angles of the counts, relative to power-up.
+    /// A drive's command is the torque it was sent (whole per mille), in the model's volts.
     pub fn segment(&self, j: usize) -> Segment {
         let rad = self.rad_per_count() * f64::from(self.cfg.encoder_direction[j]);
+        let u = match &self.series.drives {
+            Some(map) => {
+                let d = &map.drives[j];
+                let sent = |v: &f64| d.volts_of(d.per_mille_of(*v));
+                self.series.u[j].iter().map(sent).collect()
+            }
+            None => self.series.u[j].clone(),
+        };
         Segment {
-            u: self.series.u[j].clone(),
+            u,
             theta: self.series.counts[j]
                 .iter()
                 .map(|c| c.map(|c| f64::from(c) * rad))
                 .collect(),
         }
+    }
+
+    /// The torque one model volt of joint `j`'s command stands for, N·m: none when the
+    /// command went out as volts.
+    pub fn nm_per_volt(&self, j: usize) -> Option<f64> {
+        let d = &self.series.drives.as_ref()?.drives[j];
+        Some(f64::from(d.rated_torque_mnm) / 1000.0 / d.volts_at_rated_torque)
     }
 
     pub fn rad_per_count(&self) -> f64 {
@@ -65,6 +82,31 @@ pub struct AxisResult {
     pub axis: usize,
     pub logs: Vec<usize>,
     pub fit: Result<AxisFit, String>,
+    /// N·m per model volt when the axis was driven by a CiA 402 drive in torque.
+    pub nm_per_volt: Option<f64>,
+}
+
+/// A fit in a drive's torque units: Km in rad/s per N·m, the Coulomb band in N·m.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct TorqueFit {
+    pub km_rad_per_nm_s: Estimate,
+    pub coulomb_nm: Estimate,
+    pub nm_per_model_volt: f64,
+}
+
+impl TorqueFit {
+    /// `f`, fitted in model volts, in torque units at `nm_per_volt`.
+    pub fn of(f: &AxisFit, nm_per_volt: f64) -> Self {
+        let scale = |e: Estimate, k: f64| Estimate {
+            value: e.value * k,
+            ci95: e.ci95 * k,
+        };
+        Self {
+            km_rad_per_nm_s: scale(f.km, 1.0 / nm_per_volt),
+            coulomb_nm: scale(f.coulomb_v, nm_per_volt),
+            nm_per_model_volt: nm_per_volt,
+        }
+    }
 }
 
 pub fn render(results: &[AxisResult], runs: &[LogRun], opts: FitOptions) -> String {
@@ -80,10 +122,21 @@ pub fn render(results: &[AxisResult], runs: &[LogRun], opts: FitOptions) -> Stri
         match &r.fit {
             Err(e) => s += &format!("  not identifiable: {e}\n"),
             Ok(f) => {
-                s += &format!(
-                    "  Km   {:.4} ± {:.4} rad/(V·s)\n  Tm   {:.5} ± {:.5} s\n  u_c  {:.4} ± {:.4} V\n",
-                    f.km.value, f.km.ci95, f.tm.value, f.tm.ci95, f.coulomb_v.value, f.coulomb_v.ci95
-                );
+                match r.nm_per_volt.map(|k| TorqueFit::of(f, k)) {
+                    None => {
+                        s += &format!(
+                            "  Km   {:.4} ± {:.4} rad/(V·s)\n  Tm   {:.5} ± {:.5} s\n  u_c  {:.4} ± {:.4} V\n",
+                            f.km.value, f.km.ci95, f.tm.value, f.tm.ci95, f.coulomb_v.value, f.coulomb_v.ci95
+                        );
+                    }
+                    Some(t) => {
+                        let (km, uc) = (t.km_rad_per_nm_s, t.coulomb_nm);
+                        s += &format!(
+                            "  Km   {:.4} ± {:.4} rad/(N·m·s) (the model's {:.4} rad/(V·s) at {} N·m per V)\n  Tm   {:.5} ± {:.5} s\n  u_c  {:.5} ± {:.5} N·m ({:.4} V)\n",
+                            km.value, km.ci95, f.km.value, t.nm_per_model_volt, f.tm.value, f.tm.ci95, uc.value, uc.ci95, f.coulomb_v.value
+                        );
+                    }
+                }
                 if opts.delay {
                     s += &format!(
                         "  input delay {} period(s) (searched 0-{MAX_DELAY})\n",
@@ -146,11 +199,25 @@ pub fn write_profile(out: &Path, results: &[AxisResult], runs: &[LogRun]) -> Res
         },
     };
     let names: Vec<String> = runs.iter().map(LogRun::name).collect();
+    // A drive's axis is fitted in torque; the tables hold the model's volts, the unit the laws
+    // and the emulator compute in, through the drive map's volts at rated torque.
+    let mut torque = String::new();
+    for r in results {
+        if let (Ok(f), Some(k)) = (&r.fit, r.nm_per_volt) {
+            let t = TorqueFit::of(f, k);
+            torque += &format!(
+                "# axis {}, in the drive's torque: Km {:.5} rad/(N·m·s), u_c {:.5} N·m; {k} N·m per model volt.\n",
+                r.axis + 1,
+                t.km_rad_per_nm_s.value,
+                t.coulomb_nm.value
+            );
+        }
+    }
     let text = format!(
         "# The plant measured by hil identify from {}.\n\
          # hil run SCENARIO --plant THIS: the emulator runs these axes (the rig's twin);\n\
          # hil run SCENARIO --model THIS: the controller's laws and observers assume `model`.\n\
-         # Both tables also read as they are in a scenario file.\n{}",
+         # Both tables also read as they are in a scenario file.\n{torque}{}",
         names.join(", "),
         toml::to_string(&profile)?
     );

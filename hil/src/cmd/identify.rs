@@ -4,7 +4,7 @@
 //! emulator and the controller load.
 
 use anyhow::{bail, Context, Result};
-use hil::identify_rig::{plot_axis, render, write_profile, AxisResult, LogRun};
+use hil::identify_rig::{plot_axis, render, write_profile, AxisResult, LogRun, TorqueFit};
 use hil::logs::{all_controller_logs, read_cycle_series};
 use hil::plots::register_font;
 use hil_analysis::identify::{fit_axis, AxisData, FitOptions};
@@ -55,6 +55,25 @@ pub fn run(args: Args) -> Result<i32> {
             runs[0].path.display()
         );
     }
+    // Volts and a drive's torque are not fitted together, nor two drives of different scales.
+    for j in 0..2 {
+        let first = runs[0].nm_per_volt(j);
+        if let Some(r) = runs.iter().find(|r| r.nm_per_volt(j) != first) {
+            let unit = |k: Option<f64>| {
+                k.map_or("volts".to_string(), |k| {
+                    format!("a drive's torque at {k} N·m per model volt")
+                })
+            };
+            bail!(
+                "{} commands joint {} in {}, {} in {}: identify logs of one command unit together",
+                r.path.display(),
+                j + 1,
+                unit(r.nm_per_volt(j)),
+                runs[0].path.display(),
+                unit(first)
+            );
+        }
+    }
     let period_s = period_ms / 1e3;
     // The model is stepped at 0.1 ms, as the emulator steps its plant.
     let substeps = ((period_ms / 0.1).round() as u32).max(1);
@@ -84,6 +103,7 @@ pub fn run(args: Args) -> Result<i32> {
         results.push(AxisResult {
             axis: j,
             fit: fit_axis(&data, opts).map_err(|e| e.to_string()),
+            nm_per_volt: runs[logs[0]].nm_per_volt(j),
             logs,
         });
     }
@@ -93,7 +113,11 @@ pub fn run(args: Args) -> Result<i32> {
             .map(|r| {
                 let logs: Vec<String> = r.logs.iter().map(|&i| runs[i].name()).collect();
                 match &r.fit {
-                    Ok(f) => serde_json::json!({"axis": r.axis + 1, "logs": logs, "fit": f}),
+                    Ok(f) => {
+                        // A drive's axis in its torque units too.
+                        let torque = r.nm_per_volt.map(|k| TorqueFit::of(f, k));
+                        serde_json::json!({"axis": r.axis + 1, "logs": logs, "fit": f, "torque": torque})
+                    }
                     Err(e) => {
                         serde_json::json!({"axis": r.axis + 1, "logs": logs, "not_identifiable": e})
                     }

@@ -62,6 +62,17 @@ pub fn stored_config(log: &LogSummary) -> Result<ControllerConfig> {
     ControllerConfig::from_logged_json(json).context("the stored configuration does not parse")
 }
 
+/// The drive map stored in a CiA 402 run's controller log; none in a log of another profile.
+pub fn stored_drive_map(log: &LogSummary) -> Result<Option<canopen::drives::DriveMap>> {
+    let Some(m) = log.metadata_named(controller::cia402::DRIVE_MAP_METADATA) else {
+        return Ok(None);
+    };
+    let text = m.get("text").map_or("", String::as_str);
+    canopen::drives::DriveMap::from_toml(text)
+        .map(Some)
+        .map_err(|e| anyhow!("the log's drive map: {e}"))
+}
+
 /// Check that a log was written by one of this harness's `wants` (controller,
 /// plant-emulator); its kind.
 fn check_kind(path: &Path, log: &LogSummary, wants: &[&str]) -> Result<String> {
@@ -330,16 +341,22 @@ pub struct CycleSeries {
     pub t_s: Vec<f64>,
     pub u: [Vec<f64>; 2],
     pub counts: [Vec<Option<i32>>; 2],
+    /// The CiA 402 drives the commands went to, as torque: none when they were volts.
+    pub drives: Option<canopen::drives::DriveMap>,
 }
 
 /// The cycle series of a controller log, with its stored configuration.
 pub fn read_cycle_series(path: &Path) -> Result<(CycleSeries, ControllerConfig)> {
     let (_, front) = check_front(path, &["controller"])?;
     let cfg = stored_config(&front)?;
+    let drives = stored_drive_map(&front)?;
     /// One cycle as decoded on a worker: number, time, both commands, both counts if measured.
     type Cycle = (u64, f64, [f64; 2], Option<[i32; 2]>);
     let mut scratch = controller::record::CycleRecord::default();
-    let mut series = CycleSeries::default();
+    let mut series = CycleSeries {
+        drives,
+        ..CycleSeries::default()
+    };
     let summary = scan_log_with(
         path,
         move |m| -> Option<Result<Cycle, LogError>> {

@@ -1,7 +1,7 @@
 //! What reads a log back besides the report: CSV and candump export, bit-exact
 //! re-simulation, and playback onto a bus.
 
-use crate::logs::{check_front, note_recovery, scan_log_with, stored_config};
+use crate::logs::{check_front, note_recovery, scan_log_with, stored_config, stored_drive_map};
 use anyhow::{bail, Context, Result};
 use bus::clock::{monotonic_ns, wait_until_monotonic};
 use bus::log::candump::{parse_candump, CandumpFrame};
@@ -194,10 +194,7 @@ pub fn resim(path: &Path, front: &LogSummary) -> Result<Resim> {
     let cfg = stored_config(front)?;
     let period_ns = (cfg.period_ms * 1e6).round() as u64;
     // A CiA 402 run's log holds its drive map.
-    if let Some(m) = front.metadata_named(controller::cia402::DRIVE_MAP_METADATA) {
-        let text = m.get("text").map_or("", String::as_str);
-        let map = canopen::drives::DriveMap::from_toml(text)
-            .map_err(|e| anyhow::anyhow!("the log's drive map: {e}"))?;
+    if let Some(map) = stored_drive_map(front)? {
         let profile = controller::cia402::Cia402Profile::new(map, period_ns);
         return resim_with(path, Resimulator::new(cfg, profile));
     }
