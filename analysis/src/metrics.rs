@@ -96,6 +96,81 @@ pub struct RunMetrics {
     pub bus_errors: BusErrors,
     /// The log had no footer (its writer was killed): figures cover what was recovered.
     pub recovered_from_truncated_log: bool,
+    /// A CiA 402 run's drives: each one's power states and emergencies over the whole log.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub drives: Vec<DriveHistory>,
+}
+
+/// One CiA 402 drive's history, from the statuswords and EMCY messages it sent.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct DriveHistory {
+    pub node: u8,
+    /// 1 or 2.
+    pub joint: usize,
+    /// Statuswords received.
+    pub statuswords: u64,
+    /// Each change of power state, the first one included, up to [`MAX_STATE_CHANGES`].
+    pub changes: Vec<StateChange>,
+    /// Changes past those.
+    pub changes_left_out: u64,
+    /// Each emergency message, up to [`MAX_STATE_CHANGES`].
+    pub emergencies: Vec<Emergency>,
+    /// The state of the last statusword (the last change kept may be older).
+    #[serde(skip)]
+    state: String,
+}
+
+/// The changes and emergencies a report lists per drive: a drive toggling between two states
+/// every cycle would otherwise fill it.
+pub const MAX_STATE_CHANGES: usize = 100;
+
+/// A drive entering a power state.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StateChange {
+    /// From the log's first message, s.
+    pub t_s: f64,
+    pub statusword: u16,
+    /// The CiA 402 state the statusword shows, or `no CiA 402 state`.
+    pub state: String,
+}
+
+/// An EMCY message: its error code and error register (0x0000 says an error was cleared).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Emergency {
+    /// From the log's first message, s.
+    pub t_s: f64,
+    pub code: u16,
+    pub register: u8,
+}
+
+impl DriveHistory {
+    /// A statusword at `t_s`, whose state is `state`: kept when the state changed.
+    pub fn statusword(&mut self, t_s: f64, statusword: u16, state: &str) {
+        self.statuswords += 1;
+        if self.statuswords > 1 && self.state == state {
+            return;
+        }
+        state.clone_into(&mut self.state);
+        if self.changes.len() < MAX_STATE_CHANGES {
+            self.changes.push(StateChange {
+                t_s,
+                statusword,
+                state: state.to_owned(),
+            });
+        } else {
+            self.changes_left_out += 1;
+        }
+    }
+
+    pub fn emergency(&mut self, t_s: f64, code: u16, register: u8) {
+        if self.emergencies.len() < MAX_STATE_CHANGES {
+            self.emergencies.push(Emergency {
+                t_s,
+                code,
+                register,
+            });
+        }
+    }
 }
 
 /// Both joints' RMS errors as one figure, √(e1² + e2²), rad: what campaigns rank and compare
@@ -248,6 +323,10 @@ pub struct RunSamples {
     pub bus_errors: Vec<(u64, Vec<String>)>,
     /// Log time of the last message, ns.
     pub end_ns: u64,
+    /// A CiA 402 run's drives.
+    pub drives: Vec<DriveHistory>,
+    /// What a frame of an ID is, in the run's DAQ profile: none names the native protocol's.
+    pub frame_kind: Option<fn(u32) -> Option<&'static str>>,
 }
 
 /// The bus's error frames over a run (SocketCAN only): how many of each class, and how long
@@ -382,7 +461,11 @@ pub fn skipped_cycles(t: &[f64], dt: f64) -> u64 {
 fn frame_counts(samples: &RunSamples) -> BTreeMap<String, u64> {
     let mut frames = BTreeMap::new();
     for (&(transmitted, id), &count) in &samples.frames_by_id {
-        let kind = protocol::messages::spec_of(id as u16).map_or("foreign", |s| s.name);
+        let kind = match samples.frame_kind {
+            Some(kind_of) => kind_of(id),
+            None => protocol::messages::spec_of(id as u16).map(|s| s.name),
+        }
+        .unwrap_or("foreign");
         let dir = if transmitted { "sent" } else { "received" };
         *frames.entry(format!("{dir}.{kind}")).or_default() += count;
     }
@@ -498,12 +581,40 @@ pub fn run_metrics(
         bus_load,
         bus_errors: bus_error_history(&samples.bus_errors, samples.end_ns),
         recovered_from_truncated_log: !samples.complete,
+        drives: samples.drives.clone(),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_drive_history_keeps_changes_of_state_up_to_its_cap() {
+        let mut d = DriveHistory::default();
+        d.statusword(0.0, 0x0250, "switch on disabled");
+        d.statusword(0.001, 0x0270, "switch on disabled");
+        d.statusword(0.002, 0x0231, "ready to switch on");
+        assert_eq!(d.statuswords, 3);
+        assert_eq!(
+            d.changes.iter().map(|c| c.t_s).collect::<Vec<_>>(),
+            [0.0, 0.002]
+        );
+        // A drive toggling every cycle: the first MAX_STATE_CHANGES changes, then a count.
+        for k in 0..2 * MAX_STATE_CHANGES {
+            let state = if k % 2 == 0 {
+                "fault"
+            } else {
+                "switch on disabled"
+            };
+            d.statusword(1.0 + k as f64, 0, state);
+        }
+        assert_eq!(d.changes.len(), MAX_STATE_CHANGES);
+        assert_eq!(
+            d.changes_left_out as usize,
+            2 * MAX_STATE_CHANGES + 2 - MAX_STATE_CHANGES
+        );
+    }
 
     #[test]
     fn skipped_cycles_are_the_gaps_in_the_records_times() {

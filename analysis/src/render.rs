@@ -1,6 +1,6 @@
 //! The text output of the report: one run's metrics as the human reads them.
 
-use crate::metrics::{JointMetrics, RunMetrics};
+use crate::metrics::{DriveHistory, JointMetrics, RunMetrics};
 use crate::table::{convergence_cell, num, recovery_cell, TASK_NA};
 use std::path::Path;
 
@@ -152,5 +152,36 @@ pub fn render_report(path: &Path, m: &RunMetrics) -> String {
             b.error_passive_s
         );
     }
+    for d in &m.drives {
+        render_drive(&mut o, d);
+    }
     o
+}
+
+/// A drive's power states as a line of changes, then its emergencies.
+fn render_drive(o: &mut String, d: &DriveHistory) {
+    use std::fmt::Write;
+    let _ = writeln!(
+        o,
+        "  drive 0x{:02X} (joint {}), {} statuswords:",
+        d.node, d.joint, d.statuswords
+    );
+    for c in &d.changes {
+        let _ = writeln!(
+            o,
+            "    {:>9.4} s  {} (0x{:04X})",
+            c.t_s, c.state, c.statusword
+        );
+    }
+    if d.changes_left_out > 0 {
+        let _ = writeln!(o, "    ... and {} changes more", d.changes_left_out);
+    }
+    for e in &d.emergencies {
+        let what = if e.code == 0 {
+            "error reset".to_string()
+        } else {
+            format!("error code 0x{:04X}, register 0x{:02X}", e.code, e.register)
+        };
+        let _ = writeln!(o, "    {:>9.4} s  EMCY: {what}", e.t_s);
+    }
 }

@@ -57,6 +57,36 @@ pub mod cob {
     pub const SDO_TX: u16 = 0x580;
     pub const SDO_RX: u16 = 0x600;
     pub const HEARTBEAT: u16 = 0x700;
+
+    /// What a frame of COB-ID `id` is in the predefined connection set: `NMT`, `SYNC`,
+    /// `EMCY`, `TPDO1`..`TPDO4`, `RPDO1`..`RPDO4`, `SDO_TX`, `SDO_RX`, `HEARTBEAT`; none for an ID
+    /// the set does not use (node 0 of a function code, or beyond 0x77F).
+    pub fn kind_of(id: u32) -> Option<&'static str> {
+        const KINDS: [(u16, &str); 12] = [
+            (EMCY, "EMCY"),
+            (TPDO[0], "TPDO1"),
+            (RPDO[0], "RPDO1"),
+            (TPDO[1], "TPDO2"),
+            (RPDO[1], "RPDO2"),
+            (TPDO[2], "TPDO3"),
+            (RPDO[2], "RPDO3"),
+            (TPDO[3], "TPDO4"),
+            (RPDO[3], "RPDO4"),
+            (SDO_TX, "SDO_TX"),
+            (SDO_RX, "SDO_RX"),
+            (HEARTBEAT, "HEARTBEAT"),
+        ];
+        let id = u16::try_from(id).ok()?;
+        match id {
+            NMT => Some("NMT"),
+            SYNC => Some("SYNC"),
+            _ if id & 0x7F == 0 => None,
+            _ => KINDS
+                .iter()
+                .find(|(base, _)| id & !0x7F == *base)
+                .map(|(_, name)| *name),
+        }
+    }
 }
 
 protocol::wire_enum! {
@@ -301,6 +331,30 @@ impl CanopenMessage {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn each_cob_id_is_named_by_its_function_code() {
+        use super::cob::kind_of;
+        for (id, kind) in [
+            (0x000, Some("NMT")),
+            (0x080, Some("SYNC")),
+            (0x081, Some("EMCY")),
+            (0x0FF, Some("EMCY")),
+            (0x1A1, Some("TPDO1")),
+            (0x221, Some("RPDO1")),
+            (0x2A1, Some("TPDO2")),
+            (0x4FF, Some("RPDO4")),
+            (0x5A1, Some("SDO_TX")),
+            (0x621, Some("SDO_RX")),
+            (0x701, Some("HEARTBEAT")),
+            (0x180, None),
+            (0x700, None),
+            (0x7FF, None),
+            (0x1_0000, None),
+        ] {
+            assert_eq!(kind_of(id), kind, "0x{id:03X}");
+        }
+    }
+
     use super::*;
 
     fn node(n: u8) -> NodeId {

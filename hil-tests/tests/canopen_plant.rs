@@ -98,6 +98,39 @@ fn a_case2_run_through_cia402_drives_has_the_native_metrics_within_the_torques_r
         }
     }
     resim_and_report(&drives);
+    // The report names the drives' frames by the connection set and holds each drive's walk
+    // as CiA 402 states it, from the statuswords: shutdown, switch on, enable operation.
+    let log = Path::new(drives["dir"].as_str().unwrap()).join("controller.mcap");
+    let out = hil_ok(&["report", "--json", log.to_str().unwrap()]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let frames = &report["frames"];
+    let cycles = report["cycles"].as_u64().unwrap();
+    assert!(frames.get("received.foreign").is_none(), "{frames}");
+    assert!(
+        frames["received.TPDO1"].as_u64().unwrap() >= 2 * cycles,
+        "{frames}"
+    );
+    for (j, node) in [(0, 0x21), (1, 0x22)] {
+        let d = &report["drives"][j];
+        assert_eq!(d["node"], node, "{d}");
+        let states: Vec<&str> = d["changes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["state"].as_str().unwrap())
+            .collect();
+        assert_eq!(
+            states,
+            [
+                "switch on disabled",
+                "ready to switch on",
+                "switched on",
+                "operation enabled"
+            ],
+            "{d}"
+        );
+        assert!(d["statuswords"].as_u64().unwrap() >= cycles, "{d}");
+    }
 }
 
 /// The I/O module's and the drives' consumer time for the master's heartbeat (0x1016), the

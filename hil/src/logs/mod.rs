@@ -14,9 +14,13 @@ use bus::log::{
     decode_into, BusErrorRecord, CanFrameRecord, FrameHeader, LogError, LogSummary, MessageRef,
     ReadOptions, Topic,
 };
+use canopen::cia402::PowerState;
+use canopen::frame::cob;
 use controller::config::ControllerConfig;
 use controller::record::{CycleMetricsView, RECORD_TOPIC};
-use hil_analysis::metrics::{cycle_sample, run_metrics, CycleSample, RunMetrics, RunSamples};
+use hil_analysis::metrics::{
+    cycle_sample, run_metrics, CycleSample, DriveHistory, RunMetrics, RunSamples,
+};
 use protocol::busload::{frame_bits_unstuffed, frame_bits_worst_case};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -251,6 +255,8 @@ enum Decoded {
     Frame(FrameHeader),
     /// An error frame: its log time and classes.
     BusError(u64, Vec<String>),
+    /// A CiA 402 drive's TPDO1 or EMCY, received: its log time, ID and data.
+    DriveFrame(u64, u32, Vec<u8>),
     Other,
 }
 
@@ -259,6 +265,8 @@ enum Decoded {
 #[derive(Debug, Clone, Default)]
 struct ReportDecoder {
     record: CycleMetricsView,
+    /// The IDs of a CiA 402 run's drives' TPDO1s and EMCYs, whose data the report reads.
+    drive_ids: Vec<u32>,
 }
 
 impl ReportDecoder {
@@ -273,10 +281,15 @@ impl ReportDecoder {
                 let e: BusErrorRecord = bus::log::decode_as(topic, m.data)?;
                 Decoded::BusError(m.log_time_ns, e.classes)
             }
-            Topic::Frames => Decoded::Frame(
-                CanFrameRecord::peek(m.data)
-                    .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?,
-            ),
+            Topic::Frames => {
+                let h = CanFrameRecord::peek(m.data)
+                    .ok_or_else(|| anyhow!("a malformed frame record on {topic}"))?;
+                if !h.transmitted && self.drive_ids.contains(&h.id) {
+                    let r: CanFrameRecord = bus::log::decode_as(topic, m.data)?;
+                    return Ok(Decoded::DriveFrame(m.log_time_ns, h.id, r.data));
+                }
+                Decoded::Frame(h)
+            }
             _ => Decoded::Other,
         })
     }
@@ -286,7 +299,20 @@ impl ReportDecoder {
 /// the log, decoding on every core.
 pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, ControllerConfig)> {
     let mut samples = RunSamples::default();
-    let mut decoder = ReportDecoder::default();
+    let (_, front) = check_front(path, &["controller"])?;
+    let drives = stored_drive_map(&front)?;
+    let nodes: Vec<u8> = drives
+        .iter()
+        .flat_map(|m| m.drives.iter().map(|d| d.node))
+        .collect();
+    let mut decoder = ReportDecoder {
+        drive_ids: nodes
+            .iter()
+            .flat_map(|&n| [cob::TPDO[0], cob::EMCY].map(|base| u32::from(base + u16::from(n))))
+            .collect(),
+        ..ReportDecoder::default()
+    };
+    let mut drive_frames = vec![];
     let summary = scan_log_with(
         path,
         move |m| decoder.decode(m),
@@ -308,6 +334,12 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
                     samples.bits.1 += u64::from(frame_bits_worst_case(len));
                 }
                 Decoded::BusError(t, classes) => samples.bus_errors.push((t, classes)),
+                Decoded::DriveFrame(t, id, data) => {
+                    *samples.frames_by_id.entry((false, id)).or_default() += 1;
+                    samples.bits.0 += u64::from(frame_bits_unstuffed(data.len()));
+                    samples.bits.1 += u64::from(frame_bits_worst_case(data.len()));
+                    drive_frames.push((t, id, data));
+                }
                 Decoded::Other => {}
             }
             Ok(())
@@ -323,7 +355,52 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
     // Metrics of part of a log (cut short, or with damage skipped) say so.
     samples.complete = summary.complete && summary.damage.is_empty();
     samples.end_ns = summary.time_span_ns.map_or(0, |s| s.1);
+    // A CANopen run's frames are named by the predefined connection set.
+    if drives.is_some() || front.metadata_named(replay::CANOPEN_MAP_METADATA).is_some() {
+        samples.frame_kind = Some(cob::kind_of);
+    }
+    let start_ns = summary.time_span_ns.map_or(0, |s| s.0);
+    samples.drives = drive_histories(&nodes, start_ns, &drive_frames);
     Ok((samples, cfg))
+}
+
+/// Each drive's power states and emergencies from its TPDO1s (the statusword first, as the
+/// controller maps it) and EMCYs, `frames` as (log time, ID, data) in the log's order.
+fn drive_histories(
+    nodes: &[u8],
+    start_ns: u64,
+    frames: &[(u64, u32, Vec<u8>)],
+) -> Vec<DriveHistory> {
+    let mut out: Vec<DriveHistory> = nodes
+        .iter()
+        .enumerate()
+        .map(|(j, &node)| DriveHistory {
+            node,
+            joint: j + 1,
+            ..DriveHistory::default()
+        })
+        .collect();
+    for (t, id, data) in frames {
+        let t_s = t.saturating_sub(start_ns) as f64 / 1e9;
+        let node = (id & 0x7F) as u8;
+        let Some(d) = out.iter_mut().find(|d| d.node == node) else {
+            continue;
+        };
+        let base = (*id & !0x7F) as u16;
+        match (base, data.as_slice()) {
+            (b, [lo, hi, ..]) if b == cob::TPDO[0] => {
+                let word = u16::from_le_bytes([*lo, *hi]);
+                let state = PowerState::of_statusword(word)
+                    .map_or_else(|| "no CiA 402 state".to_string(), |s| s.to_string());
+                d.statusword(t_s, word, &state);
+            }
+            (b, [c0, c1, register, ..]) if b == cob::EMCY => {
+                d.emergency(t_s, u16::from_le_bytes([*c0, *c1]), *register);
+            }
+            _ => {}
+        }
+    }
+    out
 }
 
 /// Metrics of a controller log, excluding t < t0; bus load at `bitrate`.

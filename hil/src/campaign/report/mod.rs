@@ -89,6 +89,7 @@ mod tests {
             },
             bus_errors: BusErrors::default(),
             recovered_from_truncated_log: false,
+            drives: vec![],
         })
         .unwrap()
     }
