@@ -141,9 +141,20 @@ pub struct Emergency {
     pub t_s: f64,
     pub code: u16,
     pub register: u8,
+    /// What the code means (CiA 301 and 402), when it is one the reader knows.
+    pub meaning: Option<&'static str>,
 }
 
 impl DriveHistory {
+    /// Drive `node` of joint `joint` (1 or 2), nothing heard yet.
+    pub fn new(node: u8, joint: usize) -> Self {
+        Self {
+            node,
+            joint,
+            ..Self::default()
+        }
+    }
+
     /// A statusword at `t_s`, whose state is `state`: kept when the state changed.
     pub fn statusword(&mut self, t_s: f64, statusword: u16, state: &str) {
         self.statuswords += 1;
@@ -162,12 +173,13 @@ impl DriveHistory {
         }
     }
 
-    pub fn emergency(&mut self, t_s: f64, code: u16, register: u8) {
+    pub fn emergency(&mut self, t_s: f64, code: u16, register: u8, meaning: Option<&'static str>) {
         if self.emergencies.len() < MAX_STATE_CHANGES {
             self.emergencies.push(Emergency {
                 t_s,
                 code,
                 register,
+                meaning,
             });
         }
     }

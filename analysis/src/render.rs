@@ -177,10 +177,13 @@ fn render_drive(o: &mut String, d: &DriveHistory) {
         let _ = writeln!(o, "    ... and {} changes more", d.changes_left_out);
     }
     for e in &d.emergencies {
-        let what = if e.code == 0 {
-            "error reset".to_string()
-        } else {
-            format!("error code 0x{:04X}, register 0x{:02X}", e.code, e.register)
+        let what = match (e.code, e.meaning) {
+            (0, _) => "error reset".to_string(),
+            (code, Some(m)) => format!(
+                "error code 0x{code:04X} ({m}), register 0x{:02X}",
+                e.register
+            ),
+            (code, None) => format!("error code 0x{code:04X}, register 0x{:02X}", e.register),
         };
         let _ = writeln!(o, "    {:>9.4} s  EMCY: {what}", e.t_s);
     }

@@ -19,6 +19,8 @@ pub const HEARTBEAT_LEN: usize = 1;
 /// position actual value).
 pub const DRIVE_RPDO1_LEN: usize = 4;
 pub const DRIVE_TPDO1_LEN: usize = 6;
+/// TPDO2 of a drive: velocity actual value (4) and torque actual value (2).
+pub const DRIVE_TPDO2_LEN: usize = 6;
 
 /// The heartbeats of (name, node, producer time ms): none for a time of 0, which turns a
 /// heartbeat off.
@@ -37,9 +39,19 @@ fn heartbeats(list: impl IntoIterator<Item = (&'static str, u8, u16)>) -> Vec<Pl
 /// The loop's frames at `loop_hz` through the drives of `map`: per SYNC the SYNC, each
 /// drive's RPDO1 and TPDO1; the master's and the drives' heartbeats.
 pub fn drive_frame_plan(map: &DriveMap, loop_hz: f64) -> Vec<PlannedFrame> {
-    const NAMES: [(&str, &str, &str); 2] = [
-        ("RPDO1 drive 1", "TPDO1 drive 1", "HEARTBEAT drive 1"),
-        ("RPDO1 drive 2", "TPDO1 drive 2", "HEARTBEAT drive 2"),
+    const NAMES: [(&str, &str, &str, &str); 2] = [
+        (
+            "RPDO1 drive 1",
+            "TPDO1 drive 1",
+            "HEARTBEAT drive 1",
+            "TPDO2 drive 1",
+        ),
+        (
+            "RPDO1 drive 2",
+            "TPDO1 drive 2",
+            "HEARTBEAT drive 2",
+            "TPDO2 drive 2",
+        ),
     ];
     let mut plan = vec![PlannedFrame {
         name: "SYNC",
@@ -47,7 +59,7 @@ pub fn drive_frame_plan(map: &DriveMap, loop_hz: f64) -> Vec<PlannedFrame> {
         len: SYNC_LEN,
         per_second: loop_hz,
     }];
-    for (d, (rpdo, tpdo, _)) in map.drives.iter().zip(NAMES) {
+    for (d, (rpdo, tpdo, _, tpdo2)) in map.drives.iter().zip(NAMES) {
         let node = u16::from(d.node);
         plan.push(PlannedFrame {
             name: rpdo,
@@ -61,13 +73,21 @@ pub fn drive_frame_plan(map: &DriveMap, loop_hz: f64) -> Vec<PlannedFrame> {
             len: DRIVE_TPDO1_LEN,
             per_second: loop_hz,
         });
+        if d.velocity_in_tpdo {
+            plan.push(PlannedFrame {
+                name: tpdo2,
+                id: cob::TPDO[1] + node,
+                len: DRIVE_TPDO2_LEN,
+                per_second: loop_hz,
+            });
+        }
     }
     plan.extend(heartbeats(
         std::iter::once(("HEARTBEAT master", map.master_node, map.master_heartbeat_ms)).chain(
             map.drives
                 .iter()
                 .zip(NAMES)
-                .map(|(d, (_, _, name))| (name, d.node, d.heartbeat_ms)),
+                .map(|(d, (_, _, name, _))| (name, d.node, d.heartbeat_ms)),
         ),
     ));
     plan

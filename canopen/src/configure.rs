@@ -262,6 +262,33 @@ impl Configurator {
                     mapping_entry(POSITION_ACTUAL_VALUE, 0, 32),
                 ],
             ));
+            // TPDO2, velocity and torque actual value, where the map asks for it; otherwise
+            // off, whatever the drive's default: the bus carries what the plan says.
+            let tpdo2 = crate::frame::cob::TPDO[1] + u16::from(node.get());
+            if d.velocity_in_tpdo {
+                plan.extend(pdo(
+                    TPDO_COMMUNICATION + 1,
+                    TPDO_MAPPING + 1,
+                    tpdo2,
+                    TRANSMISSION_EVERY_SYNC,
+                    &[
+                        mapping_entry(VELOCITY_ACTUAL_VALUE, 0, 32),
+                        mapping_entry(TORQUE_ACTUAL_VALUE, 0, 16),
+                    ],
+                ));
+            } else {
+                plan.push(write_u32(
+                    TPDO_COMMUNICATION + 1,
+                    1,
+                    PDO_DISABLED | u32::from(tpdo2),
+                ));
+            }
+            // The software position limit only where the map sets one: what [0, 0] means is
+            // the drive maker's.
+            if let Some([min, max]) = d.position_limit() {
+                plan.push(write_u32(SOFTWARE_POSITION_LIMIT, 1, min as u32));
+                plan.push(write_u32(SOFTWARE_POSITION_LIMIT, 2, max as u32));
+            }
             plan.push(write_u32(
                 CONSUMER_HEARTBEAT_TIME,
                 1,

@@ -57,6 +57,15 @@ pub struct ServoDrive {
     /// Abort connection option code (0x6007): what a lost master does (1 fault, 2 disable
     /// voltage, 3 quick stop; 0 nothing, refused here: the motor would keep its torque).
     pub abort_connection_option: i16,
+    /// Software position limit (0x607D), min and max, increments: a position actual value
+    /// outside it while enabled faults the drive (EMCY 0x8612). `[0, 0]`: no limit.
+    pub position_limit_increments: [i32; 2],
+    /// Torque beyond rated (1000 ‰, possible when max torque is above it) for longer than
+    /// this, ms, faults the drive (EMCY 0x8311, excess torque): the motor's peak rating.
+    /// 0: never.
+    pub overload_ms: u16,
+    /// TPDO1 also carries the velocity actual value (0x606C), increments per second.
+    pub velocity_in_tpdo: bool,
 }
 
 impl Default for DriveMap {
@@ -92,6 +101,11 @@ impl ServoDrive {
             .clamp(-limit, limit) as i16
     }
 
+    /// The software position limit, when there is one.
+    pub fn position_limit(&self) -> Option<[i32; 2]> {
+        (self.position_limit_increments != [0, 0]).then_some(self.position_limit_increments)
+    }
+
     pub fn quick_stop(&self) -> QuickStopOption {
         QuickStopOption(self.quick_stop_option)
     }
@@ -110,6 +124,9 @@ impl Default for ServoDrive {
             volts_at_rated_torque: 10.0,
             quick_stop_option: QuickStopOption::DEFAULT.0,
             abort_connection_option: 3,
+            position_limit_increments: [0, 0],
+            overload_ms: 200,
+            velocity_in_tpdo: false,
         }
     }
 }
@@ -230,6 +247,15 @@ impl DriveMap {
                     "CiA 402's codes are 0 to 8",
                 );
             }
+            if let Some([min, max]) = d.position_limit() {
+                if min >= max {
+                    return value(
+                        f("position_limit_increments"),
+                        format!("[{min}, {max}]"),
+                        "min below max, or [0, 0] for no limit",
+                    );
+                }
+            }
             if !(1..=3).contains(&d.abort_connection_option) {
                 return value(
                     f("abort_connection_option"),
@@ -265,6 +291,10 @@ mod tests {
             (
                 "[[drives]]\nnode = 0x21\nmaster_timeout_ms = 10\n[[drives]]\nnode = 0x22\n",
                 "master_timeout_ms = 10",
+            ),
+            (
+                "[[drives]]\nnode = 0x21\nposition_limit_increments = [100, -100]\n[[drives]]\nnode = 0x22\n",
+                "drives[0].position_limit_increments = [100, -100]",
             ),
             ("colour = 1\n", "unknown field"),
         ] {

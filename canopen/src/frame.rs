@@ -89,6 +89,31 @@ pub mod cob {
     }
 }
 
+/// What an EMCY error code means, for the codes of CiA 301 and CiA 402 a drive or an I/O
+/// node of this plant sends (and a few every device may); none for the others.
+pub fn error_code_meaning(code: u16) -> Option<&'static str> {
+    Some(match code {
+        0x0000 => "error reset or no error",
+        0x1000 => "generic error",
+        0x2310 => "continuous over current",
+        0x3210 => "DC link over-voltage",
+        0x4310 => "excess drive temperature",
+        0x5000 => "device hardware",
+        0x6000 => "device software",
+        0x7305 => "incremental sensor 1 fault",
+        0x8110 => "CAN overrun, objects lost",
+        0x8120 => "CAN in error passive mode",
+        0x8130 => "life guard or heartbeat error",
+        0x8140 => "recovered from bus off",
+        0x8250 => "RPDO timeout",
+        0x8311 => "excess torque",
+        0x8611 => "following error",
+        0x8612 => "reference limit",
+        0xFF00..=0xFFFF => "device specific",
+        _ => return None,
+    })
+}
+
 protocol::wire_enum! {
     /// An NMT command's specifier.
     #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

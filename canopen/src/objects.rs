@@ -33,6 +33,7 @@ pub const TARGET_TORQUE: u16 = 0x6071;
 pub const MAX_TORQUE: u16 = 0x6072;
 pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
 pub const TORQUE_ACTUAL_VALUE: u16 = 0x6077;
+pub const SOFTWARE_POSITION_LIMIT: u16 = 0x607D;
 pub const POSITION_ENCODER_RESOLUTION: u16 = 0x608F;
 pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
 /// The low word of a CiA 402 drive's type.

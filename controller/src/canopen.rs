@@ -480,8 +480,10 @@ impl<P: Plant> CanopenMaster<P> {
                 ..
             } if error_code != 0 && self.watched.iter().any(|w| w.node == node) => {
                 let role = w_role(&self.watched, node);
+                let meaning = canopen::frame::error_code_meaning(error_code)
+                    .map_or(String::new(), |m| format!("{m}; "));
                 let detail = format!(
-                    "node {node} ({role}) sent EMCY 0x{error_code:04X} (error register 0x{error_register:02X})"
+                    "node {node} ({role}) sent EMCY 0x{error_code:04X} ({meaning}error register 0x{error_register:02X})"
                 );
                 if self.configurator.started() {
                     DaqInput::Fault(detail)

@@ -164,7 +164,8 @@ impl Plant for DrivePlant {
         let mut ids: Vec<u16> = self
             .nodes
             .iter()
-            .flat_map(|n| {
+            .zip(&self.map.drives)
+            .flat_map(|(n, d)| {
                 let n = u16::from(n.get());
                 [
                     cob::EMCY + n,
@@ -172,6 +173,9 @@ impl Plant for DrivePlant {
                     cob::HEARTBEAT + n,
                     cob::TPDO[0] + n,
                 ]
+                .into_iter()
+                // Velocity and torque actual value: logged, not needed by the laws.
+                .chain(d.velocity_in_tpdo.then_some(cob::TPDO[1] + n))
             })
             .collect();
         ids.sort_unstable();

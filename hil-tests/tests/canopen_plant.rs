@@ -264,3 +264,152 @@ fn killed_controller(daq: &str, master_ids: &[u32]) {
         assert_eq!(r.applied_v, [0.0, 0.0], "at {} s", r.time_s);
     }
 }
+
+/// A drive mapped with a software position limit that case 2 crosses, and with velocity in
+/// TPDO2: drive 0x21 faults on the sample past its limit and says why by EMCY 0x8612
+/// (reference limit), the controller stops the run with one line naming it, the emulator's
+/// outputs are at 0 V from the fault on, and `hil report` lists the fault in the drive's
+/// history. Case 2 moves joint 1 by more than 20 increments (0.031 rad: its maximum error
+/// alone is 0.06 rad), so a limit of ±20 is crossed early. The velocity each drive reports is
+/// the change of its position over the 1 ms between two SYNCs (lock-step), in increments per
+/// second.
+#[test]
+fn a_drive_past_its_position_limit_stops_the_run_and_the_report_shows_its_fault() {
+    let tmp = tempfile::tempdir().unwrap();
+    let map = tmp.path().join("limited.toml");
+    std::fs::write(
+        &map,
+        "[[drives]]\nnode = 0x21\nposition_limit_increments = [-20, 20]\nvelocity_in_tpdo = true\n\
+         [[drives]]\nnode = 0x22\nvelocity_in_tpdo = true\n",
+    )
+    .unwrap();
+    let bus = test_bus("cia402-limit");
+    let out_dir = tmp.path().join("runs");
+    let daq = format!("cia402:{}", map.display());
+    let out = hil(&[
+        "run",
+        "case2",
+        "--laws",
+        "smc",
+        "--duration",
+        "3",
+        "--bus",
+        &bus,
+        "--daq",
+        &daq,
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(out.status.code(), Some(0), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("hil run:") && l.contains("did not finish"))
+        .unwrap_or_else(|| panic!("no line naming the stop: {err}"));
+    assert!(
+        line.contains("node 0x21") && line.contains("EMCY 0x8612 (reference limit"),
+        "{line}"
+    );
+    let run = run_dir(&out_dir, "case2", &out).join("case2-smc");
+
+    // The emulator: the fault, then 0 V on both amplifiers.
+    let plant = read_log(&run.join("plant.mcap")).unwrap();
+    let (fault_ns, fault) = plant
+        .decode::<EventRecord>(EVENTS_TOPIC)
+        .unwrap()
+        .into_iter()
+        .find(|(_, e)| e.kind == "drive_fault")
+        .expect("the emulator logged the drive's fault");
+    assert!(fault.detail.contains("[-20, 20]"), "{}", fault.detail);
+    let truth: Vec<(u64, TruthRecord)> = plant.decode::<TruthRecord>(TRUTH_TOPIC).unwrap();
+    // At the fault's instant the sample that crossed the limit is recorded driven, then the
+    // trip at 0 V; every record after it is at 0 V.
+    assert!(truth
+        .iter()
+        .any(|(t, r)| *t == fault_ns && r.command_v == [0.0, 0.0] && !r.output_enabled));
+    let after: Vec<&TruthRecord> = truth
+        .iter()
+        .filter(|(t, _)| *t > fault_ns)
+        .map(|(_, r)| r)
+        .collect();
+    assert!(!after.is_empty());
+    assert!(
+        after.iter().all(|r| r.command_v == [0.0, 0.0]),
+        "driven after the fault: {:?}",
+        &after[..after.len().min(3)]
+    );
+
+    // The report: the walk, then the fault and its EMCY, on drive 0x21 only.
+    let log = run.join("controller.mcap");
+    let out = hil_ok(&["report", "--json", log.to_str().unwrap()]);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let states = |j: usize| -> Vec<String> {
+        report["drives"][j]["changes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["state"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    assert_eq!(
+        states(0).last().map(String::as_str),
+        Some("fault"),
+        "{report}"
+    );
+    assert_eq!(
+        states(1).last().map(String::as_str),
+        Some("operation enabled"),
+        "{report}"
+    );
+    let emcy = &report["drives"][0]["emergencies"];
+    assert_eq!(emcy[0]["code"], 0x8612, "{emcy}");
+    assert_eq!(emcy[0]["meaning"], "reference limit", "{emcy}");
+    assert!(report["drives"][1]["emergencies"]
+        .as_array()
+        .unwrap()
+        .is_empty());
+    let text = String::from_utf8(hil_ok(&["report", log.to_str().unwrap()]).stdout).unwrap();
+    assert!(
+        text.contains("EMCY: error code 0x8612 (reference limit)"),
+        "{text}"
+    );
+
+    // Velocity: each TPDO2 against the TPDO1 positions of the same drive around it.
+    let ctl = read_log(&log).unwrap();
+    let frames: Vec<CanFrameRecord> = ctl
+        .topics_of(Topic::Frames)
+        .iter()
+        .flat_map(|t| ctl.decode::<CanFrameRecord>(t).unwrap())
+        .map(|(_, f)| f)
+        .filter(|f| !f.transmitted)
+        .collect();
+    let mut checked = 0;
+    for node in [0x21u32, 0x22] {
+        let positions: Vec<i32> = frames
+            .iter()
+            .filter(|f| f.id == 0x180 + node)
+            .map(|f| i32::from_le_bytes(f.data[2..6].try_into().unwrap()))
+            .collect();
+        let velocities: Vec<i32> = frames
+            .iter()
+            .filter(|f| f.id == 0x280 + node)
+            .map(|f| i32::from_le_bytes(f.data[..4].try_into().unwrap()))
+            .collect();
+        // A TPDO2 after each TPDO1; the controller may stop reading between the last two.
+        assert!(
+            (0..=1).contains(&(positions.len() - velocities.len())),
+            "{} TPDO1s, {} TPDO2s",
+            positions.len(),
+            velocities.len()
+        );
+        for k in 1..velocities.len() {
+            assert_eq!(
+                velocities[k],
+                (positions[k] - positions[k - 1]) * 1000,
+                "node 0x{node:02X}, sample {k}"
+            );
+            checked += usize::from(velocities[k] != 0);
+        }
+    }
+    assert!(checked > 10, "only {checked} moving samples");
+}

@@ -435,7 +435,7 @@ impl WireProfile for CanopenWire {
         out.extend(self.encoders.iter().filter_map(Device::heartbeat));
     }
 
-    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) -> Option<DaqInput> {
         for (i, d) in self.encoders.iter_mut().enumerate() {
             let position = report.positions[i] as u32;
             let _ = d
@@ -448,6 +448,7 @@ impl WireProfile for CanopenWire {
             d.on_sync(out);
         }
         self.io.on_sync(out);
+        None
     }
 
     fn take_replies(&mut self, out: &mut Vec<CanFrame>) {

@@ -18,11 +18,15 @@
 //!   bit until a fault reset), 2 disable voltage, 3 quick stop; NMT stop or leaving
 //!   operational while enabled does the same. Each puts the outputs to 0 V and the DAQ in
 //!   `Fault` until the next enable;
-//! - each SYNC samples the encoders into 0x6064 (increments, 0x608F) and the drives send
-//!   TPDO1: statusword and position actual value.
+//! - each SYNC samples the encoders into 0x6064 (increments, 0x608F) and the velocity actual
+//!   value 0x606C (increments per second, from the last two samples), and the drives send
+//!   TPDO1: statusword and position actual value; TPDO2 (velocity and torque actual value)
+//!   where the master enables it;
+//! - a position actual value outside the software position limit (0x607D) while enabled
+//!   faults the drive (EMCY 0x8612, reference limit), as does torque beyond rated held longer
+//!   than the map's `overload_ms` (EMCY 0x8311, excess torque): outputs to 0 V at once.
 //!
-//! Not yet: the drive's own current loop (its lag is taken as none), velocity actual value,
-//! over-torque and position-limit faults.
+//! Not yet: the drive's own current loop (its lag is taken as none).
 
 use crate::canopen::{communication, from_master, info, pdo, u32_entry, EMCY_HEARTBEAT};
 use crate::config::{EmulatorConfig, EmulatorConfigError};
@@ -53,6 +57,13 @@ const ERROR_GENERIC: u8 = 0x01;
 const ERROR_COMMUNICATION: u8 = 0x10;
 /// Error code and EMCY of a cyclic command that did not come (CiA 301: RPDO timeout).
 const ERROR_RPDO_TIMEOUT: u16 = 0x8250;
+/// Error code and EMCY of a position beyond the software position limit (CiA 402: reference
+/// limit).
+const ERROR_POSITION_LIMIT: u16 = 0x8612;
+/// Error code and EMCY of torque beyond rated for too long (CiA 402: excess torque).
+const ERROR_EXCESS_TORQUE: u16 = 0x8311;
+/// Rated torque, per mille of itself.
+const RATED_PER_MILLE: i64 = 1000;
 /// Abort connection option codes (0x6007).
 const ABORT_FAULT: i16 = 1;
 const ABORT_DISABLE_VOLTAGE: i16 = 2;
@@ -98,6 +109,21 @@ pub fn drive_od(map: &DriveMap, i: usize) -> ObjectDictionary {
         &[
             entry(obj::STATUSWORD, 16),
             entry(obj::POSITION_ACTUAL_VALUE, 32),
+        ],
+    );
+    // Not valid (bit 31) until a master enables it: without it, the bus carries what it did.
+    pdo(
+        &mut od,
+        (obj::TPDO_COMMUNICATION + 1, obj::TPDO_MAPPING + 1),
+        "TPDO2",
+        (
+            canopen::device::PDO_NOT_VALID | u32::from(cob::TPDO[1]),
+            node,
+        ),
+        obj::TRANSMISSION_EVERY_SYNC,
+        &[
+            entry(obj::VELOCITY_ACTUAL_VALUE, 32),
+            entry(obj::TORQUE_ACTUAL_VALUE, 16),
         ],
     );
     use Access::{ReadOnly, ReadWrite};
@@ -148,6 +174,30 @@ pub fn drive_od(map: &DriveMap, i: usize) -> ObjectDictionary {
     .var(
         obj::POSITION_ACTUAL_VALUE,
         number("Position actual value", Integer32, ReadOnly, 0).mappable(),
+    )
+    .var(
+        obj::VELOCITY_ACTUAL_VALUE,
+        number("Velocity actual value", Integer32, ReadOnly, 0).mappable(),
+    )
+    .compound(
+        obj::SOFTWARE_POSITION_LIMIT,
+        "Software position limit",
+        ObjectKind::Array,
+        false,
+        [
+            number(
+                "Min position limit",
+                Integer32,
+                ReadWrite,
+                i64::from(d.position_limit_increments[0]),
+            ),
+            number(
+                "Max position limit",
+                Integer32,
+                ReadWrite,
+                i64::from(d.position_limit_increments[1]),
+            ),
+        ],
     )
     .var(
         obj::TARGET_TORQUE,
@@ -209,7 +259,7 @@ pub fn drive_eds(map: &DriveMap) -> String {
         PRODUCT_DRIVE,
     );
     i.rx_pdos = 1;
-    i.tx_pdos = 1;
+    i.tx_pdos = 2;
     write_eds(&i, &drive_od(map, 0))
 }
 
@@ -224,6 +274,10 @@ struct Axis {
     master_lost: bool,
     /// A torque command (RPDO or SDO) came since the last SYNC.
     fresh: bool,
+    /// The last sample: node time, ns, and position, increments (for the velocity).
+    last_sample: Option<(u64, i32)>,
+    /// Since when the torque has been beyond rated, node time, ns.
+    overloaded_since_ns: Option<u64>,
 }
 
 impl Axis {
@@ -308,24 +362,55 @@ impl Axis {
             == i64::from(obj::MODE_CYCLIC_SYNCHRONOUS_TORQUE)
     }
 
+    /// A fault: the fault reaction (0 torque at once), the error code and register set, the
+    /// EMCY sent; fault until a fault reset.
+    fn raise(&mut self, code: u16, register: u8, replies: &mut Vec<CanFrame>) {
+        self.power.fault();
+        self.power.fault_reaction_done();
+        let od = self.device.od_mut();
+        let _ = od.set(obj::ERROR_CODE, 0, &code.to_le_bytes());
+        let _ = od.set(obj::ERROR_REGISTER, 0, &[register]);
+        replies.extend(self.device.emcy(code, register));
+        self.publish();
+    }
+
+    /// The applied torque, per mille: the target within max torque.
+    fn applied_torque(&self) -> i64 {
+        let limit = self.od_number(obj::MAX_TORQUE);
+        i64::from(self.torque()).clamp(-limit, limit)
+    }
+
+    /// A torque command has come at `now_ns`: whether torque beyond rated has now been held
+    /// longer than the motor's overload time.
+    fn overloaded(&mut self, now_ns: u64) -> bool {
+        if self.applied_torque().abs() <= RATED_PER_MILLE || self.config.overload_ms == 0 {
+            self.overloaded_since_ns = None;
+            return false;
+        }
+        let since = *self.overloaded_since_ns.get_or_insert(now_ns);
+        now_ns - since > u64::from(self.config.overload_ms) * 1_000_000
+    }
+
+    /// The software position limit (0x607D), when set (min below max).
+    fn position_limit(&self) -> Option<[i64; 2]> {
+        let od = self.device.od();
+        let (min, max) = (
+            od.number(obj::SOFTWARE_POSITION_LIMIT, 1).unwrap_or(0),
+            od.number(obj::SOFTWARE_POSITION_LIMIT, 2).unwrap_or(0),
+        );
+        (min < max).then_some([min, max])
+    }
+
     /// React to a lost master or a lost operational state, per 0x6007; whether the drive was
     /// driving the motor.
     fn abort_connection(&mut self, replies: &mut Vec<CanFrame>) -> bool {
         let driving = self.power.state().drives_the_motor();
         match self.od_number(obj::ABORT_CONNECTION_OPTION) as i16 {
             ABORT_FAULT => {
-                self.power.fault();
-                self.power.fault_reaction_done();
-                let od = self.device.od_mut();
-                let _ = od.set(obj::ERROR_CODE, 0, &ERROR_HEARTBEAT.to_le_bytes());
-                let _ = od.set(
-                    obj::ERROR_REGISTER,
-                    0,
-                    &[ERROR_GENERIC | ERROR_COMMUNICATION],
-                );
-                replies.extend(
-                    self.device
-                        .emcy(ERROR_HEARTBEAT, ERROR_GENERIC | ERROR_COMMUNICATION),
+                self.raise(
+                    ERROR_HEARTBEAT,
+                    ERROR_GENERIC | ERROR_COMMUNICATION,
+                    replies,
                 );
             }
             ABORT_DISABLE_VOLTAGE => {
@@ -372,6 +457,8 @@ impl Cia402Wire {
                 config: map.drives[i].clone(),
                 master_lost: false,
                 fresh: false,
+                last_sample: None,
+                overloaded_since_ns: None,
             };
             a.publish();
             a
@@ -525,6 +612,24 @@ impl WireProfile for Cia402Wire {
             }
         }
         self.events = events;
+        if commanded && self.enabled {
+            for i in 0..2 {
+                if self.axes[i].overloaded(now_ns) {
+                    let a = &mut self.axes[i];
+                    let torque = a.applied_torque();
+                    a.raise(ERROR_EXCESS_TORQUE, ERROR_GENERIC, &mut self.replies);
+                    error.get_or_insert((
+                        "drive_fault",
+                        format!(
+                            "drive 0x{:02X}: torque {torque} ‰ of rated for over {} ms (EMCY 0x{ERROR_EXCESS_TORQUE:04X}, excess torque), {}",
+                            self.map.drives[i].node,
+                            self.map.drives[i].overload_ms,
+                            self.axes[i].power.state()
+                        ),
+                    ));
+                }
+            }
+        }
         self.daq_input(commanded, error)
     }
 
@@ -537,44 +642,69 @@ impl WireProfile for Cia402Wire {
         out.extend(self.axes.iter().filter_map(|a| a.device.heartbeat()));
     }
 
-    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) -> Option<DaqInput> {
         if self.enabled && report.tripped {
             // The DAQ's command watchdog (no RPDO in time) or an e-stop took the outputs off:
             // the drives say so, each with its fault bit and EMCY 0x8250 (RPDO timeout), as a
             // drive that stops on a lost cyclic command does.
             self.enabled = false;
             for a in &mut self.axes {
-                a.power.fault();
-                a.power.fault_reaction_done();
-                let od = a.device.od_mut();
-                let _ = od.set(obj::ERROR_CODE, 0, &ERROR_RPDO_TIMEOUT.to_le_bytes());
-                let _ = od.set(
-                    obj::ERROR_REGISTER,
-                    0,
-                    &[ERROR_GENERIC | ERROR_COMMUNICATION],
-                );
-                self.replies.extend(
-                    a.device
-                        .emcy(ERROR_RPDO_TIMEOUT, ERROR_GENERIC | ERROR_COMMUNICATION),
+                a.raise(
+                    ERROR_RPDO_TIMEOUT,
+                    ERROR_GENERIC | ERROR_COMMUNICATION,
+                    &mut self.replies,
                 );
             }
         }
-        let enabled = self.enabled;
+        // A drive beyond its software position limit faults before it reports: its EMCY goes
+        // first, then its TPDO with the fault bit.
+        let mut error = None;
+        for i in 0..2 {
+            let a = &mut self.axes[i];
+            let position = i64::from(report.positions[i]);
+            let Some([min, max]) = a.position_limit() else {
+                continue;
+            };
+            if a.power.state().drives_the_motor() && !(min..=max).contains(&position) {
+                a.raise(ERROR_POSITION_LIMIT, ERROR_GENERIC, out);
+                error.get_or_insert((
+                    "drive_fault",
+                    format!(
+                        "drive 0x{:02X}: position {position} increments outside its software limit [{min}, {max}] (EMCY 0x{ERROR_POSITION_LIMIT:04X}, reference limit), {}",
+                        self.map.drives[i].node,
+                        a.power.state()
+                    ),
+                ));
+            }
+        }
+        let enabled = self.enabled && error.is_none();
         for (i, a) in self.axes.iter_mut().enumerate() {
-            let torque = if enabled { a.torque() } else { 0 };
+            let torque = if enabled {
+                a.applied_torque() as i16
+            } else {
+                0
+            };
             // Bit 11: the target torque is beyond max torque (0x6072), and limited.
             a.power.internal_limit =
                 enabled && i64::from(a.torque()).abs() > a.od_number(obj::MAX_TORQUE);
+            let position = report.positions[i];
+            let velocity = match a.last_sample {
+                Some((t, p)) if report.time_ns > t => {
+                    let per_s =
+                        f64::from(position.wrapping_sub(p)) * 1e9 / (report.time_ns - t) as f64;
+                    per_s.round() as i32
+                }
+                _ => 0,
+            };
+            a.last_sample = Some((report.time_ns, position));
             let od = a.device.od_mut();
-            let _ = od.set(
-                obj::POSITION_ACTUAL_VALUE,
-                0,
-                &report.positions[i].to_le_bytes(),
-            );
+            let _ = od.set(obj::POSITION_ACTUAL_VALUE, 0, &position.to_le_bytes());
+            let _ = od.set(obj::VELOCITY_ACTUAL_VALUE, 0, &velocity.to_le_bytes());
             let _ = od.set(obj::TORQUE_ACTUAL_VALUE, 0, &torque.to_le_bytes());
             a.publish();
             a.device.on_sync(out);
         }
+        self.daq_input(false, error)
     }
 
     fn take_replies(&mut self, out: &mut Vec<CanFrame>) {

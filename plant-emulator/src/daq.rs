@@ -673,6 +673,7 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         }
         let report = FeedbackReport {
             sync_cycle: cycle16,
+            time_ns: self.now_ns,
             counts,
             positions,
             encoder_fault: [0, 1].map(|i| self.faults.encoder_fault_active(i, cycle)),
@@ -684,7 +685,11 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         self.record_truth_with(counts);
         self.saturated_since_sync = false;
         self.command_seen_this_cycle = false;
-        self.emit_profile_frames(Some(cycle), |w, out| w.feedback(&report, out));
+        let mut decided = None;
+        self.emit_profile_frames(Some(cycle), |w, out| decided = w.feedback(&report, out));
+        if let Some(input) = decided {
+            self.handle(input);
+        }
     }
 
     fn record_truth(&mut self) {

@@ -96,6 +96,8 @@ pub struct StatusReport {
 pub struct FeedbackReport {
     /// The SYNC answered.
     pub sync_cycle: u16,
+    /// Node time of the sample, ns.
+    pub time_ns: u64,
     /// Within the native wire's 16-bit range.
     pub counts: [i16; 2],
     /// As the encoders read, faults included, unclamped.
@@ -121,8 +123,9 @@ pub trait WireProfile {
     fn heartbeats_now(&mut self, status: &StatusReport, out: &mut Vec<CanFrame>) {
         out.extend(self.heartbeat(status));
     }
-    /// The frames answering one SYNC (`report`).
-    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>);
+    /// The frames answering one SYNC (`report`), and what the profile decided on its sample
+    /// (a drive's fault on a position beyond its limit).
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) -> Option<DaqInput>;
     /// Frames the profile sent by itself (answers, boot-up messages, its own heartbeats).
     fn take_replies(&mut self, _out: &mut Vec<CanFrame>) {}
     /// Node time has reached `now_ns`: the profile's own timers.
@@ -222,7 +225,7 @@ impl WireProfile for NativeWire {
         Some(self.send(&Message::Heartbeat(hb)))
     }
 
-    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) {
+    fn feedback(&mut self, report: &FeedbackReport, out: &mut Vec<CanFrame>) -> Option<DaqInput> {
         let fb = Feedback {
             // The low byte of the cycle: enough to match an answer to one of the last SYNCs.
             sync_echo: report.sync_cycle as u8,
@@ -234,6 +237,7 @@ impl WireProfile for NativeWire {
             },
         };
         out.push(self.send(&Message::Feedback(fb)));
+        None
     }
 
     fn is_from_controller(&self, frame_id: u16) -> bool {

@@ -23,7 +23,11 @@ fn frame(id: u16, data: &[u8]) -> CanFrame {
 }
 
 fn node(cfg: &EmulatorConfig) -> Cia402Node {
-    let mut n = cia402_node(cfg, &DriveMap::default()).unwrap();
+    node_of(cfg, &DriveMap::default())
+}
+
+fn node_of(cfg: &EmulatorConfig, map: &DriveMap) -> Cia402Node {
+    let mut n = cia402_node(cfg, map).unwrap();
     let boot = n.startup();
     assert_eq!(boot, vec![frame(0x721, &[0]), frame(0x722, &[0])]);
     n
@@ -74,7 +78,11 @@ fn is(word: u16, (mask, value): (u16, u16)) -> bool {
 
 /// Started, cyclic synchronous torque (10) set in 0x6060, walked to operation enabled.
 fn enabled(cfg: &EmulatorConfig) -> Cia402Node {
-    let mut n = node(cfg);
+    enabled_of(cfg, &DriveMap::default())
+}
+
+fn enabled_of(cfg: &EmulatorConfig, map: &DriveMap) -> Cia402Node {
+    let mut n = node_of(cfg, map);
     n.on_frame(&frame(0x000, &[0x01, 0]), 0);
     for d in DRIVES {
         write(&mut n, d, 0x6060, 0, &[10], 0);
@@ -399,4 +407,159 @@ fn no_path_leaves_the_outputs_driven_when_the_profile_says_the_motor_is_off() {
     assert!(words.iter().all(|w| is(*w, FAULT)), "{words:04X?}");
     assert_eq!(emcy.len(), 2, "{emcy:?}");
     assert!(emcy.iter().all(|f| f.data()[..2] == [0x50, 0x82]));
+}
+
+/// The EMCY frames of `out`: (node, error code).
+fn emcys(out: &[CanFrame]) -> Vec<(u16, u16)> {
+    out.iter()
+        .filter(|f| f.id() & !0x7F == 0x080 && f.id() != 0x080)
+        .map(|f| {
+            (
+                f.id() - 0x080,
+                u16::from_le_bytes([f.data()[0], f.data()[1]]),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_position_beyond_the_software_limit_faults_the_drive_and_a_fault_reset_clears_it() {
+    // Drive 0x21 limited to ±50 increments (0x607D), 0x22 without a limit.
+    let mut map = DriveMap::default();
+    map.drives[0].position_limit_increments = [-50, 50];
+    let mut n = enabled_of(&EmulatorConfig::default(), &map);
+    n.keep_truth(true);
+    let mut faulted_at = None;
+    let mut emcy = vec![];
+    for k in 1..=300u64 {
+        let mut out = rpdo(&mut n, 0x0F, [500, 500], k * MS);
+        out.extend(n.on_frame(&frame(0x080, &[]), k * MS));
+        emcy.extend(emcys(&out));
+        let tpdo = out.iter().find(|f| f.id() == 0x1A1).expect("TPDO1 of 0x21");
+        let b = tpdo.data();
+        let (word, position) = (
+            u16::from_le_bytes([b[0], b[1]]),
+            i32::from_le_bytes([b[2], b[3], b[4], b[5]]),
+        );
+        if is(word, FAULT) {
+            // It reports the sample that crossed the limit, with the fault bit.
+            assert!(position > 50, "faulted at {position}");
+            faulted_at = Some(k);
+            break;
+        }
+        assert!(
+            (-50..=50).contains(&position),
+            "k {k}: {position} beyond the limit without a fault"
+        );
+    }
+    let k = faulted_at.expect("500 ‰ for 300 ms turns the servo past 50 increments");
+    assert_eq!(emcy, [(0x21, 0x8612)], "one EMCY, reference limit");
+    // The outputs are off at once, for both servos (the DAQ drives both or neither).
+    assert!(!n.output_enabled());
+    let truth = n.drain_truth().pop().unwrap();
+    assert_eq!(truth.command_v, [0.0, 0.0], "at cycle {k}");
+    let fault = n
+        .drain_events()
+        .into_iter()
+        .find(|e| e.kind == "drive_fault")
+        .expect("the fault is logged");
+    assert!(
+        fault
+            .detail
+            .contains("outside its software limit [-50, 50]"),
+        "{fault:?}"
+    );
+    // Fault reset: the error clears (EMCY 0x0000) and the drive is switch on disabled.
+    let t = (k + 1) * MS;
+    let out = rpdo(&mut n, 0x80, [0, 0], t);
+    assert_eq!(emcys(&out), [(0x21, 0x0000)]);
+    let words = sync(&mut n, t);
+    assert!(is(words[0].0, SWITCH_ON_DISABLED), "{:#06x}", words[0].0);
+}
+
+#[test]
+fn torque_beyond_rated_held_past_the_overload_time_faults_the_drive() {
+    // Max torque 200 % of rated; the motor takes more than rated for 50 ms.
+    let mut map = DriveMap::default();
+    for d in &mut map.drives {
+        d.max_torque_per_mille = 2000;
+        d.overload_ms = 50;
+    }
+    // Rated torque is not an overload, however long.
+    let mut n = enabled_of(&EmulatorConfig::default(), &map);
+    for k in 1..=200u64 {
+        rpdo(&mut n, 0x0F, [1000, -1000], k * MS);
+        sync(&mut n, k * MS);
+    }
+    assert!(n.output_enabled());
+    // 1500 ‰ on drive 0x22 from 201 ms: more than 50 ms past that, at the command of 252 ms,
+    // it faults.
+    let mut emcy = vec![];
+    let mut stopped = None;
+    for k in 201..=300u64 {
+        let out = rpdo(&mut n, 0x0F, [0, 1500], k * MS);
+        emcy.extend(emcys(&out));
+        if !n.output_enabled() {
+            stopped = Some(k);
+            break;
+        }
+        sync(&mut n, k * MS);
+    }
+    assert_eq!(stopped, Some(252));
+    assert_eq!(emcy, [(0x22, 0x8311)], "excess torque, from 0x22 alone");
+    let words = sync(&mut n, 252 * MS);
+    assert!(
+        is(words[1].0, FAULT) && !is(words[0].0, FAULT),
+        "{words:04X?}"
+    );
+}
+
+#[test]
+fn the_velocity_actual_value_follows_the_positions_and_tpdo2_carries_it_once_enabled() {
+    let mut n = enabled(&EmulatorConfig::default());
+    // TPDO2 is not valid until the master enables it.
+    rpdo(&mut n, 0x0F, [400, -400], MS);
+    let out = n.on_frame(&frame(0x080, &[]), MS);
+    assert!(!out.iter().any(|f| f.id() & !0x7F == 0x280), "{out:?}");
+    for d in DRIVES {
+        write(
+            &mut n,
+            d,
+            0x1801,
+            1,
+            &u32::from(0x280 + d).to_le_bytes(),
+            MS,
+        );
+    }
+    let mut last: Option<[i32; 2]> = None;
+    let mut moving = 0;
+    for k in 2..=100u64 {
+        rpdo(&mut n, 0x0F, [400, -400], k * MS);
+        let out = n.on_frame(&frame(0x080, &[]), k * MS);
+        let mut positions = [0; 2];
+        for (j, d) in DRIVES.iter().enumerate() {
+            let p = out.iter().find(|f| f.id() == 0x180 + d).unwrap().data();
+            positions[j] = i32::from_le_bytes([p[2], p[3], p[4], p[5]]);
+            let v = out
+                .iter()
+                .find(|f| f.id() == 0x280 + d)
+                .expect("TPDO2")
+                .data();
+            assert_eq!(v.len(), 6, "velocity (4) and torque actual value (2)");
+            let velocity = i32::from_le_bytes([v[0], v[1], v[2], v[3]]);
+            let torque = i16::from_le_bytes([v[4], v[5]]);
+            assert_eq!(torque, if j == 0 { 400 } else { -400 });
+            if let Some(l) = last {
+                // Increments per second over the 1 ms between two SYNCs.
+                assert_eq!(
+                    velocity,
+                    (positions[j] - l[j]) * 1000,
+                    "k {k}, drive {d:#x}"
+                );
+                moving += usize::from(velocity != 0);
+            }
+        }
+        last = Some(positions);
+    }
+    assert!(moving > 100, "the servos turned: {moving} moving samples");
 }

@@ -374,11 +374,7 @@ fn drive_histories(
     let mut out: Vec<DriveHistory> = nodes
         .iter()
         .enumerate()
-        .map(|(j, &node)| DriveHistory {
-            node,
-            joint: j + 1,
-            ..DriveHistory::default()
-        })
+        .map(|(j, &node)| DriveHistory::new(node, j + 1))
         .collect();
     for (t, id, data) in frames {
         let t_s = t.saturating_sub(start_ns) as f64 / 1e9;
@@ -395,7 +391,9 @@ fn drive_histories(
                 d.statusword(t_s, word, &state);
             }
             (b, [c0, c1, register, ..]) if b == cob::EMCY => {
-                d.emergency(t_s, u16::from_le_bytes([*c0, *c1]), *register);
+                let code = u16::from_le_bytes([*c0, *c1]);
+                let meaning = canopen::frame::error_code_meaning(code);
+                d.emergency(t_s, code, *register, meaning);
             }
             _ => {}
         }
