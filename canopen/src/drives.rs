@@ -64,8 +64,12 @@ pub struct ServoDrive {
     /// this, ms, faults the drive (EMCY 0x8311, excess torque): the motor's peak rating.
     /// 0: never.
     pub overload_ms: u16,
-    /// TPDO1 also carries the velocity actual value (0x606C), increments per second.
+    /// TPDO2 carries the velocity actual value (0x606C, increments per second) and the torque
+    /// actual value (0x6077) every SYNC.
     pub velocity_in_tpdo: bool,
+    /// The drive's current-loop bandwidth, Hz: the motor's torque follows the command
+    /// through a first-order lag of 1/(2π·this). 0: no lag.
+    pub current_loop_hz: f64,
 }
 
 impl Default for DriveMap {
@@ -127,6 +131,8 @@ impl Default for ServoDrive {
             position_limit_increments: [0, 0],
             overload_ms: 200,
             velocity_in_tpdo: false,
+            // Well above the 1 kHz loop, as commercial drives' current loops are (1-4 kHz).
+            current_loop_hz: 3000.0,
         }
     }
 }
@@ -245,6 +251,13 @@ impl DriveMap {
                     f("quick_stop_option"),
                     d.quick_stop_option.to_string(),
                     "CiA 402's codes are 0 to 8",
+                );
+            }
+            if !(d.current_loop_hz.is_finite() && d.current_loop_hz >= 0.0) {
+                return value(
+                    f("current_loop_hz"),
+                    d.current_loop_hz.to_string(),
+                    "a bandwidth in Hz, or 0 for none",
                 );
             }
             if let Some([min, max]) = d.position_limit() {

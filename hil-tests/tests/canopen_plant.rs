@@ -83,9 +83,14 @@ fn a_case2_run_through_cia402_drives_has_the_native_metrics_within_the_torques_r
     let native = case2(&tmp.path().join("native"), &[]);
     let drives = case2(&tmp.path().join("cia402"), &["--daq", "cia402"]);
     // As over CANopen's outputs, but the torque's quantum: 1 per mille of rated torque, which
-    // is 10 V (the drive map's default), so 10 mV against the native command's 1 mV.
+    // is 10 V (the drive map's default), so 10 mV against the native command's 1 mV. And the
+    // drives' current loops (3 kHz by default, τ = 1/(2π·3000) s) lag the torque: the lagged
+    // input u_l differs from the command u by d = −τ·u_l', so over any span ∫d is at most
+    // τ·2·10 V, and the angle, Km times that integral weighted by 1 − e^(−(t−s)/Tm) (monotone,
+    // within [0, 1]), by at most Km·τ·20 V.
     let q = 0.5e-3 + 0.5 * 10.0 / 1000.0;
-    let bound = 1.75 * q * CASE2_S + 2.0 * std::f64::consts::PI / 4096.0;
+    let tau = 1.0 / (2.0 * std::f64::consts::PI * 3000.0);
+    let bound = 1.75 * q * CASE2_S + 1.75 * tau * 20.0 + 2.0 * std::f64::consts::PI / 4096.0;
     for j in 0..2 {
         for metric in ["rms_rad", "max_rad"] {
             let a = native["metrics"]["joints"][j][metric].as_f64().unwrap();

@@ -9,7 +9,7 @@ use plant_emulator::config::{EmulatorConfig, EmulatorConfigError, Mode};
 use plant_emulator::daq::DaqNode;
 use plant_emulator::lockstep::LockstepWatch;
 use plant_emulator::node::EmulatorNode;
-use plant_emulator::plant::ServoPlant;
+use plant_emulator::plant::Plant;
 use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::{TruthRecord, TRUTH_TOPIC};
 use protocol::CanFrame;
@@ -84,9 +84,9 @@ impl Io {
         Ok(())
     }
 
-    fn log_node<W: WireProfile>(
+    fn log_node<P: Plant, W: WireProfile>(
         &mut self,
-        node: &mut DaqNode<ServoPlant, W>,
+        node: &mut DaqNode<P, W>,
     ) -> Result<(), EmulatorRunError> {
         let truth = node.drain_truth();
         let events = node.drain_events();
@@ -132,8 +132,8 @@ pub fn run(
     }
 }
 
-fn run_node<W: WireProfile>(
-    mut node: DaqNode<ServoPlant, W>,
+fn run_node<P: Plant, W: WireProfile>(
+    mut node: DaqNode<P, W>,
     opts: &EmulatorRunOptions,
     raw: Box<dyn CanBus>,
 ) -> Result<EmulatorRunSummary, EmulatorRunError> {
@@ -185,8 +185,8 @@ fn run_node<W: WireProfile>(
     result.and(logged).map(|()| summary)
 }
 
-fn serve<W: WireProfile>(
-    node: &mut DaqNode<ServoPlant, W>,
+fn serve<P: Plant, W: WireProfile>(
+    node: &mut DaqNode<P, W>,
     io: &mut Io,
     opts: &EmulatorRunOptions,
 ) -> Result<(), EmulatorRunError> {

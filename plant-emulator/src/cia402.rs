@@ -26,10 +26,13 @@
 //!   faults the drive (EMCY 0x8612, reference limit), as does torque beyond rated held longer
 //!   than the map's `overload_ms` (EMCY 0x8311, excess torque): outputs to 0 V at once.
 //!
-//! Not yet: the drive's own current loop (its lag is taken as none).
+//! - the drive's current loop is a first-order lag between the torque command and the servo
+//!   ([`CurrentLoop`], `current_loop_hz` in the map), and its max torque, not the ±10 V
+//!   amplifier, is the servo's saturation.
 
 use crate::canopen::{communication, from_master, info, pdo, u32_entry, EMCY_HEARTBEAT};
 use crate::config::{EmulatorConfig, EmulatorConfigError};
+use crate::current_loop::CurrentLoop;
 use crate::daq::{DaqNode, DaqTiming};
 use crate::plant::ServoPlant;
 use crate::profile::{DaqInput, Drive as Outputs, FeedbackReport, StatusReport, WireProfile};
@@ -763,19 +766,30 @@ impl WireProfile for Cia402Wire {
     }
 }
 
-/// The emulator as the drives.
-pub type Cia402Node = DaqNode<ServoPlant, Cia402Wire>;
+/// The emulator as the drives: the servos behind the drives' current loops.
+pub type Cia402Node = DaqNode<CurrentLoop<ServoPlant>, Cia402Wire>;
 
-/// The emulator of `cfg` as the drives of `map` (validated).
+/// The emulator of `cfg` as the drives of `map` (validated). A drive limits the motor's
+/// torque to its max torque (0x6072), so that, not the ±10 V amplifier of the voltage model,
+/// is the servo's saturation: the model's volts of max torque.
 pub fn cia402_node(
     cfg: &EmulatorConfig,
     map: &DriveMap,
 ) -> Result<Cia402Node, EmulatorConfigError> {
     cfg.validate()?;
+    let mut cfg = cfg.clone();
+    let max_volts =
+        |d: &ServoDrive| f64::from(d.max_torque_per_mille) / 1000.0 * d.volts_at_rated_torque;
+    cfg.axis1.saturation_v = Some(max_volts(&map.drives[0]));
+    cfg.axis2.saturation_v = Some(max_volts(&map.drives[1]));
+    let plant = CurrentLoop::new(
+        ServoPlant::new(&cfg)?,
+        [map.drives[0].current_loop_hz, map.drives[1].current_loop_hz],
+    );
     Ok(DaqNode::with_parts(
-        DaqTiming::of(cfg),
+        DaqTiming::of(&cfg),
         cfg.faults.clone(),
-        ServoPlant::new(cfg)?,
+        plant,
         Cia402Wire::new(map),
     ))
 }

@@ -7,6 +7,8 @@
 //! - [`config`]: profiles, overrides, modes (TOML);
 //! - [`plant`]: the physics behind the DAQ as a [`plant::Plant`]: the two servos and their
 //!   disturbances;
+//! - [`current_loop`]: a servo drive's current loop, a first-order lag between the torque
+//!   command and the servo model;
 //! - [`daq`]: the DAQ's state machine (enable, watchdog, e-stop latch, heartbeat, feedback on
 //!   SYNC), sans-IO and generic over the plant and the wire profile;
 //! - [`profile`]: the wire profiles: the native protocol's frame codec;
@@ -24,6 +26,7 @@
 pub mod canopen;
 pub mod cia402;
 pub mod config;
+pub mod current_loop;
 pub mod daq;
 pub mod disturbance;
 pub mod faults;

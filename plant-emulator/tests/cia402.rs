@@ -563,3 +563,58 @@ fn the_velocity_actual_value_follows_the_positions_and_tpdo2_carries_it_once_ena
     }
     assert!(moving > 100, "the servos turned: {moving} moving samples");
 }
+
+/// The drive's current loop: a torque step reaches the servo through a first-order lag of
+/// τ = 1/(2π·f_c). For the nominal servo (Km 1.53 rad/(V·s), Tm 25.4 ms, no friction), a step
+/// of V volts at t = 0 through the lag gives, solving ω' = (Km·u − ω)/Tm with
+/// u = V·(1 − e^(−t/τ)):
+///   ω(t) = Km·V·[1 − (Tm·e^(−t/Tm) − τ·e^(−t/τ)) / (Tm − τ)].
+/// The emulator holds each 0.1 ms sub-step at the lag's mean: its speed may differ from that
+/// by (Km/Tm²)·h²·V/4 per sub-step while the lag acts (a few τ), under 1e-5 of Km·V here.
+#[test]
+fn a_torque_step_reaches_the_servo_through_the_current_loop() {
+    let (km, tm, volts) = (1.53, 0.0254, 5.0);
+    let cfg = EmulatorConfig {
+        profile: "nominal".into(),
+        ..Default::default()
+    };
+    // 500 Hz, slower than a drive's, so the lag spans several SYNCs.
+    let mut map = DriveMap::default();
+    map.drives[0].current_loop_hz = 500.0;
+    map.drives[1].current_loop_hz = 0.0;
+    let tau = 1.0 / (2.0 * std::f64::consts::PI * 500.0);
+    let mut n = enabled_of(&cfg, &map);
+    n.keep_truth(true);
+    sync(&mut n, 0);
+    let t_step = n.drain_truth().pop().unwrap().time_s;
+    let lagged =
+        |t: f64| km * volts * (1.0 - (tm * (-t / tm).exp() - tau * (-t / tau).exp()) / (tm - tau));
+    let direct = |t: f64| km * volts * (1.0 - (-t / tm).exp());
+    let mut worst = 0.0f64;
+    for k in 1..=20u64 {
+        rpdo(&mut n, 0x0F, [500, 500], k * MS);
+        sync(&mut n, k * MS);
+        let truth = n.drain_truth().pop().unwrap();
+        let t = truth.time_s - t_step;
+        let [lag_omega, direct_omega] = [truth.omega_rad_s[0], truth.omega_rad_s[1]];
+        worst = worst.max((lag_omega - lagged(t)).abs());
+        assert!(
+            (lag_omega - lagged(t)).abs() < 1e-5 * km * volts,
+            "t {t}: {lag_omega} against {}",
+            lagged(t)
+        );
+        // The drive without a loop is the voltage model's step response.
+        assert!(
+            (direct_omega - direct(t)).abs() < 1e-9 * km * volts,
+            "t {t}"
+        );
+        if k == 1 {
+            // 1 ms in, the lag shows: by Km·V·τ·(1 − e^(−t/Tm))/Tm roughly, 0.02 rad/s.
+            assert!(
+                direct_omega - lag_omega > 0.01,
+                "{direct_omega} {lag_omega}"
+            );
+        }
+    }
+    println!("current loop: worst speed error {worst:.2e} rad/s against the closed form");
+}

@@ -15,7 +15,7 @@ use controller_io::run::ControllerLog;
 use hil_analysis::metrics::{cycle_sample, RunSamples};
 use plant_emulator::daq::{DaqNode, PlantSteps};
 use plant_emulator::peer::InstantPeer;
-use plant_emulator::plant::ServoPlant;
+use plant_emulator::plant::Plant;
 use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::TruthRecord;
 use plant_emulator::{EmulatorConfig, EmulatorNode};
@@ -97,8 +97,8 @@ struct Abandoned;
 /// the simulated clock (the node's own wake-ups), the samples and the log. The log's time is
 /// the plant's simulated time (a period a SYNC): in lock-step the controller's clock stands
 /// still while the emulator answers at once.
-struct InProcess<'a, 't, W: WireProfile> {
-    peer: InstantPeer<ServoPlant, W>,
+struct InProcess<'a, 't, Pl: Plant, W: WireProfile> {
+    peer: InstantPeer<Pl, W>,
     now: u64,
     traffic: Traffic,
     after_t0: RunSamples,
@@ -108,14 +108,14 @@ struct InProcess<'a, 't, W: WireProfile> {
     truth: Option<&'t mut dyn FnMut(Vec<TruthRecord>)>,
 }
 
-impl<W: WireProfile> InProcess<'_, '_, W> {
+impl<Pl: Plant, W: WireProfile> InProcess<'_, '_, Pl, W> {
     /// The log's time: the plant's simulated time.
     fn log_time(&self) -> u64 {
         self.peer.daq().now_ns()
     }
 }
 
-impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
+impl<Pl: Plant, W: WireProfile> Edge for InProcess<'_, '_, Pl, W> {
     type Error = Abandoned;
 
     fn now_ns(&mut self) -> u64 {
@@ -148,7 +148,7 @@ impl<W: WireProfile> Edge for InProcess<'_, '_, W> {
     }
 }
 
-impl<W: WireProfile> LoopEdge for InProcess<'_, '_, W> {
+impl<Pl: Plant, W: WireProfile> LoopEdge for InProcess<'_, '_, Pl, W> {
     fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Abandoned> {
         loop {
             // What the emulator sent arrives first, at once; then the node's own wake-up.
@@ -252,17 +252,17 @@ pub fn simulate_on(
 /// The two ends of an in-process run: the controller's DAQ profile and the emulator (of the
 /// configuration given beside it) speaking the same wire.
 #[derive(Debug)]
-pub struct Sides<P, W: WireProfile> {
+pub struct Sides<P, Pl, W: WireProfile> {
     pub controller: P,
-    pub emulator: DaqNode<ServoPlant, W>,
+    pub emulator: DaqNode<Pl, W>,
 }
 
 /// [`simulate_observed`] over any DAQ profile: the controller's and the emulator's sides of
 /// the same wire.
-pub fn simulate_daq<P: DaqProfile, W: WireProfile>(
+pub fn simulate_daq<P: DaqProfile, Pl: Plant, W: WireProfile>(
     cc: &ControllerConfig,
     plant_config: &EmulatorConfig,
-    sides: Sides<P, W>,
+    sides: Sides<P, Pl, W>,
     t0: f64,
     log: Option<&Path>,
     stop: &dyn Fn() -> bool,
