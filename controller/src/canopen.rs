@@ -689,7 +689,7 @@ impl<P: Plant> DaqProfile for CanopenMaster<P> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::{ControllerConfig, Mode};
     use crate::node::{ControllerNode, Effects, Outcome};
@@ -701,27 +701,21 @@ mod tests {
         NodeId::new(n).unwrap()
     }
 
-    /// Expedited SDO servers that accept every write and answer reads of 0x1000, 0x1018 and
-    /// 0x6001 as the stock plant would; `io_type` is the I/O module's device type.
-    fn answer(frame: &CanFrame, io_type: u32) -> Option<CanFrame> {
+    /// Expedited SDO servers that accept every write and answer each read (node, index) with
+    /// the bytes `read` gives: the stock plant's dictionaries, as far as a test needs them.
+    pub(crate) fn sdo_answer(
+        frame: &CanFrame,
+        read: impl Fn(u8, u16) -> Vec<u8>,
+    ) -> Option<CanFrame> {
         let Ok(CanopenMessage::SdoRequest { node, data }) = CanopenMessage::decode(frame) else {
             return None;
         };
-        let n = node.get();
         let reply = match SdoCommand::decode(Direction::ClientToServer, &data).unwrap() {
-            SdoCommand::InitiateUpload { index, sub } => {
-                let v: u32 = match (index, n) {
-                    (0x1000, 0x10) => io_type,
-                    (0x1000, _) => 0x0002_0196,
-                    (0x6001, _) => 4096,
-                    _ => u32::from(n),
-                };
-                SdoCommand::InitiateUploadResponse {
-                    index,
-                    sub,
-                    initiate: Initiate::expedited(&v.to_le_bytes()).unwrap(),
-                }
-            }
+            SdoCommand::InitiateUpload { index, sub } => SdoCommand::InitiateUploadResponse {
+                index,
+                sub,
+                initiate: Initiate::expedited(&read(node.get(), index)).unwrap(),
+            },
             SdoCommand::InitiateDownload { index, sub, .. } => {
                 SdoCommand::InitiateDownloadResponse { index, sub }
             }
@@ -734,6 +728,20 @@ mod tests {
             }
             .encode(),
         )
+    }
+
+    /// Reads of 0x1000, 0x1018 and 0x6001 as the stock plant answers them; `io_type` is the
+    /// I/O module's device type.
+    fn answer(frame: &CanFrame, io_type: u32) -> Option<CanFrame> {
+        sdo_answer(frame, |n, index| {
+            let v: u32 = match (index, n) {
+                (0x1000, 0x10) => io_type,
+                (0x1000, _) => 0x0002_0196,
+                (0x6001, _) => 4096,
+                _ => u32::from(n),
+            };
+            v.to_le_bytes().to_vec()
+        })
     }
 
     fn heartbeat(n: u8, state: NmtState) -> CanFrame {

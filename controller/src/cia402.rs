@@ -282,7 +282,6 @@ mod tests {
     use super::*;
     use crate::config::{ControllerConfig, Mode};
     use crate::node::{ControllerNode, Effects};
-    use canopen::sdo::{Direction, Initiate, SdoCommand};
     use canopen::NmtState;
 
     const MS: u64 = 1_000_000;
@@ -290,36 +289,13 @@ mod tests {
     /// Two drives' SDO servers as the stock drive answers reads (402, the torque mode, 4096
     /// increments, mode 10 displayed) and accepts every write.
     fn answer(frame: &CanFrame) -> Option<CanFrame> {
-        let Ok(CanopenMessage::SdoRequest { node, data }) = CanopenMessage::decode(frame) else {
-            return None;
-        };
-        let reply = match SdoCommand::decode(Direction::ClientToServer, &data).unwrap() {
-            SdoCommand::InitiateUpload { index, sub } => {
-                let v: &[u8] = match index {
-                    0x1000 => &0x0002_0192u32.to_le_bytes(),
-                    0x6502 => &(1u32 << 9).to_le_bytes(),
-                    0x608F => &4096u32.to_le_bytes(),
-                    0x6061 => &[10],
-                    _ => &[1, 0, 0, 0],
-                };
-                SdoCommand::InitiateUploadResponse {
-                    index,
-                    sub,
-                    initiate: Initiate::expedited(v).unwrap(),
-                }
-            }
-            SdoCommand::InitiateDownload { index, sub, .. } => {
-                SdoCommand::InitiateDownloadResponse { index, sub }
-            }
-            other => panic!("unexpected {other:?}"),
-        };
-        Some(
-            CanopenMessage::SdoResponse {
-                node,
-                data: reply.encode(),
-            }
-            .encode(),
-        )
+        crate::canopen::tests::sdo_answer(frame, |_, index| match index {
+            0x1000 => 0x0002_0192u32.to_le_bytes().to_vec(),
+            0x6502 => (1u32 << 9).to_le_bytes().to_vec(),
+            0x608F => 4096u32.to_le_bytes().to_vec(),
+            0x6061 => vec![10],
+            _ => vec![1, 0, 0, 0],
+        })
     }
 
     fn tpdo(node: u8, statusword: u16, position: i32) -> CanFrame {

@@ -293,3 +293,123 @@ pub fn assert_same_frames<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b
 #[path = "../../log/tests/support/mod.rs"]
 mod python_support;
 pub use python_support::{python, python_with};
+
+/// The controller as master of Python `canopen` LocalNodes on real vcan: the devices' script
+/// started and read, the controller started against them.
+pub mod python_nodes {
+    use super::{binary, python_with, SpawnOwned, Spawned};
+    use std::io::{BufRead, BufReader};
+    use std::path::Path;
+    use std::process::{ChildStdout, Command, Output, Stdio};
+
+    /// The committed EDS files the devices' object dictionaries are imported from.
+    pub const EDS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../canopen/eds");
+
+    /// The interface, when the bus under test is SocketCAN and Python has canopen.
+    pub fn vcan_with_python_canopen() -> Option<String> {
+        let iface = testkit::vcan_under_test()?;
+        python_with(&["canopen", "can"]).then_some(iface)
+    }
+
+    /// A devices script (`python3 -c SCRIPT IFACE FAULT LIMIT_S EDS_DIR`), running, and what
+    /// it prints: `ready` once it listens, then one JSON report of what it saw.
+    #[derive(Debug)]
+    pub struct Devices {
+        child: Spawned,
+        out: BufReader<ChildStdout>,
+    }
+
+    impl Devices {
+        /// Started, and listening.
+        pub fn start(script: &str, iface: &str, fault: &str, limit_s: f64) -> Self {
+            let mut child = Command::new("python3")
+                .args(["-c", script, iface, fault, &limit_s.to_string(), EDS_DIR])
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .spawn_owned()
+                .unwrap();
+            let mut out = BufReader::new(child.child_mut().stdout.take().unwrap());
+            let mut line = String::new();
+            out.read_line(&mut line).unwrap();
+            assert_eq!(line.trim(), "ready", "the devices did not start");
+            Self { child, out }
+        }
+
+        /// What the devices saw, once they are done.
+        pub fn report(mut self) -> serde_json::Value {
+            let mut line = String::new();
+            self.out.read_line(&mut line).unwrap();
+            assert!(self.child.wait().unwrap().success());
+            serde_json::from_str(&line).expect("the devices' JSON report")
+        }
+    }
+
+    /// The controller as master of `daq`'s devices on `iface`: case 2 in real time at a 10 ms
+    /// period (time for a Python device to answer each SYNC), for `duration` s, logged.
+    pub fn controller(iface: &str, daq: &str, log: &Path, duration: &str) -> Output {
+        Command::new(binary("hil"))
+            .args([
+                "controller",
+                "--bus",
+                &format!("socketcan:{iface}"),
+                "--daq",
+                daq,
+                "--scenario",
+                "case2",
+                "--mode",
+                "realtime",
+                "--period-ms",
+                "10",
+                "--duration",
+                duration,
+                "--log",
+                log.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap()
+    }
+
+    /// What a Python master script (`python3 -c SCRIPT IFACE EDS_DIR PERIOD_S`) reports, run
+    /// against the emulator as `daq` in lock-step at `period_s` on `iface`, once the
+    /// emulator's node `boot_id` (its boot-up COB-ID) has said it is up; and the emulator's
+    /// log, in `dir`.
+    pub fn master_the_emulator(
+        script: &str,
+        iface: &str,
+        daq: &str,
+        boot_id: u16,
+        extra_args: &[&str],
+        period_s: f64,
+        dir: &Path,
+    ) -> (serde_json::Value, std::path::PathBuf) {
+        use bus::{BusEvent, CanBus};
+        use std::time::Duration;
+        let bus = format!("socketcan:{iface}");
+        let log = dir.join("plant.mcap");
+        // Opened before the emulator starts, so its power-up boot-up message is seen.
+        let mut boot = bus::socketcan::SocketCanBus::open(iface, &[boot_id]).unwrap();
+        let period_ms = (period_s * 1e3).to_string();
+        let mut args = vec!["--bus", &bus, "--daq", daq, "--period-ms", &period_ms];
+        args.extend(extra_args);
+        args.extend(["--log", log.to_str().unwrap()]);
+        let mut plant = super::spawn_role("plant-emulator", &args, &dir.join("plant.err"));
+        loop {
+            match boot.recv(Some(Duration::from_secs(30))).unwrap() {
+                Some(BusEvent::Frame(f)) if f.frame.data() == [0x00] => break,
+                Some(_) => continue,
+                None => panic!(
+                    "no boot-up from the emulator's node 0x{:02X} within 30 s",
+                    boot_id - 0x700
+                ),
+            }
+        }
+        let out = super::python(script, &[iface, EDS_DIR, &period_s.to_string()]);
+        super::sigterm(&mut plant);
+        (serde_json::from_str(out.trim()).unwrap(), log)
+    }
+
+    /// Bytes as the scripts report them: lower-case hex, no separators.
+    pub fn hex(b: &[u8]) -> String {
+        b.iter().map(|x| format!("{x:02x}")).collect()
+    }
+}

@@ -51,21 +51,6 @@ syncs = [0]
 done = threading.Event()
 
 
-def on_nmt(can_id, data, timestamp):
-    command, target = data[0], data[1]
-    with lock:
-        nmt_seen.append([command, target])
-    for n, node in nodes.items():
-        if target not in (0, n):
-            continue
-        if command == 0x82:
-            # A reset device boots again: boot-up, then pre-operational with its heartbeat.
-            node.nmt.send_command(0x82)
-            node.nmt.send_command(0x80)
-    with lock:
-        stopped = {t for c, t in nmt_seen if c == 0x02}
-    if stopped >= set(nodes):
-        done.set()
 
 
 def on_sync(can_id, data, timestamp):
@@ -92,7 +77,7 @@ def on_rpdo(can_id, data, timestamp):
         rpdos.append(list(outputs))
 
 
-network.subscribe(0x000, on_nmt)
+network.subscribe(0x000, nmt_handler(nodes, nmt_seen, lock, done))
 network.subscribe(0x080, on_sync)
 network.subscribe(0x210, on_rpdo)
 print("ready", flush=True)

@@ -5,12 +5,13 @@
 //! own sequence, and SYNC-driven TPDOs following the spec's servo model under an RPDO's
 //! voltage. Real vcan only: ignored by a plain `cargo test`; `run-tests.sh` runs it on an interface of its own.
 
-use bus::socketcan::SocketCanBus;
-use bus::{BusEvent, CanBus};
+use hil_tests::python_nodes::{master_the_emulator, vcan_with_python_canopen};
 use hil_tests::*;
-use std::time::Duration;
 
-const MASTER: &str = include_str!("canopen_master.py");
+const MASTER: &str = concat!(
+    include_str!("canopen_common.py"),
+    include_str!("canopen_master.py")
+);
 
 /// The control period of the lock-step emulator: one SYNC advances the plant this far.
 const PERIOD_S: f64 = 0.01;
@@ -18,47 +19,11 @@ const PERIOD_S: f64 = 0.01;
 #[test]
 #[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn pythons_canopen_masters_the_emulated_io_module_and_encoders() {
-    let Some(iface) = testkit::vcan_under_test() else {
+    let Some(iface) = vcan_with_python_canopen() else {
         return;
     };
-    let bus = format!("socketcan:{iface}");
-    let iface = iface.as_str();
-    if !python_with(&["canopen", "can"]) {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
-    let log = dir.path().join("plant.mcap");
-    // Opened before the emulator starts, so its power-up boot-up message is seen.
-    let mut boot = SocketCanBus::open(iface, &[0x710]).unwrap();
-    let period_ms = (PERIOD_S * 1e3).to_string();
-    let mut plant = spawn_role(
-        "plant-emulator",
-        &[
-            "--bus",
-            &bus,
-            "--daq",
-            "canopen",
-            "--period-ms",
-            &period_ms,
-            "--log",
-            log.to_str().unwrap(),
-        ],
-        &dir.path().join("plant.err"),
-    );
-    loop {
-        match boot.recv(Some(Duration::from_secs(30))).unwrap() {
-            Some(BusEvent::Frame(f)) if f.frame.data() == [0x00] => break,
-            Some(_) => continue,
-            None => panic!("no boot-up from the emulated I/O module within 30 s"),
-        }
-    }
-    let eds = workspace_dir().join("canopen/eds");
-    let out = python(
-        MASTER,
-        &[iface, eds.to_str().unwrap(), &PERIOD_S.to_string()],
-    );
-    sigterm(&mut plant);
-    let m: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (m, log) = master_the_emulator(MASTER, &iface, "canopen", 0x710, &[], PERIOD_S, dir.path());
     // Every sub-index of the I/O module's and the two encoders' objects (the script checked
     // each against the EDS).
     let map = canopen::DeviceMap::default();

@@ -34,26 +34,6 @@ FULL_SCALE_V, FULL_SCALE_COUNTS = 10.0, 32767
 
 network = canopen.Network()
 network.connect(interface="socketcan", channel=IFACE)
-frames = {}  # COB-ID -> queue of payloads
-
-
-def watch(cob_id):
-    q = frames.setdefault(cob_id, queue.Queue())
-    network.subscribe(cob_id, lambda _id, data, _ts: q.put(bytes(data)))
-    return q
-
-
-def expect(q, what, timeout=10.0):
-    try:
-        return q.get(timeout=timeout)
-    except queue.Empty:
-        sys.exit(f"no {what} within {timeout} s")
-
-
-def check(ok, what):
-    if not ok:
-        sys.exit(f"check failed: {what}")
-
 
 io = network.add_node(IO, f"{EDS_DIR}/io-module.eds")
 encoders = [network.add_node(n, f"{EDS_DIR}/encoder.eds") for n in ENCODERS]

@@ -7,85 +7,29 @@
 //! exit 2. Real vcan only (ignored by a plain `cargo test`; `run-tests.sh` runs them on an interface of their own).
 
 use bus::log::read_log;
+use hil_tests::python_nodes::{controller, hex, vcan_with_python_canopen, Devices};
 use hil_tests::*;
-use std::io::{BufRead, BufReader};
-use std::path::Path;
-use std::process::{ChildStdout, Command, Output, Stdio};
 
-const DEVICES: &str = include_str!("canopen_devices.py");
-/// The committed EDS files the devices' object dictionaries are imported from.
-const EDS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../canopen/eds");
-
-/// The interface, when the bus under test is SocketCAN and Python has canopen.
-fn setup() -> Option<String> {
-    let iface = testkit::vcan_under_test()?;
-    python_with(&["canopen", "can"]).then_some(iface)
-}
-
-/// The devices, once they listen.
-fn devices(iface: &str, fault: &str, limit_s: f64) -> (Spawned, BufReader<ChildStdout>) {
-    let mut child = Command::new("python3")
-        .args(["-c", DEVICES, iface, fault, &limit_s.to_string(), EDS_DIR])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .spawn_owned()
-        .unwrap();
-    let mut out = BufReader::new(child.child_mut().stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), "ready", "the devices did not start");
-    (child, out)
-}
-
-/// What the devices saw, once they are done.
-fn report(mut child: Spawned, mut out: BufReader<ChildStdout>) -> serde_json::Value {
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert!(child.wait().unwrap().success());
-    serde_json::from_str(&line).expect("the devices' JSON report")
-}
-
-fn controller(iface: &str, log: &Path, duration: &str) -> Output {
-    Command::new(binary("hil"))
-        .args([
-            "controller",
-            "--bus",
-            &format!("socketcan:{iface}"),
-            "--daq",
-            "canopen",
-            "--scenario",
-            "case2",
-            "--mode",
-            "realtime",
-            // 10 ms: time for a Python device to answer each SYNC within the half period.
-            "--period-ms",
-            "10",
-            "--duration",
-            duration,
-            "--log",
-            log.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap()
-}
+const DEVICES: &str = concat!(
+    include_str!("canopen_common.py"),
+    include_str!("canopen_devices.py")
+);
 
 fn le32(v: u32) -> String {
     hex(&v.to_le_bytes())
 }
 
-fn hex(b: &[u8]) -> String {
-    b.iter().map(|x| format!("{x:02x}")).collect()
-}
-
 #[test]
 #[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
-    let Some(iface) = setup() else { return };
+    let Some(iface) = vcan_with_python_canopen() else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("ctl.mcap");
-    let (child, out) = devices(&iface, "none", 20.0);
-    let ctl = controller(&iface, &log, "0.5");
-    let seen = report(child, out);
+    let devices = Devices::start(DEVICES, &iface, "none", 20.0);
+    let ctl = controller(&iface, "canopen", &log, "0.5");
+    let seen = devices.report();
     assert!(
         ctl.status.success(),
         "controller: {}",
@@ -219,11 +163,13 @@ fn the_controller_configures_starts_drives_and_stops_python_canopen_devices() {
 /// A bad plant: exit 2 with one line naming the node, the object and, for an abort, its code;
 /// no cycle run, no NMT start.
 fn refused(fault: &str, expected: &[&str]) {
-    let Some(iface) = setup() else { return };
+    let Some(iface) = vcan_with_python_canopen() else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
-    let (child, out) = devices(&iface, fault, 4.0);
-    let ctl = controller(&iface, &dir.path().join("ctl.mcap"), "0.3");
-    let seen = report(child, out);
+    let devices = Devices::start(DEVICES, &iface, fault, 4.0);
+    let ctl = controller(&iface, "canopen", &dir.path().join("ctl.mcap"), "0.3");
+    let seen = devices.report();
     assert_eq!(ctl.status.code(), Some(2), "{fault}");
     let line = last_line(&ctl.stderr);
     for part in expected {

@@ -88,20 +88,6 @@ for n in DRIVES:
     node.add_read_callback(on_read)
 
 
-def on_nmt(can_id, data, timestamp):
-    cmd, target = data[0], data[1]
-    with lock:
-        seen["nmt"].append([cmd, target])
-    for n, node in nodes.items():
-        if target not in (0, n):
-            continue
-        if cmd == 0x82:
-            node.nmt.send_command(0x82)
-            node.nmt.send_command(0x80)
-    with lock:
-        stopped = {t for c, t in seen["nmt"] if c == 0x02}
-    if stopped >= set(nodes):
-        done.set()
 
 
 def on_rpdo(can_id, data, timestamp):
@@ -131,7 +117,7 @@ def on_sync(can_id, data, timestamp):
         network.send_message(0x180 + n, frame)
 
 
-network.subscribe(0x000, on_nmt)
+network.subscribe(0x000, nmt_handler(nodes, seen["nmt"], lock, done))
 network.subscribe(0x080, on_sync)
 for n in DRIVES:
     network.subscribe(0x200 + n, on_rpdo)

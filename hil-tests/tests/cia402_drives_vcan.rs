@@ -6,12 +6,13 @@
 //! EMCYs, and a fault reset. Real vcan only: ignored by a plain `cargo test`; `run-tests.sh`
 //! runs it on an interface of its own.
 
-use bus::socketcan::SocketCanBus;
-use bus::{BusEvent, CanBus};
+use hil_tests::python_nodes::{master_the_emulator, vcan_with_python_canopen};
 use hil_tests::*;
-use std::time::Duration;
 
-const MASTER: &str = include_str!("cia402_master.py");
+const MASTER: &str = concat!(
+    include_str!("canopen_common.py"),
+    include_str!("cia402_master.py")
+);
 
 /// The control period of the lock-step emulator: one SYNC advances the plant this far.
 const PERIOD_S: f64 = 0.01;
@@ -19,50 +20,21 @@ const PERIOD_S: f64 = 0.01;
 #[test]
 #[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn pythons_basenode402_masters_the_emulated_drives() {
-    let Some(iface) = testkit::vcan_under_test() else {
+    let Some(iface) = vcan_with_python_canopen() else {
         return;
     };
-    let bus = format!("socketcan:{iface}");
-    let iface = iface.as_str();
-    if !python_with(&["canopen", "can"]) {
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
-    let log = dir.path().join("plant.mcap");
-    let mut boot = SocketCanBus::open(iface, &[0x721]).unwrap();
-    let period_ms = (PERIOD_S * 1e3).to_string();
-    let mut plant = spawn_role(
-        "plant-emulator",
-        &[
-            "--bus",
-            &bus,
-            "--daq",
-            "cia402",
-            "--period-ms",
-            &period_ms,
-            // The DAQ's own command watchdog (20 ms by default) is not this test's subject:
-            // the master's pauses between its phases (a walk, SDO writes) are longer.
-            "--watchdog-ms",
-            "1000",
-            "--log",
-            log.to_str().unwrap(),
-        ],
-        &dir.path().join("plant.err"),
-    );
-    loop {
-        match boot.recv(Some(Duration::from_secs(30))).unwrap() {
-            Some(BusEvent::Frame(f)) if f.frame.data() == [0x00] => break,
-            Some(_) => continue,
-            None => panic!("no boot-up from the emulated drive 0x21 within 30 s"),
-        }
-    }
-    let eds = workspace_dir().join("canopen/eds");
-    let out = python(
+    // The DAQ's own command watchdog (20 ms by default) is not this test's subject:
+    // the master's pauses between its phases (a walk, SDO writes) are longer.
+    let (m, log) = master_the_emulator(
         MASTER,
-        &[iface, eds.to_str().unwrap(), &PERIOD_S.to_string()],
+        &iface,
+        "cia402",
+        0x721,
+        &["--watchdog-ms", "1000"],
+        PERIOD_S,
+        dir.path(),
     );
-    sigterm(&mut plant);
-    let m: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
 
     // CiA 402 identity: profile 0x0192, cyclic synchronous torque (bit 9 of 0x6502).
     for id in m["identity"].as_array().unwrap() {

@@ -29,26 +29,6 @@ MASTER = 0x01
 
 network = canopen.Network()
 network.connect(interface="socketcan", channel=IFACE)
-frames = {}
-
-
-def watch(cob_id):
-    q = frames.setdefault(cob_id, queue.Queue())
-    network.subscribe(cob_id, lambda _id, data, _ts: q.put(bytes(data)))
-    return q
-
-
-def expect(q, what, timeout=10.0):
-    try:
-        return q.get(timeout=timeout)
-    except queue.Empty:
-        sys.exit(f"no {what} within {timeout} s")
-
-
-def check(ok, what):
-    if not ok:
-        sys.exit(f"check failed: {what}")
-
 
 drives = []
 for n in DRIVES:

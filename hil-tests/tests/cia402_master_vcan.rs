@@ -6,69 +6,16 @@
 //! Real vcan only (ignored by a plain `cargo test`; `run-tests.sh` runs them on an interface
 //! of their own).
 
+use hil_tests::python_nodes::{controller, hex, vcan_with_python_canopen, Devices};
 use hil_tests::*;
-use std::io::{BufRead, BufReader};
-use std::path::Path;
-use std::process::{ChildStdout, Command, Output, Stdio};
 
-const DEVICES: &str = include_str!("cia402_devices.py");
-const EDS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../canopen/eds");
-
-fn setup() -> Option<String> {
-    let iface = testkit::vcan_under_test()?;
-    python_with(&["canopen", "can"]).then_some(iface)
-}
-
-fn devices(iface: &str, fault: &str, limit_s: f64) -> (Spawned, BufReader<ChildStdout>) {
-    let mut child = Command::new("python3")
-        .args(["-c", DEVICES, iface, fault, &limit_s.to_string(), EDS_DIR])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .spawn_owned()
-        .unwrap();
-    let mut out = BufReader::new(child.child_mut().stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), "ready", "the drives did not start");
-    (child, out)
-}
-
-fn report(mut child: Spawned, mut out: BufReader<ChildStdout>) -> serde_json::Value {
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert!(child.wait().unwrap().success());
-    serde_json::from_str(&line).expect("the drives' JSON report")
-}
-
-fn controller(iface: &str, log: &Path, duration: &str) -> Output {
-    Command::new(binary("hil"))
-        .args([
-            "controller",
-            "--bus",
-            &format!("socketcan:{iface}"),
-            "--daq",
-            "cia402",
-            "--scenario",
-            "case2",
-            "--mode",
-            "realtime",
-            // 10 ms: time for a Python device to answer each SYNC.
-            "--period-ms",
-            "10",
-            "--duration",
-            duration,
-            "--log",
-            log.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap()
-}
+const DEVICES: &str = concat!(
+    include_str!("canopen_common.py"),
+    include_str!("cia402_devices.py")
+);
 
 fn le(v: u32, bytes: usize) -> String {
-    v.to_le_bytes()[..bytes]
-        .iter()
-        .map(|x| format!("{x:02x}"))
-        .collect()
+    hex(&v.to_le_bytes()[..bytes])
 }
 
 fn words(seen: &serde_json::Value, node: &str, what: &str) -> Vec<i64> {
@@ -83,12 +30,14 @@ fn words(seen: &serde_json::Value, node: &str, what: &str) -> Vec<i64> {
 #[test]
 #[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn the_controller_configures_walks_drives_and_stops_python_canopen_drives() {
-    let Some(iface) = setup() else { return };
+    let Some(iface) = vcan_with_python_canopen() else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("ctl.mcap");
-    let (child, out) = devices(&iface, "none", 30.0);
-    let ctl = controller(&iface, &log, "0.5");
-    let seen = report(child, out);
+    let devices = Devices::start(DEVICES, &iface, "none", 30.0);
+    let ctl = controller(&iface, "cia402", &log, "0.5");
+    let seen = devices.report();
     assert!(
         ctl.status.success(),
         "controller: {}",
@@ -160,11 +109,13 @@ fn the_controller_configures_walks_drives_and_stops_python_canopen_drives() {
 #[test]
 #[ignore = "needs real vcan: run-tests.sh runs it on an interface of its own"]
 fn a_drive_that_never_enables_is_refused_before_any_torque() {
-    let Some(iface) = setup() else { return };
+    let Some(iface) = vcan_with_python_canopen() else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
-    let (child, out) = devices(&iface, "never-enables", 30.0);
-    let ctl = controller(&iface, &dir.path().join("ctl.mcap"), "0.5");
-    let seen = report(child, out);
+    let devices = Devices::start(DEVICES, &iface, "never-enables", 30.0);
+    let ctl = controller(&iface, "cia402", &dir.path().join("ctl.mcap"), "0.5");
+    let seen = devices.report();
     assert_eq!(
         ctl.status.code(),
         Some(2),
