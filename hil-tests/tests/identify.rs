@@ -58,15 +58,19 @@ fn identify(args: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-/// The fit of axis `axis` (1 or 2).
-fn fit(result: &Value, axis: u64) -> &Value {
-    let a = result["axes"]
+/// The result of axis `axis` (1 or 2).
+fn axis_of(result: &Value, axis: u64) -> &Value {
+    result["axes"]
         .as_array()
         .unwrap()
         .iter()
         .find(|a| a["axis"] == axis)
-        .unwrap();
-    &a["fit"]
+        .unwrap()
+}
+
+/// The fit of axis `axis` (1 or 2).
+fn fit(result: &Value, axis: u64) -> &Value {
+    &axis_of(result, axis)["fit"]
 }
 
 /// Km and Tm within 1 %, u_c within 0.02 V of the rig's, the tolerances.
@@ -474,12 +478,7 @@ fn a_drive_rig_is_identified_in_torque_units() {
     ]);
     let (km, tm, uc) = REALISTIC;
     for axis in [1, 2] {
-        let a = result["axes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|a| a["axis"] == axis)
-            .unwrap();
+        let a = axis_of(&result, axis);
         // The fit in the model's volts recovers the plant as a voltage-driven rig's does.
         assert_recovered(&format!("drives, axis {axis}"), &a["fit"], km, tm, uc);
         let t = &a["torque"];
