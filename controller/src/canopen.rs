@@ -224,6 +224,11 @@ pub struct CanopenMaster<P: Plant> {
     /// many it took.
     next_prepare_ns: Option<u64>,
     prepared: u64,
+    /// Lock-step: each step toward ready waits for its SYNC's TPDOs (a joint's entry is set
+    /// until its TPDO comes), sent at `step_sync_ns`.
+    lockstep: bool,
+    step_unanswered: [bool; 2],
+    step_sync_ns: u64,
     /// The plant's readiness was reported.
     ready_reported: bool,
     failed: bool,
@@ -236,6 +241,8 @@ pub type CanopenProfile = CanopenMaster<IoPlant>;
 
 /// How many steps toward ready (periods) a plant may take once started, at most 1 s.
 const PREPARE_PERIODS_MAX_NS: u64 = 1_000_000_000;
+/// Lock-step: how long a step toward ready waits for its SYNC's TPDOs, wall time.
+const LOCKSTEP_STEP_WAIT_NS: u64 = 2_000_000_000;
 
 impl CanopenMaster<IoPlant> {
     /// The plant of `map` (validated), run at a period of `period_ns`.
@@ -279,6 +286,9 @@ impl<P: Plant> CanopenMaster<P> {
             next_heartbeat_ns: None,
             next_prepare_ns: None,
             prepared: 0,
+            lockstep: false,
+            step_unanswered: [false; 2],
+            step_sync_ns: 0,
             ready_reported: false,
             failed: false,
             rejected: BTreeMap::new(),
@@ -346,13 +356,26 @@ impl<P: Plant> CanopenMaster<P> {
         if !self.operational {
             return DaqInput::Nothing;
         }
-        if let Some(due) = self.next_prepare_ns.filter(|&t| now_ns >= t) {
+        let awaiting = self.lockstep && self.step_unanswered.contains(&true);
+        if awaiting && now_ns.saturating_sub(self.step_sync_ns) > LOCKSTEP_STEP_WAIT_NS {
+            self.failed = true;
+            return DaqInput::Refused(format!(
+                "{} plant: no TPDO answered the SYNC of step {} toward ready within {} s \
+                 (lock-step)",
+                self.plant.name(),
+                self.prepared,
+                LOCKSTEP_STEP_WAIT_NS / 1_000_000_000
+            ));
+        }
+        if let Some(due) = self.next_prepare_ns.filter(|&t| now_ns >= t && !awaiting) {
             if self.prepared * self.period_ns >= PREPARE_PERIODS_MAX_NS {
                 self.failed = true;
                 return DaqInput::Refused(self.plant.not_ready());
             }
             self.plant.prepare(out);
             self.prepared += 1;
+            self.step_unanswered = [true; 2];
+            self.step_sync_ns = now_ns;
             self.next_prepare_ns = Some((due + self.period_ns).max(now_ns));
         }
         let t = self.clock(now_ns);
@@ -520,7 +543,13 @@ impl<P: Plant> CanopenMaster<P> {
     }
 
     fn position_in(&mut self, j: usize, position: i32, cycle: Option<u64>) -> DaqInput {
-        if self.plant.ready() && !self.ready_reported {
+        if !self.ready_reported {
+            self.step_unanswered[j] = false;
+        }
+        // In lock-step the cycles begin only with every step's SYNC answered: a TPDO still in
+        // flight would be taken as the first cycle's, and every cycle's after it one late.
+        let answered = !(self.lockstep && self.step_unanswered.contains(&true));
+        if self.plant.ready() && !self.ready_reported && answered {
             // Brought to ready: the cycles may run.
             self.ready_reported = true;
             self.next_prepare_ns = None;
@@ -608,10 +637,17 @@ impl<P: Plant> DaqProfile for CanopenMaster<P> {
     }
 
     fn next_deadline_ns(&self) -> Option<u64> {
+        // A lock-step step waiting for its answers is due again when they are late.
+        let step = if self.lockstep && self.step_unanswered.contains(&true) {
+            self.next_prepare_ns
+                .map(|_| self.step_sync_ns + LOCKSTEP_STEP_WAIT_NS + 1)
+        } else {
+            self.next_prepare_ns
+        };
         [
             self.configurator.next_deadline_ns(),
             self.next_heartbeat_ns,
-            self.next_prepare_ns,
+            step,
         ]
         .into_iter()
         .flatten()
@@ -620,6 +656,10 @@ impl<P: Plant> DaqProfile for CanopenMaster<P> {
 
     fn enable_timeout_ns(&self) -> u64 {
         ENABLE_TIMEOUT_NS
+    }
+
+    fn set_lockstep(&mut self, lockstep: bool) {
+        self.lockstep = lockstep;
     }
 
     fn take_notes(&mut self, out: &mut Vec<(&'static str, String)>) {
@@ -676,6 +716,7 @@ impl<P: Plant> DaqProfile for CanopenMaster<P> {
         match CanopenMessage::decode(frame) {
             // The SYNCs that bring a plant to ready are no cycle's.
             Ok(CanopenMessage::Sync { .. }) if self.next_prepare_ns.is_none() => SentKind::Sync,
+            Ok(CanopenMessage::Sync { .. }) => SentKind::Step,
             // Nor is the 0 V of the NMT start a cycle's command.
             _ if self.running && self.plant.is_command(frame) => SentKind::Command,
             _ => SentKind::Other,

@@ -344,8 +344,12 @@ mod tests {
 
     /// A controller on the stock drive map, booted and configured at time 0: started.
     fn started() -> (ControllerNode<Cia402Profile>, Effects) {
+        started_in(Mode::Realtime)
+    }
+
+    fn started_in(mode: Mode) -> (ControllerNode<Cia402Profile>, Effects) {
         let cfg = ControllerConfig {
-            mode: Mode::Realtime,
+            mode,
             duration_s: 1.0,
             ..Default::default()
         };
@@ -387,6 +391,42 @@ mod tests {
             node.on_frame(t + 20, &tpdo(n, w, 0), fx);
         }
         sent
+    }
+
+    /// Found by the identification of a drive rig under load: in lock-step, a step's TPDOs
+    /// still in flight when the cycles began were taken as the first cycle's, and every
+    /// cycle's measurement after it was one cycle old.
+    #[test]
+    fn in_lock_step_each_step_toward_ready_waits_for_its_syncs_answers() {
+        for mode in [Mode::Lockstep, Mode::Realtime] {
+            // The first step's SYNC went out with the NMT start; the drives do not answer it
+            // for 5 periods. In real time the walk goes on each period; in lock-step it waits.
+            let (mut node, mut fx) = started_in(mode);
+            fx.frames.clear();
+            for k in 1..=5 {
+                node.on_time(20 + k * MS, &mut fx);
+            }
+            let syncs = fx.frames.iter().filter(|f| f.id() == 0x080).count();
+            match mode {
+                Mode::Lockstep => assert_eq!(syncs, 0, "{:?}", ids(&fx.frames)),
+                Mode::Realtime => assert_eq!(syncs, 5, "{:?}", ids(&fx.frames)),
+            }
+            if mode == Mode::Lockstep {
+                // Answered, enabled: the cycles begin, and the next SYNC is the first cycle's.
+                fx.frames.clear();
+                let t = 20 + 5 * MS + 10;
+                for n in [0x21, 0x22] {
+                    node.on_frame(t, &heartbeat(n, NmtState::Operational), &mut fx);
+                    node.on_frame(t, &tpdo(n, 0x0237, 0), &mut fx);
+                }
+                let t = to_next_sync(&mut node, &mut fx);
+                assert!(
+                    fx.events.iter().any(|e| e.kind == "started"),
+                    "the cycles began at {t}: {:?}",
+                    fx.events
+                );
+            }
+        }
     }
 
     #[test]

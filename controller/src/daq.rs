@@ -54,6 +54,8 @@ pub enum SentKind {
     EStop {
         operator: bool,
     },
+    /// A step toward ready before the cycles (a CiA 402 walk's SYNC), on the profile's clock.
+    Step,
     Other,
 }
 
@@ -111,6 +113,10 @@ pub trait DaqProfile {
     fn next_deadline_ns(&self) -> Option<u64> {
         None
     }
+    /// The loop runs in lock-step (`true`) or in real time. A profile that steps its plant
+    /// toward ready on a clock of its own before the cycles paces those steps by the plant's
+    /// answers in lock-step, so that none is still in flight when the cycles begin.
+    fn set_lockstep(&mut self, _lockstep: bool) {}
     /// How long the DAQ may take from the enable to operational.
     fn enable_timeout_ns(&self) -> u64 {
         1_000_000_000

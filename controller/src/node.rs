@@ -228,9 +228,10 @@ impl ControllerNode<NativeProfile> {
 }
 
 impl<P: DaqProfile> ControllerNode<P> {
-    pub fn new(cfg: ControllerConfig, profile: P) -> Result<Self, ConfigError> {
+    pub fn new(cfg: ControllerConfig, mut profile: P) -> Result<Self, ConfigError> {
         let core = ControllerCore::new(cfg)?;
         let cfg = core.config();
+        profile.set_lockstep(cfg.mode == Mode::Lockstep);
         let period_ns = (cfg.period_ms * 1e6).round() as u64;
         let feedback_wait_ns = match cfg.mode {
             // Feedback not in by half a period is lost (protocol/README.md).

@@ -183,6 +183,15 @@ impl<P: DaqProfile> Resimulator<P> {
                     self.collect();
                 }
             }
+            SentKind::Step => {
+                // The logged controller took a step toward ready on its own clock: its
+                // answers came first (in lock-step they must), so it is due for the node too.
+                if let Wake::Listen { until_ns } | Wake::Sleep { until_ns } = self.node.wake() {
+                    self.now_ns = self.now_ns.max(until_ns);
+                    self.node.on_time(self.now_ns, &mut self.fx);
+                    self.collect();
+                }
+            }
             SentKind::Command | SentKind::EStop { .. } => {
                 if self.sent.is_empty() {
                     // Sent without a measurement: the node's wait runs out too.
