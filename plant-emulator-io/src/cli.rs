@@ -36,6 +36,10 @@ enum CliError {
     Cpu(#[from] bus::affinity::CpuError),
     #[error(transparent)]
     Run(#[from] EmulatorRunError),
+    #[error(transparent)]
+    Fmu(#[from] fmu::FmuError),
+    #[error("--fmu-map maps an FMU's variables: give the FMU with --plant-fmu")]
+    MapWithoutFmu,
 }
 
 /// An error and its sources on one line, `outer: inner: ...`.
@@ -63,6 +67,14 @@ struct Cli {
     /// I/O module and two CiA 406 encoders; the device map's defaults without a file).
     #[arg(long, default_value = "native")]
     daq: String,
+    /// The plant as an FMI 2.0 co-simulation FMU instead of the built-in servos: its inputs
+    /// take the amplifiers' volts, its outputs are the shaft angles the encoders read.
+    #[arg(long, value_name = "FILE.fmu")]
+    plant_fmu: Option<PathBuf>,
+    /// Which of the FMU's variables are the inputs, angles, speeds and parameters (default:
+    /// u1/u2 in, theta1/theta2 out).
+    #[arg(long, value_name = "MAP.toml")]
+    fmu_map: Option<PathBuf>,
     /// TOML configuration file (same fields as the options, plus per-axis overrides in
     /// [axis1]/[axis2], [[disturbances]] and [faults]).
     #[arg(long)]
@@ -221,6 +233,17 @@ fn daq(spec: &str) -> Result<Daq, CliError> {
 fn real_main(cli: Cli) -> Result<(), CliError> {
     let config = config(&cli)?;
     let daq = daq(&cli.daq)?;
+    let plant_fmu = match &cli.plant_fmu {
+        Some(path) => {
+            let map = match &cli.fmu_map {
+                Some(m) => fmu::plant::FmuMap::read(m)?,
+                None => fmu::plant::FmuMap::default(),
+            };
+            Some((path.clone(), map))
+        }
+        None if cli.fmu_map.is_some() => return Err(CliError::MapWithoutFmu),
+        None => None,
+    };
     let bus = BusSpec::parse(&cli.bus)?;
     let max_wall = match cli.max_seconds {
         Some(s) if !(s.is_finite() && s > 0.0) => return Err(CliError::MaxSeconds(s)),
@@ -241,6 +264,7 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
             stop: None,
             cpu: cli.cpu,
             daq,
+            plant_fmu,
         },
         raw,
     );

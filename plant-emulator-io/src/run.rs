@@ -4,10 +4,13 @@ use bus::clock::{monotonic_ns, wall_ns};
 use bus::log::{EventRecord, LogError, LogWriter, SharedLog, EVENTS_TOPIC};
 use bus::recorder::RecordingBus;
 use bus::{BusError, BusEvent, CanBus};
+use fmu::plant::FmuPlant;
 use plant_emulator::canopen::canopen_node;
+use plant_emulator::canopen::canopen_node_with;
 use plant_emulator::config::{EmulatorConfig, EmulatorConfigError, Mode};
 use plant_emulator::daq::DaqNode;
 use plant_emulator::lockstep::LockstepWatch;
+use plant_emulator::node::native_node;
 use plant_emulator::node::EmulatorNode;
 use plant_emulator::plant::Plant;
 use plant_emulator::profile::WireProfile;
@@ -29,6 +32,11 @@ pub enum EmulatorRunError {
     Log(#[from] LogError),
     #[error("cannot write the run's configuration or summary as JSON")]
     Json(#[from] serde_json::Error),
+    #[error(transparent)]
+    Fmu(#[from] fmu::FmuError),
+    /// The plant stopped computing.
+    #[error("{0}")]
+    Plant(String),
 }
 
 /// Counters of a finished run.
@@ -55,6 +63,8 @@ pub struct EmulatorRunOptions {
     pub cpu: Option<usize>,
     /// The DAQ's wire profile.
     pub daq: Daq,
+    /// The plant as an FMU and its map, instead of the built-in servos.
+    pub plant_fmu: Option<(PathBuf, fmu::plant::FmuMap)>,
 }
 
 /// Which DAQ the emulator is on the bus.
@@ -116,6 +126,25 @@ pub fn run(
     opts: EmulatorRunOptions,
     raw: Box<dyn CanBus>,
 ) -> Result<EmulatorRunSummary, EmulatorRunError> {
+    if let Some((path, map)) = &opts.plant_fmu {
+        let fmu = std::sync::Arc::new(fmu::Fmu::open(path)?);
+        return match &opts.daq {
+            Daq::Native => {
+                let plant = FmuPlant::new(fmu, map, &opts.config)?;
+                run_node(native_node(&opts.config, plant)?, &opts, raw)
+            }
+            Daq::Canopen(m) => {
+                let plant = FmuPlant::new(fmu, map, &opts.config)?;
+                run_node(canopen_node_with(&opts.config, m, plant)?, &opts, raw)
+            }
+            Daq::Cia402(m) => {
+                let cfg = plant_emulator::cia402::drive_config(&opts.config, m)?;
+                let plant = FmuPlant::new(fmu, map, &cfg)?;
+                let node = plant_emulator::cia402::cia402_node_with(&cfg, m, plant)?;
+                run_node(node, &opts, raw)
+            }
+        };
+    }
     match &opts.daq {
         Daq::Native => {
             let node = EmulatorNode::new(opts.config.clone())?;
@@ -243,6 +272,9 @@ fn serve<P: Plant, W: WireProfile>(
         };
         io.send_all(out)?;
         io.log_node(node)?;
+        if let Some(fault) = node.plant().fault() {
+            return Err(EmulatorRunError::Plant(fault));
+        }
     }
     // Frames already received are still handled (a controller's last command and disable
     // arrive just before the stop request of a supervisor that saw it exit).
@@ -293,6 +325,7 @@ impl EmulatorThread {
             stop: Some(stop.clone()),
             cpu: None,
             daq,
+            plant_fmu: None,
         };
         Self {
             stop,

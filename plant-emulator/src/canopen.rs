@@ -533,10 +533,20 @@ pub fn canopen_node(
     map: &DeviceMap,
 ) -> Result<CanopenNode, EmulatorConfigError> {
     cfg.validate()?;
+    canopen_node_with(cfg, map, ServoPlant::new(cfg)?)
+}
+
+/// The emulator of `cfg` (validated) over `plant`, as the CANopen plant of `map`.
+pub fn canopen_node_with<P: crate::plant::Plant>(
+    cfg: &EmulatorConfig,
+    map: &DeviceMap,
+    plant: P,
+) -> Result<DaqNode<P, CanopenWire>, EmulatorConfigError> {
+    cfg.validate()?;
     Ok(DaqNode::with_parts(
         DaqTiming::of(cfg),
         cfg.faults.clone(),
-        ServoPlant::new(cfg)?,
+        plant,
         CanopenWire::new(map),
     ))
 }

@@ -776,18 +776,36 @@ pub fn cia402_node(
     cfg: &EmulatorConfig,
     map: &DriveMap,
 ) -> Result<Cia402Node, EmulatorConfigError> {
+    let cfg = drive_config(cfg, map)?;
+    cia402_node_with(&cfg, map, ServoPlant::new(&cfg)?)
+}
+
+/// `cfg` (validated) with the drives' max torque as the servos' saturation.
+pub fn drive_config(
+    cfg: &EmulatorConfig,
+    map: &DriveMap,
+) -> Result<EmulatorConfig, EmulatorConfigError> {
     cfg.validate()?;
     let mut cfg = cfg.clone();
     let max_volts =
         |d: &ServoDrive| f64::from(d.max_torque_per_mille) / 1000.0 * d.volts_at_rated_torque;
     cfg.axis1.saturation_v = Some(max_volts(&map.drives[0]));
     cfg.axis2.saturation_v = Some(max_volts(&map.drives[1]));
+    Ok(cfg)
+}
+
+/// The emulator of `cfg` (a [`drive_config`]) over `plant`, behind the drives' current loops.
+pub fn cia402_node_with<P: crate::plant::Plant>(
+    cfg: &EmulatorConfig,
+    map: &DriveMap,
+    plant: P,
+) -> Result<DaqNode<CurrentLoop<P>, Cia402Wire>, EmulatorConfigError> {
     let plant = CurrentLoop::new(
-        ServoPlant::new(&cfg)?,
+        plant,
         [map.drives[0].current_loop_hz, map.drives[1].current_loop_hz],
     );
     Ok(DaqNode::with_parts(
-        DaqTiming::of(&cfg),
+        DaqTiming::of(cfg),
         cfg.faults.clone(),
         plant,
         Cia402Wire::new(map),

@@ -103,6 +103,10 @@ impl<P: Plant> Plant for CurrentLoop<P> {
         self.inner.truth()
     }
 
+    fn fault(&self) -> Option<String> {
+        self.inner.fault()
+    }
+
     fn describe(&self) -> String {
         let [a, b] = self.tau_s.map(|t| {
             if t > 0.0 {

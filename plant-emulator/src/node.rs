@@ -4,7 +4,7 @@
 
 use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::daq::{DaqNode, DaqTiming};
-use crate::plant::ServoPlant;
+use crate::plant::{Plant, ServoPlant};
 use crate::profile::NativeWire;
 use crate::servo::Axis;
 
@@ -16,16 +16,25 @@ pub type EmulatorNode = DaqNode<ServoPlant, NativeWire>;
 impl EmulatorNode {
     /// The emulator of a configuration, validated.
     pub fn new(cfg: EmulatorConfig) -> Result<Self, EmulatorConfigError> {
-        cfg.validate()?;
-        Ok(DaqNode::with_parts(
-            DaqTiming::of(&cfg),
-            cfg.faults.clone(),
-            ServoPlant::new(&cfg)?,
-            NativeWire::new(&cfg.faults),
-        ))
+        let plant = ServoPlant::new(&cfg)?;
+        native_node(&cfg, plant)
     }
 
     pub fn axes(&self) -> &[Axis; 2] {
         self.plant().axes()
     }
+}
+
+/// The emulator of `cfg` (validated) over `plant`, speaking the native protocol.
+pub fn native_node<P: Plant>(
+    cfg: &EmulatorConfig,
+    plant: P,
+) -> Result<DaqNode<P, NativeWire>, EmulatorConfigError> {
+    cfg.validate()?;
+    Ok(DaqNode::with_parts(
+        DaqTiming::of(cfg),
+        cfg.faults.clone(),
+        plant,
+        NativeWire::new(&cfg.faults),
+    ))
 }

@@ -66,6 +66,11 @@ pub trait Plant {
     fn truth(&self) -> PlantTruth;
     /// One phrase naming the plant, for the power-up event (e.g. `profile nominal`).
     fn describe(&self) -> String;
+    /// Why the plant stopped computing (an FMU that failed a step); none while it computes.
+    /// Its loop then stops with that line: no plant, no outputs.
+    fn fault(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Two SRV02 servos and the disturbances at their inputs.

@@ -1,0 +1,197 @@
+//! An FMU's `modelDescription.xml`, as far as a co-simulation plant needs it: the version, the
+//! GUID, the co-simulation interface and the scalar variables. Pure: text in, values out.
+
+use crate::FmuError;
+
+/// What the model description says.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelDescription {
+    pub fmi_version: String,
+    pub model_name: String,
+    pub guid: String,
+    /// The co-simulation interface, when the FMU has one.
+    pub co_simulation: Option<CoSimulation>,
+    pub variables: Vec<Variable>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoSimulation {
+    /// The shared library's name, without its extension.
+    pub model_identifier: String,
+    pub can_handle_variable_communication_step_size: bool,
+    pub can_be_instantiated_only_once_per_process: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Causality {
+    Parameter,
+    CalculatedParameter,
+    Input,
+    Output,
+    Local,
+    Independent,
+}
+
+/// A variable's type: the plant maps only reals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    Real,
+    Integer,
+    Boolean,
+    String,
+    Enumeration,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variable {
+    pub name: String,
+    pub value_reference: u32,
+    pub causality: Causality,
+    pub kind: Kind,
+    pub start: Option<f64>,
+}
+
+impl ModelDescription {
+    pub fn variable(&self, name: &str) -> Option<&Variable> {
+        self.variables.iter().find(|v| v.name == name)
+    }
+}
+
+fn causality(s: &str) -> Option<Causality> {
+    Some(match s {
+        "parameter" => Causality::Parameter,
+        "calculatedParameter" => Causality::CalculatedParameter,
+        "input" => Causality::Input,
+        "output" => Causality::Output,
+        "local" => Causality::Local,
+        "independent" => Causality::Independent,
+        _ => return None,
+    })
+}
+
+fn flag(node: roxmltree::Node<'_, '_>, name: &str) -> bool {
+    node.attribute(name) == Some("true")
+}
+
+/// Parse an FMI 2.0 model description; an FMI 3.0 one is refused by name.
+pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
+    let bad = |reason: String| FmuError::Description { reason };
+    let doc = roxmltree::Document::parse(xml).map_err(|e| bad(e.to_string()))?;
+    let root = doc.root_element();
+    if root.tag_name().name() != "fmiModelDescription" {
+        return Err(bad(format!(
+            "the root element is <{}>, not <fmiModelDescription>",
+            root.tag_name().name()
+        )));
+    }
+    let fmi_version = root.attribute("fmiVersion").unwrap_or("").to_owned();
+    if !fmi_version.starts_with("2.") {
+        return Err(FmuError::Version { found: fmi_version });
+    }
+    let co_simulation = root
+        .children()
+        .find(|n| n.has_tag_name("CoSimulation"))
+        .map(|n| {
+            Ok::<_, FmuError>(CoSimulation {
+                model_identifier: n
+                    .attribute("modelIdentifier")
+                    .ok_or_else(|| bad("<CoSimulation> has no modelIdentifier".into()))?
+                    .to_owned(),
+                can_handle_variable_communication_step_size: flag(
+                    n,
+                    "canHandleVariableCommunicationStepSize",
+                ),
+                can_be_instantiated_only_once_per_process: flag(
+                    n,
+                    "canBeInstantiatedOnlyOncePerProcess",
+                ),
+            })
+        })
+        .transpose()?;
+    let mut variables = vec![];
+    if let Some(list) = root.children().find(|n| n.has_tag_name("ModelVariables")) {
+        for v in list.children().filter(|n| n.has_tag_name("ScalarVariable")) {
+            let name = v.attribute("name").unwrap_or("").to_owned();
+            let value_reference = v
+                .attribute("valueReference")
+                .and_then(|r| r.parse().ok())
+                .ok_or_else(|| bad(format!("variable '{name}' has no valid valueReference")))?;
+            // FMI 2.0's default causality is local.
+            let causality = causality(v.attribute("causality").unwrap_or("local"))
+                .ok_or_else(|| bad(format!("variable '{name}' has an unknown causality")))?;
+            let Some(typed) = v.children().find(|n| n.is_element()) else {
+                return Err(bad(format!("variable '{name}' has no type element")));
+            };
+            let kind = match typed.tag_name().name() {
+                "Real" => Kind::Real,
+                "Integer" => Kind::Integer,
+                "Boolean" => Kind::Boolean,
+                "String" => Kind::String,
+                "Enumeration" => Kind::Enumeration,
+                other => return Err(bad(format!("variable '{name}' has type <{other}>"))),
+            };
+            let start = typed.attribute("start").and_then(|s| s.parse().ok());
+            variables.push(Variable {
+                name,
+                value_reference,
+                causality,
+                kind,
+                start,
+            });
+        }
+    }
+    Ok(ModelDescription {
+        fmi_version,
+        model_name: root.attribute("modelName").unwrap_or("").to_owned(),
+        guid: root.attribute("guid").unwrap_or("").to_owned(),
+        co_simulation,
+        variables,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SERVO: &str = r#"<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="Servo" guid="{1234}">
+  <CoSimulation modelIdentifier="Servo" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+    <ScalarVariable name="time" valueReference="0" causality="independent"><Real/></ScalarVariable>
+    <ScalarVariable name="u1" valueReference="1" causality="input"><Real start="0.0"/></ScalarVariable>
+    <ScalarVariable name="theta1" valueReference="2" causality="output"><Real/></ScalarVariable>
+    <ScalarVariable name="km" valueReference="3" causality="parameter" variability="tunable"><Real start="1.53"/></ScalarVariable>
+    <ScalarVariable name="n" valueReference="4"><Integer start="2"/></ScalarVariable>
+  </ModelVariables>
+</fmiModelDescription>"#;
+
+    #[test]
+    fn a_co_simulation_description_reads_as_written() {
+        let d = parse(SERVO).unwrap();
+        assert_eq!((d.fmi_version.as_str(), d.guid.as_str()), ("2.0", "{1234}"));
+        let cs = d.co_simulation.as_ref().unwrap();
+        assert_eq!(cs.model_identifier, "Servo");
+        assert!(cs.can_handle_variable_communication_step_size);
+        assert!(!cs.can_be_instantiated_only_once_per_process);
+        let km = d.variable("km").unwrap();
+        assert_eq!(
+            (km.value_reference, km.causality, km.kind, km.start),
+            (3, Causality::Parameter, Kind::Real, Some(1.53))
+        );
+        assert_eq!(d.variable("n").unwrap().causality, Causality::Local);
+        assert_eq!(d.variable("u1").unwrap().causality, Causality::Input);
+    }
+
+    #[test]
+    fn other_versions_and_damage_are_one_line_each() {
+        let v3 = SERVO.replace("fmiVersion=\"2.0\"", "fmiVersion=\"3.0\"");
+        assert!(matches!(parse(&v3), Err(FmuError::Version { found }) if found == "3.0"));
+        let e = parse("<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables><ScalarVariable name=\"x\"/></ModelVariables></fmiModelDescription>").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("variable 'x' has no valid valueReference"),
+            "{e}"
+        );
+        assert!(parse("not xml").is_err());
+    }
+}

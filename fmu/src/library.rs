@@ -1,0 +1,251 @@
+//! The FMI 2.0 C API of a loaded FMU library: every `unsafe` of the crate is here.
+//!
+//! Invariants the safe wrapper ([`crate::Instance`]) keeps:
+//! - a library, once loaded, is never unloaded (it is leaked): an FMU may keep threads or an
+//!   embedded interpreter that cannot survive it, and every instance's function pointers
+//!   stay valid for the process's life;
+//! - a component is used only through the `Api` of the library that made it, from the thread
+//!   that made it (the instance is neither `Send` nor `Sync`), and freed exactly once;
+//! - the logger is declared without its variadic tail: on the x86-64 and AArch64 Linux ABIs
+//!   a function that reads only its fixed arguments may be called as a variadic one. It
+//!   reads C strings only when they are not null (some FMUs pass a null category);
+//! - the component environment the logger receives is the instance's boxed message buffer,
+//!   which outlives the component (it is dropped after `fmi2FreeInstance`).
+
+use crate::FmuError;
+use std::collections::BTreeMap;
+use std::ffi::{c_char, c_int, c_uint, c_void, CStr, CString};
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+pub(crate) type Component = *mut c_void;
+type Status = c_int;
+pub(crate) const OK: Status = 0;
+pub(crate) const WARNING: Status = 1;
+const CO_SIMULATION: c_int = 1;
+
+/// The messages an FMU logged, kept for the error that follows them.
+pub(crate) type Messages = Mutex<Vec<String>>;
+/// At most this many messages are kept (the last ones).
+const MAX_MESSAGES: usize = 20;
+
+#[repr(C)]
+struct CallbackFunctions {
+    logger: unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char),
+    allocate_memory: unsafe extern "C" fn(usize, usize) -> *mut c_void,
+    free_memory: unsafe extern "C" fn(*mut c_void),
+    step_finished: Option<unsafe extern "C" fn(*mut c_void, Status)>,
+    component_environment: *mut c_void,
+}
+
+unsafe extern "C" fn logger(
+    env: *mut c_void,
+    _instance: *const c_char,
+    status: Status,
+    category: *const c_char,
+    message: *const c_char,
+) {
+    let text = |p: *const c_char| {
+        if p.is_null() {
+            String::new()
+        } else {
+            // SAFETY: a non-null string the FMU passes is NUL-terminated (FMI 2.0, 2.1.5).
+            unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned()
+        }
+    };
+    let line = format!("[{}] {}", text(category), text(message));
+    // SAFETY: `env` is the instance's `Messages`, alive while its component is (invariants).
+    let messages = unsafe { &*(env as *const Messages) };
+    if let Ok(mut m) = messages.lock() {
+        if m.len() == MAX_MESSAGES {
+            m.remove(0);
+        }
+        m.push(if status > WARNING {
+            format!("{line} (status {status})")
+        } else {
+            line
+        });
+    }
+}
+
+unsafe extern "C" fn allocate_memory(n: usize, size: usize) -> *mut c_void {
+    // SAFETY: calloc's contract; the FMU frees with `free_memory`.
+    unsafe { libc::calloc(n, size) }
+}
+
+unsafe extern "C" fn free_memory(p: *mut c_void) {
+    // SAFETY: `p` came from `allocate_memory` (or is null).
+    unsafe { libc::free(p) }
+}
+
+type Instantiate = unsafe extern "C" fn(
+    *const c_char,
+    c_int,
+    *const c_char,
+    *const c_char,
+    *const CallbackFunctions,
+    c_int,
+    c_int,
+) -> Component;
+type SetupExperiment = unsafe extern "C" fn(Component, c_int, f64, f64, c_int, f64) -> Status;
+type OneArg = unsafe extern "C" fn(Component) -> Status;
+type FreeInstance = unsafe extern "C" fn(Component);
+type SetReal = unsafe extern "C" fn(Component, *const c_uint, usize, *const f64) -> Status;
+type GetReal = unsafe extern "C" fn(Component, *const c_uint, usize, *mut f64) -> Status;
+type DoStep = unsafe extern "C" fn(Component, f64, f64, c_int) -> Status;
+
+/// The FMI 2.0 functions of one loaded library.
+pub(crate) struct Api {
+    instantiate: Instantiate,
+    setup_experiment: SetupExperiment,
+    enter_initialization_mode: OneArg,
+    exit_initialization_mode: OneArg,
+    terminate: OneArg,
+    free_instance: FreeInstance,
+    set_real: SetReal,
+    get_real: GetReal,
+    do_step: DoStep,
+}
+
+/// Open `path` with its symbols global, for the libraries an FMU's binary needs but does not
+/// name (a Python FMU's libpython); kept loaded.
+pub(crate) fn preload(path: &Path) -> Result<(), FmuError> {
+    // SAFETY: loading runs the library's initialisers; the caller names a library it trusts.
+    let lib = unsafe {
+        libloading::os::unix::Library::open(
+            Some(path),
+            libloading::os::unix::RTLD_NOW | libloading::os::unix::RTLD_GLOBAL,
+        )
+    }
+    .map_err(|e| FmuError::Preload {
+        library: path.to_owned(),
+        reason: e.to_string(),
+    })?;
+    std::mem::forget(lib);
+    Ok(())
+}
+
+/// The API of the library at `path`, loaded once per process and never unloaded.
+pub(crate) fn load(path: &Path) -> Result<&'static Api, FmuError> {
+    static LOADED: OnceLock<Mutex<BTreeMap<PathBuf, &'static Api>>> = OnceLock::new();
+    let mut loaded = LOADED
+        .get_or_init(Default::default)
+        .lock()
+        .expect("no panic while loading");
+    if let Some(api) = loaded.get(path) {
+        return Ok(api);
+    }
+    let failed = |reason: String| FmuError::Load {
+        library: path.to_owned(),
+        reason,
+    };
+    // SAFETY: loading runs the FMU's initialisers: the user chose to run this FMU.
+    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| failed(e.to_string()))?;
+    macro_rules! symbol {
+        ($name:literal) => {{
+            // SAFETY: FMI 2.0 gives each function this name and the C type declared above.
+            let s = unsafe { lib.get(concat!($name, "\0").as_bytes()) }
+                .map_err(|e| failed(format!("no {}: {e}", $name)))?;
+            *s
+        }};
+    }
+    let api = Api {
+        instantiate: symbol!("fmi2Instantiate"),
+        setup_experiment: symbol!("fmi2SetupExperiment"),
+        enter_initialization_mode: symbol!("fmi2EnterInitializationMode"),
+        exit_initialization_mode: symbol!("fmi2ExitInitializationMode"),
+        terminate: symbol!("fmi2Terminate"),
+        free_instance: symbol!("fmi2FreeInstance"),
+        set_real: symbol!("fmi2SetReal"),
+        get_real: symbol!("fmi2GetReal"),
+        do_step: symbol!("fmi2DoStep"),
+    };
+    // Never unloaded (invariants): the function pointers above stay valid.
+    std::mem::forget(lib);
+    let api: &'static Api = Box::leak(Box::new(api));
+    loaded.insert(path.to_owned(), api);
+    Ok(api)
+}
+
+/// What an instance's callbacks point at: its messages, and the callbacks themselves (the
+/// FMU may keep the pointer to them past `fmi2Instantiate`). Boxed, so both stay put.
+pub(crate) struct Env {
+    pub(crate) messages: Messages,
+    callbacks: CallbackFunctions,
+}
+
+impl Env {
+    pub(crate) fn new() -> Box<Self> {
+        let mut env = Box::new(Self {
+            messages: Mutex::new(vec![]),
+            callbacks: CallbackFunctions {
+                logger,
+                allocate_memory,
+                free_memory,
+                step_finished: None,
+                component_environment: std::ptr::null_mut(),
+            },
+        });
+        env.callbacks.component_environment = &env.messages as *const Messages as *mut c_void;
+        env
+    }
+}
+
+impl Api {
+    /// A co-simulation component; null when the FMU refused. `env` must outlive it.
+    pub(crate) fn instantiate(
+        &self,
+        name: &CStr,
+        guid: &CStr,
+        resources: &CStr,
+        env: &Env,
+    ) -> Component {
+        // SAFETY: valid C strings; the callbacks and their environment live in `env`, which
+        // the caller keeps until after `fmi2FreeInstance`.
+        unsafe {
+            (self.instantiate)(
+                name.as_ptr(),
+                CO_SIMULATION,
+                guid.as_ptr(),
+                resources.as_ptr(),
+                &env.callbacks,
+                0,
+                1,
+            )
+        }
+    }
+
+    // SAFETY (each below): `c` is a live component of this library, used on its thread; the
+    // slices' lengths are the counts passed.
+    pub(crate) fn setup_experiment(&self, c: Component, start: f64) -> Status {
+        unsafe { (self.setup_experiment)(c, 0, 0.0, start, 0, 0.0) }
+    }
+    pub(crate) fn enter_initialization_mode(&self, c: Component) -> Status {
+        unsafe { (self.enter_initialization_mode)(c) }
+    }
+    pub(crate) fn exit_initialization_mode(&self, c: Component) -> Status {
+        unsafe { (self.exit_initialization_mode)(c) }
+    }
+    pub(crate) fn terminate(&self, c: Component) -> Status {
+        unsafe { (self.terminate)(c) }
+    }
+    pub(crate) fn free_instance(&self, c: Component) {
+        unsafe { (self.free_instance)(c) }
+    }
+    pub(crate) fn set_real(&self, c: Component, vr: &[c_uint], values: &[f64]) -> Status {
+        assert_eq!(vr.len(), values.len());
+        unsafe { (self.set_real)(c, vr.as_ptr(), vr.len(), values.as_ptr()) }
+    }
+    pub(crate) fn get_real(&self, c: Component, vr: &[c_uint], values: &mut [f64]) -> Status {
+        assert_eq!(vr.len(), values.len());
+        unsafe { (self.get_real)(c, vr.as_ptr(), vr.len(), values.as_mut_ptr()) }
+    }
+    pub(crate) fn do_step(&self, c: Component, at: f64, h: f64) -> Status {
+        unsafe { (self.do_step)(c, at, h, 1) }
+    }
+}
+
+/// A C string of `s` (no interior NUL in what the crate passes).
+pub(crate) fn c_string(s: &str) -> CString {
+    CString::new(s.replace('\0', "")).expect("no NUL left")
+}
