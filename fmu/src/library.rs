@@ -53,7 +53,15 @@ unsafe extern "C" fn logger(
             unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned()
         }
     };
-    let line = format!("[{}] {}", text(category), text(message));
+    // One line per message, whatever the FMU wrote (a Python traceback spans several).
+    let message = text(message)
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    let line = match text(category) {
+        c if c.is_empty() => message,
+        c => format!("[{c}] {message}"),
+    };
     // SAFETY: `env` is the instance's `Messages`, alive while its component is (invariants).
     let messages = unsafe { &*(env as *const Messages) };
     if let Ok(mut m) = messages.lock() {

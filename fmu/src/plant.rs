@@ -195,11 +195,10 @@ impl FmuPlant {
     /// Advance, or say why not: an FMU that fails a step stops the emulator.
     pub fn try_advance(&mut self, dt_ns: u64, volts: [f64; 2]) -> Result<Advanced, FmuError> {
         let mut saturated = false;
-        for i in 0..2 {
-            let a = &self.axes[i];
-            let v = volts[i] * a.amplifier_gain;
+        for ((applied, a), v) in self.applied.iter_mut().zip(&self.axes).zip(volts) {
+            let v = v * a.amplifier_gain;
             saturated |= v.abs() > a.saturation_v;
-            self.applied[i] = v.clamp(-a.saturation_v, a.saturation_v);
+            *applied = v.clamp(-a.saturation_v, a.saturation_v);
         }
         self.instance.set_real(&self.inputs, &self.applied)?;
         self.step(dt_ns as f64 / 1e9)?;

@@ -141,6 +141,8 @@ fn a_case2_run_through_cia402_drives_has_the_native_metrics_within_the_torques_r
 /// The I/O module's and the drives' consumer time for the master's heartbeat (0x1016), the
 /// maps' default.
 const MASTER_TIMEOUT_MS: f64 = 50.0;
+/// The emulator's command watchdog, its default.
+const WATCHDOG_MS: f64 = 20.0;
 /// How much later than its consumer time a trip may be seen in the log: the emulator's
 /// timer wakes on a busy machine, in a debug build.
 const SCHEDULING_ALLOWANCE_MS: f64 = 250.0;
@@ -215,21 +217,11 @@ fn killed_controller(daq: &str, master_ids: &[u32]) {
         .iter()
         .flat_map(|t| log.decode::<CanFrameRecord>(t).unwrap())
         .collect();
-    let from_master = |f: &CanFrameRecord| !f.transmitted && master_ids.contains(&f.id);
-    let last_frame_ns = frames
-        .iter()
-        .filter(|(_, f)| from_master(f))
-        .map(|(t, _)| *t)
-        .max();
-    let last_heartbeat_ns = frames
-        .iter()
-        .filter(|(_, f)| !f.transmitted && f.id == 0x701)
-        .map(|(t, _)| *t)
-        .max()
-        .expect("the master's heartbeats reached the emulator");
-    let last_frame_ns = last_frame_ns.unwrap();
-    // The outputs' fall: the nodes' heartbeat consumer, or the emulator's command watchdog
-    // when it is the shorter (it also watches the RPDOs).
+    // The outputs' fall: the emulator's command watchdog (20 ms without a command, RPDO1) or
+    // the nodes' heartbeat consumer (50 ms without the master's heartbeat), whichever comes
+    // first. The rule: never while the master speaks, and within its window plus the
+    // allowance once it is silent, measured from what the emulator heard. After the kill,
+    // or before it on a machine that stalled the controller that long: either way a trip.
     let (trip_ns, trip) = log
         .decode::<EventRecord>(EVENTS_TOPIC)
         .unwrap()
@@ -238,20 +230,34 @@ fn killed_controller(daq: &str, master_ids: &[u32]) {
             ["heartbeat_consumer_timeout", "watchdog_tripped"].contains(&e.kind.as_str())
         })
         .expect("the outputs were dropped");
-    assert!(
-        trip_ns > last_frame_ns,
-        "tripped while the master lived: {}",
-        trip.detail
-    );
-    let after_ms = (trip_ns - last_heartbeat_ns) as f64 / 1e6;
+    let (window_ms, watched): (f64, &dyn Fn(u32) -> bool) = match trip.kind.as_str() {
+        "watchdog_tripped" => (WATCHDOG_MS, &|id| (0x200..0x280).contains(&id)),
+        _ => (MASTER_TIMEOUT_MS, &|id| id == 0x701),
+    };
+    let last_heard_ns = frames
+        .iter()
+        .filter(|(t, f)| {
+            !f.transmitted && master_ids.contains(&f.id) && watched(f.id) && *t < trip_ns
+        })
+        .map(|(t, _)| *t)
+        .max()
+        .expect("the master reached the emulator before the trip");
+    let silent_ms = (trip_ns - last_heard_ns) as f64 / 1e6;
     eprintln!(
-        "outputs to 0 V {after_ms:.1} ms after the master's last heartbeat ({}: {})",
+        "outputs to 0 V after {silent_ms:.1} ms of silence ({}: {})",
         trip.kind, trip.detail
     );
+    // 1 ms of slack: the node time of a trip and the log time of a frame are two clocks.
     assert!(
-        after_ms <= MASTER_TIMEOUT_MS + SCHEDULING_ALLOWANCE_MS,
-        "tripped {after_ms} ms after the last heartbeat"
+        silent_ms >= window_ms - 1.0,
+        "tripped after {silent_ms} ms, inside its {window_ms} ms window: {}",
+        trip.detail
     );
+    assert!(
+        silent_ms <= window_ms + SCHEDULING_ALLOWANCE_MS,
+        "tripped {silent_ms} ms after the master fell silent"
+    );
+    let last_frame_ns = trip_ns;
     // The truth: the outputs drove the amplifiers while the loop ran, and are 0 V from the
     // trip on.
     let truth: Vec<(u64, TruthRecord)> = log.decode::<TruthRecord>(TRUTH_TOPIC).unwrap();

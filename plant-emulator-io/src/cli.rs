@@ -187,6 +187,12 @@ fn config(cli: &Cli) -> Result<EmulatorConfig, CliError> {
     if let Some(a) = &cli.initial_angles {
         c.initial_angles_rad = [a[0], a[1]];
     }
+    if cli.plant_fmu.is_some() {
+        c.fmu = cli.plant_fmu.clone();
+    }
+    if cli.fmu_map.is_some() {
+        c.fmu_map = cli.fmu_map.clone();
+    }
     if cli.case3_impulse {
         c.disturbances.push(ScheduledDisturbance {
             axis: None,
@@ -233,17 +239,16 @@ fn daq(spec: &str) -> Result<Daq, CliError> {
 fn real_main(cli: Cli) -> Result<(), CliError> {
     let config = config(&cli)?;
     let daq = daq(&cli.daq)?;
-    let plant_fmu = match &cli.plant_fmu {
-        Some(path) => {
-            let map = match &cli.fmu_map {
-                Some(m) => fmu::plant::FmuMap::read(m)?,
-                None => fmu::plant::FmuMap::default(),
-            };
-            Some((path.clone(), map))
+    if config.fmu_map.is_some() && config.fmu.is_none() {
+        return Err(CliError::MapWithoutFmu);
+    }
+    if let Some(path) = &config.fmu {
+        // Refused before anything moves: an archive that is no FMU, a map that does not parse.
+        fmu::Fmu::open(path)?;
+        if let Some(m) = &config.fmu_map {
+            fmu::plant::FmuMap::read(m)?;
         }
-        None if cli.fmu_map.is_some() => return Err(CliError::MapWithoutFmu),
-        None => None,
-    };
+    }
     let bus = BusSpec::parse(&cli.bus)?;
     let max_wall = match cli.max_seconds {
         Some(s) if !(s.is_finite() && s > 0.0) => return Err(CliError::MaxSeconds(s)),
@@ -264,7 +269,6 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
             stop: None,
             cpu: cli.cpu,
             daq,
-            plant_fmu,
         },
         raw,
     );

@@ -63,8 +63,6 @@ pub struct EmulatorRunOptions {
     pub cpu: Option<usize>,
     /// The DAQ's wire profile.
     pub daq: Daq,
-    /// The plant as an FMU and its map, instead of the built-in servos.
-    pub plant_fmu: Option<(PathBuf, fmu::plant::FmuMap)>,
 }
 
 /// Which DAQ the emulator is on the bus.
@@ -126,7 +124,12 @@ pub fn run(
     opts: EmulatorRunOptions,
     raw: Box<dyn CanBus>,
 ) -> Result<EmulatorRunSummary, EmulatorRunError> {
-    if let Some((path, map)) = &opts.plant_fmu {
+    if let Some(path) = &opts.config.fmu {
+        let map = match &opts.config.fmu_map {
+            Some(m) => fmu::plant::FmuMap::read(m)?,
+            None => fmu::plant::FmuMap::default(),
+        };
+        let map = &map;
         let fmu = std::sync::Arc::new(fmu::Fmu::open(path)?);
         return match &opts.daq {
             Daq::Native => {
@@ -325,7 +328,6 @@ impl EmulatorThread {
             stop: Some(stop.clone()),
             cpu: None,
             daq,
-            plant_fmu: None,
         };
         Self {
             stop,

@@ -230,6 +230,13 @@ pub struct EmulatorConfig {
     pub axis2: AxisOverrides,
     pub disturbances: Vec<ScheduledDisturbance>,
     pub faults: FaultConfig,
+    /// The plant as an FMI 2.0 co-simulation FMU instead of the built-in servos (the axes'
+    /// amplifier and encoder settings still apply); its map of variables, when not the
+    /// defaults. Paths as given (relative to where the emulator runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fmu: Option<std::path::PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fmu_map: Option<std::path::PathBuf>,
 }
 
 impl Default for EmulatorConfig {
@@ -249,6 +256,8 @@ impl Default for EmulatorConfig {
             axis2: AxisOverrides::default(),
             disturbances: vec![],
             faults: FaultConfig::default(),
+            fmu: None,
+            fmu_map: None,
         }
     }
 }

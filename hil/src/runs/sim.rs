@@ -12,6 +12,7 @@ use controller::node::{Effects, NodeEvent, Outcome, RunSummary, Wake};
 use controller::record::CycleRecord;
 use controller::ControllerNode;
 use controller_io::run::ControllerLog;
+use fmu::plant::{FmuMap, FmuPlant};
 use hil_analysis::metrics::{cycle_sample, RunSamples};
 use plant_emulator::daq::{DaqNode, PlantSteps};
 use plant_emulator::peer::InstantPeer;
@@ -38,6 +39,21 @@ pub enum SimError {
     Log(#[from] bus::log::LogError),
     #[error("{0}")]
     Daq(#[from] canopen::select::SelectionError),
+    #[error("plant FMU: {0}")]
+    Fmu(#[from] fmu::FmuError),
+}
+
+/// The plant FMU of `plant`, behind its amplifiers and encoders, when it names one.
+fn fmu_plant(plant: &EmulatorConfig) -> Result<Option<FmuPlant>, SimError> {
+    let Some(path) = &plant.fmu else {
+        return Ok(None);
+    };
+    let map = match &plant.fmu_map {
+        Some(m) => FmuMap::read(m)?,
+        None => FmuMap::default(),
+    };
+    let fmu = std::sync::Arc::new(fmu::Fmu::open(path)?);
+    Ok(Some(FmuPlant::new(fmu, &map, plant)?))
 }
 
 /// A finished (or stopped) run.
@@ -211,6 +227,13 @@ pub fn simulate_observed(
     stop: &dyn Fn() -> bool,
     truth: Option<&mut dyn FnMut(Vec<TruthRecord>)>,
 ) -> Result<Option<SimRun>, SimError> {
+    if let Some(fmu) = fmu_plant(plant)? {
+        let sides = Sides {
+            controller: NativeProfile::new(),
+            emulator: plant_emulator::node::native_node(plant, fmu)?,
+        };
+        return simulate_daq(cc, plant, sides, t0, log, stop, truth);
+    }
     let sides = Sides {
         controller: NativeProfile::new(),
         emulator: EmulatorNode::new(plant.clone())?,
@@ -232,6 +255,13 @@ pub fn simulate_on(
         DaqSelection::Native => simulate(cc, plant, t0, log, stop),
         DaqSelection::Canopen { map, .. } => {
             let period_ns = (cc.period_ms * 1e6).round() as u64;
+            if let Some(fmu) = fmu_plant(plant)? {
+                let sides = Sides {
+                    controller: controller::canopen::CanopenProfile::new(map.clone(), period_ns),
+                    emulator: plant_emulator::canopen::canopen_node_with(plant, map, fmu)?,
+                };
+                return simulate_daq(cc, plant, sides, t0, log, stop, None);
+            }
             let sides = Sides {
                 controller: controller::canopen::CanopenProfile::new(map.clone(), period_ns),
                 emulator: plant_emulator::canopen::canopen_node(plant, map)?,
@@ -240,6 +270,14 @@ pub fn simulate_on(
         }
         DaqSelection::Cia402 { map, .. } => {
             let period_ns = (cc.period_ms * 1e6).round() as u64;
+            let drive_cfg = plant_emulator::cia402::drive_config(plant, map)?;
+            if let Some(fmu) = fmu_plant(&drive_cfg)? {
+                let sides = Sides {
+                    controller: controller::cia402::Cia402Profile::new(map.clone(), period_ns),
+                    emulator: plant_emulator::cia402::cia402_node_with(&drive_cfg, map, fmu)?,
+                };
+                return simulate_daq(cc, plant, sides, t0, log, stop, None);
+            }
             let sides = Sides {
                 controller: controller::cia402::Cia402Profile::new(map.clone(), period_ns),
                 emulator: plant_emulator::cia402::cia402_node(plant, map)?,

@@ -1,0 +1,249 @@
+//! A plant from an FMU built by another tool: `pythonfmu` builds an FMI 2.0 co-simulation FMU
+//! at test time from a two-servo model written in Python from the spec's equations
+//! (fmu/twoservo.py), and the emulator runs it in place of its own servos. Through the whole
+//! closed loop it must give the built-in plant's encoder counts, with the nominal parameters
+//! and with others; bad FMUs and maps are refused with one line before anything moves, and an
+//! FMU whose step fails stops the run with the FMU's own words.
+
+use hil_tests::*;
+use std::path::{Path, PathBuf};
+
+const MODEL: &str = include_str!("fmu/twoservo.py");
+
+/// The FMU built from the model in `dir`, and the shared libpython a pythonfmu FMU's binary
+/// needs loaded first (it names none of its own).
+fn build_fmu(dir: &Path) -> Option<(PathBuf, String)> {
+    if !testkit::require_python(&["pythonfmu"]) {
+        return None;
+    }
+    let src = dir.join("twoservo.py");
+    std::fs::write(&src, MODEL).unwrap();
+    let out = std::process::Command::new("pythonfmu")
+        .args([
+            "build",
+            "-f",
+            src.to_str().unwrap(),
+            "-d",
+            dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "pythonfmu build: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let libpython = python(
+        "import os, sysconfig; print(os.path.join(sysconfig.get_config_var('LIBDIR'), sysconfig.get_config_var('INSTSONAME')))",
+        &[],
+    );
+    Some((dir.join("TwoServo.fmu"), libpython.trim().to_owned()))
+}
+
+/// A map of the FMU: the defaults (u1/u2 in, theta1/theta2 out), libpython preloaded, and
+/// `extra` TOML.
+fn map(dir: &Path, name: &str, libpython: &str, extra: &str) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, format!("preload = [{libpython:?}]\n{extra}")).unwrap();
+    path
+}
+
+/// Case 2 with SMC for 2 s on `plant` (a scenario's [plant] table): each cycle's counts.
+fn case2_counts(dir: &Path, name: &str, plant: &str) -> Vec<Vec<i32>> {
+    let text = format!(
+        "name = \"{name}\"\nlaws = [\"smc\"]\nduration_s = 2.0\n[[cases]]\nname = \"case2\"\n{plant}"
+    );
+    let (run, out) = run_scenario_with(dir, name, &text, &test_bus(name), &[]);
+    assert!(
+        out.status.success(),
+        "{name}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = bus::log::read_log(&run.join("case2-smc").join("controller.mcap")).unwrap();
+    cycles(&log).into_iter().map(|c| c.counts).collect()
+}
+
+/// Both plants integrate the same linear servo exactly (zero-order hold) with the same held
+/// volts: their angles differ by rounding, about 1e-15 rad, against the half count of
+/// 2π/4096/2 = 7.7e-4 rad that would change a reading. So every count of every cycle is the
+/// same, and so is every command the controller computed from them.
+#[test]
+fn an_fmu_written_from_the_spec_is_the_built_in_plant_through_the_whole_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    for (name, params, axes) in [
+        ("nominal", "", ""),
+        (
+            "other",
+            "[parameters]\nkm = 1.75\ntm = 0.046\n",
+            "[plant.axis1]\nkm = 1.75\ntm = 0.046\n[plant.axis2]\nkm = 1.75\ntm = 0.046\n",
+        ),
+    ] {
+        let m = map(d, &format!("{name}-map"), &libpython, params);
+        let through_fmu = case2_counts(
+            d,
+            &format!("{name}-fmu"),
+            &format!(
+                "[plant]\nfmu = {:?}\nfmu_map = {:?}\n",
+                fmu.display().to_string(),
+                m.display().to_string()
+            ),
+        );
+        let built_in = case2_counts(
+            d,
+            &format!("{name}-built-in"),
+            &format!("[plant]\nprofile = \"nominal\"\n{axes}"),
+        );
+        assert_eq!(through_fmu.len(), 2000, "{name}");
+        let moved = built_in.iter().filter(|c| c != &&built_in[0]).count();
+        assert!(moved > 1000, "{name}: the servos hardly moved");
+        let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
+        assert_eq!(first, None, "{name}: the counts part at cycle {first:?}");
+    }
+}
+
+/// The emulator given `args`: exit code and stderr.
+fn emulator(args: &[&str], log: &Path) -> (Option<i32>, String) {
+    let bus = test_bus("fmu-bad");
+    let mut all = vec![
+        "plant-emulator",
+        "--bus",
+        &bus,
+        "--log",
+        log.to_str().unwrap(),
+    ];
+    all.extend(args);
+    let out = hil(&all);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `fmu` rewritten by Python's zipfile: `edit(name, data)` returns the new data of an entry,
+/// or None to leave it out.
+fn rewrite(fmu: &Path, to: &Path, edit: &str) {
+    python(
+        &format!(
+            "import sys, zipfile\n\
+             src, dst = sys.argv[1], sys.argv[2]\n\
+             def edit(name, data):\n    {edit}\n\
+             with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, 'w') as b:\n\
+             \x20   for i in a.infolist():\n\
+             \x20       d = edit(i.filename, a.read(i))\n\
+             \x20       if d is not None: b.writestr(i, d)\n"
+        ),
+        &[fmu.to_str().unwrap(), to.to_str().unwrap()],
+    );
+}
+
+#[test]
+fn bad_fmus_and_maps_are_refused_with_one_line_before_anything_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    let log = d.join("p.mcap");
+    let text = d.join("text.fmu");
+    std::fs::write(&text, "not a zip").unwrap();
+    let v3 = d.join("v3.fmu");
+    rewrite(
+        &fmu,
+        &v3,
+        "return data.replace(b'fmiVersion=\"2.0\"', b'fmiVersion=\"3.0\"') if name == 'modelDescription.xml' else data",
+    );
+    let no_binary = d.join("nobinary.fmu");
+    rewrite(
+        &fmu,
+        &no_binary,
+        "return None if name.startswith('binaries/linux64') else data",
+    );
+    let missing = map(d, "missing", &libpython, "inputs = [\"volts1\", \"u2\"]\n");
+    let causality = map(
+        d,
+        "causality",
+        &libpython,
+        "inputs = [\"theta1\", \"theta2\"]\n",
+    );
+    let parameter = map(d, "parameter", &libpython, "[parameters]\nu1 = 1.0\n");
+    let (fmu, v3, no_binary) = (
+        fmu.to_str().unwrap(),
+        v3.to_str().unwrap(),
+        no_binary.to_str().unwrap(),
+    );
+    for (args, expect) in [
+        (vec!["--plant-fmu", text.to_str().unwrap()], "not an FMU"),
+        (vec!["--plant-fmu", v3], "FMI version \"3.0\""),
+        (
+            vec!["--plant-fmu", no_binary],
+            "no binary for this platform",
+        ),
+        (
+            vec!["--plant-fmu", fmu, "--fmu-map", missing.to_str().unwrap()],
+            "variable 'volts1': not in the FMU",
+        ),
+        (
+            vec!["--plant-fmu", fmu, "--fmu-map", causality.to_str().unwrap()],
+            "variable 'theta1': has causality Output, expected [Input]",
+        ),
+        (
+            vec!["--plant-fmu", fmu, "--fmu-map", parameter.to_str().unwrap()],
+            "variable 'u1': has causality Input, expected [Parameter]",
+        ),
+        (
+            vec!["--fmu-map", missing.to_str().unwrap()],
+            "--fmu-map maps an FMU's variables",
+        ),
+    ] {
+        let (code, err) = emulator(&args, &log);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(
+            err.trim().lines().count() == 1 && err.contains(expect),
+            "{args:?}: {err}"
+        );
+        assert!(!log.exists(), "{args:?}: a log was left");
+    }
+}
+
+#[test]
+fn an_fmu_whose_step_fails_stops_the_run_with_its_own_words() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    let m = map(
+        d,
+        "failing-map",
+        &libpython,
+        "[parameters]\nfail_after_s = 0.5\n",
+    );
+    let text = format!(
+        "name = \"failing\"\nlaws = [\"smc\"]\nduration_s = 2.0\n[[cases]]\nname = \"case2\"\n\
+         [plant]\nfmu = {:?}\nfmu_map = {:?}\n",
+        fmu.display().to_string(),
+        m.display().to_string()
+    );
+    let (run, out) = run_scenario_with(d, "failing", &text, &test_bus("fmu-fail"), &[]);
+    assert!(!out.status.success());
+    let plant = std::fs::read_to_string(run.join("case2-smc").join("plant.stderr.txt")).unwrap();
+    let line = plant
+        .lines()
+        .find(|l| l.contains("fmi2DoStep failed"))
+        .unwrap_or_else(|| panic!("no line naming the failed step: {plant}"));
+    assert!(
+        line.contains("the model broke down at t = 0.5") && line.contains("stopped at t = 0.5"),
+        "{line}"
+    );
+    // The controller saw its plant go and stopped the run; its log is whole.
+    let log = bus::log::read_log(&run.join("case2-smc").join("controller.mcap")).unwrap();
+    let n = cycles(&log).len();
+    assert!(
+        (400..1000).contains(&n),
+        "{n} cycles: the run went on past the plant's end"
+    );
+}
