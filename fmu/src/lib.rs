@@ -160,6 +160,9 @@ impl Fmu {
 
     /// A co-simulation instance, not yet initialised.
     pub fn instantiate(&self, name: &str) -> Result<Instance, FmuError> {
+        // One instantiation at a time in the process: an FMU may start something on its first
+        // (a pythonfmu FMU its Python interpreter) that two threads must not start at once.
+        let _one = INSTANTIATING.lock().unwrap_or_else(|e| e.into_inner());
         let api = library::load(&self.library)?;
         let env = library::Env::new();
         let resources = format!("file://{}", self.dir.path().join("resources").display());
@@ -184,6 +187,8 @@ impl Fmu {
         })
     }
 }
+
+static INSTANTIATING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Open `path` with its symbols global, kept loaded: a library the FMU's binary needs but
 /// does not name (a pythonfmu FMU's libpython).
@@ -241,6 +246,8 @@ impl Instance {
 
     /// Set up at `start` s, initialise: the parameters set before apply.
     pub fn initialise(&mut self, start: f64) -> Result<(), FmuError> {
+        // Under the instantiation lock, for the same reason.
+        let _one = INSTANTIATING.lock().unwrap_or_else(|e| e.into_inner());
         let s = self.api.setup_experiment(self.component, start);
         self.check("fmi2SetupExperiment", s)?;
         let s = self.api.enter_initialization_mode(self.component);

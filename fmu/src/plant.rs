@@ -120,7 +120,9 @@ impl FmuPlant {
             },
         };
         let mut params = vec![];
-        for (name, value) in &map.parameters {
+        let mut values = map.parameters.clone();
+        values.extend(cfg.fmu_params.clone());
+        for (name, value) in &values {
             params.push((vr(name, &[Causality::Parameter])?, *value));
         }
         let axes = cfg

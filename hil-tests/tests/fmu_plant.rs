@@ -247,3 +247,91 @@ fn an_fmu_whose_step_fails_stops_the_run_with_its_own_words() {
         "{n} cycles: the run went on past the plant's end"
     );
 }
+
+/// The rows of a campaign's rows file, by index: the axis's value and the metrics.
+fn campaign_rows(dir: &Path) -> Vec<(f64, serde_json::Value)> {
+    let text = std::fs::read_to_string(dir.join("rows.jsonl")).unwrap();
+    let mut rows: Vec<(u64, f64, serde_json::Value)> = text
+        .lines()
+        .map(|l| {
+            let r: serde_json::Value = serde_json::from_str(l).unwrap();
+            let value = r["params"]
+                .as_object()
+                .unwrap()
+                .values()
+                .next()
+                .unwrap()
+                .as_f64()
+                .unwrap();
+            (r["index"].as_u64().unwrap(), value, r["metrics"].clone())
+        })
+        .collect();
+    rows.sort_by_key(|r| r.0);
+    rows.into_iter().map(|(_, v, m)| (v, m)).collect()
+}
+
+/// A campaign runs in-process through the FMU, one instance a run, an axis over one of the
+/// FMU's parameters: its rows are the built-in plant's with the same Km, metric for metric
+/// (the same exact solution, as above).
+#[test]
+fn a_campaign_over_an_fmu_parameter_runs_in_process_as_the_built_in_plant() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    let m = map(d, "campaign-map", &libpython, "");
+    let scenario = |name: &str, plant: &str| {
+        let p = d.join(format!("{name}.toml"));
+        std::fs::write(
+            &p,
+            format!("name = \"{name}\"\nlaws = [\"smc\"]\nduration_s = 1.0\n[[cases]]\nname = \"case2\"\n{plant}"),
+        )
+        .unwrap();
+        p
+    };
+    let through_fmu = scenario(
+        "fmu-base",
+        &format!(
+            "[plant]\nfmu = {:?}\nfmu_map = {:?}\n[plant.fmu_params]\nkm = 1.53\n",
+            fmu.display().to_string(),
+            m.display().to_string()
+        ),
+    );
+    let built_in = scenario("built-in-base", "[plant]\nprofile = \"nominal\"\n");
+    let run = |name: &str, scenario: &Path, axis: &str, also: &str| {
+        let file = d.join(format!("{name}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "name = \"{name}\"\nscenario = {:?}\n[[axes]]\nname = \"{axis}\"\n{also}values = [1.3, 1.53, 1.75]\n",
+                scenario.display().to_string()
+            ),
+        )
+        .unwrap();
+        let out = d.join(name);
+        hil_ok(&[
+            "campaign",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--jobs",
+            "2",
+        ]);
+        campaign_rows(&out)
+    };
+    let a = run("over-fmu", &through_fmu, "plant.fmu_params.km", "");
+    let b = run(
+        "over-built-in",
+        &built_in,
+        "plant.axis1.km",
+        "also = [\"plant.axis2.km\"]\n",
+    );
+    assert_eq!(a.len(), 3);
+    for ((ka, ma), (kb, mb)) in a.iter().zip(&b) {
+        assert_eq!(ka, kb);
+        assert_eq!(ma["joints"], mb["joints"], "Km {ka}");
+    }
+    // The axis moved the plant: the rows differ from one Km to the next.
+    assert_ne!(a[0].1["joints"], a[2].1["joints"]);
+}

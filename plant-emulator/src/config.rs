@@ -237,6 +237,10 @@ pub struct EmulatorConfig {
     pub fmu: Option<std::path::PathBuf>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fmu_map: Option<std::path::PathBuf>,
+    /// The FMU's parameters, set before its initialisation, over the map's (a campaign's
+    /// axis `plant.fmu_params.NAME` moves one the scenario sets).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub fmu_params: std::collections::BTreeMap<String, f64>,
 }
 
 impl Default for EmulatorConfig {
@@ -258,6 +262,7 @@ impl Default for EmulatorConfig {
             faults: FaultConfig::default(),
             fmu: None,
             fmu_map: None,
+            fmu_params: Default::default(),
         }
     }
 }
