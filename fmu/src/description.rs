@@ -7,6 +7,8 @@ use crate::FmuError;
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelDescription {
     pub fmi_version: String,
+    /// FMI 3.0 (else 2.0).
+    pub fmi3: bool,
     pub model_name: String,
     pub guid: String,
     /// The co-simulation interface, when the FMU has one.
@@ -32,10 +34,13 @@ pub enum Causality {
     Independent,
 }
 
-/// A variable's type: the plant maps only reals.
+/// A variable's type: the plant maps only reals (FMI 3.0's Float64).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
     Real,
+    Float32,
+    /// An FMI 3.0 type the plant has no use for (binary, clock).
+    Other,
     Integer,
     Boolean,
     String,
@@ -85,9 +90,11 @@ pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
         )));
     }
     let fmi_version = root.attribute("fmiVersion").unwrap_or("").to_owned();
-    if !fmi_version.starts_with("2.") {
-        return Err(FmuError::Version { found: fmi_version });
-    }
+    let fmi3 = match fmi_version.split('.').next() {
+        Some("2") => false,
+        Some("3") => true,
+        _ => return Err(FmuError::Version { found: fmi_version }),
+    };
     let co_simulation = root
         .children()
         .find(|n| n.has_tag_name("CoSimulation"))
@@ -109,7 +116,41 @@ pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
         })
         .transpose()?;
     let mut variables = vec![];
-    if let Some(list) = root.children().find(|n| n.has_tag_name("ModelVariables")) {
+    let list = root.children().find(|n| n.has_tag_name("ModelVariables"));
+    if fmi3 {
+        // FMI 3.0: each variable is an element named by its type, its attributes on it.
+        for v in list
+            .iter()
+            .flat_map(|l| l.children())
+            .filter(|n| n.is_element())
+        {
+            let name = v.attribute("name").unwrap_or("").to_owned();
+            let value_reference = v
+                .attribute("valueReference")
+                .and_then(|r| r.parse().ok())
+                .ok_or_else(|| bad(format!("variable '{name}' has no valid valueReference")))?;
+            let causality = causality(v.attribute("causality").unwrap_or("local"))
+                .ok_or_else(|| bad(format!("variable '{name}' has an unknown causality")))?;
+            let kind = match v.tag_name().name() {
+                "Float64" => Kind::Real,
+                "Float32" => Kind::Float32,
+                t if t.starts_with("Int") || t.starts_with("UInt") => Kind::Integer,
+                "Boolean" => Kind::Boolean,
+                "String" => Kind::String,
+                "Enumeration" => Kind::Enumeration,
+                _ => Kind::Other,
+            };
+            let start = v.attribute("start").and_then(|s| s.parse().ok());
+            variables.push(Variable {
+                name,
+                value_reference,
+                causality,
+                kind,
+                start,
+            });
+        }
+    }
+    if let Some(list) = list.filter(|_| !fmi3) {
         for v in list.children().filter(|n| n.has_tag_name("ScalarVariable")) {
             let name = v.attribute("name").unwrap_or("").to_owned();
             let value_reference = v
@@ -143,7 +184,12 @@ pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
     Ok(ModelDescription {
         fmi_version,
         model_name: root.attribute("modelName").unwrap_or("").to_owned(),
-        guid: root.attribute("guid").unwrap_or("").to_owned(),
+        // FMI 3.0 calls it the instantiation token.
+        guid: root
+            .attribute(if fmi3 { "instantiationToken" } else { "guid" })
+            .unwrap_or("")
+            .to_owned(),
+        fmi3,
         co_simulation,
         variables,
     })
@@ -183,9 +229,33 @@ mod tests {
     }
 
     #[test]
+    fn an_fmi_3_description_reads_its_typed_variables() {
+        let d = parse(
+            r#"<fmiModelDescription fmiVersion="3.0" modelName="S" instantiationToken="{t}">
+  <CoSimulation modelIdentifier="S"/>
+  <ModelVariables>
+    <Float64 name="u1" valueReference="3" causality="input" start="0"/>
+    <Float64 name="km" valueReference="1" causality="parameter" variability="tunable" start="1.53"/>
+    <Int32 name="n" valueReference="9" causality="output"/>
+  </ModelVariables>
+</fmiModelDescription>"#,
+        )
+        .unwrap();
+        assert!(d.fmi3);
+        assert_eq!(d.guid, "{t}");
+        let km = d.variable("km").unwrap();
+        assert_eq!(
+            (km.value_reference, km.kind, km.start),
+            (1, Kind::Real, Some(1.53))
+        );
+        assert_eq!(d.variable("n").unwrap().kind, Kind::Integer);
+        assert_eq!(d.variable("u1").unwrap().causality, Causality::Input);
+    }
+
+    #[test]
     fn other_versions_and_damage_are_one_line_each() {
-        let v3 = SERVO.replace("fmiVersion=\"2.0\"", "fmiVersion=\"3.0\"");
-        assert!(matches!(parse(&v3), Err(FmuError::Version { found }) if found == "3.0"));
+        let v1 = SERVO.replace("fmiVersion=\"2.0\"", "fmiVersion=\"1.0\"");
+        assert!(matches!(parse(&v1), Err(FmuError::Version { found }) if found == "1.0"));
         let e = parse("<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables><ScalarVariable name=\"x\"/></ModelVariables></fmiModelDescription>").unwrap_err();
         assert!(
             e.to_string()

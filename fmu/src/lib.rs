@@ -1,6 +1,6 @@
-//! FMI 2.0 co-simulation FMUs, imported: the archive unpacked, its model description read
+//! FMI 2.0 and 3.0 co-simulation FMUs, imported: the archive unpacked, its model description read
 //! ([`description`]), its shared library loaded and driven through the FMI 2.0 C API (the
-//! `unsafe` code, with its invariants, is all in `library`), and an FMU as the emulator's
+//! `unsafe` code, with its invariants, is all in `library`; FMI 3.0 through its own calls), and an FMU as the emulator's
 //! plant ([`plant`]).
 //!
 //! Loading an FMU runs its code in this process: only load FMUs you trust.
@@ -14,14 +14,19 @@ use std::ffi::c_uint;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-/// The platform directory of `binaries/` this build loads from.
-pub const PLATFORM: &str = if cfg!(all(target_os = "linux", target_arch = "x86_64")) {
-    "linux64"
-} else if cfg!(all(target_os = "linux", target_arch = "aarch64")) {
-    "aarch64-linux"
-} else {
-    "unsupported"
-};
+/// The platform directory of `binaries/` this build loads from, as FMI 2.0 and 3.0 name it.
+pub fn platform(fmi3: bool) -> &'static str {
+    match (
+        cfg!(target_arch = "x86_64"),
+        cfg!(target_arch = "aarch64"),
+        fmi3,
+    ) {
+        (true, _, false) => "linux64",
+        (true, _, true) => "x86_64-linux",
+        (_, true, _) => "aarch64-linux",
+        _ => "unsupported",
+    }
+}
 
 /// An FMU that cannot be used, or a call it failed: one line, naming what and the value.
 #[derive(Debug, thiserror::Error)]
@@ -30,12 +35,15 @@ pub enum FmuError {
     NotAnFmu { path: PathBuf, reason: String },
     #[error("modelDescription.xml: {reason}")]
     Description { reason: String },
-    #[error("FMI version {found:?}: only FMI 2.0 co-simulation FMUs can be imported yet")]
+    #[error("FMI version {found:?}: FMI 2.0 and 3.0 co-simulation FMUs can be imported")]
     Version { found: String },
     #[error("the FMU has no co-simulation interface (model exchange only)")]
     NoCoSimulation,
-    #[error("no binary for this platform ({PLATFORM}): binaries/ holds {found:?}")]
-    NoBinary { found: Vec<String> },
+    #[error("no binary for this platform ({platform}): binaries/ holds {found:?}")]
+    NoBinary {
+        platform: &'static str,
+        found: Vec<String>,
+    },
     #[error("cannot load {}: {reason}", library.display())]
     Load { library: PathBuf, reason: String },
     #[error("cannot preload {}: {reason}", library.display())]
@@ -95,10 +103,11 @@ impl Fmu {
             .map_err(|e| not(format!("cannot unpack: {e}")))?;
         zip.extract(dir.path())
             .map_err(|e| not(format!("cannot unpack: {e}")))?;
+        let platform = platform(description.fmi3);
         let library = dir
             .path()
             .join("binaries")
-            .join(PLATFORM)
+            .join(platform)
             .join(format!("{}.so", cs.model_identifier));
         if !library.is_file() {
             let found = std::fs::read_dir(dir.path().join("binaries"))
@@ -108,7 +117,7 @@ impl Fmu {
                         .collect()
                 })
                 .unwrap_or_default();
-            return Err(FmuError::NoBinary { found });
+            return Err(FmuError::NoBinary { platform, found });
         }
         Ok(Self {
             path: path.to_owned(),
@@ -146,7 +155,7 @@ impl Fmu {
         if v.kind != Kind::Real {
             return Err(FmuError::Variable {
                 name: name.to_owned(),
-                problem: format!("is {:?}, not Real", v.kind),
+                problem: format!("is {:?}, not Real (FMI 3.0: Float64)", v.kind),
             });
         }
         if !want.contains(&v.causality) {
@@ -163,18 +172,27 @@ impl Fmu {
         // One instantiation at a time in the process: an FMU may start something on its first
         // (a pythonfmu FMU its Python interpreter) that two threads must not start at once.
         let _one = INSTANTIATING.lock().unwrap_or_else(|e| e.into_inner());
-        let api = library::load(&self.library)?;
         let env = library::Env::new();
-        let resources = format!("file://{}", self.dir.path().join("resources").display());
-        let component = api.instantiate(
-            &library::c_string(name),
-            &library::c_string(&self.description.guid),
-            &library::c_string(&resources),
-            &env,
+        let resources = self.dir.path().join("resources");
+        let (name, token) = (
+            library::c_string(name),
+            library::c_string(&self.description.guid),
         );
+        let (api, component, function) = if self.description.fmi3 {
+            // FMI 3.0 takes a path with its separator at the end, FMI 2.0 a URI.
+            let path = library::c_string(&format!("{}/", resources.display()));
+            let api = library::load3(&self.library)?;
+            let c = api.instantiate(&name, &token, &path, &env);
+            (Api::V3(api), c, "fmi3InstantiateCoSimulation")
+        } else {
+            let uri = library::c_string(&file_uri(&resources));
+            let api = library::load(&self.library)?;
+            let c = api.instantiate(&name, &token, &uri, &env);
+            (Api::V2(api), c, "fmi2Instantiate")
+        };
         if component.is_null() {
             return Err(FmuError::Call {
-                function: "fmi2Instantiate",
+                function,
                 status: -1,
                 messages: take(&env.messages),
             });
@@ -203,9 +221,29 @@ fn take(messages: &library::Messages) -> Vec<String> {
         .unwrap_or_default()
 }
 
+/// A `file://` URI of an absolute path, its bytes outside the unreserved set escaped.
+fn file_uri(path: &Path) -> String {
+    let mut uri = String::from("file://");
+    for b in path.to_string_lossy().bytes() {
+        if b.is_ascii_alphanumeric() || b"/-._~".contains(&b) {
+            uri.push(b as char);
+        } else {
+            uri.push_str(&format!("%{b:02X}"));
+        }
+    }
+    uri
+}
+
+/// The API an instance was made by.
+#[derive(Clone, Copy)]
+enum Api {
+    V2(&'static library::Api),
+    V3(&'static library::Api3),
+}
+
 /// A co-simulation instance of an FMU, on the thread that made it.
 pub struct Instance {
-    api: &'static library::Api,
+    api: Api,
     component: library::Component,
     env: Box<library::Env>,
     initialised: bool,
@@ -234,43 +272,82 @@ impl Instance {
     /// Reals by value reference, before or after initialisation.
     pub fn set_real(&mut self, vr: &[u32], values: &[f64]) -> Result<(), FmuError> {
         let vr: Vec<c_uint> = vr.to_vec();
-        let s = self.api.set_real(self.component, &vr, values);
-        self.check("fmi2SetReal", s)
+        match self.api {
+            Api::V2(a) => self.check("fmi2SetReal", a.set_real(self.component, &vr, values)),
+            Api::V3(a) => self.check("fmi3SetFloat64", a.set_float64(self.component, &vr, values)),
+        }
     }
 
     pub fn get_real(&mut self, vr: &[u32], values: &mut [f64]) -> Result<(), FmuError> {
         let vr: Vec<c_uint> = vr.to_vec();
-        let s = self.api.get_real(self.component, &vr, values);
-        self.check("fmi2GetReal", s)
+        match self.api {
+            Api::V2(a) => self.check("fmi2GetReal", a.get_real(self.component, &vr, values)),
+            Api::V3(a) => self.check("fmi3GetFloat64", a.get_float64(self.component, &vr, values)),
+        }
     }
 
     /// Set up at `start` s, initialise: the parameters set before apply.
     pub fn initialise(&mut self, start: f64) -> Result<(), FmuError> {
         // Under the instantiation lock, for the same reason.
         let _one = INSTANTIATING.lock().unwrap_or_else(|e| e.into_inner());
-        let s = self.api.setup_experiment(self.component, start);
-        self.check("fmi2SetupExperiment", s)?;
-        let s = self.api.enter_initialization_mode(self.component);
-        self.check("fmi2EnterInitializationMode", s)?;
-        let s = self.api.exit_initialization_mode(self.component);
-        self.check("fmi2ExitInitializationMode", s)?;
+        let c = self.component;
+        match self.api {
+            Api::V2(a) => {
+                self.check("fmi2SetupExperiment", a.setup_experiment(c, start))?;
+                self.check(
+                    "fmi2EnterInitializationMode",
+                    a.enter_initialization_mode(c),
+                )?;
+                self.check("fmi2ExitInitializationMode", a.exit_initialization_mode(c))?;
+            }
+            Api::V3(a) => {
+                self.check(
+                    "fmi3EnterInitializationMode",
+                    a.enter_initialization_mode(c, start),
+                )?;
+                self.check("fmi3ExitInitializationMode", a.exit_initialization_mode(c))?;
+            }
+        }
         self.initialised = true;
         Ok(())
     }
 
     /// One communication step of `h` s from `at` s.
     pub fn do_step(&mut self, at: f64, h: f64) -> Result<(), FmuError> {
-        let s = self.api.do_step(self.component, at, h);
-        self.check("fmi2DoStep", s)
+        match self.api {
+            Api::V2(a) => self.check("fmi2DoStep", a.do_step(self.component, at, h)),
+            Api::V3(a) => {
+                let (s, terminate) = a.do_step(self.component, at, h);
+                self.check("fmi3DoStep", s)?;
+                if terminate {
+                    return Err(FmuError::Call {
+                        function: "fmi3DoStep (the FMU ended the simulation)",
+                        status: s,
+                        messages: take(&self.env.messages),
+                    });
+                }
+                Ok(())
+            }
+        }
     }
 }
 
 impl Drop for Instance {
     fn drop(&mut self) {
-        if self.initialised {
-            let _ = self.api.terminate(self.component);
-        }
         // The component goes before its environment (`env` is dropped after this body).
-        self.api.free_instance(self.component);
+        match self.api {
+            Api::V2(a) => {
+                if self.initialised {
+                    let _ = a.terminate(self.component);
+                }
+                a.free_instance(self.component);
+            }
+            Api::V3(a) => {
+                if self.initialised {
+                    let _ = a.terminate(self.component);
+                }
+                a.free_instance(self.component);
+            }
+        }
     }
 }

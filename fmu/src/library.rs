@@ -257,3 +257,165 @@ impl Api {
 pub(crate) fn c_string(s: &str) -> CString {
     CString::new(s.replace('\0', "")).expect("no NUL left")
 }
+
+// FMI 3.0. Its log callback has no variadic tail, and its instance environment is ours.
+
+unsafe extern "C" fn log_message3(
+    env: *mut c_void,
+    status: Status,
+    category: *const c_char,
+    message: *const c_char,
+) {
+    // SAFETY: as `logger`'s: the same environment, the same strings.
+    unsafe { logger(env, std::ptr::null(), status, category, message) }
+}
+
+type Instantiate3 = unsafe extern "C" fn(
+    *const c_char,
+    *const c_char,
+    *const c_char,
+    bool,
+    bool,
+    bool,
+    bool,
+    *const c_uint,
+    usize,
+    *mut c_void,
+    Option<unsafe extern "C" fn(*mut c_void, Status, *const c_char, *const c_char)>,
+    *const c_void,
+) -> Component;
+type EnterInitialization3 = unsafe extern "C" fn(Component, bool, f64, f64, bool, f64) -> Status;
+type SetFloat64 =
+    unsafe extern "C" fn(Component, *const c_uint, usize, *const f64, usize) -> Status;
+type GetFloat64 = unsafe extern "C" fn(Component, *const c_uint, usize, *mut f64, usize) -> Status;
+type DoStep3 = unsafe extern "C" fn(
+    Component,
+    f64,
+    f64,
+    bool,
+    *mut bool,
+    *mut bool,
+    *mut bool,
+    *mut f64,
+) -> Status;
+
+/// The FMI 3.0 co-simulation functions of one loaded library.
+pub(crate) struct Api3 {
+    instantiate: Instantiate3,
+    enter_initialization_mode: EnterInitialization3,
+    exit_initialization_mode: OneArg,
+    terminate: OneArg,
+    free_instance: FreeInstance,
+    set_float64: SetFloat64,
+    get_float64: GetFloat64,
+    do_step: DoStep3,
+}
+
+/// The FMI 3.0 API of the library at `path`, loaded once per process and never unloaded.
+pub(crate) fn load3(path: &Path) -> Result<&'static Api3, FmuError> {
+    static LOADED: OnceLock<Mutex<BTreeMap<PathBuf, &'static Api3>>> = OnceLock::new();
+    let mut loaded = LOADED
+        .get_or_init(Default::default)
+        .lock()
+        .expect("no panic while loading");
+    if let Some(api) = loaded.get(path) {
+        return Ok(api);
+    }
+    let failed = |reason: String| FmuError::Load {
+        library: path.to_owned(),
+        reason,
+    };
+    // SAFETY: as in `load`.
+    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| failed(e.to_string()))?;
+    macro_rules! symbol {
+        ($name:literal) => {{
+            // SAFETY: FMI 3.0 gives each function this name and the C type declared above.
+            let s = unsafe { lib.get(concat!($name, "\0").as_bytes()) }
+                .map_err(|e| failed(format!("no {}: {e}", $name)))?;
+            *s
+        }};
+    }
+    let api = Api3 {
+        instantiate: symbol!("fmi3InstantiateCoSimulation"),
+        enter_initialization_mode: symbol!("fmi3EnterInitializationMode"),
+        exit_initialization_mode: symbol!("fmi3ExitInitializationMode"),
+        terminate: symbol!("fmi3Terminate"),
+        free_instance: symbol!("fmi3FreeInstance"),
+        set_float64: symbol!("fmi3SetFloat64"),
+        get_float64: symbol!("fmi3GetFloat64"),
+        do_step: symbol!("fmi3DoStep"),
+    };
+    std::mem::forget(lib);
+    let api: &'static Api3 = Box::leak(Box::new(api));
+    loaded.insert(path.to_owned(), api);
+    Ok(api)
+}
+
+impl Api3 {
+    /// A co-simulation instance; null when the FMU refused. `env` must outlive it.
+    pub(crate) fn instantiate(
+        &self,
+        name: &CStr,
+        token: &CStr,
+        resources: &CStr,
+        env: &Env,
+    ) -> Component {
+        // SAFETY: valid C strings; no intermediate variables, no event mode, no early return;
+        // the environment is `env`'s messages, which the caller keeps past fmi3FreeInstance.
+        unsafe {
+            (self.instantiate)(
+                name.as_ptr(),
+                token.as_ptr(),
+                resources.as_ptr(),
+                false,
+                true,
+                false,
+                false,
+                std::ptr::null(),
+                0,
+                &env.messages as *const Messages as *mut c_void,
+                Some(log_message3),
+                std::ptr::null(),
+            )
+        }
+    }
+
+    // SAFETY (each below): as for the FMI 2.0 calls.
+    pub(crate) fn enter_initialization_mode(&self, c: Component, start: f64) -> Status {
+        unsafe { (self.enter_initialization_mode)(c, false, 0.0, start, false, 0.0) }
+    }
+    pub(crate) fn exit_initialization_mode(&self, c: Component) -> Status {
+        unsafe { (self.exit_initialization_mode)(c) }
+    }
+    pub(crate) fn terminate(&self, c: Component) -> Status {
+        unsafe { (self.terminate)(c) }
+    }
+    pub(crate) fn free_instance(&self, c: Component) {
+        unsafe { (self.free_instance)(c) }
+    }
+    pub(crate) fn set_float64(&self, c: Component, vr: &[c_uint], values: &[f64]) -> Status {
+        assert_eq!(vr.len(), values.len());
+        unsafe { (self.set_float64)(c, vr.as_ptr(), vr.len(), values.as_ptr(), values.len()) }
+    }
+    pub(crate) fn get_float64(&self, c: Component, vr: &[c_uint], values: &mut [f64]) -> Status {
+        assert_eq!(vr.len(), values.len());
+        unsafe { (self.get_float64)(c, vr.as_ptr(), vr.len(), values.as_mut_ptr(), values.len()) }
+    }
+    /// A step, and whether the FMU asked to end the simulation.
+    pub(crate) fn do_step(&self, c: Component, at: f64, h: f64) -> (Status, bool) {
+        let (mut event, mut terminate, mut early, mut last) = (false, false, false, 0.0);
+        let s = unsafe {
+            (self.do_step)(
+                c,
+                at,
+                h,
+                true,
+                &mut event,
+                &mut terminate,
+                &mut early,
+                &mut last,
+            )
+        };
+        (s, terminate)
+    }
+}

@@ -1,6 +1,7 @@
 //! A plant from an FMU built by another tool: `pythonfmu` builds an FMI 2.0 co-simulation FMU
 //! at test time from a two-servo model written in Python from the spec's equations
-//! (fmu/twoservo.py), and the emulator runs it in place of its own servos. Through the whole
+//! (fmu/twoservo.py), `pythonfmu3` an FMI 3.0 one from the same model, and the emulator runs
+//! each in place of its own servos. Through the whole
 //! closed loop it must give the built-in plant's encoder counts, with the nominal parameters
 //! and with others; bad FMUs and maps are refused with one line before anything moves, and an
 //! FMU whose step fails stops the run with the FMU's own words.
@@ -10,15 +11,33 @@ use std::path::{Path, PathBuf};
 
 const MODEL: &str = include_str!("fmu/twoservo.py");
 
-/// The FMU built from the model in `dir`, and the shared libpython a pythonfmu FMU's binary
-/// needs loaded first (it names none of its own).
+/// The FMI 2.0 FMU built from the model in `dir`, and the shared libpython a pythonfmu FMU's
+/// binary needs loaded first (it names none of its own).
 fn build_fmu(dir: &Path) -> Option<(PathBuf, String)> {
-    if !testkit::require_python(&["pythonfmu"]) {
+    build_fmu_of(dir, 2)
+}
+
+/// As [`build_fmu`], of FMI `version` 2 (pythonfmu) or 3 (pythonfmu3, the same model in its
+/// API's names), in a directory of its own under `dir`.
+fn build_fmu_of(dir: &Path, version: u8) -> Option<(PathBuf, String)> {
+    let (tool, model) = match version {
+        2 => ("pythonfmu", MODEL.to_owned()),
+        _ => (
+            "pythonfmu3",
+            MODEL
+                .replace("from pythonfmu import", "from pythonfmu3 import")
+                .replace("Fmi2", "Fmi3")
+                .replace("Real", "Float64"),
+        ),
+    };
+    if !testkit::require_python(&[tool]) {
         return None;
     }
+    let dir = dir.join(format!("fmi{version}"));
+    std::fs::create_dir_all(&dir).unwrap();
     let src = dir.join("twoservo.py");
-    std::fs::write(&src, MODEL).unwrap();
-    let out = std::process::Command::new("pythonfmu")
+    std::fs::write(&src, model).unwrap();
+    let out = std::process::Command::new(tool)
         .args([
             "build",
             "-f",
@@ -30,7 +49,7 @@ fn build_fmu(dir: &Path) -> Option<(PathBuf, String)> {
         .unwrap();
     assert!(
         out.status.success(),
-        "pythonfmu build: {}",
+        "{tool} build: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     let libpython = python(
@@ -71,9 +90,15 @@ fn case2_counts(dir: &Path, name: &str, plant: &str) -> Vec<Vec<i32>> {
 fn an_fmu_written_from_the_spec_is_the_built_in_plant_through_the_whole_loop() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let Some((fmu, libpython)) = build_fmu(d) else {
-        return;
-    };
+    for version in [2, 3] {
+        let Some((fmu, libpython)) = build_fmu_of(d, version) else {
+            return;
+        };
+        through_the_loop(d, version, &fmu, &libpython);
+    }
+}
+
+fn through_the_loop(d: &Path, version: u8, fmu: &Path, libpython: &str) {
     for (name, params, axes) in [
         ("nominal", "", ""),
         (
@@ -82,7 +107,8 @@ fn an_fmu_written_from_the_spec_is_the_built_in_plant_through_the_whole_loop() {
             "[plant.axis1]\nkm = 1.75\ntm = 0.046\n[plant.axis2]\nkm = 1.75\ntm = 0.046\n",
         ),
     ] {
-        let m = map(d, &format!("{name}-map"), &libpython, params);
+        let name = &format!("fmi{version}-{name}");
+        let m = map(d, &format!("{name}-map"), libpython, params);
         let through_fmu = case2_counts(
             d,
             &format!("{name}-fmu"),
@@ -150,11 +176,11 @@ fn bad_fmus_and_maps_are_refused_with_one_line_before_anything_moves() {
     let log = d.join("p.mcap");
     let text = d.join("text.fmu");
     std::fs::write(&text, "not a zip").unwrap();
-    let v3 = d.join("v3.fmu");
+    let v1 = d.join("v1.fmu");
     rewrite(
         &fmu,
-        &v3,
-        "return data.replace(b'fmiVersion=\"2.0\"', b'fmiVersion=\"3.0\"') if name == 'modelDescription.xml' else data",
+        &v1,
+        "return data.replace(b'fmiVersion=\"2.0\"', b'fmiVersion=\"1.0\"') if name == 'modelDescription.xml' else data",
     );
     let no_binary = d.join("nobinary.fmu");
     rewrite(
@@ -170,14 +196,14 @@ fn bad_fmus_and_maps_are_refused_with_one_line_before_anything_moves() {
         "inputs = [\"theta1\", \"theta2\"]\n",
     );
     let parameter = map(d, "parameter", &libpython, "[parameters]\nu1 = 1.0\n");
-    let (fmu, v3, no_binary) = (
+    let (fmu, v1, no_binary) = (
         fmu.to_str().unwrap(),
-        v3.to_str().unwrap(),
+        v1.to_str().unwrap(),
         no_binary.to_str().unwrap(),
     );
     for (args, expect) in [
         (vec!["--plant-fmu", text.to_str().unwrap()], "not an FMU"),
-        (vec!["--plant-fmu", v3], "FMI version \"3.0\""),
+        (vec!["--plant-fmu", v1], "FMI version \"1.0\""),
         (
             vec!["--plant-fmu", no_binary],
             "no binary for this platform",
