@@ -173,6 +173,16 @@ impl DriveHistory {
         }
     }
 
+    /// Every time less `start_s` (log times to times from the log's start).
+    pub fn shift_times(&mut self, start_s: f64) {
+        for c in &mut self.changes {
+            c.t_s -= start_s;
+        }
+        for e in &mut self.emergencies {
+            e.t_s -= start_s;
+        }
+    }
+
     pub fn emergency(&mut self, t_s: f64, code: u16, register: u8, meaning: Option<&'static str>) {
         if self.emergencies.len() < MAX_STATE_CHANGES {
             self.emergencies.push(Emergency {

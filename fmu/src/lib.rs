@@ -10,9 +10,18 @@ mod library;
 pub mod plant;
 
 pub use description::{Causality, Kind, ModelDescription, Variable};
+use std::collections::BTreeMap;
 use std::ffi::c_uint;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+#[cfg(not(all(
+    target_os = "linux",
+    any(target_arch = "x86_64", target_arch = "aarch64")
+)))]
+compile_error!("FMU import is written for x86-64 and AArch64 Linux (its logger's calling convention, its binaries' directories)");
 
 /// The platform directory of `binaries/` this build loads from, as FMI 2.0 and 3.0 name it.
 pub fn platform(fmi3: bool) -> &'static str {
@@ -39,17 +48,24 @@ pub enum FmuError {
     Version { found: String },
     #[error("the FMU has no co-simulation interface (model exchange only)")]
     NoCoSimulation,
-    #[error("no binary for this platform ({platform}): binaries/ holds {found:?}")]
+    #[error(
+        "no binary for this platform: no binaries/{platform}/{library} (binaries/ holds {found:?})"
+    )]
     NoBinary {
         platform: &'static str,
+        library: String,
         found: Vec<String>,
     },
     #[error("cannot load {}: {reason}", library.display())]
     Load { library: PathBuf, reason: String },
     #[error("cannot preload {}: {reason}", library.display())]
     Preload { library: PathBuf, reason: String },
-    #[error("variable '{name}': {problem}")]
-    Variable { name: String, problem: String },
+    #[error("{}: variable '{name}': {problem}", fmu.display())]
+    Variable {
+        fmu: PathBuf,
+        name: String,
+        problem: String,
+    },
     #[error("{function} failed (status {status}){}", messages_suffix(messages))]
     Call {
         function: &'static str,
@@ -75,6 +91,8 @@ pub struct Fmu {
     dir: tempfile::TempDir,
     description: ModelDescription,
     library: PathBuf,
+    /// Its instances alive now.
+    live: Arc<AtomicUsize>,
 }
 
 impl Fmu {
@@ -117,14 +135,40 @@ impl Fmu {
                         .collect()
                 })
                 .unwrap_or_default();
-            return Err(FmuError::NoBinary { platform, found });
+            return Err(FmuError::NoBinary {
+                platform,
+                library: format!("{}.so", cs.model_identifier),
+                found,
+            });
         }
         Ok(Self {
             path: path.to_owned(),
             dir,
             description,
             library,
+            live: Arc::default(),
         })
+    }
+
+    /// [`Self::open`], once per process for each FMU file (by its canonical path, size and
+    /// modification time): every run of a campaign shares the unpacked FMU, and its library is
+    /// loaded once, not once a run.
+    pub fn open_shared(path: &Path) -> Result<Arc<Self>, FmuError> {
+        static OPENED: Mutex<BTreeMap<FileKey, Arc<Fmu>>> = Mutex::new(BTreeMap::new());
+        let not = |reason: String| FmuError::NotAnFmu {
+            path: path.to_owned(),
+            reason,
+        };
+        let canonical = std::fs::canonicalize(path).map_err(|e| not(e.to_string()))?;
+        let meta = std::fs::metadata(&canonical).map_err(|e| not(e.to_string()))?;
+        let key = (canonical, meta.len(), meta.modified().ok());
+        let mut opened = OPENED.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(fmu) = opened.get(&key) {
+            return Ok(fmu.clone());
+        }
+        let fmu = Arc::new(Self::open(path)?);
+        opened.insert(key, fmu.clone());
+        Ok(fmu)
     }
 
     pub fn path(&self) -> &Path {
@@ -141,6 +185,7 @@ impl Fmu {
             .description
             .variable(name)
             .ok_or_else(|| FmuError::Variable {
+                fmu: self.path.clone(),
                 name: name.to_owned(),
                 problem: format!(
                     "not in the FMU (it has {})",
@@ -154,12 +199,14 @@ impl Fmu {
             })?;
         if v.kind != Kind::Real {
             return Err(FmuError::Variable {
+                fmu: self.path.clone(),
                 name: name.to_owned(),
                 problem: format!("is {:?}, not Real (FMI 3.0: Float64)", v.kind),
             });
         }
         if !want.contains(&v.causality) {
             return Err(FmuError::Variable {
+                fmu: self.path.clone(),
                 name: name.to_owned(),
                 problem: format!("has causality {:?}, expected {want:?}", v.causality),
             });
@@ -172,6 +219,21 @@ impl Fmu {
         // One instantiation at a time in the process: an FMU may start something on its first
         // (a pythonfmu FMU its Python interpreter) that two threads must not start at once.
         let _one = INSTANTIATING.lock().unwrap_or_else(|e| e.into_inner());
+        let cs = self
+            .description
+            .co_simulation
+            .as_ref()
+            .expect("checked on open");
+        if cs.can_be_instantiated_only_once_per_process && self.live.load(Ordering::SeqCst) > 0 {
+            return Err(FmuError::Call {
+                function: "fmi2Instantiate",
+                status: -1,
+                messages: vec![format!(
+                    "{} can be instantiated only once per process, and an instance lives: run it with one job",
+                    self.path.display()
+                )],
+            });
+        }
         let env = library::Env::new();
         let resources = self.dir.path().join("resources");
         let (name, token) = (
@@ -197,16 +259,22 @@ impl Fmu {
                 messages: take(&env.messages),
             });
         }
+        self.live.fetch_add(1, Ordering::SeqCst);
         Ok(Instance {
             api,
             component,
             env,
             initialised: false,
+            worst: library::OK,
+            live: self.live.clone(),
         })
     }
 }
 
 static INSTANTIATING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// An FMU file as [`Fmu::open_shared`] knows it: canonical path, size, modification time.
+type FileKey = (PathBuf, u64, Option<std::time::SystemTime>);
 
 /// Open `path` with its symbols global, kept loaded: a library the FMU's binary needs but
 /// does not name (a pythonfmu FMU's libpython).
@@ -247,6 +315,10 @@ pub struct Instance {
     component: library::Component,
     env: Box<library::Env>,
     initialised: bool,
+    /// The worst status a call returned: after an error no fmi2Terminate, after a fatal
+    /// error no call at all (FMI 2.0's and 3.0's state machines).
+    worst: i32,
+    live: Arc<AtomicUsize>,
 }
 
 impl std::fmt::Debug for Instance {
@@ -258,10 +330,11 @@ impl std::fmt::Debug for Instance {
 }
 
 impl Instance {
-    fn check(&self, function: &'static str, status: i32) -> Result<(), FmuError> {
+    fn check(&mut self, function: &'static str, status: i32) -> Result<(), FmuError> {
         if status == library::OK || status == library::WARNING {
             return Ok(());
         }
+        self.worst = self.worst.max(status);
         Err(FmuError::Call {
             function,
             status,
@@ -334,6 +407,12 @@ impl Instance {
 
 impl Drop for Instance {
     fn drop(&mut self) {
+        self.live.fetch_sub(1, Ordering::SeqCst);
+        if self.worst >= library::FATAL {
+            // Nothing may be called after a fatal error: the component is left as it is.
+            return;
+        }
+        self.initialised &= self.worst < library::ERROR;
         // The component goes before its environment (`env` is dropped after this body).
         match self.api {
             Api::V2(a) => {

@@ -22,6 +22,8 @@ pub(crate) type Component = *mut c_void;
 type Status = c_int;
 pub(crate) const OK: Status = 0;
 pub(crate) const WARNING: Status = 1;
+pub(crate) const ERROR: Status = 3;
+pub(crate) const FATAL: Status = 4;
 const CO_SIMULATION: c_int = 1;
 
 /// The messages an FMU logged, kept for the error that follows them.

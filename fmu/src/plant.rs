@@ -1,7 +1,8 @@
 //! An FMU as the plant behind the DAQ: its two inputs take the amplifiers' outputs (after the
-//! emulator's gain and saturation), its two outputs are the shaft angles the encoders
-//! quantise. The watchdog, faults, disturbance schedule of the DAQ and the truth log work as
-//! with the built-in plant; the truth log records the FMU's outputs.
+//! emulator's gain and saturation) plus the scenario's input disturbances, its two outputs
+//! are the shaft angles the encoders quantise. The watchdog, faults and the truth log work as
+//! with the built-in plant; the truth log records the FMU's outputs. The FMU's own friction
+//! and stops are its business: the emulator's (`coulomb_v`, `stops_rad`) do not apply.
 //!
 //! A map TOML names what differs from the defaults:
 //!
@@ -17,6 +18,7 @@
 
 use crate::{Causality, Fmu, FmuError, Instance};
 use plant_emulator::config::EmulatorConfig;
+use plant_emulator::disturbance::{total, Disturbance};
 use plant_emulator::plant::{Advanced, EncoderReading, Plant, PlantTruth};
 use plant_emulator::servo::AxisParams;
 use serde::Deserialize;
@@ -72,17 +74,24 @@ impl FmuMap {
 /// The two servos as an FMU computes them.
 #[derive(Debug)]
 pub struct FmuPlant {
-    fmu: Arc<Fmu>,
+    /// Before `fmu`: fields drop in order, and the instance is freed before the unpacked
+    /// files it may still use are removed.
     instance: Instance,
+    fmu: Arc<Fmu>,
     inputs: [u32; 2],
     outputs: [u32; 2],
     speeds: Option<[u32; 2]>,
     axes: [AxisParams; 2],
-    step_s: f64,
+    /// The input disturbances of the scenario, added at the FMU's inputs after the
+    /// amplifier, as the built-in plant adds them.
+    disturbances: [Vec<Disturbance>; 2],
+    disturbance: [f64; 2],
+    step_ns: u64,
     variable_step: bool,
-    /// The FMU's time, s, and the span not yet stepped (an FMU of a fixed step).
-    time_s: f64,
-    owed_s: f64,
+    /// The FMU's time, and the span not yet stepped (an FMU of a fixed step), ns: integers,
+    /// so that sub-steps add up to a communication step exactly.
+    time_ns: u64,
+    owed_ns: u64,
     /// The outputs at power-up: the encoders count from there.
     theta0: [f64; 2],
     theta: [f64; 2],
@@ -149,10 +158,14 @@ impl FmuPlant {
             outputs,
             speeds,
             axes,
-            step_s: map.step_ms.unwrap_or(cfg.substep_ms) / 1e3,
+            disturbances: [cfg.disturbances_of(0), cfg.disturbances_of(1)],
+            disturbance: [0.0; 2],
+            step_ns: (map.step_ms.unwrap_or(cfg.substep_ms) * 1e6)
+                .round()
+                .max(1.0) as u64,
             variable_step: cs.can_handle_variable_communication_step_size,
-            time_s: 0.0,
-            owed_s: 0.0,
+            time_ns: 0,
+            owed_ns: 0,
             theta0,
             theta: theta0,
             omega: [0.0; 2],
@@ -174,36 +187,46 @@ impl FmuPlant {
         Ok(())
     }
 
-    /// Step the FMU over `h` s with the inputs held: in communication steps of `step_s` (an
-    /// FMU of a fixed step carries a remainder to the next span).
-    fn step(&mut self, h: f64) -> Result<(), FmuError> {
-        self.owed_s += h;
-        while self.owed_s > 1e-12 {
-            let piece = if self.owed_s < self.step_s {
+    /// Step the FMU over `dt_ns` with the inputs held: in communication steps of `step_ns`
+    /// (an FMU of a fixed step carries a remainder to the next span).
+    fn step(&mut self, dt_ns: u64) -> Result<(), FmuError> {
+        self.owed_ns += dt_ns;
+        while self.owed_ns > 0 {
+            let piece = if self.owed_ns < self.step_ns {
                 if !self.variable_step {
                     break;
                 }
-                self.owed_s
+                self.owed_ns
             } else {
-                self.step_s
+                self.step_ns
             };
-            self.instance.do_step(self.time_s, piece)?;
-            self.time_s += piece;
-            self.owed_s -= piece;
+            self.instance
+                .do_step(self.time_ns as f64 / 1e9, piece as f64 / 1e9)?;
+            self.time_ns += piece;
+            self.owed_ns -= piece;
         }
         self.read_outputs()
     }
 
-    /// Advance, or say why not: an FMU that fails a step stops the emulator.
-    pub fn try_advance(&mut self, dt_ns: u64, volts: [f64; 2]) -> Result<Advanced, FmuError> {
+    /// Advance from `from_ns`, or say why not: an FMU that fails a step stops the emulator.
+    pub fn try_advance(
+        &mut self,
+        from_ns: u64,
+        dt_ns: u64,
+        volts: [f64; 2],
+    ) -> Result<Advanced, FmuError> {
         let mut saturated = false;
-        for ((applied, a), v) in self.applied.iter_mut().zip(&self.axes).zip(volts) {
-            let v = v * a.amplifier_gain;
+        let mut input = [0.0; 2];
+        for i in 0..2 {
+            let a = &self.axes[i];
+            let v = volts[i] * a.amplifier_gain;
             saturated |= v.abs() > a.saturation_v;
-            *applied = v.clamp(-a.saturation_v, a.saturation_v);
+            self.applied[i] = v.clamp(-a.saturation_v, a.saturation_v);
+            self.disturbance[i] = total(&self.disturbances[i], from_ns as f64 / 1e9);
+            input[i] = self.applied[i] + self.disturbance[i];
         }
-        self.instance.set_real(&self.inputs, &self.applied)?;
-        self.step(dt_ns as f64 / 1e9)?;
+        self.instance.set_real(&self.inputs, &input)?;
+        self.step(dt_ns)?;
         Ok(Advanced { saturated })
     }
 
@@ -213,18 +236,18 @@ impl FmuPlant {
 }
 
 impl Plant for FmuPlant {
-    fn advance(&mut self, _from_ns: u64, dt_ns: u64, volts: [f64; 2]) -> Advanced {
+    fn advance(&mut self, from_ns: u64, dt_ns: u64, volts: [f64; 2]) -> Advanced {
         if self.failed.is_some() {
             return Advanced::default();
         }
-        match self.try_advance(dt_ns, volts) {
+        match self.try_advance(from_ns, dt_ns, volts) {
             Ok(a) => a,
             // Told by `fault`: the emulator's loop stops with it.
             Err(e) => {
                 self.failed = Some(format!(
                     "the plant FMU {} stopped at t = {:.4} s: {e}",
                     self.fmu.path().display(),
-                    self.time_s
+                    self.time_ns as f64 / 1e9
                 ));
                 Advanced::default()
             }
@@ -258,8 +281,8 @@ impl Plant for FmuPlant {
             theta_rad: [0, 1].map(|i| self.initial_angles_rad[i] + self.theta[i] - self.theta0[i]),
             omega_rad_s: self.omega,
             applied_v: self.applied,
-            effective_v: self.applied,
-            disturbance_v: [0.0; 2],
+            effective_v: [0, 1].map(|i| self.applied[i] + self.disturbance[i]),
+            disturbance_v: self.disturbance,
             at_stop: [false; 2],
         }
     }

@@ -247,9 +247,11 @@ fn killed_controller(daq: &str, master_ids: &[u32]) {
         "outputs to 0 V after {silent_ms:.1} ms of silence ({}: {})",
         trip.kind, trip.detail
     );
-    // 1 ms of slack: the node time of a trip and the log time of a frame are two clocks.
+    // Slack: the node time of a trip and the log time of a frame are two clocks (1 ms), and a
+    // drive's watchdog counts whole pairs of RPDOs, so the last lone one may be a period
+    // (1 ms) after the last command it counted.
     assert!(
-        silent_ms >= window_ms - 1.0,
+        silent_ms >= window_ms - 2.0,
         "tripped after {silent_ms} ms, inside its {window_ms} ms window: {}",
         trip.detail
     );

@@ -69,8 +69,19 @@ fn map(dir: &Path, name: &str, libpython: &str, extra: &str) -> PathBuf {
 
 /// Case 2 with SMC for 2 s on `plant` (a scenario's [plant] table): each cycle's counts.
 fn case2_counts(dir: &Path, name: &str, plant: &str) -> Vec<Vec<i32>> {
+    case_counts(dir, name, "case2", 2.0, plant).0
+}
+
+/// `case` with SMC for `seconds` on `plant`: each cycle's counts, and the run's directory.
+fn case_counts(
+    dir: &Path,
+    name: &str,
+    case: &str,
+    seconds: f64,
+    plant: &str,
+) -> (Vec<Vec<i32>>, PathBuf) {
     let text = format!(
-        "name = \"{name}\"\nlaws = [\"smc\"]\nduration_s = 2.0\n[[cases]]\nname = \"case2\"\n{plant}"
+        "name = \"{name}\"\nlaws = [\"smc\"]\nduration_s = {seconds:?}\n[[cases]]\nname = \"{case}\"\n{plant}"
     );
     let (run, out) = run_scenario_with(dir, name, &text, &test_bus(name), &[]);
     assert!(
@@ -78,8 +89,9 @@ fn case2_counts(dir: &Path, name: &str, plant: &str) -> Vec<Vec<i32>> {
         "{name}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let log = bus::log::read_log(&run.join("case2-smc").join("controller.mcap")).unwrap();
-    cycles(&log).into_iter().map(|c| c.counts).collect()
+    let run = run.join(format!("{case}-smc"));
+    let log = bus::log::read_log(&run.join("controller.mcap")).unwrap();
+    (cycles(&log).into_iter().map(|c| c.counts).collect(), run)
 }
 
 /// Both plants integrate the same linear servo exactly (zero-order hold) with the same held
@@ -96,6 +108,50 @@ fn an_fmu_written_from_the_spec_is_the_built_in_plant_through_the_whole_loop() {
         };
         through_the_loop(d, version, &fmu, &libpython);
     }
+}
+
+/// Found by a review: the scenario's input disturbances reach an FMU plant as they reach the
+/// built-in one. Case 3's 0.2 V pulse from 4 s to 4.1 s, through the FMU and through the
+/// built-in plant: the same counts every cycle, and the FMU's truth log shows the pulse.
+#[test]
+fn the_scenarios_disturbances_reach_an_fmu_plant() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    let m = map(d, "disturbed-map", &libpython, "");
+    let (through_fmu, run) = case_counts(
+        d,
+        "disturbed-fmu",
+        "case3",
+        5.0,
+        &format!(
+            "[plant]\nfmu = {:?}\nfmu_map = {:?}\n",
+            fmu.display().to_string(),
+            m.display().to_string()
+        ),
+    );
+    let (built_in, _) = case_counts(
+        d,
+        "disturbed-built-in",
+        "case3",
+        5.0,
+        "[plant]\nprofile = \"nominal\"\n",
+    );
+    assert_eq!(through_fmu.len(), 5000);
+    let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
+    assert_eq!(first, None, "the counts part at cycle {first:?}");
+    let truth = truth(&bus::log::read_log(&run.join("plant.mcap")).unwrap());
+    let pulse: Vec<f64> = truth
+        .iter()
+        .filter(|t| t.time_s > 4.01 && t.time_s < 4.09)
+        .flat_map(|t| t.disturbance_v.clone())
+        .collect();
+    assert!(
+        !pulse.is_empty() && pulse.iter().all(|&v| v == 0.2),
+        "{pulse:?}"
+    );
 }
 
 fn through_the_loop(d: &Path, version: u8, fmu: &Path, libpython: &str) {
@@ -360,4 +416,51 @@ fn a_campaign_over_an_fmu_parameter_runs_in_process_as_the_built_in_plant() {
     }
     // The axis moved the plant: the rows differ from one Km to the next.
     assert_ne!(a[0].1["joints"], a[2].1["joints"]);
+
+    // Found by a review: an FMU whose step fails in-process is a failed row with the FMU's
+    // words, not metrics over a plant that stood still.
+    let failing_map = map(
+        d,
+        "failing-campaign-map",
+        &libpython,
+        "[parameters]\nfail_after_s = 0.5\n",
+    );
+    let failing = scenario(
+        "failing-base",
+        &format!(
+            "[plant]\nfmu = {:?}\nfmu_map = {:?}\n[plant.fmu_params]\nkm = 1.53\n",
+            fmu.display().to_string(),
+            failing_map.display().to_string()
+        ),
+    );
+    let file = d.join("over-failing.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"over-failing\"\nscenario = {:?}\n[[axes]]\nname = \"plant.fmu_params.km\"\nvalues = [1.3, 1.53]\n",
+            failing.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = d.join("over-failing");
+    hil_ok(&[
+        "campaign",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(out.join("rows.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        assert_eq!(r["outcome"], "error", "{r}");
+        let reason = r["reason"].as_str().unwrap();
+        assert!(
+            reason.contains("fmi2DoStep failed") && reason.contains("the model broke down"),
+            "{reason}"
+        );
+    }
 }

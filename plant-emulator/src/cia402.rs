@@ -368,6 +368,8 @@ impl Axis {
     /// A fault: the fault reaction (0 torque at once), the error code and register set, the
     /// EMCY sent; fault until a fault reset.
     fn raise(&mut self, code: u16, register: u8, replies: &mut Vec<CanFrame>) {
+        // An overload is timed while driving: a fault ends it.
+        self.overloaded_since_ns = None;
         self.power.fault();
         self.power.fault_reaction_done();
         let od = self.device.od_mut();
@@ -386,7 +388,10 @@ impl Axis {
     /// A torque command has come at `now_ns`: whether torque beyond rated has now been held
     /// longer than the motor's overload time.
     fn overloaded(&mut self, now_ns: u64) -> bool {
-        if self.applied_torque().abs() <= RATED_PER_MILLE || self.config.overload_ms == 0 {
+        if self.applied_torque().abs() <= RATED_PER_MILLE
+            || self.config.overload_ms == 0
+            || !self.power.state().drives_the_motor()
+        {
             self.overloaded_since_ns = None;
             return false;
         }
@@ -615,6 +620,12 @@ impl WireProfile for Cia402Wire {
             }
         }
         self.events = events;
+        if !self.enabled {
+            // Not driving: no overload is being timed.
+            for a in &mut self.axes {
+                a.overloaded_since_ns = None;
+            }
+        }
         if commanded && self.enabled {
             for i in 0..2 {
                 if self.axes[i].overloaded(now_ns) {

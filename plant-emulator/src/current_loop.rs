@@ -6,8 +6,8 @@
 //! Over each step of length h with the command v held and the delivered torque u₀ at its
 //! start, the loop delivers u(t) = v + (u₀ − v)·e^(−t/τ); the servo takes that step with the
 //! mean of u(t) held. Its integral is exact; its shape within the step is lost, which moves
-//! the speed by less than (Km/Tm²)·h²·|v − u₀|/4 (5e-7 rad/s for a 1 V change over a 0.1 ms
-//! sub-step of the SRV02), far below what an encoder count resolves. A step in one exact
+//! the speed by less than (Km/Tm²)·h²·|Δu|/4, Δu the lag's change within the step (6e-6 rad/s
+//! per volt of it over a 0.1 ms sub-step of the nominal SRV02), far below what an encoder count resolves. A step in one exact
 //! piece ([`Plant::advance_exact`]) is taken only once the loop has settled on the command.
 
 use crate::plant::{Advanced, EncoderReading, Plant, PlantTruth};

@@ -512,6 +512,33 @@ fn torque_beyond_rated_held_past_the_overload_time_faults_the_drive() {
         is(words[1].0, FAULT) && !is(words[0].0, FAULT),
         "{words:04X?}"
     );
+
+    // Found by a review: the time above rated is counted while driving only. 30 ms of it, a
+    // shutdown, the walk back: the next 1500 ‰ starts a new count, and faults only more than
+    // 50 ms into it.
+    let mut n = enabled_of(&EmulatorConfig::default(), &map);
+    for k in 1..=30u64 {
+        rpdo(&mut n, 0x0F, [1500, 0], k * MS);
+        sync(&mut n, k * MS);
+    }
+    for (k, w) in [0x06u16, 0x07, 0x0F].into_iter().enumerate() {
+        let t = (31 + k as u64) * MS;
+        rpdo(&mut n, w, [0, 0], t);
+        sync(&mut n, t);
+    }
+    let mut stopped = None;
+    for k in 40..=120u64 {
+        let out = rpdo(&mut n, 0x0F, [1500, 0], k * MS);
+        if !emcys(&out).is_empty() {
+            stopped = Some(k);
+            break;
+        }
+        sync(&mut n, k * MS);
+    }
+    // The walk's last word (33 ms) enabled the outputs at 0 V; the command at 40 ms drives
+    // them and starts the count, which runs out more than 50 ms later, at 91 ms (counted from
+    // the first 1 ms, it would fault at once, at 40 ms).
+    assert_eq!(stopped, Some(91));
 }
 
 #[test]
@@ -570,7 +597,9 @@ fn the_velocity_actual_value_follows_the_positions_and_tpdo2_carries_it_once_ena
 /// u = V·(1 − e^(−t/τ)):
 ///   ω(t) = Km·V·[1 − (Tm·e^(−t/Tm) − τ·e^(−t/τ)) / (Tm − τ)].
 /// The emulator holds each 0.1 ms sub-step at the lag's mean: its speed may differ from that
-/// by (Km/Tm²)·h²·V/4 per sub-step while the lag acts (a few τ), under 1e-5 of Km·V here.
+/// by (Km/Tm²)·(h²/4) times the lag's change within each sub-step; the lag rises monotonically
+/// by V in all, so the sum is at most (Km/Tm²)·h²·V/4 = 3.0e-5 rad/s, within the test's
+/// 1e-5·Km·V = 7.7e-5 rad/s.
 #[test]
 fn a_torque_step_reaches_the_servo_through_the_current_loop() {
     let (km, tm, volts) = (1.53, 0.0254, 5.0);

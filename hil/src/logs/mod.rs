@@ -312,7 +312,13 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
             .collect(),
         ..ReportDecoder::default()
     };
-    let mut drive_frames = vec![];
+    // Folded as they come (a long run has millions of statuswords), in log time; from the
+    // log's start once it is known.
+    let mut histories: Vec<DriveHistory> = nodes
+        .iter()
+        .enumerate()
+        .map(|(j, &node)| DriveHistory::new(node, j + 1))
+        .collect();
     let summary = scan_log_with(
         path,
         move |m| decoder.decode(m),
@@ -338,7 +344,7 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
                     *samples.frames_by_id.entry((false, id)).or_default() += 1;
                     samples.bits.0 += u64::from(frame_bits_unstuffed(data.len()));
                     samples.bits.1 += u64::from(frame_bits_worst_case(data.len()));
-                    drive_frames.push((t, id, data));
+                    fold_drive_frame(&mut histories, t, id, &data);
                 }
                 Decoded::Other => {}
             }
@@ -360,45 +366,40 @@ pub fn read_controller_log(path: &Path, t0: f64) -> Result<(RunSamples, Controll
         samples.frame_kind = Some(cob::kind_of);
     }
     let start_ns = summary.time_span_ns.map_or(0, |s| s.0);
-    samples.drives = drive_histories(&nodes, start_ns, &drive_frames);
+    for h in &mut histories {
+        h.shift_times(start_ns as f64 / 1e9);
+    }
+    samples.drives = histories;
     Ok((samples, cfg))
 }
 
-/// Each drive's power states and emergencies from its TPDO1s (the statusword first, as the
-/// controller maps it) and EMCYs, `frames` as (log time, ID, data) in the log's order.
-fn drive_histories(
-    nodes: &[u8],
-    start_ns: u64,
-    frames: &[(u64, u32, Vec<u8>)],
-) -> Vec<DriveHistory> {
-    let mut out: Vec<DriveHistory> = nodes
-        .iter()
-        .enumerate()
-        .map(|(j, &node)| DriveHistory::new(node, j + 1))
-        .collect();
-    for (t, id, data) in frames {
-        let t_s = t.saturating_sub(start_ns) as f64 / 1e9;
-        let node = (id & 0x7F) as u8;
-        let Some(d) = out.iter_mut().find(|d| d.node == node) else {
-            continue;
-        };
-        let base = (*id & !0x7F) as u16;
-        match (base, data.as_slice()) {
-            (b, [lo, hi, ..]) if b == cob::TPDO[0] => {
-                let word = u16::from_le_bytes([*lo, *hi]);
-                let state = PowerState::of_statusword(word)
-                    .map_or_else(|| "no CiA 402 state".to_string(), |s| s.to_string());
-                d.statusword(t_s, word, &state);
-            }
-            (b, [c0, c1, register, ..]) if b == cob::EMCY => {
-                let code = u16::from_le_bytes([*c0, *c1]);
-                let meaning = canopen::frame::error_code_meaning(code);
-                d.emergency(t_s, code, *register, meaning);
-            }
-            _ => {}
+/// A drive's TPDO1 (its statusword first, as the controller maps it) or EMCY, at log time
+/// `t_ns`, into the history of its drive.
+fn fold_drive_frame(histories: &mut [DriveHistory], t_ns: u64, id: u32, data: &[u8]) {
+    let t_s = t_ns as f64 / 1e9;
+    let node = (id & 0x7F) as u8;
+    let Some(d) = histories.iter_mut().find(|d| d.node == node) else {
+        return;
+    };
+    let base = (id & !0x7F) as u16;
+    match (base, data) {
+        (b, [lo, hi, ..]) if b == cob::TPDO[0] => {
+            let word = u16::from_le_bytes([*lo, *hi]);
+            let state = PowerState::of_statusword(word)
+                .map_or_else(|| "no CiA 402 state".to_string(), |s| s.to_string());
+            d.statusword(t_s, word, &state);
         }
+        (b, [c0, c1, register, ..]) if b == cob::EMCY => {
+            let code = u16::from_le_bytes([*c0, *c1]);
+            d.emergency(
+                t_s,
+                code,
+                *register,
+                canopen::frame::error_code_meaning(code),
+            );
+        }
+        _ => {}
     }
-    out
 }
 
 /// Metrics of a controller log, excluding t < t0; bus load at `bitrate`.

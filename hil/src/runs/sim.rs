@@ -41,6 +41,9 @@ pub enum SimError {
     Daq(#[from] canopen::select::SelectionError),
     #[error("plant FMU: {0}")]
     Fmu(#[from] fmu::FmuError),
+    /// The plant stopped computing mid-run (an FMU's failed step).
+    #[error("{0}")]
+    PlantStopped(String),
 }
 
 /// The plant FMU of `plant`, behind its amplifiers and encoders, when it names one.
@@ -52,7 +55,8 @@ fn fmu_plant(plant: &EmulatorConfig) -> Result<Option<FmuPlant>, SimError> {
         Some(m) => FmuMap::read(m)?,
         None => FmuMap::default(),
     };
-    let fmu = std::sync::Arc::new(fmu::Fmu::open(path)?);
+    // Unpacked and loaded once for every run of the process.
+    let fmu = fmu::Fmu::open_shared(path)?;
     Ok(Some(FmuPlant::new(fmu, &map, plant)?))
 }
 
@@ -121,6 +125,8 @@ struct InProcess<'a, 't, Pl: Plant, W: WireProfile> {
     t0: f64,
     stop: &'a dyn Fn() -> bool,
     passes: u32,
+    /// Why the plant stopped computing, when it did: the run ends with it.
+    plant_fault: Option<String>,
     truth: Option<&'t mut dyn FnMut(Vec<TruthRecord>)>,
 }
 
@@ -193,6 +199,11 @@ impl<Pl: Plant, W: WireProfile> LoopEdge for InProcess<'_, '_, Pl, W> {
     ) -> Result<(), Abandoned> {
         self.passes = self.passes.wrapping_add(1);
         if self.passes % 4096 == 1 && (self.stop)() {
+            return Err(Abandoned);
+        }
+        if let Some(fault) = self.peer.daq().plant().fault() {
+            // No plant, no run: not a row of metrics over a plant that stood still.
+            self.plant_fault = Some(fault);
             return Err(Abandoned);
         }
         let daq = self.peer.daq_mut();
@@ -334,10 +345,15 @@ pub fn simulate_daq<P: DaqProfile, Pl: Plant, W: WireProfile>(
         t0,
         stop,
         passes: 0,
+        plant_fault: None,
         truth,
     };
     let mut fx = Effects::default();
-    if edge::drive(&mut ctl, &mut fx, &mut edge).is_err() {
+    let driven = edge::drive(&mut ctl, &mut fx, &mut edge);
+    if let Some(fault) = edge.plant_fault.take() {
+        return Err(SimError::PlantStopped(fault));
+    }
+    if driven.is_err() {
         return Ok(None);
     }
     let summary = ctl.summary();
