@@ -78,7 +78,32 @@ fn flag(node: roxmltree::Node<'_, '_>, name: &str) -> bool {
     node.attribute(name) == Some("true")
 }
 
-/// Parse an FMI 2.0 model description; an FMI 3.0 one is refused by name.
+/// A variable from the element `v` holding its name, value reference and causality (local
+/// when none is given, as both versions default), of type `kind`, its start on `typed`.
+fn variable(
+    v: roxmltree::Node<'_, '_>,
+    kind: Kind,
+    typed: roxmltree::Node<'_, '_>,
+) -> Result<Variable, FmuError> {
+    let bad = |reason: String| FmuError::Description { reason };
+    let name = v.attribute("name").unwrap_or("").to_owned();
+    let value_reference = v
+        .attribute("valueReference")
+        .and_then(|r| r.parse().ok())
+        .ok_or_else(|| bad(format!("variable '{name}' has no valid valueReference")))?;
+    let causality = causality(v.attribute("causality").unwrap_or("local"))
+        .ok_or_else(|| bad(format!("variable '{name}' has an unknown causality")))?;
+    let start = typed.attribute("start").and_then(|s| s.parse().ok());
+    Ok(Variable {
+        name,
+        value_reference,
+        causality,
+        kind,
+        start,
+    })
+}
+
+/// Parse an FMI 2.0 or 3.0 model description.
 pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
     let bad = |reason: String| FmuError::Description { reason };
     let doc = roxmltree::Document::parse(xml).map_err(|e| bad(e.to_string()))?;
@@ -116,69 +141,36 @@ pub fn parse(xml: &str) -> Result<ModelDescription, FmuError> {
         })
         .transpose()?;
     let mut variables = vec![];
-    let list = root.children().find(|n| n.has_tag_name("ModelVariables"));
-    if fmi3 {
-        // FMI 3.0: each variable is an element named by its type, its attributes on it.
-        for v in list
-            .iter()
-            .flat_map(|l| l.children())
-            .filter(|n| n.is_element())
-        {
-            let name = v.attribute("name").unwrap_or("").to_owned();
-            let value_reference = v
-                .attribute("valueReference")
-                .and_then(|r| r.parse().ok())
-                .ok_or_else(|| bad(format!("variable '{name}' has no valid valueReference")))?;
-            let causality = causality(v.attribute("causality").unwrap_or("local"))
-                .ok_or_else(|| bad(format!("variable '{name}' has an unknown causality")))?;
-            let kind = match v.tag_name().name() {
-                "Float64" => Kind::Real,
-                "Float32" => Kind::Float32,
-                t if t.starts_with("Int") || t.starts_with("UInt") => Kind::Integer,
-                "Boolean" => Kind::Boolean,
-                "String" => Kind::String,
-                "Enumeration" => Kind::Enumeration,
-                _ => Kind::Other,
-            };
-            let start = v.attribute("start").and_then(|s| s.parse().ok());
-            variables.push(Variable {
-                name,
-                value_reference,
-                causality,
-                kind,
-                start,
-            });
-        }
-    }
-    if let Some(list) = list.filter(|_| !fmi3) {
-        for v in list.children().filter(|n| n.has_tag_name("ScalarVariable")) {
-            let name = v.attribute("name").unwrap_or("").to_owned();
-            let value_reference = v
-                .attribute("valueReference")
-                .and_then(|r| r.parse().ok())
-                .ok_or_else(|| bad(format!("variable '{name}' has no valid valueReference")))?;
-            // FMI 2.0's default causality is local.
-            let causality = causality(v.attribute("causality").unwrap_or("local"))
-                .ok_or_else(|| bad(format!("variable '{name}' has an unknown causality")))?;
-            let Some(typed) = v.children().find(|n| n.is_element()) else {
-                return Err(bad(format!("variable '{name}' has no type element")));
-            };
-            let kind = match typed.tag_name().name() {
-                "Real" => Kind::Real,
-                "Integer" => Kind::Integer,
-                "Boolean" => Kind::Boolean,
-                "String" => Kind::String,
-                "Enumeration" => Kind::Enumeration,
-                other => return Err(bad(format!("variable '{name}' has type <{other}>"))),
-            };
-            let start = typed.attribute("start").and_then(|s| s.parse().ok());
-            variables.push(Variable {
-                name,
-                value_reference,
-                causality,
-                kind,
-                start,
-            });
+    if let Some(list) = root.children().find(|n| n.has_tag_name("ModelVariables")) {
+        for v in list.children().filter(|n| n.is_element()) {
+            if fmi3 {
+                // FMI 3.0: each variable an element named by its type, the start on it.
+                let kind = match v.tag_name().name() {
+                    "Float64" => Kind::Real,
+                    "Float32" => Kind::Float32,
+                    t if t.starts_with("Int") || t.starts_with("UInt") => Kind::Integer,
+                    "Boolean" => Kind::Boolean,
+                    "String" => Kind::String,
+                    "Enumeration" => Kind::Enumeration,
+                    _ => Kind::Other,
+                };
+                variables.push(variable(v, kind, v)?);
+            } else if v.has_tag_name("ScalarVariable") {
+                // FMI 2.0: a ScalarVariable around one type element, the start on that.
+                let name = v.attribute("name").unwrap_or("");
+                let Some(typed) = v.children().find(|n| n.is_element()) else {
+                    return Err(bad(format!("variable '{name}' has no type element")));
+                };
+                let kind = match typed.tag_name().name() {
+                    "Real" => Kind::Real,
+                    "Integer" => Kind::Integer,
+                    "Boolean" => Kind::Boolean,
+                    "String" => Kind::String,
+                    "Enumeration" => Kind::Enumeration,
+                    other => return Err(bad(format!("variable '{name}' has type <{other}>"))),
+                };
+                variables.push(variable(v, kind, typed)?);
+            }
         }
     }
     Ok(ModelDescription {
@@ -256,10 +248,15 @@ mod tests {
     fn other_versions_and_damage_are_one_line_each() {
         let v1 = SERVO.replace("fmiVersion=\"2.0\"", "fmiVersion=\"1.0\"");
         assert!(matches!(parse(&v1), Err(FmuError::Version { found }) if found == "1.0"));
-        let e = parse("<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables><ScalarVariable name=\"x\"/></ModelVariables></fmiModelDescription>").unwrap_err();
+        let e = parse("<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables><ScalarVariable name=\"x\"><Real/></ScalarVariable></ModelVariables></fmiModelDescription>").unwrap_err();
         assert!(
             e.to_string()
                 .contains("variable 'x' has no valid valueReference"),
+            "{e}"
+        );
+        let e = parse("<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables><ScalarVariable name=\"y\" valueReference=\"1\"/></ModelVariables></fmiModelDescription>").unwrap_err();
+        assert!(
+            e.to_string().contains("variable 'y' has no type element"),
             "{e}"
         );
         assert!(parse("not xml").is_err());

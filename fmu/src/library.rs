@@ -135,46 +135,72 @@ pub(crate) fn preload(path: &Path) -> Result<(), FmuError> {
     Ok(())
 }
 
-/// The API of the library at `path`, loaded once per process and never unloaded.
-pub(crate) fn load(path: &Path) -> Result<&'static Api, FmuError> {
-    static LOADED: OnceLock<Mutex<BTreeMap<PathBuf, &'static Api>>> = OnceLock::new();
-    let mut loaded = LOADED
+/// The function `name` of `lib`, of the C type `T` the caller names.
+///
+/// # Safety
+/// `T` must be the function's type as its standard (FMI 2.0 or 3.0) declares it.
+unsafe fn symbol<T: Copy>(
+    lib: &libloading::Library,
+    path: &Path,
+    name: &str,
+) -> Result<T, FmuError> {
+    let mut bytes = name.as_bytes().to_vec();
+    bytes.push(0);
+    // SAFETY: the caller's.
+    unsafe { lib.get::<T>(&bytes) }
+        .map(|s| *s)
+        .map_err(|e| FmuError::Load {
+            library: path.to_owned(),
+            reason: format!("no {name}: {e}"),
+        })
+}
+
+/// The library at `path` loaded, once per process and path, and never unloaded (the
+/// invariants): `A`, its functions as `build` takes them, from then on.
+fn load_once<A: Sync + 'static>(
+    loaded: &'static OnceLock<Mutex<BTreeMap<PathBuf, &'static A>>>,
+    path: &Path,
+    build: impl FnOnce(&libloading::Library) -> Result<A, FmuError>,
+) -> Result<&'static A, FmuError> {
+    let mut loaded = loaded
         .get_or_init(Default::default)
         .lock()
-        .expect("no panic while loading");
+        .unwrap_or_else(|e| e.into_inner());
     if let Some(api) = loaded.get(path) {
         return Ok(api);
     }
-    let failed = |reason: String| FmuError::Load {
-        library: path.to_owned(),
-        reason,
-    };
     // SAFETY: loading runs the FMU's initialisers: the user chose to run this FMU.
-    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| failed(e.to_string()))?;
-    macro_rules! symbol {
-        ($name:literal) => {{
-            // SAFETY: FMI 2.0 gives each function this name and the C type declared above.
-            let s = unsafe { lib.get(concat!($name, "\0").as_bytes()) }
-                .map_err(|e| failed(format!("no {}: {e}", $name)))?;
-            *s
-        }};
-    }
-    let api = Api {
-        instantiate: symbol!("fmi2Instantiate"),
-        setup_experiment: symbol!("fmi2SetupExperiment"),
-        enter_initialization_mode: symbol!("fmi2EnterInitializationMode"),
-        exit_initialization_mode: symbol!("fmi2ExitInitializationMode"),
-        terminate: symbol!("fmi2Terminate"),
-        free_instance: symbol!("fmi2FreeInstance"),
-        set_real: symbol!("fmi2SetReal"),
-        get_real: symbol!("fmi2GetReal"),
-        do_step: symbol!("fmi2DoStep"),
-    };
-    // Never unloaded (invariants): the function pointers above stay valid.
+    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| FmuError::Load {
+        library: path.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let api = build(&lib)?;
+    // Never unloaded: the function pointers in `api` stay valid.
     std::mem::forget(lib);
-    let api: &'static Api = Box::leak(Box::new(api));
+    let api: &'static A = Box::leak(Box::new(api));
     loaded.insert(path.to_owned(), api);
     Ok(api)
+}
+
+/// The FMI 2.0 API of the library at `path`.
+pub(crate) fn load(path: &Path) -> Result<&'static Api, FmuError> {
+    static LOADED: OnceLock<Mutex<BTreeMap<PathBuf, &'static Api>>> = OnceLock::new();
+    load_once(&LOADED, path, |lib| {
+        // SAFETY: each name with its FMI 2.0 type, as declared above.
+        unsafe {
+            Ok(Api {
+                instantiate: symbol(lib, path, "fmi2Instantiate")?,
+                setup_experiment: symbol(lib, path, "fmi2SetupExperiment")?,
+                enter_initialization_mode: symbol(lib, path, "fmi2EnterInitializationMode")?,
+                exit_initialization_mode: symbol(lib, path, "fmi2ExitInitializationMode")?,
+                terminate: symbol(lib, path, "fmi2Terminate")?,
+                free_instance: symbol(lib, path, "fmi2FreeInstance")?,
+                set_real: symbol(lib, path, "fmi2SetReal")?,
+                get_real: symbol(lib, path, "fmi2GetReal")?,
+                do_step: symbol(lib, path, "fmi2DoStep")?,
+            })
+        }
+    })
 }
 
 /// What an instance's callbacks point at: its messages, and the callbacks themselves (the
@@ -313,44 +339,24 @@ pub(crate) struct Api3 {
     do_step: DoStep3,
 }
 
-/// The FMI 3.0 API of the library at `path`, loaded once per process and never unloaded.
+/// The FMI 3.0 API of the library at `path`.
 pub(crate) fn load3(path: &Path) -> Result<&'static Api3, FmuError> {
     static LOADED: OnceLock<Mutex<BTreeMap<PathBuf, &'static Api3>>> = OnceLock::new();
-    let mut loaded = LOADED
-        .get_or_init(Default::default)
-        .lock()
-        .expect("no panic while loading");
-    if let Some(api) = loaded.get(path) {
-        return Ok(api);
-    }
-    let failed = |reason: String| FmuError::Load {
-        library: path.to_owned(),
-        reason,
-    };
-    // SAFETY: as in `load`.
-    let lib = unsafe { libloading::Library::new(path) }.map_err(|e| failed(e.to_string()))?;
-    macro_rules! symbol {
-        ($name:literal) => {{
-            // SAFETY: FMI 3.0 gives each function this name and the C type declared above.
-            let s = unsafe { lib.get(concat!($name, "\0").as_bytes()) }
-                .map_err(|e| failed(format!("no {}: {e}", $name)))?;
-            *s
-        }};
-    }
-    let api = Api3 {
-        instantiate: symbol!("fmi3InstantiateCoSimulation"),
-        enter_initialization_mode: symbol!("fmi3EnterInitializationMode"),
-        exit_initialization_mode: symbol!("fmi3ExitInitializationMode"),
-        terminate: symbol!("fmi3Terminate"),
-        free_instance: symbol!("fmi3FreeInstance"),
-        set_float64: symbol!("fmi3SetFloat64"),
-        get_float64: symbol!("fmi3GetFloat64"),
-        do_step: symbol!("fmi3DoStep"),
-    };
-    std::mem::forget(lib);
-    let api: &'static Api3 = Box::leak(Box::new(api));
-    loaded.insert(path.to_owned(), api);
-    Ok(api)
+    load_once(&LOADED, path, |lib| {
+        // SAFETY: each name with its FMI 3.0 type, as declared above.
+        unsafe {
+            Ok(Api3 {
+                instantiate: symbol(lib, path, "fmi3InstantiateCoSimulation")?,
+                enter_initialization_mode: symbol(lib, path, "fmi3EnterInitializationMode")?,
+                exit_initialization_mode: symbol(lib, path, "fmi3ExitInitializationMode")?,
+                terminate: symbol(lib, path, "fmi3Terminate")?,
+                free_instance: symbol(lib, path, "fmi3FreeInstance")?,
+                set_float64: symbol(lib, path, "fmi3SetFloat64")?,
+                get_float64: symbol(lib, path, "fmi3GetFloat64")?,
+                do_step: symbol(lib, path, "fmi3DoStep")?,
+            })
+        }
+    })
 }
 
 impl Api3 {
