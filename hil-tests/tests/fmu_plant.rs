@@ -80,10 +80,22 @@ fn case_counts(
     seconds: f64,
     plant: &str,
 ) -> (Vec<Vec<i32>>, PathBuf) {
+    case_counts_with(dir, name, case, seconds, plant, &[])
+}
+
+/// [`case_counts`] with `extra` arguments to `hil run`.
+fn case_counts_with(
+    dir: &Path,
+    name: &str,
+    case: &str,
+    seconds: f64,
+    plant: &str,
+    extra: &[&str],
+) -> (Vec<Vec<i32>>, PathBuf) {
     let text = format!(
         "name = \"{name}\"\nlaws = [\"smc\"]\nduration_s = {seconds:?}\n[[cases]]\nname = \"{case}\"\n{plant}"
     );
-    let (run, out) = run_scenario_with(dir, name, &text, &test_bus(name), &[]);
+    let (run, out) = run_scenario_with(dir, name, &text, &test_bus(name), extra);
     assert!(
         out.status.success(),
         "{name}: {}",
@@ -152,6 +164,42 @@ fn the_scenarios_disturbances_reach_an_fmu_plant() {
         !pulse.is_empty() && pulse.iter().all(|&v| v == 0.2),
         "{pulse:?}"
     );
+}
+
+/// Behind the emulated CiA 402 drives (their current loops, max torque as saturation) the FMU
+/// is the built-in servos still: the same counts every cycle of a case-2 second.
+#[test]
+fn an_fmu_plant_behind_the_drives_is_the_built_in_plant_behind_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let Some((fmu, libpython)) = build_fmu(d) else {
+        return;
+    };
+    let m = map(d, "drives-map", &libpython, "");
+    let drives = ["--daq", "cia402"];
+    let (through_fmu, _) = case_counts_with(
+        d,
+        "drives-fmu",
+        "case2",
+        1.0,
+        &format!(
+            "[plant]\nfmu = {:?}\nfmu_map = {:?}\n",
+            fmu.display().to_string(),
+            m.display().to_string()
+        ),
+        &drives,
+    );
+    let (built_in, _) = case_counts_with(
+        d,
+        "drives-built-in",
+        "case2",
+        1.0,
+        "[plant]\nprofile = \"nominal\"\n",
+        &drives,
+    );
+    assert_eq!(through_fmu.len(), 1000);
+    let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
+    assert_eq!(first, None, "the counts part at cycle {first:?}");
 }
 
 fn through_the_loop(d: &Path, version: u8, fmu: &Path, libpython: &str) {
