@@ -218,10 +218,9 @@ impl FmuPlant {
         let mut saturated = false;
         let mut input = [0.0; 2];
         for i in 0..2 {
-            let a = &self.axes[i];
-            let v = volts[i] * a.amplifier_gain;
-            saturated |= v.abs() > a.saturation_v;
-            self.applied[i] = v.clamp(-a.saturation_v, a.saturation_v);
+            let (applied, limited) = self.axes[i].amplify(volts[i]);
+            saturated |= limited;
+            self.applied[i] = applied;
             self.disturbance[i] = total(&self.disturbances[i], from_ns as f64 / 1e9);
             input[i] = self.applied[i] + self.disturbance[i];
         }
@@ -260,15 +259,8 @@ impl Plant for FmuPlant {
 
     fn encoder_counts(&self) -> [EncoderReading; 2] {
         [0, 1].map(|i| {
-            let a = &self.axes[i];
-            let raw = (f64::from(a.encoder_direction) * (self.theta[i] - self.theta0[i])
-                / a.rad_per_count())
-            .round();
-            let clamped = raw.clamp(f64::from(i16::MIN), f64::from(i16::MAX));
-            EncoderReading {
-                counts: clamped as i16,
-                clamped: clamped != raw,
-            }
+            let (counts, clamped) = self.axes[i].encoder_counts(self.theta[i] - self.theta0[i]);
+            EncoderReading { counts, clamped }
         })
     }
 

@@ -244,7 +244,7 @@ fn real_main(cli: Cli) -> Result<(), CliError> {
     }
     if let Some(path) = &config.fmu {
         // Refused before anything moves: an archive that is no FMU, a map that does not parse.
-        fmu::Fmu::open(path)?;
+        fmu::Fmu::open_shared(path)?;
         if let Some(m) = &config.fmu_map {
             fmu::plant::FmuMap::read(m)?;
         }

@@ -130,7 +130,8 @@ pub fn run(
             None => fmu::plant::FmuMap::default(),
         };
         let map = &map;
-        let fmu = std::sync::Arc::new(fmu::Fmu::open(path)?);
+        // The command line's check opened it already: the same unpacked copy.
+        let fmu = fmu::Fmu::open_shared(path)?;
         return match &opts.daq {
             Daq::Native => {
                 let plant = FmuPlant::new(fmu, map, &opts.config)?;

@@ -92,6 +92,22 @@ impl AxisParams {
     }
 
     /// Radians per encoder count.
+    /// The amplifier: gain, then saturation. Returns (volts out, saturated).
+    pub fn amplify(&self, command_v: f64) -> (f64, bool) {
+        let v = command_v * self.amplifier_gain;
+        let s = self.saturation_v;
+        (v.clamp(-s, s), v.abs() > s)
+    }
+
+    /// Encoder counts of the angle `theta` from power-up: direction · θ / (2π/CPR), rounded
+    /// to the nearest count (ties away from zero), clamped to the 16-bit wire range. Returns
+    /// (counts, clamped).
+    pub fn encoder_counts(&self, theta: f64) -> (i16, bool) {
+        let raw = (f64::from(self.encoder_direction) * theta / self.rad_per_count()).round();
+        let clamped = raw.clamp(f64::from(i16::MIN), f64::from(i16::MAX));
+        (clamped as i16, clamped != raw)
+    }
+
     pub fn rad_per_count(&self) -> f64 {
         2.0 * std::f64::consts::PI / f64::from(self.counts_per_rev)
     }
@@ -175,9 +191,7 @@ impl Axis {
 
     /// The amplifier: gain, then saturation.
     pub fn amplify(&self, command_v: f64) -> (f64, bool) {
-        let v = command_v * self.params.amplifier_gain;
-        let s = self.params.saturation_v;
-        (v.clamp(-s, s), v.abs() > s)
+        self.params.amplify(command_v)
     }
 
     /// One sub-step with amplifier command `command_v` and input disturbance `disturbance_v`
@@ -325,14 +339,9 @@ impl Axis {
         }
     }
 
-    /// Encoder counts of the current angle: direction · θ / (2π/CPR), rounded to the nearest
-    /// count (ties away from zero), clamped to the 16-bit wire range. Returns (counts, clamped).
+    /// Encoder counts of the current angle ([`AxisParams::encoder_counts`]).
     pub fn encoder_counts(&self) -> (i16, bool) {
-        let raw = (f64::from(self.params.encoder_direction) * self.theta
-            / self.params.rad_per_count())
-        .round();
-        let clamped = raw.clamp(f64::from(i16::MIN), f64::from(i16::MAX));
-        (clamped as i16, clamped != raw)
+        self.params.encoder_counts(self.theta)
     }
 }
 
