@@ -19,7 +19,7 @@
 //! heartbeats go on the I/O loop's wall-clock keep-alive instead of their producer times.
 
 use crate::config::{EmulatorConfig, EmulatorConfigError};
-use crate::daq::{DaqNode, DaqTiming};
+use crate::daq::DaqNode;
 use crate::plant::ServoPlant;
 use crate::profile::{DaqInput, Drive, FeedbackReport, StatusReport, WireProfile};
 use canopen::device::{default_rpdo_cob_id, default_tpdo_cob_id, Device, DeviceEvent};
@@ -543,12 +543,7 @@ pub fn canopen_node_with<P: crate::plant::Plant>(
     plant: P,
 ) -> Result<DaqNode<P, CanopenWire>, EmulatorConfigError> {
     cfg.validate()?;
-    Ok(DaqNode::with_parts(
-        DaqTiming::of(cfg),
-        cfg.faults.clone(),
-        plant,
-        CanopenWire::new(map),
-    ))
+    Ok(DaqNode::of_config(cfg, plant, CanopenWire::new(map)))
 }
 
 /// The COB-ID TPDO1 of encoder `i` goes out on by default.

@@ -33,7 +33,7 @@
 use crate::canopen::{communication, from_master, info, pdo, u32_entry, EMCY_HEARTBEAT};
 use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::current_loop::CurrentLoop;
-use crate::daq::{DaqNode, DaqTiming};
+use crate::daq::DaqNode;
 use crate::plant::ServoPlant;
 use crate::profile::{DaqInput, Drive as Outputs, FeedbackReport, StatusReport, WireProfile};
 use canopen::cia402::{controlword, Drive, PowerState};
@@ -815,10 +815,5 @@ pub fn cia402_node_with<P: crate::plant::Plant>(
         plant,
         [map.drives[0].current_loop_hz, map.drives[1].current_loop_hz],
     );
-    Ok(DaqNode::with_parts(
-        DaqTiming::of(cfg),
-        cfg.faults.clone(),
-        plant,
-        Cia402Wire::new(map),
-    ))
+    Ok(DaqNode::of_config(cfg, plant, Cia402Wire::new(map)))
 }

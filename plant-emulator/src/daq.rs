@@ -128,6 +128,11 @@ impl<P, W> std::fmt::Debug for DaqNode<P, W> {
 }
 
 impl<P: Plant, W: WireProfile> DaqNode<P, W> {
+    /// The DAQ of `cfg` (its timing and faults) over `plant`, on `wire`, at power-up.
+    pub fn of_config(cfg: &EmulatorConfig, plant: P, wire: W) -> Self {
+        Self::with_parts(DaqTiming::of(cfg), cfg.faults.clone(), plant, wire)
+    }
+
     /// A DAQ at power-up: `Ready`, outputs off, node time 0.
     pub fn with_parts(timing: DaqTiming, faults: FaultConfig, plant: P, wire: W) -> Self {
         Self {

@@ -3,7 +3,7 @@
 //! ([`crate::profile::NativeWire`]).
 
 use crate::config::{EmulatorConfig, EmulatorConfigError};
-use crate::daq::{DaqNode, DaqTiming};
+use crate::daq::DaqNode;
 use crate::plant::{Plant, ServoPlant};
 use crate::profile::NativeWire;
 use crate::servo::Axis;
@@ -31,10 +31,5 @@ pub fn native_node<P: Plant>(
     plant: P,
 ) -> Result<DaqNode<P, NativeWire>, EmulatorConfigError> {
     cfg.validate()?;
-    Ok(DaqNode::with_parts(
-        DaqTiming::of(cfg),
-        cfg.faults.clone(),
-        plant,
-        NativeWire::new(&cfg.faults),
-    ))
+    Ok(DaqNode::of_config(cfg, plant, NativeWire::new(&cfg.faults)))
 }
