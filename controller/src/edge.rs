@@ -143,6 +143,17 @@ pub fn drive<P: DaqProfile, E: LoopEdge>(
 ) -> Result<(), E::Error> {
     let now = edge.now_ns();
     node.start(now, fx);
+    resume(node, fx, edge)
+}
+
+/// Drive a started `node` until the edge's wait says `None`: at its end, or where an edge
+/// that runs the node a piece at a time (an exported FMU, a cycle a step) pauses it, to call
+/// this again later.
+pub fn resume<P: DaqProfile, E: LoopEdge>(
+    node: &mut ControllerNode<P>,
+    fx: &mut Effects,
+    edge: &mut E,
+) -> Result<(), E::Error> {
     loop {
         deliver(node, fx, edge)?;
         edge.between(node, fx)?;

@@ -34,6 +34,16 @@ pub enum Wake {
     Done,
 }
 
+impl Wake {
+    /// The time the loop is to call back at; none when the run is over.
+    pub fn until_ns(self) -> Option<u64> {
+        match self {
+            Wake::Listen { until_ns } | Wake::Sleep { until_ns } => Some(until_ns),
+            Wake::Done => None,
+        }
+    }
+}
+
 /// A lifecycle or safety event, for the log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NodeEvent {

@@ -61,6 +61,9 @@ enum Cmd {
     /// A scenario over a grid or a Monte-Carlo draw of its configuration, on every core:
     /// `hil campaign FILE.toml` (= `run FILE.toml`), `collect DIR`, `report DIR`.
     Campaign(cmd::campaign::Args),
+    /// FMUs for other tools: `hil fmu export controller -o controller.fmu` (the controller in
+    /// your model), `hil fmu export plant -o srv02.fmu` (the built-in plant).
+    Fmu(cmd::fmu::Args),
     /// List the built-in scenarios.
     Scenarios,
     /// Bus load of a DAQ profile's frame plan (native or CANopen), without stuffing and with
@@ -111,6 +114,7 @@ fn main() {
         Cmd::Doctor(a) => ("hil doctor", cmd::doctor::run(a)),
         Cmd::Identify(a) => ("hil identify", cmd::identify::run(a)),
         Cmd::Campaign(a) => ("hil campaign", cmd::campaign::run(a)),
+        Cmd::Fmu(a) => ("hil fmu", cmd::fmu::run(a)),
         Cmd::Scenarios => ("hil", cmd::scenarios::run()),
         Cmd::Busload(a) => ("hil", cmd::busload::run(a)),
     };

@@ -171,6 +171,11 @@ impl<P: Plant, W: WireProfile> DaqNode<P, W> {
         &self.plant
     }
 
+    /// The plant, to change from outside what it will read (an exported controller's inputs).
+    pub fn plant_mut(&mut self) -> &mut P {
+        &mut self.plant
+    }
+
     pub fn wire(&self) -> &W {
         &self.wire
     }

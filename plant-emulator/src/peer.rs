@@ -12,6 +12,15 @@ use crate::profile::WireProfile;
 use protocol::CanFrame;
 use std::collections::VecDeque;
 
+/// What [`InstantPeer::next`] brings the controller.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Next {
+    /// A frame from the DAQ.
+    Frame(CanFrame),
+    /// Its deadline came.
+    Time,
+}
+
 #[derive(Debug)]
 pub struct InstantPeer<P, W> {
     daq: DaqNode<P, W>,
@@ -79,6 +88,23 @@ impl<P: Plant, W: WireProfile> InstantPeer<P, W> {
             due
         } else {
             until_ns.max(now_ns)
+        }
+    }
+
+    /// What the controller gets next, its clock at `now_ns` bound for `until_ns`: the first
+    /// frame waiting for it, else its clock moved on (the DAQ advanced with it) to the
+    /// deadline; `None` when nothing waits and there is no deadline (the controller is done).
+    pub fn next(&mut self, now_ns: &mut u64, until_ns: Option<u64>) -> Option<Next> {
+        loop {
+            if let Some(frame) = self.take() {
+                return Some(Next::Frame(frame));
+            }
+            let until = until_ns?;
+            *now_ns = self.next_stop_ns(*now_ns, until);
+            self.advance(*now_ns);
+            if *now_ns >= until {
+                return Some(Next::Time);
+            }
         }
     }
 

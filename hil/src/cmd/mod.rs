@@ -10,6 +10,7 @@ pub mod conformance;
 pub mod convert;
 pub mod doctor;
 pub mod export;
+pub mod fmu;
 pub mod identify;
 pub mod play;
 pub mod plot;

@@ -15,7 +15,7 @@ use controller_io::run::ControllerLog;
 use fmu::plant::{FmuMap, FmuPlant};
 use hil_analysis::metrics::{cycle_sample, RunSamples};
 use plant_emulator::daq::{DaqNode, PlantSteps};
-use plant_emulator::peer::InstantPeer;
+use plant_emulator::peer::{InstantPeer, Next};
 use plant_emulator::plant::Plant;
 use plant_emulator::profile::WireProfile;
 use plant_emulator::truth::TruthRecord;
@@ -172,24 +172,18 @@ impl<Pl: Plant, W: WireProfile> Edge for InProcess<'_, '_, Pl, W> {
 
 impl<Pl: Plant, W: WireProfile> LoopEdge for InProcess<'_, '_, Pl, W> {
     fn wait(&mut self, wake: Wake) -> Result<Option<Input>, Abandoned> {
-        loop {
-            // What the emulator sent arrives first, at once; then the node's own wake-up.
-            if let Some(frame) = self.peer.take() {
+        // What the emulator sent arrives first, at once; then the node's own wake-up.
+        Ok(match self.peer.next(&mut self.now, wake.until_ns()) {
+            Some(Next::Frame(frame)) => {
                 self.traffic.frame(self.log_time(), &frame, false);
-                return Ok(Some(Input::Frame {
+                Some(Input::Frame {
                     now_ns: self.now,
                     frame,
-                }));
+                })
             }
-            let (Wake::Sleep { until_ns } | Wake::Listen { until_ns }) = wake else {
-                return Ok(None);
-            };
-            self.now = self.peer.next_stop_ns(self.now, until_ns);
-            self.peer.advance(self.now);
-            if self.now >= until_ns {
-                return Ok(Some(Input::Time { now_ns: self.now }));
-            }
-        }
+            Some(Next::Time) => Some(Input::Time { now_ns: self.now }),
+            None => None,
+        })
     }
 
     fn between<P: DaqProfile>(

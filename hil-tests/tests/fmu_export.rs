@@ -1,0 +1,216 @@
+//! The controller and the built-in plant as FMUs (`hil fmu export`), checked by fmpy, another
+//! tool's FMI implementation: its model-description validation of every FMU, FMI 3.0 and 2.0,
+//! then, against a two-process harness run of case 2 (its logs read by the official MCAP
+//! reader):
+//! - the controller FMU on the run's measurements gives the run's commands, bit for bit, with
+//!   a gain set as the FMU's parameter (the run had it in its scenario);
+//! - the controller FMU in a loop with the plant FMU, in fmpy, gives the run's commands;
+//! - the plant FMU driven by the run's commands gives the emulator's angles;
+//! - a wrong step, a wrong token and a measurement past the joint's range are refused or stop
+//!   the controller at 0 V, each with its line.
+//!
+//! And through this harness's own FMU import, the exported plant is the built-in plant: the
+//! same counts every cycle.
+
+use hil_tests::*;
+use std::path::Path;
+
+const CHECK: &str = include_str!("fmu/export_check.py");
+
+/// The gain the run and the FMU's parameter share, away from Table 1 (C1 6.5) so that the
+/// parameter must take effect for the commands to agree.
+const C1: f64 = 3.0;
+
+fn export(dir: &Path, what: &str, fmi: u8, scenario: &Path) -> std::path::PathBuf {
+    let out = dir.join(format!("{what}-fmi{fmi}.fmu"));
+    let printed = hil_ok(&[
+        "fmu",
+        "export",
+        what,
+        "-o",
+        out.to_str().unwrap(),
+        "--fmi",
+        &fmi.to_string(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+    ]);
+    let line = String::from_utf8_lossy(&printed.stdout).into_owned();
+    assert!(
+        line.starts_with(&format!(
+            "wrote {}: FMI {fmi}.0 co-simulation",
+            out.display()
+        )),
+        "{line}"
+    );
+    out
+}
+
+#[test]
+fn fmpy_runs_the_exported_controller_and_plant_as_the_harness_ran_them() {
+    if !python_with(&["fmpy", "mcap", "mcap_protobuf"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let name = "export-case2";
+    let text = format!(
+        "name = \"{name}\"\nlaws = [\"hsf-smc\"]\nduration_s = 2.0\n[gains]\n\"hsf.c1\" = {C1:?}\n[[cases]]\nname = \"case2\"\n"
+    );
+    let (runs, out) = run_scenario(d, name, &text, &test_bus(name));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = runs.join("case2-hsf-smc");
+    // The FMUs carry the same scenario with Table 1's C1: the parameter sets the run's.
+    let exported = d.join("exported.toml");
+    std::fs::write(&exported, text.replace(&format!("= {C1:?}"), "= 6.5")).unwrap();
+    for fmi in [3, 2] {
+        let controller = export(d, "controller", fmi, &exported);
+        let plant = export(d, "plant", fmi, &exported);
+        let printed = python(
+            CHECK,
+            &[
+                run.join("controller.mcap").to_str().unwrap(),
+                run.join("plant.mcap").to_str().unwrap(),
+                controller.to_str().unwrap(),
+                plant.to_str().unwrap(),
+                &format!("{{\"hsf.c1\": {C1:?}}}"),
+            ],
+        );
+        let result: serde_json::Value = serde_json::from_str(
+            printed
+                .lines()
+                .find_map(|l| l.strip_prefix("RESULT "))
+                .unwrap_or_else(|| panic!("no result: {printed}")),
+        )
+        .unwrap();
+        let fmi = format!("FMI {fmi}.0");
+        for (fmu, problems) in result["problems"].as_object().unwrap() {
+            assert_eq!(problems, &serde_json::json!([]), "{fmi}: fmpy on {fmu}");
+        }
+        // What the issue asks of the interface.
+        let causality = |which: &str, var: &str| result[which][var].as_str().map(str::to_owned);
+        for (var, c) in [
+            ("theta1", "input"),
+            ("theta2", "input"),
+            ("u1", "output"),
+            ("u2", "output"),
+            ("hsf.c1", "parameter"),
+            ("hsf.k", "parameter"),
+            ("hsf.lambda", "parameter"),
+        ] {
+            assert_eq!(
+                causality("controller_variables", var).as_deref(),
+                Some(c),
+                "{fmi}: {var}"
+            );
+        }
+        for (var, c) in [
+            ("u1", "input"),
+            ("theta1", "output"),
+            ("omega2", "output"),
+            ("km1", "parameter"),
+        ] {
+            assert_eq!(
+                causality("plant_variables", var).as_deref(),
+                Some(c),
+                "{fmi}: {var}"
+            );
+        }
+        assert_eq!(
+            result["controller_step"], 0.001,
+            "{fmi}: the control period"
+        );
+        assert_eq!(result["controller_fixed_step"], true, "{fmi}");
+        assert_eq!(result["cycles"], 2000, "{fmi}: 2 s of 1 ms cycles");
+        assert_eq!(
+            result["replay_first_mismatch"],
+            serde_json::Value::Null,
+            "{fmi}: the controller FMU on the logged measurements"
+        );
+        // The loop quantises the plant FMU's angles inside the controller FMU: the emulator's
+        // and the FMU's angles differ by rounding (below), far from the half count of
+        // 2π/4096/2 = 7.7e-4 rad that would change a reading, so every command is the same.
+        assert_eq!(
+            result["loop_first_mismatch"],
+            serde_json::Value::Null,
+            "{fmi}: controller and plant FMUs in a loop"
+        );
+        assert!(
+            result["loop_max_abs_u"].as_f64().unwrap() > 0.5,
+            "{fmi}: the loop moved"
+        );
+        // The same exact zero-order-hold steps, split where the emulator splits them (at its
+        // heartbeats) or not: rounding only, a few ulps of angles of about 3 rad.
+        assert!(result["plant_compared"].as_u64().unwrap() >= 1999, "{fmi}");
+        let worst = result["plant_max_theta_error"].as_f64().unwrap();
+        assert!(
+            worst < 1e-12,
+            "{fmi}: the plant FMU's angles are off by {worst} rad"
+        );
+        let double = result["double_step"].as_str().unwrap();
+        assert!(double.starts_with("refused"), "{fmi}: {double}");
+        assert!(
+            printed.contains("a step of 0.002 s: the controller steps by its period, 0.001 s"),
+            "{fmi}: {printed}"
+        );
+        assert!(
+            result["wrong_token"]
+                .as_str()
+                .unwrap()
+                .starts_with("refused"),
+            "{fmi}"
+        );
+        assert!(
+            printed.contains("belongs to another export"),
+            "{fmi}: {printed}"
+        );
+        let guard = result["guard"].as_str().unwrap();
+        assert!(guard.starts_with("stopped"), "{fmi}: {guard}");
+        assert!(
+            printed.contains("the controller stopped: safety stop at cycle 0: joint 1"),
+            "{fmi}: {printed}"
+        );
+        assert_eq!(
+            result["guard_u"],
+            serde_json::json!([0.0, 0.0]),
+            "{fmi}: 0 V once stopped"
+        );
+    }
+}
+
+/// The exported plant through this harness's FMU import: the built-in plant's counts in every
+/// cycle (the same exact steps; rounding apart, as above).
+#[test]
+fn the_exported_plant_imported_again_is_the_built_in_plant() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let base = "laws = [\"smc\"]\nduration_s = 2.0\n[[cases]]\nname = \"case2\"\n";
+    let scenario = d.join("plant-source.toml");
+    std::fs::write(&scenario, format!("name = \"plant-source\"\n{base}")).unwrap();
+    let fmu = export(d, "plant", 3, &scenario);
+    let counts = |name: &str, plant: &str| {
+        let text = format!("name = \"{name}\"\n{base}{plant}");
+        let (runs, out) = run_scenario(d, name, &text, &test_bus(name));
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let log = bus::log::read_log(&runs.join("case2-smc").join("controller.mcap")).unwrap();
+        cycles(&log)
+            .into_iter()
+            .map(|c| c.counts)
+            .collect::<Vec<_>>()
+    };
+    let through_fmu = counts(
+        "reimported",
+        &format!("[plant]\nfmu = {:?}\n", fmu.display().to_string()),
+    );
+    let built_in = counts("built-in", "");
+    assert_eq!(through_fmu.len(), 2000);
+    let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
+    assert_eq!(first, None, "the counts part at cycle {first:?}");
+}
