@@ -339,3 +339,86 @@ impl Session {
         Err(ModelError::State { call, state })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plant() -> Session {
+        Exported::Plant {
+            plant: Box::default(),
+        }
+        .model()
+        .map(Session::new)
+        .unwrap()
+    }
+
+    fn reference(s: &Session, name: &str) -> u32 {
+        s.variables().iter().position(|v| v.name == name).unwrap() as u32
+    }
+
+    #[test]
+    fn the_fmi_rules_hold_whatever_the_importer_calls() {
+        let mut s = plant();
+        let (u1, theta1, km1) = (
+            reference(&s, "u1"),
+            reference(&s, "theta1"),
+            reference(&s, "km1"),
+        );
+        assert_eq!(
+            s.step(0.0, 1e-3),
+            Err(ModelError::State {
+                call: "a step",
+                state: "before initialisation"
+            })
+        );
+        assert_eq!(
+            s.set(theta1, 1.0),
+            Err(ModelError::SetOutput("theta1".into()))
+        );
+        assert_eq!(s.set(99, 1.0), Err(ModelError::UnknownReference(99)));
+        assert!(matches!(
+            s.set(u1, f64::NAN),
+            Err(ModelError::BadValue { .. })
+        ));
+        s.set(km1, 2.0).unwrap();
+        s.setup(0.0).unwrap();
+        s.enter_initialisation().unwrap();
+        s.set(u1, 1.0).unwrap();
+        s.exit_initialisation().unwrap();
+        assert_eq!(
+            s.set(km1, 3.0),
+            Err(ModelError::ParameterAfterInit("km1".into()))
+        );
+        // Inputs may change between steps; the time is FMI 3.0's independent variable.
+        s.step(0.0, 0.1).unwrap();
+        assert_eq!(s.get(s.time_reference()), Ok(0.1));
+        // Km 2, Tm 0.0254 and 1 V for 0.1 s from rest (pantograph-model.md §1):
+        // θ − θ0 = Km·(t − Tm(1 − e^(−t/Tm))).
+        let (km, tm, t) = (2.0, 0.0254, 0.1_f64);
+        let moved = s.get(theta1).unwrap() - std::f64::consts::FRAC_PI_2;
+        let expected = km * (t - tm * (1.0 - (-t / tm).exp()));
+        assert!((moved - expected).abs() < 1e-12, "{moved} vs {expected}");
+        // A step from elsewhere than where the plant is, or of no length, is refused.
+        assert!(matches!(s.step(0.5, 0.1), Err(ModelError::Step(_))));
+        assert!(matches!(s.step(0.1, 0.0), Err(ModelError::Step(_))));
+        s.terminate().unwrap();
+        assert!(s.step(0.1, 0.1).is_err());
+    }
+
+    #[test]
+    fn a_token_is_a_digest_of_the_configuration() {
+        let a = Exported::Plant {
+            plant: Box::default(),
+        };
+        let mut cfg = EmulatorConfig::default();
+        cfg.initial_angles_rad[0] += 1e-9;
+        let b = Exported::Plant {
+            plant: Box::new(cfg),
+        };
+        assert_eq!(a.token(), a.clone().token());
+        assert_ne!(a.token(), b.token());
+        assert_eq!(a.token().len(), 38, "{}", a.token());
+        assert_eq!(Exported::from_json(&a.to_json()), Ok(a));
+    }
+}

@@ -189,3 +189,47 @@ fn hil_run_refuses_bad_input_without_a_run_directory() {
         assert!(!out.exists(), "a run directory was left for {expect}");
     }
 }
+
+#[test]
+fn hil_fmu_export_refuses_bad_input_without_writing_an_fmu() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.fmu");
+    let o = out.to_str().unwrap();
+    for (args, expect) in [
+        (
+            vec!["controller", "-o", o, "--gain", "hsf.k=-1"],
+            "hsf.k must be zero or positive, got -1",
+        ),
+        (
+            vec!["controller", "-o", o, "--gain", "hsf.q=1"],
+            "unknown gain 'hsf.q'",
+        ),
+        (
+            vec!["controller", "-o", o, "--gain", "hsf.k"],
+            "--gain \"hsf.k\": expected NAME=VALUE",
+        ),
+        (
+            vec!["controller", "-o", o, "--case", "case9"],
+            "--case \"case9\": scenario case2 has the cases [\"case2\"]",
+        ),
+        (
+            vec!["plant", "-o", o, "--gain", "hsf.k=1"],
+            "--gain: the plant FMU has no gains",
+        ),
+        (
+            vec!["controller", "-o", o, "--scenario", "/nonexistent/s.toml"],
+            "/nonexistent/s.toml",
+        ),
+        (
+            vec!["controller", "-o", "/nonexistent/dir/x.fmu"],
+            "cannot write /nonexistent/dir/x.fmu",
+        ),
+    ] {
+        let mut full = vec!["fmu", "export"];
+        full.extend(&args);
+        let (code, err) = run(&full);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(one_line(&err) && err.contains(expect), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} left {o}");
+    }
+}

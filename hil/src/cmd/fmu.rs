@@ -71,7 +71,8 @@ pub fn run(args: Args) -> Result<i32> {
         Some(c) => sc.runs.iter().find(|r| &r.case == c),
     }
     .ok_or_else(|| {
-        let cases: Vec<&str> = sc.runs.iter().map(|r| r.case.as_str()).collect();
+        let mut cases: Vec<&str> = sc.runs.iter().map(|r| r.case.as_str()).collect();
+        cases.dedup();
         anyhow!(
             "--case {:?}: scenario {} has the cases {cases:?}",
             a.case.as_deref().unwrap_or(""),
