@@ -214,3 +214,100 @@ fn the_exported_plant_imported_again_is_the_built_in_plant() {
     let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
     assert_eq!(first, None, "the counts part at cycle {first:?}");
 }
+
+/// The rows of a campaign directory by run index: each run's parameters and metrics.
+fn rows(dir: &Path) -> Vec<(serde_json::Value, serde_json::Value)> {
+    let text = std::fs::read_to_string(dir.join("rows.jsonl")).unwrap();
+    let mut rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    rows.sort_by_key(|r| r["index"].as_u64().unwrap());
+    rows.into_iter()
+        .map(|r| (r["params"].clone(), r["metrics"].clone()))
+        .collect()
+}
+
+/// An FMU that can be instantiated only once per process cannot share a campaign's process:
+/// the campaign runs one process a worker, each one run at a time, and merges their rows,
+/// which are those of the same FMU free to share (the exported plant, flag set or not).
+#[test]
+fn a_campaign_over_a_once_per_process_fmu_runs_one_process_a_worker() {
+    if !python_with(&["zipfile"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let source = d.join("plant-source.toml");
+    std::fs::write(
+        &source,
+        "name = \"plant-source\"\n[[cases]]\nname = \"case2\"\n",
+    )
+    .unwrap();
+    let shared = export(d, "plant", 3, &source);
+    let once = d.join("once.fmu");
+    python(
+        r#"
+import sys, zipfile
+src, dst = sys.argv[1:3]
+with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as b:
+    for item in a.infolist():
+        data = a.read(item.filename)
+        if item.filename == "modelDescription.xml":
+            old = b'canBeInstantiatedOnlyOncePerProcess="false"'
+            assert old in data
+            data = data.replace(old, b'canBeInstantiatedOnlyOncePerProcess="true"')
+        b.writestr(item, data)
+"#,
+        &[shared.to_str().unwrap(), once.to_str().unwrap()],
+    );
+    let campaign = |name: &str, fmu: &Path| {
+        let scenario = d.join(format!("{name}-scenario.toml"));
+        std::fs::write(
+            &scenario,
+            format!(
+                "name = \"{name}-scenario\"\nlaws = [\"smc\"]\nduration_s = 0.5\n[[cases]]\nname = \"case2\"\n[plant]\nfmu = {:?}\n[plant.fmu_params]\nkm1 = 1.53\nkm2 = 1.53\n",
+                fmu.display().to_string()
+            ),
+        )
+        .unwrap();
+        let file = d.join(format!("{name}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "name = \"{name}\"\nscenario = {:?}\n[[axes]]\nname = \"plant.fmu_params.km1\"\nalso = [\"plant.fmu_params.km2\"]\nvalues = [1.3, 1.53, 1.75]\n",
+                scenario.display().to_string()
+            ),
+        )
+        .unwrap();
+        let out = d.join(name);
+        let printed = hil_ok(&[
+            "campaign",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--jobs",
+            "2",
+            "--no-progress",
+        ]);
+        (
+            rows(&out),
+            String::from_utf8_lossy(&printed.stderr).into_owned(),
+        )
+    };
+    let (apart, said) = campaign("once", &once);
+    assert!(
+        said.contains("can be instantiated only once per process: 2 processes"),
+        "{said}"
+    );
+    assert!(
+        said.contains("shard 0/2") && said.contains("shard 1/2"),
+        "{said}"
+    );
+    let (together, said) = campaign("shared", &shared);
+    assert!(!said.contains("processes of one run"), "{said}");
+    assert_eq!(apart.len(), 3);
+    assert_eq!(apart, together);
+    // The axis moved the plant.
+    assert_ne!(apart[0].1["joints"], apart[2].1["joints"]);
+}

@@ -159,6 +159,11 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |j| j as usize,
     );
+    if shard.is_none() && jobs > 1 {
+        if let Some(fmu) = once_per_process_fmu(&c)? {
+            return in_processes(&file, &dir, jobs, args.two_process, args.no_progress, &fmu);
+        }
+    }
     exec::run(
         &c,
         &ExecOptions {
@@ -169,6 +174,80 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
             progress: !args.no_progress,
         },
     )
+}
+
+/// The plant FMU of campaign `c` when it can be instantiated only once per process: then its
+/// runs cannot share one.
+fn once_per_process_fmu(c: &spec::Campaign) -> Result<Option<PathBuf>> {
+    let Some(Ok((_, plant))) = (0..c.total().min(1)).map(|i| c.run(i).plan).next() else {
+        return Ok(None);
+    };
+    let Some(path) = plant.fmu else {
+        return Ok(None);
+    };
+    let fmu = fmu::Fmu::open_shared(&path)?;
+    let once = fmu
+        .description()
+        .co_simulation
+        .as_ref()
+        .is_some_and(|cs| cs.can_be_instantiated_only_once_per_process);
+    Ok(once.then_some(path))
+}
+
+/// The campaign of `file` as `workers` processes of this executable, each a shard of one run
+/// at a time, then their rows merged as `collect` merges them.
+fn in_processes(
+    file: &Path,
+    dir: &Path,
+    workers: usize,
+    two_process: bool,
+    no_progress: bool,
+    fmu: &Path,
+) -> Result<i32> {
+    eprintln!(
+        "hil campaign: the plant FMU {} can be instantiated only once per process: {workers} processes of one run at a time",
+        fmu.display()
+    );
+    let exe = std::env::current_exe().context("cannot find this executable")?;
+    let mut children = vec![];
+    for k in 0..workers {
+        let mut cmd = std::process::Command::new(&exe);
+        cmd.arg("campaign")
+            .arg("run")
+            .arg(file)
+            .arg("--out")
+            .arg(dir)
+            .args(["--jobs", "1", "--shard", &format!("{k}/{workers}")]);
+        if two_process {
+            cmd.arg("--two-process");
+        }
+        if no_progress || k > 0 {
+            // One progress bar: the first worker's.
+            cmd.arg("--no-progress");
+        }
+        children.push(cmd.spawn().context("cannot start a campaign worker")?);
+    }
+    let mut failed = vec![];
+    let mut interrupted = false;
+    for (k, mut child) in children.into_iter().enumerate() {
+        let status = child.wait().context("cannot wait for a campaign worker")?;
+        match status.code() {
+            Some(0) => {}
+            Some(code) if code == hil::outcome::INTERRUPTED => interrupted = true,
+            _ => failed.push(format!("shard {k}/{workers}: {status}")),
+        }
+    }
+    if !failed.is_empty() {
+        return Err(Failed(anyhow!(
+            "campaign workers failed ({}); the same command runs what is missing",
+            failed.join(", ")
+        ))
+        .into());
+    }
+    if interrupted {
+        return Ok(hil::outcome::INTERRUPTED);
+    }
+    collect(dir)
 }
 
 fn submit(args: SubmitArgs) -> Result<i32> {
