@@ -84,9 +84,11 @@ list_tests() {
         || { echo "run-tests: building the tests failed" >&2; return 1; }
     python3 -c '
 import json, os, random, sys
-# These run in-process or on buses of their own whatever the bus under test: nothing of
-# SocketCAN to test there.
-BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph", "can_logs"}
+# These run in-process or on buses of their own whatever the bus under test, or their subject
+# is not the bus (FMUs in and out, identification from a run's logs; they run natively on the
+# user-space bus): nothing of SocketCAN to test there.
+BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph", "can_logs",
+                   "fmu_plant", "fmu_export", "identify"}
 found = []
 for line in sys.stdin:
     m = json.loads(line)
