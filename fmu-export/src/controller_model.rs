@@ -45,12 +45,8 @@ impl ControllerModel {
         controller
             .validate()
             .map_err(|e| ModelError::Config(format!("the controller: {e}")))?;
-        let mut plant = plant.clone();
+        let mut plant = crate::model::bare(plant);
         plant.mode = Mode::Lockstep;
-        // The wire inside the FMU loses nothing; the plant is the FMU's inputs.
-        plant.faults = Default::default();
-        plant.disturbances.clear();
-        plant.fmu = None;
         plant
             .validate()
             .map_err(|e| ModelError::Config(format!("the encoders' plant: {e}")))?;
@@ -63,14 +59,16 @@ impl ControllerModel {
     }
 }
 
-/// The gains the law of `cc` reads: the model constants (no law's own), then its own.
+/// The gains the law of `cc` reads: the model constants (no law's own) unless the
+/// configuration gives the law a plant model per joint (a measured rig's), then its own.
 fn law_gains(cc: &ControllerConfig) -> Vec<&'static GainSpec> {
     let own = cc.law.spec().gains;
     Gains::specs()
         .into_iter()
         .filter(|s| {
             let owned = |g: &[GainSpec]| g.iter().any(|o| o.name == s.name);
-            own.iter().any(|o| o.name == s.name) || !LAWS.iter().any(|l| owned(l.gains))
+            let model_constant = !LAWS.iter().any(|l| owned(l.gains));
+            owned(own) || (model_constant && cc.model.is_none())
         })
         .collect()
 }
@@ -135,6 +133,10 @@ impl Model for ControllerModel {
         false
     }
 
+    fn take_note(&mut self) -> Option<String> {
+        self.run.as_mut().and_then(|r| r.note.take())
+    }
+
     fn initialise(&mut self, start_s: f64, values: &mut [f64]) -> Result<(), ModelError> {
         if start_s != 0.0 {
             return Err(ModelError::Config(format!(
@@ -196,6 +198,9 @@ struct Run {
     /// The next cycle's index.
     cycle: u64,
     period_s: f64,
+    told_finished: bool,
+    /// A line for the importer, not yet taken.
+    note: Option<String>,
 }
 
 impl Run {
@@ -227,6 +232,8 @@ impl Run {
             fx,
             cycle: 0,
             period_s,
+            told_finished: false,
+            note: None,
         })
     }
 
@@ -237,15 +244,24 @@ impl Run {
         self.edge.command = None;
         let Ok(()) = edge::resume(&mut self.node, &mut self.fx, &mut self.edge);
         self.cycle += 1;
-        if let Some(u) = self.edge.command.take() {
-            return Ok(u);
-        }
-        match self.node.outcome() {
-            Some(Outcome::Finished) => Ok([0.0; 2]),
-            Some(stop) => Err(ModelError::Stopped(format!(
+        let command = self.edge.command.take();
+        match (self.node.outcome(), command) {
+            // Stopped in this cycle (its command, if any, was the stop's 0 V): said now.
+            (Some(stop), _) if *stop != Outcome::Finished => Err(ModelError::Stopped(format!(
                 "the controller stopped: {stop}"
             ))),
-            None => unreachable!("the node pauses only on a command or at its end"),
+            (_, Some(u)) => Ok(u),
+            (Some(_), None) => {
+                if !self.told_finished {
+                    self.told_finished = true;
+                    self.note = Some(format!(
+                        "the scenario ended at t = {} s: the commands are 0 V from here",
+                        (self.cycle - 1) as f64 * self.period_s
+                    ));
+                }
+                Ok([0.0; 2])
+            }
+            (None, None) => unreachable!("the node pauses only on a command or at its end"),
         }
     }
 }
@@ -336,5 +352,81 @@ impl Plant for HeldAngles {
 
     fn describe(&self) -> String {
         "the FMU's inputs".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::model::{Exported, ModelError, Session};
+    use controller::config::ControllerConfig;
+    use plant_emulator::EmulatorConfig;
+
+    /// A controller session of 10 cycles (10 ms of case 2), initialised.
+    fn session() -> (Session, [f64; 2]) {
+        let cc = ControllerConfig {
+            duration_s: 0.01,
+            ..Default::default()
+        };
+        let plant = EmulatorConfig::default();
+        let mut s = Session::new(Exported::controller(&cc, &plant).model().unwrap());
+        s.setup(0.0).unwrap();
+        s.enter_initialisation().unwrap();
+        s.exit_initialisation().unwrap();
+        (s, plant.initial_angles_rad)
+    }
+
+    fn step(s: &mut Session, k: u64, theta: [f64; 2]) -> Result<[f64; 2], ModelError> {
+        s.set(0, theta[0])?;
+        s.set(1, theta[1])?;
+        s.step(k as f64 * 1e-3, 1e-3)?;
+        Ok([s.get(2)?, s.get(3)?])
+    }
+
+    #[test]
+    fn cycle_k_takes_the_angles_set_before_step_k_and_holds_its_command_over_the_step() {
+        let (mut a, zero) = session();
+        let (mut b, _) = session();
+        // 2π/4096 rad a count: b's joint 1 reads 20 counts more from step 5 on.
+        let count = 2.0 * std::f64::consts::PI / 4096.0;
+        let mut parted = None;
+        for k in 0..10 {
+            let off = if k >= 5 { 20.0 * count } else { 0.0 };
+            let ua = step(&mut a, k, zero).unwrap();
+            let ub = step(&mut b, k, [zero[0] + off, zero[1]]).unwrap();
+            if ua != ub && parted.is_none() {
+                parted = Some(k);
+            }
+        }
+        assert_eq!(
+            parted,
+            Some(5),
+            "the commands part at the step whose inputs differ"
+        );
+        // Past the scenario's 10 cycles: 0 V, once told why.
+        assert_eq!(step(&mut a, 10, zero).unwrap(), [0.0, 0.0]);
+        let note = a.take_note().expect("the end is told");
+        assert!(note.contains("the scenario ended at t = 0.01 s"), "{note}");
+        assert_eq!(step(&mut a, 11, zero).unwrap(), [0.0, 0.0]);
+        assert_eq!(a.take_note(), None, "told once");
+    }
+
+    #[test]
+    fn a_step_off_the_period_is_refused_and_a_safety_stop_holds_at_0_v() {
+        let (mut s, zero) = session();
+        assert!(matches!(s.step(0.0, 2e-3), Err(ModelError::Step(_))));
+        assert!(matches!(s.step(1e-3, 1e-3), Err(ModelError::Step(_))));
+        step(&mut s, 0, zero).unwrap();
+        // 3 rad from the start pose, beyond the soft limits: the guard stops the controller.
+        let stop = step(&mut s, 1, [zero[0] + 3.0, zero[1]]).unwrap_err();
+        let ModelError::Stopped(line) = &stop else {
+            panic!("{stop:?}")
+        };
+        assert!(
+            line.contains("safety stop") && line.contains("joint 1"),
+            "{line}"
+        );
+        assert_eq!([s.get(2).unwrap(), s.get(3).unwrap()], [0.0, 0.0]);
+        // It stays stopped, whatever comes after.
+        assert_eq!(step(&mut s, 2, zero), Err(stop));
     }
 }

@@ -17,6 +17,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
 const OK: c_int = 0;
+const WARNING: c_int = 1;
 const DISCARD: c_int = 2;
 const ERROR: c_int = 3;
 const FATAL: c_int = 4;
@@ -94,6 +95,9 @@ struct Component {
     logger: Logger,
     /// A panic happened inside: nothing but freeing the instance is safe to do.
     fatal: bool,
+    /// The model stopped (a controller's safety stop): the importer was asked to end the
+    /// simulation.
+    stopped: bool,
 }
 
 impl Component {
@@ -114,26 +118,47 @@ unsafe fn text(s: *const c_char) -> Option<String> {
     Some(unsafe { CStr::from_ptr(s) }.to_string_lossy().into_owned())
 }
 
-/// A slice of the importer's array.
+/// A path of the importer's, its bytes as they are (a path need not be UTF-8).
 ///
 /// # Safety
-/// `p` points to `n` values of `T` (or `n` is 0) that stay valid through the call.
-unsafe fn slice<'a, T>(p: *const T, n: usize) -> &'a [T] {
-    if n == 0 || p.is_null() {
-        return &[];
+/// As [`text`].
+unsafe fn path(s: *const c_char) -> Option<PathBuf> {
+    use std::os::unix::ffi::OsStrExt;
+    if s.is_null() {
+        return None;
     }
-    // SAFETY: by the contract above.
-    unsafe { std::slice::from_raw_parts(p, n) }
+    // SAFETY: by the contract of `text`.
+    let bytes = unsafe { CStr::from_ptr(s) }.to_bytes();
+    Some(PathBuf::from(std::ffi::OsStr::from_bytes(bytes)))
+}
+
+/// An array of the importer's that is null while its length says it holds something.
+fn null_array(n: usize) -> ModelError {
+    ModelError::Config(format!("a null array for {n} values"))
+}
+
+/// A slice of the importer's array; a null one of length 0 is empty.
+///
+/// # Safety
+/// `p` is null or points to `n` values of `T` that stay valid through the call.
+unsafe fn slice<'a, T>(p: *const T, n: usize) -> Result<&'a [T], ModelError> {
+    match (n, p.is_null()) {
+        (0, _) => Ok(&[]),
+        (_, true) => Err(null_array(n)),
+        // SAFETY: by the contract above.
+        _ => Ok(unsafe { std::slice::from_raw_parts(p, n) }),
+    }
 }
 
 /// # Safety
 /// As [`slice`], writable.
-unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> &'a mut [T] {
-    if n == 0 || p.is_null() {
-        return &mut [];
+unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> Result<&'a mut [T], ModelError> {
+    match (n, p.is_null()) {
+        (0, _) => Ok(&mut []),
+        (_, true) => Err(null_array(n)),
+        // SAFETY: by the contract above.
+        _ => Ok(unsafe { std::slice::from_raw_parts_mut(p, n) }),
     }
-    // SAFETY: by the contract above.
-    unsafe { std::slice::from_raw_parts_mut(p, n) }
 }
 
 /// Run `f` on the instance behind `c`: its status, its error logged as one line, a panic
@@ -170,6 +195,41 @@ fn with(
     }
 }
 
+/// A step of the instance behind `c` from `t` over `h`: OK; or the model stopped (a
+/// controller's safety stop), which is not a failure of the FMU but its request to end the
+/// simulation: logged as a warning, `Stopped` returned for the caller to say so in its
+/// version's terms; or an error.
+fn step(c: *mut c_void, call: &'static str, t: f64, h: f64) -> Result<c_int, Stopped> {
+    let mut stopped = None;
+    let status = with(c, call, |m| {
+        // A stopped model stays stopped: each later step says so again.
+        let stepped = m.session.step(t, h);
+        while let Some(note) = m.session.take_note() {
+            m.log(OK, &note);
+        }
+        match stepped {
+            Err(ModelError::Stopped(line)) => {
+                m.stopped = true;
+                stopped = Some(line);
+                Ok(())
+            }
+            other => other,
+        }
+    });
+    match stopped {
+        Some(line) if status == OK => {
+            // SAFETY: `with` found a live instance behind `c` just now.
+            let comp = unsafe { &*c.cast::<Component>() };
+            comp.log(WARNING, &format!("{call}: {line}"));
+            Err(Stopped)
+        }
+        _ => Ok(status),
+    }
+}
+
+/// The model stopped in a step: the importer is to end the simulation.
+struct Stopped;
+
 /// A call this FMU does not offer: refused with a line that says why.
 fn refuse(c: *mut c_void, call: &'static str, why: &'static str) -> c_int {
     with(c, call, |_| {
@@ -181,7 +241,7 @@ fn refuse(c: *mut c_void, call: &'static str, why: &'static str) -> c_int {
 fn instantiate(
     name: Option<String>,
     token: Option<String>,
-    resources: Option<PathBuf>,
+    resources: Result<PathBuf, String>,
     logger: Logger,
 ) -> *mut c_void {
     let name = CString::new(
@@ -190,8 +250,7 @@ fn instantiate(
     )
     .expect("no NUL left");
     let made = catch_unwind(AssertUnwindSafe(|| -> Result<Component, String> {
-        let dir = resources
-            .ok_or("no resource location: the FMU's configuration is in its resources/")?;
+        let dir = resources?;
         let path = dir.join(RESOURCE_FILE);
         let json = std::fs::read_to_string(&path)
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -211,6 +270,7 @@ fn instantiate(
             session,
             logger,
             fatal: false,
+            stopped: false,
         })
     }));
     match made {
@@ -250,6 +310,24 @@ pub fn uri_path(uri: &str) -> Option<PathBuf> {
     } else {
         return None;
     };
+    from_percent(&path)
+}
+
+/// An FMI 2.0 resource location: a `file:` URI, or (as some importers pass) a plain absolute
+/// path; otherwise what was passed, quoted.
+fn resource_dir(location: Option<String>) -> Result<PathBuf, String> {
+    let none = "no resource location: the FMU's configuration is in its resources/";
+    let location = location.ok_or(none)?;
+    if location.starts_with('/') {
+        return Ok(PathBuf::from(location));
+    }
+    uri_path(&location).ok_or_else(|| {
+        format!("resource location {location:?}: not a file: URI of a local directory")
+    })
+}
+
+/// `path` with its percent escapes decoded.
+fn from_percent(path: &str) -> Option<PathBuf> {
     let bytes = path.as_bytes();
     let mut out = Vec::with_capacity(bytes.len());
     let mut i = 0;
@@ -354,7 +432,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
         );
         return std::ptr::null_mut();
     }
-    instantiate(name, guid, location.as_deref().and_then(uri_path), logger)
+    instantiate(name, guid, resource_dir(location), logger)
 }
 
 #[no_mangle]
@@ -411,7 +489,7 @@ pub unsafe extern "C" fn fmi2GetReal(
 ) -> c_int {
     // SAFETY: FMI 2.0 passes `n` references and room for `n` values.
     let (vrs, out) = unsafe { (slice(vr, n), slice_mut(values, n)) };
-    with(c, "fmi2GetReal", |m| get_reals(&m.session, vrs, out))
+    with(c, "fmi2GetReal", |m| get_reals(&m.session, vrs?, out?))
 }
 
 #[no_mangle]
@@ -423,7 +501,7 @@ pub unsafe extern "C" fn fmi2SetReal(
 ) -> c_int {
     // SAFETY: FMI 2.0 passes `n` references and `n` values.
     let (vrs, vals) = unsafe { (slice(vr, n), slice(values, n)) };
-    with(c, "fmi2SetReal", |m| set_reals(&mut m.session, vrs, vals))
+    with(c, "fmi2SetReal", |m| set_reals(&mut m.session, vrs?, vals?))
 }
 
 /// Gets and sets of the FMI 2.0 types the FMU has no variable of.
@@ -433,7 +511,7 @@ macro_rules! fmi2_none {
         pub unsafe extern "C" fn $name(c: *mut c_void, vr: *const u32, n: usize, _values: $ty) -> c_int {
             // SAFETY: FMI 2.0 passes `n` references.
             let vrs = unsafe { slice(vr, n) };
-            with(c, stringify!($name), |_| no_variable($kind, vrs))
+            with(c, stringify!($name), |_| no_variable($kind, vrs?))
         }
     )*};
 }
@@ -454,7 +532,8 @@ pub unsafe extern "C" fn fmi2DoStep(
     h: f64,
     _no_set_state_prior: c_int,
 ) -> c_int {
-    with(c, "fmi2DoStep", |m| m.session.step(t, h))
+    // FMI 2.0's way for a slave to end the simulation: Discard, then fmi2Terminated.
+    step(c, "fmi2DoStep", t, h).unwrap_or(DISCARD)
 }
 
 /// What an FMU refuses, with the C signature FMI declares.
@@ -491,6 +570,11 @@ unsupported! {
     fmi2CancelStep() => "its steps are never asynchronous";
 }
 
+/// fmi2StatusKind: fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime,
+/// fmi2Terminated.
+const LAST_SUCCESSFUL_TIME: c_int = 2;
+const TERMINATED: c_int = 3;
+
 /// The status of an asynchronous step: there is none.
 macro_rules! fmi2_no_status {
     ($($name:ident, $ty:ty;)*) => {$(
@@ -504,10 +588,38 @@ macro_rules! fmi2_no_status {
 
 fmi2_no_status! {
     fmi2GetStatus, *mut c_int;
-    fmi2GetRealStatus, *mut f64;
     fmi2GetIntegerStatus, *mut c_int;
-    fmi2GetBooleanStatus, *mut c_int;
     fmi2GetStringStatus, *mut *const c_char;
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetRealStatus(c: *mut c_void, kind: c_int, value: *mut f64) -> c_int {
+    if kind != LAST_SUCCESSFUL_TIME {
+        return DISCARD;
+    }
+    // SAFETY: FMI 2.0 passes room for one value.
+    let out = unsafe { slice_mut(value, 1) };
+    with(c, "fmi2GetRealStatus", |m| {
+        out?[0] = m.session.get(m.session.time_reference())?;
+        Ok(())
+    })
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetBooleanStatus(
+    c: *mut c_void,
+    kind: c_int,
+    value: *mut c_int,
+) -> c_int {
+    if kind != TERMINATED {
+        return DISCARD;
+    }
+    // SAFETY: FMI 2.0 passes room for one value.
+    let out = unsafe { slice_mut(value, 1) };
+    with(c, "fmi2GetBooleanStatus", |m| {
+        out?[0] = c_int::from(m.stopped);
+        Ok(())
+    })
 }
 
 // ---- FMI 3.0 -------------------------------------------------------------------------------
@@ -545,7 +657,7 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
     let logger = Logger::V3(log_message, environment);
     // SAFETY: NUL-terminated strings of the importer, or null.
     let (name, token, resources) =
-        unsafe { (text(instance_name), text(token), text(resource_path)) };
+        unsafe { (text(instance_name), text(token), path(resource_path)) };
     if event_mode_used {
         let n = CString::new(name.unwrap_or_default()).unwrap_or_default();
         logger.emit(
@@ -555,36 +667,58 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
         );
         return std::ptr::null_mut();
     }
-    instantiate(name, token, resources.map(PathBuf::from), logger)
+    let resources = resources
+        .ok_or_else(|| "no resource path: the FMU's configuration is in its resources/".into());
+    instantiate(name, token, resources, logger)
+}
+
+/// An instantiation of an interface the FMU does not have: refused, and told.
+///
+/// # Safety
+/// `name` is null or NUL-terminated.
+unsafe fn no_interface(name: *const c_char, logger: Logger, what: &str) -> *mut c_void {
+    // SAFETY: by the contract above.
+    let name = unsafe { text(name) }.unwrap_or_default();
+    let name = CString::new(name.replace('\0', " ")).expect("no NUL left");
+    logger.emit(
+        &name,
+        ERROR,
+        &format!("instantiate: a co-simulation FMU, without {what}"),
+    );
+    std::ptr::null_mut()
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3InstantiateModelExchange(
-    _instance_name: *const c_char,
+    instance_name: *const c_char,
     _token: *const c_char,
     _resource_path: *const c_char,
     _visible: bool,
     _logging_on: bool,
-    _environment: *mut c_void,
-    _log_message: Option<Logger3>,
+    environment: *mut c_void,
+    log_message: Option<Logger3>,
 ) -> *mut c_void {
-    std::ptr::null_mut()
+    let logger = Logger::V3(log_message, environment);
+    // SAFETY: the importer's instance name, NUL-terminated or null.
+    unsafe { no_interface(instance_name, logger, "model exchange") }
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3InstantiateScheduledExecution(
-    _instance_name: *const c_char,
+    instance_name: *const c_char,
     _token: *const c_char,
     _resource_path: *const c_char,
     _visible: bool,
     _logging_on: bool,
-    _environment: *mut c_void,
-    _log_message: Option<Logger3>,
+    environment: *mut c_void,
+    log_message: Option<Logger3>,
     _clock_update: *mut c_void,
     _lock_preemption: *mut c_void,
     _unlock_preemption: *mut c_void,
 ) -> *mut c_void {
-    std::ptr::null_mut()
+    let logger = Logger::V3(log_message, environment);
+    // SAFETY: the importer's instance name, NUL-terminated or null.
+    unsafe { no_interface(instance_name, logger, "scheduled execution") }
 }
 
 #[no_mangle]
@@ -630,8 +764,7 @@ pub unsafe extern "C" fn fmi3Reset(c: *mut c_void) -> c_int {
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3EnterStepMode(c: *mut c_void) -> c_int {
-    // Without event mode an instance is in step mode from initialisation on.
-    with(c, "fmi3EnterStepMode", |_| Ok(()))
+    with(c, "fmi3EnterStepMode", |m| m.session.in_step_mode())
 }
 
 #[no_mangle]
@@ -646,7 +779,7 @@ pub unsafe extern "C" fn fmi3GetFloat64(
     let (vrs, out) = unsafe { (slice(vr, n), slice_mut(values, n_values)) };
     with(c, "fmi3GetFloat64", |m| {
         lengths_match(n, n_values)?;
-        get_reals(&m.session, vrs, out)
+        get_reals(&m.session, vrs?, out?)
     })
 }
 
@@ -662,7 +795,7 @@ pub unsafe extern "C" fn fmi3SetFloat64(
     let (vrs, vals) = unsafe { (slice(vr, n), slice(values, n_values)) };
     with(c, "fmi3SetFloat64", |m| {
         lengths_match(n, n_values)?;
-        set_reals(&mut m.session, vrs, vals)
+        set_reals(&mut m.session, vrs?, vals?)
     })
 }
 
@@ -673,7 +806,7 @@ macro_rules! fmi3_none {
         pub unsafe extern "C" fn $name(c: *mut c_void, vr: *const u32, n: usize, _values: $ty, _n_values: usize) -> c_int {
             // SAFETY: FMI 3.0 passes `n` references.
             let vrs = unsafe { slice(vr, n) };
-            with(c, stringify!($name), |_| no_variable($kind, vrs))
+            with(c, stringify!($name), |_| no_variable($kind, vrs?))
         }
     )*};
 }
@@ -714,7 +847,7 @@ pub unsafe extern "C" fn fmi3GetBinary(
 ) -> c_int {
     // SAFETY: FMI 3.0 passes `n` references.
     let vrs = unsafe { slice(vr, n) };
-    with(c, "fmi3GetBinary", |_| no_variable("Binary", vrs))
+    with(c, "fmi3GetBinary", |_| no_variable("Binary", vrs?))
 }
 
 #[no_mangle]
@@ -728,7 +861,7 @@ pub unsafe extern "C" fn fmi3SetBinary(
 ) -> c_int {
     // SAFETY: FMI 3.0 passes `n` references.
     let vrs = unsafe { slice(vr, n) };
-    with(c, "fmi3SetBinary", |_| no_variable("Binary", vrs))
+    with(c, "fmi3SetBinary", |_| no_variable("Binary", vrs?))
 }
 
 #[no_mangle]
@@ -740,7 +873,7 @@ pub unsafe extern "C" fn fmi3GetClock(
 ) -> c_int {
     // SAFETY: FMI 3.0 passes `n` references.
     let vrs = unsafe { slice(vr, n) };
-    with(c, "fmi3GetClock", |_| no_variable("Clock", vrs))
+    with(c, "fmi3GetClock", |_| no_variable("Clock", vrs?))
 }
 
 #[no_mangle]
@@ -752,7 +885,7 @@ pub unsafe extern "C" fn fmi3SetClock(
 ) -> c_int {
     // SAFETY: FMI 3.0 passes `n` references.
     let vrs = unsafe { slice(vr, n) };
-    with(c, "fmi3SetClock", |_| no_variable("Clock", vrs))
+    with(c, "fmi3SetClock", |_| no_variable("Clock", vrs?))
 }
 
 #[no_mangle]
@@ -767,13 +900,12 @@ pub unsafe extern "C" fn fmi3DoStep(
     early_return: *mut bool,
     last_successful_time: *mut f64,
 ) -> c_int {
-    let mut stopped = false;
-    let status = with(c, "fmi3DoStep", |m| {
-        m.session.step(t, h).inspect_err(|e| {
-            stopped = matches!(e, ModelError::Stopped(_));
-        })
-    });
-    let reached = if status == OK { t + h } else { t };
+    // FMI 3.0's way for an FMU to end the simulation: terminateSimulation.
+    let (status, stopped) = match step(c, "fmi3DoStep", t, h) {
+        Ok(status) => (status, false),
+        Err(Stopped) => (OK, true),
+    };
+    let reached = if status == OK && !stopped { t + h } else { t };
     // SAFETY: FMI 3.0 passes these out-parameters, each null or writable.
     unsafe {
         for (p, v) in [

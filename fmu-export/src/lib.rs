@@ -43,12 +43,14 @@ pub enum ExportError {
     Write { path: PathBuf, reason: String },
 }
 
-/// This crate's shared library beside the running executable (`target/release/hil` finds
-/// `target/release/deps/libfmu_export.so`, built with it).
+/// This crate's shared library beside the running executable: `target/release/hil` finds
+/// `target/release/deps/libfmu_export.so`, built with it as its dependency. Only then one
+/// beside it: cargo refreshes that copy only when this crate is built on its own, so it can be
+/// older than the executable.
 pub fn find_library() -> Result<PathBuf, ExportError> {
     let exe = std::env::current_exe().unwrap_or_default();
     let dir = exe.parent().unwrap_or(Path::new("."));
-    [dir.join(LIBRARY), dir.join("deps").join(LIBRARY)]
+    [dir.join("deps").join(LIBRARY), dir.join(LIBRARY)]
         .into_iter()
         .find(|p| p.is_file())
         .ok_or(ExportError::NoLibrary { exe })
@@ -97,17 +99,41 @@ pub fn write_fmu(
         path: out.to_owned(),
         reason: e.to_string(),
     };
-    let file = std::fs::File::create(out).map_err(|e| failed(&e))?;
+    // Written beside `out` and renamed: a failed write leaves no half archive.
+    let partial = out.with_extension("fmu.partial");
+    let file = std::fs::File::create(&partial).map_err(|e| failed(&e))?;
+    let written = zip_into(file, &xml, &binary, &exported.to_json(), platform, names);
+    match written.and_then(|()| std::fs::rename(&partial, out).map_err(|e| e.to_string())) {
+        Ok(()) => Ok(()),
+        Err(reason) => {
+            let _ = std::fs::remove_file(&partial);
+            Err(ExportError::Write {
+                path: out.to_owned(),
+                reason,
+            })
+        }
+    }
+}
+
+/// The archive's three entries into `file`.
+fn zip_into(
+    file: std::fs::File,
+    xml: &str,
+    binary: &[u8],
+    json: &str,
+    platform: &str,
+    names: &Names,
+) -> Result<(), String> {
+    let failed = |e: &dyn std::fmt::Display| e.to_string();
     let mut zip = zip::ZipWriter::new(file);
     let options = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)
         .unix_permissions(0o644);
-    let json = exported.to_json();
     let entries: [(String, &[u8]); 3] = [
         ("modelDescription.xml".into(), xml.as_bytes()),
         (
             format!("binaries/{platform}/{}.so", names.model_identifier),
-            &binary,
+            binary,
         ),
         (format!("resources/{RESOURCE_FILE}"), json.as_bytes()),
     ];

@@ -125,6 +125,13 @@ pub trait Model: Send {
     fn calculated(&self) -> Vec<(usize, Vec<usize>)> {
         vec![]
     }
+    /// While initialising: the calculated outputs' values from the parameters in `values`, so
+    /// that a master reading them before the end of initialisation gets them right.
+    fn initial_outputs(&self, _values: &mut [f64]) {}
+    /// A line worth telling the importer once (the scenario has ended), taken.
+    fn take_note(&mut self) -> Option<String> {
+        None
+    }
     /// Leave initialisation at `start_s`, the parameters and inputs as `values` hold them;
     /// the outputs' values at the start are written into `values`.
     fn initialise(&mut self, start_s: f64, values: &mut [f64]) -> Result<(), ModelError>;
@@ -146,7 +153,41 @@ pub enum Exported {
     Plant { plant: Box<EmulatorConfig> },
 }
 
+/// Of a plant's configuration, what an exported model reads: no FMU of its own, no faults
+/// (the wire inside an FMU loses nothing), no disturbances (an importer adds them at the
+/// plant's inputs).
+pub(crate) fn bare(plant: &EmulatorConfig) -> EmulatorConfig {
+    let mut p = plant.clone();
+    p.fmu = None;
+    p.fmu_map = None;
+    p.fmu_params.clear();
+    p.faults = Default::default();
+    p.disturbances.clear();
+    p
+}
+
 impl Exported {
+    /// The controller of `controller`, reading the encoders of `plant`.
+    pub fn controller(controller: &ControllerConfig, plant: &EmulatorConfig) -> Self {
+        Exported::Controller {
+            controller: Box::new(controller.clone()),
+            plant: Box::new(bare(plant)),
+        }
+    }
+
+    /// The built-in servos of `plant`; refused when its plant is an FMU already.
+    pub fn plant(plant: &EmulatorConfig) -> Result<Self, ModelError> {
+        if let Some(fmu) = &plant.fmu {
+            return Err(ModelError::Config(format!(
+                "the scenario's plant is the FMU {}: only the built-in plant is exported",
+                fmu.display()
+            )));
+        }
+        Ok(Exported::Plant {
+            plant: Box::new(bare(plant)),
+        })
+    }
+
     pub fn from_json(text: &str) -> Result<Self, ModelError> {
         serde_json::from_str(text).map_err(|e| ModelError::Config(format!("{RESOURCE_FILE}: {e}")))
     }
@@ -258,7 +299,19 @@ impl Session {
     }
 
     pub fn set(&mut self, vr: u32, value: f64) -> Result<(), ModelError> {
+        if vr == self.time_reference() {
+            return Err(ModelError::Config(
+                "time is the independent variable: it is not set".into(),
+            ));
+        }
         let v = self.variable(vr)?;
+        if self.phase == Phase::Terminated {
+            return Err(ModelError::State {
+                call: "setting a variable",
+                state: "after termination",
+            });
+        }
+        let parameter = v.causality == Causality::Parameter;
         match v.causality {
             Causality::Output => return Err(ModelError::SetOutput(v.name.clone())),
             Causality::Parameter
@@ -276,7 +329,21 @@ impl Session {
             });
         }
         self.values[vr as usize] = value;
+        if parameter {
+            self.model.initial_outputs(&mut self.values);
+        }
         Ok(())
+    }
+
+    /// A line the model has for the importer, once.
+    pub fn take_note(&mut self) -> Option<String> {
+        self.model.take_note()
+    }
+
+    /// FMI 3.0's fmi3EnterStepMode: without event mode an instance is in step mode from
+    /// initialisation on, so this only checks that it is.
+    pub fn in_step_mode(&self) -> Result<(), ModelError> {
+        self.expect(Phase::Stepping, "entering step mode")
     }
 
     /// FMI 2.0's fmi2SetupExperiment, FMI 3.0's part of fmi3EnterInitializationMode.
@@ -316,12 +383,7 @@ impl Session {
     }
 
     pub fn terminate(&mut self) -> Result<(), ModelError> {
-        if !matches!(self.phase, Phase::Stepping | Phase::Initialising) {
-            return Err(ModelError::State {
-                call: "terminating",
-                state: "before initialisation",
-            });
-        }
+        self.expect(Phase::Stepping, "terminating")?;
         self.phase = Phase::Terminated;
         Ok(())
     }
@@ -416,9 +478,12 @@ mod tests {
         let b = Exported::Plant {
             plant: Box::new(cfg),
         };
-        assert_eq!(a.token(), a.clone().token());
         assert_ne!(a.token(), b.token());
         assert_eq!(a.token().len(), 38, "{}", a.token());
-        assert_eq!(Exported::from_json(&a.to_json()), Ok(a));
+        // An instance computes the token from the resources the archive holds: the JSON read
+        // back must give the token written into the description.
+        let back = Exported::from_json(&b.to_json()).unwrap();
+        assert_eq!(back.token(), b.token());
+        assert_eq!(back, b);
     }
 }

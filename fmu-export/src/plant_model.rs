@@ -47,9 +47,7 @@ pub struct PlantModel {
 
 impl PlantModel {
     pub fn new(cfg: &EmulatorConfig) -> Result<Self, ModelError> {
-        let mut base = cfg.clone();
-        base.fmu = None;
-        base.disturbances.clear();
+        let base = crate::model::bare(cfg);
         let axes = base
             .axes()
             .map_err(|e| ModelError::Config(format!("the plant: {e}")))?;
@@ -130,6 +128,12 @@ impl Model for PlantModel {
             .collect()
     }
 
+    fn initial_outputs(&self, values: &mut [f64]) {
+        for i in 0..2 {
+            values[THETA[i]] = values[Self::param(i, PARAMS.len() - 1)];
+        }
+    }
+
     fn experiment(&self) -> Experiment {
         Experiment {
             stop_s: 10.0,
@@ -161,11 +165,9 @@ impl Model for PlantModel {
                 ..Default::default()
             };
             let merged = overrides.apply(self.axes[i]);
-            merged.validate().map_err(|e| ModelError::BadValue {
-                name: format!("servo {}'s parameters", i + 1),
-                value: f64::NAN,
-                reason: e.to_string(),
-            })?;
+            merged
+                .validate()
+                .map_err(|e| ModelError::Config(format!("servo {}: {e}", i + 1)))?;
             if i == 0 {
                 cfg.axis1 = overrides;
             } else {
@@ -188,13 +190,15 @@ impl Model for PlantModel {
                 "a step from t = {t} s: the plant is at {at_s} s"
             )));
         }
-        let dt_ns = (h * 1e9).round();
-        if !(dt_ns >= 1.0 && dt_ns < u64::MAX as f64) {
+        // The step's end on the plant's integer clock, from the master's own sum (each step
+        // rounded on its own would drift from a master's t by up to 0.5 ns a step).
+        let end_ns = ((t + h) * 1e9).round();
+        if !(h.is_finite() && end_ns < u64::MAX as f64 && end_ns as u64 > self.time_ns) {
             return Err(ModelError::Step(format!(
                 "a step of {h} s: it must be at least 1 ns"
             )));
         }
-        let dt_ns = dt_ns as u64;
+        let dt_ns = end_ns as u64 - self.time_ns;
         let volts = [values[U[0]], values[U[1]]];
         let substep_ns = (self.base.substep_ms * 1e6).round() as u64;
         let from = self.time_ns;

@@ -213,12 +213,12 @@ fn hil_fmu_export_refuses_bad_input_without_writing_an_fmu() {
             "--case \"case9\": scenario case2 has the cases [\"case2\"]",
         ),
         (
-            vec!["plant", "-o", o, "--gain", "hsf.k=1"],
+            vec!["plant", "-o", o, "--gain", "hsf.q=1"],
             "--gain: the plant FMU has no gains",
         ),
         (
             vec!["controller", "-o", o, "--scenario", "/nonexistent/s.toml"],
-            "/nonexistent/s.toml",
+            "no such scenario file: /nonexistent/s.toml",
         ),
         (
             vec!["controller", "-o", "/nonexistent/dir/x.fmu"],

@@ -167,8 +167,14 @@ fn fmpy_runs_the_exported_controller_and_plant_as_the_harness_ran_them() {
             printed.contains("belongs to another export"),
             "{fmi}: {printed}"
         );
-        let guard = result["guard"].as_str().unwrap();
-        assert!(guard.starts_with("stopped"), "{fmi}: {guard}");
+        // The stop at cycle 0 ends the simulation at its start, the commands at 0 V, with the
+        // stop's line; fmpy's own master ends its run without an error: at the last successful
+        // time (FMI 2.0's Discard), or after the step that asked (FMI 3.0's flag).
+        assert_eq!(
+            result["guard"],
+            serde_json::json!({"step": 0, "last_successful_time": 0.0}),
+            "{fmi}"
+        );
         assert!(
             printed.contains("the controller stopped: safety stop at cycle 0: joint 1"),
             "{fmi}: {printed}"
@@ -178,6 +184,14 @@ fn fmpy_runs_the_exported_controller_and_plant_as_the_harness_ran_them() {
             serde_json::json!([0.0, 0.0]),
             "{fmi}: 0 V once stopped"
         );
+        let master = &result["master_guard"];
+        assert_eq!(
+            master["u"],
+            serde_json::json!([0.0, 0.0]),
+            "{fmi}: {master}"
+        );
+        let end = if fmi == "FMI 2.0" { 0.0 } else { 0.001 };
+        assert_eq!(master["end"], end, "{fmi}: {master}");
     }
 }
 

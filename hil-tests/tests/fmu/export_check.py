@@ -7,8 +7,9 @@
 #
 # argv: controller.mcap plant.mcap controller.fmu plant.fmu gains.json
 import json, math, sys
-from fmpy import read_model_description, extract
-from fmpy.fmi2 import FMU2Slave
+from fmpy import read_model_description, extract, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Terminated, fmi2LastSuccessfulTime
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from mcap.reader import make_reader
@@ -70,7 +71,19 @@ class Fmu:
         return list((self.fmu.getFloat64 if self.fmi3 else self.fmu.getReal)(vrs))
 
     def step(self, t, h):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        """The step; whether the FMU asked to end the simulation (FMI 3.0's terminate flag,
+        FMI 2.0's Discard with fmi2Terminated) and, if so, its last successful time."""
+        try:
+            r = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as e:
+            if self.fmi3 or e.status != fmi2Discard:
+                raise
+            if not self.fmu.getBooleanStatus(fmi2Terminated):
+                raise
+            return True, self.fmu.getRealStatus(fmi2LastSuccessfulTime)
+        if self.fmi3 and r[1]:
+            return True, r[3]
+        return False, None
 
     def free(self):
         self.fmu.terminate()
@@ -154,15 +167,27 @@ try:
 except Exception as e:
     out["wrong_token"] = "refused: " + str(e)
 
-# 5. A measurement beyond the joint's range: the controller's guard stops it, and the FMU says so.
+# 5. A measurement beyond the joint's range: the controller's guard stops it, and the FMU asks
+# the master to end the simulation, at 0 V.
 c = Fmu(controller_fmu)
-try:
-    for k in range(5):
-        c.set(["theta1", "theta2"], [zero[0] + 3.0, zero[1]])
-        c.step(k * PERIOD_S, PERIOD_S)
-    out["guard"] = "ran on"
-except Exception as e:
-    out["guard"] = "stopped: " + str(e)
+out["guard"] = None
+for k in range(5):
+    c.set(["theta1", "theta2"], [zero[0] + 3.0, zero[1]])
+    ended, at = c.step(k * PERIOD_S, PERIOD_S)
+    if ended:
+        out["guard"] = {"step": k, "last_successful_time": at}
+        break
 out["guard_u"] = c.get(["u1", "u2"])
+# The same through fmpy's own master (simulate_fmu), which must end the run without an error.
+result = simulate_fmu(
+    controller_fmu,
+    stop_time=0.01,
+    start_values={"theta1": zero[0] + 3.0},
+    output=["u1", "u2"],
+)
+out["master_guard"] = {
+    "end": float(result["time"][-1]),
+    "u": [float(result["u1"][-1]), float(result["u2"][-1])],
+}
 sys.stdout.flush()
 print("RESULT " + json.dumps(out))

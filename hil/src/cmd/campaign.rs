@@ -159,9 +159,18 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |j| j as usize,
     );
-    if shard.is_none() && jobs > 1 {
+    let mut jobs = jobs;
+    if jobs > 1 && !args.two_process {
         if let Some(fmu) = once_per_process_fmu(&c)? {
-            return in_processes(&file, &dir, jobs, args.two_process, args.no_progress, &fmu);
+            if shard.is_none() {
+                let workers = jobs.min(c.total() as usize);
+                return in_processes(&c, &file, &dir, workers, args.no_progress, &fmu);
+            }
+            eprintln!(
+                "hil campaign: the plant FMU {} can be instantiated only once per process: this shard runs one run at a time",
+                fmu.display()
+            );
+            jobs = 1;
         }
     }
     exec::run(
@@ -176,40 +185,50 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
     )
 }
 
-/// The plant FMU of campaign `c` when it can be instantiated only once per process: then its
-/// runs cannot share one.
+/// A plant FMU of campaign `c`'s runs that can be instantiated only once per process: then
+/// its runs cannot share one. (Two processes each run has a process of its own.)
 fn once_per_process_fmu(c: &spec::Campaign) -> Result<Option<PathBuf>> {
-    let Some(Ok((_, plant))) = (0..c.total().min(1)).map(|i| c.run(i).plan).next() else {
-        return Ok(None);
-    };
-    let Some(path) = plant.fmu else {
-        return Ok(None);
-    };
-    let fmu = fmu::Fmu::open_shared(&path)?;
-    let once = fmu
-        .description()
-        .co_simulation
-        .as_ref()
-        .is_some_and(|cs| cs.can_be_instantiated_only_once_per_process);
-    Ok(once.then_some(path))
+    let mut seen = std::collections::BTreeSet::new();
+    for i in 0..c.total() {
+        let Ok((_, plant)) = c.run(i).plan else {
+            continue;
+        };
+        let Some(path) = plant.fmu else { continue };
+        if !seen.insert(path.clone()) {
+            continue;
+        }
+        let fmu = fmu::Fmu::open_shared(&path)?;
+        if fmu
+            .description()
+            .co_simulation
+            .as_ref()
+            .is_some_and(|cs| cs.can_be_instantiated_only_once_per_process)
+        {
+            return Ok(Some(path));
+        }
+    }
+    Ok(None)
 }
 
 /// The campaign of `file` as `workers` processes of this executable, each a shard of one run
 /// at a time, then their rows merged as `collect` merges them.
 fn in_processes(
+    c: &spec::Campaign,
     file: &Path,
     dir: &Path,
     workers: usize,
-    two_process: bool,
     no_progress: bool,
     fmu: &Path,
 ) -> Result<i32> {
+    // The directory's own refusals (another campaign's) are one line here, not one a worker.
+    exec::claim_dir(c, dir, false)?;
     eprintln!(
         "hil campaign: the plant FMU {} can be instantiated only once per process: {workers} processes of one run at a time",
         fmu.display()
     );
+    bus::shutdown::install();
     let exe = std::env::current_exe().context("cannot find this executable")?;
-    let mut children = vec![];
+    let mut children = Workers(vec![]);
     for k in 0..workers {
         let mut cmd = std::process::Command::new(&exe);
         cmd.arg("campaign")
@@ -218,28 +237,51 @@ fn in_processes(
             .arg("--out")
             .arg(dir)
             .args(["--jobs", "1", "--shard", &format!("{k}/{workers}")]);
-        if two_process {
-            cmd.arg("--two-process");
-        }
         if no_progress || k > 0 {
             // One progress bar: the first worker's.
             cmd.arg("--no-progress");
         }
-        children.push(cmd.spawn().context("cannot start a campaign worker")?);
+        children
+            .0
+            .push(cmd.spawn().context("cannot start a campaign worker")?);
     }
     let mut failed = vec![];
     let mut interrupted = false;
-    for (k, mut child) in children.into_iter().enumerate() {
-        let status = child.wait().context("cannot wait for a campaign worker")?;
-        match status.code() {
-            Some(0) => {}
-            Some(code) if code == hil::outcome::INTERRUPTED => interrupted = true,
-            _ => failed.push(format!("shard {k}/{workers}: {status}")),
+    let mut forwarded = false;
+    let mut left: Vec<usize> = (0..workers).collect();
+    while !left.is_empty() {
+        if bus::shutdown::requested() && !forwarded {
+            // A signal to this process alone (a scheduler's SIGTERM) stops the workers too;
+            // each finishes its run's stop and keeps its rows.
+            forwarded = true;
+            children.signal(libc::SIGTERM);
         }
+        let mut still = vec![];
+        for k in left {
+            match children.0[k]
+                .try_wait()
+                .context("cannot wait for a campaign worker")?
+            {
+                None => still.push(k),
+                Some(status) => match status.code() {
+                    Some(0) => {}
+                    Some(code) if code == hil::outcome::INTERRUPTED => interrupted = true,
+                    _ => failed.push(format!("shard {k}/{workers}: {status}")),
+                },
+            }
+        }
+        left = still;
+        if !left.is_empty() {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+    children.0.clear();
+    if forwarded {
+        interrupted = true;
     }
     if !failed.is_empty() {
         return Err(Failed(anyhow!(
-            "campaign workers failed ({}); the same command runs what is missing",
+            "campaign workers failed ({}); the same command (with the same --jobs) runs what is missing",
             failed.join(", ")
         ))
         .into());
@@ -248,6 +290,33 @@ fn in_processes(
         return Ok(hil::outcome::INTERRUPTED);
     }
     collect(dir)
+}
+
+/// The worker processes of a campaign: whatever ends the parent early (an error, a panic)
+/// stops them and reaps them.
+struct Workers(Vec<std::process::Child>);
+
+impl Workers {
+    fn signal(&self, signal: i32) {
+        for child in &self.0 {
+            if let Ok(pid) = i32::try_from(child.id()) {
+                // SAFETY: kill(2) on a child of ours that has not been reaped (its pid is ours
+                // until it is).
+                unsafe { libc::kill(pid, signal) };
+            }
+        }
+    }
+}
+
+impl Drop for Workers {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            if matches!(child.try_wait(), Ok(None)) {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
 }
 
 fn submit(args: SubmitArgs) -> Result<i32> {

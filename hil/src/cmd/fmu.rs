@@ -79,6 +79,9 @@ pub fn run(args: Args) -> Result<i32> {
             sc.name
         )
     })?;
+    if a.what == What::Plant && !a.gains.is_empty() {
+        bail!("--gain: the plant FMU has no gains (its parameters are the servos')");
+    }
     let mut controller = run.controller.clone();
     for g in &a.gains {
         let (name, value) = g
@@ -90,16 +93,10 @@ pub fn run(args: Args) -> Result<i32> {
             .map_err(|_| anyhow!("--gain {g:?}: {value:?} is not a number"))?;
         controller.gains.set(name.trim(), value)?;
     }
-    if a.what == What::Plant && !a.gains.is_empty() {
-        bail!("--gain: the plant FMU has no gains (its parameters are the servos')");
-    }
     let fmi = if a.fmi == 2 { Fmi::V2 } else { Fmi::V3 };
     let (exported, names) = match a.what {
         What::Controller => (
-            Exported::Controller {
-                controller: Box::new(controller.clone()),
-                plant: Box::new(run.plant.clone()),
-            },
+            Exported::controller(&controller, &run.plant),
             Names {
                 model_identifier: "pantograph_controller".into(),
                 model_name: format!("pantograph controller, {} on {}", run.law.label(), run.case),
@@ -113,9 +110,7 @@ pub fn run(args: Args) -> Result<i32> {
             },
         ),
         What::Plant => (
-            Exported::Plant {
-                plant: Box::new(run.plant.clone()),
-            },
+            Exported::plant(&run.plant)?,
             Names {
                 model_identifier: "srv02_plant".into(),
                 model_name: "two SRV02 servos".into(),
@@ -140,6 +135,11 @@ pub fn run(args: Args) -> Result<i32> {
     };
     use fmu_export::model::Causality as C;
     let step = model.experiment().step_s;
+    if a.what == What::Plant && !run.plant.disturbances.is_empty() {
+        eprintln!(
+            "hil fmu: the scenario's input disturbances are not in the plant FMU: its inputs are the motor voltages, to which an importer adds them"
+        );
+    }
     println!(
         "wrote {}: FMI {} co-simulation, {}; inputs {}; outputs {}; parameters {}; step {}",
         a.out.display(),
