@@ -280,12 +280,9 @@ pub fn plot_axis(
         dir.join(format!("{name}.svg")),
     );
     let height = 300 * panels.len() as u32 + 100;
-    draw(
-        BitMapBackend::new(&png, (1200, height)).into_drawing_area(),
-        &title,
-        &panels,
-        (0.0, end),
-    )?;
+    crate::plots::png(&png, (1200, height), |root| {
+        draw(root, &title, &panels, (0.0, end))
+    })?;
     draw(
         SVGBackend::new(&svg, (1200, height)).into_drawing_area(),
         &title,
@@ -314,13 +311,9 @@ pub fn plot_axis(
             run.name()
         );
         let model = |fr: f64| model_response(f.km.value, f.tm.value, f.delay_periods, period_s, fr);
-        bode(
-            BitMapBackend::new(&base.with_extension("png"), (1200, 1000)).into_drawing_area(),
-            &title,
-            &points,
-            band,
-            &model,
-        )?;
+        crate::plots::png(&base.with_extension("png"), (1200, 1000), |root| {
+            bode(root, &title, &points, band, &model)
+        })?;
         bode(
             SVGBackend::new(&base.with_extension("svg"), (1200, 1000)).into_drawing_area(),
             &title,

@@ -1,27 +1,30 @@
 //! Protobuf schemas of the log channels, each defined once, in `proto/pantograph.proto`.
 //!
-//! The build compiles that file with protox (no protoc) and prost-build: the Rust types below
-//! are generated from it, and [`FILE_DESCRIPTOR_SET`], the schema every channel stores, is its
-//! descriptor from the same compilation, so readers that know only the descriptor (the `mcap`
-//! CLI, its Python library, Foxglove) decode exactly what the types encode.
+//! protox (a protobuf compiler in Rust: no protoc) and prost-build compile that file into the
+//! Rust types below and [`FILE_DESCRIPTOR_SET`], the schema every channel stores, from the same
+//! compilation, so readers that know only the descriptor (the `mcap` CLI, its Python library,
+//! Foxglove) decode exactly what the types encode. Their output is kept in `src/generated/`, so
+//! that a build compiles no protobuf compiler; `tests/generated.rs` holds it to what the
+//! `.proto` files compile to now (and rewrites it, after an edit of them, with
+//! `PANTOGRAPH_REGENERATE=1 cargo test -p hil-schema --test generated`).
 
 use prost::Message;
 
 /// The types generated from `proto/*.proto`, named as in protobuf.
 pub mod pantograph {
-    include!(concat!(env!("OUT_DIR"), "/pantograph.rs"));
+    include!("generated/pantograph.rs");
 
     /// Partial views of logged messages (`proto/views.proto`): never logged themselves.
     pub mod views {
-        include!(concat!(env!("OUT_DIR"), "/pantograph.views.rs"));
+        include!("generated/pantograph.views.rs");
     }
 }
 
 /// The schema data of every channel: the `FileDescriptorSet` of `proto/pantograph.proto`.
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/pantograph.fds"));
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!("generated/pantograph.fds");
 
 /// The descriptor set of `proto/views.proto`, to hold the views to the logged messages.
-pub const VIEWS_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/views.fds"));
+pub const VIEWS_DESCRIPTOR_SET: &[u8] = include_bytes!("generated/views.fds");
 
 /// A message type that can be logged: a message of [`FILE_DESCRIPTOR_SET`].
 pub trait LogSchema: Message + Default {

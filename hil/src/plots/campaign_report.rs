@@ -88,7 +88,7 @@ macro_rules! png_and_svg {
     ($written:expr, $out:expr, $name:expr, $size:expr, $draw:expr) => {{
         let png = $out.join(format!("{}.png", $name));
         let svg = $out.join(format!("{}.svg", $name));
-        $draw(BitMapBackend::new(&png, $size).into_drawing_area())?;
+        crate::plots::png(&png, $size, |root| $draw(root))?;
         $draw(SVGBackend::new(&svg, $size).into_drawing_area())?;
         $written.push(png);
         $written.push(svg);

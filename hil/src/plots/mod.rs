@@ -79,6 +79,27 @@ pub(crate) trait Stroke {
     const JOINS_OVERSHOOT: bool;
 }
 
+/// A PNG of `size` pixels at `path`, drawn by `draw` into a pixel buffer and encoded with the
+/// png crate (plotters' own file encoder would build the whole image crate for it).
+pub(crate) fn png<T>(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<T>,
+) -> Result<T> {
+    let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    let drawn = draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area())?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut encoder = ::png::Encoder::new(std::io::BufWriter::new(file), size.0, size.1);
+    encoder.set_color(::png::ColorType::Rgb);
+    encoder.set_depth(::png::BitDepth::Eight);
+    encoder
+        .write_header()
+        .and_then(|mut w| w.write_image_data(&pixels))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(drawn)
+}
+
 impl Stroke for BitMapBackend<'_> {
     const JOINS_OVERSHOOT: bool = true;
 }
@@ -340,12 +361,7 @@ pub fn plot(
         };
         let png = out.join(format!("{name}{suffix}.png"));
         let svg = out.join(format!("{name}{suffix}.svg"));
-        draw(
-            BitMapBackend::new(&png, (1200, 900)).into_drawing_area(),
-            &title,
-            panels,
-            window,
-        )?;
+        self::png(&png, (1200, 900), |root| draw(root, &title, panels, window))?;
         draw(
             SVGBackend::new(&svg, (1200, 900)).into_drawing_area(),
             &title,
@@ -439,12 +455,9 @@ mod tests {
         // The second joint's command: the same chattering mirrored, reaching the panel's foot.
         let u2: Vec<(f64, f64)> = u1.iter().map(|&(t, u)| (t, -u)).collect();
         let panels = [series(u1.clone(), colors[0]), series(u2.clone(), colors[1])];
-        let frames = draw(
-            BitMapBackend::new(&png, (1200, 900)).into_drawing_area(),
-            "test",
-            &panels,
-            (0.0, 10.0),
-        )
+        let frames = super::png(&png, (1200, 900), |root| {
+            draw(root, "test", &panels, (0.0, 10.0))
+        })
         .unwrap();
         let decoder =
             png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png).unwrap()));
