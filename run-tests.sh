@@ -85,7 +85,7 @@ list_tests() {
     python3 -c '
 import json, os, random, sys
 # These run in-process or on buses of their own whatever the bus under test, or their subject
-# is not the bus (FMUs in and out, identification from a run's logs; they run natively on the
+# is not the bus (FMUs in and out, identification from the logs of a run; they run natively on the
 # user-space bus): nothing of SocketCAN to test there.
 BUS_INDEPENDENT = {"live", "tune", "campaign_integrity", "readme", "ux", "crate_graph", "can_logs",
                    "fmu_plant", "fmu_export", "identify"}
