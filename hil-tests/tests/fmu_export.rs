@@ -130,6 +130,10 @@ fn fmpy_runs_the_exported_controller_and_plant_as_the_harness_ran_them() {
             serde_json::Value::Null,
             "{fmi}: the controller FMU on the logged measurements"
         );
+        assert_eq!(
+            result["replay_after_reset_equal"], true,
+            "{fmi}: a reset instance runs as a fresh one"
+        );
         // The loop quantises the plant FMU's angles inside the controller FMU: the emulator's
         // and the FMU's angles differ by rounding (below), far from the half count of
         // 2π/4096/2 = 7.7e-4 rad that would change a reading, so every command is the same.

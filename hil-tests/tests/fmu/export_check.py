@@ -53,6 +53,9 @@ class Fmu:
             instanceName="check",
         )
         self.fmu.instantiate()
+        self.initialise(parameters)
+
+    def initialise(self, parameters):
         if self.fmi3:
             self.fmu.enterInitializationMode(startTime=0.0)
         else:
@@ -61,6 +64,11 @@ class Fmu:
         for name, value in (parameters or {}).items():
             self.set([name], [value])
         self.fmu.exitInitializationMode()
+
+    def reset(self, parameters):
+        """Back to its instantiated state, and initialised again."""
+        self.fmu.reset()
+        self.initialise(parameters)
 
     def set(self, names, values):
         vrs = [self.vr[n] for n in names]
@@ -105,13 +113,20 @@ out["controller_fixed_step"] = not md.coSimulation.canHandleVariableCommunicatio
 md = read_model_description(plant_fmu)
 out["plant_variables"] = {v.name: v.causality for v in md.modelVariables}
 
-# 1. On the logged measurements.
+# 1. On the logged measurements; then, after a reset, the same again.
+def replay(c):
+    commands = []
+    for k, cy in enumerate(cycles):
+        c.set(["theta1", "theta2"], [zero[j] + cy.counts[j] * RAD_PER_COUNT for j in range(2)])
+        c.step(k * PERIOD_S, PERIOD_S)
+        commands.append(c.get(["u1", "u2"]))
+    return commands
+
+
 c = Fmu(controller_fmu, gains)
-replayed = []
-for k, cy in enumerate(cycles):
-    c.set(["theta1", "theta2"], [zero[j] + cy.counts[j] * RAD_PER_COUNT for j in range(2)])
-    c.step(k * PERIOD_S, PERIOD_S)
-    replayed.append(c.get(["u1", "u2"]))
+replayed = replay(c)
+c.reset(gains)
+out["replay_after_reset_equal"] = replay(c) == replayed
 c.free()
 logged = [list(cy.u) for cy in cycles]
 out["replay_first_mismatch"] = next(
