@@ -248,7 +248,9 @@ fn rows(dir: &Path) -> Vec<(serde_json::Value, serde_json::Value)> {
 
 /// An FMU that can be instantiated only once per process cannot share a campaign's process:
 /// the campaign runs one process a worker, each one run at a time, and merges their rows,
-/// which are those of the same FMU free to share (the exported plant, flag set or not).
+/// which are those of the same FMU free to share (the exported plant, flag set or not). In one
+/// process the importer would refuse the flagged FMU a second live instance: two runs at once
+/// would give a failed row.
 #[test]
 fn a_campaign_over_a_once_per_process_fmu_runs_one_process_a_worker() {
     if !python_with(&["zipfile"]) {
