@@ -167,7 +167,8 @@ impl Model for ControllerModel {
             .as_mut()
             .expect("initialised before its first step");
         let period = run.period_s;
-        if (h - period).abs() > period * 1e-9 {
+        // A master's h is its `next − t`: rounding of the order of t's last bits.
+        if (h - period).abs() > period * 1e-9 + 4.0 * f64::EPSILON * t.abs() {
             return Err(ModelError::Step(format!(
                 "a step of {h} s: the controller steps by its period, {period} s"
             )));

@@ -95,9 +95,6 @@ struct Component {
     logger: Logger,
     /// A panic happened inside: nothing but freeing the instance is safe to do.
     fatal: bool,
-    /// The model stopped (a controller's safety stop): the importer was asked to end the
-    /// simulation.
-    stopped: bool,
 }
 
 impl Component {
@@ -200,7 +197,7 @@ fn with(
 /// simulation: logged as a warning, `Stopped` returned for the caller to say so in its
 /// version's terms; or an error.
 fn step(c: *mut c_void, call: &'static str, t: f64, h: f64) -> Result<c_int, Stopped> {
-    let mut stopped = None;
+    let mut stopped = false;
     let status = with(c, call, |m| {
         // A stopped model stays stopped: each later step says so again.
         let stepped = m.session.step(t, h);
@@ -209,21 +206,17 @@ fn step(c: *mut c_void, call: &'static str, t: f64, h: f64) -> Result<c_int, Sto
         }
         match stepped {
             Err(ModelError::Stopped(line)) => {
-                m.stopped = true;
-                stopped = Some(line);
+                m.log(WARNING, &format!("{call}: {line}"));
+                stopped = true;
                 Ok(())
             }
             other => other,
         }
     });
-    match stopped {
-        Some(line) if status == OK => {
-            // SAFETY: `with` found a live instance behind `c` just now.
-            let comp = unsafe { &*c.cast::<Component>() };
-            comp.log(WARNING, &format!("{call}: {line}"));
-            Err(Stopped)
-        }
-        _ => Ok(status),
+    if stopped && status == OK {
+        Err(Stopped)
+    } else {
+        Ok(status)
     }
 }
 
@@ -270,7 +263,6 @@ fn instantiate(
             session,
             logger,
             fatal: false,
-            stopped: false,
         })
     }));
     match made {
@@ -617,7 +609,7 @@ pub unsafe extern "C" fn fmi2GetBooleanStatus(
     // SAFETY: FMI 2.0 passes room for one value.
     let out = unsafe { slice_mut(value, 1) };
     with(c, "fmi2GetBooleanStatus", |m| {
-        out?[0] = c_int::from(m.stopped);
+        out?[0] = c_int::from(m.session.stopped());
         Ok(())
     })
 }

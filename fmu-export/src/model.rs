@@ -335,6 +335,12 @@ impl Session {
         Ok(())
     }
 
+    /// Whether the model stopped (a controller's safety stop): the importer is asked to end
+    /// the simulation.
+    pub fn stopped(&self) -> bool {
+        matches!(self.failed, Some(ModelError::Stopped(_)))
+    }
+
     /// A line the model has for the importer, once.
     pub fn take_note(&mut self) -> Option<String> {
         self.model.take_note()
@@ -369,10 +375,10 @@ impl Session {
     }
 
     pub fn step(&mut self, t: f64, h: f64) -> Result<(), ModelError> {
+        self.expect(Phase::Stepping, "a step")?;
         if let Some(e) = &self.failed {
             return Err(e.clone());
         }
-        self.expect(Phase::Stepping, "a step")?;
         self.model.step(t, h, &mut self.values).inspect_err(|e| {
             if matches!(e, ModelError::Stopped(_)) {
                 self.failed = Some(e.clone());

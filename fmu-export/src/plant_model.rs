@@ -193,7 +193,7 @@ impl Model for PlantModel {
         // The step's end on the plant's integer clock, from the master's own sum (each step
         // rounded on its own would drift from a master's t by up to 0.5 ns a step).
         let end_ns = ((t + h) * 1e9).round();
-        if !(h.is_finite() && end_ns < u64::MAX as f64 && end_ns as u64 > self.time_ns) {
+        if !(h.is_finite() && h > 0.0 && end_ns < u64::MAX as f64 && end_ns as u64 > self.time_ns) {
             return Err(ModelError::Step(format!(
                 "a step of {h} s: it must be at least 1 ns"
             )));

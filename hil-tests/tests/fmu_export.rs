@@ -188,6 +188,10 @@ fn fmpy_runs_the_exported_controller_and_plant_as_the_harness_ran_them() {
             serde_json::json!([0.0, 0.0]),
             "{fmi}: 0 V once stopped"
         );
+        assert_eq!(
+            result["after_reset_ended"], false,
+            "{fmi}: a reset clears the stop"
+        );
         let master = &result["master_guard"];
         assert_eq!(
             master["u"],
@@ -233,6 +237,57 @@ fn the_exported_plant_imported_again_is_the_built_in_plant() {
     assert_eq!(first, None, "the counts part at cycle {first:?}");
 }
 
+/// A copy of the plant FMU `shared` that says it can be instantiated only once per process.
+fn flagged_once(dir: &Path, shared: &Path) -> std::path::PathBuf {
+    let once = dir.join("once.fmu");
+    python(
+        r#"
+import sys, zipfile
+src, dst = sys.argv[1:3]
+with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as b:
+    for item in a.infolist():
+        data = a.read(item.filename)
+        if item.filename == "modelDescription.xml":
+            old = b'canBeInstantiatedOnlyOncePerProcess="false"'
+            assert old in data
+            data = data.replace(old, b'canBeInstantiatedOnlyOncePerProcess="true"')
+        b.writestr(item, data)
+"#,
+        &[shared.to_str().unwrap(), once.to_str().unwrap()],
+    );
+    once
+}
+
+/// A campaign `name` over the servos' Km on the plant FMU `fmu`: case 2 with SMC for
+/// `seconds` a run, one run a value.
+fn campaign_file(
+    dir: &Path,
+    name: &str,
+    fmu: &Path,
+    seconds: f64,
+    km: &[f64],
+) -> std::path::PathBuf {
+    let scenario = dir.join(format!("{name}-scenario.toml"));
+    std::fs::write(
+        &scenario,
+        format!(
+            "name = \"{name}-scenario\"\nlaws = [\"smc\"]\nduration_s = {seconds:?}\n[[cases]]\nname = \"case2\"\n[plant]\nfmu = {:?}\n[plant.fmu_params]\nkm1 = 1.53\nkm2 = 1.53\n",
+            fmu.display().to_string()
+        ),
+    )
+    .unwrap();
+    let file = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"{name}\"\nscenario = {:?}\n[[axes]]\nname = \"plant.fmu_params.km1\"\nalso = [\"plant.fmu_params.km2\"]\nvalues = {km:?}\n",
+            scenario.display().to_string()
+        ),
+    )
+    .unwrap();
+    file
+}
+
 /// The rows of a campaign directory by run index: each run's parameters and metrics.
 fn rows(dir: &Path) -> Vec<(serde_json::Value, serde_json::Value)> {
     let text = std::fs::read_to_string(dir.join("rows.jsonl")).unwrap();
@@ -265,41 +320,9 @@ fn a_campaign_over_a_once_per_process_fmu_runs_one_process_a_worker() {
     )
     .unwrap();
     let shared = export(d, "plant", 3, &source);
-    let once = d.join("once.fmu");
-    python(
-        r#"
-import sys, zipfile
-src, dst = sys.argv[1:3]
-with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as b:
-    for item in a.infolist():
-        data = a.read(item.filename)
-        if item.filename == "modelDescription.xml":
-            old = b'canBeInstantiatedOnlyOncePerProcess="false"'
-            assert old in data
-            data = data.replace(old, b'canBeInstantiatedOnlyOncePerProcess="true"')
-        b.writestr(item, data)
-"#,
-        &[shared.to_str().unwrap(), once.to_str().unwrap()],
-    );
+    let once = flagged_once(d, &shared);
     let campaign = |name: &str, fmu: &Path| {
-        let scenario = d.join(format!("{name}-scenario.toml"));
-        std::fs::write(
-            &scenario,
-            format!(
-                "name = \"{name}-scenario\"\nlaws = [\"smc\"]\nduration_s = 0.5\n[[cases]]\nname = \"case2\"\n[plant]\nfmu = {:?}\n[plant.fmu_params]\nkm1 = 1.53\nkm2 = 1.53\n",
-                fmu.display().to_string()
-            ),
-        )
-        .unwrap();
-        let file = d.join(format!("{name}.toml"));
-        std::fs::write(
-            &file,
-            format!(
-                "name = \"{name}\"\nscenario = {:?}\n[[axes]]\nname = \"plant.fmu_params.km1\"\nalso = [\"plant.fmu_params.km2\"]\nvalues = [1.3, 1.53, 1.75]\n",
-                scenario.display().to_string()
-            ),
-        )
-        .unwrap();
+        let file = campaign_file(d, name, fmu, 0.5, &[1.3, 1.53, 1.75]);
         let out = d.join(name);
         let printed = hil_ok(&[
             "campaign",
@@ -330,4 +353,70 @@ with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) 
     assert_eq!(apart, together);
     // The axis moved the plant.
     assert_ne!(apart[0].1["joints"], apart[2].1["joints"]);
+}
+
+/// A signal to the campaign alone (as a scheduler sends it) stops its worker processes too:
+/// status 130, no worker left running, and the same command runs the rest.
+#[test]
+fn a_signal_to_a_campaign_of_worker_processes_stops_them_all() {
+    use hil_tests::SpawnOwned;
+    if !python_with(&["zipfile"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let source = d.join("plant-source.toml");
+    std::fs::write(
+        &source,
+        "name = \"plant-source\"\n[[cases]]\nname = \"case2\"\n",
+    )
+    .unwrap();
+    let once = flagged_once(d, &export(d, "plant", 3, &source));
+    let km = [1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 2.0];
+    let file = campaign_file(d, "stopped", &once, 120.0, &km);
+    let out = d.join("stopped");
+    let args = [
+        "campaign",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--no-progress",
+    ];
+    let child = std::process::Command::new(binary("hil"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn_owned()
+        .unwrap();
+    let shard_rows = |k: u32| {
+        std::fs::read_to_string(out.join(format!("rows-shard-{k}-of-2.jsonl")))
+            .map_or(0, |t| t.lines().count())
+    };
+    let started = std::time::Instant::now();
+    while shard_rows(0) + shard_rows(1) == 0 {
+        assert!(started.elapsed().as_secs() < 120, "no row within 2 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on our own child, the campaign's parent process alone.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let ended = child.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&ended.stderr);
+    assert_eq!(ended.status.code(), Some(130), "{said}");
+    assert!(
+        shard_rows(0) + shard_rows(1) < km.len(),
+        "the signal came after the end"
+    );
+    // No worker outlives the parent: none of this campaign's processes is left.
+    let workers: Vec<String> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| std::fs::read(e.ok()?.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(out.to_str().unwrap()) && c.contains("--shard"))
+        .collect();
+    assert!(workers.is_empty(), "workers left running: {workers:?}");
+    hil_ok(&args);
+    let rows = rows(&out);
+    assert_eq!(rows.len(), km.len());
 }

@@ -193,6 +193,12 @@ for k in range(5):
         out["guard"] = {"step": k, "last_successful_time": at}
         break
 out["guard_u"] = c.get(["u1", "u2"])
+# A reset instance is a fresh one: no stop left over.
+c.reset(None)
+c.set(["theta1", "theta2"], zero)
+out["after_reset_ended"] = c.step(0.0, PERIOD_S)[0]
+if not c.fmi3:
+    out["after_reset_ended"] |= bool(c.fmu.getBooleanStatus(fmi2Terminated))
 # The same through fmpy's own master (simulate_fmu), which must end the run without an error.
 result = simulate_fmu(
     controller_fmu,

@@ -247,25 +247,34 @@ fn in_processes(
     }
     let mut failed = vec![];
     let mut interrupted = false;
-    let mut forwarded = false;
+    // When the workers were told to stop (a signal, or one of them failed), and why.
+    let mut told: Option<std::time::Instant> = None;
     let mut left: Vec<usize> = (0..workers).collect();
     while !left.is_empty() {
-        if bus::shutdown::requested() && !forwarded {
-            // A signal to this process alone (a scheduler's SIGTERM) stops the workers too;
-            // each finishes its run's stop and keeps its rows.
-            forwarded = true;
-            children.signal(libc::SIGTERM);
+        if told.is_none() && (bus::shutdown::requested() || !failed.is_empty()) {
+            // A signal to this process alone (a scheduler's SIGTERM) stops the workers too,
+            // and so does one worker's failure, as in-process; each finishes its run's stop
+            // and keeps its rows.
+            told = Some(std::time::Instant::now());
+            children.signal(&left, libc::SIGTERM);
+        }
+        if told.is_some_and(|t| t.elapsed() > WORKER_GRACE) {
+            // A worker deaf to its stop (stuck in a plant FMU's step) is killed.
+            children.signal(&left, libc::SIGKILL);
         }
         let mut still = vec![];
         for k in left {
+            use std::os::unix::process::ExitStatusExt;
             match children.0[k]
                 .try_wait()
                 .context("cannot wait for a campaign worker")?
             {
                 None => still.push(k),
-                Some(status) => match status.code() {
-                    Some(0) => {}
-                    Some(code) if code == hil::outcome::INTERRUPTED => interrupted = true,
+                Some(status) => match (status.code(), status.signal()) {
+                    (Some(0), _) => {}
+                    (Some(hil::outcome::INTERRUPTED), _) => interrupted = true,
+                    // Stopped by the signal it was sent (before its own handler was in place).
+                    (None, Some(_)) if told.is_some() && failed.is_empty() => interrupted = true,
                     _ => failed.push(format!("shard {k}/{workers}: {status}")),
                 },
             }
@@ -276,9 +285,6 @@ fn in_processes(
         }
     }
     children.0.clear();
-    if forwarded {
-        interrupted = true;
-    }
     if !failed.is_empty() {
         return Err(Failed(anyhow!(
             "campaign workers failed ({}); the same command (with the same --jobs) runs what is missing",
@@ -296,12 +302,16 @@ fn in_processes(
 /// stops them and reaps them.
 struct Workers(Vec<std::process::Child>);
 
+/// How long workers told to stop may take before they are killed.
+const WORKER_GRACE: std::time::Duration = std::time::Duration::from_secs(30);
+
 impl Workers {
-    fn signal(&self, signal: i32) {
-        for child in &self.0 {
-            if let Ok(pid) = i32::try_from(child.id()) {
+    /// Send `signal` to the workers `which`, none of them reaped yet.
+    fn signal(&self, which: &[usize], signal: i32) {
+        for &k in which {
+            if let Ok(pid) = i32::try_from(self.0[k].id()) {
                 // SAFETY: kill(2) on a child of ours that has not been reaped (its pid is ours
-                // until it is).
+                // until it is: only the wait loop reaps, and `which` holds the unreaped).
                 unsafe { libc::kill(pid, signal) };
             }
         }
