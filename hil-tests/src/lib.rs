@@ -186,6 +186,17 @@ pub fn last_line(bytes: &[u8]) -> String {
         .to_owned()
 }
 
+/// The rows of a campaign's rows file (`rows.jsonl`, or a shard's), sorted by run index.
+pub fn campaign_rows(path: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    rows.sort_by_key(|r| r["index"].as_u64().unwrap());
+    rows
+}
+
 /// The controller configuration stored in a controller log, as JSON.
 pub fn stored_config(log: &LogContents) -> serde_json::Value {
     serde_json::from_str(log.info("config").expect("a stored configuration")).unwrap()

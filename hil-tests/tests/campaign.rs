@@ -17,16 +17,10 @@ fn write(dir: &Path, name: &str, text: &str) -> String {
 
 /// The rows of a rows file by index, wall time left out (the only thing that may differ).
 fn rows(path: &Path) -> Vec<Value> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut v: Vec<Value> = text
-        .lines()
-        .map(|l| {
-            let mut r: Value = serde_json::from_str(l).unwrap();
-            r.as_object_mut().unwrap().remove("wall_s");
-            r
-        })
-        .collect();
-    v.sort_by_key(|r| r["index"].as_u64().unwrap());
+    let mut v = hil_tests::campaign_rows(path);
+    for r in &mut v {
+        r.as_object_mut().unwrap().remove("wall_s");
+    }
     v
 }
 

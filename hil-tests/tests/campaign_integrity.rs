@@ -13,13 +13,7 @@ fn write(dir: &Path, name: &str, text: &str) -> String {
 }
 
 fn rows(path: &Path) -> Vec<Value> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut v: Vec<Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    v.sort_by_key(|r| r["index"].as_u64().unwrap());
-    v
+    hil_tests::campaign_rows(path)
 }
 
 /// One line on stderr, status 2.

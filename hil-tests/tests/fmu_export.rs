@@ -210,9 +210,7 @@ fn the_exported_plant_imported_again_is_the_built_in_plant() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let base = "laws = [\"smc\"]\nduration_s = 2.0\n[[cases]]\nname = \"case2\"\n";
-    let scenario = d.join("plant-source.toml");
-    std::fs::write(&scenario, format!("name = \"plant-source\"\n{base}")).unwrap();
-    let fmu = export(d, "plant", 3, &scenario);
+    let fmu = exported_plant(d);
     let counts = |name: &str, plant: &str| {
         let text = format!("name = \"{name}\"\n{base}{plant}");
         let (runs, out) = run_scenario(d, name, &text, &test_bus(name));
@@ -235,6 +233,17 @@ fn the_exported_plant_imported_again_is_the_built_in_plant() {
     assert_eq!(through_fmu.len(), 2000);
     let first = through_fmu.iter().zip(&built_in).position(|(a, b)| a != b);
     assert_eq!(first, None, "the counts part at cycle {first:?}");
+}
+
+/// The built-in plant of case 2's nominal servos, exported as an FMI 3.0 FMU into `dir`.
+fn exported_plant(dir: &Path) -> std::path::PathBuf {
+    let source = dir.join("plant-source.toml");
+    std::fs::write(
+        &source,
+        "name = \"plant-source\"\n[[cases]]\nname = \"case2\"\n",
+    )
+    .unwrap();
+    export(dir, "plant", 3, &source)
 }
 
 /// A copy of the plant FMU `shared` that says it can be instantiated only once per process.
@@ -290,13 +299,8 @@ fn campaign_file(
 
 /// The rows of a campaign directory by run index: each run's parameters and metrics.
 fn rows(dir: &Path) -> Vec<(serde_json::Value, serde_json::Value)> {
-    let text = std::fs::read_to_string(dir.join("rows.jsonl")).unwrap();
-    let mut rows: Vec<serde_json::Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    rows.sort_by_key(|r| r["index"].as_u64().unwrap());
-    rows.into_iter()
+    campaign_rows(&dir.join("rows.jsonl"))
+        .into_iter()
         .map(|r| (r["params"].clone(), r["metrics"].clone()))
         .collect()
 }
@@ -313,13 +317,7 @@ fn a_campaign_over_a_once_per_process_fmu_runs_one_process_a_worker() {
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let source = d.join("plant-source.toml");
-    std::fs::write(
-        &source,
-        "name = \"plant-source\"\n[[cases]]\nname = \"case2\"\n",
-    )
-    .unwrap();
-    let shared = export(d, "plant", 3, &source);
+    let shared = exported_plant(d);
     let once = flagged_once(d, &shared);
     let campaign = |name: &str, fmu: &Path| {
         let file = campaign_file(d, name, fmu, 0.5, &[1.3, 1.53, 1.75]);
@@ -365,13 +363,7 @@ fn a_signal_to_a_campaign_of_worker_processes_stops_them_all() {
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let source = d.join("plant-source.toml");
-    std::fs::write(
-        &source,
-        "name = \"plant-source\"\n[[cases]]\nname = \"case2\"\n",
-    )
-    .unwrap();
-    let once = flagged_once(d, &export(d, "plant", 3, &source));
+    let once = flagged_once(d, &exported_plant(d));
     let km = [1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 2.0];
     let file = campaign_file(d, "stopped", &once, 120.0, &km);
     let out = d.join("stopped");

@@ -379,12 +379,10 @@ fn an_fmu_whose_step_fails_stops_the_run_with_its_own_words() {
 }
 
 /// The rows of a campaign's rows file, by index: the axis's value and the metrics.
-fn campaign_rows(dir: &Path) -> Vec<(f64, serde_json::Value)> {
-    let text = std::fs::read_to_string(dir.join("rows.jsonl")).unwrap();
-    let mut rows: Vec<(u64, f64, serde_json::Value)> = text
-        .lines()
-        .map(|l| {
-            let r: serde_json::Value = serde_json::from_str(l).unwrap();
+fn axis_rows(dir: &Path) -> Vec<(f64, serde_json::Value)> {
+    campaign_rows(&dir.join("rows.jsonl"))
+        .into_iter()
+        .map(|r| {
             let value = r["params"]
                 .as_object()
                 .unwrap()
@@ -393,11 +391,9 @@ fn campaign_rows(dir: &Path) -> Vec<(f64, serde_json::Value)> {
                 .unwrap()
                 .as_f64()
                 .unwrap();
-            (r["index"].as_u64().unwrap(), value, r["metrics"].clone())
+            (value, r["metrics"].clone())
         })
-        .collect();
-    rows.sort_by_key(|r| r.0);
-    rows.into_iter().map(|(_, v, m)| (v, m)).collect()
+        .collect()
 }
 
 /// A campaign runs in-process through the FMU, one instance a run, an axis over one of the
@@ -448,7 +444,7 @@ fn a_campaign_over_an_fmu_parameter_runs_in_process_as_the_built_in_plant() {
             "--jobs",
             "2",
         ]);
-        campaign_rows(&out)
+        axis_rows(&out)
     };
     let a = run("over-fmu", &through_fmu, "plant.fmu_params.km", "");
     let b = run(
