@@ -101,6 +101,12 @@ impl Component {
     fn log(&self, status: c_int, message: &str) {
         self.logger.emit(&self.name, status, message);
     }
+
+    /// Back to the state after instantiation: a fresh session of the same model.
+    fn reset(&mut self) -> Result<(), ModelError> {
+        self.session = Session::new(self.exported.model()?);
+        Ok(())
+    }
 }
 
 /// Copy a NUL-terminated string of the importer's.
@@ -466,10 +472,7 @@ pub unsafe extern "C" fn fmi2Terminate(c: *mut c_void) -> c_int {
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2Reset(c: *mut c_void) -> c_int {
-    with(c, "fmi2Reset", |m| {
-        m.session = Session::new(m.exported.model()?);
-        Ok(())
-    })
+    with(c, "fmi2Reset", Component::reset)
 }
 
 #[no_mangle]
@@ -748,10 +751,7 @@ pub unsafe extern "C" fn fmi3Terminate(c: *mut c_void) -> c_int {
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3Reset(c: *mut c_void) -> c_int {
-    with(c, "fmi3Reset", |m| {
-        m.session = Session::new(m.exported.model()?);
-        Ok(())
-    })
+    with(c, "fmi3Reset", Component::reset)
 }
 
 #[no_mangle]

@@ -258,10 +258,7 @@ impl Plant for FmuPlant {
     }
 
     fn encoder_counts(&self) -> [EncoderReading; 2] {
-        [0, 1].map(|i| {
-            let (counts, clamped) = self.axes[i].encoder_counts(self.theta[i] - self.theta0[i]);
-            EncoderReading { counts, clamped }
-        })
+        EncoderReading::of(&self.axes, [0, 1].map(|i| self.theta[i] - self.theta0[i]))
     }
 
     fn at_stop(&self) -> [bool; 2] {

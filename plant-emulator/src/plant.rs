@@ -8,7 +8,7 @@
 
 use crate::config::{EmulatorConfig, EmulatorConfigError};
 use crate::disturbance::{total, Disturbance};
-use crate::servo::{Axis, StepReport};
+use crate::servo::{Axis, AxisParams, StepReport};
 
 /// One reading of an encoder channel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,6 +17,18 @@ pub struct EncoderReading {
     pub counts: i16,
     /// Whether the true count was outside that range (and `counts` is clamped).
     pub clamped: bool,
+}
+
+impl EncoderReading {
+    /// What the encoders of `axes` read at the angles `from_zero`, each counted from its zero
+    /// (the power-up pose): a plant whose angles come from outside its own servos (an FMU's
+    /// outputs, an exported controller's inputs) reads them so.
+    pub fn of(axes: &[AxisParams; 2], from_zero: [f64; 2]) -> [EncoderReading; 2] {
+        [0, 1].map(|i| {
+            let (counts, clamped) = axes[i].encoder_counts(from_zero[i]);
+            EncoderReading { counts, clamped }
+        })
+    }
 }
 
 /// What one step of the plant did, for the DAQ's status bits.

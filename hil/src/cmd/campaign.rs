@@ -188,12 +188,23 @@ fn run_campaign(args: RunArgs) -> Result<i32> {
 /// A plant FMU of campaign `c`'s runs that can be instantiated only once per process: then
 /// its runs cannot share one. (Two processes each run has a process of its own.)
 fn once_per_process_fmu(c: &spec::Campaign) -> Result<Option<PathBuf>> {
+    // Every run has the scenario's FMU unless an axis sets it: then only, each run is asked
+    // (resolving every run's configuration costs a 10 000-run campaign its start).
+    let varied = c
+        .axes
+        .iter()
+        .any(|a| a.name == "plant.fmu" || a.also.iter().any(|n| n == "plant.fmu"));
     let mut seen = std::collections::BTreeSet::new();
     for i in 0..c.total() {
         let Ok((_, plant)) = c.run(i).plan else {
             continue;
         };
-        let Some(path) = plant.fmu else { continue };
+        let Some(path) = plant.fmu else {
+            if varied {
+                continue;
+            }
+            return Ok(None);
+        };
         if !seen.insert(path.clone()) {
             continue;
         }
@@ -205,6 +216,9 @@ fn once_per_process_fmu(c: &spec::Campaign) -> Result<Option<PathBuf>> {
             .is_some_and(|cs| cs.can_be_instantiated_only_once_per_process)
         {
             return Ok(Some(path));
+        }
+        if !varied {
+            return Ok(None);
         }
     }
     Ok(None)
